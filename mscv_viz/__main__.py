@@ -1,0 +1,5 @@
+import sys
+
+from mscv_viz.cli import main
+
+sys.exit(main())

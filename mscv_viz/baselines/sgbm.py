@@ -1,0 +1,37 @@
+"""Classical baseline: OpenCV semi-global block matching with the project's fixed settings."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+SGBM_NUM_DISP = 192
+SGBM_BLOCK = 5
+SGBM_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY}
+
+
+def make_sgbm(mode: str = "sgbm", num_disp: int = SGBM_NUM_DISP) -> cv2.StereoSGBM:
+    """StereoSGBM: 192 disparities, block 5, P1 = 8*3*25, P2 = 32*3*25 (3 channels, 5x5 block)."""
+    if mode not in SGBM_MODES:
+        raise ValueError(f"unknown SGBM mode {mode!r}; choose {', '.join(SGBM_MODES)}")
+    return cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=num_disp,
+        blockSize=SGBM_BLOCK,
+        P1=8 * 3 * SGBM_BLOCK**2,
+        P2=32 * 3 * SGBM_BLOCK**2,
+        mode=SGBM_MODES[mode],
+    )
+
+
+def sgbm_disparity(left: np.ndarray, right: np.ndarray, mode: str = "sgbm", num_disp: int = SGBM_NUM_DISP) -> np.ndarray:
+    """Disparity of a rectified pair with OpenCV SGBM.
+
+    left, right: (H, W, 3) uint8 RGB. Returns (H, W) float32 pixels; NaN where SGBM gives no
+    match (OpenCV's invalid value, and the leftmost num_disp columns it cannot search).
+    """
+    raw = make_sgbm(mode, num_disp).compute(cv2.cvtColor(left, cv2.COLOR_RGB2BGR), cv2.cvtColor(right, cv2.COLOR_RGB2BGR))
+    disparity = raw.astype(np.float32) / 16.0  # OpenCV returns fixed point with 4 fractional bits
+    disparity[raw < 0] = np.nan
+    return disparity
+

@@ -1,0 +1,271 @@
+"""`mscv`: predict, stages, eval and train from the command line (also `python -m mscv_viz`).
+
+Errors the user can fix (MscvError) print one line on stderr and exit with code 2; `--debug`
+shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mscv_viz.errors import InputError, MscvError
+
+log = logging.getLogger("mscv_viz")
+EXIT_USAGE = 2
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW such as 128x256, got {text!r}") from None
+    return h, w
+
+
+def _method_args(p: argparse.ArgumentParser) -> None:
+    from mscv_viz.methods import METHOD_NAMES
+
+    p.add_argument("--method", choices=METHOD_NAMES, default="mscvnet",
+                   help="mscvnet (the network, default) or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way")
+    p.add_argument("--weights", default=None,
+                   help="MSCVNet checkpoint (.pt); default: the shipped weights; 'untrained' for random weights")
+    p.add_argument("--device", default="cpu", help="torch device for MSCVNet: cpu (default) or cuda")
+    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
+                   help="MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mscv", description="MSCVNet stereo matching and diagnostics.")
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks for errors")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("predict", help="disparity of one rectified pair")
+    p.add_argument("--left", required=True, type=Path, help="left image (PNG, JPEG, ...)")
+    p.add_argument("--right", required=True, type=Path, help="right image, same size as the left")
+    p.add_argument("--output", required=True, type=Path,
+                   help="output by suffix: .pfm or .npy (float32 pixels), .png (KITTI uint16, d * 256)")
+    p.add_argument("--color", type=Path, default=None, help="also write a colour-mapped disparity PNG here")
+    _method_args(p)
+
+    p = sub.add_parser("stages", help="dump every MSCVNet stage tensor of one pair to an .npz")
+    p.add_argument("--left", required=True, type=Path, help="left image")
+    p.add_argument("--right", required=True, type=Path, help="right image")
+    p.add_argument("--gt", type=Path, default=None,
+                   help="ground-truth disparity (KITTI PNG, PFM, NPY): adds discontinuity_mask and error")
+    p.add_argument("--gt-scale", type=float, default=None, help="divisor for 8-bit ground-truth PNGs (Middlebury 2003: 4)")
+    p.add_argument("--output", required=True, type=Path, help="output .npz (float32 arrays named like the Stages fields)")
+    p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
+    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="fp32",
+                   help="fp32 (default: the exact path, what an independent check expects) or bf16")
+
+    p = sub.add_parser("eval", help="score a method (or predictions on disk) on a dataset with devkit metrics")
+    p.add_argument("--dataset", required=True, choices=("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs"),
+                   help="dataset layout of --root (pairs: --root is a CSV manifest)")
+    p.add_argument("--root", required=True, type=Path, help="dataset folder (or the manifest CSV for 'pairs')")
+    p.add_argument("--split", default=None, help="training/testing (KITTI), TRAIN/TEST (Scene Flow)")
+    p.add_argument("--pred-dir", type=Path, default=None,
+                   help="score predictions already on disk (KITTI PNG, PFM or NPY named like the left images)")
+    p.add_argument("--json", type=Path, default=None, help="write per-pair and summary metrics here")
+    p.add_argument("--limit", type=int, default=None, help="only the first N pairs")
+    _method_args(p)
+
+    from mscv_viz.train.recipe import RECIPES
+
+    p = sub.add_parser("train", help="train MSCVNet (procedural data by default); works under torchrun")
+    p.add_argument("--recipe", choices=tuple(RECIPES), default="synthetic-cpu",
+                   help="synthetic-cpu (procedural data, runs here), sceneflow / kitti-finetune / kitti-final (the paper's)")
+    p.add_argument("--out", required=True, type=Path, help="run folder: last.pt, best.pt, train-*.rrd")
+    p.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
+    p.add_argument("--data", default=None, help="override the recipe's data: procedural, sceneflow, kitti, kitti2015, kitti2012")
+    p.add_argument("--data-root", action="append", default=None, type=str,
+                   help="dataset root (repeat for kitti: first KITTI 2012, then KITTI 2015)")
+    p.add_argument("--steps", type=int, default=None, help="total optimizer steps")
+    p.add_argument("--batch-size", type=int, default=None, help="batch size per process")
+    p.add_argument("--crop", type=_size, default=None, help="training crop HxW, multiples of 16")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    p.add_argument("--model-preset", default=None, help="model preset (see mscv_viz.config.PRESETS)")
+    p.add_argument("--loss-lambda", type=float, default=None, help="discontinuity-mask weight (0 = paper baseline)")
+    p.add_argument("--loss-warmup-steps", type=int, default=None, help="smooth-L1 steps before the paper's loss")
+    p.add_argument("--precision", choices=("bf16", "fp32"), default=None, help="bf16 autocast (default) or fp32")
+    p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
+    p.add_argument("--validate-every", type=int, default=None, help="steps between validations on real pairs (0 = off)")
+    p.add_argument("--validation-root", default=None, help="folder with real pairs (default: ../shared/data)")
+    p.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
+    p.add_argument("--seed", type=int, default=None, help="random seed")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per process (0 = cores / processes)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def _write_color(path: Path, disparity: np.ndarray) -> None:
+    from mscv_viz.diagnostics.colors import colorize_disparity
+    from mscv_viz.io.images import write_png
+
+    finite = disparity[np.isfinite(disparity)]
+    write_png(path, colorize_disparity(disparity, 0, float(np.percentile(finite, 99.5)) if finite.size else 192.0))
+
+
+def cmd_predict(args) -> int:
+    from mscv_viz.io.disparity import write_disparity
+    from mscv_viz.io.images import read_pair
+    from mscv_viz.methods import get_method
+
+    left, right = read_pair(args.left, args.right)
+    method = get_method(args.method, args.weights, args.device, args.precision)
+    disparity = method(left, right)
+    write_disparity(args.output, disparity)
+    log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)
+    if args.color:
+        _write_color(args.color, disparity)
+        log.info("wrote %s", args.color)
+    return 0
+
+
+def cmd_stages(args) -> int:
+    import torch
+
+    from mscv_viz.inference import load_model, run_model
+    from mscv_viz.io.atomic import atomic_path
+    from mscv_viz.io.disparity import read_disparity
+    from mscv_viz.io.images import read_pair
+    from mscv_viz.ops.discontinuity import discontinuity_mask
+
+    left, right = read_pair(args.left, args.right)
+    model = load_model(args.weights)
+    out = run_model(model, left, right, return_stages=True, precision=args.precision)
+    arrays = {name: t[0].float().cpu().numpy() for name, t in out.stages.items()}
+    if args.gt is not None:
+        gt = read_disparity(args.gt, scale=args.gt_scale)
+        if gt.shape != left.shape[:2]:
+            raise InputError(f"{args.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]}, images are {left.shape[1]}x{left.shape[0]}")
+        arrays["discontinuity_mask"] = discontinuity_mask(torch.from_numpy(gt)).numpy().astype(np.float32)
+        arrays["error"] = (arrays["disparity"][0] - gt).astype(np.float32)
+    with atomic_path(args.output) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+    log.info("wrote %s: %s", args.output, ", ".join(f"{k} {v.shape}" for k, v in arrays.items()))
+    return 0
+
+
+def _prediction_reader(pred_dir: Path):
+    from mscv_viz.io.disparity import read_disparity
+
+    if not pred_dir.is_dir():
+        raise InputError(f"{pred_dir}: prediction folder not found")
+
+    def read(sample) -> np.ndarray:
+        stems = [sample.name.split("/")[-1]]
+        if sample.left_path is not None:
+            stems.append(Path(sample.left_path).stem)
+        for stem in stems:
+            for suffix in (".png", ".pfm", ".npy"):
+                path = pred_dir / f"{stem}{suffix}"
+                if path.is_file():
+                    pred = read_disparity(path)
+                    if pred.shape != sample.left.shape[:2]:
+                        raise InputError(f"{path}: prediction is {pred.shape[1]}x{pred.shape[0]}, "
+                                         f"the pair is {sample.left.shape[1]}x{sample.left.shape[0]}")
+                    return pred
+        raise InputError(f"{pred_dir}: no prediction for {sample.name} (looked for {stems[0]}.png/.pfm/.npy)")
+
+    return read
+
+
+def cmd_eval(args) -> int:
+    from mscv_viz.datasets import open_dataset
+    from mscv_viz.evaluation import evaluate_dataset
+    from mscv_viz.io.atomic import atomic_write
+
+    dataset = open_dataset(args.dataset, args.root, args.split)
+    if args.limit is not None:
+        dataset = _Limited(dataset, args.limit)
+    if args.pred_dir is not None:
+        rows, summary = evaluate_dataset(args.dataset, dataset, predictions=_prediction_reader(args.pred_dir))
+        method = f"predictions in {args.pred_dir}"
+    else:
+        from mscv_viz.methods import get_method
+
+        rows, summary = evaluate_dataset(args.dataset, dataset, method=get_method(args.method, args.weights, args.device, args.precision))
+        method = args.method
+    _print_table(rows, summary, f"{args.dataset} ({method})")
+    if args.json:
+        with atomic_write(args.json, "w") as f:
+            json.dump({"dataset": args.dataset, "root": str(args.root), "method": method, "pairs": rows, "summary": summary},
+                      f, indent=2, default=float)
+    return 0
+
+
+class _Limited:
+    def __init__(self, dataset, n: int):
+        self.dataset, self.n = dataset, min(n, len(dataset))
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int):
+        if i >= self.n:
+            raise IndexError(i)
+        return self.dataset[i]
+
+
+_SHOWN = ("d1_all", "d1_all_noc", "d1_bg", "d1_fg", "out_noc_3", "out_all_3", "avg_all", "epe", "bad_1", "bad_2", "bad_3",
+          "bad_4", "avgerr", "rms", "density", "seconds")
+
+
+def _print_table(rows: list[dict], summary: dict, title: str) -> None:
+    keys = [k for k in _SHOWN if any(k in r and r[k] is not None for r in rows)]
+    print(f"# {title}")
+    print("pair".ljust(40) + "".join(k.rjust(12) for k in keys))
+    for r in rows:
+        print(str(r["name"])[:39].ljust(40) + "".join(_fmt(r.get(k)).rjust(12) for k in keys))
+    s = dict(summary, seconds=summary.get("seconds_per_pair"))
+    print("summary".ljust(40) + "".join(_fmt(s.get(k)).rjust(12) for k in keys))
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def cmd_train(args) -> int:
+    from mscv_viz.train.recipe import recipe
+    from mscv_viz.train.trainer import train
+
+    cfg = recipe(
+        args.recipe, data=args.data, data_roots=tuple(args.data_root) if args.data_root else None, steps=args.steps,
+        batch_size=args.batch_size, crop=args.crop, lr=args.lr, model_preset=args.model_preset,
+        loss_lambda=args.loss_lambda, loss_warmup_steps=args.loss_warmup_steps, precision=args.precision,
+        num_workers=args.workers, validate_every=args.validate_every, validation_root=args.validation_root,
+        checkpoint_every=args.checkpoint_every, seed=args.seed, threads=args.threads,
+    )
+    path = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    log.info("checkpoint: %s", path)
+    return 0
+
+
+COMMANDS = {"predict": cmd_predict, "stages": cmd_stages, "eval": cmd_eval, "train": cmd_train}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="mscv: %(message)s")
+    try:
+        return COMMANDS[args.command](args)
+    except MscvError as e:
+        if args.debug:
+            raise
+        print(f"mscv: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("mscv: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""Model configuration: one frozen dataclass, and the paper's table 2 rows as named presets."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+
+@dataclass(frozen=True)
+class MSCVConfig:
+    """How an MSCVNet is built. The CLI and checkpoints map onto these fields in one place."""
+
+    max_disp: int = 192  # disparity range at full resolution (96 at 1/2, 48 at 1/4)
+    use_traditional: bool = True  # census + AD (ADCensus) volume and its guidance (table 2 "ADCensus")
+    use_correlation: bool = True  # U-Net features and 1D correlation volumes (table 2 "1D Correlation")
+    num_hourglass: int = 2  # 1 or 2 cascaded hourglasses (table 2 "Hourglass*1/2")
+    loss_lambda: float = 0.5  # weight of the discontinuity mask in the loss (0 = the paper's baseline)
+    head: str = "regression"  # "regression" (the paper: 1x1 conv -> disparity) or "soft_argmin"
+    norm: str = "batch"  # "batch" (the paper), "group" (robust at small batches) or "none"
+    feature_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # U-Net widths at 1/2, 1/4, 1/8, 1/16
+    guidance_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # guidance widths at 1/2 .. 1/16
+    hourglass_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # hourglass widths at 1/2 .. 1/16
+    regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
+    exportable: bool = False  # float-bit census path (ONNX-friendly) instead of the packed int32 one
+
+    @property
+    def num_disp_s2(self) -> int:
+        return self.max_disp // 2
+
+    @property
+    def num_disp_s4(self) -> int:
+        return self.max_disp // 4
+
+    def __post_init__(self) -> None:
+        if not (self.use_traditional or self.use_correlation):
+            raise ValueError("at least one of use_traditional / use_correlation must be on")
+        if self.num_hourglass not in (1, 2):
+            raise ValueError(f"num_hourglass must be 1 or 2, got {self.num_hourglass}")
+        if self.head not in ("regression", "soft_argmin"):
+            raise ValueError(f"head must be 'regression' or 'soft_argmin', got {self.head!r}")
+        if self.norm not in ("batch", "group", "none"):
+            raise ValueError(f"norm must be 'batch', 'group' or 'none', got {self.norm!r}")
+        if self.max_disp % 4 or self.max_disp < 8:
+            raise ValueError(f"max_disp must be a multiple of 4 and >= 8, got {self.max_disp}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> MSCVConfig:
+        known = {f.name for f in fields(MSCVConfig)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown config keys: {sorted(unknown)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return MSCVConfig(**kw)
+
+
+_PAPER = MSCVConfig()
+
+# Paper table 2, rows 1-6 (row 6 is the full MSCVNet).
+PRESETS: dict[str, MSCVConfig] = {
+    "table2-row1-adcensus-hg1": replace(_PAPER, use_correlation=False, num_hourglass=1, loss_lambda=0.0),
+    "table2-row2-corr-hg1": replace(_PAPER, use_traditional=False, num_hourglass=1, loss_lambda=0.0),
+    "table2-row3-both-hg1": replace(_PAPER, num_hourglass=1, loss_lambda=0.0),
+    "table2-row4-both-hg2": replace(_PAPER, loss_lambda=0.0),
+    "table2-row5-corr-hg2": replace(_PAPER, use_traditional=False, loss_lambda=0.0),
+    "table2-row6-mscvnet": _PAPER,
+    # What this project ships (see README): row 6 with a soft-argmin head and GroupNorm, which
+    # train far faster from nothing on 2 CPU cores than direct regression with BatchNorm.
+    "mscvnet-fast": replace(_PAPER, head="soft_argmin", norm="group"),
+}
+PRESETS["mscvnet"] = PRESETS["table2-row6-mscvnet"]
+
+
+def preset(name: str) -> MSCVConfig:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None

@@ -1,0 +1,153 @@
+"""Middlebury stereo: the 2014 layout plus the two older layouts of the shared samples.
+
+- middlebury2014: `<scene>/im0.png`, `im1.png`, `disp0GT.pfm` (or `disp0.pfm`; inf = unknown),
+  `disp1GT.pfm`, `mask0nocc.png` (255 = non-occluded), `calib.txt`.
+- middlebury2003: `<scene>/im2.png` (left), `im6.png` (right), `disp2.png` (uint8, disparity =
+  value / 4 for the quarter-size 450 x 375 images, 0 = unknown).
+- middlebury2006 as OpenCV ships Aloe: `<stem>L.jpg`, `<stem>R.jpg`, `<stem>GT.png` (uint8,
+  disparity = value in pixels at the images' own size, 0 = unknown).
+
+`root` may be one scene folder or a folder of scenes; each scene's layout is detected.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mscv_viz.datasets.calibration import middlebury_calib_fields, read_middlebury_calib
+from mscv_viz.datasets.kitti import check_shape, listing
+from mscv_viz.datasets.sample import StereoSample
+from mscv_viz.errors import DatasetLayoutError
+from mscv_viz.io.disparity import read_disparity
+from mscv_viz.io.images import read_pair
+from mscv_viz.io.kitti_png import read_gray_png
+
+logger = logging.getLogger(__name__)
+
+OPENCV_LEFT = re.compile(r"^(.+)L\.(jpg|jpeg|png)$", re.IGNORECASE)
+MIDDLEBURY2003_SCALE = 4.0  # quarter-size images
+MIDDLEBURY2003_WIDTH = 450
+
+
+@dataclass(frozen=True)
+class MiddleburyScene:
+    """Paths of one scene; optional files may not exist."""
+
+    name: str
+    layout: str  # 'middlebury2014', 'middlebury2003' or 'middlebury2006'
+    left: Path
+    right: Path
+    disparity: Path | None
+    disparity_scale: float | None  # for uint8 PNG ground truth
+    disparity_right: Path | None = None
+    mask_nocc: Path | None = None
+    calib: Path | None = None
+
+
+def _first(folder: Path, *names: str) -> Path | None:
+    return next((folder / n for n in names if (folder / n).is_file()), None)
+
+
+def detect_scene(folder: Path) -> MiddleburyScene | None:
+    """The scene in `folder` if it has one of the three layouts, else None."""
+    if (folder / "im0.png").is_file() and (folder / "im1.png").is_file():
+        return MiddleburyScene(
+            folder.name,
+            "middlebury2014",
+            folder / "im0.png",
+            folder / "im1.png",
+            _first(folder, "disp0GT.pfm", "disp0.pfm"),
+            None,
+            _first(folder, "disp1GT.pfm", "disp1.pfm"),
+            _first(folder, "mask0nocc.png"),
+            _first(folder, "calib.txt"),
+        )
+    if (folder / "im2.png").is_file() and (folder / "im6.png").is_file():
+        return MiddleburyScene(
+            folder.name,
+            "middlebury2003",
+            folder / "im2.png",
+            folder / "im6.png",
+            _first(folder, "disp2.png"),
+            MIDDLEBURY2003_SCALE,
+        )
+    for left in sorted(folder.iterdir()) if folder.is_dir() else []:
+        match = OPENCV_LEFT.match(left.name)
+        right = folder / f"{match.group(1)}R.{match.group(2)}" if match else None
+        if right is not None and right.is_file():
+            return MiddleburyScene(
+                folder.name, "middlebury2006", left, right, _first(folder, f"{match.group(1)}GT.png"), 1.0
+            )
+    return None
+
+
+class MiddleburyDataset:
+    """Middlebury scenes: `len(ds)`, `ds[i]` (or `ds['cones']`) -> StereoSample, `ds.names`.
+
+    `name` is the layout's dataset name ('middlebury2014', 'middlebury2003', 'middlebury2006'),
+    or 'middlebury' when a folder mixes layouts.
+    """
+
+    def __init__(self, root: str | os.PathLike):
+        root = Path(root)
+        if not root.is_dir():
+            raise DatasetLayoutError(f"{root}: Middlebury root does not exist or is not a folder")
+        scene = detect_scene(root)
+        candidates = [scene] if scene else [detect_scene(p) for p in sorted(root.iterdir()) if p.is_dir()]
+        self.root, self.scenes = root, [s for s in candidates if s is not None]
+        if not self.scenes:
+            raise DatasetLayoutError(
+                f"{root}: not a Middlebury scene or folder of scenes: expected im0.png + im1.png (2014), "
+                f"im2.png + im6.png (2003) or <name>L.jpg + <name>R.jpg; found {listing(root)}"
+            )
+        layouts = {s.layout for s in self.scenes}
+        self.name = layouts.pop() if len(layouts) == 1 else "middlebury"
+        self.names = [s.name for s in self.scenes]
+
+    def __len__(self) -> int:
+        return len(self.scenes)
+
+    def __getitem__(self, index: int | str) -> StereoSample:
+        scene = self.scenes[self.names.index(index) if isinstance(index, str) else index]
+        left, right = read_pair(scene.left, scene.right)
+        shape = left.shape[:2]
+        if scene.layout == "middlebury2003" and shape[1] != MIDDLEBURY2003_WIDTH:
+            logger.warning(
+                "%s: not quarter-size (%d px wide); disparity scale 4 assumed", scene.left, shape[1]
+            )
+
+        def optional(path: Path | None, scale: float | None = None) -> np.ndarray | None:
+            return check_shape(read_disparity(path, scale), shape, path) if path is not None else None
+
+        disparity = optional(scene.disparity, scene.disparity_scale)
+        disparity_noc = None
+        if disparity is not None and scene.mask_nocc is not None:
+            mask = check_shape(read_gray_png(scene.mask_nocc, depths=(8,)), shape, scene.mask_nocc)
+            disparity_noc = np.where(mask == 255, disparity, np.float32(np.nan))
+        meta = {"dataset": scene.layout, "layout": scene.layout}
+        if scene.calib is not None:
+            meta.update(
+                {
+                    k: v
+                    for k, v in middlebury_calib_fields(scene.calib).items()
+                    if not isinstance(v, np.ndarray)
+                }
+            )
+        return StereoSample(
+            name=f"{scene.layout}/{scene.name}",
+            left=left,
+            right=right,
+            disparity=disparity,
+            disparity_noc=disparity_noc,
+            disparity_right=optional(scene.disparity_right),
+            calib=read_middlebury_calib(scene.calib) if scene.calib is not None else None,
+            left_path=scene.left,
+            right_path=scene.right,
+            meta=meta,
+        )

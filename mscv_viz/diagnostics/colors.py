@@ -1,0 +1,133 @@
+"""The one colour module: every sink (Rerun, Viser, saved PNGs) colours the same numbers alike.
+
+All functions return (H, W, 3) uint8 RGB and paint non-finite values black. Value ranges are
+explicit arguments, so two images coloured with the same range are comparable.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from mscv_viz.metrics.interpolation import fill_prediction
+
+COLORMAPS = {
+    "turbo": cv2.COLORMAP_TURBO,
+    "viridis": cv2.COLORMAP_VIRIDIS,
+    "magma": cv2.COLORMAP_MAGMA,
+    "inferno": cv2.COLORMAP_INFERNO,
+    "plasma": cv2.COLORMAP_PLASMA,
+    "jet": cv2.COLORMAP_JET,
+    "gray": None,
+}
+
+# KITTI devkit (io_disp.h, errorImage with log colours): [lower, upper) of the normalised error
+# n = min(|e| / 3, 20 |e| / |gt|) and the RGB colour of that bin, blue (small) to red (large).
+KITTI_ERROR_BINS = np.array([0, 0.0625, 0.125, 0.25, 0.5, 1, 2, 4, 8, 16])
+KITTI_ERROR_COLORS = np.array(
+    [
+        (49, 54, 149),
+        (69, 117, 180),
+        (116, 173, 209),
+        (171, 217, 233),
+        (224, 243, 248),
+        (254, 224, 144),
+        (253, 174, 97),
+        (244, 109, 67),
+        (215, 48, 39),
+        (165, 0, 38),
+    ],
+    dtype=np.uint8,
+)
+
+
+def scalar_to_rgb(x: np.ndarray, vmin: float, vmax: float, colormap: str = "turbo") -> np.ndarray:
+    """(H, W) scalars -> (H, W, 3) uint8 RGB: (x - vmin) / (vmax - vmin) clipped to [0, 1], mapped
+    through an OpenCV colour map (name in COLORMAPS); non-finite -> black."""
+    if colormap not in COLORMAPS:
+        raise ValueError(f"unknown colormap {colormap!r} (expected one of {', '.join(COLORMAPS)})")
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2:
+        raise ValueError(f"scalar_to_rgb needs an (H, W) array, got shape {x.shape}")
+    finite = np.isfinite(x)
+    span = float(vmax) - float(vmin)
+    t = np.clip((np.where(finite, x, vmin) - vmin) / (span if span > 0 else 1.0), 0.0, 1.0)
+    levels = np.round(t * 255).astype(np.uint8)
+    if COLORMAPS[colormap] is None:
+        rgb = np.repeat(levels[:, :, None], 3, axis=2)
+    else:
+        rgb = cv2.cvtColor(cv2.applyColorMap(levels, COLORMAPS[colormap]), cv2.COLOR_BGR2RGB)
+    rgb[~finite] = 0
+    return rgb
+
+
+def colorize_disparity(d: np.ndarray, vmin: float = 0.0, vmax: float | None = None) -> np.ndarray:
+    """Disparity (H, W) px -> turbo RGB over [vmin, vmax] (vmax: the largest finite value if None);
+    NaN black."""
+    d = np.asarray(d, dtype=np.float32)
+    if vmax is None:
+        finite = d[np.isfinite(d)]
+        vmax = float(finite.max()) if finite.size and finite.max() > vmin else vmin + 1.0
+    return scalar_to_rgb(d, vmin, vmax, "turbo")
+
+
+def kitti_error_map(pred: np.ndarray, gt_all: np.ndarray, gt_noc: np.ndarray | None = None) -> np.ndarray:
+    """The KITTI devkit's log-colour disparity error image, (H, W, 3) uint8 RGB.
+
+    `pred` holes are filled by the devkit interpolation; for each interior pixel with ground truth
+    (the devkit skips the one-pixel border) n = min(|e| / 3, 20 |e| / |gt|) picks a colour of
+    KITTI_ERROR_BINS; pixels valid in `gt_all` but not in `gt_noc` get half intensity (truncated,
+    as the devkit's uint8 * 0.5). Each colour is painted over its 3x3 neighbourhood in raster
+    order, so where squares overlap the later pixel wins, exactly as in the devkit. Pixels far
+    from any ground truth stay black.
+    """
+    gt_all = np.asarray(gt_all, dtype=np.float32)
+    H, W = gt_all.shape
+    err = np.abs(fill_prediction(pred) - np.where(np.isfinite(gt_all), gt_all, 0))
+    has_gt = np.isfinite(gt_all) & (gt_all > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n = np.minimum(err / 3.0, 20.0 * err / np.abs(gt_all))
+    colour = KITTI_ERROR_COLORS[
+        np.clip(np.searchsorted(KITTI_ERROR_BINS, np.nan_to_num(n), side="right") - 1, 0, 9)
+    ]
+    if gt_noc is not None:
+        occluded = has_gt & ~(np.isfinite(gt_noc) & (gt_noc > 0))
+        colour[occluded] = colour[occluded] // 2
+    source = np.zeros((H, W), bool)
+    source[1:-1, 1:-1] = has_gt[1:-1, 1:-1]
+    # 3x3 dilation of the raster index: each output pixel takes its latest-painted neighbour.
+    index = np.pad(np.where(source, np.arange(H * W).reshape(H, W), -1), 1, constant_values=-1)
+    winner = np.max([index[dy : dy + H, dx : dx + W] for dy in range(3) for dx in range(3)], axis=0)
+    out = colour.reshape(-1, 3)[np.maximum(winner, 0)].reshape(H, W, 3)
+    out[winner < 0] = 0
+    return out
+
+
+def pca_rgb(features: np.ndarray) -> np.ndarray:
+    """(C, H, W) float features -> (H, W, 3) uint8: the first three principal components of the
+    channels, each scaled from its 1st..99th percentile to 0..255 (clipped).
+
+    Deterministic: components are ordered by variance and each eigenvector's largest-magnitude
+    loading is made positive. Pixels with any non-finite channel are left out of the fit and
+    painted black; components that do not exist (C < 3) or are constant are 0.
+    """
+    features = np.asarray(features, dtype=np.float64)
+    if features.ndim != 3:
+        raise ValueError(f"pca_rgb needs (C, H, W) features, got shape {features.shape}")
+    C, H, W = features.shape
+    X = features.reshape(C, -1)
+    finite = np.isfinite(X).all(axis=0)
+    out = np.zeros((3, H * W))
+    if finite.sum() >= 2:
+        Xf = X[:, finite]
+        Xc = Xf - Xf.mean(axis=1, keepdims=True)
+        eigvals, eigvecs = np.linalg.eigh(Xc @ Xc.T / Xc.shape[1])
+        k = min(3, C)
+        V = eigvecs[:, ::-1][:, :k]
+        V *= np.where(V[np.abs(V).argmax(axis=0), np.arange(k)] < 0, -1.0, 1.0)
+        P = V.T @ Xc
+        for i in range(k):
+            lo, hi = np.percentile(P[i], [1, 99])
+            if hi - lo > 1e-12 * max(1.0, abs(hi)) and eigvals[::-1][i] > 1e-12 * max(eigvals.max(), 1e-300):
+                out[i, finite] = np.clip((P[i] - lo) / (hi - lo), 0, 1) * 255
+    return np.round(out).astype(np.uint8).reshape(3, H, W).transpose(1, 2, 0).copy()

@@ -1,0 +1,66 @@
+"""Scoring a method on a dataset with the devkit metrics: the engine behind `mscv eval`."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from mscv_viz.metrics import evaluate_pair, summarize
+
+
+def default_validation_root() -> Path | None:
+    """The repository's ../shared/data, when this checkout sits beside it."""
+    root = Path(__file__).resolve().parents[2] / "shared" / "data"
+    return root if root.is_dir() else None
+
+
+def discover_datasets(root: str | Path) -> list[tuple[str, str, object]]:
+    """(label, dataset name, dataset) for every known layout directly under `root` (as ../shared/data has them)."""
+    from mscv_viz.datasets import open_dataset
+
+    root = Path(root)
+    found = []
+    for name, sub in (("kitti2015", "kitti2015"), ("kitti2012", "kitti2012"), ("middlebury2014", "middlebury2003"),
+                      ("middlebury2014", "middlebury2006-opencv"), ("middlebury2014", "middlebury2014"),
+                      ("sceneflow", "sceneflow")):
+        if (root / sub).is_dir():
+            found.append((sub, name, open_dataset(name, root / sub)))
+    return found
+
+
+def evaluate_dataset(
+    dataset_name: str,
+    dataset,
+    method: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    predictions: Callable[[object], np.ndarray] | None = None,
+    progress: bool = True,
+) -> tuple[list[dict], dict]:
+    """Per-pair metrics (with `name` and `seconds`) and the dataset summary.
+
+    Either `method` (run on each pair) or `predictions` (sample -> disparity, e.g. read from a
+    folder) gives each prediction.
+    """
+    rows = []
+    indices = range(len(dataset))
+    if progress:
+        from tqdm import tqdm
+
+        indices = tqdm(indices, desc=f"eval {dataset_name}", unit="pair")
+    for i in indices:
+        sample = dataset[i]
+        t0 = time.perf_counter()
+        pred = method(sample.left, sample.right) if method is not None else predictions(sample)
+        seconds = time.perf_counter() - t0
+        if sample.disparity is None:
+            rows.append({"name": sample.name, "seconds": seconds})
+            continue
+        metrics = evaluate_pair(dataset_name, pred, sample)
+        rows.append({"name": sample.name, "seconds": seconds, **metrics})
+    scored = [{k: v for k, v in r.items() if k not in ("name", "seconds")} for r in rows if len(r) > 2]
+    summary = summarize(dataset_name, scored) if scored else {}
+    summary["pairs"] = len(rows)
+    summary["seconds_per_pair"] = float(np.mean([r["seconds"] for r in rows])) if rows else float("nan")
+    return rows, summary

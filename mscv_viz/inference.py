@@ -1,0 +1,73 @@
+"""Loading models and running them on numpy images: the Python API behind `mscv predict`."""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mscv_viz.config import MSCVConfig, preset
+from mscv_viz.model.checkpoint import model_from_checkpoint
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.stages import MSCVOutput
+
+log = logging.getLogger(__name__)
+
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
+UNTRAINED = "untrained"
+
+
+def bf16_supported() -> bool:
+    """True where bf16 autocast is fast on this CPU (AVX-512 BF16 / AMX)."""
+    cap = torch.backends.cpu.get_cpu_capability()
+    return cap in ("AVX512", "AVX512_BF16", "AMX") or "AMX" in cap
+
+
+def load_model(weights: str | Path | None = None, device: str | torch.device = "cpu", config: MSCVConfig | None = None) -> MSCVNet:
+    """MSCVNet in eval mode on `device`.
+
+    weights: a checkpoint path; None = the shipped weights; "untrained" = random weights
+    (with a loud warning: its disparities are meaningless). Until shipped weights exist, None
+    also falls back to an untrained model with that warning.
+    """
+    if weights is None and SHIPPED_WEIGHTS.is_file():
+        weights = SHIPPED_WEIGHTS
+    if weights is None or str(weights) == UNTRAINED:
+        msg = "UNTRAINED MSCVNet: no weights given or shipped; its disparities are meaningless"
+        warnings.warn(msg, stacklevel=2)
+        log.warning(msg)
+        model = MSCVNet(config or preset("mscvnet-fast"))
+        model.provenance = {"weights": UNTRAINED}
+        return model.to(device).eval()
+    model, payload = model_from_checkpoint(weights, device, config)
+    model.provenance = dict(payload.get("provenance", {}), weights=str(weights))
+    return model
+
+
+def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> torch.Tensor:
+    """(H, W, 3) uint8 RGB -> (1, 3, H, W) float32 in [0, 1]."""
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
+    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].to(device).float() / 255.0
+
+
+def run_model(model: MSCVNet, left: np.ndarray, right: np.ndarray, return_stages: bool = False,
+              precision: str = "auto") -> MSCVOutput:
+    """Run `model` on one RGB uint8 pair. precision: "fp32", "bf16" or "auto" (bf16 where fast)."""
+    device = next(model.parameters()).device
+    use_bf16 = precision == "bf16" or (precision == "auto" and device.type == "cpu" and bf16_supported())
+    use_bf16 = use_bf16 and device.type in ("cpu", "cuda")
+    left_t, right_t = image_to_tensor(left, device), image_to_tensor(right, device)
+    with torch.inference_mode(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
+        return model(left_t, right_t, return_stages=return_stages)
+
+
+def predict(left: np.ndarray, right: np.ndarray, model: MSCVNet | None = None, weights: str | Path | None = None,
+            device: str = "cpu", precision: str = "auto") -> np.ndarray:
+    """Disparity of a rectified RGB uint8 pair: (H, W) float32 pixels of the left image."""
+    model = model or load_model(weights, device)
+    out = run_model(model, left, right, precision=precision)
+    return out.disparity[0, 0].float().cpu().numpy()

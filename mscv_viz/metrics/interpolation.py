@@ -1,0 +1,61 @@
+"""The KITTI devkit's background interpolation of missing predictions, vectorised.
+
+A prediction is valid where it is finite and >= 0 (the devkit's `isValid`; a true 0 is valid,
+which is also what the KITTI PNG writer keeps by storing it as 1/256).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def valid_prediction(disp: np.ndarray) -> np.ndarray:
+    """(H, W) bool: finite and >= 0."""
+    disp = np.asarray(disp)
+    return np.isfinite(disp) & (disp >= 0)
+
+
+def density(disp: np.ndarray, where: np.ndarray | None = None) -> float:
+    """Fraction (0..1) of valid predictions, over all pixels or over the pixels of mask `where`
+    (the devkit's density is over pixels with ground truth)."""
+    valid = valid_prediction(disp)
+    if where is not None:
+        valid = valid[where]
+    return float(valid.mean()) if valid.size else 0.0
+
+
+def kitti_interpolate(disp: np.ndarray) -> np.ndarray:
+    """(H, W) float32 with invalid pixels filled as the devkit's `interpolateBackground` does.
+
+    Rows: an invalid run between two valid pixels takes the smaller of the two (background)
+    disparities; runs at a row's ends take the nearest valid value. Columns (then only rows with no
+    valid pixel at all are left): top rows take the first valid row below, bottom rows the last
+    valid row above. Rows with no valid pixel between valid rows stay NaN, as in the devkit;
+    an image without any valid pixel is returned all NaN.
+    """
+    disp = np.asarray(disp, dtype=np.float32)
+    valid = valid_prediction(disp)
+    H, W = disp.shape
+    cols = np.arange(W)
+    prev = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)  # last valid column at or left of x
+    nxt = np.minimum.accumulate(np.where(valid, cols, W)[:, ::-1], axis=1)[:, ::-1]  # first at or right
+    rows = np.arange(H)[:, None]
+    left = disp[rows, np.clip(prev, 0, W - 1)]
+    right = disp[rows, np.clip(nxt, 0, W - 1)]
+    has_left, has_right = prev >= 0, nxt < W
+    fill = np.where(has_left & has_right, np.minimum(left, right), np.where(has_left, left, right))
+    out = np.where(valid, disp, np.where(has_left | has_right, fill, np.nan)).astype(np.float32)
+    row_valid = valid.any(axis=1)
+    if row_valid.any():
+        first, last = np.argmax(row_valid), H - 1 - np.argmax(row_valid[::-1])
+        out[:first] = out[first]
+        out[last + 1 :] = out[last]
+    return out
+
+
+def fill_prediction(disp: np.ndarray) -> np.ndarray:
+    """`kitti_interpolate`, then 0 where even the devkit's rule finds nothing (empty rows between
+    valid rows, or no valid pixel at all), so every metric sees a finite prediction."""
+    out = kitti_interpolate(disp)
+    out[np.isnan(out)] = 0.0
+    return out

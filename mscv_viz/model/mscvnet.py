@@ -1,0 +1,317 @@
+"""MSCVNet (Jia et al.): multi-scale cost volumes and a guided cascade hourglass.
+
+`MSCVNet.forward` reads like the paper's figure 1: traditional volume -> U-Net features ->
+correlation -> guidance -> hourglass 1 -> hourglass 2 -> disparity head. Where the paper is
+silent, MSCVNET.md decides; the remaining choices made here:
+
+- Input is padded (replicate, bottom and right) to a multiple of 16 and the output cropped back.
+  The census and AD volumes are computed on the un-padded pooled image and then padded, so their
+  borders follow the census border rule exactly.
+- Hourglass decoders: hourglass 1 runs 1/4 -> 1/16 with two strided ResNet blocks, and its three
+  up-sampling/fusion blocks fuse guidance at 1/16 (no up-sampling), 1/8 and 1/4 together with the
+  encoder skip. Hourglass 2 does the same from 1/2 with four fusion blocks (1/16 .. 1/2).
+- Ablations (paper table 2): without the traditional volume there is no guidance (decoders fuse
+  only their skips); without correlation, hourglass 1 reads guidance_s4 and hourglass 2's 1/2
+  partner is traditional_s2. With one hourglass, a 3x3 conv merges its lifted output with the
+  1/2 partner into the refined volume.
+- Heads: "regression" is the paper's 1x1 conv, kept positive as relu(x + bias) (as Fast DS-CS),
+  in full-resolution pixels and run in fp32 under autocast. "soft_argmin" (a documented
+  deviation offered because it trains much faster from nothing) forms logits over the 96
+  half-resolution disparities from the cost volumes (learned scalar weights) plus a 1x1-conv
+  correction from the refined volume that starts at zero, and takes their expectation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mscv_viz.config import MSCVConfig
+from mscv_viz.model.blocks import ConvNormAct, FuseBlock, ResBlock, UNetUp, UpConvNormAct
+from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.ops.absdiff import ad_cost_volume
+from mscv_viz.ops.census import census_cost_volume
+from mscv_viz.ops.color import rgb_to_yuv
+from mscv_viz.ops.correlation import correlation_volume
+from mscv_viz.ops.pooling import mean_pool2x2
+
+PAD_MULTIPLE = 16
+MIN_INPUT_SIZE = 16  # pixels, height and width: the smallest image the network accepts
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Fixed input and cost-volume normalisation, stored with the weights.
+
+    Cost defaults are Fast DS-CS's published constants for inputs in [0, 1] (MSCVNET.md).
+    """
+
+    image_mean: float = 0.45
+    image_std: float = 0.225
+    census_mean: float = 11.08
+    census_std: float = 1 / 0.195
+    u_mean: float = 0.0218
+    u_std: float = 1 / 35.9
+    v_mean: float = 0.0268
+    v_std: float = 1 / 26.8
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class TraditionalVolume(nn.Module):
+    """Census + AD-U + AD-V volumes at 1/2 -> 288 channels -> 1x1 convs to 32 -> + left image -> 3x3 convs."""
+
+    def __init__(self, num_disp: int, norm: str, exportable: bool):
+        super().__init__()
+        self.num_disp, self.exportable = num_disp, exportable
+        widths = [3 * num_disp, 144, 72, 36, 32]
+        self.reduce = nn.Sequential(*[ConvNormAct(a, b, 1, 1, norm) for a, b in zip(widths[:-1], widths[1:])])
+        self.harvest = nn.Sequential(ConvNormAct(35, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm),
+                                     ConvNormAct(32, 32, 3, 1, norm))
+
+    def volumes(self, left_s2: torch.Tensor, right_s2: torch.Tensor, extent: tuple[int, int]):
+        """Raw volumes on the un-padded extent (h2, w2), then replicate-padded to the network size."""
+        h, w = extent
+        yuv_l, yuv_r = rgb_to_yuv(left_s2.float()), rgb_to_yuv(right_s2.float())
+        yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
+        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, self.exportable)
+        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp)
+        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp)
+        pad = (0, left_s2.shape[-1] - w, 0, left_s2.shape[-2] - h)
+        if any(pad):
+            census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
+        return yuv_l, yuv_r, census, ad_u, ad_v
+
+    def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
+        stacked = torch.stack(
+            ((census - n.census_mean) / n.census_std, (ad_u - n.u_mean) / n.u_std, (ad_v - n.v_mean) / n.v_std), dim=2
+        )  # (B, D, 3, H, W): channel 3 d + k interleaves census, U, V per disparity as the paper's C(x, y)
+        volume = stacked.flatten(1, 2)
+        return self.harvest(torch.cat([self.reduce(volume), left_s2_normalised], dim=1))
+
+
+class UNetFeatures(nn.Module):
+    """U-Net feature extractor shared by both views: features at 1/2 and 1/4 for correlation."""
+
+    def __init__(self, widths: tuple[int, int, int, int], norm: str):
+        super().__init__()
+        c2, c4, c8, c16 = widths
+        self.stem = ConvNormAct(3, 16, 3, 1, norm)  # the 3x3 of the first down-sampling block
+        self.down2 = ConvNormAct(16, c2, 2, 2, norm)
+        self.conv2 = ConvNormAct(c2, c2, 3, 1, norm)
+        self.down4 = ConvNormAct(c2, c4, 2, 2, norm)
+        self.conv4 = ConvNormAct(c4, c4, 3, 1, norm)
+        self.down8 = ConvNormAct(c4, c8, 2, 2, norm)
+        self.conv8 = ConvNormAct(c8, c8, 3, 1, norm)
+        self.down16 = ConvNormAct(c8, c16, 2, 2, norm)
+        self.conv16 = ConvNormAct(c16, c16, 3, 1, norm)
+        self.up8, self.up4, self.up2 = UNetUp(c16, c8, norm), UNetUp(c8, c4, norm), UNetUp(c4, c2, norm)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        e2 = self.conv2(self.down2(self.stem(image)))
+        e4 = self.conv4(self.down4(e2))
+        e8 = self.conv8(self.down8(e4))
+        e16 = self.conv16(self.down16(e8))
+        f4 = self.up4(self.up8(e16, e8), e4)
+        return self.up2(f4, e2), f4
+
+
+class GuidanceEncoder(nn.Module):
+    """Three down-sampling blocks (3x3 stride 2, 3x3 stride 1) over the traditional volume."""
+
+    def __init__(self, widths: tuple[int, int, int, int], norm: str):
+        super().__init__()
+        self.blocks = nn.ModuleList(
+            nn.Sequential(ConvNormAct(a, b, 3, 2, norm), ConvNormAct(b, b, 3, 1, norm))
+            for a, b in zip((32,) + widths[1:3], widths[1:])
+        )
+
+    def forward(self, traditional_s2: torch.Tensor) -> list[torch.Tensor]:
+        guidance = [traditional_s2]
+        for block in self.blocks:
+            guidance.append(block(guidance[-1]))
+        return guidance  # strides 2, 4, 8, 16
+
+
+class Hourglass(nn.Module):
+    """Strided ResNet encoder from `levels[0]` down to 1/16, decoder fusing skips and guidance.
+
+    levels: indices into (1/2, 1/4, 1/8, 1/16) this hourglass spans, e.g. (1, 2, 3) for 1/4..1/16.
+    """
+
+    def __init__(self, cin: int, widths: tuple[int, ...], guide_widths: tuple[int, ...] | None, levels, norm: str):
+        super().__init__()
+        self.levels = tuple(levels)
+        w = [widths[i] for i in self.levels]
+        g = [guide_widths[i] if guide_widths else 0 for i in self.levels]
+        self.stem = ConvNormAct(cin, w[0], 3, 1, norm)
+        self.down = nn.ModuleList(ResBlock(a, b, 2, norm) for a, b in zip(w[:-1], w[1:]))
+        # Decoder, deepest first: fuse at the bottom (no up-sampling), then up-sample and fuse.
+        self.fuse = nn.ModuleList([FuseBlock(w[-1], w[-1], 0, g[-1], upsample=False, norm=norm)])
+        for i in range(len(w) - 2, -1, -1):
+            self.fuse.append(FuseBlock(w[i + 1], w[i], w[i], g[i], upsample=True, norm=norm))
+
+    def forward(self, x: torch.Tensor, guidance: list[torch.Tensor] | None) -> torch.Tensor:
+        skips = [self.stem(x)]
+        for block in self.down:
+            skips.append(block(skips[-1]))
+        guides = [guidance[i] for i in self.levels] if guidance else [None] * len(self.levels)
+        y = self.fuse[0](skips[-1], None, guides[-1])
+        for k, block in enumerate(self.fuse[1:]):
+            i = len(self.levels) - 2 - k
+            y = block(y, skips[i], guides[i])
+        return y
+
+
+class SoftArgminHead(nn.Module):
+    """Logits over D/2 disparities = learned mix of the cost volumes + zero-initialised correction."""
+
+    def __init__(self, cin: int, num_disp: int):
+        super().__init__()
+        self.correction = nn.Conv2d(cin, num_disp, 1)
+        nn.init.zeros_(self.correction.weight)
+        nn.init.zeros_(self.correction.bias)
+        # Weights of (normalised census, normalised AD-U, normalised AD-V, correlation): cost
+        # volumes enter with a negative sign (lower cost = more likely).
+        self.mix = nn.Parameter(torch.tensor([-1.0, -0.25, -0.25, 1.0]))
+        self.num_disp = num_disp
+
+    def forward(self, refined: torch.Tensor, volumes: list[torch.Tensor | None]) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.autocast(device_type=refined.device.type, enabled=False):
+            logits = self.correction(refined.float())
+            for weight, vol in zip(self.mix, volumes):
+                if vol is not None:
+                    logits = logits + weight * vol.float()
+            prob = torch.softmax(logits, dim=1)
+            d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
+            disparity_s2 = (prob * d).sum(dim=1, keepdim=True)
+        return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
+
+
+class RegressionHead(nn.Module):
+    """The paper's head: a 1x1 conv regresses full-resolution disparity; relu(x + bias); bilinear x2."""
+
+    def __init__(self, cin: int, bias: float):
+        super().__init__()
+        self.conv = nn.Conv2d(cin, 1, 1)
+        nn.init.normal_(self.conv.weight, std=1e-3)
+        nn.init.constant_(self.conv.bias, bias)
+
+    def forward(self, refined: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(device_type=refined.device.type, enabled=False):  # bf16 rounds d to ~0.5 px
+            d = F.relu(self.conv(refined.float()))
+            return F.interpolate(d, scale_factor=2, mode="bilinear", align_corners=False)
+
+
+class MSCVNet(nn.Module):
+    """MSCVNet. Input: left, right (B, 3, H, W) RGB in [0, 1]. Output: `MSCVOutput`."""
+
+    def __init__(self, config: MSCVConfig | None = None, normalisation: Normalisation | None = None):
+        super().__init__()
+        self.config = cfg = config or MSCVConfig()
+        self.normalisation = normalisation or Normalisation()
+        hc, gc = cfg.hourglass_channels, cfg.guidance_channels
+        guide = gc if cfg.use_traditional else None
+        if cfg.use_traditional:
+            self.traditional = TraditionalVolume(cfg.num_disp_s2, cfg.norm, cfg.exportable)
+            self.guidance = GuidanceEncoder(gc, cfg.norm)
+        if cfg.use_correlation:
+            self.features = UNetFeatures(cfg.feature_channels, cfg.norm)
+            self.corr_s2_proj = ConvNormAct(cfg.num_disp_s2, 32, 1, 1, cfg.norm)
+        hg1_in = cfg.num_disp_s4 if cfg.use_correlation else gc[1]
+        self.hourglass1 = Hourglass(hg1_in, hc, guide, (1, 2, 3), cfg.norm)
+        self.lift = UpConvNormAct(hc[1], 32, cfg.norm)
+        if cfg.num_hourglass == 2:
+            self.hourglass2 = Hourglass(64, hc, guide, (0, 1, 2, 3), cfg.norm)
+        else:
+            self.merge = ConvNormAct(64, hc[0], 3, 1, cfg.norm)
+        if cfg.head == "soft_argmin":
+            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2)
+        else:
+            self.head = RegressionHead(hc[0], cfg.regression_bias)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
+        cfg, n = self.config, self.normalisation
+        if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
+            raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} must both be (B, 3, H, W)")
+        H, W = left.shape[-2:]
+        if min(H, W) < MIN_INPUT_SIZE:
+            raise ValueError(f"input {W}x{H} is smaller than the minimum {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px")
+        Hp, Wp = (math.ceil(s / PAD_MULTIPLE) * PAD_MULTIPLE for s in (H, W))
+        pad = (0, Wp - W, 0, Hp - H)
+        left_p = F.pad(left, pad, mode="replicate") if any(pad) else left
+        right_p = F.pad(right, pad, mode="replicate") if any(pad) else right
+        extent_s2 = (math.ceil(H / 2), math.ceil(W / 2))
+
+        left_s2, right_s2 = mean_pool2x2(left_p), mean_pool2x2(right_p)
+        s = Stages(left_s2=left_s2, right_s2=right_s2)
+        guidance = None
+        if cfg.use_traditional:
+            with torch.no_grad():
+                s.yuv_left_s2, s.yuv_right_s2, s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2 = (
+                    self.traditional.volumes(left_s2, right_s2, extent_s2)
+                )
+            s.traditional_s2 = self.traditional(
+                s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, (left_s2 - n.image_mean) / n.image_std, n
+            )
+            guidance = self.guidance(s.traditional_s2)
+            s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
+        if cfg.use_correlation:
+            both = torch.cat([left_p, right_p], dim=0)
+            f2, f4 = self.features((both - n.image_mean) / n.image_std)
+            s.features_s2_left, s.features_s2_right = f2.chunk(2, dim=0)
+            s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
+            s.corr_s2 = correlation_volume(s.features_s2_left, s.features_s2_right, cfg.num_disp_s2)
+            s.corr_s4 = correlation_volume(s.features_s4_left, s.features_s4_right, cfg.num_disp_s4)
+            partner_s2 = self.corr_s2_proj(s.corr_s2)
+        else:
+            partner_s2 = s.traditional_s2
+
+        s.hourglass1_s4 = self.hourglass1(s.corr_s4 if cfg.use_correlation else s.guidance_s4, guidance)
+        merged = torch.cat([self.lift(s.hourglass1_s4), partner_s2], dim=1)
+        if cfg.num_hourglass == 2:
+            s.hourglass2_s2 = s.refined_s2 = self.hourglass2(merged, guidance)
+        else:
+            s.refined_s2 = self.merge(merged)
+
+        if cfg.head == "soft_argmin":
+            volumes = [None, None, None, s.corr_s2]
+            if cfg.use_traditional:
+                volumes[:3] = [
+                    (s.census_cost_s2 - n.census_mean) / n.census_std,
+                    (s.ad_u_cost_s2 - n.u_mean) / n.u_std,
+                    (s.ad_v_cost_s2 - n.v_mean) / n.v_std,
+                ]
+            disparity, s.logits_s2 = self.head(s.refined_s2, volumes)
+        else:
+            disparity = self.head(s.refined_s2)
+        disparity = disparity[..., :H, :W]
+        if not return_stages:
+            return MSCVOutput(disparity=disparity)
+        s.disparity = disparity
+        return MSCVOutput(disparity=disparity, stages=_crop_stages(s, H, W))
+
+
+def _crop_stages(s: Stages, H: int, W: int) -> Stages:
+    """Crop every padded stage to ceil(H / stride) x ceil(W / stride)."""
+    for name, t in s.items():
+        stride = Hp_stride(name)
+        setattr(s, name, t[..., : math.ceil(H / stride), : math.ceil(W / stride)])
+    return s
+
+
+def Hp_stride(name: str) -> int:  # noqa: N802
+    """Stride of a stage from its field name (`_s4` -> 4; `disparity` -> 1)."""
+    for token in ("_s16", "_s8", "_s4", "_s2"):
+        if token in name:
+            return int(token[2:])
+    return 1
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

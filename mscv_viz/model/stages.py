@@ -1,0 +1,53 @@
+"""The typed records MSCVNet returns: the disparity, and optionally every intermediate stage."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+
+
+@dataclass
+class Stages:
+    """Every tensor of MSCVNET.md's shapes table, cropped to the input's extent at each stride.
+
+    Shapes for an input of H x W, with h_s = ceil(H / s), w_s = ceil(W / s). A stage an ablated
+    configuration does not compute is None. Polarity: `*_cost_*` lower is better, `corr_*` higher
+    is better, `logits_s2` higher is better.
+    """
+
+    left_s2: torch.Tensor  # (B, 3, h2, w2) RGB in [0, 1], 2x2 mean pooled
+    right_s2: torch.Tensor
+    yuv_left_s2: torch.Tensor | None = None  # (B, 3, h2, w2) BT.601 YUV of the pooled RGB
+    yuv_right_s2: torch.Tensor | None = None
+    census_cost_s2: torch.Tensor | None = None  # (B, D/2, h2, w2) Hamming distance 0..24
+    ad_u_cost_s2: torch.Tensor | None = None  # (B, D/2, h2, w2) |U_l(x) - U_r(x - d)|
+    ad_v_cost_s2: torch.Tensor | None = None  # (B, D/2, h2, w2) |V_l(x) - V_r(x - d)|
+    traditional_s2: torch.Tensor | None = None  # (B, 32, h2, w2) the traditional (ADCensus) volume
+    features_s2_left: torch.Tensor | None = None  # (B, C2, h2, w2) U-Net features
+    features_s2_right: torch.Tensor | None = None
+    features_s4_left: torch.Tensor | None = None  # (B, C4, h4, w4)
+    features_s4_right: torch.Tensor | None = None
+    corr_s2: torch.Tensor | None = None  # (B, D/2, h2, w2) correlation (similarity)
+    corr_s4: torch.Tensor | None = None  # (B, D/4, h4, w4)
+    guidance_s2: torch.Tensor | None = None  # (B, G2, h2, w2) = traditional_s2
+    guidance_s4: torch.Tensor | None = None
+    guidance_s8: torch.Tensor | None = None
+    guidance_s16: torch.Tensor | None = None
+    hourglass1_s4: torch.Tensor | None = None  # (B, C4, h4, w4)
+    hourglass2_s2: torch.Tensor | None = None  # (B, 32, h2, w2) the refined cost volume
+    refined_s2: torch.Tensor | None = None  # (B, 32, h2, w2) what the head reads (= hourglass2_s2 with 2)
+    logits_s2: torch.Tensor | None = None  # (B, D/2, h2, w2) soft-argmin head only: matching logits
+    disparity: torch.Tensor | None = None  # (B, 1, H, W) full-resolution disparity, pixels
+
+    def items(self) -> list[tuple[str, torch.Tensor]]:
+        """(name, tensor) of every stage that was computed, in pipeline order."""
+        return [(f.name, getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) is not None]
+
+
+@dataclass
+class MSCVOutput:
+    """What `MSCVNet.forward` always returns."""
+
+    disparity: torch.Tensor  # (B, 1, H, W) pixels of the full-resolution input
+    stages: Stages | None = None

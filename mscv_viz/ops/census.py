@@ -1,0 +1,101 @@
+"""5x5 census transform on Y and its Hamming cost volume (paper III-A-1, eq. 2).
+
+Bit rule: bit i = 1 where the centre is greater than neighbour i (the paper's zeta); the 24
+neighbours are taken in raster order (dy, dx) from (-2, -2) to (2, 2), skipping the centre, and
+bit i has weight 2**i in the packed code. Border rule: the image is replicated outward, so
+neighbours outside the image equal the nearest edge pixel.
+
+Two equivalent Hamming paths (tests prove they give identical volumes):
+- packed int32 codes with a SWAR popcount (fast on CPU);
+- 24 float bit channels with sum |a - b| (exports to ONNX: no integer bit ops).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mscv_viz.ops.shift import shifted_volume
+
+CENSUS_OFFSETS: tuple[tuple[int, int], ...] = tuple(
+    (dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if (dy, dx) != (0, 0)
+)
+CENSUS_BITS = len(CENSUS_OFFSETS)  # 24: Hamming distances lie in 0..24
+
+
+def census_bits(y: torch.Tensor) -> torch.Tensor:
+    """5x5 census bits of a single-channel image.
+
+    y: (B, 1, H, W) float (the Y channel). Returns (B, 24, H, W) in the same float dtype with
+    values 0 or 1: channel i = [centre > neighbour i]. Replicate border.
+    """
+    if y.dim() != 4 or y.shape[1] != 1:
+        raise ValueError(f"census_bits expects (B, 1, H, W), got {tuple(y.shape)}")
+    H, W = y.shape[-2:]
+    padded = F.pad(y, (2, 2, 2, 2), mode="replicate")
+    neighbours = torch.cat(
+        [padded[..., 2 + dy : 2 + dy + H, 2 + dx : 2 + dx + W] for dy, dx in CENSUS_OFFSETS], dim=1
+    )
+    return (y > neighbours).to(y.dtype)
+
+
+_BIT_WEIGHTS = 2.0 ** torch.arange(CENSUS_BITS, dtype=torch.float32)
+
+
+def census_transform(y: torch.Tensor) -> torch.Tensor:
+    """Packed 5x5 census codes.
+
+    y: (B, 1, H, W) float. Returns (B, H, W) int32 codes in [0, 2**24). The packing is exact:
+    every partial sum is an integer below 2**24, which float32 represents exactly.
+    """
+    bits = census_bits(y.float())
+    codes = torch.einsum("bchw,c->bhw", bits, _BIT_WEIGHTS.to(bits.device))
+    return codes.to(torch.int32)
+
+
+def popcount24(x: torch.Tensor) -> torch.Tensor:
+    """Number of set bits of int32 values below 2**24 (SWAR: no popcount op exists in torch)."""
+    x = x - ((x >> 1) & 0x55555555)
+    x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
+    x = (x + (x >> 4)) & 0x0F0F0F0F
+    return (x & 0xFF) + ((x >> 8) & 0xFF) + ((x >> 16) & 0xFF)
+
+
+def hamming_cost_volume(codes_left: torch.Tensor, codes_right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """Hamming distance between left codes at x and right codes at x - d.
+
+    codes_*: (B, H, W) int32 from `census_transform`. Returns (B, num_disp, H, W) float32 cost
+    in 0..24 (lower is better). Columns x < d use the clamped partner (see ops.shift).
+    """
+    return shifted_volume(
+        codes_left, codes_right, num_disp, lambda a, b: popcount24(a ^ b).float(), out_dtype=torch.float32
+    )
+
+
+def hamming_cost_volume_bits(bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """The same volume from (B, 24, H, W) float bit channels: sum over bits of |a - b|.
+
+    Slower than the packed path but uses only float ops, so it exports to ONNX.
+    """
+    return shifted_volume(
+        bits_left, bits_right, num_disp, lambda a, b: (a - b).abs().sum(dim=1), out_dtype=bits_left.dtype
+    )
+
+
+def census_cost_volume(y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, exportable: bool = False) -> torch.Tensor:
+    """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24."""
+    if exportable:
+        return hamming_cost_volume_bits(census_bits(y_left), census_bits(y_right), num_disp)
+    return hamming_cost_volume(census_transform(y_left), census_transform(y_right), num_disp)
+
+
+class CensusCostVolume(nn.Module):
+    """Module twin of `census_cost_volume` (no parameters)."""
+
+    def __init__(self, num_disp: int, exportable: bool = False) -> None:
+        super().__init__()
+        self.num_disp, self.exportable = num_disp, exportable
+
+    def forward(self, y_left: torch.Tensor, y_right: torch.Tensor) -> torch.Tensor:
+        return census_cost_volume(y_left, y_right, self.num_disp, self.exportable)

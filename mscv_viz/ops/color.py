@@ -1,0 +1,16 @@
+"""RGB -> YUV (BT.601 analogue weights, as MSCVNET.md fixes them)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def rgb_to_yuv(rgb: torch.Tensor) -> torch.Tensor:
+    """BT.601 YUV of an RGB image.
+
+    rgb: (B, 3, H, W) float in [0, 1]. Returns (B, 3, H, W): Y in [0, 1],
+    U = 0.492 (B - Y) in about [-0.44, 0.44], V = 0.877 (R - Y) in about [-0.62, 0.62].
+    """
+    r, g, b = rgb.unbind(dim=1)
+    y = 0.299 * r + 0.587 * g + 0.114 * b
+    return torch.stack((y, 0.492 * (b - y), 0.877 * (r - y)), dim=1)

@@ -1,0 +1,43 @@
+"""MSCVNet's training loss (paper III, eq. for L; after Fast DS-CS)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def valid_disparity(gt: torch.Tensor, max_disp: float = 192.0) -> torch.Tensor:
+    """Pixels the loss and training metrics use: finite and 0 < d_gt < max_disp."""
+    return torch.isfinite(gt) & (gt > 0) & (gt < max_disp)
+
+
+def mscv_loss(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    tau: float = 1.0,
+    lam: float = 0.5,
+    max_disp: float = 192.0,
+) -> torch.Tensor:
+    """L = mean over valid pixels of max(tau, |d_gt - d_pred| * (1 - lam * mask)) ** (1/8).
+
+    pred, gt: (B, 1, H, W) disparities in pixels (gt NaN = invalid). mask: bool, same shape,
+    from `discontinuity_mask` (None = no discontinuity weighting, the paper's lambda = 0 row).
+    Returns a scalar. The paper writes (d_gt - d_pred) without a magnitude; the absolute value is
+    what makes the ^(1/8) real. Values lie in [tau^(1/8), 192^(1/8)] = [1, 1.93] for tau = 1.
+    Note the flat region: errors below tau get no gradient, and large errors get tiny ones.
+    """
+    valid = valid_disparity(gt, max_disp)
+    if not bool(valid.any()):
+        return pred.sum() * 0.0
+    err = (torch.where(valid, gt, pred) - pred).abs()
+    if mask is not None and lam != 0.0:
+        err = err * (1.0 - lam * mask.to(err.dtype))
+    return err.clamp(min=tau)[valid].pow(0.125).mean()
+
+
+def smooth_l1_loss(pred: torch.Tensor, gt: torch.Tensor, max_disp: float = 192.0) -> torch.Tensor:
+    """Smooth-L1 (beta = 1 px) over valid pixels: the warm-up loss used before `mscv_loss`."""
+    valid = valid_disparity(gt, max_disp)
+    if not bool(valid.any()):
+        return pred.sum() * 0.0
+    return torch.nn.functional.smooth_l1_loss(pred[valid], gt[valid], beta=1.0)

@@ -1,0 +1,102 @@
+"""Training configurations: the CPU-sized synthetic pre-training and the paper's recipes (IV-A)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. `mscv train` maps its flags onto these fields."""
+
+    name: str = "synthetic-cpu"
+    data: str = "procedural"  # "procedural", "sceneflow", "kitti" (2012 + 2015 combined), "kitti2015", "kitti2012"
+    data_roots: tuple[str, ...] = ()  # dataset root folders (one per dataset for "kitti")
+    model_preset: str = "mscvnet-fast"  # a name from mscv_viz.config.PRESETS
+    steps: int = 100_000  # total optimizer steps
+    batch_size: int = 4  # per process
+    crop: tuple[int, int] = (128, 256)  # training crop (height, width), multiples of 16
+    lr: float = 4e-4  # peak learning rate (Adam, betas 0.9 / 0.999)
+    lr_schedule: str = "cosine"  # "constant", "cosine" (to lr_min over `steps`) or "piecewise"
+    lr_min: float = 1e-5
+    lr_milestones: tuple[tuple[int, float], ...] = ()  # for "piecewise": (step, lr) pairs, in order
+    lr_warmup_steps: int = 100  # linear warm-up from 0
+    loss: str = "paper"  # the loss after warm-up: "paper" (max(tau, |e| (1 - lambda M))^(1/8)) or "smooth_l1"
+    loss_warmup_steps: int = 20_000  # smooth-L1 before this step: the paper's loss gives tiny gradients early
+    loss_lambda: float = 0.5  # discontinuity-mask weight (0 = the paper's baseline row)
+    loss_tau: float = 1.0
+    precision: str = "bf16"  # "bf16" autocast or "fp32"
+    num_workers: int = 1  # data-loader worker processes (procedural data is generated there)
+    seed: int = 0
+    checkpoint_every: int = 200  # steps
+    validate_every: int = 1000  # steps; 0 = never
+    validation_root: str = ""  # a folder of real pairs in dataset layouts; "" = ../shared/data when present
+    log_every: int = 10  # steps between Rerun scalar logs
+    max_grad_norm: float = 10.0
+    threads: int = 0  # torch threads per process; 0 = all cores / processes
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> TrainConfig:
+        names = {f.name for f in fields(TrainConfig)}
+        kw = {}
+        for k, v in d.items():
+            if k not in names:
+                raise ValueError(f"unknown training config key {k!r}")
+            if k == "lr_milestones":
+                v = tuple(tuple(p) for p in v)
+            elif isinstance(v, list):
+                v = tuple(v)
+            kw[k] = v
+        return TrainConfig(**kw)
+
+
+RECIPES: dict[str, TrainConfig] = {
+    # (a) what runs here: procedural scenes on 2 CPU cores.
+    "synthetic-cpu": TrainConfig(),
+    # (b) the paper's Scene Flow pre-training: batch 4, Adam 1e-4, 500k iterations.
+    "sceneflow": TrainConfig(
+        name="sceneflow", data="sceneflow", model_preset="mscvnet", steps=500_000, batch_size=4, crop=(256, 512),
+        lr=1e-4, lr_schedule="constant", lr_warmup_steps=0, loss_warmup_steps=0, num_workers=4,
+        checkpoint_every=5000, validate_every=10_000,
+    ),
+    # (c) the paper's KITTI fine-tuning: 2012 + 2015 together, 100k at 1e-4 then 50k at 1e-5.
+    "kitti-finetune": TrainConfig(
+        name="kitti-finetune", data="kitti", model_preset="mscvnet", steps=150_000, batch_size=4, crop=(256, 512),
+        lr=1e-4, lr_schedule="piecewise", lr_milestones=((0, 1e-4), (100_000, 1e-5)), lr_warmup_steps=0,
+        loss_warmup_steps=0, num_workers=4, checkpoint_every=5000, validate_every=5000,
+    ),
+    # ... and the final 50k at 2e-5 on one KITTI dataset (run once per dataset, --data kitti2015 / kitti2012).
+    "kitti-final": TrainConfig(
+        name="kitti-final", data="kitti2015", model_preset="mscvnet", steps=50_000, batch_size=4, crop=(256, 512),
+        lr=2e-5, lr_schedule="constant", lr_warmup_steps=0, loss_warmup_steps=0, num_workers=4,
+        checkpoint_every=5000, validate_every=5000,
+    ),
+}
+
+
+def recipe(name: str, **overrides) -> TrainConfig:
+    if name not in RECIPES:
+        raise ValueError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPES)}")
+    return replace(RECIPES[name], **{k: v for k, v in overrides.items() if v is not None})
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Learning rate at `step` (0-based)."""
+    import math
+
+    if cfg.lr_schedule == "piecewise" and cfg.lr_milestones:
+        lr = cfg.lr_milestones[0][1]
+        for start, value in cfg.lr_milestones:
+            if step >= start:
+                lr = value
+    elif cfg.lr_schedule == "cosine":
+        t = min(1.0, step / max(1, cfg.steps))
+        lr = cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1 + math.cos(math.pi * t))
+    else:
+        lr = cfg.lr
+    if cfg.lr_warmup_steps and step < cfg.lr_warmup_steps:
+        lr *= (step + 1) / cfg.lr_warmup_steps
+    return lr

@@ -1,0 +1,263 @@
+"""`mscv train`: one loop for the CPU synthetic run, Scene Flow and KITTI, single process or DDP.
+
+Under `torchrun --nproc_per_node N` the same command runs DistributedDataParallel (gloo on CPU,
+nccl on GPU) with a distributed sampler; logging, validation and checkpoints happen on rank 0.
+Checkpoints hold model, optimizer, step, RNG states and both configs, and are written
+atomically; `--resume` continues exactly (data items are pure functions of their index).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import random
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Sampler
+
+from mscv_viz.config import preset
+from mscv_viz.model.checkpoint import read_checkpoint, save_checkpoint
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.ops.discontinuity import discontinuity_mask
+from mscv_viz.ops.loss import mscv_loss, smooth_l1_loss, valid_disparity
+from mscv_viz.train.recipe import TrainConfig, learning_rate
+
+log = logging.getLogger(__name__)
+
+
+class StepSampler(Sampler[int]):
+    """Indices for this rank from global position `start` on; shuffled per epoch for finite data.
+
+    Global sample k of the run goes to rank k % world, so a resumed or distributed run reads the
+    same items as one uninterrupted process would (the role of DistributedSampler, plus resume).
+    """
+
+    def __init__(self, length: int, rank: int, world: int, start: int, seed: int, shuffle: bool):
+        self.length, self.rank, self.world, self.start, self.seed, self.shuffle = length, rank, world, start, seed, shuffle
+
+    def __iter__(self):
+        k = self.start * self.world + self.rank
+        perm, epoch = None, -1
+        while True:
+            e, i = divmod(k, self.length)
+            if self.shuffle:
+                if e != epoch:
+                    perm, epoch = torch.randperm(self.length, generator=torch.Generator().manual_seed(self.seed + e)), e
+                yield int(perm[i])
+            else:
+                yield i
+            k += self.world
+
+    def __len__(self) -> int:
+        return self.length
+
+
+def _worker_init(_: int) -> None:
+    torch.set_num_threads(1)
+
+
+def build_training_data(cfg: TrainConfig):
+    """The map-style dataset a config trains on."""
+    from mscv_viz.train.data import ProceduralCrops, RealStereoCrops
+
+    if cfg.data == "procedural":
+        return ProceduralCrops(cfg.crop, cfg.seed), False
+    from mscv_viz.datasets import open_dataset
+
+    names = {"sceneflow": ["sceneflow"], "kitti": ["kitti2012", "kitti2015"], "kitti2015": ["kitti2015"],
+             "kitti2012": ["kitti2012"]}.get(cfg.data)
+    if names is None:
+        raise ValueError(f"unknown training data {cfg.data!r}")
+    if len(cfg.data_roots) != len(names):
+        raise ValueError(f"--data {cfg.data} needs {len(names)} root folder(s) ({', '.join(names)}), got {len(cfg.data_roots)}")
+    split = {"sceneflow": "TRAIN"}.get(cfg.data, "training")
+    return RealStereoCrops([open_dataset(n, r, split) for n, r in zip(names, cfg.data_roots)], cfg.crop, cfg.seed), True
+
+
+def _setup_distributed() -> tuple[int, int, torch.device]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend)
+    rank = dist.get_rank() if dist.is_initialized() else 0
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        return rank, world, torch.device("cuda", local)
+    return rank, world, torch.device("cpu")
+
+
+def _rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def compute_loss(cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, str]:
+    """Smooth-L1 warm-up, then the configured loss (the paper's, with the discontinuity mask)."""
+    if step < cfg.loss_warmup_steps or cfg.loss == "smooth_l1":
+        return smooth_l1_loss(pred, gt), "smooth_l1"
+    mask = discontinuity_mask(gt) if cfg.loss_lambda else None
+    return mscv_loss(pred, gt, mask, tau=cfg.loss_tau, lam=cfg.loss_lambda), "paper"
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress: bool = True,
+          stop_after: int | None = None) -> Path:
+    """Train per `cfg`, writing `out_dir/last.pt` (and `best.pt` by validation). Returns last.pt.
+
+    resume: continue from `out_dir/last.pt` if it exists (its configs win over `cfg`, except
+    `steps`, which may be raised to train longer). stop_after: stop after this many steps of this
+    invocation (tests use it to simulate an interruption).
+    """
+    out_dir = Path(out_dir)
+    rank, world, device = _setup_distributed()
+    torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // world))
+    last = out_dir / "last.pt"
+    payload = read_checkpoint(last) if resume and last.is_file() else None
+    if payload is not None:
+        cfg = replace(TrainConfig.from_dict(payload["training"]["train_config"]), steps=max(cfg.steps, payload["training"]["train_config"]["steps"]))
+    torch.manual_seed(cfg.seed)
+    model_cfg = replace(preset(cfg.model_preset), loss_lambda=cfg.loss_lambda)
+    model = MSCVNet(model_cfg).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
+    start, best, wall = 0, math.inf, 0.0
+    if payload is not None:
+        model.load_state_dict(payload["state_dict"])
+        optimizer.load_state_dict(payload["training"]["optimizer"])
+        start, best = payload["training"]["step"], payload["training"].get("best_metric", math.inf)
+        wall = payload["training"].get("wall_s", 0.0)
+        _set_rng_state(payload["training"]["rng"])
+    model = model.to(memory_format=torch.channels_last)
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+
+    dataset, shuffle = build_training_data(cfg)
+    sampler = StepSampler(len(dataset), rank, world, start * cfg.batch_size, cfg.seed, shuffle)
+    loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.num_workers,
+                        worker_init_fn=_worker_init if cfg.num_workers else None, drop_last=True,
+                        persistent_workers=cfg.num_workers > 0, prefetch_factor=4 if cfg.num_workers else None)
+
+    recorder = None
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        from mscv_viz.sinks.rerun_training import TrainingRecorder
+
+        recorder = TrainingRecorder(out_dir / f"train-from-{start:07d}.rrd")
+    end = cfg.steps if stop_after is None else min(cfg.steps, start + stop_after)
+    bar = None
+    if rank == 0 and progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=end, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True)
+    use_bf16 = cfg.precision == "bf16"
+    net.train()
+    step, t_last, data_wait = start, time.perf_counter(), 0.0
+    batches = iter(loader)
+
+    def save(path: Path) -> None:
+        training = {"optimizer": optimizer.state_dict(), "step": step, "rng": _rng_state(), "train_config": cfg.to_dict(),
+                    "best_metric": best, "wall_s": wall}
+        save_checkpoint(path, model, provenance=_provenance(cfg, step, wall), training=training)
+
+    while step < end:
+        t0 = time.perf_counter()
+        batch = next(batches)
+        data_wait += time.perf_counter() - t0
+        left = batch["left"].to(device).contiguous(memory_format=torch.channels_last)
+        right = batch["right"].to(device).contiguous(memory_format=torch.channels_last)
+        gt = batch["disparity"].to(device)
+        lr = learning_rate(cfg, step)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
+            pred = net(left, right).disparity
+        loss, loss_name = compute_loss(cfg, step, pred.float(), gt)
+        loss_value = float(loss.detach())
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+        optimizer.step()
+        step += 1
+        now = time.perf_counter()
+        dt, t_last = now - t_last, now
+        wall += dt
+        if rank == 0:
+            with torch.no_grad():
+                valid = valid_disparity(gt)
+                err = (pred.detach().float() - gt).abs()[valid]
+                epe = float(err.mean()) if err.numel() else float("nan")
+                d1 = float(((err > 3) & (err > 0.05 * gt[valid])).float().mean() * 100) if err.numel() else float("nan")
+            sps = cfg.batch_size * world / dt
+            if bar is not None:
+                bar.set_postfix(loss=f"{loss_value:.3f}", epe=f"{epe:.2f}", lr=f"{lr:.1e}", sps=f"{sps:.1f}", refresh=False)
+                bar.update(1)
+            if step % cfg.log_every == 0 or step == end:
+                recorder.log_scalars(step, {f"loss/{loss_name}": loss_value, "train/epe": epe, "train/d1": d1, "lr": lr,
+                                            "samples_per_s": sps, "s_per_step": dt, "data_wait_s": data_wait / cfg.log_every,
+                                            "grad_norm": float(grad_norm)})
+                data_wait = 0.0
+            if step % (cfg.log_every * 20) == 0:
+                recorder.log_sample(step, left[0], gt[0, 0], pred[0, 0].detach())
+            if cfg.validate_every and step % cfg.validate_every == 0:
+                metric = _validate(model, cfg, step, recorder, out_dir)
+                if metric < best:
+                    best = metric
+                    save(out_dir / "best.pt")
+                net.train()
+            if step % cfg.checkpoint_every == 0 or step == end:
+                save(last)
+    if bar is not None:
+        bar.close()
+    if recorder is not None:
+        recorder.close()
+    if world > 1:
+        dist.barrier()
+    return last
+
+
+def _provenance(cfg: TrainConfig, step: int, wall: float) -> dict:
+    import platform
+
+    return {"data": cfg.data if cfg.data != "procedural" else "procedural scenes (mscv_viz.train.procedural), no real pairs",
+            "recipe": cfg.name, "steps": step, "batch_size": cfg.batch_size, "crop": list(cfg.crop), "wall_s": round(wall, 1),
+            "machine": f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__}",
+            "date": time.strftime("%Y-%m-%d")}
+
+
+def _validate(model: MSCVNet, cfg: TrainConfig, step: int, recorder, out_dir: Path) -> float:
+    """Score the model on real pairs; returns the mean of KITTI 2015 D1-all and KITTI 2012 Out-All-3 (lower is better)."""
+    from mscv_viz.evaluation import default_validation_root, discover_datasets, evaluate_dataset
+
+    root = Path(cfg.validation_root) if cfg.validation_root else default_validation_root()
+    if root is None or not root.is_dir():
+        return math.inf
+    model.eval()
+    from mscv_viz.inference import predict
+
+    def method(left, right):
+        return predict(left, right, model=model, precision="bf16" if cfg.precision == "bf16" else "fp32")
+
+    scores, values = [], {}
+    for label, name, dataset in discover_datasets(root):
+        _, summary = evaluate_dataset(name, dataset, method, progress=False)
+        for k in ("d1_all", "out_all_3", "epe", "bad_2"):
+            if summary.get(k) is not None:
+                values[f"val/{label}/{k}"] = float(summary[k])
+        key = {"kitti2015": "d1_all", "kitti2012": "out_all_3"}.get(name)
+        if key and summary.get(key) is not None:
+            scores.append(float(summary[key]))
+    recorder.log_scalars(step, values)
+    with open(out_dir / "validation.jsonl", "a") as f:  # an append-only log, one line per validation
+        f.write(json.dumps({"step": step, "time": time.strftime("%Y-%m-%dT%H:%M:%S"), **values}) + "\n")
+    log.info("validation at step %d: %s", step, ", ".join(f"{k}={v:.2f}" for k, v in values.items()))
+    return float(np.mean(scores)) if scores else math.inf

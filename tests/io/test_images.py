@@ -1,0 +1,83 @@
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from mscv_viz.errors import InputError
+from mscv_viz.io.images import read_image, read_pair, write_png
+
+RGB = np.array([[[255, 0, 0], [0, 255, 0], [0, 0, 255]]], np.uint8)  # red, green, blue
+
+
+def test_png_is_returned_as_rgb(tmp_path):
+    cv2.imwrite(str(tmp_path / "c.png"), RGB[:, :, ::-1])
+    np.testing.assert_array_equal(read_image(tmp_path / "c.png"), RGB)
+
+
+def test_grayscale_is_replicated_and_logged(tmp_path, caplog):
+    cv2.imwrite(str(tmp_path / "g.png"), np.array([[0, 128, 255]], np.uint8))
+    with caplog.at_level(logging.INFO, logger="mscv_viz.io.images"):
+        out = read_image(tmp_path / "g.png")
+    assert out.shape == (1, 3, 3)
+    np.testing.assert_array_equal(out[0, :, 1], [0, 128, 255])
+    assert "grayscale replicated" in caplog.text
+
+
+def test_rgba_drops_alpha(tmp_path, caplog):
+    bgra = np.concatenate([RGB[:, :, ::-1], np.full((1, 3, 1), 10, np.uint8)], axis=2)
+    cv2.imwrite(str(tmp_path / "a.png"), bgra)
+    with caplog.at_level(logging.INFO):
+        np.testing.assert_array_equal(read_image(tmp_path / "a.png"), RGB)
+    assert "alpha channel dropped" in caplog.text
+
+
+def test_16_bit_is_scaled(tmp_path, caplog):
+    cv2.imwrite(str(tmp_path / "s.png"), np.array([[0, 257 * 100, 65535]], np.uint16))
+    with caplog.at_level(logging.INFO):
+        out = read_image(tmp_path / "s.png")
+    np.testing.assert_array_equal(out[0, :, 0], [0, 100, 255])
+    assert "16-bit scaled to 8-bit" in caplog.text
+
+
+def test_jpeg_and_truncated_jpeg(shared_data, tmp_path):
+    aloe = shared_data / "middlebury2006-opencv" / "Aloe" / "aloeL.jpg"
+    image = read_image(aloe)
+    assert image.shape == (1110, 1282, 3) and image.dtype == np.uint8
+    data = aloe.read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match="truncated JPEG"):
+        read_image(tmp_path / "cut.jpg")
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [(b"", "empty file"), (b"just some text", "not an image"), (None, "truncated PNG")],
+)
+def test_bad_files(tmp_path, content, message):
+    path = tmp_path / "bad.png"
+    if content is None:
+        content = cv2.imencode(".png", np.zeros((20, 20, 3), np.uint8))[1].tobytes()[:-20]
+    path.write_bytes(content)
+    with pytest.raises(InputError, match=message):
+        read_image(path)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InputError, match=r"none\.png: file not found"):
+        read_image(tmp_path / "none.png")
+
+
+def test_read_pair_refuses_different_sizes(tmp_path):
+    cv2.imwrite(str(tmp_path / "l.png"), np.zeros((4, 6, 3), np.uint8))
+    cv2.imwrite(str(tmp_path / "r.png"), np.zeros((4, 5, 3), np.uint8))
+    with pytest.raises(InputError) as info:
+        read_pair(tmp_path / "l.png", tmp_path / "r.png")
+    assert "l.png is 6x4" in str(info.value) and "r.png is 5x4" in str(info.value)
+
+
+def test_write_png_round_trip_and_validation(tmp_path):
+    write_png(tmp_path / "w.png", RGB)
+    np.testing.assert_array_equal(read_image(tmp_path / "w.png"), RGB)
+    with pytest.raises(InputError, match="uint8"):
+        write_png(tmp_path / "f.png", RGB.astype(np.float32))

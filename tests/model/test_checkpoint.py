@@ -1,0 +1,51 @@
+from dataclasses import replace
+
+import pytest
+import torch
+
+from mscv_viz.config import PRESETS
+from mscv_viz.errors import CheckpointError
+from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
+from mscv_viz.model.mscvnet import MSCVNet
+
+from .test_mscvnet import small
+
+
+def test_round_trip_fp32_and_fp16(tmp_path):
+    model = MSCVNet(small("mscvnet-fast")).eval()
+    x = torch.rand(1, 3, 32, 64)
+    for half in (False, True):
+        path = save_checkpoint(tmp_path / f"m{half}.pt", model, provenance={"steps": 3}, half=half)
+        loaded, payload = model_from_checkpoint(path)
+        assert payload["provenance"]["steps"] == 3 and loaded.config == model.config
+        with torch.no_grad():
+            a, b = model(x, x).disparity, loaded(x, x).disparity
+        assert (a - b).abs().max() < (0.05 if half else 1e-6)
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_corrupt_and_foreign_files(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        read_checkpoint(bad)
+    torch.save({"hello": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not an mscv_viz checkpoint"):
+        read_checkpoint(tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not found"):
+        read_checkpoint(tmp_path / "missing.pt")
+
+
+def test_other_configuration_names_the_keys(tmp_path):
+    path = save_checkpoint(tmp_path / "m.pt", MSCVNet(small()))
+    with pytest.raises(CheckpointError, match="head"):
+        model_from_checkpoint(path, config=replace(small(), head="soft_argmin"))
+    payload = torch.load(path, weights_only=False)
+    payload["config"]["num_hourglass"] = 1
+    torch.save(payload, tmp_path / "edited.pt")
+    with pytest.raises(CheckpointError, match="do not fit.*unexpected"):
+        model_from_checkpoint(tmp_path / "edited.pt")
+
+
+def test_paper_config_is_default_shape():
+    assert PRESETS["mscvnet"].head == "regression" and PRESETS["mscvnet"].norm == "batch"

@@ -1,0 +1,92 @@
+from dataclasses import replace
+
+import pytest
+import torch
+
+from mscv_viz.config import PRESETS, MSCVConfig
+from mscv_viz.model.mscvnet import MSCVNet, count_parameters
+from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.ops.census import census_transform, popcount24
+
+SMALL = dict(max_disp=32, feature_channels=(8, 8, 8, 8), guidance_channels=(32, 8, 8, 8), hourglass_channels=(8, 8, 8, 8))
+
+
+def small(name: str = "mscvnet", **kw) -> MSCVConfig:
+    return replace(PRESETS[name], **SMALL, **kw)
+
+
+@pytest.mark.parametrize("name", [n for n in PRESETS])
+def test_every_preset_builds_and_runs(name):
+    model = MSCVNet(small(name)).eval()
+    with torch.no_grad():
+        out = model(torch.rand(1, 3, 40, 72), torch.rand(1, 3, 40, 72), return_stages=True)
+    assert isinstance(out, MSCVOutput) and isinstance(out.stages, Stages)
+    assert out.disparity.shape == (1, 1, 40, 72) and torch.isfinite(out.disparity).all()
+    cfg = model.config
+    assert (out.stages.census_cost_s2 is not None) == cfg.use_traditional
+    assert (out.stages.corr_s4 is not None) == cfg.use_correlation
+    assert (out.stages.hourglass2_s2 is not None) == (cfg.num_hourglass == 2)
+
+
+@pytest.mark.parametrize("hw", [(375, 1242), (376, 1241), (370, 1226), (33, 47)])
+def test_any_input_size(hw):
+    H, W = hw
+    model = MSCVNet(small()).eval()
+    with torch.no_grad():
+        out = model(torch.rand(1, 3, H, W), torch.rand(1, 3, H, W), return_stages=True)
+    s = out.stages
+    h2, w2, h4, w4 = -(-H // 2), -(-W // 2), -(-H // 4), -(-W // 4)
+    assert out.disparity.shape == (1, 1, H, W)
+    assert s.census_cost_s2.shape == (1, 16, h2, w2) and s.corr_s2.shape == (1, 16, h2, w2)
+    assert s.corr_s4.shape == (1, 8, h4, w4) and s.guidance_s16.shape[-2:] == (-(-H // 16), -(-W // 16))
+    assert s.disparity.shape == (1, 1, H, W)
+
+
+def test_stages_match_an_independent_computation():
+    torch.manual_seed(0)
+    model = MSCVNet(small()).eval()
+    left = torch.rand(1, 3, 37, 90)
+    right = torch.roll(left, -6, dims=-1)
+    with torch.no_grad():
+        s = model(left, right, return_stages=True).stages
+    yl, yr = s.yuv_left_s2, s.yuv_right_s2
+    cl, cr = census_transform(yl[:, :1]), census_transform(yr[:, :1])
+    W = cl.shape[-1]
+    for d in (0, 5, 15):
+        torch.testing.assert_close(s.census_cost_s2[:, d, :, d:], popcount24(cl[..., d:] ^ cr[..., : W - d]).float())
+        torch.testing.assert_close(s.ad_u_cost_s2[:, d, :, d:], (yl[:, 1, :, d:] - yr[:, 1, :, : W - d]).abs())
+        fl, fr = s.features_s2_left, s.features_s2_right
+        torch.testing.assert_close(s.corr_s2[:, d, :, d:], (fl[..., d:] * fr[..., : W - d]).mean(1))
+
+
+def test_full_model_parameter_count_is_stable():
+    # README states the parameter count; this keeps it honest.
+    assert count_parameters(MSCVNet(PRESETS["mscvnet"])) == 1_606_537
+    assert count_parameters(MSCVNet(PRESETS["mscvnet-fast"])) == 1_609_676
+
+
+def test_gradients_reach_every_learned_stage():
+    # The soft-argmin correction starts at zero, so one step is needed before gradients reach
+    # the volumes behind it.
+    model = MSCVNet(small("mscvnet-fast")).train()
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    for _ in range(2):
+        opt.zero_grad()
+        model(torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64)).disparity.mean().backward()
+        opt.step()
+    for name in ("traditional.reduce.0.0.weight", "features.stem.0.weight", "hourglass1.stem.0.weight", "head.mix"):
+        assert dict(model.named_parameters())[name].grad.abs().sum() > 0, name
+
+
+def test_bad_inputs_are_refused():
+    model = MSCVNet(small()).eval()
+    with pytest.raises(ValueError, match="must both be"):
+        model(torch.rand(1, 3, 32, 32), torch.rand(1, 3, 32, 40))
+    with pytest.raises(ValueError, match="smaller than the minimum"):
+        model(torch.rand(1, 3, 8, 64), torch.rand(1, 3, 8, 64))
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="at least one"):
+        MSCVConfig(use_traditional=False, use_correlation=False)
+    assert MSCVConfig.from_dict(PRESETS["mscvnet-fast"].to_dict()) == PRESETS["mscvnet-fast"]
