@@ -126,8 +126,9 @@ def pca_rgb(features: np.ndarray) -> np.ndarray:
         V = eigvecs[:, ::-1][:, :k]
         V *= np.where(V[np.abs(V).argmax(axis=0), np.arange(k)] < 0, -1.0, 1.0)
         P = V.T @ Xc
+        variances = eigvals[::-1][:k]
         for i in range(k):
             lo, hi = np.percentile(P[i], [1, 99])
-            if hi - lo > 1e-12 * max(1.0, abs(hi)) and eigvals[::-1][i] > 1e-12 * max(eigvals.max(), 1e-300):
+            if variances[i] > 1e-12 * variances[0] and hi > lo:
                 out[i, finite] = np.clip((P[i] - lo) / (hi - lo), 0, 1) * 255
     return np.round(out).astype(np.uint8).reshape(3, H, W).transpose(1, 2, 0).copy()

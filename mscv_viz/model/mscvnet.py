@@ -79,7 +79,7 @@ class TraditionalVolume(nn.Module):
         h, w = extent
         yuv_l, yuv_r = rgb_to_yuv(left_s2.float()), rgb_to_yuv(right_s2.float())
         yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
-        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, self.exportable)
+        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "bits" if self.exportable else "matmul")
         ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp)
         ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp)
         pad = (0, left_s2.shape[-1] - w, 0, left_s2.shape[-2] - h)
@@ -266,8 +266,9 @@ class MSCVNet(nn.Module):
             f2, f4 = self.features((both - n.image_mean) / n.image_std)
             s.features_s2_left, s.features_s2_right = f2.chunk(2, dim=0)
             s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
-            s.corr_s2 = correlation_volume(s.features_s2_left, s.features_s2_right, cfg.num_disp_s2)
-            s.corr_s4 = correlation_volume(s.features_s4_left, s.features_s4_right, cfg.num_disp_s4)
+            corr_method = "loop" if cfg.exportable else "matmul"
+            s.corr_s2 = correlation_volume(s.features_s2_left, s.features_s2_right, cfg.num_disp_s2, corr_method)
+            s.corr_s4 = correlation_volume(s.features_s4_left, s.features_s4_right, cfg.num_disp_s4, corr_method)
             partner_s2 = self.corr_s2_proj(s.corr_s2)
         else:
             partner_s2 = s.traditional_s2

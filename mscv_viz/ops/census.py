@@ -5,9 +5,12 @@ neighbours are taken in raster order (dy, dx) from (-2, -2) to (2, 2), skipping 
 bit i has weight 2**i in the packed code. Border rule: the image is replicated outward, so
 neighbours outside the image equal the nearest edge pixel.
 
-Two equivalent Hamming paths (tests prove they give identical volumes):
-- packed int32 codes with a SWAR popcount (fast on CPU);
-- 24 float bit channels with sum |a - b| (exports to ONNX: no integer bit ops).
+Three equivalent Hamming paths (tests prove they give identical volumes):
+- "matmul" (default, fastest): for bit vectors, hamming(a, b) = |a| + |b| - 2 a.b, so the
+  volume is a banded matrix product of the 24 bit channels (ops.shift.banded_dot_volume);
+- "swar": packed int32 codes with a SWAR popcount, one whole-image slice per disparity;
+- "bits": 24 float bit channels with sum |a - b| per disparity (exports to ONNX: float ops and
+  plain slices only).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mscv_viz.ops.shift import shifted_volume
+from mscv_viz.ops.shift import banded_dot_volume, shifted_volume
 
 CENSUS_OFFSETS: tuple[tuple[int, int], ...] = tuple(
     (dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if (dy, dx) != (0, 0)
@@ -83,19 +86,42 @@ def hamming_cost_volume_bits(bits_left: torch.Tensor, bits_right: torch.Tensor, 
     )
 
 
-def census_cost_volume(y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, exportable: bool = False) -> torch.Tensor:
-    """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24."""
-    if exportable:
-        return hamming_cost_volume_bits(census_bits(y_left), census_bits(y_right), num_disp)
-    return hamming_cost_volume(census_transform(y_left), census_transform(y_right), num_disp)
+def hamming_cost_volume_matmul(bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """The same volume as a banded matrix product: |a| + |b| - 2 a.b over the 24 bit channels.
+
+    Computed in float32 with autocast off; every value is a small integer, so it is exact.
+    """
+    with torch.autocast(device_type=bits_left.device.type, enabled=False):
+        bl, br = bits_left.float(), bits_right.float()
+        ones = torch.ones_like(bl[:, :1])
+        # One product gives -2 a.b + |b(x - d)|: the right popcount rides along as a 25th channel.
+        vol = banded_dot_volume(torch.cat([-2.0 * bl, ones], 1), torch.cat([br, br.sum(1, keepdim=True)], 1), num_disp)
+        return vol + bl.sum(1, keepdim=True)
+
+
+CENSUS_METHODS = ("matmul", "swar", "bits")
+
+
+def census_cost_volume(y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, method: str = "matmul") -> torch.Tensor:
+    """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24.
+
+    method: "matmul" (fast default), "swar" (packed codes) or "bits" (ONNX-exportable).
+    """
+    if method == "matmul":
+        return hamming_cost_volume_matmul(census_bits(y_left.float()), census_bits(y_right.float()), num_disp)
+    if method == "swar":
+        return hamming_cost_volume(census_transform(y_left), census_transform(y_right), num_disp)
+    if method == "bits":
+        return hamming_cost_volume_bits(census_bits(y_left.float()), census_bits(y_right.float()), num_disp)
+    raise ValueError(f"unknown census method {method!r}; choose one of {', '.join(CENSUS_METHODS)}")
 
 
 class CensusCostVolume(nn.Module):
     """Module twin of `census_cost_volume` (no parameters)."""
 
-    def __init__(self, num_disp: int, exportable: bool = False) -> None:
+    def __init__(self, num_disp: int, method: str = "matmul") -> None:
         super().__init__()
-        self.num_disp, self.exportable = num_disp, exportable
+        self.num_disp, self.method = num_disp, method
 
     def forward(self, y_left: torch.Tensor, y_right: torch.Tensor) -> torch.Tensor:
-        return census_cost_volume(y_left, y_right, self.num_disp, self.exportable)
+        return census_cost_volume(y_left, y_right, self.num_disp, self.method)

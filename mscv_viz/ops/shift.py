@@ -41,3 +41,33 @@ def shifted_volume(
             edge = right[..., :1].expand(*right.shape[:-1], k)
             vol[:, d, :, :k] = pair_fn(left[..., :k], edge)
     return vol
+
+
+def banded_dot_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, block: int = 128) -> torch.Tensor:
+    """vol[:, d, y, x] = sum_c left[:, c, y, x] * right[:, c, y, x - d], with the border rule above.
+
+    The same volume as `shifted_volume` with a channel dot product, computed as batched matrix
+    products: each block of `block` left columns is multiplied with the `block + num_disp - 1`
+    right columns it can match, and the disparity band is gathered out. Matrix products run on
+    the CPU's matrix units (AMX under bf16), which makes this several times faster than the loop.
+
+    left, right: (B, C, H, W). Returns (B, num_disp, H, W) in the product's dtype.
+    """
+    if left.shape != right.shape:
+        raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} differ")
+    B, C, H, W = left.shape
+    D = num_disp
+    # Replicating the right view's first column D - 1 times to the left realises x - d clamped to 0.
+    right_padded = torch.cat([right[..., :1].expand(B, C, H, D - 1), right], dim=-1) if D > 1 else right
+    rows_l = left.permute(0, 2, 3, 1).reshape(B * H, W, C)  # (BH, W, C)
+    # Right columns in reverse order, so that the disparity band of each product block is a plain
+    # strided view: left column i and disparity d meet reversed column (wb - 1 - i + d).
+    rows_r = right_padded.flip(-1).permute(0, 2, 1, 3).reshape(B * H, C, W + D - 1)
+    vol = torch.empty((B, D, H, W), dtype=torch.promote_types(left.dtype, right.dtype), device=left.device)
+    for x0 in range(0, W, block):
+        wb = min(block, W - x0)
+        lo = W - x0 - wb  # reversed index of padded column x0 + wb + D - 2
+        prod = torch.bmm(rows_l[:, x0 : x0 + wb], rows_r[:, :, lo : lo + wb + D - 1])  # (BH, wb, wb + D - 1)
+        band = prod.as_strided((B * H, wb, D), (wb * (wb + D - 1), wb + D - 2, 1), prod.storage_offset() + wb - 1)
+        vol[..., x0 : x0 + wb] = band.view(B, H, wb, D).permute(0, 3, 1, 2)
+    return vol

@@ -46,7 +46,7 @@ class ProceduralStereoConfig:
     narrow_ceiling: tuple[float, float] = (40.0, 90.0)  # disparity ceiling of the other, KITTI-like scenes
     background_max: float = 0.3  # far background's largest disparity, as a fraction of the scene ceiling
     road_prob: float = 0.5  # background = far wall + road ramp (else one slanted plane)
-    object_radius: tuple[float, float] = (0.03, 0.3)  # object radius / image height, log-uniform
+    object_radius: tuple[float, float] = (0.04, 0.45)  # object radius / image height, log-uniform
     shape_weights: tuple[float, float, float, float] = (0.25, 0.3, 0.2, 0.25)  # ellipse, polygon, box, thin
     thin_width: tuple[float, float] = (1.0, 6.0)  # width of bars, poles and fence slats
     pole_prob: float = 0.6  # thin objects that are near-vertical poles (else bars at any angle)
@@ -88,6 +88,10 @@ class _Shape:
     slat: float = 0.0  # fence: slat width
     edges: Tensor | None = None  # polygon (3, K): inside edge k iff A u + B v >= C, k = angular sector
     verts: np.ndarray | None = None  # polygon (2, K) vertices (u, v), for extent()
+
+    def __post_init__(self) -> None:  # numpy scalars would each cost a tensor conversion per op
+        for k in ("cx", "cy", "cos", "sin", "ax", "ay", "period", "slat"):
+            setattr(self, k, float(getattr(self, k)))
 
     def inside(self, x: Tensor, y: Tensor) -> Tensor:
         """Boolean mask at left-image points (x, y), broadcasting shapes."""
@@ -135,6 +139,7 @@ class _Layer:
     tile: Tensor
     xr0: int
     xr1: int
+    d_max: float  # largest disparity over the tile
 
     @property
     def x1(self) -> int:
@@ -195,9 +200,11 @@ class _Scene:
         if x1 - x0 < 2 or y1 <= y0:
             return
         cx, cy = np.array([x0, x1 - 1, x0, x1 - 1], float), np.array([y0, y0, y1 - 1, y1 - 1], float)
-        xr = cx - (a + b * cx + c * cy)  # right-view columns of the corners; x_r is affine in (x, y)
+        d = a + b * cx + c * cy
+        xr = cx - d  # right-view columns of the corners; x_r is affine in (x, y)
         xr0, xr1 = max(0, math.floor(xr.min()) - 1), min(self.cfg.width, math.ceil(xr.max()) + 2)
-        self.layers.append(_Layer(a, b, c, shape, x0, y0, self._texture(y1 - y0, x1 - x0), xr0, xr1))
+        tile = self._texture(y1 - y0, x1 - x0)
+        self.layers.append(_Layer(float(a), float(b), float(c), shape, x0, y0, tile, xr0, xr1, float(d.max())))
 
     def _add_object(self) -> None:
         cfg, rng, H, W = self.cfg, self.rng, self.cfg.height, self.cfg.width
@@ -246,7 +253,7 @@ class _Scene:
         rng, cfg = self.rng, self.cfg
         c1, c2 = self._colour(), self._colour()
         if rng.random() < cfg.low_texture_prob:
-            return (c1 + rng.uniform(0.003, 0.015) * self._noise(h, w)).clamp_(0, 1)
+            return torch.add(c1, self._noise(h, w), alpha=rng.uniform(0.003, 0.015)).clamp_(0, 1)
         kind = TEXTURES[_pick(rng, cfg.texture_weights)]
         if kind == "photo" and (pool := _photo_pool(str(self.dev))):
             tex = self._photo(pool, h, w)
@@ -257,21 +264,23 @@ class _Scene:
             t, s = xs * math.cos(th) + ys * math.sin(th), ys * math.cos(th) - xs * math.sin(th)
             p = math.exp(rng.uniform(math.log(3.0), math.log(40.0)))  # period, pixels
             if kind == "stripes":
-                k = rng.uniform(1, 8)  # edge sharpness: sine to near-square wave
-                m = 0.5 + 0.5 * torch.tanh(k * torch.sin(t * (2 * math.pi / p) + rng.uniform(0, 6.3))) / math.tanh(k)
+                k = float(rng.uniform(1, 8))  # edge sharpness: sine to near-square wave
+                m = 0.5 + 0.5 * torch.tanh(k * torch.sin(t * (2 * math.pi / p) + float(rng.uniform(0, 6.3)))) / math.tanh(k)
             elif kind == "checker":
                 m = 0.5 + 0.5 * torch.sign(torch.sin(t * (math.pi / p))) * torch.sign(torch.sin(s * (math.pi / p)))
             else:
                 m = (t - t.min()) / float(h + w)
-            tex = c1 + (c2 - c1) * m
+            tex = torch.addcmul(c1, c2 - c1, m[None] if m.dim() == 2 else m)
         elif kind == "blobs":
-            m = torch.sigmoid(rng.uniform(2, 10) * self._fractal(1, h, w, rng.uniform(3, 8), 4, 0.5))
-            tex = c1 + (c2 - c1) * m
+            m = torch.sigmoid(float(rng.uniform(2, 10)) * self._fractal(1, h, w, rng.uniform(3, 8), 4, 0.5))
+            tex = torch.addcmul(c1, c2 - c1, m[None] if m.dim() == 2 else m)
         else:  # multi-scale value noise: luminance octaves times a tint, plus coarse chroma
-            lum = self._fractal(1, h, w, rng.choice([1.0, 1.5, 2.0, 3.0]), int(rng.integers(3, 7)), rng.uniform(0.4, 0.85))
-            tint = torch.as_tensor(rng.uniform(0.7, 1.3, (3, 1, 1)), dtype=torch.float32, device=self.dev)
-            tex = c1 + rng.uniform(0.05, 0.3) * lum * tint + rng.uniform(0.0, 0.1) * self._fractal(3, h, w, 16, 3, 0.5)
-        return (tex + rng.uniform(0.0, 0.04) * self._noise(h, w)).clamp_(0, 1)
+            finest, octaves = float(rng.choice([1.0, 1.5, 2.0, 3.0])), int(rng.integers(3, 7))
+            lum = self._fractal(1, h, w, finest, octaves, rng.uniform(0.4, 0.85))
+            tint = torch.as_tensor(rng.uniform(0.7, 1.3, (3, 1, 1)) * rng.uniform(0.05, 0.3), device=self.dev)
+            tex = torch.addcmul(c1, lum, tint.float()).add_(self._fractal(3, h, w, rng.uniform(8, 32), 1, 1.0),
+                                                            alpha=rng.uniform(0.0, 0.1))  # coarse chroma
+        return tex.add_(self._noise(h, w), alpha=rng.uniform(0.0, 0.04)).clamp_(0, 1)
 
     def _colour(self) -> Tensor:
         base = self.rng.uniform(0.05, 0.95, 4)
@@ -308,7 +317,7 @@ class _Scene:
         crop = crop.flip(2) if rng.random() < 0.5 else crop
         crop = F.interpolate(crop[None], size=(h, w), mode="bilinear", align_corners=False)[0]
         gain = torch.as_tensor(rng.uniform(0.7, 1.3, (3, 1, 1)), dtype=torch.float32, device=self.dev)
-        return crop * gain + rng.uniform(-0.1, 0.1)
+        return (crop * gain).add_(float(rng.uniform(-0.1, 0.1)))
 
 
 def _pick(rng: np.random.Generator, weights: tuple[float, ...]) -> int:
@@ -355,13 +364,21 @@ def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[T
     H, W = cfg.height, cfg.width
     xs = torch.arange(W, device=dev, dtype=torch.float32)[None, :]
     ys = torch.arange(H, device=dev, dtype=torch.float32)[:, None]
-    z = rgb = None
+    # A plane never hides a point in front of it, and a visible point is in front of the background
+    # planes, so 'query' skips them. It needs left columns x whose x - D lands in [xr0, xr1) and whose
+    # D is below the layer's: x < xr1 + d_max.
+    z = torch.full((H, W), -1.0, device=dev) if view == "query" else None
+    rgb = None
     for L in scene.layers:
         y0, y1 = L.y0, L.y1
         if view == "left":
             c0, c1 = L.x0, min(L.x1, W)
-        else:  # a left pixel x shows at right column x - d, with 0 <= d <= ceiling
-            c0, c1 = L.xr0, L.xr1 if view == "right" else min(W, L.xr1 + math.ceil(scene.ceiling) + 1)
+        elif view == "right":
+            c0, c1 = L.xr0, L.xr1
+        elif L.shape is None:
+            continue
+        else:
+            c0, c1 = L.xr0, min(W, L.xr1 + math.ceil(L.d_max) + 1)
         if c1 <= c0:
             continue
         h = L.a + L.c * ys[y0:y1]

@@ -73,7 +73,11 @@ def test_middlebury(tmp_path):
     ("reader", "text", "message"),
     [
         (read_kitti_cam_to_cam, "P_rect_02: 1 0 0 0 0 1 0 0 0 0 1 0\n", "no 'P_rect_03' entry"),
-        (read_kitti_cam_to_cam, "P_rect_02: 1 2 3\nP_rect_03: 1 2 3\n", "'P_rect_02' must hold 12 finite numbers"),
+        (
+            read_kitti_cam_to_cam,
+            "P_rect_02: 1 2 3\nP_rect_03: 1 2 3\n",
+            "'P_rect_02' must hold 12 finite numbers",
+        ),
         (read_kitti2012_calib, KITTI2012.replace("45.75831", "nan"), "'P2' must hold 12 finite numbers"),
         (read_kitti2012_calib, KITTI2012.replace("-334.1081", "400"), "baseline must be positive"),
         (read_middlebury_calib, MIDDLEBURY.replace("baseline=193.001", "baseline=x"), "'baseline' must hold"),
@@ -108,13 +112,13 @@ def _check(content: bytes) -> None:
             assert np.isfinite([calib.focal_px, calib.baseline_m]).all()
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, database=None)
 @given(st.binary(max_size=100))
 def test_fuzz_random_bytes(content):
     _check(content)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, database=None)
 @given(st.sampled_from([KITTI2012, MIDDLEBURY]), st.integers(0, 400), st.text(max_size=3))
 def test_fuzz_mutated_valid_files(text, position, patch):
     position = min(position, len(text))

@@ -61,7 +61,7 @@ def _check(content: bytes) -> None:
         assert len(manifest) >= 1
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, database=None)
 @given(st.binary(max_size=80))
 def test_fuzz_random_bytes(content):
     _check(content)
@@ -70,7 +70,7 @@ def test_fuzz_random_bytes(content):
 VALID = "left,right,scale\nl.png,l.png,1\n"
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, database=None)
 @given(st.integers(0, len(VALID)), st.text(max_size=3))
 def test_fuzz_mutated_valid_manifest(position, patch):
     _check((VALID[:position] + patch + VALID[position + len(patch) :]).encode("utf-8", "surrogatepass"))

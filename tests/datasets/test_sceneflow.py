@@ -41,7 +41,10 @@ def test_driving_and_monkaa_layouts(tmp_path):
     for view in ("left", "right"):
         write_rgb(monkaa / "frames_cleanpass" / "eating_x2" / view / "0000.png")
     ds = SceneFlowDataset(tmp_path, passes=("clean", "final"))
-    assert ds.names == ["Driving/final/15mm_focallength/scene_forwards/fast/0001", "Monkaa/clean/eating_x2/0000"]
+    assert ds.names == [
+        "Driving/final/15mm_focallength/scene_forwards/fast/0001",
+        "Monkaa/clean/eating_x2/0000",
+    ]
     drive = ds[0]
     assert drive.calib.focal_px == 450 and drive.calib.cx_px == 4.0
     assert drive.disparity[0, 0] == 2.0 and drive.disparity_right[0, 0] == 3.0
@@ -53,5 +56,7 @@ def test_driving_and_monkaa_layouts(tmp_path):
 
 def test_not_a_sceneflow_root(tmp_path):
     (tmp_path / "images").mkdir()
-    with pytest.raises(DatasetLayoutError, match="expected frames_cleanpass/ or frames_finalpass/.*found images/"):
+    with pytest.raises(
+        DatasetLayoutError, match="expected frames_cleanpass/ or frames_finalpass/.*found images/"
+    ):
         SceneFlowDataset(tmp_path)

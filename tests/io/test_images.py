@@ -1,10 +1,14 @@
 import logging
+import tempfile
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from mscv_viz.errors import InputError
+from mscv_viz.errors import InputError, MscvError
 from mscv_viz.io.images import read_image, read_pair, write_png
 
 RGB = np.array([[[255, 0, 0], [0, 255, 0], [0, 0, 255]]], np.uint8)  # red, green, blue
@@ -81,3 +85,26 @@ def test_write_png_round_trip_and_validation(tmp_path):
     np.testing.assert_array_equal(read_image(tmp_path / "w.png"), RGB)
     with pytest.raises(InputError, match="uint8"):
         write_png(tmp_path / "f.png", RGB.astype(np.float32))
+
+
+SMALL_PNG = cv2.imencode(".png", np.arange(36, dtype=np.uint8).reshape(3, 4, 3))[1].tobytes()
+SMALL_JPEG = cv2.imencode(".jpg", np.arange(48, dtype=np.uint8).reshape(4, 4, 3))[1].tobytes()
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(
+    st.sampled_from([SMALL_PNG, SMALL_JPEG, b""]),
+    st.integers(0, 400),
+    st.binary(max_size=6),
+    st.integers(0, 30),
+)
+def test_fuzz_read_image(valid, position, patch, cut):
+    content = (valid[:position] + patch + valid[position + len(patch) :])[: max(len(valid) - cut, 1)]
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "f.img"
+        path.write_bytes(content)
+        try:
+            image = read_image(path)
+        except MscvError:
+            return
+        assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3

@@ -86,13 +86,13 @@ def _check(content: bytes) -> None:
         assert out.dtype == np.float32 and out.ndim == 2
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, database=None)
 @given(st.binary(max_size=80))
 def test_fuzz_random_bytes(content):
     _check(content)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=80, deadline=None, database=None)
 @given(st.integers(0, len(VALID) - 1), st.binary(min_size=1, max_size=4), st.integers(0, 40))
 def test_fuzz_mutated_valid_png(position, patch, cut):
     _check((VALID[:position] + patch + VALID[position + len(patch) :])[: len(VALID) - cut])

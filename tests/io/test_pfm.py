@@ -97,13 +97,13 @@ def _check(content: bytes) -> None:
         assert out.dtype == np.float32 and out.ndim in (2, 3)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, database=None)
 @given(st.binary(max_size=64))
 def test_fuzz_random_bytes(content):
     _check(content)
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=80, deadline=None, database=None)
 @given(st.integers(0, len(VALID) - 1), st.binary(min_size=0, max_size=4), st.integers(0, 3))
 def test_fuzz_mutated_valid_file(position, patch, cut):
     _check(VALID[:position] + patch + VALID[position + len(patch) :][: len(VALID) - cut])

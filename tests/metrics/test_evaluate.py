@@ -32,8 +32,9 @@ def test_each_family(name, key, value):
 
 def test_pairs_keys():
     out = evaluate_pair("pairs", PRED, _sample(GT))
-    assert out == pytest.approx({"epe": 13.5 / 4, "d1_all": 50.0, "bad_1": 75.0, "bad_2": 75.0,
-                                 "bad_3": 75.0, "density": 1.0})
+    assert out == pytest.approx(
+        {"epe": 13.5 / 4, "d1_all": 50.0, "bad_1": 75.0, "bad_2": 75.0, "bad_3": 75.0, "density": 1.0}
+    )
 
 
 def test_no_ground_truth_and_errors():

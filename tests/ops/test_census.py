@@ -72,10 +72,20 @@ def test_known_shift_recovered():
     assert (aggregated[0][inner].argmin(dim=0) == k).all()
 
 
+def test_all_three_paths_identical():
+    torch.manual_seed(3)
+    yl, yr = torch.rand(2, 1, 19, 70), torch.rand(2, 1, 19, 70)
+    ref = census_cost_volume(yl, yr, 40, "swar")
+    for method in ("matmul", "bits"):
+        assert torch.equal(census_cost_volume(yl, yr, 40, method), ref), method
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # exact under autocast too
+        assert torch.equal(census_cost_volume(yl, yr, 40, "matmul"), ref)
+
+
 def test_module_twin_agrees():
     yl, yr = torch.rand(1, 1, 9, 20), torch.rand(1, 1, 9, 20)
     assert torch.equal(CensusCostVolume(5)(yl, yr), census_cost_volume(yl, yr, 5))
-    assert torch.equal(CensusCostVolume(5, exportable=True)(yl, yr), census_cost_volume(yl, yr, 5))
+    assert torch.equal(CensusCostVolume(5, method="bits")(yl, yr), census_cost_volume(yl, yr, 5))
 
 
 def test_width_below_disparity_range_is_defined():

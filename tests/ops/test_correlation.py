@@ -28,7 +28,15 @@ def test_known_shift_argmax():
     assert (Correlation(12)(fl, fr)[0, :, :, 12:-12].argmax(0) == 5).all()
 
 
+def test_matmul_path_matches_loop_path():
+    torch.manual_seed(4)
+    fl, fr = torch.randn(2, 8, 5, 150), torch.randn(2, 8, 5, 150)
+    for d in (1, 7, 96, 200):
+        torch.testing.assert_close(correlation_volume(fl, fr, d, "matmul"), correlation_volume(fl, fr, d, "loop"))
+
+
 def test_gradients_flow():
     fl = torch.randn(1, 3, 4, 9, dtype=torch.float64, requires_grad=True)
     fr = torch.randn(1, 3, 4, 9, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a, b: correlation_volume(a, b, 4), (fl, fr))
+    for method in ("matmul", "loop"):
+        assert torch.autograd.gradcheck(lambda a, b: correlation_volume(a, b, 4, method), (fl, fr))
