@@ -161,7 +161,7 @@ def _prediction_reader(pred_dir: Path):
         raise InputError(f"{pred_dir}: prediction folder not found")
 
     def read(sample) -> np.ndarray:
-        stems = [sample.name.split("/")[-1]]
+        stems = [sample.name, sample.name.split("/")[-1]]  # nested names (Scene Flow) first
         if sample.left_path is not None:
             stems.append(Path(sample.left_path).stem)
         for stem in stems:
@@ -173,7 +173,7 @@ def _prediction_reader(pred_dir: Path):
                         raise InputError(f"{path}: prediction is {pred.shape[1]}x{pred.shape[0]}, "
                                          f"the pair is {sample.left.shape[1]}x{sample.left.shape[0]}")
                     return pred
-        raise InputError(f"{pred_dir}: no prediction for {sample.name} (looked for {stems[0]}.png/.pfm/.npy)")
+        raise InputError(f"{pred_dir}: no prediction for {sample.name} (looked for {stems[1]}.png/.pfm/.npy)")
 
     return read
 

@@ -5,9 +5,10 @@ or averages those dicts over a set. Families and keys (each module documents its
 
 - kitti2015 (`metrics.kitti`): d1_bg, d1_fg, d1_all and their `_noc` versions (percent), the raw
   counts `d1_<region>[_noc]_outliers` / `_valid` (summarize pools them over images, as KITTI
-  does), density.
+  does), density, and epe (mean |e| over all ground-truth pixels after the devkit's
+  interpolation; averaged per image, not a devkit figure).
 - kitti2012 (`metrics.kitti`): out_noc_2..5, out_all_2..5 (percent), avg_noc, avg_all (px),
-  density; summarize averages per-image values.
+  epe (= avg_all), density; summarize averages per-image values.
 - sceneflow (`metrics.sceneflow`): epe (px), bad_1, bad_3 (percent), density.
 - middlebury2014 / middlebury2003 / middlebury2006 (`metrics.middlebury`): bad_0_5, bad_1, bad_2,
   bad_4 (percent), avgerr, rms (px), each also `_nocc`, density.
@@ -88,10 +89,12 @@ def evaluate_pair(dataset_name: str, pred: np.ndarray, sample: StereoSample) -> 
     gt = sample.disparity
     if gt is None:
         return {"density": density(pred)}
-    if family == "kitti2015":
-        return kitti2015_metrics(pred, gt, sample.disparity_noc, sample.obj_map)
-    if family == "kitti2012":
-        return kitti2012_outliers(pred, sample.disparity_noc, gt)
+    if family in ("kitti2015", "kitti2012"):
+        out = (kitti2015_metrics(pred, gt, sample.disparity_noc, sample.obj_map) if family == "kitti2015"
+               else kitti2012_outliers(pred, sample.disparity_noc, gt))
+        has_gt = np.isfinite(gt) & (gt > 0)
+        out["epe"] = float(np.abs(fill_prediction(pred) - gt)[has_gt].mean()) if has_gt.any() else None
+        return out
     if family == "sceneflow":
         return sceneflow_metrics(pred, gt)
     if family == "middlebury":
@@ -109,7 +112,8 @@ def summarize(dataset_name: str, results: Iterable[dict] | KittiD1) -> dict[str,
         acc = KittiD1()
         for r in results:
             acc.update(r)
-        return acc.result()
+        epes = [r["epe"] for r in results if r.get("epe") is not None]
+        return {**acc.result(), "epe": float(np.mean(epes)) if epes else None}
     return average_per_image(results)
 
 

@@ -161,20 +161,23 @@ class _Scene:
         self.ceiling = hi * rng.uniform(0.6, 1.0) if wide else min(hi, rng.uniform(*cfg.narrow_ceiling))
         self.canvas_w = cfg.width + math.ceil(self.ceiling) + 2  # right view reaches x_l = x_r + d
         self.layers: list[_Layer] = []
-        # far wall over the whole canvas: layer 0, it covers both views entirely
+        # Background layers (shape None) come first and split the rows between them: a far wall, and
+        # below the horizon y_h a road of the same lateral tilt whose disparity grows downwards.
         bg_hi = cfg.background_max * self.ceiling
         b, c = rng.uniform(-1, 1, 2) * 0.5 * bg_hi / self.canvas_w
         wall = self._fit(rng.uniform(0, bg_hi), b, c, (0, self.canvas_w, 0, H - 1), 0.0, bg_hi)
-        self.planes = [(wall, -math.inf)]
-        self._add(wall, None, (0, self.canvas_w, 0, H))
-        if rng.random() < cfg.road_prob:  # road: same lateral tilt, disparity growing below the horizon
+        self.planes, wall_rows = [(wall, -math.inf)], H
+        if rng.random() < cfg.road_prob:
             a, b, c = wall
             y_h = rng.uniform(0.25, 0.6) * H
             bottom = max(a + b * self.canvas_w, a) + c * (H - 1)
             k = max(0.0, rng.uniform(0.5, 1.0) * self.ceiling - bottom) / (H - 1 - y_h)
-            road = (a - k * y_h, b, c + k)
-            self.planes.append((road, y_h))
-            self._add(road, None, (0, self.canvas_w, int(y_h), H))
+            if k > 0:  # the road is nearer than the wall exactly on rows below y_h
+                self.planes.append(((a - k * y_h, b, c + k), y_h))
+                wall_rows = int(y_h) + 1
+        self._add(wall, None, (0, self.canvas_w, 0, wall_rows))
+        if len(self.planes) > 1:
+            self._add(self.planes[1][0], None, (0, self.canvas_w, wall_rows, H))
         for _ in range(rng.integers(cfg.num_objects[0], cfg.num_objects[1] + 1)):
             self._add_object()
 
@@ -200,6 +203,11 @@ class _Scene:
         if x1 - x0 < 2 or y1 <= y0:
             return
         cx, cy = np.array([x0, x1 - 1, x0, x1 - 1], float), np.array([y0, y0, y1 - 1, y1 - 1], float)
+        d = a + b * cx + c * cy
+        x1 = min(x1, self.cfg.width + math.ceil(d.max()) + 2)  # no view shows x_l beyond W - 1 + d
+        if x1 - x0 < 2:
+            return
+        cx = np.minimum(cx, x1 - 1)
         d = a + b * cx + c * cy
         xr = cx - d  # right-view columns of the corners; x_r is affine in (x, y)
         xr0, xr1 = max(0, math.floor(xr.min()) - 1), min(self.cfg.width, math.ceil(xr.max()) + 2)
@@ -298,12 +306,13 @@ class _Scene:
         acc, total = None, 0.0
         for k in reversed(range(octaves)):
             s, amp = finest * 2**k, rough**k
-            size = (math.ceil(h / s) + 1, math.ceil(w / s) + 1)
+            size = (h, w) if s <= 1 else (math.ceil(h / s) + 1, math.ceil(w / s) + 1)
             n = (self._noise(*size)[None, None] if ch == 1 else torch.stack([self._noise(*size) for _ in range(ch)])[None]) * amp
             acc = n if acc is None else F.interpolate(acc, size=size, mode="bilinear", align_corners=True) + n
             total += amp * amp
-        acc = F.interpolate(acc, size=(h, w), mode="bilinear", align_corners=True)[0]
-        return acc * (1.3 / math.sqrt(total))  # 1.3: bilinear upsampling lowers the std
+        if acc.shape[2:] != (h, w):
+            acc = F.interpolate(acc, size=(h, w), mode="bilinear", align_corners=True)
+        return acc[0] * (1.3 / math.sqrt(total))  # 1.3: bilinear upsampling lowers the std
 
     def _photo(self, pool: list[Tensor], h: int, w: int) -> Tensor:
         rng = self.rng
@@ -349,9 +358,9 @@ def _lerp_columns(tile: Tensor, u: Tensor) -> Tensor:
     """Sample tile (3, R, Wt) at fractional column u (R, C), row r of u reading row r: (3, R, C)."""
     i0 = u.floor().clamp_(0, tile.shape[2] - 2)
     w = (u - i0).clamp_(0, 1)
-    i0 = i0.long().expand(3, -1, -1)
-    v0 = torch.gather(tile, 2, i0)
-    return v0.addcmul_(w, torch.gather(tile, 2, i0 + 1) - v0)
+    i0 = i0.long()
+    v0 = torch.gather(tile, 2, i0.expand(3, -1, -1))
+    return v0.addcmul_(w, torch.gather(tile, 2, (i0 + 1).expand(3, -1, -1)) - v0)
 
 
 def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[Tensor | None, Tensor]:
@@ -364,11 +373,12 @@ def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[T
     H, W = cfg.height, cfg.width
     xs = torch.arange(W, device=dev, dtype=torch.float32)[None, :]
     ys = torch.arange(H, device=dev, dtype=torch.float32)[:, None]
-    # A plane never hides a point in front of it, and a visible point is in front of the background
-    # planes, so 'query' skips them. It needs left columns x whose x - D lands in [xr0, xr1) and whose
-    # D is below the layer's: x < xr1 + d_max.
-    z = torch.full((H, W), -1.0, device=dev) if view == "query" else None
-    rgb = None
+    # Background layers split the rows and fill them: they are copied, not z-tested. A plane never
+    # hides a point in front of it and a visible point is in front of the background, so 'query'
+    # skips them; it needs left columns x whose x - D lands in [xr0, xr1) and whose D is below the
+    # layer's: x < xr1 + d_max.
+    z = torch.full((H, W), -1.0, device=dev) if view == "query" else torch.empty(H, W, device=dev)
+    rgb = torch.empty(3, H, W, device=dev) if view != "query" else None
     for L in scene.layers:
         y0, y1 = L.y0, L.y1
         if view == "left":
@@ -390,11 +400,12 @@ def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[T
         tex = None
         if view != "query":
             tex = L.tile[:, :, c0 - L.x0 : c1 - L.x0] if view == "left" else _lerp_columns(L.tile, xl - L.x0)
-        if z is None:  # the far wall fills the whole view
-            z, rgb = d.contiguous(), None if tex is None else tex.contiguous()
+        if L.shape is None:
+            z[y0:y1, c0:c1] = d
+            rgb[:, y0:y1, c0:c1] = tex
             continue
-        if L.shape is not None:  # outside the shape, push d far behind everything (exact where inside)
-            d = torch.sub(d, (~L.shape.inside(xl, ys[y0:y1])).float(), alpha=1e4)
+        # outside the shape, push d far behind everything (and keep it exact inside)
+        d = torch.sub(d, (~L.shape.inside(xl, ys[y0:y1])).float(), alpha=1e4)
         zs = z[y0:y1, c0:c1]
         win = d > zs
         z[y0:y1, c0:c1] = torch.maximum(zs, d)

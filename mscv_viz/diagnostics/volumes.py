@@ -1,0 +1,267 @@
+"""Cost and correlation volumes for display: winner-take-all disparity, compact quantisation,
+epipolar slices, and a 4-path SGM cost so the SGBM baseline has a volume of its own.
+
+A `Volume` is one (D, h, w) float32 array at stride s of the input: pixel (x, y) of the full
+image is (x // s, y // s) of the volume and index k is the full-resolution disparity k * s.
+Polarity is explicit: "cost" (lower is better: census, AD, SAD, SGM) or "similarity" (higher
+is better: correlation). Nothing here flips a sign; `best_index` picks argmin or argmax.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mscv_viz.diagnostics.colors import scalar_to_rgb
+from mscv_viz.model.stages import Stages
+
+POLARITIES = ("cost", "similarity")
+
+
+@dataclass(frozen=True)
+class Volume:
+    """One matching volume of a pair (batch index 0)."""
+
+    name: str  # short key: census, ad_u, ad_v, corr_s2, corr_s4, sad_s2, sgm_s2
+    data: np.ndarray  # (D, h, w) float32
+    stride: int  # full-resolution pixels per volume pixel (and per disparity index)
+    polarity: str  # "cost" or "similarity"
+    label: str  # what a person reads in the viewer
+    known_range: tuple[float | None, float | None] = (None, None)  # fixed bounds where the op has them
+
+    def __post_init__(self) -> None:
+        if self.polarity not in POLARITIES:
+            raise ValueError(f"polarity must be one of {POLARITIES}, got {self.polarity!r}")
+        if self.data.ndim != 3:
+            raise ValueError(f"volume {self.name} must be (D, h, w), got {self.data.shape}")
+
+    @property
+    def num_disp(self) -> int:
+        return self.data.shape[0]
+
+    @property
+    def disparities_px(self) -> np.ndarray:
+        """(D,) full-resolution disparity of each index."""
+        return np.arange(self.num_disp, dtype=np.float32) * self.stride
+
+
+# Stages field -> (key, stride, polarity, label, known range). Census is a Hamming distance of
+# 24-bit codes, so 0..24 exactly; AD is an absolute difference, so >= 0.
+STAGE_VOLUMES: tuple[tuple[str, str, int, str, str, tuple[float | None, float | None]], ...] = (
+    ("census_cost_s2", "census", 2, "cost", "census Hamming distance, 5x5 on Y (cost)", (0.0, 24.0)),
+    ("ad_u_cost_s2", "ad_u", 2, "cost", "|U_l(x) - U_r(x-d)| (cost)", (0.0, None)),
+    ("ad_v_cost_s2", "ad_v", 2, "cost", "|V_l(x) - V_r(x-d)| (cost)", (0.0, None)),
+    ("corr_s2", "corr_s2", 2, "similarity", "feature correlation at 1/2 (similarity)", (None, None)),
+    ("corr_s4", "corr_s4", 4, "similarity", "feature correlation at 1/4 (similarity)", (None, None)),
+)
+
+
+def volumes_from_stages(stages: Stages) -> list[Volume]:
+    """The matching volumes an MSCVNet run computed (ablated ones are absent), as float32 numpy."""
+    out = []
+    for field, key, stride, polarity, label, known in STAGE_VOLUMES:
+        tensor = getattr(stages, field)
+        if tensor is not None:
+            data = np.ascontiguousarray(tensor[0].detach().float().cpu().numpy())
+            out.append(Volume(key, data, stride, polarity, label, known))
+    return out
+
+
+def best_index(data: np.ndarray, polarity: str, axis: int = 0) -> np.ndarray:
+    """Index of the best match along `axis`: argmin for a cost, argmax for a similarity (first on ties)."""
+    if polarity == "cost":
+        return np.argmin(data, axis=axis)
+    if polarity == "similarity":
+        return np.argmax(data, axis=axis)
+    raise ValueError(f"polarity must be one of {POLARITIES}, got {polarity!r}")
+
+
+def upsample_nearest(image: np.ndarray, stride: int, shape: tuple[int, int]) -> np.ndarray:
+    """(h, w) at `stride` -> (H, W): full pixel (x, y) takes volume pixel (x // stride, y // stride)."""
+    H, W = shape
+    rows = np.minimum(np.arange(H) // stride, image.shape[0] - 1)
+    cols = np.minimum(np.arange(W) // stride, image.shape[1] - 1)
+    return image[rows[:, None], cols[None, :]]
+
+
+def wta_disparity(volume: Volume, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Winner-take-all disparity of `volume` alone, in full-resolution pixels (float32).
+
+    (h, w) at the volume's stride, or nearest-up-sampled to `shape` = (H, W) of the input.
+    """
+    d = best_index(volume.data, volume.polarity).astype(np.float32) * volume.stride
+    return upsample_nearest(d, volume.stride, shape) if shape is not None else d
+
+
+@dataclass(frozen=True)
+class QuantizedVolume:
+    """uint8 storage of a volume: value = offset + scale * q. `value_range` is the display range
+    in stored (q) units, what a viewer's colour map should span."""
+
+    data: np.ndarray  # (D, h, w) uint8
+    offset: float
+    scale: float
+    value_range: tuple[float, float]
+
+    def dequantize(self) -> np.ndarray:
+        return (self.offset + self.scale * self.data.astype(np.float32)).astype(np.float32)
+
+    @property
+    def real_range(self) -> tuple[float, float]:
+        """`value_range` in the volume's own units."""
+        return (self.offset + self.scale * self.value_range[0], self.offset + self.scale * self.value_range[1])
+
+
+def robust_range(data: np.ndarray, percentiles: tuple[float, float] = (0.5, 99.5), samples: int = 1 << 20
+                 ) -> tuple[float, float]:
+    """(lo, hi) percentiles of the finite values, from an even subsample of at most `samples`."""
+    flat = data.reshape(-1)
+    flat = flat[:: max(1, flat.size // samples)]
+    flat = flat[np.isfinite(flat)]
+    if flat.size == 0:
+        return 0.0, 1.0
+    lo, hi = (float(v) for v in np.percentile(flat, percentiles))
+    return (lo, hi) if hi > lo else (lo, lo + 1.0)
+
+
+def quantize_volume(data: np.ndarray, lo: float | None = None, hi: float | None = None) -> QuantizedVolume:
+    """Compact uint8 copy of a (D, h, w) volume (4x smaller than float32).
+
+    Integer-valued volumes inside 0..255 (census Hamming distances) are stored exactly. Others
+    are mapped linearly from [lo, hi] (default: the 0.5 / 99.5 percentiles) to 0..255 and
+    clipped, a step of (hi - lo) / 255. NaN becomes 0.
+    """
+    data = np.asarray(data, dtype=np.float32)
+    finite = data[np.isfinite(data)]
+    if finite.size and finite.min() >= 0 and finite.max() <= 255 and np.array_equal(finite, np.round(finite)):
+        q = np.nan_to_num(data, nan=0.0).astype(np.uint8)
+        vr = (float(finite.min()) if lo is None else lo, float(finite.max()) if hi is None else hi)
+        return QuantizedVolume(q, 0.0, 1.0, (vr[0], vr[1] if vr[1] > vr[0] else vr[0] + 1.0))
+    rlo, rhi = robust_range(data)
+    lo = rlo if lo is None else lo
+    hi = rhi if hi is None else hi
+    if not hi > lo:
+        hi = lo + 1.0
+    scale = (hi - lo) / 255.0
+    q = np.clip(np.round((np.nan_to_num(data, nan=lo) - lo) / scale), 0, 255).astype(np.uint8)
+    return QuantizedVolume(q, lo, scale, (0.0, 255.0))
+
+
+def quantize(volume: Volume) -> QuantizedVolume:
+    """`quantize_volume` with the volume's known bounds (census: exactly 0..24)."""
+    return quantize_volume(volume.data, *volume.known_range)
+
+
+def epipolar_slice(volume: Volume, row: int) -> np.ndarray:
+    """(D, w) slice of volume row `row` (volume pixels): disparity down, x across."""
+    if not 0 <= row < volume.data.shape[1]:
+        raise ValueError(f"row {row} outside the volume's 0..{volume.data.shape[1] - 1}")
+    return volume.data[:, row, :]
+
+
+def epipolar_rgb(
+    volume: Volume,
+    row: int,
+    ground_truth: np.ndarray | None = None,
+    prediction: np.ndarray | None = None,
+    value_range: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """(D, w, 3) uint8 image of one epipolar slice, best matches bright (magma), with the
+    winner-take-all path in white, the ground truth (full-res (H, W), NaN = none) in green and the
+    prediction in red, both sampled at full-resolution row row * stride and column x * stride."""
+    sl = epipolar_slice(volume, row).astype(np.float32)
+    lo, hi = value_range if value_range is not None else robust_range(sl, (1, 99))
+    score = (hi - sl) if volume.polarity == "cost" else (sl - lo)
+    rgb = scalar_to_rgb(score, 0.0, hi - lo, "magma")
+    D, w = sl.shape
+    cols = np.arange(w)
+    rgb[best_index(sl, volume.polarity), cols] = (255, 255, 255)
+    for disp, colour in ((prediction, (255, 40, 40)), (ground_truth, (40, 255, 40))):
+        if disp is None:
+            continue
+        y = min(row * volume.stride, disp.shape[0] - 1)
+        xs = np.minimum(cols * volume.stride, disp.shape[1] - 1)
+        k = np.round(disp[y, xs] / volume.stride)
+        ok = np.isfinite(k) & (k >= 0) & (k < D)
+        rgb[k[ok].astype(int), cols[ok]] = colour
+    return rgb
+
+
+# --- The SGBM baseline's own volume ---------------------------------------------------------
+
+
+def gray_s2(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB -> (ceil(H/2), ceil(W/2)) float32 grey 0..255, 2x2 mean (edge replicated)."""
+    g = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    H, W = g.shape
+    g = np.pad(g, ((0, H % 2), (0, W % 2)), mode="edge")
+    return g.reshape(g.shape[0] // 2, 2, g.shape[1] // 2, 2).mean(axis=(1, 3))
+
+
+def sad_volume(left: np.ndarray, right: np.ndarray, num_disp: int, block: int = 5) -> np.ndarray:
+    """(D, h, w) block SAD of grey images: sum over a block x block window of |L(x) - R(x - d)|.
+    Columns x < d take the partner clamped to column 0 (the project's rule for missing partners)."""
+    h, w = left.shape
+    out = np.empty((num_disp, h, w), np.float32)
+    for d in range(num_disp):
+        shifted = np.concatenate([np.repeat(right[:, :1], min(d, w), axis=1), right[:, : max(w - d, 0)]], axis=1)
+        out[d] = cv2.boxFilter(np.abs(left - shifted), -1, (block, block), normalize=False,
+                               borderType=cv2.BORDER_REPLICATE)
+    return out
+
+
+def _aggregate_path(cost: np.ndarray, p1: float, p2: float, axis: int, reverse: bool) -> np.ndarray:
+    """One SGM scan: L(p) = C(p) + min(L(p-r), L(p-r, d+-1) + P1, min L(p-r) + P2) - min L(p-r)."""
+    c = np.moveaxis(cost, axis, 0)  # (n, D, m)
+    order = range(c.shape[0] - 1, -1, -1) if reverse else range(c.shape[0])
+    out = np.empty_like(c)
+    prev = None
+    for i in order:
+        if prev is None:
+            cur = c[i].copy()
+        else:
+            best_prev = prev.min(axis=0, keepdims=True)
+            cand = np.minimum(prev, best_prev + p2)
+            cand[1:] = np.minimum(cand[1:], prev[:-1] + p1)
+            cand[:-1] = np.minimum(cand[:-1], prev[1:] + p1)
+            cur = c[i] + cand - best_prev
+        out[i] = cur
+        prev = cur
+    return np.moveaxis(out, 0, axis)
+
+
+def sgm_volume(cost: np.ndarray, p1: float, p2: float) -> np.ndarray:
+    """(D, h, w) cost aggregated along 4 paths (left, right, up, down), averaged."""
+    cost = np.asarray(cost, dtype=np.float32)
+    total = np.zeros_like(cost)
+    for axis, reverse in ((2, False), (2, True), (1, False), (1, True)):
+        total += _aggregate_path(cost, p1, p2, axis, reverse)
+    return total / 4.0
+
+
+def sgbm_volumes(left: np.ndarray, right: np.ndarray, max_disp: int = 192, block: int = 5) -> list[Volume]:
+    """The SGBM baseline's cost at 1/2 resolution: the block SAD data term and its 4-path SGM
+    aggregation (P1 = 8 block^2, P2 = 32 block^2, OpenCV's penalties for one channel).
+
+    OpenCV does not expose its own volume; this re-implementation uses the same block size and
+    penalty ratios, so its winner-take-all path shows what SGBM optimises, not its exact output.
+    """
+    num_disp = math.ceil(max_disp / 2)
+    gl, gr = gray_s2(left), gray_s2(right)
+    sad = sad_volume(gl, gr, num_disp, block)
+    sgm = sgm_volume(sad, 8.0 * block**2, 32.0 * block**2)
+    return [
+        Volume("sad_s2", sad, 2, "cost", f"block SAD {block}x{block} on grey at 1/2 (cost)", (0.0, None)),
+        Volume("sgm_s2", sgm, 2, "cost", "4-path SGM aggregation of the SAD at 1/2 (cost)", (0.0, None)),
+    ]
+
+
+def find_volume(volumes: Sequence[Volume], name: str) -> Volume:
+    for v in volumes:
+        if v.name == name:
+            return v
+    raise KeyError(f"no volume {name!r} (have {', '.join(v.name for v in volumes)})")
