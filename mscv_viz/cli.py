@@ -244,7 +244,7 @@ def cmd_train(args) -> int:
         num_workers=args.workers, validate_every=args.validate_every, validation_root=args.validation_root,
         checkpoint_every=args.checkpoint_every, seed=args.seed, threads=args.threads,
     )
-    path = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    path = train(cfg, args.out, resume=args.resume, progress=not args.no_progress, steps=args.steps)
     log.info("checkpoint: %s", path)
     return 0
 

@@ -88,3 +88,19 @@ def disparity_to_points(
     index = v.astype(np.int64) * W + u
     rgb = image.reshape(-1, 3)[index] if image is not None else np.full((len(index), 3), 160, np.uint8)
     return PointCloud(xyz.astype(np.float32), np.ascontiguousarray(rgb, dtype=np.uint8), index, (H, W))
+
+
+def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
+    """Keep one point (the first in pixel order) per cube of side `voxel_m`; <= 0 keeps all.
+
+    Near surfaces of a stereo cloud are far denser than distant ones, so a few centimetres
+    shrink a KITTI cloud several times while distant structure keeps every point.
+    """
+    if voxel_m <= 0 or len(cloud) == 0:
+        return cloud
+    keys = np.floor(cloud.xyz / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    extent = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * extent[1] + keys[:, 1]) * extent[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    return cloud.subset(np.sort(first))

@@ -18,7 +18,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 import torch
@@ -66,7 +66,9 @@ class ProceduralStereoConfig:
 
     def __post_init__(self) -> None:
         if self.height < 8 or self.width < 8 or self.max_disparity < 2:
-            raise ValueError(f"image {self.height}x{self.width} or max_disparity {self.max_disparity} too small")
+            raise ValueError(
+                f"{self.height}x{self.width} image, max_disparity {self.max_disparity}: too small"
+            )
         if len(self.texture_weights) != len(TEXTURES) or sum(self.texture_weights) <= 0:
             raise ValueError(f"texture_weights needs {len(TEXTURES)} weights ({', '.join(TEXTURES)})")
         if sum(self.shape_weights) <= 0 or self.num_objects[0] > self.num_objects[1]:
@@ -97,7 +99,8 @@ class _Shape:
         """Boolean mask at left-image points (x, y), broadcasting shapes."""
         dx, dy = x - self.cx, y - self.cy
         u = dx * self.cos + dy * self.sin
-        v = (dy * self.cos - dx * self.sin) / self.ay if self.kind == "polygon" else dy * self.cos - dx * self.sin
+        v = dy * self.cos - dx * self.sin
+        v = v / self.ay if self.kind == "polygon" else v
         if self.kind == "ellipse":
             return (u * (1 / self.ax)).square_() + (v * (1 / self.ay)).square_() <= 1.0
         if self.kind == "polygon":  # star polygon, vertices at equal angles: the sector is one floor
@@ -140,6 +143,7 @@ class _Layer:
     xr0: int
     xr1: int
     d_max: float  # largest disparity over the tile
+    offset: int  # where the flattened tile starts in the scene's atlas
 
     @property
     def x1(self) -> int:
@@ -186,7 +190,7 @@ class _Scene:
 
     @staticmethod
     def _fit(a: float, b: float, c: float, box: tuple, lo: float, hi: float) -> tuple[float, float, float]:
-        """Shrink the slope, then shift, so that a + b x + c y lies in [lo, hi] over `box` (x0, x1, y0, y1)."""
+        """Shrink the slope, then shift, so that a + b x + c y is in [lo, hi] over box (x0, x1, y0, y1)."""
         xs, ys = np.array(box[:2], float)[:, None], np.array(box[2:], float)[None, :]
         vals = a + b * xs + c * ys
         if (span := vals.max() - vals.min()) > hi - lo:
@@ -212,7 +216,14 @@ class _Scene:
         xr = cx - d  # right-view columns of the corners; x_r is affine in (x, y)
         xr0, xr1 = max(0, math.floor(xr.min()) - 1), min(self.cfg.width, math.ceil(xr.max()) + 2)
         tile = self._texture(y1 - y0, x1 - x0)
-        self.layers.append(_Layer(float(a), float(b), float(c), shape, x0, y0, tile, xr0, xr1, float(d.max())))
+        offset = self.layers[-1].offset + self.layers[-1].tile[0].numel() if self.layers else 0
+        a, b, c, d_max = float(a), float(b), float(c), float(d.max())
+        self.layers.append(_Layer(a, b, c, shape, x0, y0, tile, xr0, xr1, d_max, offset))
+
+    @cached_property
+    def atlas(self) -> Tensor:
+        """All tiles flattened side by side, (3, N): colour is looked up once per pixel, for the winner."""
+        return torch.cat([L.tile.reshape(3, -1) for L in self.layers], 1)
 
     def _add_object(self) -> None:
         cfg, rng, H, W = self.cfg, self.rng, self.cfg.height, self.cfg.width
@@ -233,7 +244,8 @@ class _Scene:
             eu, ev = np.roll(pu, -1) - pu, np.roll(pv, -1) - pv  # edge k: vertex k -> k + 1 (CCW)
             edges = np.stack([-ev, eu, eu * pv - ev * pu])
             ax, ay = 1.0, rng.uniform(0.5, 1.0)
-            extra = {"edges": torch.tensor(edges, dtype=torch.float32, device=self.dev), "verts": np.stack([pu, pv])}
+            edges = torch.tensor(edges, dtype=torch.float32, device=self.dev)
+            extra = {"edges": edges, "verts": np.stack([pu, pv])}
         else:  # thin: pole, bar or fence
             width = rng.uniform(*cfg.thin_width)
             ax, ay = width / 2, H * rng.uniform(0.1, 0.6)
@@ -252,7 +264,8 @@ class _Scene:
         g = 0.0 if rng.random() < cfg.fronto_prob else cfg.max_slope * rng.random() ** 2
         psi = rng.uniform(0, 2 * np.pi)
         b, c = g * math.cos(psi), g * math.sin(psi)
-        plane = self._fit(d0 - b * cx - c * cy, b, c, (box[0], box[1] - 1, box[2], box[3] - 1), 0.0, self.ceiling)
+        corners = (box[0], box[1] - 1, box[2], box[3] - 1)
+        plane = self._fit(d0 - b * cx - c * cy, b, c, corners, 0.0, self.ceiling)
         self._add(plane, shape, box)
 
     # ---- textures: (3, h, w) float32 in [0, 1] over a layer's tile ----
@@ -270,24 +283,24 @@ class _Scene:
             ys = torch.arange(h, device=self.dev, dtype=torch.float32)[:, None]
             xs = torch.arange(w, device=self.dev, dtype=torch.float32)[None, :]
             t, s = xs * math.cos(th) + ys * math.sin(th), ys * math.cos(th) - xs * math.sin(th)
-            p = math.exp(rng.uniform(math.log(3.0), math.log(40.0)))  # period, pixels
+            f = math.pi / math.exp(rng.uniform(math.log(3.0), math.log(40.0)))  # pi / period in px
             if kind == "stripes":
                 k = float(rng.uniform(1, 8))  # edge sharpness: sine to near-square wave
-                m = 0.5 + 0.5 * torch.tanh(k * torch.sin(t * (2 * math.pi / p) + float(rng.uniform(0, 6.3)))) / math.tanh(k)
+                m = torch.tanh(torch.sin(t * (2 * f) + float(rng.uniform(0, 6.3))).mul_(k))
+                m = m.mul_(0.5 / math.tanh(k)).add_(0.5)
             elif kind == "checker":
-                m = 0.5 + 0.5 * torch.sign(torch.sin(t * (math.pi / p))) * torch.sign(torch.sin(s * (math.pi / p)))
+                m = (torch.sin(t * f).sign() * torch.sin(s * f).sign()).mul_(0.5).add_(0.5)
             else:
                 m = (t - t.min()) / float(h + w)
-            tex = torch.addcmul(c1, c2 - c1, m[None] if m.dim() == 2 else m)
+            tex = torch.addcmul(c1, c2 - c1, m)
         elif kind == "blobs":
-            m = torch.sigmoid(float(rng.uniform(2, 10)) * self._fractal(1, h, w, rng.uniform(3, 8), 4, 0.5))
-            tex = torch.addcmul(c1, c2 - c1, m[None] if m.dim() == 2 else m)
-        else:  # multi-scale value noise: luminance octaves times a tint, plus coarse chroma
-            finest, octaves = float(rng.choice([1.0, 1.5, 2.0, 3.0])), int(rng.integers(3, 7))
-            lum = self._fractal(1, h, w, finest, octaves, rng.uniform(0.4, 0.85))
-            tint = torch.as_tensor(rng.uniform(0.7, 1.3, (3, 1, 1)) * rng.uniform(0.05, 0.3), device=self.dev)
-            tex = torch.addcmul(c1, lum, tint.float()).add_(self._fractal(3, h, w, rng.uniform(8, 32), 1, 1.0),
-                                                            alpha=rng.uniform(0.0, 0.1))  # coarse chroma
+            m = torch.sigmoid(float(rng.uniform(2, 10)) * self._fractal(h, w, rng.uniform(3, 8), 4, 0.5))
+            tex = torch.addcmul(c1, c2 - c1, m)
+        else:  # multi-scale value noise; a per-channel contrast makes it vary in colour too
+            finest, octaves = float(rng.choice([1.0, 1.5, 2.0, 3.0])), int(rng.integers(3, 6))
+            lum = self._fractal(h, w, finest, octaves, rng.uniform(0.4, 0.85))
+            tint = rng.uniform(0.4, 1.6, (3, 1, 1)) * rng.uniform(0.05, 0.3)
+            tex = torch.addcmul(c1, lum, torch.as_tensor(tint, dtype=torch.float32, device=self.dev))
         return tex.add_(self._noise(h, w), alpha=rng.uniform(0.0, 0.04)).clamp_(0, 1)
 
     def _colour(self) -> Tensor:
@@ -301,18 +314,22 @@ class _Scene:
         y, x = self.rng.integers(0, (self.bank.shape[0] - h + 1, self.bank.shape[1] - w + 1))
         return self.bank[y : y + h, x : x + w]
 
-    def _fractal(self, ch: int, h: int, w: int, finest: float, octaves: int, rough: float) -> Tensor:
-        """(ch, h, w) sum of value-noise octaves of period finest * 2^k px, upsampled coarse to fine; std ~ 1."""
+    def _fractal(self, h: int, w: int, finest: float, octaves: int, rough: float) -> Tensor:
+        """(1, h, w) value-noise octaves of period finest * 2^k px, summed coarse to fine; std ~ 1."""
         acc, total = None, 0.0
         for k in reversed(range(octaves)):
-            s, amp = finest * 2**k, rough**k
+            s, amp = finest * 2**k, float(rough) ** k
             size = (h, w) if s <= 1 else (math.ceil(h / s) + 1, math.ceil(w / s) + 1)
-            n = (self._noise(*size)[None, None] if ch == 1 else torch.stack([self._noise(*size) for _ in range(ch)])[None]) * amp
-            acc = n if acc is None else F.interpolate(acc, size=size, mode="bilinear", align_corners=True) + n
+            n = self._noise(*size)[None, None] * amp
+            acc = (
+                n
+                if acc is None
+                else F.interpolate(acc, size=size, mode="bilinear", align_corners=True).add_(n)
+            )
             total += amp * amp
         if acc.shape[2:] != (h, w):
             acc = F.interpolate(acc, size=(h, w), mode="bilinear", align_corners=True)
-        return acc[0] * (1.3 / math.sqrt(total))  # 1.3: bilinear upsampling lowers the std
+        return acc[0].mul_(1.3 / math.sqrt(total))  # 1.3: bilinear upsampling lowers the std
 
     def _photo(self, pool: list[Tensor], h: int, w: int) -> Tensor:
         rng = self.rng
@@ -342,7 +359,9 @@ def _photo_pool(device: str) -> list[Tensor]:
         import cv2
         import skimage.data
     except ImportError:
-        warnings.warn("scikit-image is needed for photo textures (pip install scikit-image); using noise", stacklevel=2)
+        warnings.warn(
+            "photo textures need scikit-image (pip install scikit-image): noise instead", stacklevel=2
+        )
         return []
     pool = []
     for name in PHOTO_NAMES:
@@ -354,20 +373,13 @@ def _photo_pool(device: str) -> list[Tensor]:
     return pool
 
 
-def _lerp_columns(tile: Tensor, u: Tensor) -> Tensor:
-    """Sample tile (3, R, Wt) at fractional column u (R, C), row r of u reading row r: (3, R, C)."""
-    i0 = u.floor().clamp_(0, tile.shape[2] - 2)
-    w = (u - i0).clamp_(0, 1)
-    i0 = i0.long()
-    v0 = torch.gather(tile, 2, i0.expand(3, -1, -1))
-    return v0.addcmul_(w, torch.gather(tile, 2, (i0 + 1).expand(3, -1, -1)) - v0)
-
-
 def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[Tensor | None, Tensor]:
     """Z-buffer the layers in one view: (rgb (3, H, W) or None, disparity (H, W)).
 
     view 'left' samples at integer left columns, 'right' at integer right columns; 'query' returns
     the right view's winning disparity at fractional right columns `query` (H, W), without colour.
+    Layers only compete on disparity and leave the atlas position of their texture sample; colour
+    is read once at the end, linearly between two tile columns in the right view.
     """
     cfg, dev = scene.cfg, scene.dev
     H, W = cfg.height, cfg.width
@@ -378,7 +390,11 @@ def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[T
     # skips them; it needs left columns x whose x - D lands in [xr0, xr1) and whose D is below the
     # layer's: x < xr1 + d_max.
     z = torch.full((H, W), -1.0, device=dev) if view == "query" else torch.empty(H, W, device=dev)
-    rgb = torch.empty(3, H, W, device=dev) if view != "query" else None
+    atlas = scene.atlas if view != "query" else None
+    # integer-valued atlas positions must stay exact in float32
+    pos_dtype = torch.float32 if atlas is None or atlas.shape[1] < 2**24 else torch.float64
+    pos = torch.empty(H, W, device=dev, dtype=pos_dtype)
+    frac = torch.empty(H, W, device=dev) if view == "right" else None
     for L in scene.layers:
         y0, y1 = L.y0, L.y1
         if view == "left":
@@ -397,25 +413,44 @@ def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[T
         else:
             xl = ((xs[:, c0:c1] if view == "right" else query[y0:y1, c0:c1]) + h) * (1.0 / (1.0 - L.b))
         d = (L.b * xl + h).expand(y1 - y0, c1 - c0)
-        tex = None
         if view != "query":
-            tex = L.tile[:, :, c0 - L.x0 : c1 - L.x0] if view == "left" else _lerp_columns(L.tile, xl - L.x0)
+            row = (ys[y0:y1] - L.y0).to(pos_dtype) * L.tile.shape[2] + (L.offset - L.x0)
+            if view == "right":
+                col = xl.floor().clamp_(L.x0, L.x1 - 2)
+                w = (xl - col).clamp_(0, 1)
+            else:
+                col = xl
+            p = (row + col).expand(y1 - y0, c1 - c0)
         if L.shape is None:
             z[y0:y1, c0:c1] = d
-            rgb[:, y0:y1, c0:c1] = tex
+            pos[y0:y1, c0:c1] = p
+            if frac is not None:
+                frac[y0:y1, c0:c1] = w
             continue
         # outside the shape, push d far behind everything (and keep it exact inside)
         d = torch.sub(d, (~L.shape.inside(xl, ys[y0:y1])).float(), alpha=1e4)
         zs = z[y0:y1, c0:c1]
         win = d > zs
         z[y0:y1, c0:c1] = torch.maximum(zs, d)
-        if rgb is not None:
-            rs = rgb[:, y0:y1, c0:c1]
-            rs.addcmul_(win.float(), tex - rs)
-    return rgb, z
+        if view != "query":
+            win = win.to(pos_dtype)
+            ps = pos[y0:y1, c0:c1]
+            ps.addcmul_(win, p - ps)
+            if frac is not None:
+                fs = frac[y0:y1, c0:c1]
+                fs.addcmul_(win.float(), w - fs)
+    if atlas is None:
+        return None, z
+    i0 = pos.round_().long().view(-1)  # round: the blend above is exact only up to float rounding
+    rgb = atlas.index_select(1, i0)
+    if frac is not None:
+        rgb.addcmul_(frac.view(1, -1), atlas.index_select(1, i0 + 1) - rgb)
+    return rgb.view(3, H, W), z
 
 
-def _photometric(img: Tensor, cfg: ProceduralStereoConfig, rng: np.random.Generator, bank: Tensor, rows: int) -> Tensor:
+def _photometric(
+    img: Tensor, cfg: ProceduralStereoConfig, rng: np.random.Generator, bank: Tensor, rows: int
+) -> Tensor:
     """Per-sample blur, colour gain, gamma and noise on (B, 3, H, W) in [0, 1], in place.
 
     Noise is cropped from `bank` starting at rows [rows, rows + 32): give each view its own range so
@@ -423,16 +458,20 @@ def _photometric(img: Tensor, cfg: ProceduralStereoConfig, rng: np.random.Genera
     """
     B, _, H, W = img.shape
     for i in np.flatnonzero(rng.random(B) < cfg.blur_prob):  # separable Gaussian, radius 2
-        k = np.exp(-(np.arange(-2, 3) ** 2) / (2 * rng.uniform(*cfg.blur_sigma) ** 2))
-        k /= k.sum()
+        k = np.exp(-(np.arange(-2, 3) ** 2) / (2 * rng.uniform(*cfg.blur_sigma) ** 2)).tolist()
         x = F.pad(img[i : i + 1], (2, 2, 2, 2), mode="replicate")[0]
-        x = sum(float(k[j]) * x[:, :, j : j + W] for j in range(5))
-        img[i] = sum(float(k[j]) * x[:, j : j + H] for j in range(5))
-    per = torch.as_tensor(
-        np.concatenate([rng.uniform(*cfg.gain, (B, 1)) * rng.uniform(1 - cfg.colour_shift, 1 + cfg.colour_shift, (B, 3)),
-                        rng.uniform(*cfg.gamma, (B, 1))], 1), dtype=torch.float32, device=img.device
-    )[:, :, None, None]  # fmt: skip
-    img.mul_(per[:, :3]).clamp_(1e-6, 1).log_().mul_(per[:, 3:]).exp_()  # gain, then gamma
+        for dim, n in ((2, W), (1, H)):
+            out = x.narrow(dim, 2, n) * k[2]
+            for j in (0, 1, 3, 4):
+                out.add_(x.narrow(dim, j, n), alpha=k[j])
+            x = out
+        img[i] = x / sum(k) ** 2
+    shift = rng.uniform(1 - cfg.colour_shift, 1 + cfg.colour_shift, (B, 3))
+    gain, gamma = (
+        torch.as_tensor(a, dtype=torch.float32, device=img.device)[:, :, None, None]
+        for a in (rng.uniform(*cfg.gain, (B, 1)) * shift, rng.uniform(*cfg.gamma, (B, 1)))
+    )
+    img.mul_(gain).clamp_(1e-6, 1).log_().mul_(gamma).exp_()  # x^gamma as exp(gamma log x): 3x faster
     for i, std in enumerate(rng.uniform(*cfg.noise_std, B)):
         for ch in range(3):
             y, x = rows + rng.integers(0, 32), rng.integers(0, bank.shape[1] - W + 1)
@@ -465,7 +504,8 @@ def generate_batch(
     rng, gen = np.random.default_rng(seed), torch.Generator(device=dev).manual_seed(seed)
     H, W = config.height, config.width
     bank = torch.randn((H + 64, W + config.max_disparity + 64), generator=gen, device=dev)
-    out: dict[str, list[Tensor]] = {k: [] for k in ("left", "right", "disparity", "disparity_right", "occlusion")}
+    out: dict[str, list[Tensor]] = {k: [] for k in ("left", "right", "disparity", "disparity_right")}
+    out["occlusion"] = []
     xs = torch.arange(W, device=dev, dtype=torch.float32)
     for _ in range(batch_size):
         scene = _Scene(config, rng, bank)
@@ -490,8 +530,12 @@ class ProceduralStereoDataset(torch.utils.data.Dataset):
     """Map-style dataset of procedural samples: item i is generate_batch(1, base_seed + i) unbatched,
     a dict of (3, H, W) / (1, H, W) tensors. Safe with DataLoader workers (no shared state)."""
 
-    def __init__(self, config: ProceduralStereoConfig = ProceduralStereoConfig(),  # noqa: B008
-                 length: int = 100_000, base_seed: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        config: ProceduralStereoConfig = ProceduralStereoConfig(),  # noqa: B008 (frozen)
+        length: int = 100_000,
+        base_seed: int = 0,
+    ) -> None:
         self.config, self.length, self.base_seed = config, length, base_seed
 
     def __len__(self) -> int:
@@ -504,15 +548,22 @@ class ProceduralStereoDataset(torch.utils.data.Dataset):
 
 
 def _bench(batch: int, height: int, width: int, repeats: int) -> None:
+    """Mean time per batch on one thread over seeds 1..repeats; CPU time too, as a busy machine
+    inflates wall time. Baseline: the same scenes without the occlusion pass."""
     torch.set_num_threads(1)
-    for occ in (True, False):
+    base = None
+    for occ in (False, True):
         cfg = ProceduralStereoConfig(height=height, width=width, occlusion=occ)
         generate_batch(batch, 0, cfg)  # warm-up, loads the photo pool
-        t0 = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.thread_time()
         for i in range(repeats):
             generate_batch(batch, i + 1, cfg)
-        dt = (time.perf_counter() - t0) / repeats
-        print(f"batch {batch} x {height}x{width}, 1 thread, occlusion={occ}: {dt * 1e3:.1f} ms per batch")
+        wall, cpu = [(time.perf_counter() - wall) / repeats, (time.thread_time() - cpu) / repeats]
+        base = base or wall
+        print(
+            f"batch {batch} of {height}x{width}, 1 thread, occlusion={occ}: {wall * 1e3:.1f} ms wall, "
+            f"{cpu * 1e3:.1f} ms CPU per batch ({wall / base:.2f}x the run without occlusion)"
+        )
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 
 @dataclass(frozen=True)
@@ -13,6 +13,7 @@ class TrainConfig:
     data: str = "procedural"  # "procedural", "sceneflow", "kitti" (2012 + 2015 combined), "kitti2015", "kitti2012"
     data_roots: tuple[str, ...] = ()  # dataset root folders (one per dataset for "kitti")
     model_preset: str = "mscvnet-fast"  # a name from mscv_viz.config.PRESETS
+    model_overrides: dict = field(default_factory=dict)  # MSCVConfig fields replaced on the preset (tests shrink it)
     steps: int = 100_000  # total optimizer steps
     batch_size: int = 4  # per process
     crop: tuple[int, int] = (128, 256)  # training crop (height, width), multiples of 16
@@ -47,6 +48,8 @@ class TrainConfig:
                 raise ValueError(f"unknown training config key {k!r}")
             if k == "lr_milestones":
                 v = tuple(tuple(p) for p in v)
+            elif k == "model_overrides":
+                v = dict(v)
             elif isinstance(v, list):
                 v = tuple(v)
             kw[k] = v

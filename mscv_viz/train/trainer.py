@@ -113,12 +113,13 @@ def compute_loss(cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tens
 
 
 def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress: bool = True,
-          stop_after: int | None = None) -> Path:
+          stop_after: int | None = None, steps: int | None = None) -> Path:
     """Train per `cfg`, writing `out_dir/last.pt` (and `best.pt` by validation). Returns last.pt.
 
-    resume: continue from `out_dir/last.pt` if it exists (its configs win over `cfg`, except
-    `steps`, which may be raised to train longer). stop_after: stop after this many steps of this
-    invocation (tests use it to simulate an interruption).
+    resume: continue from `out_dir/last.pt` if it exists; the checkpoint's training config is
+    used as it was, so the run continues exactly. steps: a new total number of steps (e.g. to
+    train longer on resume; with the cosine schedule this reshapes the remaining decay).
+    stop_after: stop after this many steps of this invocation.
     """
     out_dir = Path(out_dir)
     rank, world, device = _setup_distributed()
@@ -126,9 +127,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress:
     last = out_dir / "last.pt"
     payload = read_checkpoint(last) if resume and last.is_file() else None
     if payload is not None:
-        cfg = replace(TrainConfig.from_dict(payload["training"]["train_config"]), steps=max(cfg.steps, payload["training"]["train_config"]["steps"]))
+        cfg = TrainConfig.from_dict(payload["training"]["train_config"])
+    if steps is not None:
+        cfg = replace(cfg, steps=steps)
     torch.manual_seed(cfg.seed)
-    model_cfg = replace(preset(cfg.model_preset), loss_lambda=cfg.loss_lambda)
+    model_cfg = replace(preset(cfg.model_preset), loss_lambda=cfg.loss_lambda, **{
+        k: tuple(v) if isinstance(v, list) else v for k, v in cfg.model_overrides.items()})
     model = MSCVNet(model_cfg).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
     start, best, wall = 0, math.inf, 0.0
@@ -218,11 +222,30 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress:
                 save(last)
     if bar is not None:
         bar.close()
+    if world > 1:  # record that every rank ends with the same weights
+        digests = [None] * world
+        dist.all_gather_object(digests, weights_digest(model))
+        if rank == 0:
+            payload = read_checkpoint(last)
+            payload["provenance"]["ddp_rank_digests"] = digests
+            torch.save(payload, last.with_suffix(".tmp"))
+            os.replace(last.with_suffix(".tmp"), last)
+            if len(set(digests)) != 1:
+                log.error("DDP ranks ended with different weights: %s", digests)
+        dist.barrier()
     if recorder is not None:
         recorder.close()
-    if world > 1:
-        dist.barrier()
     return last
+
+
+def weights_digest(model: torch.nn.Module) -> str:
+    """SHA-256 of every parameter and buffer, in state-dict order."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for v in model.state_dict().values():
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
 
 
 def _provenance(cfg: TrainConfig, step: int, wall: float) -> dict:

@@ -15,6 +15,7 @@ from mscv_viz.train.procedural import (
     generate_batch,
 )
 
+
 @pytest.fixture(autouse=True, scope="module")
 def _one_thread():
     """Small tensors: thread start-up costs more than it saves, badly so on a busy machine."""
@@ -82,8 +83,8 @@ def test_nearer_surface_wins_in_both_views():
     xs, ys = torch.arange(128.0)[None], torch.arange(64.0)[:, None]
     checked = 0
     for seed in range(6):
-        rng = np.random.default_rng(seed)
-        scene = _Scene(cfg, rng, torch.randn(64 + 64, 128 + 64 + 64, generator=torch.Generator().manual_seed(seed)))
+        bank = torch.randn(64 + 64, 128 + 64 + 64, generator=torch.Generator().manual_seed(seed))
+        scene = _Scene(cfg, np.random.default_rng(seed), bank)
         if len(scene.layers) < 2:
             continue  # the object fell outside both views
         wall, obj = scene.layers

@@ -1,0 +1,394 @@
+"""Every stage of a `FrameDiagnostics` to Rerun (SDK 0.41): a default blueprint, static context,
+then per-pair data on the `frame` timeline. Entity paths come from `sinks.entities`.
+
+The recording goes to an .rrd (streamed to a temporary file beside it, finalised and renamed
+into place by `finish_file`) and/or to a gRPC server. `RerunServer` runs Rerun's own CLI as that
+server plus its web viewer, because the CLI can bind both to 127.0.0.1 (the SDK's
+`serve_web_viewer` always listens on all interfaces).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+import socket
+import subprocess
+import tempfile
+import time
+import urllib.parse
+import uuid
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from mscv_viz.diagnostics.colors import scalar_to_rgb
+from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
+from mscv_viz.errors import InputError, MscvError
+from mscv_viz.sinks.entities import ENTITIES as E
+
+if TYPE_CHECKING:
+    from mscv_viz.viewer import FrameDiagnostics
+
+log = logging.getLogger(__name__)
+
+APPLICATION_ID = "mscv_viz"
+TIMELINE = "frame"
+MASK_CLASSES = [(0, "smooth", (0, 0, 0, 0)), (1, "discontinuity", (255, 0, 255, 255))]
+CURVE_COLORS = {
+    "census": (255, 150, 30),
+    "ad_u": (40, 200, 255),
+    "ad_v": (70, 110, 255),
+    "corr_s2": (230, 70, 230),
+    "corr_s4": (170, 120, 255),
+    "sad_s2": (255, 150, 30),
+    "sgm_s2": (40, 200, 255),
+}
+PLOT_HEIGHT = 100.0  # cost-curve plots: x = full-resolution disparity (px), y = 0 (best) .. 100
+
+
+def _slider_index(frame: FrameDiagnostics, stride: int) -> int:
+    """Initial disparity index of the volume sliders: the first curve pixel's true (else predicted) disparity."""
+    d = frame.curves[0].true_disparity if frame.curves else float("nan")
+    if not np.isfinite(d) and frame.curves:
+        d = frame.curves[0].predicted_disparity
+    return int(round(d / stride)) if np.isfinite(d) else 0
+
+
+def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
+    """Tabs: Overview, Cost volumes, Features, Mask and errors, 3D (built from the first frame)."""
+    image = rrb.Spatial2DView
+    left_only = ["+ $origin/**", f"- {E.mask}"]
+    overview = rrb.Grid(
+        image(origin=E.left, contents=left_only, name="left (+ curve pixels)"),
+        image(origin=E.right, name="right"),
+        image(origin=E.prediction, name="predicted disparity"),
+        image(origin=E.ground_truth, name="ground truth"),
+        rrb.Spatial3DView(origin=E.world, name="point cloud"),
+        rrb.TextDocumentView(origin=E.description, name="about this pair"),
+        rrb.TextDocumentView(origin=E.metrics_table, name="metrics"),
+        grid_columns=2,
+        name="Overview",
+    )
+    sliders = [
+        rrb.TensorView(
+            origin=E.volume(v.name),
+            name=f"{v.name}: {v.label}, d slider (index x {v.stride} = px)",
+            slice_selection=rrb.TensorSliceSelection(
+                width=2, height=1,
+                indices=[rr.TensorDimensionIndexSelection(dimension=0, index=_slider_index(frame, v.stride))],
+                slider=[0],
+            ),
+            scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"),
+        )
+        for v in frame.volumes
+    ]
+    names = [v.name for v in frame.volumes] or list(frame.wta)
+    epipolar = [image(origin=E.epipolar(n), name=f"epipolar {n}, row {frame.epipolar_row}") for n in names]
+    wta = [image(origin=E.wta(n), name=f"WTA {n}") for n in names]
+    curves = [
+        image(origin=E.curves(i), name=f"costs at {c.label}", visual_bounds=rrb.VisualBounds2D(
+            x_range=[-8.0, 200.0], y_range=[-12.0, PLOT_HEIGHT + 16.0]))
+        for i, c in enumerate(frame.curves)
+    ]
+    volume_tab = rrb.Vertical(
+        rrb.Grid(*(sliders or [rrb.TextDocumentView(origin=E.description, name="volumes not logged")])),
+        rrb.Horizontal(rrb.Grid(*epipolar, grid_columns=1), rrb.Grid(*wta, image(origin=E.ground_truth, name="ground truth"))),
+        rrb.Horizontal(*curves) if curves else rrb.TextDocumentView(origin=E.metrics_table),
+        row_shares=[2, 2, 1.5],
+        name="Cost volumes",
+    )
+    features = [image(origin=E.feature(n), name=n) for n in frame.features]
+    features_tab = rrb.Grid(*(features or [rrb.TextDocumentView(origin=E.description, name="no features")]),
+                            name="Features")
+    mask_tab = rrb.Grid(
+        image(origin=E.left, contents=["+ $origin", f"+ {E.mask}"], name="discontinuity mask on the left image"),
+        image(origin=E.loss_weight, name="loss weight 1 - lambda * mask"),
+        image(origin=E.error_map, name="KITTI error map"),
+        image(origin=E.prediction, name="predicted disparity"),
+        image(origin=E.ground_truth, name="ground truth"),
+        rrb.TextDocumentView(origin=E.metrics_table, name="metrics"),
+        grid_columns=2,
+        name="Mask and errors",
+    )
+    world = rrb.Spatial3DView(origin=E.world, name="3D")
+    return rrb.Blueprint(
+        rrb.Tabs(overview, volume_tab, features_tab, mask_tab, world, active_tab=0),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+def _depth_image(d: np.ndarray, frame: FrameDiagnostics) -> rr.DepthImage:
+    """Disparity as a turbo DepthImage over the frame's shared range (0 = no data). float16 (steps
+    of 1/16 px at 100 px) halves the size; integer disparities up to 255 are stored as uint8."""
+    d = np.nan_to_num(d, nan=0.0)
+    exact_u8 = d.min() >= 0 and d.max() <= 255 and np.array_equal(d, np.round(d))
+    return rr.DepthImage(d.astype(np.uint8 if exact_u8 else np.float16), meter=1.0, colormap="turbo",
+                         depth_range=list(frame.disparity_range))
+
+
+def _png(rgb: np.ndarray) -> rr.EncodedImage:
+    """Lossless and small for flat colour maps (error map, loss weight, epipolar slices)."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise ValueError(f"cannot PNG-encode an image of shape {rgb.shape}")
+    return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG)
+
+
+def _points(cloud: PointCloud, voxel_m: float) -> rr.Points3D:
+    c = voxel_downsample(cloud, voxel_m)
+    return rr.Points3D(c.xyz, colors=c.rgb, radii=rr.Radius.ui_points(1.5))
+
+
+def _curve_plot(rec: rr.RecordingStream, path: str, frame: FrameDiagnostics, curves) -> None:
+    """One pixel's curves as LineStrips2D (y: 0 = best of each curve, 100 = worst), markers for the
+    true (green) and predicted (red) disparity and a disparity axis every 32 px."""
+    d_max = max((float(c.disparity_px[-1]) for c in curves.curves), default=192.0)
+    axis = [[(0, PLOT_HEIGHT), (d_max, PLOT_HEIGHT)]] + [[(t, PLOT_HEIGHT), (t, PLOT_HEIGHT + 3)]
+                                                      for t in range(0, int(d_max) + 1, 32)]
+    rec.log(f"{path}/axis", rr.LineStrips2D(axis, colors=[(150, 150, 150)], radii=rr.Radius.ui_points(0.8)))
+    ticks = list(range(0, int(d_max) + 1, 32))
+    rec.log(f"{path}/axis/ticks", rr.Points2D([(t, PLOT_HEIGHT + 9) for t in ticks], labels=[f"{t}" for t in ticks],
+                                             radii=0.01, colors=[(150, 150, 150)], show_labels=True))
+    for c in curves.curves:
+        v = c.values.astype(np.float64)
+        lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
+        t = (v - lo) / (hi - lo) if hi > lo else np.zeros_like(v)
+        y = PLOT_HEIGHT * t if c.polarity == "cost" else PLOT_HEIGHT * (1 - t)  # best at the top (y = 0)
+        label = f"{c.name} {lo:.3g}..{hi:.3g} ({c.polarity}), best {c.best_disparity_px:g} px"
+        rec.log(f"{path}/{c.name}", rr.LineStrips2D([np.stack([c.disparity_px, y], 1)], labels=[label],
+                                                     colors=[CURVE_COLORS.get(c.name, (220, 220, 220))],
+                                                     radii=rr.Radius.ui_points(1.5), show_labels=False))
+    for key, d, colour in (("true", curves.true_disparity, (40, 230, 40)),
+                           ("predicted", curves.predicted_disparity, (255, 50, 50))):
+        if np.isfinite(d):
+            rec.log(f"{path}/{key}", rr.LineStrips2D([[(d, -6), (d, PLOT_HEIGHT)]], labels=[f"{key} {d:.1f} px"],
+                                                     colors=[colour], radii=rr.Radius.ui_points(1.5), show_labels=True))
+        else:
+            rec.log(f"{path}/{key}", rr.Clear(recursive=False))
+
+
+class RerunSink:
+    """Logs frames to one RecordingStream, teed to an .rrd file and/or a gRPC server URL.
+
+    The blueprint is built from the first frame (its volumes, features and curve pixels). Compact
+    encodings keep a KITTI pair under 60 MB: volumes uint8, inputs and diagnostic maps PNG, PCA
+    features JPEG, disparities float16, clouds voxel-down-sampled to `cloud_voxel_m` (0: every
+    point; the Viser scene and PLY export keep every point regardless).
+    """
+
+    def __init__(self, rrd_path: str | os.PathLike | None = None, grpc_url: str | None = None,
+                 recording_id: str | None = None, application_id: str = APPLICATION_ID,
+                 cloud_voxel_m: float = 0.05):
+        if rrd_path is None and grpc_url is None:
+            raise ValueError("RerunSink needs an .rrd path, a gRPC url or both")
+        self.rrd_path = Path(rrd_path) if rrd_path is not None else None
+        self.grpc_url = grpc_url
+        self.cloud_voxel_m = cloud_voxel_m
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()))
+        self.tmp: Path | None = None
+        self.blueprint: rrb.Blueprint | None = None
+        self.frames_logged = 0
+
+    def _start(self, frame: FrameDiagnostics) -> None:
+        self.blueprint = build_blueprint(frame)
+        sinks = []
+        if self.rrd_path is not None:
+            folder = self.rrd_path.parent
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                fd, name = tempfile.mkstemp(prefix=f".{self.rrd_path.stem}.", suffix=".tmp.rrd", dir=folder)
+            except OSError as e:
+                raise InputError(f"{self.rrd_path}: cannot write here ({e.strerror or e})") from None
+            os.close(fd)
+            self.tmp = Path(name)
+            sinks.append(rr.FileSink(str(self.tmp)))
+        if self.grpc_url is not None:
+            sinks.append(rr.GrpcSink(self.grpc_url))
+        self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+        self.rec.log(E.world, rr.ViewCoordinates.RDF, static=True)
+        self.rec.log(E.mask, rr.AnnotationContext(MASK_CLASSES), static=True)
+        self.rec.log(E.camera, rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True)  # the cloud lives in the camera's frame
+
+    def log_frame(self, index: int, frame: FrameDiagnostics) -> None:
+        """Log every stage of one pair at `frame` = index."""
+        if self.blueprint is None:
+            self._start(frame)
+        rec = self.rec
+        rec.set_time(TIMELINE, sequence=index)
+        H, W = frame.shape
+        md = rr.MediaType.MARKDOWN
+        rec.log(E.description, rr.TextDocument(frame.description_markdown(), media_type=md))
+        rec.log(E.left, _png(frame.left))
+        rec.log(E.right, _png(frame.right))
+        rec.log(E.pinhole, rr.Pinhole(image_from_camera=frame.calib.K, resolution=[W, H],
+                                      camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=2.0))
+        rec.log(E.camera_image, rr.Image(frame.left).compress(jpeg_quality=90))
+        rec.log(E.cloud_prediction, _points(frame.cloud, self.cloud_voxel_m))
+        rec.log(E.prediction, _depth_image(frame.prediction, frame))
+        if frame.ground_truth is not None:
+            rec.log(E.ground_truth, _depth_image(frame.ground_truth, frame))
+            rec.log(E.cloud_ground_truth, _points(frame.cloud_ground_truth, self.cloud_voxel_m))
+        else:
+            for path in (E.ground_truth, E.cloud_ground_truth, E.mask, E.loss_weight, E.error_map):
+                rec.log(path, rr.Clear(recursive=False))
+
+        for v in frame.volumes:
+            q = v.quantized
+            rec.log(E.volume(v.name), rr.Tensor(q.data, dim_names=("disparity", "height", "width"),
+                                                value_range=list(q.value_range)))
+            lo, hi = q.real_range
+            rec.log(E.volume(v.name), rr.AnyValues(value_offset=q.offset, value_scale=q.scale, real_min=lo,
+                                                   real_max=hi, stride=v.stride, polarity=v.polarity))
+        for name, d in frame.wta.items():
+            rec.log(E.wta(name), _depth_image(d, frame))
+        for name, rgb in frame.epipolar.items():
+            rec.log(E.epipolar(name), _png(rgb))
+        for name, rgb in frame.features.items():
+            rec.log(E.feature(name), rr.Image(rgb).compress(jpeg_quality=90))
+
+        if frame.mask is not None:
+            rec.log(E.mask, rr.SegmentationImage(frame.mask.astype(np.uint8), opacity=0.7))
+            rec.log(E.loss_weight, _png(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")))
+        if frame.error_map is not None:
+            rec.log(E.error_map, _png(frame.error_map))
+        rec.log(E.metrics, rr.AnyValues(**frame.metrics) if frame.metrics else rr.AnyValues(has_ground_truth=False))
+        rec.log(E.metrics_table, rr.TextDocument(frame.metrics_markdown(), media_type=md))
+
+        if frame.curves:
+            rec.log(E.pixels, rr.Points2D([(c.x, c.y) for c in frame.curves],
+                                          labels=[f"{i}: {c.label}" for i, c in enumerate(frame.curves)],
+                                          colors=[(255, 255, 0)], radii=rr.Radius.ui_points(5.0), show_labels=True))
+        for i, c in enumerate(frame.curves):
+            _curve_plot(rec, E.curves(i), frame, c)
+        self.frames_logged += 1
+
+    def flush(self) -> None:
+        self.rec.flush()
+
+    def finish_file(self) -> Path | None:
+        """Finalise the .rrd and rename it into place; a gRPC sink keeps streaming."""
+        if self.tmp is None or self.rrd_path is None:
+            return None
+        self.rec.flush()
+        if self.grpc_url is not None:
+            self.rec.set_sinks(rr.GrpcSink(self.grpc_url), default_blueprint=self.blueprint)  # drops the file sink
+        else:
+            self.rec.disconnect()
+        os.chmod(self.tmp, 0o644)
+        os.replace(self.tmp, self.rrd_path)
+        self.tmp = None
+        return self.rrd_path
+
+    def abort(self) -> None:
+        """Stop logging and remove an unfinished temporary .rrd."""
+        try:
+            self.rec.disconnect()
+        finally:
+            if self.tmp is not None:
+                self.tmp.unlink(missing_ok=True)
+                self.tmp = None
+
+    def close(self) -> None:
+        if self.tmp is not None:
+            self.finish_file()
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+# --- Serving ---------------------------------------------------------------------------------
+
+
+def port_is_free(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def pick_port(host: str, port: int, what: str, tries: int = 50) -> int:
+    """`port` if free on `host`, else the next free one (saying which); 0 = any free port."""
+    if port == 0:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind((host, 0))
+            return s.getsockname()[1]
+    for candidate in range(port, port + tries):
+        if port_is_free(host, candidate):
+            if candidate != port:
+                print(f"app: port {port} is in use: {what} uses port {candidate} instead", flush=True)
+            return candidate
+    raise MscvError(f"ports {port}..{port + tries - 1} on {host} are all in use: pass another port for {what}")
+
+
+def connect_host(host: str) -> str:
+    """The address a local client uses to reach a server bound to `host`."""
+    return "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+
+
+def rerun_cli() -> str:
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        raise MscvError("the Rerun CLI (package rerun_cli, part of rerun-sdk) is missing: pip install rerun-sdk==0.41.0")
+    return str(Path(spec.origin).parent / "rerun")
+
+
+class RerunServer:
+    """Rerun's gRPC server and web viewer, as a child process bound to `host`."""
+
+    def __init__(self, host: str = "127.0.0.1", grpc_port: int = 9876, web_port: int = 9090,
+                 memory_limit: str = "2GiB"):
+        self.host = host
+        self.grpc_port = pick_port(host, grpc_port, "the Rerun gRPC server")
+        self.web_port = pick_port(host, web_port, "the Rerun web viewer")
+        if self.web_port == self.grpc_port:
+            self.web_port = pick_port(host, self.web_port + 1, "the Rerun web viewer")
+        self.log_file = tempfile.TemporaryFile()
+        cmd = [rerun_cli(), "--serve-web", "--bind", host, "--port", str(self.grpc_port),
+               "--web-viewer-port", str(self.web_port), "--server-memory-limit", memory_limit]
+        self.process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log_file, stderr=subprocess.STDOUT)
+        self._wait_ready()
+
+    @property
+    def grpc_url(self) -> str:
+        return f"rerun+http://{connect_host(self.host)}:{self.grpc_port}/proxy"
+
+    @property
+    def web_url(self) -> str:
+        return f"http://{connect_host(self.host)}:{self.web_port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
+
+    def _wait_ready(self, timeout_s: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        pending = {self.grpc_port, self.web_port}
+        while pending and time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                break
+            for port in list(pending):
+                with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                    s.settimeout(0.2)
+                    if s.connect_ex((connect_host(self.host), port)) == 0:
+                        pending.discard(port)
+            time.sleep(0.1)
+        if pending:
+            self.log_file.seek(0)
+            tail = self.log_file.read().decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
+            self.stop()
+            raise MscvError(f"the Rerun server did not start on {self.host} ports {self.grpc_port}/{self.web_port}: "
+                            f"{tail[0]}")
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self.log_file.close()

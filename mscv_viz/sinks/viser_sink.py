@@ -1,0 +1,304 @@
+"""The Viser 3D scene and its GUI (viser 1.1.1).
+
+GUI callbacks only change `ViewState` (under a lock) and mark what is stale; `apply`, called by
+the main loop, does the work inside `server.atomic()`. Scene nodes are named after the entity
+table (`/world/points/prediction`, `/world/camera`, ...), so both sinks say the same things.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+import viser
+
+from mscv_viz.diagnostics.colors import colorize_disparity, kitti_error_map
+from mscv_viz.errors import MscvError
+from mscv_viz.sinks.entities import ENTITIES as E
+from mscv_viz.sinks.entities import scene_name
+from mscv_viz.sinks.open3d_sink import CleanupOptions
+
+if TYPE_CHECKING:
+    from mscv_viz.viewer import FrameDiagnostics, LoggedVolume
+
+log = logging.getLogger(__name__)
+
+COLOR_MODES = ("image", "disparity", "error")
+NO_GT_GREY = (110, 110, 110)
+PANEL_WIDTH_PX = 640  # stage images are shrunk to this width for the panel
+
+
+@dataclass
+class ViewState:
+    """What the user asked for. Callbacks write it; only `ViserSink.apply` reads it to act."""
+
+    pair: int = 0
+    stage: str = E.left
+    disparity_index: int = 0
+    point_size: float = 0.04
+    max_depth: float = 80.0
+    color_by: str = "image"
+    show_ground_truth: bool = False
+    save_requests: list = field(default_factory=list)  # clients (or None) that pressed "save PLY"
+    dirty: set = field(default_factory=set)  # "pair", "frame", "cloud", "style", "stage", "save"
+
+
+def _shrink(rgb: np.ndarray, width: int = PANEL_WIDTH_PX) -> np.ndarray:
+    if rgb.shape[1] <= width:
+        return rgb
+    height = max(1, round(rgb.shape[0] * width / rgb.shape[1]))
+    return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+
+
+class ViserSink:
+    """A Viser server showing one `FrameDiagnostics` at a time.
+
+    pair_names: the dataset's pairs for the pair selector (one entry in single-pair mode).
+    ply_path: where "save PLY" writes, given the shown frame (the file is also sent to the browser).
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, pair_names: Sequence[str] = (),
+                 ply_path: Callable[[FrameDiagnostics], Path] | None = None,
+                 cleanup: CleanupOptions = CleanupOptions(), point_size: float = 0.04):
+        self.server = viser.ViserServer(host=host, port=port, label="mscv_viz", verbose=False)
+        self.host, self.requested_port = host, port
+        self.port = self.server.get_port()  # viser silently takes port + 1 when the port is busy
+        self.pair_names = list(pair_names) or ["(single pair)"]
+        self.ply_path = ply_path or (lambda f: Path("outputs") / (f.name.replace("/", "-") + ".ply"))
+        self.cleanup = cleanup
+        self.lock = threading.Lock()
+        self.state = ViewState(point_size=point_size)
+        self.frame: FrameDiagnostics | None = None
+        self.pair_index: int | None = None
+        self._stage_images: dict[str, np.ndarray] = {}
+        self._colors: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+        self.cloud_handle = self.gt_handle = self.frustum = None
+        self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
+        self.server.scene.set_up_direction("-y")  # camera (RDF) coordinates: y points down
+        self._build_gui()
+
+    # --- GUI: callbacks only change state ---------------------------------------------------
+
+    def _set(self, dirty: str, **changes) -> None:
+        with self.lock:
+            for key, value in changes.items():
+                setattr(self.state, key, value)
+            self.state.dirty.add(dirty)
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        with gui.add_folder("Pair"):
+            self.gui_pair = gui.add_dropdown("pair", self.pair_names, initial_value=self.pair_names[0],
+                                             disabled=len(self.pair_names) < 2, hint="pairs of the dataset")
+            self.gui_status = gui.add_markdown("starting...")
+        with gui.add_folder("Stage"):
+            self.gui_stage = gui.add_dropdown("stage", [E.left], hint="entity path of the stage to show")
+            self.gui_disparity = gui.add_slider("disparity index", 0, 95, 1, 0, disabled=True,
+                                                hint="volumes only: index k is disparity k * stride px")
+            self.gui_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label=E.left)
+            self.gui_caption = gui.add_markdown("")
+        with gui.add_folder("Point cloud"):
+            self.gui_color = gui.add_dropdown("colour by", COLOR_MODES, initial_value="image")
+            self.gui_gt = gui.add_checkbox("ground-truth cloud", False, hint="show the reprojected ground truth")
+            self.gui_point_size = gui.add_slider("point size", 0.005, 0.3, 0.005, self.state.point_size)
+            self.gui_depth = gui.add_slider("max depth", 1.0, 80.0, 0.5, 80.0)
+            self.gui_save = gui.add_button("save PLY", icon=viser.Icon.DOWNLOAD,
+                                           hint="write the shown cloud as PLY and download it")
+        with gui.add_folder("Metrics"):
+            self.gui_metrics = gui.add_markdown("")
+
+        self.gui_pair.on_update(lambda _: self._set("pair", pair=self.pair_names.index(self.gui_pair.value)))
+        self.gui_stage.on_update(lambda _: self._set("stage", stage=self.gui_stage.value))
+        self.gui_disparity.on_update(lambda _: self._set("stage", disparity_index=int(self.gui_disparity.value)))
+        self.gui_color.on_update(lambda _: self._set("cloud", color_by=self.gui_color.value))
+        self.gui_gt.on_update(lambda _: self._set("cloud", show_ground_truth=bool(self.gui_gt.value)))
+        self.gui_point_size.on_update(lambda _: self._set("style", point_size=float(self.gui_point_size.value)))
+        self.gui_depth.on_update(lambda _: self._set("cloud", max_depth=float(self.gui_depth.value)))
+
+        @self.gui_save.on_click
+        def _(event) -> None:
+            with self.lock:
+                self.state.save_requests.append(event.client)
+                self.state.dirty.add("save")
+
+    # --- Main loop: apply state -------------------------------------------------------------
+
+    def show(self, frame: FrameDiagnostics, pair_index: int = 0) -> None:
+        """Make `frame` the shown pair (from the main loop)."""
+        self.frame, self.pair_index = frame, pair_index
+        self._stage_images = {k: _shrink(v) for k, v in frame.stage_images().items()}
+        self._colors = {}
+        with self.lock:
+            self.state.dirty.add("frame")
+        self.apply()
+
+    def _take(self) -> tuple[ViewState, set, list]:
+        with self.lock:
+            s = self.state
+            dirty, saves = set(s.dirty), list(s.save_requests)
+            s.dirty.clear()
+            s.save_requests.clear()
+            return replace(s, dirty=set(), save_requests=[]), dirty, saves
+
+    def apply(self, provider: Callable[[int], FrameDiagnostics] | None = None) -> bool:
+        """Apply what changed since the last call; True if anything did. `provider(i)` computes
+        pair i when the pair selector asks for one that is not shown."""
+        state, dirty, saves = self._take()
+        if not dirty and not saves:
+            return False
+        if "pair" in dirty and state.pair != self.pair_index and provider is not None:
+            self.gui_status.content = f"computing **{self.pair_names[state.pair]}** ..."
+            try:
+                frame = provider(state.pair)
+            except MscvError as e:
+                self.gui_status.content = f"**error:** {e}"
+                return True
+            self.show(frame, state.pair)
+            return True
+        if self.frame is None:
+            return True
+        with self.server.atomic():
+            if "frame" in dirty:
+                self._apply_frame()
+                state, _, _ = self._take()  # the frame may have reset some controls
+            if dirty & {"frame", "cloud"}:
+                self._apply_cloud(state)
+            if dirty & {"frame", "style"}:
+                for handle in (self.cloud_handle, self.gt_handle):
+                    if handle is not None:
+                        handle.point_size = state.point_size
+            if dirty & {"frame", "stage"}:
+                self._apply_stage(state)
+        for client in saves:
+            self._save_ply(client, state)
+        return True
+
+    def _apply_frame(self) -> None:
+        f = self.frame
+        H, W = f.shape
+        self.gui_status.content = f"**{f.name}** ({f.method}{', UNTRAINED' if f.untrained else ''})" + (
+            f"\n\n{f.calib_warning}" if f.calib_warning else "")
+        if self.pair_index is not None and self.gui_pair.value != self.pair_names[self.pair_index]:
+            self.gui_pair.value = self.pair_names[self.pair_index]
+        stages = list(self._stage_images) + [E.volume(v.name) for v in f.volumes]
+        current = self.gui_stage.value
+        self.gui_stage.options = stages
+        self.gui_stage.value = current if current in stages else stages[0]
+        self.gui_metrics.content = f.metrics_markdown()
+        self.gui_depth.max = float(f.max_depth_m)
+        self.gui_depth.value = min(float(self.gui_depth.value), float(f.max_depth_m))
+        self.gui_gt.disabled = f.cloud_ground_truth is None
+        z = f.cloud.depth
+        typical = float(np.median(z)) if len(z) else 10.0
+        self.frustum = self.server.scene.add_camera_frustum(
+            scene_name(E.camera), fov=2 * math.atan2(H / 2, f.calib.focal_px), aspect=W / H,
+            scale=max(0.05 * typical, 0.05), image=_shrink(f.left), format="jpeg", color=(255, 200, 0))
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = (0.0, -0.3 * typical, -0.6 * typical), (0.0, 0.0, typical), (0.0, -1.0, 0.0)
+
+    def _cloud_colors(self, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """Per-point colours of the prediction and ground-truth clouds in colour mode `mode`."""
+        if mode in self._colors:
+            return self._colors[mode]
+        f = self.frame
+        gt_cloud = f.cloud_ground_truth
+        if mode == "disparity":
+            lo, hi = f.disparity_range
+            pred = f.cloud.colored_by(colorize_disparity(f.prediction, lo, hi))
+            gt = gt_cloud.colored_by(colorize_disparity(f.ground_truth, lo, hi)) if gt_cloud is not None else None
+        elif mode == "error" and f.ground_truth is not None:
+            err = kitti_error_map(f.prediction, f.ground_truth)
+            err[~(err.any(axis=2))] = NO_GT_GREY  # no ground truth near this pixel
+            pred = f.cloud.colored_by(err)
+            gt = gt_cloud.colored_by(err) if gt_cloud is not None else None
+        elif mode == "error":
+            pred, gt = np.full_like(f.cloud.rgb, NO_GT_GREY), None
+        else:
+            pred, gt = f.cloud.rgb, gt_cloud.rgb if gt_cloud is not None else None
+        self._colors[mode] = (pred, gt)
+        return pred, gt
+
+    def _apply_cloud(self, state: ViewState) -> None:
+        f = self.frame
+        pred_rgb, gt_rgb = self._cloud_colors(state.color_by)
+        keep = f.cloud.depth <= state.max_depth
+        self.cloud_handle = self.server.scene.add_point_cloud(
+            scene_name(E.cloud_prediction), points=f.cloud.xyz[keep], colors=pred_rgb[keep],
+            point_size=state.point_size, precision="float32")  # float16 bands KITTI depths beyond 32 m
+        g = f.cloud_ground_truth
+        if g is not None:
+            keep_gt = g.depth <= state.max_depth
+            self.gt_handle = self.server.scene.add_point_cloud(
+                scene_name(E.cloud_ground_truth), points=g.xyz[keep_gt], colors=gt_rgb[keep_gt],
+                point_size=state.point_size, precision="float32", visible=state.show_ground_truth)
+        elif self.gt_handle is not None:
+            self.gt_handle.remove()
+            self.gt_handle = None
+
+    def _volume(self, path: str) -> LoggedVolume | None:
+        for v in self.frame.volumes:
+            if E.volume(v.name) == path:
+                return v
+        return None
+
+    def _apply_stage(self, state: ViewState) -> None:
+        volume = self._volume(state.stage)
+        self.gui_disparity.disabled = volume is None
+        if volume is None:
+            image = self._stage_images.get(state.stage, self._stage_images[E.left])
+            caption = f"`{state.stage}`"
+        else:
+            D = volume.quantized.data.shape[0]
+            if self.gui_disparity.max != D - 1:
+                self.gui_disparity.max = D - 1
+            k = min(max(state.disparity_index, 0), D - 1)
+            image = _shrink(volume.slice_rgb(k))
+            lo, hi = volume.quantized.real_range
+            caption = (f"`{state.stage}` at d = {k * volume.stride} px (index {k} of {D}); {volume.label}; "
+                       f"viridis over {lo:.3g}..{hi:.3g}")
+        self.gui_image.image = image
+        self.gui_image.label = state.stage
+        self.gui_caption.content = caption
+
+    def _save_ply(self, client, state: ViewState) -> None:
+        from mscv_viz.sinks.open3d_sink import export_cloud
+
+        f = self.frame
+        keep = f.cloud.depth <= state.max_depth
+        rgb = self._cloud_colors(state.color_by)[0][keep]
+        path = Path(self.ply_path(f))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path, n = export_cloud(path, f.cloud.subset(keep), self.cleanup, rgb=rgb)
+        except (MscvError, OSError) as e:
+            self.gui_status.content = f"**save PLY failed:** {e}"
+            return
+        self.last_saved = path
+        self.gui_status.content = f"saved `{path}` ({n} points)"
+        if client is not None:
+            client.send_file_download(path.name, path.read_bytes())
+            client.add_notification("PLY saved", f"{path} ({n} points)", auto_close_seconds=5.0)
+
+    # --- Serving --------------------------------------------------------------------------------
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
+        return f"http://{host}:{self.port}"
+
+    def serve_forever(self, provider: Callable[[int], FrameDiagnostics] | None = None, poll_s: float = 0.05) -> None:
+        """Apply state changes until interrupted (Ctrl-C raises KeyboardInterrupt)."""
+        while True:
+            if not self.apply(provider):
+                time.sleep(poll_s)
+
+    def stop(self) -> None:
+        self.server.stop()
