@@ -76,6 +76,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, default=None, help="only the first N pairs")
     _method_args(p)
 
+    p = sub.add_parser("bench", help="time MSCVNet per stage against OpenCV SGBM on the bundled KITTI pair")
+    p.add_argument("--size", type=_size, action="append", default=None,
+                   help="HxW to resize the pair to (repeatable; default 375x1242, 256x832, 192x624)")
+    p.add_argument("--batch", type=int, default=1, help="also time a batch of N pairs (seconds per pair)")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per figure (the median is reported)")
+    p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--no-rerun", action="store_true", help="skip timing the Rerun logging of every stage")
+    p.add_argument("--json", type=Path, default=None, help="write every figure here")
+
     from mscv_viz.train.recipe import RECIPES
 
     p = sub.add_parser("train", help="train MSCVNet (procedural data by default); works under torchrun")
@@ -249,7 +259,20 @@ def cmd_train(args) -> int:
     return 0
 
 
-COMMANDS = {"predict": cmd_predict, "stages": cmd_stages, "eval": cmd_eval, "train": cmd_train}
+def cmd_bench(args) -> int:
+    from mscv_viz.bench import bench
+    from mscv_viz.io.atomic import atomic_write
+
+    sizes = args.size or [(375, 1242), (256, 832), (192, 624)]
+    results = bench(sizes, batch=args.batch, repeats=args.repeats, weights=args.weights, device=args.device,
+                    log_rerun=not args.no_rerun)
+    if args.json:
+        with atomic_write(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+    return 0
+
+
+COMMANDS = {"bench": cmd_bench, "predict": cmd_predict, "stages": cmd_stages, "eval": cmd_eval, "train": cmd_train}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -40,6 +40,12 @@ from mscv_viz.ops.correlation import correlation_volume
 from mscv_viz.ops.pooling import mean_pool2x2
 
 PAD_MULTIPLE = 16
+STAGE_NAMES = ("census_ad_volume", "traditional_net", "unet_features", "correlation", "aggregation", "head")
+
+
+def stage(name: str):
+    """Label a forward stage for the profiler (`mscv bench` times stages by these labels)."""
+    return torch.profiler.record_function(f"mscv::{name}")
 MIN_INPUT_SIZE = 16  # pixels, height and width: the smallest image the network accepts
 
 
@@ -169,7 +175,12 @@ class Hourglass(nn.Module):
 
 
 class SoftArgminHead(nn.Module):
-    """Logits over D/2 disparities = learned mix of the cost volumes + zero-initialised correction."""
+    """Logits over D/2 disparities = learned mix of the cost volumes + zero-initialised correction.
+
+    logits = correction(refined) + sum_k mix_k * (vol_k - mean_k) / std_k over (census, AD-U,
+    AD-V, correlation); the means are constant over d, so they cancel in the softmax and are
+    dropped: each volume is read once, scaled by mix_k / std_k.
+    """
 
     def __init__(self, cin: int, num_disp: int):
         super().__init__()
@@ -181,12 +192,18 @@ class SoftArgminHead(nn.Module):
         self.mix = nn.Parameter(torch.tensor([-1.0, -0.25, -0.25, 1.0]))
         self.num_disp = num_disp
 
-    def forward(self, refined: torch.Tensor, volumes: list[torch.Tensor | None]) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]) -> tuple[torch.Tensor, torch.Tensor]:
+        """volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
             logits = self.correction(refined.float())
-            for weight, vol in zip(self.mix, volumes):
-                if vol is not None:
-                    logits = logits + weight * vol.float()
+            for weight, item in zip(self.mix, volumes):
+                if item is None:
+                    continue
+                vol, std = item
+                if torch.is_grad_enabled():
+                    logits = logits + (weight / std) * vol.float()
+                else:  # inference: accumulate in place, one pass per volume
+                    logits.add_(vol, alpha=float(weight) / std)
             prob = torch.softmax(logits, dim=1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
             disparity_s2 = (prob * d).sum(dim=1, keepdim=True)
@@ -252,50 +269,55 @@ class MSCVNet(nn.Module):
         s = Stages(left_s2=left_s2, right_s2=right_s2)
         guidance = None
         if cfg.use_traditional:
-            with torch.no_grad():
+            with torch.no_grad(), stage("census_ad_volume"):
                 s.yuv_left_s2, s.yuv_right_s2, s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2 = (
                     self.traditional.volumes(left_s2, right_s2, extent_s2)
                 )
-            s.traditional_s2 = self.traditional(
-                s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, (left_s2 - n.image_mean) / n.image_std, n
-            )
-            guidance = self.guidance(s.traditional_s2)
+            with stage("traditional_net"):
+                s.traditional_s2 = self.traditional(
+                    s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, (left_s2 - n.image_mean) / n.image_std, n
+                )
+                guidance = self.guidance(s.traditional_s2)
             s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
         if cfg.use_correlation:
-            both = torch.cat([left_p, right_p], dim=0)
-            f2, f4 = self.features((both - n.image_mean) / n.image_std)
+            with stage("unet_features"):
+                both = torch.cat([left_p, right_p], dim=0)
+                f2, f4 = self.features((both - n.image_mean) / n.image_std)
             s.features_s2_left, s.features_s2_right = f2.chunk(2, dim=0)
             s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
             corr_method = "loop" if cfg.exportable else "matmul"
-            s.corr_s2 = correlation_volume(s.features_s2_left, s.features_s2_right, cfg.num_disp_s2, corr_method)
-            s.corr_s4 = correlation_volume(s.features_s4_left, s.features_s4_right, cfg.num_disp_s4, corr_method)
+            with stage("correlation"):
+                s.corr_s2 = correlation_volume(s.features_s2_left, s.features_s2_right, cfg.num_disp_s2, corr_method)
+                s.corr_s4 = correlation_volume(s.features_s4_left, s.features_s4_right, cfg.num_disp_s4, corr_method)
             partner_s2 = self.corr_s2_proj(s.corr_s2)
         else:
             partner_s2 = s.traditional_s2
 
-        s.hourglass1_s4 = self.hourglass1(s.corr_s4 if cfg.use_correlation else s.guidance_s4, guidance)
-        merged = torch.cat([self.lift(s.hourglass1_s4), partner_s2], dim=1)
-        if cfg.num_hourglass == 2:
-            s.hourglass2_s2 = s.refined_s2 = self.hourglass2(merged, guidance)
-        else:
-            s.refined_s2 = self.merge(merged)
+        with stage("aggregation"):
+            s.hourglass1_s4 = self.hourglass1(s.corr_s4 if cfg.use_correlation else s.guidance_s4, guidance)
+            merged = torch.cat([self.lift(s.hourglass1_s4), partner_s2], dim=1)
+            if cfg.num_hourglass == 2:
+                s.hourglass2_s2 = s.refined_s2 = self.hourglass2(merged, guidance)
+            else:
+                s.refined_s2 = self.merge(merged)
 
-        if cfg.head == "soft_argmin":
-            volumes = [None, None, None, s.corr_s2]
-            if cfg.use_traditional:
-                volumes[:3] = [
-                    (s.census_cost_s2 - n.census_mean) / n.census_std,
-                    (s.ad_u_cost_s2 - n.u_mean) / n.u_std,
-                    (s.ad_v_cost_s2 - n.v_mean) / n.v_std,
-                ]
-            disparity, s.logits_s2 = self.head(s.refined_s2, volumes)
-        else:
-            disparity = self.head(s.refined_s2)
+        with stage("head"):
+            disparity = self._head(s, n)
         disparity = disparity[..., :H, :W]
         if not return_stages:
             return MSCVOutput(disparity=disparity)
         s.disparity = disparity
         return MSCVOutput(disparity=disparity, stages=_crop_stages(s, H, W))
+
+    def _head(self, s: Stages, n: Normalisation) -> torch.Tensor:
+        cfg = self.config
+        if cfg.head == "soft_argmin":
+            volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
+            if cfg.use_traditional:
+                volumes[:3] = [(s.census_cost_s2, n.census_std), (s.ad_u_cost_s2, n.u_std), (s.ad_v_cost_s2, n.v_std)]
+            disparity, s.logits_s2 = self.head(s.refined_s2, volumes)
+            return disparity
+        return self.head(s.refined_s2)
 
 
 def _crop_stages(s: Stages, H: int, W: int) -> Stages:

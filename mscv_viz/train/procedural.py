@@ -71,8 +71,10 @@ class ProceduralStereoConfig:
             )
         if len(self.texture_weights) != len(TEXTURES) or sum(self.texture_weights) <= 0:
             raise ValueError(f"texture_weights needs {len(TEXTURES)} weights ({', '.join(TEXTURES)})")
-        if sum(self.shape_weights) <= 0 or self.num_objects[0] > self.num_objects[1]:
-            raise ValueError("shape_weights must sum above 0 and num_objects be a (low, high) range")
+        if len(self.shape_weights) != len(SHAPES) or sum(self.shape_weights) <= 0:
+            raise ValueError(f"shape_weights needs {len(SHAPES)} weights ({', '.join(SHAPES)})")
+        if not 0 <= self.num_objects[0] <= self.num_objects[1]:
+            raise ValueError(f"num_objects {self.num_objects} is not a (low, high) range")
 
 
 @dataclass

@@ -55,6 +55,8 @@ def test_shapes_dtypes_ranges():
         assert b[k].shape == (3, 1, 64, 128) and b[k].dtype == torch.float32
     assert b["occlusion"].shape == (3, 1, 64, 128) and b["occlusion"].dtype == torch.bool
     assert "occlusion" not in generate_batch(1, 0, replace(SMALL, occlusion=False))
+    odd = generate_batch(1, 0, replace(SMALL, height=37, width=91))
+    assert odd["right"].shape == (1, 3, 37, 91) and odd["disparity_right"].shape == (1, 1, 37, 91)
 
 
 @pytest.mark.parametrize("wide_prob", [0.0, 1.0])
@@ -165,6 +167,10 @@ def test_dataset_items_match_generate_batch():
 
 
 def test_config_validation_and_photo_pool_has_no_stereo_benchmark():
-    with pytest.raises(ValueError, match="texture_weights"):
+    with pytest.raises(ValueError, match="texture_weights needs 6"):
         ProceduralStereoConfig(texture_weights=(1.0,))
+    with pytest.raises(ValueError, match="shape_weights needs 4"):
+        ProceduralStereoConfig(shape_weights=(1.0, 1.0))
+    with pytest.raises(ValueError, match="not a"):
+        ProceduralStereoConfig(num_objects=(5, 2))
     assert not any("motorcycle" in n or "stereo" in n for n in PHOTO_NAMES)

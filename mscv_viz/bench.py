@@ -1,0 +1,146 @@
+"""`mscv bench`: MSCVNet per stage against OpenCV SGBM on the same pair, in one run.
+
+Every figure is a median over repeats after warm-up; ratios are against SGBM measured in the
+same run on the same image. Stage times come from the profiler labels in `MSCVNet.forward`.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from mscv_viz.baselines.sgbm import sgbm_disparity
+from mscv_viz.inference import bf16_supported, load_model, run_model
+from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
+
+SAMPLE = Path(__file__).resolve().parent / "samples" / "kitti2015" / "training"
+
+
+def load_bench_pair(size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The bundled KITTI pair, resized (area / linear) to size = (H, W) when given."""
+    from mscv_viz.io.images import read_pair
+
+    left, right = read_pair(SAMPLE / "image_2" / "000000_10.png", SAMPLE / "image_3" / "000000_10.png")
+    if size is not None and size != left.shape[:2]:
+        left, right = (cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in (left, right))
+    return left, right
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def stage_times(model: MSCVNet, left: np.ndarray, right: np.ndarray, precision: str) -> dict[str, float]:
+    """Seconds per labelled stage of one forward pass (profiler wall time of each label)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        run_model(model, left, right, precision=precision)
+    out = {}
+    for evt in prof.key_averages():
+        if evt.key.startswith("mscv::"):
+            out[evt.key[6:]] = evt.cpu_time_total / 1e6
+    return out
+
+
+def peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench(sizes: list[tuple[int, int]], batch: int = 1, repeats: int = 5, weights=None, device: str = "cpu",
+          disparities: tuple[int, ...] = (96, 192), log_rerun: bool = True, progress=print) -> dict:
+    """Run every measurement; returns a JSON-able dict and prints a table as it goes."""
+    model = load_model(weights, device)
+    exact = model
+    paths = {"fp32": "fp32"}
+    if device == "cuda" or bf16_supported():
+        paths["bf16"] = "bf16"
+    results: dict = {"device": device, "torch": torch.__version__, "threads": torch.get_num_threads(),
+                     "cpu_capability": torch.backends.cpu.get_cpu_capability(), "sizes": []}
+    for size in sizes:
+        left, right = load_bench_pair(size)
+        row: dict = {"size": f"{size[0]}x{size[1]}"}
+        for mode in ("sgbm", "sgbm3way"):
+            sgbm_disparity(left, right, mode)
+            row[f"{mode}_s"] = _median_time(lambda m=mode: sgbm_disparity(left, right, m), repeats)
+        ref = run_model(exact, left, right, precision="fp32").disparity
+        for name, precision in paths.items():
+            for _ in range(2):
+                run_model(model, left, right, precision=precision)
+            row[f"mscvnet_{name}_s"] = _median_time(lambda p=precision: run_model(model, left, right, precision=p), repeats)
+            row[f"mscvnet_{name}_stages_s"] = stage_times(model, left, right, precision)
+            d = run_model(model, left, right, precision=precision).disparity
+            row[f"mscvnet_{name}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
+            row[f"ratio_{name}_vs_sgbm"] = row[f"mscvnet_{name}_s"] / row["sgbm_s"]
+        if batch > 1:
+            lt = torch.from_numpy(left).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
+            rt = torch.from_numpy(right).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
+            best = "bf16" if "bf16" in paths else "fp32"
+            with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=best == "bf16"):
+                model(lt, rt)
+                row[f"batch{batch}_s_per_pair"] = _median_time(lambda: model(lt, rt), max(2, repeats // 2)) / batch
+        row["peak_rss_mb"] = peak_rss_mb()
+        results["sizes"].append(row)
+        progress(_format_row(row, paths))
+    # Growth with the number of disparities, at the first size, on a fresh (untrained) model.
+    left, right = load_bench_pair(sizes[0])
+    results["disparities"] = []
+    for nd in disparities:
+        m = MSCVNet(replace(model.config, max_disp=nd)).eval()
+        precision = "bf16" if "bf16" in paths else "fp32"
+        run_model(m, left, right, precision=precision)
+        t = _median_time(lambda m=m: run_model(m, left, right, precision=precision), max(2, repeats // 2))
+        results["disparities"].append({"max_disp": nd, "mscvnet_s": t})
+        progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
+    if log_rerun:
+        results["rerun"] = _bench_logging(model, sizes[0])
+        progress(f"  logging every stage to Rerun: {results['rerun']['log_s']:.2f} s, .rrd {results['rerun']['rrd_mb']:.1f} MB "
+                 f"(inference {results['rerun']['inference_s']:.2f} s)")
+    return results
+
+
+def _format_row(row: dict, paths: dict) -> str:
+    lines = [f"{row['size']}: SGBM {row['sgbm_s'] * 1e3:.0f} ms, SGBM_3WAY {row['sgbm3way_s'] * 1e3:.0f} ms"]
+    for name in paths:
+        st = row[f"mscvnet_{name}_stages_s"]
+        stages = ", ".join(f"{k} {st[k] * 1e3:.0f}" for k in STAGE_NAMES if k in st)
+        lines.append(f"  MSCVNet {name}: {row[f'mscvnet_{name}_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
+                     f"{row[f'ratio_{name}_vs_sgbm']:.2f}; |d - d_fp32| {row[f'mscvnet_{name}_mean_abs_diff_px']:.3f} px)"
+                     f"\n    stages ms: {stages}")
+    lines.append(f"  peak RSS {row['peak_rss_mb']:.0f} MB")
+    return "\n".join(lines)
+
+
+def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
+    """Time to log every stage of one pair to an .rrd, its size, against the inference time."""
+    import tempfile
+
+    from mscv_viz.datasets import open_dataset
+
+    sample = open_dataset("kitti2015", SAMPLE)[0]
+    t0 = time.perf_counter()
+    out = run_model(model, sample.left, sample.right, return_stages=True)
+    inference = time.perf_counter() - t0
+    try:
+        from mscv_viz.viewer import log_sample_to_rrd
+    except ImportError:
+        return {"log_s": float("nan"), "rrd_mb": float("nan"), "inference_s": inference}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.rrd"
+        t0 = time.perf_counter()
+        log_sample_to_rrd(sample, out, path)
+        log_s = time.perf_counter() - t0
+        return {"log_s": log_s, "rrd_mb": path.stat().st_size / 1e6, "inference_s": inference}
