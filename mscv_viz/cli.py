@@ -128,6 +128,10 @@ def cmd_predict(args) -> int:
     from mscv_viz.methods import get_method
 
     left, right = read_pair(args.left, args.right)
+    if args.method == "mscvnet":
+        from mscv_viz.inference import validate_pair
+
+        validate_pair(left, right, what=str(args.left))
     method = get_method(args.method, args.weights, args.device, args.precision)
     disparity = method(left, right)
     write_disparity(args.output, disparity)
@@ -148,11 +152,16 @@ def cmd_stages(args) -> int:
     from mscv_viz.ops.discontinuity import discontinuity_mask
 
     left, right = read_pair(args.left, args.right)
+    from mscv_viz.inference import validate_pair
+
+    validate_pair(left, right, what=str(args.left), stages=True)
     model = load_model(args.weights)
     out = run_model(model, left, right, return_stages=True, precision=args.precision)
     arrays = {name: t[0].float().cpu().numpy() for name, t in out.stages.items()}
     if args.gt is not None:
         gt = read_disparity(args.gt, scale=args.gt_scale)
+        if not np.isfinite(gt).any():
+            raise InputError(f"{args.gt}: no finite ground-truth disparity (all NaN/inf)")
         if gt.shape != left.shape[:2]:
             raise InputError(f"{args.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]}, images are {left.shape[1]}x{left.shape[0]}")
         arrays["discontinuity_mask"] = discontinuity_mask(torch.from_numpy(gt)).numpy().astype(np.float32)

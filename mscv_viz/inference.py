@@ -10,8 +10,9 @@ import numpy as np
 import torch
 
 from mscv_viz.config import MSCVConfig, preset
+from mscv_viz.errors import InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint
-from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
 
 log = logging.getLogger(__name__)
@@ -54,9 +55,22 @@ def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> to
     return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].to(device).float() / 255.0
 
 
+def validate_pair(left: np.ndarray, right: np.ndarray, what: str = "image", stages: bool = False) -> None:
+    """Refuse, before allocating, a pair the network cannot take (InputError naming `what`)."""
+    if left.shape != right.shape:
+        raise InputError(f"{what}: left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
+    H, W = left.shape[:2]
+    if min(H, W) < MIN_INPUT_SIZE:
+        raise InputError(f"{what} is {W}x{H}: MSCVNet needs at least {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px")
+    from mscv_viz.resources import check_memory
+
+    check_memory(H, W, stages=stages, what=what)
+
+
 def run_model(model: MSCVNet, left: np.ndarray, right: np.ndarray, return_stages: bool = False,
               precision: str = "auto") -> MSCVOutput:
     """Run `model` on one RGB uint8 pair. precision: "fp32", "bf16" or "auto" (bf16 where fast)."""
+    validate_pair(left, right, stages=return_stages)
     device = next(model.parameters()).device
     use_bf16 = precision == "bf16" or (precision == "auto" and device.type == "cpu" and bf16_supported())
     use_bf16 = use_bf16 and device.type in ("cpu", "cuda")

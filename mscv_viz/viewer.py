@@ -104,6 +104,10 @@ class FrameDiagnostics:
     curves: list[PixelCurves]
     max_depth_m: float
     timings: dict[str, float] = field(default_factory=dict)
+    pair: str = ""  # the pair's name in its dataset (file names of its outputs); default: `name`
+
+    def __post_init__(self) -> None:
+        self.pair = self.pair or self.name
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -503,8 +507,8 @@ def run_app(args) -> int:
 
     def ply_path(frame: FrameDiagnostics) -> Path:
         if args.ply is None:
-            return Path("outputs") / f"{file_stem(frame.name)}.ply"
-        return args.ply / f"{file_stem(frame.name)}.ply" if multi else args.ply
+            return Path("outputs") / f"{file_stem(frame.pair)}.ply"
+        return args.ply / f"{file_stem(frame.pair)}.ply" if multi else args.ply
 
     pipeline = Pipeline(options)
     rerun_server = viser_sink = sink = None
@@ -526,6 +530,7 @@ def run_app(args) -> int:
 
         def compute(i: int, log_it: bool = True) -> FrameDiagnostics:
             frame = pipeline.run(inputs.sample(i), inputs.dataset)
+            frame.pair = inputs.names[i]
             t = time.perf_counter()
             if log_it:
                 sink.log_frame(i, frame)

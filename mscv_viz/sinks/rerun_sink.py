@@ -48,7 +48,6 @@ CURVE_COLORS = {
     "sad_s2": (255, 150, 30),
     "sgm_s2": (40, 200, 255),
 }
-PLOT_HEIGHT = 100.0  # cost-curve plots: x = full-resolution disparity (px), y = 0 (best) .. 100
 
 
 def _slider_index(frame: FrameDiagnostics, stride: int) -> int:
@@ -90,16 +89,17 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
     names = [v.name for v in frame.volumes] or list(frame.wta)
     epipolar = [image(origin=E.epipolar(n), name=f"epipolar {n}, row {frame.epipolar_row}") for n in names]
     wta = [image(origin=E.wta(n), name=f"WTA {n}") for n in names]
-    curves = [
-        image(origin=E.curves(i), name=f"costs at {c.label}", visual_bounds=rrb.VisualBounds2D(
-            x_range=[-8.0, 200.0], y_range=[-12.0, PLOT_HEIGHT + 16.0]))
-        for i, c in enumerate(frame.curves)
-    ]
-    volume_tab = rrb.Vertical(
-        rrb.Grid(*(sliders or [rrb.TextDocumentView(origin=E.description, name="volumes not logged")])),
-        rrb.Horizontal(rrb.Grid(*epipolar, grid_columns=1), rrb.Grid(*wta, image(origin=E.ground_truth, name="ground truth"))),
-        rrb.Horizontal(*curves) if curves else rrb.TextDocumentView(origin=E.metrics_table),
-        row_shares=[2, 2, 1.5],
+    n_curves = len(frame.curves[0].curves) if frame.curves else 1
+    bounds = rrb.VisualBounds2D(x_range=[-6.0, 250.0], y_range=[-8.0, _plot_height(n_curves) + 16.0])
+    curves = [image(origin=E.curves(i), name=f"costs at {c.label}: best at the top of each lane",
+                    visual_bounds=bounds) for i, c in enumerate(frame.curves)]
+    no_volumes = [rrb.TextDocumentView(origin=E.description, name="volumes not logged (--no-volumes)")]
+    volume_tab = rrb.Horizontal(
+        rrb.Vertical(*(sliders or no_volumes)),
+        rrb.Vertical(rrb.Vertical(*epipolar),
+                     rrb.Grid(*wta, image(origin=E.ground_truth, name="ground truth"), grid_columns=2)),
+        rrb.Vertical(*(curves or [rrb.TextDocumentView(origin=E.metrics_table)])),
+        column_shares=[1.3, 1, 1],
         name="Cost volumes",
     )
     features = [image(origin=E.feature(n), name=n) for n in frame.features]
@@ -145,30 +145,45 @@ def _points(cloud: PointCloud, voxel_m: float) -> rr.Points3D:
     return rr.Points3D(c.xyz, colors=c.rgb, radii=rr.Radius.ui_points(1.5))
 
 
-def _curve_plot(rec: rr.RecordingStream, path: str, frame: FrameDiagnostics, curves) -> None:
-    """One pixel's curves as LineStrips2D (y: 0 = best of each curve, 100 = worst), markers for the
-    true (green) and predicted (red) disparity and a disparity axis every 32 px."""
+LANE_HEIGHT, LANE_GAP = 20.0, 8.0  # cost-curve plots: one lane per volume, x = full-resolution disparity
+
+
+def _plot_height(num_curves: int) -> float:
+    return num_curves * (LANE_HEIGHT + LANE_GAP) - LANE_GAP
+
+
+def _curve_plot(rec: rr.RecordingStream, path: str, curves) -> None:
+    """One pixel's curves as LineStrips2D, one lane per volume, each scaled to its own min..max
+    with the best match at the top of its lane (argmin of a cost, argmax of a similarity); the
+    true (green) and predicted (red) disparity as vertical lines; a disparity axis every 32 px."""
     d_max = max((float(c.disparity_px[-1]) for c in curves.curves), default=192.0)
-    axis = [[(0, PLOT_HEIGHT), (d_max, PLOT_HEIGHT)]] + [[(t, PLOT_HEIGHT), (t, PLOT_HEIGHT + 3)]
-                                                      for t in range(0, int(d_max) + 1, 32)]
-    rec.log(f"{path}/axis", rr.LineStrips2D(axis, colors=[(150, 150, 150)], radii=rr.Radius.ui_points(0.8)))
+    bottom = _plot_height(len(curves.curves))
     ticks = list(range(0, int(d_max) + 1, 32))
-    rec.log(f"{path}/axis/ticks", rr.Points2D([(t, PLOT_HEIGHT + 9) for t in ticks], labels=[f"{t}" for t in ticks],
+    axis = [[(0, bottom + 2), (d_max, bottom + 2)]] + [[(t, bottom + 2), (t, bottom + 5)] for t in ticks]
+    rec.log(f"{path}/axis", rr.LineStrips2D(axis, colors=[(150, 150, 150)], radii=rr.Radius.ui_points(0.8)))
+    rec.log(f"{path}/axis/ticks", rr.Points2D([(t, bottom + 10) for t in ticks], labels=[f"{t}" for t in ticks],
                                              radii=0.01, colors=[(150, 150, 150)], show_labels=True))
-    for c in curves.curves:
+    names = []
+    for i, c in enumerate(curves.curves):
+        top = i * (LANE_HEIGHT + LANE_GAP)
         v = c.values.astype(np.float64)
         lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
         t = (v - lo) / (hi - lo) if hi > lo else np.zeros_like(v)
-        y = PLOT_HEIGHT * t if c.polarity == "cost" else PLOT_HEIGHT * (1 - t)  # best at the top (y = 0)
-        label = f"{c.name} {lo:.3g}..{hi:.3g} ({c.polarity}), best {c.best_disparity_px:g} px"
-        rec.log(f"{path}/{c.name}", rr.LineStrips2D([np.stack([c.disparity_px, y], 1)], labels=[label],
-                                                     colors=[CURVE_COLORS.get(c.name, (220, 220, 220))],
-                                                     radii=rr.Radius.ui_points(1.5), show_labels=False))
+        y = top + LANE_HEIGHT * (t if c.polarity == "cost" else 1 - t)
+        colour = CURVE_COLORS.get(c.name, (220, 220, 220))
+        label = f"{c.name} {lo:.3g}..{hi:.3g}, best {c.best_disparity_px:g} px"
+        rec.log(f"{path}/{c.name}", rr.LineStrips2D([np.stack([c.disparity_px, y], 1)], colors=[colour],
+                                                     labels=[label], radii=rr.Radius.ui_points(1.2),
+                                                     show_labels=False))
+        names.append((top + LANE_HEIGHT / 2, f"{c.name} ({c.polarity})", colour))
+    rec.log(f"{path}/names", rr.Points2D([(d_max + 3, y) for y, _, _ in names], labels=[n for _, n, _ in names],
+                                         colors=[c for _, _, c in names], radii=0.01, show_labels=True))
     for key, d, colour in (("true", curves.true_disparity, (40, 230, 40)),
                            ("predicted", curves.predicted_disparity, (255, 50, 50))):
         if np.isfinite(d):
-            rec.log(f"{path}/{key}", rr.LineStrips2D([[(d, -6), (d, PLOT_HEIGHT)]], labels=[f"{key} {d:.1f} px"],
-                                                     colors=[colour], radii=rr.Radius.ui_points(1.5), show_labels=True))
+            rec.log(f"{path}/{key}", rr.LineStrips2D([[(d, -4), (d, bottom)]], labels=[f"{key} {d:.1f}"],
+                                                     colors=[colour], radii=rr.Radius.ui_points(1.2),
+                                                     show_labels=True))
         else:
             rec.log(f"{path}/{key}", rr.Clear(recursive=False))
 
@@ -265,7 +280,7 @@ class RerunSink:
                                           labels=[f"{i}: {c.label}" for i, c in enumerate(frame.curves)],
                                           colors=[(255, 255, 0)], radii=rr.Radius.ui_points(5.0), show_labels=True))
         for i, c in enumerate(frame.curves):
-            _curve_plot(rec, E.curves(i), frame, c)
+            _curve_plot(rec, E.curves(i), c)
         self.frames_logged += 1
 
     def flush(self) -> None:

@@ -257,7 +257,7 @@ class _Scene:
                 period = width * rng.uniform(2.0, 5.0) + 2.0
                 kind, ay, extra = "fence", ay * rng.uniform(0.2, 0.6), {"period": period, "slat": width}
                 ax = min(W * rng.uniform(0.05, 0.3), period * 20) / 2
-                theta += rng.choice([0.0, math.pi / 2], p=[0.7, 0.3])  # slats upright or rails lying
+                theta += math.pi / 2 if rng.random() < 0.3 else 0.0  # slats upright or rails lying
         shape = _Shape(kind, cx, cy, math.cos(theta), math.sin(theta), ax, ay, **extra)
         x_lo, x_hi, y_lo, y_hi = shape.extent()
         box = (math.floor(x_lo) - 1, math.ceil(x_hi) + 2, math.floor(y_lo) - 1, math.ceil(y_hi) + 2)
@@ -299,11 +299,11 @@ class _Scene:
             m = torch.sigmoid(float(rng.uniform(2, 10)) * self._fractal(h, w, rng.uniform(3, 8), 4, 0.5))
             tex = torch.addcmul(c1, c2 - c1, m)
         else:  # multi-scale value noise; a per-channel contrast makes it vary in colour too
-            finest, octaves = float(rng.choice([1.0, 1.5, 2.0, 3.0])), int(rng.integers(3, 6))
+            finest, octaves = float(rng.choice([1.5, 2.0, 3.0, 4.0])), int(rng.integers(3, 6))
             lum = self._fractal(h, w, finest, octaves, rng.uniform(0.4, 0.85))
             tint = rng.uniform(0.4, 1.6, (3, 1, 1)) * rng.uniform(0.05, 0.3)
             tex = torch.addcmul(c1, lum, torch.as_tensor(tint, dtype=torch.float32, device=self.dev))
-        return tex.add_(self._noise(h, w), alpha=rng.uniform(0.0, 0.04)).clamp_(0, 1)
+        return tex.add_(self._noise(h, w), alpha=rng.uniform(0.0, 0.02)).clamp_(0, 1)
 
     def _colour(self) -> Tensor:
         base = self.rng.uniform(0.05, 0.95, 4)

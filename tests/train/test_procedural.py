@@ -129,7 +129,7 @@ def test_warped_right_image_matches_left_on_visible_pixels():
     err = (warped - b["left"]).abs().mean(1, keepdim=True)[vis].mean()
     err_zero = (b["right"] - b["left"]).abs().mean(1, keepdim=True)[vis].mean()
     assert vis.float().mean() > 0.4
-    assert err < 0.025 and err < 0.25 * err_zero, (err, err_zero)  # ~0.015 vs ~0.15: resampling, edges
+    assert err < 0.02 and err < 0.15 * err_zero, (err, err_zero)  # ~0.013 vs ~0.15: resampling, edges
 
 
 def test_left_and_right_disparities_agree_on_visible_pixels():
