@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     def terminate(signum, _frame):
         raise KeyboardInterrupt  # stop the servers the same way Ctrl-C does
 
-    signal.signal(signal.SIGTERM, terminate)
+    previous = signal.signal(signal.SIGTERM, terminate)
     from mscv_viz.errors import MscvError
     from mscv_viz.viewer import run_app
 
@@ -35,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"app.py: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

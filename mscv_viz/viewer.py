@@ -15,11 +15,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
 from mscv_viz.datasets.sample import Calibration, StereoSample
-from mscv_viz.diagnostics.colors import kitti_error_map, pca_rgb, scalar_to_rgb
+from mscv_viz.diagnostics.colors import colorize_disparity, kitti_error_map, pca_rgb, scalar_to_rgb
 from mscv_viz.diagnostics.cost_curves import PixelCurves, default_pixels, pixel_cost_curves, worst_pixels
 from mscv_viz.diagnostics.pointcloud import PointCloud, disparity_to_points
 from mscv_viz.diagnostics.volumes import (
@@ -34,6 +35,7 @@ from mscv_viz.diagnostics.volumes import (
 from mscv_viz.errors import InputError
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
 from mscv_viz.ops.discontinuity import discontinuity_mask
+from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import FEATURE_STAGES
 
 log = logging.getLogger(__name__)
@@ -120,47 +122,64 @@ class FrameDiagnostics:
     def description_markdown(self) -> str:
         lines = [f"# {self.name}", "", f"- method: **{self.method}**"]
         if self.method == "mscvnet":
-            lines.append(f"- weights: `{self.weights}`" + (" — **UNTRAINED: disparities are meaningless**"
-                                                          if self.untrained else ""))
+            lines.append(
+                f"- weights: `{self.weights}`"
+                + (" — **UNTRAINED: disparities are meaningless**" if self.untrained else "")
+            )
         c = self.calib
         lines += [
             f"- image: {self.shape[1]} x {self.shape[0]} px",
-            f"- camera: f = {c.focal_px:.1f} px, c = ({c.cx_px:.1f}, {c.cy_px:.1f}), baseline = {c.baseline_m:.4g}"
+            f"- camera: f = {c.focal_px:.1f} px, c = ({c.cx_px:.1f}, {c.cy_px:.1f}), "
+            f"baseline = {c.baseline_m:.4g}"
             f"{' m' if c.is_metric else ' (arbitrary unit)'}, doffs = {c.doffs_px:g} px",
             f"- calibration: {c.source}",
         ]
         if self.calib_warning:
             lines.append(f"- **warning: {self.calib_warning}**")
-        lines.append(f"- point clouds clipped at {self.max_depth_m:g} {'m' if c.is_metric else 'units'} depth")
+        lines.append(
+            f"- point clouds clipped at {self.max_depth_m:g} {'m' if c.is_metric else 'units'} depth"
+        )
         return "\n".join(lines)
 
     def metrics_markdown(self) -> str:
         rows = ["| metric | value |", "|---|---|"]
         for key, value in self.metrics.items():
-            unit = " px" if key.startswith(("epe", "avgerr", "rms", "avg_")) else ("" if key == "density" else " %")
+            unit = (
+                " px"
+                if key.startswith(("epe", "avgerr", "rms", "avg_"))
+                else ("" if key == "density" else " %")
+            )
             rows.append(f"| {key} | {value:.3f}{unit} |")
         if len(rows) == 2:
             rows.append("| (no ground truth) | |")
+        if self.mask is not None:
+            rows.append(f"| discontinuity mask | {int(self.mask.sum())} px |")
         out = [f"### {self.name} ({self.method})", "", *rows]
         if self.wta_metrics:
-            out += ["", "#### Winner-take-all of each volume alone", "", "| volume | EPE px | bad 3 px % |",
-                    "|---|---|---|"]
+            out += [
+                "",
+                "#### Winner-take-all of each volume alone",
+                "",
+                "| volume | EPE px | bad 3 px % |",
+                "|---|---|---|",
+            ]
             for name, m in self.wta_metrics.items():
                 out.append(f"| {name} | {m['epe']:.2f} | {m['bad_3']:.1f} |")
         return "\n".join(out)
 
     def stage_images(self) -> dict[str, np.ndarray]:
         """Entity path -> (h, w, 3) uint8 RGB of every image stage (volumes excluded: they need an index)."""
-        from mscv_viz.diagnostics.colors import colorize_disparity
-        from mscv_viz.sinks.entities import ENTITIES as E
-
         lo, hi = self.disparity_range
-        out = {E.left: self.left, E.right: self.right, E.prediction: colorize_disparity(self.prediction, lo, hi)}
+        out = {
+            E.left: self.left,
+            E.right: self.right,
+            E.prediction: colorize_disparity(self.prediction, lo, hi),
+        }
         if self.ground_truth is not None:
             out[E.ground_truth] = colorize_disparity(self.ground_truth, lo, hi)
-        if self.mask is not None:
+        if self.mask is not None:  # dilated 3x3 so that one-pixel edges survive the panel's down-scaling
             overlay = self.left.copy()
-            overlay[self.mask] = (255, 0, 255)
+            overlay[cv2.dilate(self.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0] = (255, 0, 255)
             out[E.mask] = overlay
         if self.loss_weight is not None:
             out[E.loss_weight] = scalar_to_rgb(self.loss_weight, 1 - self.loss_lambda, 1.0, "viridis")
@@ -213,7 +232,9 @@ class Pipeline:
         if opt.method == "mscvnet":
             from mscv_viz.inference import run_model
 
-            out = run_model(self.model, sample.left, sample.right, return_stages=True, precision=opt.precision)
+            out = run_model(
+                self.model, sample.left, sample.right, return_stages=True, precision=opt.precision
+            )
             stages = out.stages
             prediction = out.disparity[0, 0].float().cpu().numpy()
             features = {}
@@ -227,13 +248,19 @@ class Pipeline:
         prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)
         return prediction, sgbm_volumes(sample.left, sample.right), {}
 
+    def check_pixels(self, shape: tuple[int, int]) -> None:
+        """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""
+        H, W = shape
+        for x, y in self.options.pixels:
+            if not (0 <= x < W and 0 <= y < H):
+                raise InputError(
+                    f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})"
+                )
+
     def _pixels(self, prediction: np.ndarray, gt: np.ndarray | None) -> list[tuple[int, int]]:
         opt = self.options
         H, W = prediction.shape
         if opt.pixels:
-            for x, y in opt.pixels:
-                if not (0 <= x < W and 0 <= y < H):
-                    raise InputError(f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})")
             return list(opt.pixels)
         if gt is not None:
             chosen = worst_pixels(prediction, gt, opt.num_pixels)
@@ -246,6 +273,7 @@ class Pipeline:
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         H, W = sample.shape
+        self.check_pixels((H, W))
         calib, calib_warning = sample.calib, None
         if calib is None:
             calib = Calibration.default(W, H)
@@ -264,8 +292,11 @@ class Pipeline:
         mask = loss_weight = error_map = None
         if gt is not None:
             raw = {**pairs_metrics(prediction, gt), **evaluate_pair(family, prediction, sample)}
-            metrics = {k: float(v) for k, v in raw.items() if v is not None and np.isfinite(v)
-                       and not k.endswith(("_outliers", "_valid"))}
+            metrics = {
+                k: float(v)
+                for k, v in raw.items()
+                if v is not None and np.isfinite(v) and not k.endswith(("_outliers", "_valid"))
+            }
             mask = discontinuity_mask(torch.from_numpy(np.ascontiguousarray(gt)), opt.mask_eps).numpy()
             loss_weight = np.where(np.isfinite(gt), 1.0 - opt.loss_lambda * mask, np.nan).astype(np.float32)
             error_map = kitti_error_map(prediction, gt, sample.disparity_noc)
@@ -279,7 +310,7 @@ class Pipeline:
         disparity_range = (0.0, max(hi, 1.0))
         wta, wta_metrics, epipolar = {}, {}, {}
         pixels = self._pixels(prediction, gt)
-        row = pixels[0][1]
+        row = pixels[0][1] if pixels else H // 2  # the epipolar slices show the first curve pixel's row
         for v in volumes:
             wta[v.name] = wta_disparity(v)
             if gt is not None:
@@ -287,7 +318,11 @@ class Pipeline:
                 wta_metrics[v.name] = {"epe": m["epe"], "bad_3": m["bad_3"]}
             epipolar[v.name] = epipolar_rgb(v, row // v.stride, gt, prediction)
         curves = [pixel_cost_curves(volumes, x, y, prediction, gt) for x, y in pixels]
-        logged = [LoggedVolume(v.name, v.label, v.stride, v.polarity, quantize(v)) for v in volumes] if opt.log_volumes else []
+        logged = (
+            [LoggedVolume(v.name, v.label, v.stride, v.polarity, quantize(v)) for v in volumes]
+            if opt.log_volumes
+            else []
+        )
         del volumes
         timings["volumes"] = time.perf_counter() - t
 
@@ -296,13 +331,33 @@ class Pipeline:
         cloud_gt = disparity_to_points(gt, calib, sample.left, opt.max_depth_m) if gt is not None else None
         timings["clouds"] = time.perf_counter() - t
         return FrameDiagnostics(
-            name=sample.name, dataset=family, method=opt.method, weights=self.weights,
-            left=sample.left, right=sample.right, calib=calib, calib_warning=calib_warning,
-            prediction=prediction, ground_truth=gt, disparity_range=disparity_range,
-            volumes=logged, wta=wta, wta_metrics=wta_metrics, epipolar_row=row, epipolar=epipolar,
-            features=features, mask=mask, loss_weight=loss_weight, loss_lambda=opt.loss_lambda,
-            error_map=error_map, metrics=metrics, cloud=cloud, cloud_ground_truth=cloud_gt, curves=curves,
-            max_depth_m=opt.max_depth_m, timings=timings,
+            name=sample.name,
+            dataset=family,
+            method=opt.method,
+            weights=self.weights,
+            left=sample.left,
+            right=sample.right,
+            calib=calib,
+            calib_warning=calib_warning,
+            prediction=prediction,
+            ground_truth=gt,
+            disparity_range=disparity_range,
+            volumes=logged,
+            wta=wta,
+            wta_metrics=wta_metrics,
+            epipolar_row=row,
+            epipolar=epipolar,
+            features=features,
+            mask=mask,
+            loss_weight=loss_weight,
+            loss_lambda=opt.loss_lambda,
+            error_map=error_map,
+            metrics=metrics,
+            cloud=cloud,
+            cloud_ground_truth=cloud_gt,
+            curves=curves,
+            max_depth_m=opt.max_depth_m,
+            timings=timings,
         )
 
 
@@ -311,7 +366,9 @@ def crop_sample(sample: StereoSample, height: int, width: int) -> StereoSample:
     with it), for fast previews: KITTI's ground truth lies in the lower part of the image."""
     H, W = sample.shape
     if not (16 <= height <= H and 16 <= width <= W):
-        raise InputError(f"--crop {height}x{width}: must lie within the {H}x{W} image (and be at least 16x16)")
+        raise InputError(
+            f"--crop {height}x{width}: must lie within the {H}x{W} image (and be at least 16x16)"
+        )
     y0, x0 = H - height, (W - width) // 2
 
     def cut(a):
@@ -321,9 +378,15 @@ def crop_sample(sample: StereoSample, height: int, width: int) -> StereoSample:
     if calib is not None:
         calib = replace(calib, cx_px=calib.cx_px - x0, cy_px=calib.cy_px - y0)
     return replace(
-        sample, left=cut(sample.left), right=cut(sample.right), disparity=cut(sample.disparity),
-        disparity_noc=cut(sample.disparity_noc), disparity_right=cut(sample.disparity_right),
-        obj_map=cut(sample.obj_map), calib=calib, meta={**sample.meta, "crop": (y0, x0, height, width)},
+        sample,
+        left=cut(sample.left),
+        right=cut(sample.right),
+        disparity=cut(sample.disparity),
+        disparity_noc=cut(sample.disparity_noc),
+        disparity_right=cut(sample.disparity_right),
+        obj_map=cut(sample.obj_map),
+        calib=calib,
+        meta={**sample.meta, "crop": (y0, x0, height, width)},
     )
 
 
@@ -372,49 +435,105 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
     g.add_argument("--left", type=Path, help="left image of a rectified pair (PNG, JPEG, ...)")
     g.add_argument("--right", type=Path, help="right image, same size as the left")
     g.add_argument("--gt", type=Path, help="ground-truth disparity of the left image (KITTI PNG, PFM, NPY)")
-    g.add_argument("--gt-scale", type=float, default=None,
-                   help="divisor of an 8-bit ground-truth PNG (Middlebury 2003: 4); 16-bit PNGs use 256")
-    g.add_argument("--calib", type=Path,
-                   help="calibration file (KITTI calib_cam_to_cam / calib, Middlebury calib.txt); default: "
-                   "a stated default camera, with a warning")
+    g.add_argument(
+        "--gt-scale",
+        type=float,
+        default=None,
+        help="divisor of an 8-bit ground-truth PNG (Middlebury 2003: 4); 16-bit PNGs use 256",
+    )
+    g.add_argument(
+        "--calib",
+        type=Path,
+        help="calibration file (KITTI calib_cam_to_cam / calib, Middlebury calib.txt); default: "
+        "a stated default camera, with a warning",
+    )
     g = p.add_argument_group("input: a dataset")
     g.add_argument("--dataset", choices=DATASET_NAMES, help="dataset layout of --root")
     g.add_argument("--root", type=Path, help="dataset folder (for 'pairs': the CSV manifest)")
     g.add_argument("--split", default=None, help="KITTI training/testing, Scene Flow TRAIN/TEST")
     g.add_argument("--index", type=int, default=0, help="pair to show (default 0)")
     g.add_argument("--all", action="store_true", help="every pair of the dataset, on the 'frame' timeline")
-    g.add_argument("--crop", type=_size, default=None, metavar="HxW",
-                   help="use the bottom-centre HxW window of each pair (fast previews)")
+    g.add_argument(
+        "--crop",
+        type=_size,
+        default=None,
+        metavar="HxW",
+        help="use the bottom-centre HxW window of each pair (fast previews)",
+    )
     g = p.add_argument_group("method")
-    g.add_argument("--method", choices=VIEWER_METHODS, default="mscvnet",
-                   help="mscvnet (default: every stage) or OpenCV SGBM (sgbm, sgbm3way: its own SAD / SGM cost)")
-    g.add_argument("--weights", default=None,
-                   help="MSCVNet checkpoint; default: the shipped weights; 'untrained' for random weights")
+    g.add_argument(
+        "--method",
+        choices=VIEWER_METHODS,
+        default="mscvnet",
+        help="mscvnet (default: every stage) or OpenCV SGBM (sgbm, sgbm3way: its own SAD / SGM cost)",
+    )
+    g.add_argument(
+        "--weights",
+        default=None,
+        help="MSCVNet checkpoint; default: the shipped weights; 'untrained' for random weights",
+    )
     g.add_argument("--device", default="cpu", help="torch device for MSCVNet (cpu, cuda)")
-    g.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
-                   help="MSCVNet arithmetic: auto = bf16 where the CPU has fast bf16")
+    g.add_argument(
+        "--precision",
+        choices=("auto", "bf16", "fp32"),
+        default="auto",
+        help="MSCVNet arithmetic: auto = bf16 where the CPU has fast bf16",
+    )
     g = p.add_argument_group("diagnostics")
-    g.add_argument("--pixel", type=_pixel, action="append", default=[], metavar="X,Y",
-                   help="full-resolution pixel whose cost curves to show (repeatable); default: the worst errors")
-    g.add_argument("--worst", type=int, default=3, help="how many worst-error pixels when no --pixel (default 3)")
-    g.add_argument("--max-depth", type=float, default=80.0, help="clip point clouds at this depth, m (default 80)")
-    g.add_argument("--no-volumes", action="store_true",
-                   help="do not log the cost volumes as tensors (saves ~45 MB per KITTI pair)")
+    g.add_argument(
+        "--pixel",
+        type=_pixel,
+        action="append",
+        default=[],
+        metavar="X,Y",
+        help="full-resolution pixel whose cost curves to show (repeatable); default: the worst errors",
+    )
+    g.add_argument(
+        "--worst", type=int, default=3, help="how many worst-error pixels when no --pixel (default 3)"
+    )
+    g.add_argument(
+        "--max-depth", type=float, default=80.0, help="clip point clouds at this depth, m (default 80)"
+    )
+    g.add_argument(
+        "--no-volumes",
+        action="store_true",
+        help="do not log the cost volumes as tensors (saves ~45 MB per KITTI pair)",
+    )
     g = p.add_argument_group("outputs")
-    g.add_argument("--rrd", type=Path, default=None,
-                   help="Rerun recording to write (default outputs/<pair>.rrd; with --all outputs/<dataset>.rrd)")
-    g.add_argument("--ply", type=Path, default=None,
-                   help="also write the predicted cloud as PLY here (with --all: a folder, one <pair>.ply each)")
+    g.add_argument(
+        "--rrd",
+        type=Path,
+        default=None,
+        help="Rerun recording to write (default outputs/<pair>.rrd; with --all outputs/<dataset>.rrd)",
+    )
+    g.add_argument(
+        "--ply",
+        type=Path,
+        default=None,
+        help="also write the predicted cloud as PLY here (with --all: a folder, one <pair>.ply each)",
+    )
     g.add_argument("--voxel-size", type=float, default=0.0, help="voxel down-sampling of the PLY, m (0: off)")
-    g.add_argument("--remove-outliers", action="store_true",
-                   help="statistical outlier removal (20 neighbours, 2 std) before writing the PLY")
-    g.add_argument("--rerun-voxel", type=float, default=0.05,
-                   help="voxel size of the clouds in the .rrd, m (default 0.05; 0 = every point)")
+    g.add_argument(
+        "--remove-outliers",
+        action="store_true",
+        help="statistical outlier removal (20 neighbours, 2 std) before writing the PLY",
+    )
+    g.add_argument(
+        "--rerun-voxel",
+        type=float,
+        default=0.05,
+        help="voxel size of the clouds in the .rrd, m (default 0.05; 0 = every point)",
+    )
     g = p.add_argument_group("serving")
     g.add_argument("--no-serve", action="store_true", help="log, write the files and exit (no servers)")
-    g.add_argument("--host", default="127.0.0.1",
-                   help="address the servers bind (default 127.0.0.1; 0.0.0.0 exposes them to the network)")
-    g.add_argument("--viser-port", type=int, default=8080, help="Viser port (default 8080; a busy one: the next)")
+    g.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address the servers bind (default 127.0.0.1; 0.0.0.0 exposes them to the network)",
+    )
+    g.add_argument(
+        "--viser-port", type=int, default=8080, help="Viser port (default 8080; a busy one: the next)"
+    )
     g.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC server port (default 9876)")
     g.add_argument("--web-port", type=int, default=9090, help="Rerun web viewer port (default 9090)")
     p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -434,11 +553,20 @@ def _one_pair(args) -> StereoSample:
     if args.gt is not None:
         gt = read_disparity(args.gt, scale=args.gt_scale)
         if gt.shape != left.shape[:2]:
-            raise InputError(f"{args.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]}, the images are "
-                             f"{left.shape[1]}x{left.shape[0]}")
+            raise InputError(
+                f"{args.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]}, the images are "
+                f"{left.shape[1]}x{left.shape[0]}"
+            )
     calib = read_calib(args.calib) if args.calib is not None else None
-    return StereoSample(name=args.left.stem, left=left, right=right, disparity=gt, calib=calib,
-                        left_path=args.left, right_path=args.right)
+    return StereoSample(
+        name=args.left.stem,
+        left=left,
+        right=right,
+        disparity=gt,
+        calib=calib,
+        left_path=args.left,
+        right_path=args.right,
+    )
 
 
 class Inputs:
@@ -480,7 +608,10 @@ class Inputs:
 
 def _ssh_hint(host: str, ports: Sequence[int]) -> str:
     forwards = " ".join(f"-L {p}:127.0.0.1:{p}" for p in ports)
-    return f"remote box? tunnel the ports, then open the URLs on your laptop:\n  ssh -N {forwards} <user>@<this machine>"
+    return (
+        "remote box? tunnel the ports, then open the URLs on your laptop:\n"
+        f"  ssh -N {forwards} <user>@<this machine>"
+    )
 
 
 def run_app(args) -> int:
@@ -493,13 +624,22 @@ def run_app(args) -> int:
     if args.max_depth <= 0:
         raise InputError(f"--max-depth {args.max_depth}: must be positive")
     inputs = Inputs(args)
-    options = ViewerOptions(method=args.method, weights=args.weights, device=args.device, precision=args.precision,
-                            pixels=tuple(args.pixel), num_pixels=args.worst, max_depth_m=args.max_depth,
-                            log_volumes=not args.no_volumes)
+    options = ViewerOptions(
+        method=args.method,
+        weights=args.weights,
+        device=args.device,
+        precision=args.precision,
+        pixels=tuple(args.pixel),
+        num_pixels=args.worst,
+        max_depth_m=args.max_depth,
+        log_volumes=not args.no_volumes,
+    )
     cleanup = CleanupOptions(voxel_m=args.voxel_size, outlier_neighbors=20 if args.remove_outliers else 0)
     multi = len(inputs.selected) > 1
     first_name = inputs.names[inputs.selected[0]]
-    rrd = args.rrd or Path("outputs") / (f"{file_stem(inputs.dataset)}.rrd" if multi else f"{file_stem(first_name)}.rrd")
+    rrd = args.rrd or Path("outputs") / (
+        f"{file_stem(inputs.dataset)}.rrd" if multi else f"{file_stem(first_name)}.rrd"
+    )
     if rrd.suffix != ".rrd":
         raise InputError(f"--rrd {rrd}: a Rerun recording must end in .rrd")
     if args.ply is not None and not multi and args.ply.suffix.lower() != ".ply":
@@ -517,14 +657,18 @@ def run_app(args) -> int:
             from mscv_viz.sinks.viser_sink import ViserSink
 
             rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
-            viser_sink = ViserSink(args.host, args.viser_port, inputs.names, ply_path=ply_path, cleanup=cleanup)
+            viser_sink = ViserSink(
+                args.host, args.viser_port, inputs.names, ply_path=ply_path, cleanup=cleanup
+            )
             if viser_sink.port != args.viser_port:
                 print(f"app: port {args.viser_port} is in use: Viser uses port {viser_sink.port} instead")
             print(f"Rerun web viewer: {rerun_server.web_url}")
             print(f"Viser 3D scene:   {viser_sink.url}")
             print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))
             if args.host not in ("127.0.0.1", "localhost", "::1"):
-                print(f"app: warning: the servers listen on {args.host}: anyone who can reach it sees the data")
+                print(
+                    f"app: warning: the servers listen on {args.host}: anyone who can reach it sees the data"
+                )
         sink = RerunSink(rrd, rerun_server.grpc_url if rerun_server else None, cloud_voxel_m=args.rerun_voxel)
         logged: set[int] = set()
 
@@ -556,8 +700,6 @@ def run_app(args) -> int:
                 log.info("wrote %s (%d points)", path, n)
             if viser_sink is not None and i == inputs.selected[0]:
                 viser_sink.show(frame, i)
-            if frame.calib_warning and not multi:
-                print(f"app: warning: {frame.calib_warning}")
         path = sink.finish_file()
         elapsed = time.perf_counter() - t0
         size_mb = path.stat().st_size / 1e6

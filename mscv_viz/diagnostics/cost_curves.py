@@ -63,9 +63,13 @@ def pixel_cost_curves(
     for v in volumes:
         vy, vx = y // v.stride, x // v.stride
         if not (0 <= vy < v.data.shape[1] and 0 <= vx < v.data.shape[2]):
-            raise ValueError(f"pixel ({x}, {y}) is outside volume {v.name} ({v.data.shape[2]}x{v.data.shape[1]} "
-                             f"at stride {v.stride})")
-        curves.append(CostCurve(v.name, v.label, v.polarity, v.disparities_px, v.data[:, vy, vx].astype(np.float32)))
+            raise ValueError(
+                f"pixel ({x}, {y}) is outside volume {v.name} ({v.data.shape[2]}x{v.data.shape[1]} "
+                f"at stride {v.stride})"
+            )
+        curves.append(
+            CostCurve(v.name, v.label, v.polarity, v.disparities_px, v.data[:, vy, vx].astype(np.float32))
+        )
 
     def at(d: np.ndarray | None) -> float:
         return float(d[y, x]) if d is not None and np.isfinite(d[y, x]) else math.nan

@@ -84,7 +84,9 @@ def disparity_to_points(
         keep &= grid
     v, u = np.nonzero(keep)
     z = depth[v, u].astype(np.float64)
-    xyz = np.stack([(u - calib.cx_px) * z / calib.focal_px, (v - calib.cy_px) * z / calib.focal_px, z], axis=1)
+    xyz = np.stack(
+        [(u - calib.cx_px) * z / calib.focal_px, (v - calib.cy_px) * z / calib.focal_px, z], axis=1
+    )
     index = v.astype(np.int64) * W + u
     rgb = image.reshape(-1, 3)[index] if image is not None else np.full((len(index), 3), 160, np.uint8)
     return PointCloud(xyz.astype(np.float32), np.ascontiguousarray(rgb, dtype=np.uint8), index, (H, W))

@@ -113,11 +113,15 @@ class QuantizedVolume:
     @property
     def real_range(self) -> tuple[float, float]:
         """`value_range` in the volume's own units."""
-        return (self.offset + self.scale * self.value_range[0], self.offset + self.scale * self.value_range[1])
+        return (
+            self.offset + self.scale * self.value_range[0],
+            self.offset + self.scale * self.value_range[1],
+        )
 
 
-def robust_range(data: np.ndarray, percentiles: tuple[float, float] = (0.5, 99.5), samples: int = 1 << 20
-                 ) -> tuple[float, float]:
+def robust_range(
+    data: np.ndarray, percentiles: tuple[float, float] = (0.5, 99.5), samples: int = 1 << 20
+) -> tuple[float, float]:
     """(lo, hi) percentiles of the finite values, from an even subsample of at most `samples`."""
     flat = data.reshape(-1)
     flat = flat[:: max(1, flat.size // samples)]
@@ -208,9 +212,12 @@ def sad_volume(left: np.ndarray, right: np.ndarray, num_disp: int, block: int = 
     h, w = left.shape
     out = np.empty((num_disp, h, w), np.float32)
     for d in range(num_disp):
-        shifted = np.concatenate([np.repeat(right[:, :1], min(d, w), axis=1), right[:, : max(w - d, 0)]], axis=1)
-        out[d] = cv2.boxFilter(np.abs(left - shifted), -1, (block, block), normalize=False,
-                               borderType=cv2.BORDER_REPLICATE)
+        shifted = np.concatenate(
+            [np.repeat(right[:, :1], min(d, w), axis=1), right[:, : max(w - d, 0)]], axis=1
+        )
+        out[d] = cv2.boxFilter(
+            np.abs(left - shifted), -1, (block, block), normalize=False, borderType=cv2.BORDER_REPLICATE
+        )
     return out
 
 

@@ -3,27 +3,30 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 
 | path | Rerun archetype | what |
 |---|---|---|
-| `description` | TextDocument (static) | pair, method, weights, calibration |
-| `input/left`, `input/right` | Image | the rectified pair |
-| `input/left/discontinuity` | SegmentationImage | mask overlaid on the left image |
+| `description` | TextDocument (markdown) | pair, method, weights, calibration, warnings |
+| `input/left`, `input/right` | EncodedImage (PNG) | the rectified pair |
+| `input/left/discontinuity` | SegmentationImage + AnnotationContext | the mask over the left image, 0 clear |
 | `input/left/pixels` | Points2D | the pixels of the cost curves |
 | `world` | ViewCoordinates RDF (static) | camera frame: x right, y down, z forward |
-| `world/camera` | Transform3D | the left camera (identity: the cloud is in its frame) |
+| `world/camera` | Transform3D (static) | the left camera (identity: clouds are in its frame) |
 | `world/camera/image` | Pinhole | intrinsics from the calibration |
-| `world/camera/image/left` | Image | the left image in the frustum |
+| `world/camera/image/left` | EncodedImage (JPEG) | the left image in the frustum |
 | `world/points/prediction` | Points3D | reprojected prediction, coloured from the left image |
 | `world/points/ground_truth` | Points3D | reprojected ground truth |
-| `disparity/prediction`, `disparity/ground_truth` | DepthImage | full-resolution pixels |
-| `volumes/<name>` | Tensor (disparity, height, width) | census, ad_u, ad_v, corr_s2, corr_s4 (sgbm: sad_s2, sgm_s2) |
-| `wta/<name>` | DepthImage | winner-take-all disparity of one volume alone |
-| `epipolar/<name>` | Image | one row: disparity x width, best path white, truth green, prediction red |
-| `features/<name>` | Image | PCA-to-RGB of traditional_s2, features, guidance_s2..s16, hourglasses |
-| `mask/loss_weight` | Image | 1 - lambda * mask |
-| `errors/kitti` | Image | KITTI devkit error map |
-| `metrics` | AnyValues | epe, d1_all, bad_1/2/3, ... |
-| `metrics/table` | TextDocument (markdown) | the same as a table, with each volume's WTA scores |
-| `curves/pixel_<i>/<name>` | LineStrips2D | normalised curve of one volume at pixel i |
+| `disparity/prediction`, `.../ground_truth` | DepthImage (float16) | full-resolution pixels, turbo |
+| `volumes/<name>` | Tensor (uint8) + AnyValues | (disparity, height, width) with value range; AnyValues: |
+|  |  | offset, scale (value = offset + scale * q), stride, polarity |
+| `wta/<name>` | DepthImage | winner-take-all disparity of one volume alone, full-res pixels |
+| `epipolar/<name>` | EncodedImage (PNG) | one row, disparity x width: WTA white, truth green, pred red |
+| `features/<name>` | EncodedImage (JPEG) | PCA-to-RGB of FEATURE_STAGES |
+| `mask/loss_weight` | EncodedImage (PNG) | 1 - lambda * mask over pixels with ground truth |
+| `errors/kitti` | EncodedImage (PNG) | KITTI devkit error map |
+| `metrics` | AnyValues | epe, d1_all, bad_1/2/3, the dataset's own metrics, mask_pixels |
+| `metrics/table` | TextDocument (markdown) | the same, with each volume's WTA scores |
+| `curves/pixel_<i>/<name>` | LineStrips2D | cost of one volume over disparity at pixel i (own lane) |
 | `curves/pixel_<i>/true`, `.../predicted` | LineStrips2D | vertical markers |
+
+Volume names: census, ad_u, ad_v, corr_s2, corr_s4 (MSCVNet); sad_s2, sgm_s2 (SGBM).
 """
 
 from __future__ import annotations

@@ -68,10 +68,13 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray) -> Path
     return path
 
 
-def export_cloud(path: str | os.PathLike, cloud: PointCloud, options: CleanupOptions = CleanupOptions(),
-                 rgb: np.ndarray | None = None) -> tuple[Path, int]:
+def export_cloud(
+    path: str | os.PathLike,
+    cloud: PointCloud,
+    options: CleanupOptions | None = None,
+    rgb: np.ndarray | None = None,
+) -> tuple[Path, int]:
     """Clean `cloud` (coloured by `rgb` if given, else its own colours) and write it as PLY.
     Returns the path and the number of points written."""
-    xyz, colors = clean(cloud.xyz, cloud.rgb if rgb is None else rgb, options)
+    xyz, colors = clean(cloud.xyz, cloud.rgb if rgb is None else rgb, options or CleanupOptions())
     return write_ply(path, xyz, colors), len(xyz)
-

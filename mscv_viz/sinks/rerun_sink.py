@@ -51,7 +51,7 @@ CURVE_COLORS = {
 
 
 def _slider_index(frame: FrameDiagnostics, stride: int) -> int:
-    """Initial disparity index of the volume sliders: the first curve pixel's true (else predicted) disparity."""
+    """Initial index of the volume sliders: the first curve pixel's true (else predicted) disparity."""
     d = frame.curves[0].true_disparity if frame.curves else float("nan")
     if not np.isfinite(d) and frame.curves:
         d = frame.curves[0].predicted_disparity
@@ -78,7 +78,8 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
             origin=E.volume(v.name),
             name=f"{v.name}: {v.label}, d slider (index x {v.stride} = px)",
             slice_selection=rrb.TensorSliceSelection(
-                width=2, height=1,
+                width=2,
+                height=1,
                 indices=[rr.TensorDimensionIndexSelection(dimension=0, index=_slider_index(frame, v.stride))],
                 slider=[0],
             ),
@@ -91,22 +92,31 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
     wta = [image(origin=E.wta(n), name=f"WTA {n}") for n in names]
     n_curves = len(frame.curves[0].curves) if frame.curves else 1
     bounds = rrb.VisualBounds2D(x_range=[-6.0, 250.0], y_range=[-8.0, _plot_height(n_curves) + 16.0])
-    curves = [image(origin=E.curves(i), name=f"costs at {c.label}: best at the top of each lane",
-                    visual_bounds=bounds) for i, c in enumerate(frame.curves)]
+    curves = [
+        image(
+            origin=E.curves(i), name=f"costs at {c.label}: best at the top of each lane", visual_bounds=bounds
+        )
+        for i, c in enumerate(frame.curves)
+    ]
     no_volumes = [rrb.TextDocumentView(origin=E.description, name="volumes not logged (--no-volumes)")]
     volume_tab = rrb.Horizontal(
         rrb.Vertical(*(sliders or no_volumes)),
-        rrb.Vertical(rrb.Vertical(*epipolar),
-                     rrb.Grid(*wta, image(origin=E.ground_truth, name="ground truth"), grid_columns=2)),
+        rrb.Vertical(
+            rrb.Vertical(*epipolar),
+            rrb.Grid(*wta, image(origin=E.ground_truth, name="ground truth"), grid_columns=2),
+        ),
         rrb.Vertical(*(curves or [rrb.TextDocumentView(origin=E.metrics_table)])),
         column_shares=[1.3, 1, 1],
         name="Cost volumes",
     )
     features = [image(origin=E.feature(n), name=n) for n in frame.features]
-    features_tab = rrb.Grid(*(features or [rrb.TextDocumentView(origin=E.description, name="no features")]),
-                            name="Features")
+    features_tab = rrb.Grid(
+        *(features or [rrb.TextDocumentView(origin=E.description, name="no features")]), name="Features"
+    )
     mask_tab = rrb.Grid(
-        image(origin=E.left, contents=["+ $origin", f"+ {E.mask}"], name="discontinuity mask on the left image"),
+        image(
+            origin=E.left, contents=["+ $origin", f"+ {E.mask}"], name="discontinuity mask on the left image"
+        ),
         image(origin=E.loss_weight, name="loss weight 1 - lambda * mask"),
         image(origin=E.error_map, name="KITTI error map"),
         image(origin=E.prediction, name="predicted disparity"),
@@ -128,8 +138,12 @@ def _depth_image(d: np.ndarray, frame: FrameDiagnostics) -> rr.DepthImage:
     of 1/16 px at 100 px) halves the size; integer disparities up to 255 are stored as uint8."""
     d = np.nan_to_num(d, nan=0.0)
     exact_u8 = d.min() >= 0 and d.max() <= 255 and np.array_equal(d, np.round(d))
-    return rr.DepthImage(d.astype(np.uint8 if exact_u8 else np.float16), meter=1.0, colormap="turbo",
-                         depth_range=list(frame.disparity_range))
+    return rr.DepthImage(
+        d.astype(np.uint8 if exact_u8 else np.float16),
+        meter=1.0,
+        colormap="turbo",
+        depth_range=list(frame.disparity_range),
+    )
 
 
 def _png(rgb: np.ndarray) -> rr.EncodedImage:
@@ -161,8 +175,16 @@ def _curve_plot(rec: rr.RecordingStream, path: str, curves) -> None:
     ticks = list(range(0, int(d_max) + 1, 32))
     axis = [[(0, bottom + 2), (d_max, bottom + 2)]] + [[(t, bottom + 2), (t, bottom + 5)] for t in ticks]
     rec.log(f"{path}/axis", rr.LineStrips2D(axis, colors=[(150, 150, 150)], radii=rr.Radius.ui_points(0.8)))
-    rec.log(f"{path}/axis/ticks", rr.Points2D([(t, bottom + 10) for t in ticks], labels=[f"{t}" for t in ticks],
-                                             radii=0.01, colors=[(150, 150, 150)], show_labels=True))
+    rec.log(
+        f"{path}/axis/ticks",
+        rr.Points2D(
+            [(t, bottom + 10) for t in ticks],
+            labels=[f"{t}" for t in ticks],
+            radii=0.01,
+            colors=[(150, 150, 150)],
+            show_labels=True,
+        ),
+    )
     names = []
     for i, c in enumerate(curves.curves):
         top = i * (LANE_HEIGHT + LANE_GAP)
@@ -172,18 +194,42 @@ def _curve_plot(rec: rr.RecordingStream, path: str, curves) -> None:
         y = top + LANE_HEIGHT * (t if c.polarity == "cost" else 1 - t)
         colour = CURVE_COLORS.get(c.name, (220, 220, 220))
         label = f"{c.name} {lo:.3g}..{hi:.3g}, best {c.best_disparity_px:g} px"
-        rec.log(f"{path}/{c.name}", rr.LineStrips2D([np.stack([c.disparity_px, y], 1)], colors=[colour],
-                                                     labels=[label], radii=rr.Radius.ui_points(1.2),
-                                                     show_labels=False))
+        rec.log(
+            f"{path}/{c.name}",
+            rr.LineStrips2D(
+                [np.stack([c.disparity_px, y], 1)],
+                colors=[colour],
+                labels=[label],
+                radii=rr.Radius.ui_points(1.2),
+                show_labels=False,
+            ),
+        )
         names.append((top + LANE_HEIGHT / 2, f"{c.name} ({c.polarity})", colour))
-    rec.log(f"{path}/names", rr.Points2D([(d_max + 3, y) for y, _, _ in names], labels=[n for _, n, _ in names],
-                                         colors=[c for _, _, c in names], radii=0.01, show_labels=True))
-    for key, d, colour in (("true", curves.true_disparity, (40, 230, 40)),
-                           ("predicted", curves.predicted_disparity, (255, 50, 50))):
+    rec.log(
+        f"{path}/names",
+        rr.Points2D(
+            [(d_max + 3, y) for y, _, _ in names],
+            labels=[n for _, n, _ in names],
+            colors=[c for _, _, c in names],
+            radii=0.01,
+            show_labels=True,
+        ),
+    )
+    for key, d, colour in (
+        ("true", curves.true_disparity, (40, 230, 40)),
+        ("predicted", curves.predicted_disparity, (255, 50, 50)),
+    ):
         if np.isfinite(d):
-            rec.log(f"{path}/{key}", rr.LineStrips2D([[(d, -4), (d, bottom)]], labels=[f"{key} {d:.1f}"],
-                                                     colors=[colour], radii=rr.Radius.ui_points(1.2),
-                                                     show_labels=True))
+            rec.log(
+                f"{path}/{key}",
+                rr.LineStrips2D(
+                    [[(d, -4), (d, bottom)]],
+                    labels=[f"{key} {d:.1f}"],
+                    colors=[colour],
+                    radii=rr.Radius.ui_points(1.2),
+                    show_labels=True,
+                ),
+            )
         else:
             rec.log(f"{path}/{key}", rr.Clear(recursive=False))
 
@@ -197,9 +243,14 @@ class RerunSink:
     point; the Viser scene and PLY export keep every point regardless).
     """
 
-    def __init__(self, rrd_path: str | os.PathLike | None = None, grpc_url: str | None = None,
-                 recording_id: str | None = None, application_id: str = APPLICATION_ID,
-                 cloud_voxel_m: float = 0.05):
+    def __init__(
+        self,
+        rrd_path: str | os.PathLike | None = None,
+        grpc_url: str | None = None,
+        recording_id: str | None = None,
+        application_id: str = APPLICATION_ID,
+        cloud_voxel_m: float = 0.05,
+    ):
         if rrd_path is None and grpc_url is None:
             raise ValueError("RerunSink needs an .rrd path, a gRPC url or both")
         self.rrd_path = Path(rrd_path) if rrd_path is not None else None
@@ -228,7 +279,9 @@ class RerunSink:
         self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
         self.rec.log(E.world, rr.ViewCoordinates.RDF, static=True)
         self.rec.log(E.mask, rr.AnnotationContext(MASK_CLASSES), static=True)
-        self.rec.log(E.camera, rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True)  # the cloud lives in the camera's frame
+        self.rec.log(
+            E.camera, rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True
+        )  # the cloud lives in the camera's frame
 
     def log_frame(self, index: int, frame: FrameDiagnostics) -> None:
         """Log every stage of one pair at `frame` = index."""
@@ -241,8 +294,15 @@ class RerunSink:
         rec.log(E.description, rr.TextDocument(frame.description_markdown(), media_type=md))
         rec.log(E.left, _png(frame.left))
         rec.log(E.right, _png(frame.right))
-        rec.log(E.pinhole, rr.Pinhole(image_from_camera=frame.calib.K, resolution=[W, H],
-                                      camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=2.0))
+        rec.log(
+            E.pinhole,
+            rr.Pinhole(
+                image_from_camera=frame.calib.K,
+                resolution=[W, H],
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=2.0,
+            ),
+        )
         rec.log(E.camera_image, rr.Image(frame.left).compress(jpeg_quality=90))
         rec.log(E.cloud_prediction, _points(frame.cloud, self.cloud_voxel_m))
         rec.log(E.prediction, _depth_image(frame.prediction, frame))
@@ -255,11 +315,24 @@ class RerunSink:
 
         for v in frame.volumes:
             q = v.quantized
-            rec.log(E.volume(v.name), rr.Tensor(q.data, dim_names=("disparity", "height", "width"),
-                                                value_range=list(q.value_range)))
+            rec.log(
+                E.volume(v.name),
+                rr.Tensor(
+                    q.data, dim_names=("disparity", "height", "width"), value_range=list(q.value_range)
+                ),
+            )
             lo, hi = q.real_range
-            rec.log(E.volume(v.name), rr.AnyValues(value_offset=q.offset, value_scale=q.scale, real_min=lo,
-                                                   real_max=hi, stride=v.stride, polarity=v.polarity))
+            rec.log(
+                E.volume(v.name),
+                rr.AnyValues(
+                    value_offset=q.offset,
+                    value_scale=q.scale,
+                    real_min=lo,
+                    real_max=hi,
+                    stride=v.stride,
+                    polarity=v.polarity,
+                ),
+            )
         for name, d in frame.wta.items():
             rec.log(E.wta(name), _depth_image(d, frame))
         for name, rgb in frame.epipolar.items():
@@ -269,16 +342,28 @@ class RerunSink:
 
         if frame.mask is not None:
             rec.log(E.mask, rr.SegmentationImage(frame.mask.astype(np.uint8), opacity=0.7))
-            rec.log(E.loss_weight, _png(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")))
+            rec.log(
+                E.loss_weight, _png(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis"))
+            )
         if frame.error_map is not None:
             rec.log(E.error_map, _png(frame.error_map))
-        rec.log(E.metrics, rr.AnyValues(**frame.metrics) if frame.metrics else rr.AnyValues(has_ground_truth=False))
+        extra = (
+            {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
+        )
+        rec.log(E.metrics, rr.AnyValues(**frame.metrics, **extra))
         rec.log(E.metrics_table, rr.TextDocument(frame.metrics_markdown(), media_type=md))
 
         if frame.curves:
-            rec.log(E.pixels, rr.Points2D([(c.x, c.y) for c in frame.curves],
-                                          labels=[f"{i}: {c.label}" for i, c in enumerate(frame.curves)],
-                                          colors=[(255, 255, 0)], radii=rr.Radius.ui_points(5.0), show_labels=True))
+            rec.log(
+                E.pixels,
+                rr.Points2D(
+                    [(c.x, c.y) for c in frame.curves],
+                    labels=[f"{i}: {c.label}" for i, c in enumerate(frame.curves)],
+                    colors=[(255, 255, 0)],
+                    radii=rr.Radius.ui_points(5.0),
+                    show_labels=True,
+                ),
+            )
         for i, c in enumerate(frame.curves):
             _curve_plot(rec, E.curves(i), c)
         self.frames_logged += 1
@@ -292,7 +377,9 @@ class RerunSink:
             return None
         self.rec.flush()
         if self.grpc_url is not None:
-            self.rec.set_sinks(rr.GrpcSink(self.grpc_url), default_blueprint=self.blueprint)  # drops the file sink
+            self.rec.set_sinks(
+                rr.GrpcSink(self.grpc_url), default_blueprint=self.blueprint
+            )  # drops the file sink
         else:
             self.rec.disconnect()
         os.chmod(self.tmp, 0o644)
@@ -340,7 +427,9 @@ def pick_port(host: str, port: int, what: str, tries: int = 50) -> int:
             if candidate != port:
                 print(f"app: port {port} is in use: {what} uses port {candidate} instead", flush=True)
             return candidate
-    raise MscvError(f"ports {port}..{port + tries - 1} on {host} are all in use: pass another port for {what}")
+    raise MscvError(
+        f"ports {port}..{port + tries - 1} on {host} are all in use: pass another port for {what}"
+    )
 
 
 def connect_host(host: str) -> str:
@@ -351,24 +440,39 @@ def connect_host(host: str) -> str:
 def rerun_cli() -> str:
     spec = importlib.util.find_spec("rerun_cli")
     if spec is None or spec.origin is None:
-        raise MscvError("the Rerun CLI (package rerun_cli, part of rerun-sdk) is missing: pip install rerun-sdk==0.41.0")
+        raise MscvError(
+            "the Rerun CLI (package rerun_cli, part of rerun-sdk) is missing: pip install rerun-sdk==0.41.0"
+        )
     return str(Path(spec.origin).parent / "rerun")
 
 
 class RerunServer:
     """Rerun's gRPC server and web viewer, as a child process bound to `host`."""
 
-    def __init__(self, host: str = "127.0.0.1", grpc_port: int = 9876, web_port: int = 9090,
-                 memory_limit: str = "2GiB"):
+    def __init__(
+        self, host: str = "127.0.0.1", grpc_port: int = 9876, web_port: int = 9090, memory_limit: str = "2GiB"
+    ):
         self.host = host
         self.grpc_port = pick_port(host, grpc_port, "the Rerun gRPC server")
         self.web_port = pick_port(host, web_port, "the Rerun web viewer")
         if self.web_port == self.grpc_port:
             self.web_port = pick_port(host, self.web_port + 1, "the Rerun web viewer")
         self.log_file = tempfile.TemporaryFile()
-        cmd = [rerun_cli(), "--serve-web", "--bind", host, "--port", str(self.grpc_port),
-               "--web-viewer-port", str(self.web_port), "--server-memory-limit", memory_limit]
-        self.process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log_file, stderr=subprocess.STDOUT)
+        cmd = [
+            rerun_cli(),
+            "--serve-web",
+            "--bind",
+            host,
+            "--port",
+            str(self.grpc_port),
+            "--web-viewer-port",
+            str(self.web_port),
+            "--server-memory-limit",
+            memory_limit,
+        ]
+        self.process = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=self.log_file, stderr=subprocess.STDOUT
+        )
         self._wait_ready()
 
     @property
@@ -377,7 +481,8 @@ class RerunServer:
 
     @property
     def web_url(self) -> str:
-        return f"http://{connect_host(self.host)}:{self.web_port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
+        url = urllib.parse.quote(self.grpc_url, safe="")
+        return f"http://{connect_host(self.host)}:{self.web_port}/?url={url}"
 
     def _wait_ready(self, timeout_s: float = 20.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -395,8 +500,10 @@ class RerunServer:
             self.log_file.seek(0)
             tail = self.log_file.read().decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
             self.stop()
-            raise MscvError(f"the Rerun server did not start on {self.host} ports {self.grpc_port}/{self.web_port}: "
-                            f"{tail[0]}")
+            raise MscvError(
+                f"the Rerun server did not start on {self.host} ports {self.grpc_port}/{self.web_port}: "
+                f"{tail[0]}"
+            )
 
     def stop(self) -> None:
         if self.process.poll() is None:

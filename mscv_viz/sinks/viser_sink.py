@@ -65,15 +65,21 @@ class ViserSink:
     ply_path: where "save PLY" writes, given the shown frame (the file is also sent to the browser).
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8080, pair_names: Sequence[str] = (),
-                 ply_path: Callable[[FrameDiagnostics], Path] | None = None,
-                 cleanup: CleanupOptions = CleanupOptions(), point_size: float = 0.04):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        pair_names: Sequence[str] = (),
+        ply_path: Callable[[FrameDiagnostics], Path] | None = None,
+        cleanup: CleanupOptions | None = None,
+        point_size: float = 0.04,
+    ):
         self.server = viser.ViserServer(host=host, port=port, label="mscv_viz", verbose=False)
         self.host, self.requested_port = host, port
         self.port = self.server.get_port()  # viser silently takes port + 1 when the port is busy
         self.pair_names = list(pair_names) or ["(single pair)"]
         self.ply_path = ply_path or (lambda f: Path("outputs") / (f.name.replace("/", "-") + ".ply"))
-        self.cleanup = cleanup
+        self.cleanup = cleanup or CleanupOptions()
         self.lock = threading.Lock()
         self.state = ViewState(point_size=point_size)
         self.frame: FrameDiagnostics | None = None
@@ -96,31 +102,50 @@ class ViserSink:
     def _build_gui(self) -> None:
         gui = self.server.gui
         with gui.add_folder("Pair"):
-            self.gui_pair = gui.add_dropdown("pair", self.pair_names, initial_value=self.pair_names[0],
-                                             disabled=len(self.pair_names) < 2, hint="pairs of the dataset")
+            self.gui_pair = gui.add_dropdown(
+                "pair",
+                self.pair_names,
+                initial_value=self.pair_names[0],
+                disabled=len(self.pair_names) < 2,
+                hint="pairs of the dataset",
+            )
             self.gui_status = gui.add_markdown("starting...")
         with gui.add_folder("Stage"):
             self.gui_stage = gui.add_dropdown("stage", [E.left], hint="entity path of the stage to show")
-            self.gui_disparity = gui.add_slider("disparity index", 0, 95, 1, 0, disabled=True,
-                                                hint="volumes only: index k is disparity k * stride px")
+            self.gui_disparity = gui.add_slider(
+                "disparity index",
+                0,
+                95,
+                1,
+                0,
+                disabled=True,
+                hint="volumes only: index k is disparity k * stride px",
+            )
             self.gui_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label=E.left)
             self.gui_caption = gui.add_markdown("")
         with gui.add_folder("Point cloud"):
             self.gui_color = gui.add_dropdown("colour by", COLOR_MODES, initial_value="image")
-            self.gui_gt = gui.add_checkbox("ground-truth cloud", False, hint="show the reprojected ground truth")
+            self.gui_gt = gui.add_checkbox(
+                "ground-truth cloud", False, hint="show the reprojected ground truth"
+            )
             self.gui_point_size = gui.add_slider("point size", 0.005, 0.3, 0.005, self.state.point_size)
             self.gui_depth = gui.add_slider("max depth", 1.0, 80.0, 0.5, 80.0)
-            self.gui_save = gui.add_button("save PLY", icon=viser.Icon.DOWNLOAD,
-                                           hint="write the shown cloud as PLY and download it")
+            self.gui_save = gui.add_button(
+                "save PLY", icon=viser.Icon.DOWNLOAD, hint="write the shown cloud as PLY and download it"
+            )
         with gui.add_folder("Metrics"):
             self.gui_metrics = gui.add_markdown("")
 
         self.gui_pair.on_update(lambda _: self._set("pair", pair=self.pair_names.index(self.gui_pair.value)))
         self.gui_stage.on_update(lambda _: self._set("stage", stage=self.gui_stage.value))
-        self.gui_disparity.on_update(lambda _: self._set("stage", disparity_index=int(self.gui_disparity.value)))
+        self.gui_disparity.on_update(
+            lambda _: self._set("stage", disparity_index=int(self.gui_disparity.value))
+        )
         self.gui_color.on_update(lambda _: self._set("cloud", color_by=self.gui_color.value))
         self.gui_gt.on_update(lambda _: self._set("cloud", show_ground_truth=bool(self.gui_gt.value)))
-        self.gui_point_size.on_update(lambda _: self._set("style", point_size=float(self.gui_point_size.value)))
+        self.gui_point_size.on_update(
+            lambda _: self._set("style", point_size=float(self.gui_point_size.value))
+        )
         self.gui_depth.on_update(lambda _: self._set("cloud", max_depth=float(self.gui_depth.value)))
 
         @self.gui_save.on_click
@@ -185,7 +210,8 @@ class ViserSink:
         f = self.frame
         H, W = f.shape
         self.gui_status.content = f"**{f.name}** ({f.method}{', UNTRAINED' if f.untrained else ''})" + (
-            f"\n\n{f.calib_warning}" if f.calib_warning else "")
+            f"\n\n{f.calib_warning}" if f.calib_warning else ""
+        )
         if self.pair_index is not None and self.gui_pair.value != self.pair_names[self.pair_index]:
             self.gui_pair.value = self.pair_names[self.pair_index]
         stages = list(self._stage_images) + [E.volume(v.name) for v in f.volumes]
@@ -193,16 +219,26 @@ class ViserSink:
         self.gui_stage.options = stages
         self.gui_stage.value = current if current in stages else stages[0]
         self.gui_metrics.content = f.metrics_markdown()
-        self.gui_depth.max = float(f.max_depth_m)
+        self.gui_depth.min, self.gui_depth.max = min(1.0, f.max_depth_m / 10), float(f.max_depth_m)
         self.gui_depth.value = min(float(self.gui_depth.value), float(f.max_depth_m))
         self.gui_gt.disabled = f.cloud_ground_truth is None
         z = f.cloud.depth
         typical = float(np.median(z)) if len(z) else 10.0
         self.frustum = self.server.scene.add_camera_frustum(
-            scene_name(E.camera), fov=2 * math.atan2(H / 2, f.calib.focal_px), aspect=W / H,
-            scale=max(0.05 * typical, 0.05), image=_shrink(f.left), format="jpeg", color=(255, 200, 0))
+            scene_name(E.camera),
+            fov=2 * math.atan2(H / 2, f.calib.focal_px),
+            aspect=W / H,
+            scale=max(0.05 * typical, 0.05),
+            image=_shrink(f.left),
+            format="jpeg",
+            color=(255, 200, 0),
+        )
         cam = self.server.initial_camera
-        cam.position, cam.look_at, cam.up = (0.0, -0.3 * typical, -0.6 * typical), (0.0, 0.0, typical), (0.0, -1.0, 0.0)
+        cam.position, cam.look_at, cam.up = (
+            (0.0, -0.3 * typical, -0.6 * typical),
+            (0.0, 0.0, typical),
+            (0.0, -1.0, 0.0),
+        )
 
     def _cloud_colors(self, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
         """Per-point colours of the prediction and ground-truth clouds in colour mode `mode`."""
@@ -213,7 +249,11 @@ class ViserSink:
         if mode == "disparity":
             lo, hi = f.disparity_range
             pred = f.cloud.colored_by(colorize_disparity(f.prediction, lo, hi))
-            gt = gt_cloud.colored_by(colorize_disparity(f.ground_truth, lo, hi)) if gt_cloud is not None else None
+            gt = (
+                gt_cloud.colored_by(colorize_disparity(f.ground_truth, lo, hi))
+                if gt_cloud is not None
+                else None
+            )
         elif mode == "error" and f.ground_truth is not None:
             err = kitti_error_map(f.prediction, f.ground_truth)
             err[~(err.any(axis=2))] = NO_GT_GREY  # no ground truth near this pixel
@@ -231,14 +271,23 @@ class ViserSink:
         pred_rgb, gt_rgb = self._cloud_colors(state.color_by)
         keep = f.cloud.depth <= state.max_depth
         self.cloud_handle = self.server.scene.add_point_cloud(
-            scene_name(E.cloud_prediction), points=f.cloud.xyz[keep], colors=pred_rgb[keep],
-            point_size=state.point_size, precision="float32")  # float16 bands KITTI depths beyond 32 m
+            scene_name(E.cloud_prediction),
+            points=f.cloud.xyz[keep],
+            colors=pred_rgb[keep],
+            point_size=state.point_size,
+            precision="float32",
+        )  # float16 bands KITTI depths beyond 32 m
         g = f.cloud_ground_truth
         if g is not None:
             keep_gt = g.depth <= state.max_depth
             self.gt_handle = self.server.scene.add_point_cloud(
-                scene_name(E.cloud_ground_truth), points=g.xyz[keep_gt], colors=gt_rgb[keep_gt],
-                point_size=state.point_size, precision="float32", visible=state.show_ground_truth)
+                scene_name(E.cloud_ground_truth),
+                points=g.xyz[keep_gt],
+                colors=gt_rgb[keep_gt],
+                point_size=state.point_size,
+                precision="float32",
+                visible=state.show_ground_truth,
+            )
         elif self.gt_handle is not None:
             self.gt_handle.remove()
             self.gt_handle = None
@@ -262,8 +311,10 @@ class ViserSink:
             k = min(max(state.disparity_index, 0), D - 1)
             image = _shrink(volume.slice_rgb(k))
             lo, hi = volume.quantized.real_range
-            caption = (f"`{state.stage}` at d = {k * volume.stride} px (index {k} of {D}); {volume.label}; "
-                       f"viridis over {lo:.3g}..{hi:.3g}")
+            caption = (
+                f"`{state.stage}` at d = {k * volume.stride} px (index {k} of {D}); {volume.label}; "
+                f"viridis over {lo:.3g}..{hi:.3g}"
+            )
         self.gui_image.image = image
         self.gui_image.label = state.stage
         self.gui_caption.content = caption
@@ -294,7 +345,9 @@ class ViserSink:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
         return f"http://{host}:{self.port}"
 
-    def serve_forever(self, provider: Callable[[int], FrameDiagnostics] | None = None, poll_s: float = 0.05) -> None:
+    def serve_forever(
+        self, provider: Callable[[int], FrameDiagnostics] | None = None, poll_s: float = 0.05
+    ) -> None:
         """Apply state changes until interrupted (Ctrl-C raises KeyboardInterrupt)."""
         while True:
             if not self.apply(provider):

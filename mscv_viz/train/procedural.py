@@ -270,13 +270,13 @@ class _Scene:
         plane = self._fit(d0 - b * cx - c * cy, b, c, corners, 0.0, self.ceiling)
         self._add(plane, shape, box)
 
-    # ---- textures: (3, h, w) float32 in [0, 1] over a layer's tile ----
+    # ---- textures: (3, h, w) float32, about [0, 1], over a layer's tile ----
 
     def _texture(self, h: int, w: int) -> Tensor:
         rng, cfg = self.rng, self.cfg
         c1, c2 = self._colour(), self._colour()
         if rng.random() < cfg.low_texture_prob:
-            return torch.add(c1, self._noise(h, w), alpha=rng.uniform(0.003, 0.015)).clamp_(0, 1)
+            return torch.add(c1, self._noise(h, w), alpha=rng.uniform(0.003, 0.015))
         kind = TEXTURES[_pick(rng, cfg.texture_weights)]
         if kind == "photo" and (pool := _photo_pool(str(self.dev))):
             tex = self._photo(pool, h, w)
@@ -303,7 +303,7 @@ class _Scene:
             lum = self._fractal(h, w, finest, octaves, rng.uniform(0.4, 0.85))
             tint = rng.uniform(0.4, 1.6, (3, 1, 1)) * rng.uniform(0.05, 0.3)
             tex = torch.addcmul(c1, lum, torch.as_tensor(tint, dtype=torch.float32, device=self.dev))
-        return tex.add_(self._noise(h, w), alpha=rng.uniform(0.0, 0.02)).clamp_(0, 1)
+        return tex.add_(self._noise(h, w), alpha=rng.uniform(0.0, 0.02))  # clamped once per view, later
 
     def _colour(self) -> Tensor:
         base = self.rng.uniform(0.05, 0.95, 4)
@@ -478,7 +478,7 @@ def _photometric(
         for ch in range(3):
             y, x = rows + rng.integers(0, 32), rng.integers(0, bank.shape[1] - W + 1)
             img[i, ch].add_(bank[y : y + H, x : x + W], alpha=float(std))
-    return img.clamp_(0, 1)
+    return img
 
 
 def _seed(seed_or_generator: int | torch.Generator) -> int:
@@ -522,9 +522,10 @@ def generate_batch(
             _, dq = _composite(scene, "query", q)
             out["occlusion"].append(((q < 0) | (dq > disp + 1e-3))[None])
     batch = {k: torch.stack(v) for k, v in out.items() if v}
-    if config.photometric:
-        batch["left"] = _photometric(batch["left"], config, rng, bank, rows=0)
-        batch["right"] = _photometric(batch["right"], config, rng, bank, rows=32)
+    for view, rows in (("left", 0), ("right", 32)):  # disjoint bank rows: the views share no noise
+        if config.photometric:
+            _photometric(batch[view], config, rng, bank, rows)
+        batch[view].clamp_(0, 1)  # textures may overshoot slightly
     return batch
 
 
@@ -561,10 +562,10 @@ def _bench(batch: int, height: int, width: int, repeats: int) -> None:
         for i in range(repeats):
             generate_batch(batch, i + 1, cfg)
         wall, cpu = [(time.perf_counter() - wall) / repeats, (time.thread_time() - cpu) / repeats]
-        base = base or wall
+        base = base or cpu
         print(
             f"batch {batch} of {height}x{width}, 1 thread, occlusion={occ}: {wall * 1e3:.1f} ms wall, "
-            f"{cpu * 1e3:.1f} ms CPU per batch ({wall / base:.2f}x the run without occlusion)"
+            f"{cpu * 1e3:.1f} ms CPU per batch ({cpu / base:.2f}x the CPU time without occlusion)"
         )
 
 

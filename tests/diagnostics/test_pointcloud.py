@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+
+from mscv_viz.datasets.sample import Calibration
+from mscv_viz.diagnostics.pointcloud import disparity_to_depth, disparity_to_points, voxel_downsample
+
+N = np.nan
+CALIB = Calibration(focal_px=100.0, cx_px=1.0, cy_px=0.5, baseline_m=0.5)
+
+
+def test_hand_worked_back_projection():
+    # depth = f * B / d = 100 * 0.5 / 10 = 5 m; x = (u - cx) z / f, y = (v - cy) z / f (camera RDF).
+    d = np.array([[10.0, 10.0, 25.0], [N, 0.0, 10.0]], np.float32)
+    cloud = disparity_to_points(d, CALIB, max_depth_m=None)
+    assert cloud.xyz.dtype == np.float32 and cloud.rgb.dtype == np.uint8
+    assert cloud.pixel_index.tolist() == [0, 1, 2, 5]  # NaN and d = 0 have no depth
+    np.testing.assert_allclose(
+        cloud.xyz,
+        [[-0.05, -0.025, 5.0], [0.0, -0.025, 5.0], [0.02, -0.01, 2.0], [0.05, 0.025, 5.0]],
+        rtol=1e-6,
+    )
+
+
+def test_doffs_enters_the_depth():
+    # Middlebury: depth = f * B / (d + doffs).
+    calib = Calibration(focal_px=100.0, cx_px=0.0, cy_px=0.0, baseline_m=0.5, doffs_px=15.0)
+    np.testing.assert_allclose(disparity_to_depth(np.array([[10.0, -15.0]]), calib), [[2.0, N]])
+
+
+def test_depth_clipping_and_step():
+    d = np.array([[1.0, 5.0, 50.0, 100.0]], np.float32)  # depths 50, 10, 1, 0.5 m
+    assert disparity_to_points(d, CALIB, max_depth_m=10.0).pixel_index.tolist() == [1, 2, 3]
+    assert disparity_to_points(d, CALIB, max_depth_m=None, min_depth_m=0.9).pixel_index.tolist() == [0, 1, 2]
+    stepped = disparity_to_points(np.full((4, 4), 10.0), CALIB, step=2)
+    assert stepped.pixel_index.tolist() == [0, 2, 8, 10]
+
+
+def test_colours_come_from_the_pixels():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (3, 4, 3), dtype=np.uint8)
+    d = np.full((3, 4), 20.0, np.float32)
+    d[1, 2] = N
+    cloud = disparity_to_points(d, CALIB, image)
+    v, u = np.divmod(cloud.pixel_index, 4)
+    np.testing.assert_array_equal(cloud.rgb, image[v, u])
+    other = rng.integers(0, 256, (3, 4, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(cloud.colored_by(other), other[v, u])
+    with pytest.raises(ValueError, match="differs"):
+        cloud.colored_by(other[:2])
+    with pytest.raises(ValueError, match="differ in size"):
+        disparity_to_points(d, CALIB, image[:, :3])
+
+
+def test_voxel_downsample_keeps_the_first_point_per_voxel():
+    # 1 px apart at 5 m is 5 cm: a 0.2 m voxel holds 4 x 4 pixels of this fronto-parallel plane.
+    cloud = disparity_to_points(np.full((8, 8), 10.0, np.float32), Calibration(100.0, 0.0, 0.0, 0.5))
+    down = voxel_downsample(cloud, 0.2)
+    assert len(down) == 4
+    assert down.pixel_index.tolist() == [0, 4, 32, 36]
+    assert voxel_downsample(cloud, 0.0) is cloud

@@ -1,0 +1,116 @@
+import numpy as np
+import pytest
+import torch
+
+from mscv_viz.diagnostics.volumes import (
+    Volume,
+    epipolar_rgb,
+    epipolar_slice,
+    quantize,
+    quantize_volume,
+    sgbm_volumes,
+    sgm_volume,
+    upsample_nearest,
+    volumes_from_stages,
+    wta_disparity,
+)
+from mscv_viz.model.stages import Stages
+from mscv_viz.ops.census import census_cost_volume
+
+
+def test_wta_polarity_and_full_resolution_units():
+    data = np.zeros((10, 2, 3), np.float32)
+    data[3] = -1.0  # the lowest cost
+    data[7] = 5.0  # the highest similarity
+    cost = Volume("census", data, 2, "cost", "c")
+    similarity = Volume("corr_s4", data, 4, "similarity", "s")
+    assert np.all(wta_disparity(cost) == 6.0)  # index 3 at stride 2
+    assert np.all(wta_disparity(similarity) == 28.0)  # index 7 at stride 4
+    assert wta_disparity(cost, (3, 5)).shape == (3, 5)
+    with pytest.raises(ValueError, match="polarity"):
+        Volume("x", data, 2, "lower", "x")
+
+
+def test_upsample_nearest_maps_x_to_x_div_stride():
+    small = np.arange(6).reshape(2, 3)
+    up = upsample_nearest(small, 2, (3, 5))  # odd sizes: the last row/column repeat
+    np.testing.assert_array_equal(up, [[0, 0, 1, 1, 2], [0, 0, 1, 1, 2], [3, 3, 4, 4, 5]])
+
+
+def test_known_shift_recovered_by_census_wta():
+    rng = np.random.default_rng(1)
+    shift = 5
+    right = rng.random((1, 1, 24, 60)).astype(np.float32)
+    left = np.roll(right, shift, axis=-1)  # left(x) = right(x - shift)
+    vol = census_cost_volume(torch.from_numpy(left), torch.from_numpy(right), 12)[0].numpy()
+    wta = wta_disparity(Volume("census", vol, 2, "cost", "census", (0.0, 24.0)))
+    assert np.mean(wta[2:-2, 2 * shift + 2 : -2] == 2 * shift) > 0.98  # 2 x the half-resolution shift
+
+
+def test_quantize_census_is_exact():
+    data = np.random.default_rng(0).integers(0, 25, (4, 3, 5)).astype(np.float32)
+    q = quantize(Volume("census", data, 2, "cost", "census", (0.0, 24.0)))
+    assert q.data.dtype == np.uint8 and q.value_range == (0.0, 24.0) and q.real_range == (0.0, 24.0)
+    np.testing.assert_array_equal(q.dequantize(), data)
+
+
+def test_quantize_floats_within_half_a_step_and_clipped():
+    data = np.linspace(-1.0, 1.0, 2 * 3 * 100, dtype=np.float32).reshape(2, 3, 100)
+    data[0, 0, 0] = np.nan
+    q = quantize_volume(data, -1.0, 1.0)
+    assert q.value_range == (0.0, 255.0) and q.real_range == pytest.approx((-1.0, 1.0))
+    back = q.dequantize()
+    assert back[0, 0, 0] == pytest.approx(-1.0)  # NaN -> the lowest code
+    assert np.nanmax(np.abs(back - data)[np.isfinite(data)]) <= q.scale / 2 + 1e-6
+    clipped = quantize_volume(data * 3, -1.0, 1.0).dequantize()
+    assert np.nanmin(clipped) == pytest.approx(-1.0) and np.nanmax(clipped) == pytest.approx(1.0)
+    assert quantize_volume(np.zeros((1, 2, 2), np.float32) + 0.5).data.shape == (1, 2, 2)  # constant
+
+
+def test_epipolar_slice_and_image_mark_the_best_path():
+    data = np.ones((6, 4, 8), np.float32)
+    data[2, 1, :] = 0.0  # row 1: best disparity index 2 everywhere
+    v = Volume("census", data, 2, "cost", "c")
+    assert epipolar_slice(v, 1).shape == (6, 8)
+    gt = np.full((8, 16), np.nan, np.float32)
+    gt[2, :] = 8.0  # full-res row 2 = volume row 1: index 4
+    rgb = epipolar_rgb(v, 1, ground_truth=gt, value_range=(0.0, 1.0))
+    assert rgb.shape == (6, 8, 3)
+    assert np.all(rgb[2] == 255)  # WTA path white
+    assert np.all(rgb[4] == (40, 255, 40))  # ground truth green
+    with pytest.raises(ValueError, match="outside"):
+        epipolar_slice(v, 4)
+
+
+def test_volumes_from_stages_names_polarity_and_dtype():
+    z = torch.zeros(1, 3, 4, 6)
+    stages = Stages(
+        left_s2=z,
+        right_s2=z,
+        census_cost_s2=torch.zeros(1, 8, 4, 6),
+        corr_s4=torch.zeros(1, 4, 2, 3, dtype=torch.bfloat16),
+    )
+    vols = volumes_from_stages(stages)
+    assert [(v.name, v.stride, v.polarity) for v in vols] == [
+        ("census", 2, "cost"),
+        ("corr_s4", 4, "similarity"),
+    ]
+    assert all(v.data.dtype == np.float32 for v in vols)
+
+
+def test_sgm_smooths_a_wrong_column():
+    cost = np.ones((8, 1, 9), np.float32)
+    cost[3] = 0.0  # disparity index 3 everywhere ...
+    cost[6, 0, 4], cost[3, 0, 4] = 0.0, 0.5  # ... except one ambiguous column that prefers 6
+    assert wta_disparity(Volume("sad", cost, 1, "cost", "s"))[0, 4] == 6
+    smooth = sgm_volume(cost, p1=0.5, p2=2.0)
+    assert np.all(np.argmin(smooth, axis=0) == 3)
+
+
+def test_sgbm_volumes_recover_a_shift():
+    rng = np.random.default_rng(2)
+    right = rng.integers(0, 256, (32, 96, 3), dtype=np.uint8)
+    left = np.roll(right, 8, axis=1)
+    sad, sgm = sgbm_volumes(left, right, max_disp=32)
+    assert sad.data.shape == (16, 16, 48) and sad.polarity == sgm.polarity == "cost"
+    assert np.all(wta_disparity(sgm)[3:-3, 12:-3] == 8)

@@ -1,0 +1,182 @@
+"""The .rrd read back with Rerun's own reader: every stage's entity, archetype and values."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
+
+from mscv_viz.datasets import open_dataset
+from mscv_viz.diagnostics.pointcloud import disparity_to_points, voxel_downsample
+from mscv_viz.diagnostics.volumes import QuantizedVolume
+from mscv_viz.metrics.interpolation import fill_prediction
+from mscv_viz.sinks.entities import ENTITIES as E
+from mscv_viz.sinks.entities import FEATURE_STAGES
+from mscv_viz.sinks.rerun_sink import RerunSink, build_blueprint
+from mscv_viz.viewer import SAMPLE_ROOT, LoggedVolume, Pipeline, ViewerOptions, crop_sample
+
+VOLUMES = ("census", "ad_u", "ad_v", "corr_s2", "corr_s4")
+
+
+@pytest.fixture(scope="module")
+def sample():
+    return open_dataset("kitti2015", SAMPLE_ROOT)[0]
+
+
+@pytest.fixture(scope="module")
+def frame(sample):
+    return Pipeline(ViewerOptions(weights="untrained", num_pixels=2)).run(
+        crop_sample(sample, 64, 192), "kitti2015"
+    )
+
+
+def log_to(path: Path, *frames, **kw) -> Path:
+    sink = RerunSink(path, recording_id="test", **kw)
+    for i, f in enumerate(frames):
+        sink.log_frame(i, f)
+    assert sink.finish_file() == path
+    return path
+
+
+def data_columns(path: Path) -> dict[tuple[str, str], object]:
+    """(entity, component) -> the last logged arrow column of that component."""
+    out = {}
+    for chunk in RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        for i, f in enumerate(rb.schema):
+            md = {k.decode(): v.decode() for k, v in (f.metadata or {}).items()}
+            if md.get("rerun:kind") == "data":
+                out[(str(chunk.entity_path), md["rerun:component"])] = rb.column(i)
+    return out
+
+
+def expected(frame) -> list[tuple[str, str, str | None]]:
+    """(entity, component, archetype) that every stage of an MSCVNet frame must have."""
+    rows = [
+        (E.description, "TextDocument:text", "TextDocument"),
+        (E.left, "EncodedImage:blob", "EncodedImage"),
+        (E.right, "EncodedImage:blob", "EncodedImage"),
+        (E.mask, "SegmentationImage:buffer", "SegmentationImage"),
+        (E.mask, "AnnotationContext:context", "AnnotationContext"),
+        (E.pixels, "Points2D:positions", "Points2D"),
+        (E.world, "ViewCoordinates:xyz", "ViewCoordinates"),
+        (E.camera, "Transform3D:translation", "Transform3D"),
+        (E.pinhole, "Pinhole:image_from_camera", "Pinhole"),
+        (E.camera_image, "EncodedImage:blob", "EncodedImage"),
+        (E.cloud_prediction, "Points3D:positions", "Points3D"),
+        (E.cloud_ground_truth, "Points3D:positions", "Points3D"),
+        (E.prediction, "DepthImage:buffer", "DepthImage"),
+        (E.ground_truth, "DepthImage:buffer", "DepthImage"),
+        (E.loss_weight, "EncodedImage:blob", "EncodedImage"),
+        (E.error_map, "EncodedImage:blob", "EncodedImage"),
+        (E.metrics, "epe", None),
+        (E.metrics, "d1_all", None),
+        (E.metrics, "bad_3", None),
+        (E.metrics_table, "TextDocument:text", "TextDocument"),
+    ]
+    for name in VOLUMES:
+        rows += [
+            (E.volume(name), "Tensor:data", "Tensor"),
+            (E.volume(name), "Tensor:value_range", "Tensor"),
+            (E.wta(name), "DepthImage:buffer", "DepthImage"),
+            (E.epipolar(name), "EncodedImage:blob", "EncodedImage"),
+        ]
+    rows += [(E.feature(name), "EncodedImage:blob", "EncodedImage") for name in FEATURE_STAGES]
+    for i in range(len(frame.curves)):
+        rows += [
+            (f"{E.curves(i)}/{name}", "LineStrips2D:strips", "LineStrips2D")
+            for name in (*VOLUMES, "true", "predicted")
+        ]
+    return rows
+
+
+def test_every_stage_has_its_entity_and_archetype(frame, tmp_path):
+    path = log_to(tmp_path / "pair.rrd", frame)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pair.rrd"]  # the temporary file was renamed
+    schema = RrdReader(str(path)).store().schema()
+    entities = set(schema.entity_paths())
+    missing = []
+    for entity, component, archetype in expected(frame):
+        if "/" + entity not in entities:
+            missing.append(entity)
+            continue
+        column = schema.column_for("/" + entity, component)
+        assert column is not None, (entity, component)
+        assert column.archetype == (f"rerun.archetypes.{archetype}" if archetype else None), (
+            entity,
+            component,
+        )
+    assert not missing
+
+
+def test_values_come_back(frame, tmp_path):
+    cols = data_columns(log_to(tmp_path / "pair.rrd", frame))
+    census = next(v for v in frame.volumes if v.name == "census")
+    td = cols[("/" + E.volume("census"), "Tensor:data")].flatten()
+    assert td.field("shape")[0].as_py() == list(census.quantized.data.shape)
+    assert td.field("names")[0].as_py() == ["disparity", "height", "width"]
+    values = np.asarray(td.field("buffer")[0].value.values).reshape(census.quantized.data.shape)
+    np.testing.assert_array_equal(values, census.quantized.data)  # uint8, exact
+    assert cols[("/" + E.volume("census"), "Tensor:value_range")][0].as_py() == [[0.0, 24.0]]
+    for name in VOLUMES:  # always an explicit value range
+        lo, hi = cols[("/" + E.volume(name), "Tensor:value_range")][0].as_py()[0]
+        assert hi > lo
+    assert cols[("/" + E.metrics, "epe")][0].as_py() == [pytest.approx(frame.metrics["epe"])]
+    points = cols[("/" + E.cloud_prediction, "Points3D:positions")][0].as_py()
+    assert len(points) == len(voxel_downsample(frame.cloud, 0.05)) > 0
+    mask = cols[("/" + E.mask, "SegmentationImage:buffer")][0].as_py()[0]
+    assert len(mask) == frame.mask.size and sum(mask) == int(frame.mask.sum())
+    assert "UNTRAINED" in cols[("/" + E.description, "TextDocument:text")][0].as_py()[0]
+
+
+def test_blueprint_tabs(frame):
+    tabs = build_blueprint(frame).root_container
+    assert isinstance(tabs, rrb.Tabs)
+    assert [c.name for c in tabs.contents] == [
+        "Overview",
+        "Cost volumes",
+        "Features",
+        "Mask and errors",
+        "3D",
+    ]
+
+
+def test_sgbm_frame_without_ground_truth(sample, tmp_path):
+    s = replace(crop_sample(sample, 48, 256), disparity=None, disparity_noc=None, calib=None)
+    frame = Pipeline(ViewerOptions(method="sgbm")).run(s)
+    assert frame.calib_warning and "default" in frame.calib_warning and not frame.calib.is_metric
+    path = log_to(tmp_path / "sgbm.rrd", frame)
+    schema = RrdReader(str(path)).store().schema()
+    entities = set(schema.entity_paths())
+    assert {"/volumes/sad_s2", "/volumes/sgm_s2", "/wta/sgm_s2", "/" + E.cloud_prediction} <= entities
+    assert schema.column_for("/" + E.ground_truth, "DepthImage:buffer") is None  # only a Clear
+
+
+def test_a_full_kitti_pair_stays_under_60_mb(sample, tmp_path):
+    """Worst case: full-size KITTI images and a dense cloud, with the five MSCVNet volumes at their
+    full shapes filled with incompressible random codes (SGBM stands in for the slow network)."""
+    frame = Pipeline(ViewerOptions(method="sgbm")).run(sample, "kitti2015")
+    h2, w2, h4, w4 = 188, 621, 94, 311
+    rng = np.random.default_rng(0)
+    frame.volumes = [
+        LoggedVolume(
+            n,
+            n,
+            s,
+            "cost",
+            QuantizedVolume(rng.integers(0, 256, (d, h, w), dtype=np.uint8), 0.0, 1.0, (0, 255)),
+        )
+        for n, s, d, h, w in [
+            ("census", 2, 96, h2, w2),
+            ("ad_u", 2, 96, h2, w2),
+            ("ad_v", 2, 96, h2, w2),
+            ("corr_s2", 2, 96, h2, w2),
+            ("corr_s4", 4, 48, h4, w4),
+        ]
+    ]
+    frame.cloud = disparity_to_points(fill_prediction(frame.prediction), frame.calib, frame.left, 80.0)
+    assert len(frame.cloud) > 400_000
+    path = log_to(tmp_path / "kitti.rrd", frame)
+    assert path.stat().st_size < 60e6

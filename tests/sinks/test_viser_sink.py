@@ -1,0 +1,104 @@
+"""The Viser scene in-process: callbacks only change state, `apply` changes the scene."""
+
+import numpy as np
+import pytest
+
+from mscv_viz.datasets import open_dataset
+from mscv_viz.sinks.entities import ENTITIES as E
+from mscv_viz.sinks.viser_sink import ViserSink
+from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions, crop_sample
+
+
+@pytest.fixture(scope="module")
+def frames():
+    sample = open_dataset("kitti2015", SAMPLE_ROOT)[0]
+    pipeline = Pipeline(ViewerOptions(method="sgbm"))
+    return [
+        pipeline.run(crop_sample(sample, 96, 320), "kitti2015"),
+        pipeline.run(crop_sample(sample, 64, 256), "kitti2015"),
+    ]
+
+
+@pytest.fixture
+def sink(frames, tmp_path):
+    s = ViserSink(port=0, pair_names=["a", "b"], ply_path=lambda f: tmp_path / "cloud.ply")
+    s.show(frames[0], 0)
+    yield s
+    s.stop()
+
+
+def test_scene_shows_the_cloud_and_the_camera(sink, frames):
+    f = frames[0]
+    keep = f.cloud.depth <= f.max_depth_m
+    assert sink.cloud_handle.points.dtype == np.float32  # not float16: it bands far points
+    np.testing.assert_array_equal(sink.cloud_handle.points, f.cloud.xyz[keep])
+    np.testing.assert_array_equal(sink.cloud_handle.colors, f.cloud.rgb[keep])
+    assert sink.gt_handle is not None and not sink.gt_handle.visible
+    names = (sink.cloud_handle.name, sink.gt_handle.name, sink.frustum.name)
+    assert names == ("/" + E.cloud_prediction, "/" + E.cloud_ground_truth, "/" + E.camera)  # the entity table
+    assert len(sink.server.get_scene_serializer().serialize()) > sink.cloud_handle.points.nbytes // 4
+    assert E.volume("sgm_s2") in sink.gui_stage.options and E.error_map in sink.gui_stage.options
+    assert "epe" in sink.gui_metrics.content
+
+
+def test_callbacks_only_change_state(sink, frames):
+    before = sink.cloud_handle.colors.copy()
+    sink.gui_color.value = "disparity"  # runs the callback synchronously, as a browser would
+    assert sink.state.color_by == "disparity" and "cloud" in sink.state.dirty
+    np.testing.assert_array_equal(sink.cloud_handle.colors, before)  # nothing drawn yet
+    assert sink.apply()
+    assert not np.array_equal(sink.cloud_handle.colors, before)
+    assert not sink.apply()  # nothing left to do
+
+
+def test_depth_point_size_and_ground_truth_toggle(sink):
+    sink.gui_depth.value = 10.0
+    sink.gui_point_size.value = 0.1
+    sink.gui_gt.value = True
+    sink.apply()
+    assert sink.cloud_handle.points[:, 2].max() <= 10.0
+    assert sink.cloud_handle.point_size == pytest.approx(0.1)
+    assert sink.gt_handle.visible and sink.gt_handle.point_size == pytest.approx(0.1)
+
+
+def test_error_colours(sink, frames):
+    sink.gui_color.value = "error"
+    sink.apply()
+    assert len(np.unique(sink.cloud_handle.colors, axis=0)) > 3
+
+
+def test_stage_selector_and_disparity_slider(sink, frames):
+    sink.gui_stage.value = E.volume("sgm_s2")
+    sink.apply()
+    assert not sink.gui_disparity.disabled and sink.gui_disparity.max == 95
+    first = sink.gui_image.image.copy()
+    sink.gui_disparity.value = 40
+    sink.apply()
+    assert "d = 80 px" in sink.gui_caption.content
+    assert sink.gui_image.image.shape[:2] == (48, 160) and not np.array_equal(first, sink.gui_image.image)
+    sink.gui_stage.value = E.error_map
+    sink.apply()
+    assert sink.gui_disparity.disabled
+    np.testing.assert_array_equal(sink.gui_image.image, frames[0].error_map)
+
+
+def test_save_ply_button(sink, tmp_path):
+    sink.gui_save.value = True  # a click; the export runs in apply, not in the callback
+    assert not (tmp_path / "cloud.ply").exists()
+    sink.apply()
+    assert (tmp_path / "cloud.ply").stat().st_size > 1000
+    assert "saved" in sink.gui_status.content
+
+
+def test_pair_selector_asks_the_provider(sink, frames):
+    asked = []
+
+    def provider(i):
+        asked.append(i)
+        return frames[i]
+
+    sink.gui_pair.value = "b"
+    assert asked == []
+    sink.apply(provider)
+    assert asked == [1] and sink.frame is frames[1] and sink.pair_index == 1
+    assert len(sink.cloud_handle.points) == int((frames[1].cloud.depth <= 80).sum())

@@ -1,0 +1,129 @@
+"""app.py end to end: --no-serve writes a readable .rrd and a PLY; user errors exit 2 in one line."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+import app
+from mscv_viz.viewer import SAMPLE_ROOT
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_no_serve_end_to_end(tmp_path):
+    cmd = [
+        sys.executable,
+        str(ROOT / "app.py"),
+        "--no-serve",
+        "--weights",
+        "untrained",
+        "--crop",
+        "96x256",
+        "--rrd",
+        "out.rrd",
+        "--ply",
+        "out.ply",
+        "--pixel",
+        "100,50",
+        "--pixel",
+        "200,60",
+    ]
+    run = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "wrote out.rrd" in run.stdout and "UNTRAINED" in run.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.ply", "out.rrd"]  # no temporary files left
+    schema = RrdReader(str(tmp_path / "out.rrd")).store().schema()
+    entities = set(schema.entity_paths())
+    for name in ("census", "ad_u", "ad_v", "corr_s2", "corr_s4"):
+        assert schema.column_for(f"/volumes/{name}", "Tensor:data").archetype == "rerun.archetypes.Tensor"
+    assert {"/curves/pixel_0/census", "/curves/pixel_1/corr_s4", "/features/hourglass2_s2"} <= entities
+    assert "/curves/pixel_2/census" not in entities  # exactly the two --pixel pixels
+    ply = (tmp_path / "out.ply").read_bytes()
+    assert ply.startswith(b"ply") and b"red" in ply[:400]
+
+
+def test_all_pairs_of_a_dataset_on_the_frame_timeline(tmp_path, capsys):
+    root = tmp_path / "kitti" / "training"
+    for folder in ("image_2", "image_3", "disp_occ_0"):
+        (root / folder).mkdir(parents=True)
+        for name in ("000000_10.png", "000001_10.png"):
+            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    rrd = tmp_path / "all.rrd"
+    args = [
+        "--dataset",
+        "kitti2015",
+        "--root",
+        str(tmp_path / "kitti"),
+        "--all",
+        "--method",
+        "sgbm",
+        "--crop",
+        "64x256",
+        "--no-serve",
+        "--rrd",
+        str(rrd),
+        "--ply",
+        str(tmp_path / "clouds"),
+    ]
+    (tmp_path / "clouds").mkdir()
+    assert app.main(args) == 0
+    assert sorted(p.name for p in (tmp_path / "clouds").iterdir()) == ["000000_10.ply", "000001_10.ply"]
+    frames = set()
+    for chunk in RrdReader(str(rrd)).stream():
+        if str(chunk.entity_path) == "/input/left":
+            rb = chunk.to_record_batch()
+            frames.update(rb.column(rb.schema.get_field_index("frame")).to_pylist())
+    assert frames == {0, 1}
+
+
+def write_png(path: Path, h: int, w: int) -> Path:
+    cv2.imwrite(str(path), np.zeros((h, w, 3), np.uint8))
+    return path
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--left", "missing.png", "--right", "missing.png"], "missing.png: file not found"),
+        (["--left", "L.png", "--right", "R.png"], "differ in size"),
+        (["--left", "L.png"], "--left and --right go together"),
+        (
+            ["--method", "sgbm", "--crop", "64x128", "--pixel", "5000,1"],
+            "--pixel 5000,1: outside the 128x64 image",
+        ),
+        (["--dataset", "kitti2015", "--root", "no/such/folder"], "no/such/folder"),
+        (["--left", "L.png", "--right", "L.png", "--gt", "R.png"], "R.png"),
+    ],
+)
+def test_user_errors_exit_2_with_one_line(args, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    write_png(tmp_path / "L.png", 32, 48)
+    write_png(tmp_path / "R.png", 32, 40)
+    assert app.main([*args, "--no-serve", "--rrd", str(tmp_path / "x.rrd")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0], err
+    assert not list(tmp_path.glob("*.rrd")) and not list(tmp_path.glob(".*"))
+
+
+@pytest.mark.parametrize("args", [["--pixel", "abc"], ["--crop", "12"], ["--method", "nope"]])
+def test_bad_flags_exit_2_with_one_line(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        app.main(args)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("app.py: error:")
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    from mscv_viz.errors import InputError
+
+    with pytest.raises(InputError, match="file not found"):
+        app.main(
+            ["--left", str(tmp_path / "a.png"), "--right", str(tmp_path / "b.png"), "--no-serve", "--debug"]
+        )
