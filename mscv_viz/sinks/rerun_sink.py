@@ -382,7 +382,9 @@ class RerunSink:
             )  # drops the file sink
         else:
             self.rec.disconnect()
-        os.chmod(self.tmp, 0o644)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o666 & ~umask)  # mkstemp made it 0600; give it an ordinary file's mode
         os.replace(self.tmp, self.rrd_path)
         self.tmp = None
         return self.rrd_path
