@@ -32,7 +32,8 @@ def _method_args(p: argparse.ArgumentParser) -> None:
     from mscv_viz.methods import METHOD_NAMES
 
     p.add_argument("--method", choices=METHOD_NAMES, default="mscvnet",
-                   help="mscvnet (the network, default) or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way")
+                   help="mscvnet (the network, default), mscvnet-onnx (the same in ONNX Runtime), "
+                        "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way")
     p.add_argument("--weights", default=None,
                    help="MSCVNet checkpoint (.pt); default: the shipped weights; 'untrained' for random weights")
     p.add_argument("--device", default="cpu", help="torch device for MSCVNet: cpu (default) or cuda")
@@ -85,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--no-rerun", action="store_true", help="skip timing the Rerun logging of every stage")
     p.add_argument("--json", type=Path, default=None, help="write every figure here")
+
+    p = sub.add_parser("export", help="export MSCVNet to ONNX (dynamic height and width)")
+    p.add_argument("--onnx", required=True, type=Path, help="output .onnx file")
+    p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
+    p.add_argument("--check", type=Path, nargs=2, metavar=("LEFT", "RIGHT"), default=None,
+                   help="after exporting, compare ONNX Runtime with PyTorch on this pair and print max |delta d|")
 
     from mscv_viz.train.recipe import RECIPES
 
@@ -281,7 +288,23 @@ def cmd_bench(args) -> int:
     return 0
 
 
-COMMANDS = {"bench": cmd_bench, "predict": cmd_predict, "stages": cmd_stages, "eval": cmd_eval, "train": cmd_train}
+def cmd_export(args) -> int:
+    from mscv_viz.export import OnnxPredictor, export_onnx
+    from mscv_viz.inference import load_model, predict
+
+    model = load_model(args.weights)
+    export_onnx(model, args.onnx)
+    log.info("wrote %s", args.onnx)
+    if args.check:
+        from mscv_viz.io.images import read_pair
+
+        left, right = read_pair(*args.check)
+        delta = np.abs(OnnxPredictor(args.onnx)(left, right) - predict(left, right, model=model, precision="fp32"))
+        print(f"ONNX Runtime vs PyTorch fp32 on {args.check[0].name}: max |delta d| {delta.max():.5f} px, mean {delta.mean():.5f} px")
+    return 0
+
+
+COMMANDS = {"bench": cmd_bench, "export": cmd_export, "predict": cmd_predict, "stages": cmd_stages, "eval": cmd_eval, "train": cmd_train}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,7 +20,7 @@ class MSCVConfig:
     guidance_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # guidance widths at 1/2 .. 1/16
     hourglass_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # hourglass widths at 1/2 .. 1/16
     regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
-    exportable: bool = False  # slice-loop census ("bits") and correlation paths that export to ONNX
+    exportable: bool = False  # volumes by index gathers instead of strided views: exports to ONNX
 
     @property
     def num_disp_s2(self) -> int:

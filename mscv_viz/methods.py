@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 
 MethodFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
-METHOD_NAMES = ("mscvnet", "sgbm", "sgbm3way")
+METHOD_NAMES = ("mscvnet", "mscvnet-onnx", "sgbm", "sgbm3way")
 
 
 def get_method(name: str, weights: str | Path | None = None, device: str = "cpu", precision: str = "auto") -> MethodFn:
-    """A method by name: 'mscvnet' (the network), 'sgbm' / 'sgbm3way' (OpenCV StereoSGBM)."""
+    """A method by name: 'mscvnet' (PyTorch), 'mscvnet-onnx' (ONNX Runtime; `weights` may be an
+    .onnx file, else the checkpoint is exported once and cached), 'sgbm' / 'sgbm3way' (OpenCV)."""
     if name == "mscvnet":
         from mscv_viz.inference import load_model, predict
 
@@ -23,6 +24,10 @@ def get_method(name: str, weights: str | Path | None = None, device: str = "cpu"
 
         run.model = model  # type: ignore[attr-defined]
         return run
+    if name == "mscvnet-onnx":
+        from mscv_viz.export import OnnxPredictor, onnx_for_weights
+
+        return OnnxPredictor(onnx_for_weights(weights))
     if name in ("sgbm", "sgbm3way"):
         from mscv_viz.baselines.sgbm import sgbm_disparity
 

@@ -85,12 +85,12 @@ class TraditionalVolume(nn.Module):
         h, w = extent
         yuv_l, yuv_r = rgb_to_yuv(left_s2.float()), rgb_to_yuv(right_s2.float())
         yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
-        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "bits" if self.exportable else "matmul")
-        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp)
-        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp)
+        method = "gather" if self.exportable else "matmul"
+        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, method)
+        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "gather" if self.exportable else "loop")
+        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "gather" if self.exportable else "loop")
         pad = (0, left_s2.shape[-1] - w, 0, left_s2.shape[-2] - h)
-        if any(pad):
-            census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
+        census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
         return yuv_l, yuv_r, census, ad_u, ad_v
 
     def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
@@ -259,11 +259,12 @@ class MSCVNet(nn.Module):
         H, W = left.shape[-2:]
         if min(H, W) < MIN_INPUT_SIZE:
             raise ValueError(f"input {W}x{H} is smaller than the minimum {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px")
-        Hp, Wp = (math.ceil(s / PAD_MULTIPLE) * PAD_MULTIPLE for s in (H, W))
+        # Non-negative integer arithmetic (ONNX integer division truncates) and unconditional pads
+        # keep the exported graph valid for any size.
+        Hp, Wp = ((s + PAD_MULTIPLE - 1) // PAD_MULTIPLE * PAD_MULTIPLE for s in (H, W))
         pad = (0, Wp - W, 0, Hp - H)
-        left_p = F.pad(left, pad, mode="replicate") if any(pad) else left
-        right_p = F.pad(right, pad, mode="replicate") if any(pad) else right
-        extent_s2 = (math.ceil(H / 2), math.ceil(W / 2))
+        left_p, right_p = F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate")
+        extent_s2 = ((H + 1) // 2, (W + 1) // 2)
 
         left_s2, right_s2 = mean_pool2x2(left_p), mean_pool2x2(right_p)
         s = Stages(left_s2=left_s2, right_s2=right_s2)
@@ -285,7 +286,7 @@ class MSCVNet(nn.Module):
                 f2, f4 = self.features((both - n.image_mean) / n.image_std)
             s.features_s2_left, s.features_s2_right = f2.chunk(2, dim=0)
             s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
-            corr_method = "loop" if cfg.exportable else "matmul"
+            corr_method = "gather" if cfg.exportable else "matmul"
             with stage("correlation"):
                 s.corr_s2 = correlation_volume(s.features_s2_left, s.features_s2_right, cfg.num_disp_s2, corr_method)
                 s.corr_s4 = correlation_volume(s.features_s4_left, s.features_s4_right, cfg.num_disp_s4, corr_method)

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import torch
 
-from mscv_viz.ops.shift import shifted_volume
+from mscv_viz.ops.shift import gathered_volume, shifted_volume
 
 
-def ad_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int) -> torch.Tensor:
+def ad_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, method: str = "loop") -> torch.Tensor:
     """|left(x) - right(x - d)| of one channel.
 
     left, right: (B, 1, H, W) float (U or V of YUV). Returns (B, num_disp, H, W) cost in the
     channel's units (lower is better). Columns x < d use the clamped partner (see ops.shift).
+    method: "loop" (a slice per disparity) or "gather" (one gather; exports to ONNX compactly).
     """
+    if method == "gather":
+        return gathered_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: (a - b).abs())
     return shifted_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: (a - b).abs())

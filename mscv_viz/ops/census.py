@@ -9,8 +9,8 @@ Three equivalent Hamming paths (tests prove they give identical volumes):
 - "matmul" (default, fastest): for bit vectors, hamming(a, b) = |a| + |b| - 2 a.b, so the
   volume is a banded matrix product of the 24 bit channels (ops.shift.banded_dot_volume);
 - "swar": packed int32 codes with a SWAR popcount, one whole-image slice per disparity;
-- "bits": 24 float bit channels with sum |a - b| per disparity (exports to ONNX: float ops and
-  plain slices only).
+- "bits": 24 float bit channels with sum |a - b| per disparity.
+"gather" is the matmul path with the band gathered by index (exports to ONNX).
 """
 
 from __future__ import annotations
@@ -86,7 +86,8 @@ def hamming_cost_volume_bits(bits_left: torch.Tensor, bits_right: torch.Tensor, 
     )
 
 
-def hamming_cost_volume_matmul(bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int) -> torch.Tensor:
+def hamming_cost_volume_matmul(bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int,
+                               band: str = "strided") -> torch.Tensor:
     """The same volume as a banded matrix product: |a| + |b| - 2 a.b over the 24 bit channels.
 
     Computed in float32 with autocast off; every value is a small integer, so it is exact.
@@ -95,20 +96,23 @@ def hamming_cost_volume_matmul(bits_left: torch.Tensor, bits_right: torch.Tensor
         bl, br = bits_left.float(), bits_right.float()
         ones = torch.ones_like(bl[:, :1])
         # One product gives -2 a.b + |b(x - d)|: the right popcount rides along as a 25th channel.
-        vol = banded_dot_volume(torch.cat([-2.0 * bl, ones], 1), torch.cat([br, br.sum(1, keepdim=True)], 1), num_disp)
+        vol = banded_dot_volume(torch.cat([-2.0 * bl, ones], 1), torch.cat([br, br.sum(1, keepdim=True)], 1), num_disp,
+                                band=band)
         return vol + bl.sum(1, keepdim=True)
 
 
-CENSUS_METHODS = ("matmul", "swar", "bits")
+CENSUS_METHODS = ("matmul", "gather", "swar", "bits")
 
 
 def census_cost_volume(y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, method: str = "matmul") -> torch.Tensor:
     """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24.
 
-    method: "matmul" (fast default), "swar" (packed codes) or "bits" (ONNX-exportable).
+    method: "matmul" (fast default), "gather" (the matmul path with an ONNX-exportable band
+    gather), "swar" (packed codes) or "bits" (float bit channels, one slice per disparity).
     """
-    if method == "matmul":
-        return hamming_cost_volume_matmul(census_bits(y_left.float()), census_bits(y_right.float()), num_disp)
+    if method in ("matmul", "gather"):
+        band = "strided" if method == "matmul" else "gather"
+        return hamming_cost_volume_matmul(census_bits(y_left.float()), census_bits(y_right.float()), num_disp, band)
     if method == "swar":
         return hamming_cost_volume(census_transform(y_left), census_transform(y_right), num_disp)
     if method == "bits":

@@ -14,11 +14,12 @@ def correlation_volume(features_left: torch.Tensor, features_right: torch.Tensor
 
     features_*: (B, C, H, W). Returns (B, num_disp, H, W), a similarity (higher is better), in
     the features' dtype. Columns x < d use the clamped partner (see ops.shift).
-    method: "matmul" (banded batched matrix products, fast) or "loop" (one whole-image slice per
-    disparity: the reference, and what exports to ONNX).
+    method: "matmul" (banded batched matrix products, fast), "gather" (the same with an
+    ONNX-exportable band gather) or "loop" (one whole-image slice per disparity: the reference).
     """
-    if method == "matmul":
-        return banded_dot_volume(features_left, features_right, num_disp) / features_left.shape[1]
+    if method in ("matmul", "gather"):
+        band = "strided" if method == "matmul" else "gather"
+        return banded_dot_volume(features_left, features_right, num_disp, band=band) / features_left.shape[1]
     if method == "loop":
         return shifted_volume(features_left, features_right, num_disp, lambda a, b: (a * b).mean(dim=1))
     raise ValueError(f"unknown correlation method {method!r}")

@@ -43,7 +43,8 @@ def shifted_volume(
     return vol
 
 
-def banded_dot_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, block: int = 128) -> torch.Tensor:
+def banded_dot_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, block: int = 128,
+                      band: str = "strided") -> torch.Tensor:
     """vol[:, d, y, x] = sum_c left[:, c, y, x] * right[:, c, y, x - d], with the border rule above.
 
     The same volume as `shifted_volume` with a channel dot product, computed as batched matrix
@@ -52,6 +53,9 @@ def banded_dot_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, bl
     the CPU's matrix units (AMX under bf16), which makes this several times faster than the loop.
 
     left, right: (B, C, H, W). Returns (B, num_disp, H, W) in the product's dtype.
+    band: "strided" reads the band as a strided view (fastest); "gather" gathers it with an index
+    tensor in one block of the whole width (a Python loop over blocks would freeze the export's
+    width), which exports to ONNX (MatMul + GatherElements) with dynamic image sizes.
     """
     if left.shape != right.shape:
         raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} differ")
@@ -63,11 +67,32 @@ def banded_dot_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, bl
     # Right columns in reverse order, so that the disparity band of each product block is a plain
     # strided view: left column i and disparity d meet reversed column (wb - 1 - i + d).
     rows_r = right_padded.flip(-1).permute(0, 2, 1, 3).reshape(B * H, C, W + D - 1)
+    if band == "gather":
+        i = torch.arange(W, device=left.device).view(W, 1)
+        idx = (W - 1) - i + torch.arange(D, device=left.device).view(1, D)
+        prod = torch.bmm(rows_l, rows_r)  # (BH, W, W + D - 1)
+        return torch.gather(prod, 2, idx.expand(B * H, W, D)).reshape(B, H, W, D).permute(0, 3, 1, 2)
     vol = torch.empty((B, D, H, W), dtype=torch.promote_types(left.dtype, right.dtype), device=left.device)
     for x0 in range(0, W, block):
         wb = min(block, W - x0)
         lo = W - x0 - wb  # reversed index of padded column x0 + wb + D - 2
         prod = torch.bmm(rows_l[:, x0 : x0 + wb], rows_r[:, :, lo : lo + wb + D - 1])  # (BH, wb, wb + D - 1)
-        band = prod.as_strided((B * H, wb, D), (wb * (wb + D - 1), wb + D - 2, 1), prod.storage_offset() + wb - 1)
-        vol[..., x0 : x0 + wb] = band.view(B, H, wb, D).permute(0, 3, 1, 2)
+        diag = prod.as_strided((B * H, wb, D), (wb * (wb + D - 1), wb + D - 2, 1), prod.storage_offset() + wb - 1)
+        vol[..., x0 : x0 + wb] = diag.view(B, H, wb, D).permute(0, 3, 1, 2)
     return vol
+
+
+def gathered_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn) -> torch.Tensor:
+    """The `shifted_volume` of single-channel maps in one gather: (B, H, W) each -> (B, D, H, W).
+
+    The right map, padded with its first column, is gathered at x - d + (D - 1) for every (d, x);
+    few, large ops, so it exports to ONNX compactly. Memory: one (B, D, H, W) tensor.
+    """
+    B, H, W = left.shape
+    D = num_disp
+    right_padded = torch.cat([right[..., :1].expand(B, H, D - 1), right], dim=-1) if D > 1 else right
+    x = torch.arange(W, device=left.device).view(1, 1, 1, W)
+    d = torch.arange(D, device=left.device).view(1, D, 1, 1)
+    idx = (x - d + (D - 1)).expand(B, D, H, W)
+    shifted = torch.gather(right_padded.unsqueeze(1).expand(B, D, H, W + D - 1), 3, idx)
+    return pair_fn(left.unsqueeze(1).expand(B, D, H, W), shifted)

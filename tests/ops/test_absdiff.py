@@ -17,3 +17,10 @@ def test_known_shift():
     left = torch.rand(1, 1, 10, 50)
     right = torch.roll(left, -4, dims=-1)
     assert (ad_cost_volume(left, right, 10)[0, :, :, 10:-10].argmin(0) == 4).all()
+
+
+def test_gather_path_identical():
+    torch.manual_seed(1)
+    left, right = torch.rand(2, 1, 6, 40), torch.rand(2, 1, 6, 40)
+    for d in (1, 9, 50):
+        assert torch.equal(ad_cost_volume(left, right, d, "gather"), ad_cost_volume(left, right, d))

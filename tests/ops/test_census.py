@@ -76,7 +76,7 @@ def test_all_three_paths_identical():
     torch.manual_seed(3)
     yl, yr = torch.rand(2, 1, 19, 70), torch.rand(2, 1, 19, 70)
     ref = census_cost_volume(yl, yr, 40, "swar")
-    for method in ("matmul", "bits"):
+    for method in ("matmul", "gather", "bits"):
         assert torch.equal(census_cost_volume(yl, yr, 40, method), ref), method
     with torch.autocast("cpu", dtype=torch.bfloat16):  # exact under autocast too
         assert torch.equal(census_cost_volume(yl, yr, 40, "matmul"), ref)

@@ -32,7 +32,9 @@ def test_matmul_path_matches_loop_path():
     torch.manual_seed(4)
     fl, fr = torch.randn(2, 8, 5, 150), torch.randn(2, 8, 5, 150)
     for d in (1, 7, 96, 200):
-        torch.testing.assert_close(correlation_volume(fl, fr, d, "matmul"), correlation_volume(fl, fr, d, "loop"))
+        ref = correlation_volume(fl, fr, d, "loop")
+        torch.testing.assert_close(correlation_volume(fl, fr, d, "matmul"), ref)
+        torch.testing.assert_close(correlation_volume(fl, fr, d, "gather"), ref)
 
 
 def test_gradients_flow():

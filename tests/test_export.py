@@ -1,0 +1,47 @@
+"""ONNX export: dynamic sizes and parity with PyTorch on a real pair (one export, ~25 s)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mscv_viz.cli import main
+from mscv_viz.config import PRESETS
+from mscv_viz.io.images import read_pair
+from mscv_viz.model.checkpoint import save_checkpoint
+from mscv_viz.model.mscvnet import MSCVNet
+
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnxscript")
+SAMPLE = Path(__file__).resolve().parents[1] / "mscv_viz" / "samples" / "kitti2015" / "training"
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    d = tmp_path_factory.mktemp("onnx")
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(d / "seeded.pt", MSCVNet(PRESETS["mscvnet-fast"]))
+    assert main(["export", "--onnx", str(d / "mscvnet.onnx"), "--weights", str(ckpt)]) == 0
+    return ckpt, d / "mscvnet.onnx"
+
+
+def test_parity_on_a_real_pair_of_another_size(exported):
+    from mscv_viz.export import OnnxPredictor
+    from mscv_viz.inference import load_model, predict
+
+    ckpt, onnx_path = exported
+    left, right = read_pair(SAMPLE / "image_2" / "000000_10.png", SAMPLE / "image_3" / "000000_10.png")
+    left, right = left[100:375, 300:941], right[100:375, 300:941]  # 641 x 275: odd, not the export size
+    d_onnx = OnnxPredictor(onnx_path)(left, right)
+    d_torch = predict(left, right, model=load_model(ckpt), precision="fp32")
+    assert d_onnx.shape == (275, 641)
+    assert np.abs(d_onnx - d_torch).max() < 0.05
+
+
+def test_method_in_predict(exported, tmp_path):
+    out = tmp_path / "d.npy"
+    assert main(["predict", "--left", str(SAMPLE / "image_2" / "000000_10.png"), "--right",
+                 str(SAMPLE / "image_3" / "000000_10.png"), "--output", str(out), "--method", "mscvnet-onnx",
+                 "--weights", str(exported[1])]) == 0
+    assert np.load(out).shape == (375, 1242)
