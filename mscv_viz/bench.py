@@ -107,8 +107,9 @@ def bench(sizes: list[tuple[int, int]], batch: int = 1, repeats: int = 5, weight
         progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
     if log_rerun:
         results["rerun"] = _bench_logging(model, sizes[0])
-        progress(f"  logging every stage to Rerun: {results['rerun']['log_s']:.2f} s, .rrd {results['rerun']['rrd_mb']:.1f} MB "
-                 f"(inference {results['rerun']['inference_s']:.2f} s)")
+        r = results["rerun"]
+        progress(f"  viewer: logging every stage to Rerun {r['log_s']:.2f} s, diagnostics {r['diagnostics_s']:.2f} s, "
+                 f".rrd {r['rrd_mb']:.1f} MB (inference with stages {r['inference_s']:.2f} s)")
     return results
 
 
@@ -125,22 +126,22 @@ def _format_row(row: dict, paths: dict) -> str:
 
 
 def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
-    """Time to log every stage of one pair to an .rrd, its size, against the inference time."""
+    """Time to compute the diagnostics and log every stage of the KITTI pair to an .rrd, and its size."""
     import tempfile
 
     from mscv_viz.datasets import open_dataset
+    from mscv_viz.sinks.rerun_sink import RerunSink
+    from mscv_viz.viewer import Pipeline, ViewerOptions
 
     sample = open_dataset("kitti2015", SAMPLE)[0]
-    t0 = time.perf_counter()
-    out = run_model(model, sample.left, sample.right, return_stages=True)
-    inference = time.perf_counter() - t0
-    try:
-        from mscv_viz.viewer import log_sample_to_rrd
-    except ImportError:
-        return {"log_s": float("nan"), "rrd_mb": float("nan"), "inference_s": inference}
+    pipeline = Pipeline(ViewerOptions())
+    pipeline.model = model
+    frame = pipeline.run(sample, "kitti2015")
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.rrd"
         t0 = time.perf_counter()
-        log_sample_to_rrd(sample, out, path)
+        sink = RerunSink(Path(tmp) / "bench.rrd", None)
+        sink.log_frame(0, frame)
+        path = sink.finish_file()
         log_s = time.perf_counter() - t0
-        return {"log_s": log_s, "rrd_mb": path.stat().st_size / 1e6, "inference_s": inference}
+        return {"log_s": log_s, "rrd_mb": path.stat().st_size / 1e6, "inference_s": frame.timings.get("method", float("nan")),
+                "diagnostics_s": sum(frame.timings.get(k, 0.0) for k in ("metrics", "volumes", "clouds"))}
