@@ -28,7 +28,9 @@ def load_bench_pair(size: tuple[int, int] | None = None) -> tuple[np.ndarray, np
 
     left, right = read_pair(SAMPLE / "image_2" / "000000_10.png", SAMPLE / "image_3" / "000000_10.png")
     if size is not None and size != left.shape[:2]:
-        left, right = (cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in (left, right))
+        left, right = (
+            cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in (left, right)
+        )
     return left, right
 
 
@@ -60,27 +62,42 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def bench(sizes: list[tuple[int, int]], batch: int = 1, repeats: int = 5, weights=None, device: str = "cpu",
-          disparities: tuple[int, ...] = (96, 192), log_rerun: bool = True, progress=print) -> dict:
+def bench(
+    sizes: list[tuple[int, int]],
+    batch: int = 1,
+    repeats: int = 5,
+    weights=None,
+    device: str = "cpu",
+    disparities: tuple[int, ...] = (96, 192),
+    log_rerun: bool = True,
+    progress=print,
+) -> dict:
     """Run every measurement; returns a JSON-able dict and prints a table as it goes."""
     model = load_model(weights, device)
     exact = model
     paths = {"fp32": "fp32"}
     if device == "cuda" or bf16_supported():
         paths["bf16"] = "bf16"
-    results: dict = {"device": device, "torch": torch.__version__, "threads": torch.get_num_threads(),
-                     "cpu_capability": torch.backends.cpu.get_cpu_capability(), "sizes": []}
+    results: dict = {
+        "device": device,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "sizes": [],
+    }
     for size in sizes:
         left, right = load_bench_pair(size)
         row: dict = {"size": f"{size[0]}x{size[1]}"}
         for mode in ("sgbm", "sgbm3way"):
             sgbm_disparity(left, right, mode)
-            row[f"{mode}_s"] = _median_time(lambda m=mode: sgbm_disparity(left, right, m), repeats)
+            row[f"{mode}_s"] = _median_time(lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m), repeats)
         ref = run_model(exact, left, right, precision="fp32").disparity
         for name, precision in paths.items():
             for _ in range(2):
                 run_model(model, left, right, precision=precision)
-            row[f"mscvnet_{name}_s"] = _median_time(lambda p=precision: run_model(model, left, right, precision=p), repeats)
+            row[f"mscvnet_{name}_s"] = _median_time(
+                lambda p=precision, a=left, b=right: run_model(model, a, b, precision=p), repeats
+            )
             row[f"mscvnet_{name}_stages_s"] = stage_times(model, left, right, precision)
             d = run_model(model, left, right, precision=precision).disparity
             row[f"mscvnet_{name}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
@@ -91,7 +108,9 @@ def bench(sizes: list[tuple[int, int]], batch: int = 1, repeats: int = 5, weight
             best = "bf16" if "bf16" in paths else "fp32"
             with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=best == "bf16"):
                 model(lt, rt)
-                row[f"batch{batch}_s_per_pair"] = _median_time(lambda: model(lt, rt), max(2, repeats // 2)) / batch
+                row[f"batch{batch}_s_per_pair"] = (
+                    _median_time(lambda a=lt, b=rt: model(a, b), max(2, repeats // 2)) / batch
+                )
         row["peak_rss_mb"] = peak_rss_mb()
         results["sizes"].append(row)
         progress(_format_row(row, paths))
@@ -102,14 +121,16 @@ def bench(sizes: list[tuple[int, int]], batch: int = 1, repeats: int = 5, weight
         m = MSCVNet(replace(model.config, max_disp=nd)).eval()
         precision = "bf16" if "bf16" in paths else "fp32"
         run_model(m, left, right, precision=precision)
-        t = _median_time(lambda m=m: run_model(m, left, right, precision=precision), max(2, repeats // 2))
+        t = _median_time(lambda m=m, p=precision: run_model(m, left, right, precision=p), max(2, repeats // 2))
         results["disparities"].append({"max_disp": nd, "mscvnet_s": t})
         progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
     if log_rerun:
         results["rerun"] = _bench_logging(model, sizes[0])
         r = results["rerun"]
-        progress(f"  viewer: logging every stage to Rerun {r['log_s']:.2f} s, diagnostics {r['diagnostics_s']:.2f} s, "
-                 f".rrd {r['rrd_mb']:.1f} MB (inference with stages {r['inference_s']:.2f} s)")
+        progress(
+            f"  viewer: logging every stage to Rerun {r['log_s']:.2f} s, diagnostics {r['diagnostics_s']:.2f} s, "
+            f".rrd {r['rrd_mb']:.1f} MB (inference with stages {r['inference_s']:.2f} s)"
+        )
     return results
 
 
@@ -118,9 +139,11 @@ def _format_row(row: dict, paths: dict) -> str:
     for name in paths:
         st = row[f"mscvnet_{name}_stages_s"]
         stages = ", ".join(f"{k} {st[k] * 1e3:.0f}" for k in STAGE_NAMES if k in st)
-        lines.append(f"  MSCVNet {name}: {row[f'mscvnet_{name}_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
-                     f"{row[f'ratio_{name}_vs_sgbm']:.2f}; |d - d_fp32| {row[f'mscvnet_{name}_mean_abs_diff_px']:.3f} px)"
-                     f"\n    stages ms: {stages}")
+        lines.append(
+            f"  MSCVNet {name}: {row[f'mscvnet_{name}_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
+            f"{row[f'ratio_{name}_vs_sgbm']:.2f}; |d - d_fp32| {row[f'mscvnet_{name}_mean_abs_diff_px']:.3f} px)"
+            f"\n    stages ms: {stages}"
+        )
     lines.append(f"  peak RSS {row['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)
 
@@ -143,5 +166,9 @@ def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
         sink.log_frame(0, frame)
         path = sink.finish_file()
         log_s = time.perf_counter() - t0
-        return {"log_s": log_s, "rrd_mb": path.stat().st_size / 1e6, "inference_s": frame.timings.get("method", float("nan")),
-                "diagnostics_s": sum(frame.timings.get(k, 0.0) for k in ("metrics", "volumes", "clouds"))}
+        return {
+            "log_s": log_s,
+            "rrd_mb": path.stat().st_size / 1e6,
+            "inference_s": frame.timings.get("method", float("nan")),
+            "diagnostics_s": sum(frame.timings.get(k, 0.0) for k in ("metrics", "volumes", "clouds")),
+        }

@@ -31,14 +31,25 @@ def _size(text: str) -> tuple[int, int]:
 def _method_args(p: argparse.ArgumentParser) -> None:
     from mscv_viz.methods import METHOD_NAMES
 
-    p.add_argument("--method", choices=METHOD_NAMES, default="mscvnet",
-                   help="mscvnet (the network, default), mscvnet-onnx (the same in ONNX Runtime), "
-                        "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way")
-    p.add_argument("--weights", default=None,
-                   help="MSCVNet checkpoint (.pt); default: the shipped weights; 'untrained' for random weights")
+    p.add_argument(
+        "--method",
+        choices=METHOD_NAMES,
+        default="mscvnet",
+        help="mscvnet (the network, default), mscvnet-onnx (the same in ONNX Runtime), "
+        "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way",
+    )
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="MSCVNet checkpoint (.pt); default: the shipped weights; 'untrained' for random weights",
+    )
     p.add_argument("--device", default="cpu", help="torch device for MSCVNet: cpu (default) or cuda")
-    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
-                   help="MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32")
+    p.add_argument(
+        "--precision",
+        choices=("auto", "bf16", "fp32"),
+        default="auto",
+        help="MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,36 +61,72 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("predict", help="disparity of one rectified pair")
     p.add_argument("--left", required=True, type=Path, help="left image (PNG, JPEG, ...)")
     p.add_argument("--right", required=True, type=Path, help="right image, same size as the left")
-    p.add_argument("--output", required=True, type=Path,
-                   help="output by suffix: .pfm or .npy (float32 pixels), .png (KITTI uint16, d * 256)")
+    p.add_argument(
+        "--output",
+        required=True,
+        type=Path,
+        help="output by suffix: .pfm or .npy (float32 pixels), .png (KITTI uint16, d * 256)",
+    )
     p.add_argument("--color", type=Path, default=None, help="also write a colour-mapped disparity PNG here")
     _method_args(p)
 
     p = sub.add_parser("stages", help="dump every MSCVNet stage tensor of one pair to an .npz")
     p.add_argument("--left", required=True, type=Path, help="left image")
     p.add_argument("--right", required=True, type=Path, help="right image")
-    p.add_argument("--gt", type=Path, default=None,
-                   help="ground-truth disparity (KITTI PNG, PFM, NPY): adds discontinuity_mask and error")
-    p.add_argument("--gt-scale", type=float, default=None, help="divisor for 8-bit ground-truth PNGs (Middlebury 2003: 4)")
-    p.add_argument("--output", required=True, type=Path, help="output .npz (float32 arrays named like the Stages fields)")
+    p.add_argument(
+        "--gt",
+        type=Path,
+        default=None,
+        help="ground-truth disparity (KITTI PNG, PFM, NPY): adds discontinuity_mask and error",
+    )
+    p.add_argument(
+        "--gt-scale",
+        type=float,
+        default=None,
+        help="divisor for 8-bit ground-truth PNGs (Middlebury 2003: 4)",
+    )
+    p.add_argument(
+        "--output", required=True, type=Path, help="output .npz (float32 arrays named like the Stages fields)"
+    )
     p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
-    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="fp32",
-                   help="fp32 (default: the exact path, what an independent check expects) or bf16")
+    p.add_argument(
+        "--precision",
+        choices=("auto", "bf16", "fp32"),
+        default="fp32",
+        help="fp32 (default: the exact path, what an independent check expects) or bf16",
+    )
 
-    p = sub.add_parser("eval", help="score a method (or predictions on disk) on a dataset with devkit metrics")
-    p.add_argument("--dataset", required=True, choices=("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs"),
-                   help="dataset layout of --root (pairs: --root is a CSV manifest)")
-    p.add_argument("--root", required=True, type=Path, help="dataset folder (or the manifest CSV for 'pairs')")
+    p = sub.add_parser(
+        "eval", help="score a method (or predictions on disk) on a dataset with devkit metrics"
+    )
+    p.add_argument(
+        "--dataset",
+        required=True,
+        choices=("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs"),
+        help="dataset layout of --root (pairs: --root is a CSV manifest)",
+    )
+    p.add_argument(
+        "--root", required=True, type=Path, help="dataset folder (or the manifest CSV for 'pairs')"
+    )
     p.add_argument("--split", default=None, help="training/testing (KITTI), TRAIN/TEST (Scene Flow)")
-    p.add_argument("--pred-dir", type=Path, default=None,
-                   help="score predictions already on disk (KITTI PNG, PFM or NPY named like the left images)")
+    p.add_argument(
+        "--pred-dir",
+        type=Path,
+        default=None,
+        help="score predictions already on disk (KITTI PNG, PFM or NPY named like the left images)",
+    )
     p.add_argument("--json", type=Path, default=None, help="write per-pair and summary metrics here")
     p.add_argument("--limit", type=int, default=None, help="only the first N pairs")
     _method_args(p)
 
     p = sub.add_parser("bench", help="time MSCVNet per stage against OpenCV SGBM on the bundled KITTI pair")
-    p.add_argument("--size", type=_size, action="append", default=None,
-                   help="HxW to resize the pair to (repeatable; default 375x1242, 256x832, 192x624)")
+    p.add_argument(
+        "--size",
+        type=_size,
+        action="append",
+        default=None,
+        help="HxW to resize the pair to (repeatable; default 375x1242, 256x832, 192x624)",
+    )
     p.add_argument("--batch", type=int, default=1, help="also time a batch of N pairs (seconds per pair)")
     p.add_argument("--repeats", type=int, default=5, help="timed runs per figure (the median is reported)")
     p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
@@ -90,33 +137,62 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("export", help="export MSCVNet to ONNX (dynamic height and width)")
     p.add_argument("--onnx", required=True, type=Path, help="output .onnx file")
     p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
-    p.add_argument("--check", type=Path, nargs=2, metavar=("LEFT", "RIGHT"), default=None,
-                   help="after exporting, compare ONNX Runtime with PyTorch on this pair and print max |delta d|")
+    p.add_argument(
+        "--check",
+        type=Path,
+        nargs=2,
+        metavar=("LEFT", "RIGHT"),
+        default=None,
+        help="after exporting, compare ONNX Runtime with PyTorch on this pair and print max |delta d|",
+    )
 
     from mscv_viz.train.recipe import RECIPES
 
     p = sub.add_parser("train", help="train MSCVNet (procedural data by default); works under torchrun")
-    p.add_argument("--recipe", choices=tuple(RECIPES), default="synthetic-cpu",
-                   help="synthetic-cpu (procedural data, runs here), sceneflow / kitti-finetune / kitti-final (the paper's)")
+    p.add_argument(
+        "--recipe",
+        choices=tuple(RECIPES),
+        default="synthetic-cpu",
+        help="synthetic-cpu (procedural data, runs here), sceneflow / kitti-finetune / kitti-final (the paper's)",
+    )
     p.add_argument("--out", required=True, type=Path, help="run folder: last.pt, best.pt, train-*.rrd")
     p.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
-    p.add_argument("--data", default=None, help="override the recipe's data: procedural, sceneflow, kitti, kitti2015, kitti2012")
-    p.add_argument("--data-root", action="append", default=None, type=str,
-                   help="dataset root (repeat for kitti: first KITTI 2012, then KITTI 2015)")
+    p.add_argument(
+        "--data",
+        default=None,
+        help="override the recipe's data: procedural, sceneflow, kitti, kitti2015, kitti2012",
+    )
+    p.add_argument(
+        "--data-root",
+        action="append",
+        default=None,
+        type=str,
+        help="dataset root (repeat for kitti: first KITTI 2012, then KITTI 2015)",
+    )
     p.add_argument("--steps", type=int, default=None, help="total optimizer steps")
     p.add_argument("--batch-size", type=int, default=None, help="batch size per process")
     p.add_argument("--crop", type=_size, default=None, help="training crop HxW, multiples of 16")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate")
     p.add_argument("--model-preset", default=None, help="model preset (see mscv_viz.config.PRESETS)")
-    p.add_argument("--loss-lambda", type=float, default=None, help="discontinuity-mask weight (0 = paper baseline)")
-    p.add_argument("--loss-warmup-steps", type=int, default=None, help="smooth-L1 steps before the paper's loss")
-    p.add_argument("--precision", choices=("bf16", "fp32"), default=None, help="bf16 autocast (default) or fp32")
+    p.add_argument(
+        "--loss-lambda", type=float, default=None, help="discontinuity-mask weight (0 = paper baseline)"
+    )
+    p.add_argument(
+        "--loss-warmup-steps", type=int, default=None, help="smooth-L1 steps before the paper's loss"
+    )
+    p.add_argument(
+        "--precision", choices=("bf16", "fp32"), default=None, help="bf16 autocast (default) or fp32"
+    )
     p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
-    p.add_argument("--validate-every", type=int, default=None, help="steps between validations on real pairs (0 = off)")
+    p.add_argument(
+        "--validate-every", type=int, default=None, help="steps between validations on real pairs (0 = off)"
+    )
     p.add_argument("--validation-root", default=None, help="folder with real pairs (default: ../shared/data)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
     p.add_argument("--seed", type=int, default=None, help="random seed")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per process (0 = cores / processes)")
+    p.add_argument(
+        "--threads", type=int, default=None, help="torch threads per process (0 = cores / processes)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -126,7 +202,9 @@ def _write_color(path: Path, disparity: np.ndarray) -> None:
     from mscv_viz.io.images import write_png
 
     finite = disparity[np.isfinite(disparity)]
-    write_png(path, colorize_disparity(disparity, 0, float(np.percentile(finite, 99.5)) if finite.size else 192.0))
+    write_png(
+        path, colorize_disparity(disparity, 0, float(np.percentile(finite, 99.5)) if finite.size else 192.0)
+    )
 
 
 def cmd_predict(args) -> int:
@@ -170,7 +248,9 @@ def cmd_stages(args) -> int:
         if not np.isfinite(gt).any():
             raise InputError(f"{args.gt}: no finite ground-truth disparity (all NaN/inf)")
         if gt.shape != left.shape[:2]:
-            raise InputError(f"{args.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]}, images are {left.shape[1]}x{left.shape[0]}")
+            raise InputError(
+                f"{args.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]}, images are {left.shape[1]}x{left.shape[0]}"
+            )
         arrays["discontinuity_mask"] = discontinuity_mask(torch.from_numpy(gt)).numpy().astype(np.float32)
         arrays["error"] = (arrays["disparity"][0] - gt).astype(np.float32)
     with atomic_path(args.output) as tmp:
@@ -196,8 +276,10 @@ def _prediction_reader(pred_dir: Path):
                 if path.is_file():
                     pred = read_disparity(path)
                     if pred.shape != sample.left.shape[:2]:
-                        raise InputError(f"{path}: prediction is {pred.shape[1]}x{pred.shape[0]}, "
-                                         f"the pair is {sample.left.shape[1]}x{sample.left.shape[0]}")
+                        raise InputError(
+                            f"{path}: prediction is {pred.shape[1]}x{pred.shape[0]}, "
+                            f"the pair is {sample.left.shape[1]}x{sample.left.shape[0]}"
+                        )
                     return pred
         raise InputError(f"{pred_dir}: no prediction for {sample.name} (looked for {stems[1]}.png/.pfm/.npy)")
 
@@ -218,13 +300,25 @@ def cmd_eval(args) -> int:
     else:
         from mscv_viz.methods import get_method
 
-        rows, summary = evaluate_dataset(args.dataset, dataset, method=get_method(args.method, args.weights, args.device, args.precision))
+        rows, summary = evaluate_dataset(
+            args.dataset, dataset, method=get_method(args.method, args.weights, args.device, args.precision)
+        )
         method = args.method
     _print_table(rows, summary, f"{args.dataset} ({method})")
     if args.json:
         with atomic_write(args.json, "w") as f:
-            json.dump({"dataset": args.dataset, "root": str(args.root), "method": method, "pairs": rows, "summary": summary},
-                      f, indent=2, default=float)
+            json.dump(
+                {
+                    "dataset": args.dataset,
+                    "root": str(args.root),
+                    "method": method,
+                    "pairs": rows,
+                    "summary": summary,
+                },
+                f,
+                indent=2,
+                default=float,
+            )
     return 0
 
 
@@ -241,8 +335,24 @@ class _Limited:
         return self.dataset[i]
 
 
-_SHOWN = ("d1_all", "d1_all_noc", "d1_bg", "d1_fg", "out_noc_3", "out_all_3", "avg_all", "epe", "bad_1", "bad_2", "bad_3",
-          "bad_4", "avgerr", "rms", "density", "seconds")
+_SHOWN = (
+    "d1_all",
+    "d1_all_noc",
+    "d1_bg",
+    "d1_fg",
+    "out_noc_3",
+    "out_all_3",
+    "avg_all",
+    "epe",
+    "bad_1",
+    "bad_2",
+    "bad_3",
+    "bad_4",
+    "avgerr",
+    "rms",
+    "density",
+    "seconds",
+)
 
 
 def _print_table(rows: list[dict], summary: dict, title: str) -> None:
@@ -264,11 +374,23 @@ def cmd_train(args) -> int:
     from mscv_viz.train.trainer import train
 
     cfg = recipe(
-        args.recipe, data=args.data, data_roots=tuple(args.data_root) if args.data_root else None, steps=args.steps,
-        batch_size=args.batch_size, crop=args.crop, lr=args.lr, model_preset=args.model_preset,
-        loss_lambda=args.loss_lambda, loss_warmup_steps=args.loss_warmup_steps, precision=args.precision,
-        num_workers=args.workers, validate_every=args.validate_every, validation_root=args.validation_root,
-        checkpoint_every=args.checkpoint_every, seed=args.seed, threads=args.threads,
+        args.recipe,
+        data=args.data,
+        data_roots=tuple(args.data_root) if args.data_root else None,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        crop=args.crop,
+        lr=args.lr,
+        model_preset=args.model_preset,
+        loss_lambda=args.loss_lambda,
+        loss_warmup_steps=args.loss_warmup_steps,
+        precision=args.precision,
+        num_workers=args.workers,
+        validate_every=args.validate_every,
+        validation_root=args.validation_root,
+        checkpoint_every=args.checkpoint_every,
+        seed=args.seed,
+        threads=args.threads,
     )
     path = train(cfg, args.out, resume=args.resume, progress=not args.no_progress, steps=args.steps)
     log.info("checkpoint: %s", path)
@@ -280,8 +402,14 @@ def cmd_bench(args) -> int:
     from mscv_viz.io.atomic import atomic_write
 
     sizes = args.size or [(375, 1242), (256, 832), (192, 624)]
-    results = bench(sizes, batch=args.batch, repeats=args.repeats, weights=args.weights, device=args.device,
-                    log_rerun=not args.no_rerun)
+    results = bench(
+        sizes,
+        batch=args.batch,
+        repeats=args.repeats,
+        weights=args.weights,
+        device=args.device,
+        log_rerun=not args.no_rerun,
+    )
     if args.json:
         with atomic_write(args.json, "w") as f:
             json.dump(results, f, indent=2)
@@ -299,12 +427,24 @@ def cmd_export(args) -> int:
         from mscv_viz.io.images import read_pair
 
         left, right = read_pair(*args.check)
-        delta = np.abs(OnnxPredictor(args.onnx)(left, right) - predict(left, right, model=model, precision="fp32"))
-        print(f"ONNX Runtime vs PyTorch fp32 on {args.check[0].name}: max |delta d| {delta.max():.5f} px, mean {delta.mean():.5f} px")
+        delta = np.abs(
+            OnnxPredictor(args.onnx)(left, right) - predict(left, right, model=model, precision="fp32")
+        )
+        print(
+            f"ONNX Runtime vs PyTorch fp32 on {args.check[0].name}: "
+            f"max |delta d| {delta.max():.5f} px, mean {delta.mean():.5f} px"
+        )
     return 0
 
 
-COMMANDS = {"bench": cmd_bench, "export": cmd_export, "predict": cmd_predict, "stages": cmd_stages, "eval": cmd_eval, "train": cmd_train}
+COMMANDS = {
+    "bench": cmd_bench,
+    "export": cmd_export,
+    "predict": cmd_predict,
+    "stages": cmd_stages,
+    "eval": cmd_eval,
+    "train": cmd_train,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

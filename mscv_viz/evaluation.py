@@ -23,9 +23,14 @@ def discover_datasets(root: str | Path) -> list[tuple[str, str, object]]:
 
     root = Path(root)
     found = []
-    for name, sub in (("kitti2015", "kitti2015"), ("kitti2012", "kitti2012"), ("middlebury2014", "middlebury2003"),
-                      ("middlebury2014", "middlebury2006-opencv"), ("middlebury2014", "middlebury2014"),
-                      ("sceneflow", "sceneflow")):
+    for name, sub in (
+        ("kitti2015", "kitti2015"),
+        ("kitti2012", "kitti2012"),
+        ("middlebury2014", "middlebury2003"),
+        ("middlebury2014", "middlebury2006-opencv"),
+        ("middlebury2014", "middlebury2014"),
+        ("sceneflow", "sceneflow"),
+    ):
         if (root / sub).is_dir():
             found.append((sub, name, open_dataset(name, root / sub)))
     return found

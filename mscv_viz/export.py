@@ -47,7 +47,9 @@ def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None
         import onnx  # noqa: F401
         import onnxscript  # noqa: F401
     except ImportError as e:
-        raise MissingDependencyError(f"ONNX export needs onnx and onnxscript: pip install 'mscv-viz[onnx]' ({e.name} missing)") from e
+        raise MissingDependencyError(
+            f"ONNX export needs onnx and onnxscript: pip install 'mscv-viz[onnx]' ({e.name} missing)"
+        ) from e
     from mscv_viz.io.atomic import atomic_path
 
     net = _DisparityOnly(exportable_copy(model))
@@ -56,14 +58,23 @@ def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None
     W = torch.export.Dim("W", min=16, max=8192)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        program = torch.onnx.export(net, example, dynamo=True, optimize=False, verbose=False,
-                                    input_names=["left", "right"], output_names=["disparity"],
-                                    dynamic_shapes={"left": {2: H, 3: W}, "right": {2: H, 3: W}})
+        program = torch.onnx.export(
+            net,
+            example,
+            dynamo=True,
+            optimize=False,
+            verbose=False,
+            input_names=["left", "right"],
+            output_names=["disparity"],
+            dynamic_shapes={"left": {2: H, 3: W}, "right": {2: H, 3: W}},
+        )
     import onnx
 
     proto = program.model_proto
-    for key, value in (("mscv_config", json.dumps(model.config.to_dict())),
-                       ("mscv_provenance", json.dumps(provenance or getattr(model, "provenance", {}), default=str))):
+    for key, value in (
+        ("mscv_config", json.dumps(model.config.to_dict())),
+        ("mscv_provenance", json.dumps(provenance or getattr(model, "provenance", {}), default=str)),
+    ):
         proto.metadata_props.add(key=key, value=value)
     with atomic_path(path) as tmp:
         onnx.save(proto, str(tmp))
@@ -77,7 +88,9 @@ class OnnxPredictor:
         try:
             import onnxruntime as ort
         except ImportError as e:
-            raise MissingDependencyError("--method mscvnet-onnx needs onnxruntime: pip install 'mscv-viz[onnx]'") from e
+            raise MissingDependencyError(
+                "--method mscvnet-onnx needs onnxruntime: pip install 'mscv-viz[onnx]'"
+            ) from e
         options = ort.SessionOptions()
         if threads:
             options.intra_op_num_threads = threads
@@ -108,6 +121,10 @@ def onnx_for_weights(weights: str | Path | None) -> Path:
     digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16] if source.is_file() else "untrained"
     path = CACHE / f"mscvnet-{digest}.onnx"
     if not path.is_file() or digest == "untrained":
-        log.info("exporting %s to ONNX (once; cached at %s)", source if source.is_file() else "the untrained model", path)
+        log.info(
+            "exporting %s to ONNX (once; cached at %s)",
+            source if source.is_file() else "the untrained model",
+            path,
+        )
         export_onnx(model, path)
     return path

@@ -27,7 +27,9 @@ def bf16_supported() -> bool:
     return cap in ("AVX512", "AVX512_BF16", "AMX") or "AMX" in cap
 
 
-def load_model(weights: str | Path | None = None, device: str | torch.device = "cpu", config: MSCVConfig | None = None) -> MSCVNet:
+def load_model(
+    weights: str | Path | None = None, device: str | torch.device = "cpu", config: MSCVConfig | None = None
+) -> MSCVNet:
     """MSCVNet in eval mode on `device`.
 
     weights: a checkpoint path; None = the shipped weights; "untrained" = random weights
@@ -58,7 +60,9 @@ def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> to
 def validate_pair(left: np.ndarray, right: np.ndarray, what: str = "image", stages: bool = False) -> None:
     """Refuse, before allocating, a pair the network cannot take (InputError naming `what`)."""
     if left.shape != right.shape:
-        raise InputError(f"{what}: left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
+        raise InputError(
+            f"{what}: left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}"
+        )
     H, W = left.shape[:2]
     if min(H, W) < MIN_INPUT_SIZE:
         raise InputError(f"{what} is {W}x{H}: MSCVNet needs at least {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px")
@@ -67,8 +71,9 @@ def validate_pair(left: np.ndarray, right: np.ndarray, what: str = "image", stag
     check_memory(H, W, stages=stages, what=what)
 
 
-def run_model(model: MSCVNet, left: np.ndarray, right: np.ndarray, return_stages: bool = False,
-              precision: str = "auto") -> MSCVOutput:
+def run_model(
+    model: MSCVNet, left: np.ndarray, right: np.ndarray, return_stages: bool = False, precision: str = "auto"
+) -> MSCVOutput:
     """Run `model` on one RGB uint8 pair. precision: "fp32", "bf16" or "auto" (bf16 where fast)."""
     validate_pair(left, right, stages=return_stages)
     device = next(model.parameters()).device
@@ -79,8 +84,14 @@ def run_model(model: MSCVNet, left: np.ndarray, right: np.ndarray, return_stages
         return model(left_t, right_t, return_stages=return_stages)
 
 
-def predict(left: np.ndarray, right: np.ndarray, model: MSCVNet | None = None, weights: str | Path | None = None,
-            device: str = "cpu", precision: str = "auto") -> np.ndarray:
+def predict(
+    left: np.ndarray,
+    right: np.ndarray,
+    model: MSCVNet | None = None,
+    weights: str | Path | None = None,
+    device: str = "cpu",
+    precision: str = "auto",
+) -> np.ndarray:
     """Disparity of a rectified RGB uint8 pair: (H, W) float32 pixels of the left image."""
     model = model or load_model(weights, device)
     out = run_model(model, left, right, precision=precision)

@@ -11,7 +11,9 @@ MethodFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 METHOD_NAMES = ("mscvnet", "mscvnet-onnx", "sgbm", "sgbm3way")
 
 
-def get_method(name: str, weights: str | Path | None = None, device: str = "cpu", precision: str = "auto") -> MethodFn:
+def get_method(
+    name: str, weights: str | Path | None = None, device: str = "cpu", precision: str = "auto"
+) -> MethodFn:
     """A method by name: 'mscvnet' (PyTorch), 'mscvnet-onnx' (ONNX Runtime; `weights` may be an
     .onnx file, else the checkpoint is exported once and cached), 'sgbm' / 'sgbm3way' (OpenCV)."""
     if name == "mscvnet":

@@ -33,8 +33,17 @@ def small_pair(tmp_path_factory):
 def test_predict_every_output_format(small_pair, tmp_path, capsys):
     for suffix in (".pfm", ".npy", ".png"):
         out = tmp_path / f"d{suffix}"
-        args = ["predict", "--left", str(small_pair / "left.png"), "--right", str(small_pair / "right.png"),
-                "--output", str(out), "--weights", "untrained"]
+        args = [
+            "predict",
+            "--left",
+            str(small_pair / "left.png"),
+            "--right",
+            str(small_pair / "right.png"),
+            "--output",
+            str(out),
+            "--weights",
+            "untrained",
+        ]
         assert main(args + (["--color", str(tmp_path / "c.png")] if suffix == ".png" else [])) == 0
         d = read_disparity(out)
         assert d.shape == (128, 320) and np.isfinite(d).all()
@@ -44,28 +53,81 @@ def test_predict_every_output_format(small_pair, tmp_path, capsys):
 
 def test_predict_sgbm(small_pair, tmp_path):
     out = tmp_path / "sgbm.npy"
-    assert main(["predict", "--left", str(small_pair / "left.png"), "--right", str(small_pair / "right.png"),
-                 "--output", str(out), "--method", "sgbm"]) == 0
+    assert (
+        main(
+            [
+                "predict",
+                "--left",
+                str(small_pair / "left.png"),
+                "--right",
+                str(small_pair / "right.png"),
+                "--output",
+                str(out),
+                "--method",
+                "sgbm",
+            ]
+        )
+        == 0
+    )
     assert np.isnan(np.load(out)[:, :100]).all()  # SGBM cannot search the leftmost 192 columns
 
 
 def test_stages_dump_matches_an_independent_computation(small_pair, tmp_path):
     out = tmp_path / "stages.npz"
-    assert main(["stages", "--left", str(small_pair / "left.png"), "--right", str(small_pair / "right.png"),
-                 "--gt", str(small_pair / "gt.png"), "--output", str(out), "--weights", "untrained"]) == 0
+    assert (
+        main(
+            [
+                "stages",
+                "--left",
+                str(small_pair / "left.png"),
+                "--right",
+                str(small_pair / "right.png"),
+                "--gt",
+                str(small_pair / "gt.png"),
+                "--output",
+                str(out),
+                "--weights",
+                "untrained",
+            ]
+        )
+        == 0
+    )
     z = np.load(out)
-    for key in ("census_cost_s2", "ad_u_cost_s2", "ad_v_cost_s2", "yuv_left_s2", "yuv_right_s2", "features_s2_left",
-                "features_s4_right", "corr_s2", "corr_s4", "guidance_s2", "guidance_s16", "hourglass1_s4",
-                "hourglass2_s2", "disparity", "discontinuity_mask", "error"):
+    for key in (
+        "census_cost_s2",
+        "ad_u_cost_s2",
+        "ad_v_cost_s2",
+        "yuv_left_s2",
+        "yuv_right_s2",
+        "features_s2_left",
+        "features_s4_right",
+        "corr_s2",
+        "corr_s4",
+        "guidance_s2",
+        "guidance_s16",
+        "hourglass1_s4",
+        "hourglass2_s2",
+        "disparity",
+        "discontinuity_mask",
+        "error",
+    ):
         assert key in z and z[key].dtype == np.float32, key
     assert z["census_cost_s2"].shape == (96, 64, 160) and z["corr_s4"].shape == (48, 32, 80)
     cl = census_transform(torch.from_numpy(z["yuv_left_s2"][None, :1]))
     cr = census_transform(torch.from_numpy(z["yuv_right_s2"][None, :1]))
     for d in (0, 17, 95):
-        np.testing.assert_array_equal(z["census_cost_s2"][d, :, d:], popcount24(cl[..., d:] ^ cr[..., : 160 - d])[0].numpy())
-        np.testing.assert_allclose(z["ad_v_cost_s2"][d, :, d:], np.abs(z["yuv_left_s2"][2, :, d:] - z["yuv_right_s2"][2, :, : 160 - d]), atol=1e-6)
+        np.testing.assert_array_equal(
+            z["census_cost_s2"][d, :, d:], popcount24(cl[..., d:] ^ cr[..., : 160 - d])[0].numpy()
+        )
+        np.testing.assert_allclose(
+            z["ad_v_cost_s2"][d, :, d:],
+            np.abs(z["yuv_left_s2"][2, :, d:] - z["yuv_right_s2"][2, :, : 160 - d]),
+            atol=1e-6,
+        )
         fl, fr = z["features_s2_left"], z["features_s2_right"]
-        np.testing.assert_allclose(z["corr_s2"][d, :, d:], (fl[:, :, d:] * fr[:, :, : 160 - d]).mean(0), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(
+            z["corr_s2"][d, :, d:], (fl[:, :, d:] * fr[:, :, : 160 - d]).mean(0), rtol=1e-4, atol=1e-5
+        )
     gt = read_kitti_disparity(small_pair / "gt.png")
     np.testing.assert_array_equal(z["discontinuity_mask"], discontinuity_mask(torch.from_numpy(gt)).numpy())
     np.testing.assert_allclose(z["error"], z["disparity"][0] - gt, equal_nan=True)
@@ -92,23 +154,57 @@ def test_eval_pred_dir_matches_independent_d1(tmp_path, capsys):
     write_kitti_disparity(preds / "000000_10.png", pred)
     pred_read = read_kitti_disparity(preds / "000000_10.png")
     outliers = _d1_reference(pred_read, gt)
-    assert main(["eval", "--dataset", "kitti2015", "--root", str(root), "--pred-dir", str(preds),
-                 "--json", str(tmp_path / "m.json")]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--dataset",
+                "kitti2015",
+                "--root",
+                str(root),
+                "--pred-dir",
+                str(preds),
+                "--json",
+                str(tmp_path / "m.json"),
+            ]
+        )
+        == 0
+    )
     import json
 
     summary = json.loads((tmp_path / "m.json").read_text())["summary"]
     assert abs(summary["d1_all"] - 100 * outliers.mean()) < 1e-6
     valid = np.isfinite(gt)
-    assert abs(json.loads((tmp_path / "m.json").read_text())["pairs"][0]["epe"] - np.abs(pred_read - gt)[valid].mean()) < 1e-4
+    assert (
+        abs(
+            json.loads((tmp_path / "m.json").read_text())["pairs"][0]["epe"]
+            - np.abs(pred_read - gt)[valid].mean()
+        )
+        < 1e-4
+    )
 
 
 def test_user_errors_exit_2_with_one_line(small_pair, tmp_path):
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.zeros((64, 64, 3), np.uint8))
     proc = subprocess.run(
-        [sys.executable, "-m", "mscv_viz", "predict", "--left", str(small_pair / "left.png"), "--right", str(small),
-         "--output", str(tmp_path / "x.pfm"), "--method", "sgbm"],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "mscv_viz",
+            "predict",
+            "--left",
+            str(small_pair / "left.png"),
+            "--right",
+            str(small),
+            "--output",
+            str(tmp_path / "x.pfm"),
+            "--method",
+            "sgbm",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 2
     lines = [line for line in proc.stderr.splitlines() if line.startswith("mscv: error")]
@@ -118,5 +214,7 @@ def test_user_errors_exit_2_with_one_line(small_pair, tmp_path):
 
 def test_help_explains_every_command():
     for cmd in ("predict", "stages", "eval", "train"):
-        proc = subprocess.run([sys.executable, "-m", "mscv_viz", cmd, "--help"], capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [sys.executable, "-m", "mscv_viz", cmd, "--help"], capture_output=True, text=True, timeout=60
+        )
         assert proc.returncode == 0 and "--" in proc.stdout

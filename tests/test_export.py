@@ -41,7 +41,22 @@ def test_parity_on_a_real_pair_of_another_size(exported):
 
 def test_method_in_predict(exported, tmp_path):
     out = tmp_path / "d.npy"
-    assert main(["predict", "--left", str(SAMPLE / "image_2" / "000000_10.png"), "--right",
-                 str(SAMPLE / "image_3" / "000000_10.png"), "--output", str(out), "--method", "mscvnet-onnx",
-                 "--weights", str(exported[1])]) == 0
+    assert (
+        main(
+            [
+                "predict",
+                "--left",
+                str(SAMPLE / "image_2" / "000000_10.png"),
+                "--right",
+                str(SAMPLE / "image_3" / "000000_10.png"),
+                "--output",
+                str(out),
+                "--method",
+                "mscvnet-onnx",
+                "--weights",
+                str(exported[1]),
+            ]
+        )
+        == 0
+    )
     assert np.load(out).shape == (375, 1242)

@@ -43,8 +43,16 @@ def assert_refused(args, capsys, *fragments):
 
 
 def predict_args(pair, left=None, right=None, out=None, extra=()):
-    return ["predict", "--left", str(left or pair / "left.png"), "--right", str(right or pair / "right.png"),
-            "--output", str(out or pair / "out.pfm"), *extra]
+    return [
+        "predict",
+        "--left",
+        str(left or pair / "left.png"),
+        "--right",
+        str(right or pair / "right.png"),
+        "--output",
+        str(out or pair / "out.pfm"),
+        *extra,
+    ]
 
 
 def test_unreadable_images_are_refused(pair, tmp_path, capsys):
@@ -55,22 +63,43 @@ def test_unreadable_images_are_refused(pair, tmp_path, capsys):
     text = tmp_path / "notes.png"
     text.write_text("hello, not an image")
     for bad in (empty, truncated, text, tmp_path / "missing.png"):
-        assert_refused(predict_args(pair, left=bad, out=tmp_path / "o.pfm", extra=("--method", "sgbm")), capsys, bad.name)
+        assert_refused(
+            predict_args(pair, left=bad, out=tmp_path / "o.pfm", extra=("--method", "sgbm")), capsys, bad.name
+        )
     assert not list(tmp_path.glob("o.pfm*")) and not list(tmp_path.glob(".o.pfm*"))
 
 
 def test_too_small_and_too_large(pair, tmp_path, capsys, monkeypatch):
     tiny = tmp_path / "tiny.png"
     cv2.imwrite(str(tiny), np.zeros((8, 8, 3), np.uint8))
-    assert_refused(predict_args(pair, left=tiny, right=tiny, out=tmp_path / "o.pfm", extra=("--weights", "untrained")),
-                   capsys, "tiny.png", "at least 16x16")
+    assert_refused(
+        predict_args(pair, left=tiny, right=tiny, out=tmp_path / "o.pfm", extra=("--weights", "untrained")),
+        capsys,
+        "tiny.png",
+        "at least 16x16",
+    )
     monkeypatch.setattr(resources, "available_bytes", lambda: 10 * 2**20)
-    assert_refused(predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", "untrained")), capsys, "left.png", "GiB")
+    assert_refused(
+        predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", "untrained")),
+        capsys,
+        "left.png",
+        "GiB",
+    )
 
 
 def test_bad_ground_truth_files(pair, tmp_path, capsys):
-    args = ["stages", "--left", str(pair / "left.png"), "--right", str(pair / "right.png"), "--output",
-            str(tmp_path / "s.npz"), "--weights", "untrained", "--gt"]
+    args = [
+        "stages",
+        "--left",
+        str(pair / "left.png"),
+        "--right",
+        str(pair / "right.png"),
+        "--output",
+        str(tmp_path / "s.npz"),
+        "--weights",
+        "untrained",
+        "--gt",
+    ]
     bad_header = tmp_path / "bad.pfm"
     bad_header.write_bytes(b"P7\n128 64\n-1.0\n" + b"\0" * 128 * 64 * 4)
     short = tmp_path / "short.pfm"
@@ -87,27 +116,54 @@ def test_bad_ground_truth_files(pair, tmp_path, capsys):
 def test_checkpoints_corrupt_or_for_another_config(pair, tmp_path, capsys):
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"\x80\x04garbage")
-    assert_refused(predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", str(corrupt))), capsys, "corrupt.pt")
+    assert_refused(
+        predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", str(corrupt))), capsys, "corrupt.pt"
+    )
     ckpt = save_checkpoint(tmp_path / "other.pt", MSCVNet(PRESETS["mscvnet"]))
     payload = torch.load(ckpt, weights_only=False)
     payload["config"]["num_hourglass"] = 1  # weights of a two-hourglass net under a one-hourglass config
     torch.save(payload, ckpt)
-    assert_refused(predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", str(ckpt))), capsys, "other.pt", "unexpected")
+    assert_refused(
+        predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", str(ckpt))),
+        capsys,
+        "other.pt",
+        "unexpected",
+    )
 
 
 def test_dataset_layout_and_manifest(tmp_path, capsys):
     (tmp_path / "wrong" / "images").mkdir(parents=True)
-    assert_refused(["eval", "--dataset", "kitti2015", "--root", str(tmp_path / "wrong"), "--method", "sgbm"], capsys,
-                   "image_2")
+    assert_refused(
+        ["eval", "--dataset", "kitti2015", "--root", str(tmp_path / "wrong"), "--method", "sgbm"],
+        capsys,
+        "image_2",
+    )
     manifest = tmp_path / "pairs.csv"
     manifest.write_text("left,disparity\na.png,b.png\n")
-    assert_refused(["eval", "--dataset", "pairs", "--root", str(manifest), "--method", "sgbm"], capsys, "right")
+    assert_refused(
+        ["eval", "--dataset", "pairs", "--root", str(manifest), "--method", "sgbm"], capsys, "right"
+    )
 
 
 def test_debug_shows_the_traceback(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "mscv_viz", "--debug", "predict", "--left", str(tmp_path / "no.png"),
-                           "--right", str(tmp_path / "no.png"), "--output", str(tmp_path / "o.pfm")],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mscv_viz",
+            "--debug",
+            "predict",
+            "--left",
+            str(tmp_path / "no.png"),
+            "--right",
+            str(tmp_path / "no.png"),
+            "--output",
+            str(tmp_path / "o.pfm"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode != 0 and "Traceback" in proc.stderr
 
 
@@ -125,5 +181,7 @@ def test_odd_inputs_work(pair, tmp_path, capsys):
         cv2.imwrite(str(lp), lft)
         cv2.imwrite(str(rp), rgt)
         out = tmp_path / f"{name}.npy"
-        assert main(predict_args(None, left=lp, right=rp, out=out, extra=("--weights", "untrained"))) == 0, name
+        assert main(predict_args(None, left=lp, right=rp, out=out, extra=("--weights", "untrained"))) == 0, (
+            name
+        )
         assert np.load(out).shape == lft.shape[:2]

@@ -24,7 +24,9 @@ def make_sgbm(mode: str = "sgbm", num_disp: int = SGBM_NUM_DISP) -> cv2.StereoSG
     )
 
 
-def sgbm_disparity(left: np.ndarray, right: np.ndarray, mode: str = "sgbm", num_disp: int = SGBM_NUM_DISP) -> np.ndarray:
+def sgbm_disparity(
+    left: np.ndarray, right: np.ndarray, mode: str = "sgbm", num_disp: int = SGBM_NUM_DISP
+) -> np.ndarray:
     """Disparity of a rectified pair with OpenCV SGBM.
 
     left, right: (H, W, 3) uint8 RGB. Returns (H, W) float32 pixels; NaN where SGBM gives no
@@ -33,10 +35,13 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, mode: str = "sgbm", num_
     if left.shape[1] <= num_disp + SGBM_BLOCK // 2:
         from mscv_viz.errors import InputError
 
-        raise InputError(f"image is {left.shape[1]} px wide: SGBM with {num_disp} disparities needs more than "
-                         f"{num_disp + SGBM_BLOCK // 2} px")
-    raw = make_sgbm(mode, num_disp).compute(cv2.cvtColor(left, cv2.COLOR_RGB2BGR), cv2.cvtColor(right, cv2.COLOR_RGB2BGR))
+        raise InputError(
+            f"image is {left.shape[1]} px wide: SGBM with {num_disp} disparities needs more than "
+            f"{num_disp + SGBM_BLOCK // 2} px"
+        )
+    raw = make_sgbm(mode, num_disp).compute(
+        cv2.cvtColor(left, cv2.COLOR_RGB2BGR), cv2.cvtColor(right, cv2.COLOR_RGB2BGR)
+    )
     disparity = raw.astype(np.float32) / 16.0  # OpenCV returns fixed point with 4 fractional bits
     disparity[raw < 0] = np.nan
     return disparity
-

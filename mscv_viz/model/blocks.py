@@ -18,7 +18,9 @@ def norm_layer(kind: str, channels: int) -> nn.Module:
 class ConvNormAct(nn.Sequential):
     """Conv2d -> norm -> ReLU (the paper: BatchNorm and ReLU after each conv)."""
 
-    def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1, norm: str = "batch", act: bool = True):
+    def __init__(
+        self, cin: int, cout: int, kernel: int = 3, stride: int = 1, norm: str = "batch", act: bool = True
+    ):
         pad = (kernel - 1) // 2 if kernel % 2 else 0
         layers: list[nn.Module] = [nn.Conv2d(cin, cout, kernel, stride, pad, bias=norm == "none")]
         layers.append(norm_layer(norm, cout))
@@ -32,7 +34,9 @@ class UpConvNormAct(nn.Sequential):
 
     def __init__(self, cin: int, cout: int, norm: str = "batch"):
         super().__init__(
-            nn.ConvTranspose2d(cin, cout, 2, 2, bias=norm == "none"), norm_layer(norm, cout), nn.ReLU(inplace=True)
+            nn.ConvTranspose2d(cin, cout, 2, 2, bias=norm == "none"),
+            norm_layer(norm, cout),
+            nn.ReLU(inplace=True),
         )
 
 
@@ -44,7 +48,9 @@ class ResBlock(nn.Module):
         self.conv1 = ConvNormAct(cin, cout, 3, stride, norm)
         self.conv2 = ConvNormAct(cout, cout, 3, 1, norm, act=False)
         self.skip = (
-            ConvNormAct(cin, cout, 1, stride, norm, act=False) if (stride != 1 or cin != cout) else nn.Identity()
+            ConvNormAct(cin, cout, 1, stride, norm, act=False)
+            if (stride != 1 or cin != cout)
+            else nn.Identity()
         )
         self.act = nn.ReLU(inplace=True)
 
@@ -78,7 +84,9 @@ class FuseBlock(nn.Module):
         self.reduce = ConvNormAct(c, cout, 1, 1, norm)
         self.conv = ConvNormAct(cout, cout, 3, 1, norm)
 
-    def forward(self, x: torch.Tensor, skip: torch.Tensor | None, guidance: torch.Tensor | None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, skip: torch.Tensor | None, guidance: torch.Tensor | None
+    ) -> torch.Tensor:
         if self.up is not None:
             x = self.up(x)
         parts = [x] + [t for t in (skip, guidance) if t is not None]

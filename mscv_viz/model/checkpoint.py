@@ -29,7 +29,10 @@ def save_checkpoint(
     half: bool = False,
 ) -> Path:
     """Write `model` (and optional training state) to `path` atomically. half=True stores fp16 weights."""
-    state = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu() for k, v in model.state_dict().items()}
+    state = {
+        k: (v.half() if half and v.is_floating_point() else v).detach().cpu()
+        for k, v in model.state_dict().items()
+    }
     payload = {
         "format": FORMAT,
         "config": model.config.to_dict(),
@@ -65,16 +68,23 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # torch raises many types for a damaged zip/pickle
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from e
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e).splitlines()[0][:120]})"
+        ) from e
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not an mscv_viz checkpoint (format {payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r})")
+        raise CheckpointError(
+            f"{path}: not an mscv_viz checkpoint "
+            f"(format {payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r})"
+        )
     for key in ("config", "normalisation", "state_dict"):
         if key not in payload:
             raise CheckpointError(f"{path}: checkpoint has no {key!r}")
     return payload
 
 
-def model_from_checkpoint(path: str | Path, device: str | torch.device = "cpu", config: MSCVConfig | None = None) -> tuple[MSCVNet, dict]:
+def model_from_checkpoint(
+    path: str | Path, device: str | torch.device = "cpu", config: MSCVConfig | None = None
+) -> tuple[MSCVNet, dict]:
     """Build the model a checkpoint describes and load its weights (fp16 weights become fp32).
 
     `config`, when given, must match the checkpoint's; otherwise the differing keys are named.
@@ -86,8 +96,14 @@ def model_from_checkpoint(path: str | Path, device: str | torch.device = "cpu", 
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad config in checkpoint: {e}") from e
     if config is not None and config != ckpt_config:
-        diff = {k: (v, getattr(ckpt_config, k)) for k, v in config.to_dict().items() if ckpt_config.to_dict()[k] != v}
-        raise CheckpointError(f"{path}: made for another configuration; differing keys (wanted, checkpoint): {diff}")
+        diff = {
+            k: (v, getattr(ckpt_config, k))
+            for k, v in config.to_dict().items()
+            if ckpt_config.to_dict()[k] != v
+        }
+        raise CheckpointError(
+            f"{path}: made for another configuration; differing keys (wanted, checkpoint): {diff}"
+        )
     model = MSCVNet(ckpt_config, normalisation)
     state = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
     expected = model.state_dict()

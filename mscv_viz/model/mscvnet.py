@@ -46,6 +46,8 @@ STAGE_NAMES = ("census_ad_volume", "traditional_net", "unet_features", "correlat
 def stage(name: str):
     """Label a forward stage for the profiler (`mscv bench` times stages by these labels)."""
     return torch.profiler.record_function(f"mscv::{name}")
+
+
 MIN_INPUT_SIZE = 16  # pixels, height and width: the smallest image the network accepts
 
 
@@ -77,8 +79,9 @@ class TraditionalVolume(nn.Module):
         self.num_disp, self.exportable = num_disp, exportable
         widths = [3 * num_disp, 144, 72, 36, 32]
         self.reduce = nn.Sequential(*[ConvNormAct(a, b, 1, 1, norm) for a, b in zip(widths[:-1], widths[1:])])
-        self.harvest = nn.Sequential(ConvNormAct(35, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm),
-                                     ConvNormAct(32, 32, 3, 1, norm))
+        self.harvest = nn.Sequential(
+            ConvNormAct(35, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm)
+        )
 
     def volumes(self, left_s2: torch.Tensor, right_s2: torch.Tensor, extent: tuple[int, int]):
         """Raw volumes on the un-padded extent (h2, w2), then replicate-padded to the network size."""
@@ -95,7 +98,12 @@ class TraditionalVolume(nn.Module):
 
     def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
         stacked = torch.stack(
-            ((census - n.census_mean) / n.census_std, (ad_u - n.u_mean) / n.u_std, (ad_v - n.v_mean) / n.v_std), dim=2
+            (
+                (census - n.census_mean) / n.census_std,
+                (ad_u - n.u_mean) / n.u_std,
+                (ad_v - n.v_mean) / n.v_std,
+            ),
+            dim=2,
         )  # (B, D, 3, H, W): channel 3 d + k interleaves census, U, V per disparity as the paper's C(x, y)
         volume = stacked.flatten(1, 2)
         return self.harvest(torch.cat([self.reduce(volume), left_s2_normalised], dim=1))
@@ -150,7 +158,9 @@ class Hourglass(nn.Module):
     levels: indices into (1/2, 1/4, 1/8, 1/16) this hourglass spans, e.g. (1, 2, 3) for 1/4..1/16.
     """
 
-    def __init__(self, cin: int, widths: tuple[int, ...], guide_widths: tuple[int, ...] | None, levels, norm: str):
+    def __init__(
+        self, cin: int, widths: tuple[int, ...], guide_widths: tuple[int, ...] | None, levels, norm: str
+    ):
         super().__init__()
         self.levels = tuple(levels)
         w = [widths[i] for i in self.levels]
@@ -192,7 +202,9 @@ class SoftArgminHead(nn.Module):
         self.mix = nn.Parameter(torch.tensor([-1.0, -0.25, -0.25, 1.0]))
         self.num_disp = num_disp
 
-    def forward(self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
             logits = self.correction(refined.float())
@@ -255,10 +267,14 @@ class MSCVNet(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
         cfg, n = self.config, self.normalisation
         if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
-            raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} must both be (B, 3, H, W)")
+            raise ValueError(
+                f"left {tuple(left.shape)} and right {tuple(right.shape)} must both be (B, 3, H, W)"
+            )
         H, W = left.shape[-2:]
         if min(H, W) < MIN_INPUT_SIZE:
-            raise ValueError(f"input {W}x{H} is smaller than the minimum {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px")
+            raise ValueError(
+                f"input {W}x{H} is smaller than the minimum {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px"
+            )
         # Non-negative integer arithmetic (ONNX integer division truncates) and unconditional pads
         # keep the exported graph valid for any size.
         Hp, Wp = ((s + PAD_MULTIPLE - 1) // PAD_MULTIPLE * PAD_MULTIPLE for s in (H, W))
@@ -276,7 +292,11 @@ class MSCVNet(nn.Module):
                 )
             with stage("traditional_net"):
                 s.traditional_s2 = self.traditional(
-                    s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, (left_s2 - n.image_mean) / n.image_std, n
+                    s.census_cost_s2,
+                    s.ad_u_cost_s2,
+                    s.ad_v_cost_s2,
+                    (left_s2 - n.image_mean) / n.image_std,
+                    n,
                 )
                 guidance = self.guidance(s.traditional_s2)
             s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
@@ -288,8 +308,12 @@ class MSCVNet(nn.Module):
             s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
             corr_method = "gather" if cfg.exportable else "matmul"
             with stage("correlation"):
-                s.corr_s2 = correlation_volume(s.features_s2_left, s.features_s2_right, cfg.num_disp_s2, corr_method)
-                s.corr_s4 = correlation_volume(s.features_s4_left, s.features_s4_right, cfg.num_disp_s4, corr_method)
+                s.corr_s2 = correlation_volume(
+                    s.features_s2_left, s.features_s2_right, cfg.num_disp_s2, corr_method
+                )
+                s.corr_s4 = correlation_volume(
+                    s.features_s4_left, s.features_s4_right, cfg.num_disp_s4, corr_method
+                )
             partner_s2 = self.corr_s2_proj(s.corr_s2)
         else:
             partner_s2 = s.traditional_s2
@@ -315,7 +339,11 @@ class MSCVNet(nn.Module):
         if cfg.head == "soft_argmin":
             volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
             if cfg.use_traditional:
-                volumes[:3] = [(s.census_cost_s2, n.census_std), (s.ad_u_cost_s2, n.u_std), (s.ad_v_cost_s2, n.v_std)]
+                volumes[:3] = [
+                    (s.census_cost_s2, n.census_std),
+                    (s.ad_u_cost_s2, n.u_std),
+                    (s.ad_v_cost_s2, n.v_std),
+                ]
             disparity, s.logits_s2 = self.head(s.refined_s2, volumes)
             return disparity
         return self.head(s.refined_s2)

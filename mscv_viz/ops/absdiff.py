@@ -7,7 +7,9 @@ import torch
 from mscv_viz.ops.shift import gathered_volume, shifted_volume
 
 
-def ad_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, method: str = "loop") -> torch.Tensor:
+def ad_cost_volume(
+    left: torch.Tensor, right: torch.Tensor, num_disp: int, method: str = "loop"
+) -> torch.Tensor:
     """|left(x) - right(x - d)| of one channel.
 
     left, right: (B, 1, H, W) float (U or V of YUV). Returns (B, num_disp, H, W) cost in the

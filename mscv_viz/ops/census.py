@@ -76,7 +76,9 @@ def hamming_cost_volume(codes_left: torch.Tensor, codes_right: torch.Tensor, num
     )
 
 
-def hamming_cost_volume_bits(bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int) -> torch.Tensor:
+def hamming_cost_volume_bits(
+    bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int
+) -> torch.Tensor:
     """The same volume from (B, 24, H, W) float bit channels: sum over bits of |a - b|.
 
     Slower than the packed path but uses only float ops, so it exports to ONNX.
@@ -86,8 +88,9 @@ def hamming_cost_volume_bits(bits_left: torch.Tensor, bits_right: torch.Tensor, 
     )
 
 
-def hamming_cost_volume_matmul(bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int,
-                               band: str = "strided") -> torch.Tensor:
+def hamming_cost_volume_matmul(
+    bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int, band: str = "strided"
+) -> torch.Tensor:
     """The same volume as a banded matrix product: |a| + |b| - 2 a.b over the 24 bit channels.
 
     Computed in float32 with autocast off; every value is a small integer, so it is exact.
@@ -96,15 +99,18 @@ def hamming_cost_volume_matmul(bits_left: torch.Tensor, bits_right: torch.Tensor
         bl, br = bits_left.float(), bits_right.float()
         ones = torch.ones_like(bl[:, :1])
         # One product gives -2 a.b + |b(x - d)|: the right popcount rides along as a 25th channel.
-        vol = banded_dot_volume(torch.cat([-2.0 * bl, ones], 1), torch.cat([br, br.sum(1, keepdim=True)], 1), num_disp,
-                                band=band)
+        vol = banded_dot_volume(
+            torch.cat([-2.0 * bl, ones], 1), torch.cat([br, br.sum(1, keepdim=True)], 1), num_disp, band=band
+        )
         return vol + bl.sum(1, keepdim=True)
 
 
 CENSUS_METHODS = ("matmul", "gather", "swar", "bits")
 
 
-def census_cost_volume(y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, method: str = "matmul") -> torch.Tensor:
+def census_cost_volume(
+    y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, method: str = "matmul"
+) -> torch.Tensor:
     """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24.
 
     method: "matmul" (fast default), "gather" (the matmul path with an ONNX-exportable band
@@ -112,7 +118,9 @@ def census_cost_volume(y_left: torch.Tensor, y_right: torch.Tensor, num_disp: in
     """
     if method in ("matmul", "gather"):
         band = "strided" if method == "matmul" else "gather"
-        return hamming_cost_volume_matmul(census_bits(y_left.float()), census_bits(y_right.float()), num_disp, band)
+        return hamming_cost_volume_matmul(
+            census_bits(y_left.float()), census_bits(y_right.float()), num_disp, band
+        )
     if method == "swar":
         return hamming_cost_volume(census_transform(y_left), census_transform(y_right), num_disp)
     if method == "bits":

@@ -8,8 +8,9 @@ from torch import nn
 from mscv_viz.ops.shift import banded_dot_volume, shifted_volume
 
 
-def correlation_volume(features_left: torch.Tensor, features_right: torch.Tensor, num_disp: int,
-                       method: str = "matmul") -> torch.Tensor:
+def correlation_volume(
+    features_left: torch.Tensor, features_right: torch.Tensor, num_disp: int, method: str = "matmul"
+) -> torch.Tensor:
     """corr(d, y, x) = mean over channels of f_l(c, y, x) * f_r(c, y, x - d).
 
     features_*: (B, C, H, W). Returns (B, num_disp, H, W), a similarity (higher is better), in

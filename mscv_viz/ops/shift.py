@@ -43,8 +43,9 @@ def shifted_volume(
     return vol
 
 
-def banded_dot_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, block: int = 128,
-                      band: str = "strided") -> torch.Tensor:
+def banded_dot_volume(
+    left: torch.Tensor, right: torch.Tensor, num_disp: int, block: int = 128, band: str = "strided"
+) -> torch.Tensor:
     """vol[:, d, y, x] = sum_c left[:, c, y, x] * right[:, c, y, x - d], with the border rule above.
 
     The same volume as `shifted_volume` with a channel dot product, computed as batched matrix
@@ -77,7 +78,9 @@ def banded_dot_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, bl
         wb = min(block, W - x0)
         lo = W - x0 - wb  # reversed index of padded column x0 + wb + D - 2
         prod = torch.bmm(rows_l[:, x0 : x0 + wb], rows_r[:, :, lo : lo + wb + D - 1])  # (BH, wb, wb + D - 1)
-        diag = prod.as_strided((B * H, wb, D), (wb * (wb + D - 1), wb + D - 2, 1), prod.storage_offset() + wb - 1)
+        diag = prod.as_strided(
+            (B * H, wb, D), (wb * (wb + D - 1), wb + D - 2, 1), prod.storage_offset() + wb - 1
+        )
         vol[..., x0 : x0 + wb] = diag.view(B, H, wb, D).permute(0, 3, 1, 2)
     return vol
 

@@ -18,8 +18,12 @@ def random_crop(sample: dict, size: tuple[int, int], gen: torch.Generator) -> di
     if H < h or W < w:
         pad = (0, max(0, w - W), 0, max(0, h - H))
         sample = {
-            k: torch.nn.functional.pad(v.unsqueeze(0), pad, mode="replicate" if k in ("left", "right") else "constant",
-                                       value=None if k in ("left", "right") else float("nan")).squeeze(0)
+            k: torch.nn.functional.pad(
+                v.unsqueeze(0),
+                pad,
+                mode="replicate" if k in ("left", "right") else "constant",
+                value=None if k in ("left", "right") else float("nan"),
+            ).squeeze(0)
             for k, v in sample.items()
         }
         H, W = sample["left"].shape[-2:]
@@ -35,12 +39,18 @@ def vertical_flip(sample: dict) -> dict:
 
 def horizontal_flip_swap(sample: dict) -> dict:
     """Mirror the pair: flip(right) becomes left, flip(left) becomes right, flip(right disparity) the target."""
-    out = {"left": sample["right"].flip(-1), "right": sample["left"].flip(-1), "disparity": sample["disparity_right"].flip(-1),
-           "disparity_right": sample["disparity"].flip(-1)}
+    out = {
+        "left": sample["right"].flip(-1),
+        "right": sample["left"].flip(-1),
+        "disparity": sample["disparity_right"].flip(-1),
+        "disparity_right": sample["disparity"].flip(-1),
+    }
     return out
 
 
-def augment(sample: dict, crop: tuple[int, int], gen: torch.Generator, p_vflip: float = 0.5, p_hflip: float = 0.5) -> dict:
+def augment(
+    sample: dict, crop: tuple[int, int], gen: torch.Generator, p_vflip: float = 0.5, p_hflip: float = 0.5
+) -> dict:
     """Crop, then flip vertically with p_vflip and horizontally (swapping views) with p_hflip when possible."""
     if float(torch.rand((), generator=gen)) < p_vflip:
         sample = vertical_flip(sample)

@@ -40,7 +40,14 @@ class StepSampler(Sampler[int]):
     """
 
     def __init__(self, length: int, rank: int, world: int, start: int, seed: int, shuffle: bool):
-        self.length, self.rank, self.world, self.start, self.seed, self.shuffle = length, rank, world, start, seed, shuffle
+        self.length, self.rank, self.world, self.start, self.seed, self.shuffle = (
+            length,
+            rank,
+            world,
+            start,
+            seed,
+            shuffle,
+        )
 
     def __iter__(self):
         k = self.start * self.world + self.rank
@@ -49,7 +56,10 @@ class StepSampler(Sampler[int]):
             e, i = divmod(k, self.length)
             if self.shuffle:
                 if e != epoch:
-                    perm, epoch = torch.randperm(self.length, generator=torch.Generator().manual_seed(self.seed + e)), e
+                    perm, epoch = (
+                        torch.randperm(self.length, generator=torch.Generator().manual_seed(self.seed + e)),
+                        e,
+                    )
                 yield int(perm[i])
             else:
                 yield i
@@ -71,14 +81,22 @@ def build_training_data(cfg: TrainConfig):
         return ProceduralCrops(cfg.crop, cfg.seed), False
     from mscv_viz.datasets import open_dataset
 
-    names = {"sceneflow": ["sceneflow"], "kitti": ["kitti2012", "kitti2015"], "kitti2015": ["kitti2015"],
-             "kitti2012": ["kitti2012"]}.get(cfg.data)
+    names = {
+        "sceneflow": ["sceneflow"],
+        "kitti": ["kitti2012", "kitti2015"],
+        "kitti2015": ["kitti2015"],
+        "kitti2012": ["kitti2012"],
+    }.get(cfg.data)
     if names is None:
         raise ValueError(f"unknown training data {cfg.data!r}")
     if len(cfg.data_roots) != len(names):
-        raise ValueError(f"--data {cfg.data} needs {len(names)} root folder(s) ({', '.join(names)}), got {len(cfg.data_roots)}")
+        raise ValueError(
+            f"--data {cfg.data} needs {len(names)} root folder(s) ({', '.join(names)}), got {len(cfg.data_roots)}"
+        )
     split = {"sceneflow": "TRAIN"}.get(cfg.data, "training")
-    return RealStereoCrops([open_dataset(n, r, split) for n, r in zip(names, cfg.data_roots)], cfg.crop, cfg.seed), True
+    return RealStereoCrops(
+        [open_dataset(n, r, split) for n, r in zip(names, cfg.data_roots)], cfg.crop, cfg.seed
+    ), True
 
 
 def _setup_distributed() -> tuple[int, int, torch.device]:
@@ -104,7 +122,9 @@ def _set_rng_state(state: dict) -> None:
     random.setstate(state["python"])
 
 
-def compute_loss(cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, str]:
+def compute_loss(
+    cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tensor
+) -> tuple[torch.Tensor, str]:
     """Smooth-L1 warm-up, then the configured loss (the paper's, with the discontinuity mask)."""
     if step < cfg.loss_warmup_steps or cfg.loss == "smooth_l1":
         return smooth_l1_loss(pred, gt), "smooth_l1"
@@ -112,8 +132,14 @@ def compute_loss(cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tens
     return mscv_loss(pred, gt, mask, tau=cfg.loss_tau, lam=cfg.loss_lambda), "paper"
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress: bool = True,
-          stop_after: int | None = None, steps: int | None = None) -> Path:
+def train(
+    cfg: TrainConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after: int | None = None,
+    steps: int | None = None,
+) -> Path:
     """Train per `cfg`, writing `out_dir/last.pt` (and `best.pt` by validation). Returns last.pt.
 
     resume: continue from `out_dir/last.pt` if it exists; the checkpoint's training config is
@@ -131,8 +157,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress:
     if steps is not None:
         cfg = replace(cfg, steps=steps)
     torch.manual_seed(cfg.seed)
-    model_cfg = replace(preset(cfg.model_preset), loss_lambda=cfg.loss_lambda, **{
-        k: tuple(v) if isinstance(v, list) else v for k, v in cfg.model_overrides.items()})
+    model_cfg = replace(
+        preset(cfg.model_preset),
+        loss_lambda=cfg.loss_lambda,
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.model_overrides.items()},
+    )
     model = MSCVNet(model_cfg).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
     start, best, wall = 0, math.inf, 0.0
@@ -147,9 +176,16 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress:
 
     dataset, shuffle = build_training_data(cfg)
     sampler = StepSampler(len(dataset), rank, world, start * cfg.batch_size, cfg.seed, shuffle)
-    loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.num_workers,
-                        worker_init_fn=_worker_init if cfg.num_workers else None, drop_last=True,
-                        persistent_workers=cfg.num_workers > 0, prefetch_factor=4 if cfg.num_workers else None)
+    loader = DataLoader(
+        dataset,
+        batch_size=cfg.batch_size,
+        sampler=sampler,
+        num_workers=cfg.num_workers,
+        worker_init_fn=_worker_init if cfg.num_workers else None,
+        drop_last=True,
+        persistent_workers=cfg.num_workers > 0,
+        prefetch_factor=4 if cfg.num_workers else None,
+    )
 
     recorder = None
     if rank == 0:
@@ -169,8 +205,14 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress:
     batches = iter(loader)
 
     def save(path: Path) -> None:
-        training = {"optimizer": optimizer.state_dict(), "step": step, "rng": _rng_state(), "train_config": cfg.to_dict(),
-                    "best_metric": best, "wall_s": wall}
+        training = {
+            "optimizer": optimizer.state_dict(),
+            "step": step,
+            "rng": _rng_state(),
+            "train_config": cfg.to_dict(),
+            "best_metric": best,
+            "wall_s": wall,
+        }
         save_checkpoint(path, model, provenance=_provenance(cfg, step, wall), training=training)
 
     while step < end:
@@ -200,15 +242,35 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, progress:
                 valid = valid_disparity(gt)
                 err = (pred.detach().float() - gt).abs()[valid]
                 epe = float(err.mean()) if err.numel() else float("nan")
-                d1 = float(((err > 3) & (err > 0.05 * gt[valid])).float().mean() * 100) if err.numel() else float("nan")
+                d1 = (
+                    float(((err > 3) & (err > 0.05 * gt[valid])).float().mean() * 100)
+                    if err.numel()
+                    else float("nan")
+                )
             sps = cfg.batch_size * world / dt
             if bar is not None:
-                bar.set_postfix(loss=f"{loss_value:.3f}", epe=f"{epe:.2f}", lr=f"{lr:.1e}", sps=f"{sps:.1f}", refresh=False)
+                bar.set_postfix(
+                    loss=f"{loss_value:.3f}",
+                    epe=f"{epe:.2f}",
+                    lr=f"{lr:.1e}",
+                    sps=f"{sps:.1f}",
+                    refresh=False,
+                )
                 bar.update(1)
             if step % cfg.log_every == 0 or step == end:
-                recorder.log_scalars(step, {f"loss/{loss_name}": loss_value, "train/epe": epe, "train/d1": d1, "lr": lr,
-                                            "samples_per_s": sps, "s_per_step": dt, "data_wait_s": data_wait / cfg.log_every,
-                                            "grad_norm": float(grad_norm)})
+                recorder.log_scalars(
+                    step,
+                    {
+                        f"loss/{loss_name}": loss_value,
+                        "train/epe": epe,
+                        "train/d1": d1,
+                        "lr": lr,
+                        "samples_per_s": sps,
+                        "s_per_step": dt,
+                        "data_wait_s": data_wait / cfg.log_every,
+                        "grad_norm": float(grad_norm),
+                    },
+                )
                 data_wait = 0.0
             if step % (cfg.log_every * 20) == 0:
                 recorder.log_sample(step, left[0], gt[0, 0], pred[0, 0].detach())
@@ -251,14 +313,23 @@ def weights_digest(model: torch.nn.Module) -> str:
 def _provenance(cfg: TrainConfig, step: int, wall: float) -> dict:
     import platform
 
-    return {"data": cfg.data if cfg.data != "procedural" else "procedural scenes (mscv_viz.train.procedural), no real pairs",
-            "recipe": cfg.name, "steps": step, "batch_size": cfg.batch_size, "crop": list(cfg.crop), "wall_s": round(wall, 1),
-            "machine": f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__}",
-            "date": time.strftime("%Y-%m-%d")}
+    return {
+        "data": cfg.data
+        if cfg.data != "procedural"
+        else "procedural scenes (mscv_viz.train.procedural), no real pairs",
+        "recipe": cfg.name,
+        "steps": step,
+        "batch_size": cfg.batch_size,
+        "crop": list(cfg.crop),
+        "wall_s": round(wall, 1),
+        "machine": f"{platform.machine()} {os.cpu_count()} cores, torch {torch.__version__}",
+        "date": time.strftime("%Y-%m-%d"),
+    }
 
 
 def _validate(model: MSCVNet, cfg: TrainConfig, step: int, recorder, out_dir: Path) -> float:
-    """Score the model on real pairs; returns the mean of KITTI 2015 D1-all and KITTI 2012 Out-All-3 (lower is better)."""
+    """Score the model on real pairs; returns the mean of KITTI 2015 D1-all and KITTI 2012 Out-All-3 (lower is better).
+    """
     from mscv_viz.evaluation import default_validation_root, discover_datasets, evaluate_dataset
 
     root = Path(cfg.validation_root) if cfg.validation_root else default_validation_root()

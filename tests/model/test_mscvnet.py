@@ -8,7 +8,12 @@ from mscv_viz.model.mscvnet import MSCVNet, count_parameters
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.ops.census import census_transform, popcount24
 
-SMALL = dict(max_disp=32, feature_channels=(8, 8, 8, 8), guidance_channels=(32, 8, 8, 8), hourglass_channels=(8, 8, 8, 8))
+SMALL = dict(
+    max_disp=32,
+    feature_channels=(8, 8, 8, 8),
+    guidance_channels=(32, 8, 8, 8),
+    hourglass_channels=(8, 8, 8, 8),
+)
 
 
 def small(name: str = "mscvnet", **kw) -> MSCVConfig:
@@ -53,8 +58,12 @@ def test_stages_match_an_independent_computation():
     cl, cr = census_transform(yl[:, :1]), census_transform(yr[:, :1])
     W = cl.shape[-1]
     for d in (0, 5, 15):
-        torch.testing.assert_close(s.census_cost_s2[:, d, :, d:], popcount24(cl[..., d:] ^ cr[..., : W - d]).float())
-        torch.testing.assert_close(s.ad_u_cost_s2[:, d, :, d:], (yl[:, 1, :, d:] - yr[:, 1, :, : W - d]).abs())
+        torch.testing.assert_close(
+            s.census_cost_s2[:, d, :, d:], popcount24(cl[..., d:] ^ cr[..., : W - d]).float()
+        )
+        torch.testing.assert_close(
+            s.ad_u_cost_s2[:, d, :, d:], (yl[:, 1, :, d:] - yr[:, 1, :, : W - d]).abs()
+        )
         fl, fr = s.features_s2_left, s.features_s2_right
         torch.testing.assert_close(s.corr_s2[:, d, :, d:], (fl[..., d:] * fr[..., : W - d]).mean(1))
 
@@ -74,7 +83,12 @@ def test_gradients_reach_every_learned_stage():
         opt.zero_grad()
         model(torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64)).disparity.mean().backward()
         opt.step()
-    for name in ("traditional.reduce.0.0.weight", "features.stem.0.weight", "hourglass1.stem.0.weight", "head.mix"):
+    for name in (
+        "traditional.reduce.0.0.weight",
+        "features.stem.0.weight",
+        "hourglass1.stem.0.weight",
+        "head.mix",
+    ):
         assert dict(model.named_parameters())[name].grad.abs().sum() > 0, name
 
 

@@ -41,4 +41,4 @@ def test_gradients_flow():
     fl = torch.randn(1, 3, 4, 9, dtype=torch.float64, requires_grad=True)
     fr = torch.randn(1, 3, 4, 9, dtype=torch.float64, requires_grad=True)
     for method in ("matmul", "loop"):
-        assert torch.autograd.gradcheck(lambda a, b: correlation_volume(a, b, 4, method), (fl, fr))
+        assert torch.autograd.gradcheck(lambda a, b, m=method: correlation_volume(a, b, 4, m), (fl, fr))

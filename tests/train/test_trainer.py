@@ -17,10 +17,26 @@ from mscv_viz.train.trainer import train, weights_digest
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = TrainConfig(
-    name="tiny", steps=200, batch_size=2, crop=(32, 64), lr=1e-3, lr_schedule="constant", lr_warmup_steps=0,
-    loss_warmup_steps=3, precision="fp32", num_workers=0, checkpoint_every=2, validate_every=0, log_every=1, threads=1,
-    model_overrides={"max_disp": 32, "feature_channels": [8, 8, 8, 8], "guidance_channels": [32, 8, 8, 8],
-                     "hourglass_channels": [8, 8, 8, 8]},
+    name="tiny",
+    steps=200,
+    batch_size=2,
+    crop=(32, 64),
+    lr=1e-3,
+    lr_schedule="constant",
+    lr_warmup_steps=0,
+    loss_warmup_steps=3,
+    precision="fp32",
+    num_workers=0,
+    checkpoint_every=2,
+    validate_every=0,
+    log_every=1,
+    threads=1,
+    model_overrides={
+        "max_disp": 32,
+        "feature_channels": [8, 8, 8, 8],
+        "guidance_channels": [32, 8, 8, 8],
+        "hourglass_channels": [8, 8, 8, 8],
+    },
 )
 
 
@@ -31,9 +47,13 @@ def _digest(path: Path) -> str:
 
 def test_sigkill_then_resume_matches_uninterrupted(tmp_path):
     reference = train(TINY, tmp_path / "ref", progress=False, steps=10)
-    script = (f"from mscv_viz.train.trainer import train; from mscv_viz.train.recipe import TrainConfig; "
-              f"train(TrainConfig.from_dict({TINY.to_dict()!r}), {str(tmp_path / 'run')!r}, progress=False)")
-    proc = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    script = (
+        f"from mscv_viz.train.trainer import train; from mscv_viz.train.recipe import TrainConfig; "
+        f"train(TrainConfig.from_dict({TINY.to_dict()!r}), {str(tmp_path / 'run')!r}, progress=False)"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     last, step = tmp_path / "run" / "last.pt", 0
     deadline = time.time() + 120
     while time.time() < deadline and step < 4:
@@ -52,9 +72,21 @@ def test_ddp_two_cpu_processes_end_identical(tmp_path):
     script = REPO / "tests" / "train" / "ddp_entry.py"
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
     proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script),
-         str(tmp_path / "ddp")],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=240,
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            str(script),
+            str(tmp_path / "ddp"),
+        ],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     payload = read_checkpoint(tmp_path / "ddp" / "last.pt")
@@ -69,13 +101,17 @@ def test_loss_switches_from_smooth_l1_to_paper(tmp_path):
     pred, gt = torch.full((1, 1, 4, 4), 10.0), torch.full((1, 1, 4, 4), 14.0)
     assert compute_loss(TINY, 0, pred, gt)[1] == "smooth_l1"
     loss, name = compute_loss(TINY, 3, pred, gt)
-    assert name == "paper" and abs(float(loss) - 4 ** 0.125) < 1e-6
+    assert name == "paper" and abs(float(loss) - 4**0.125) < 1e-6
 
 
 def test_recipes_match_the_paper():
     sf, kitti = RECIPES["sceneflow"], RECIPES["kitti-finetune"]
     assert (sf.batch_size, sf.lr, sf.steps, sf.model_preset) == (4, 1e-4, 500_000, "mscvnet")
-    assert learning_rate(kitti, 99_999) == 1e-4 and learning_rate(kitti, 100_000) == 1e-5 and kitti.steps == 150_000
+    assert (
+        learning_rate(kitti, 99_999) == 1e-4
+        and learning_rate(kitti, 100_000) == 1e-5
+        and kitti.steps == 150_000
+    )
     assert RECIPES["kitti-final"].lr == 2e-5
     cpu = recipe("synthetic-cpu", steps=7)
     assert cpu.steps == 7 and cpu.data == "procedural"
