@@ -107,11 +107,7 @@ def test_loss_switches_from_smooth_l1_to_paper(tmp_path):
 def test_recipes_match_the_paper():
     sf, kitti = RECIPES["sceneflow"], RECIPES["kitti-finetune"]
     assert (sf.batch_size, sf.lr, sf.steps, sf.model_preset) == (4, 1e-4, 500_000, "mscvnet")
-    assert (
-        learning_rate(kitti, 99_999) == 1e-4
-        and learning_rate(kitti, 100_000) == 1e-5
-        and kitti.steps == 150_000
-    )
+    assert learning_rate(kitti, 99_999) == 1e-4 and learning_rate(kitti, 100_000) == 1e-5 and kitti.steps == 150_000
     assert RECIPES["kitti-final"].lr == 2e-5
     cpu = recipe("synthetic-cpu", steps=7)
     assert cpu.steps == 7 and cpu.data == "procedural"
