@@ -71,24 +71,18 @@ def test_sigkill_then_resume_matches_uninterrupted(tmp_path):
 def test_ddp_two_cpu_processes_end_identical(tmp_path):
     script = REPO / "tests" / "train" / "ddp_entry.py"
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--standalone",
-            "--nproc_per_node",
-            "2",
-            str(script),
-            str(tmp_path / "ddp"),
-        ],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=240,
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script)]
+    proc = subprocess.Popen(
+        [*cmd, str(tmp_path / "ddp")], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
     )
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    try:
+        _, stderr = proc.communicate(timeout=240)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # the launcher and both ranks
+        proc.communicate()
+        raise
+    assert proc.returncode == 0, stderr[-2000:]
     payload = read_checkpoint(tmp_path / "ddp" / "last.pt")
     digests = payload["provenance"]["ddp_rank_digests"]
     assert len(digests) == 2 and digests[0] == digests[1]
