@@ -97,28 +97,16 @@ class TraditionalVolume(nn.Module):
         return yuv_l, yuv_r, census, ad_u, ad_v
 
     def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
-        """The 288-channel input interleaves (census, U, V) per disparity, as the paper's C(x, y):
-        input channel 3 d + k. It is never built: the first 1x1 conv is applied as three convs
-        over the raw volumes with the matching weight slices and the normalisation folded in,
-        (W / std) * x - W * mean / std, which is the same function without the 288-channel copy."""
-        first = self.reduce[0][0]
-        out = first.bias.view(1, -1, 1, 1) if first.bias is not None else 0.0
-        for k, (vol, mean, std) in enumerate(
-            ((census, n.census_mean, n.census_std), (ad_u, n.u_mean, n.u_std), (ad_v, n.v_mean, n.v_std))
-        ):
-            weight = first.weight[:, k::3] / std
-            out = out + F.conv2d(vol, weight) - (weight.sum(dim=(1, 2, 3)) * mean).view(1, -1, 1, 1)
-        x = out
-        for layer in list(self.reduce[0])[1:]:  # norm, ReLU of the first ConvNormAct
-            x = layer(x)
-        return self.harvest(torch.cat([self.reduce[1:](x), left_s2_normalised], dim=1))
-
-    def forward_reference(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
-        """`forward` spelled out with the interleaved 288-channel volume (tests compare the two)."""
         stacked = torch.stack(
-            ((census - n.census_mean) / n.census_std, (ad_u - n.u_mean) / n.u_std, (ad_v - n.v_mean) / n.v_std), dim=2
-        )  # (B, D, 3, H, W) -> channel 3 d + k
-        return self.harvest(torch.cat([self.reduce(stacked.flatten(1, 2)), left_s2_normalised], dim=1))
+            (
+                (census - n.census_mean) / n.census_std,
+                (ad_u - n.u_mean) / n.u_std,
+                (ad_v - n.v_mean) / n.v_std,
+            ),
+            dim=2,
+        )  # (B, D, 3, H, W): channel 3 d + k interleaves census, U, V per disparity as the paper's C(x, y)
+        volume = stacked.flatten(1, 2)
+        return self.harvest(torch.cat([self.reduce(volume), left_s2_normalised], dim=1))
 
 
 class UNetFeatures(nn.Module):

@@ -104,18 +104,3 @@ def test_config_validation():
     with pytest.raises(ValueError, match="at least one"):
         MSCVConfig(use_traditional=False, use_correlation=False)
     assert MSCVConfig.from_dict(PRESETS["mscvnet-fast"].to_dict()) == PRESETS["mscvnet-fast"]
-
-
-def test_traditional_fold_equals_the_interleaved_volume():
-    torch.manual_seed(0)
-    for norm in ("batch", "group", "none"):
-        model = MSCVNet(small(norm=norm)).eval()
-        trad, n = model.traditional, model.normalisation
-        census = torch.randint(0, 25, (2, 16, 10, 20)).float()
-        ad_u, ad_v = torch.rand(2, 16, 10, 20) * 0.1, torch.rand(2, 16, 10, 20) * 0.1
-        image = torch.randn(2, 3, 10, 20)
-        with torch.no_grad():
-            torch.testing.assert_close(
-                trad(census, ad_u, ad_v, image, n), trad.forward_reference(census, ad_u, ad_v, image, n),
-                atol=2e-5, rtol=1e-4,
-            )
