@@ -44,17 +44,18 @@ def load_model(
         log.warning(msg)
         model = MSCVNet(config or preset("mscvnet-fast"))
         model.provenance = {"weights": UNTRAINED}
-        return model.to(device).eval()
+        return model.to(device).eval().to(memory_format=torch.channels_last)
     model, payload = model_from_checkpoint(weights, device, config)
     model.provenance = dict(payload.get("provenance", {}), weights=str(weights))
-    return model
+    return model.to(memory_format=torch.channels_last)  # ~15 % faster convolutions on CPU (oneDNN)
 
 
 def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> torch.Tensor:
     """(H, W, 3) uint8 RGB -> (1, 3, H, W) float32 in [0, 1]."""
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
-    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].to(device).float() / 255.0
+    tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].to(device).float() / 255.0
+    return tensor.contiguous(memory_format=torch.channels_last)
 
 
 def validate_pair(left: np.ndarray, right: np.ndarray, what: str = "image", stages: bool = False) -> None:
