@@ -157,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, type=Path, help="run folder: last.pt, best.pt, train-*.rrd")
     p.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
+    p.add_argument("--init-from", default=None,
+                   help="start from this checkpoint's weights (fresh optimizer), e.g. Scene Flow weights for KITTI")
     p.add_argument(
         "--data",
         default=None,
@@ -389,6 +391,7 @@ def cmd_train(args) -> int:
         validate_every=args.validate_every,
         validation_root=args.validation_root,
         checkpoint_every=args.checkpoint_every,
+        init_from=args.init_from,
         seed=args.seed,
         threads=args.threads,
     )

@@ -32,6 +32,7 @@ class TrainConfig:
     loss_tau: float = 1.0
     precision: str = "bf16"  # "bf16" autocast or "fp32"
     num_workers: int = 1  # data-loader worker processes (procedural data is generated there)
+    init_from: str = ""  # checkpoint whose weights start the run (e.g. Scene Flow weights for KITTI fine-tuning)
     seed: int = 0
     checkpoint_every: int = 200  # steps
     validate_every: int = 1000  # steps; 0 = never

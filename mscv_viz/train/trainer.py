@@ -23,6 +23,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 
 from mscv_viz.config import preset
+from mscv_viz.errors import CheckpointError
 from mscv_viz.model.checkpoint import read_checkpoint, save_checkpoint
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.ops.discontinuity import discontinuity_mask
@@ -165,6 +166,13 @@ def train(
     model = MSCVNet(model_cfg).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
     start, best, wall = 0, math.inf, 0.0
+    if payload is None and cfg.init_from:
+        init = read_checkpoint(cfg.init_from)
+        try:
+            model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in init["state_dict"].items()})
+        except RuntimeError as e:
+            raise CheckpointError(f"{cfg.init_from}: weights do not fit --model-preset {cfg.model_preset}: "
+                                  f"{str(e).splitlines()[0]}") from e
     if payload is not None:
         model.load_state_dict(payload["state_dict"])
         optimizer.load_state_dict(payload["training"]["optimizer"])

@@ -110,3 +110,11 @@ def test_recipes_match_the_paper():
     assert learning_rate(warm, warm.steps) == pytest.approx(warm.lr_min)
     with pytest.raises(ValueError, match="unknown recipe"):
         recipe("nope")
+
+
+def test_init_from_starts_with_those_weights(tmp_path):
+    first = train(TINY, tmp_path / "a", progress=False, steps=2)
+    cfg = replace(TINY, init_from=str(first), lr=0.0)  # lr 0: the weights must stay those of `first`
+    second = train(cfg, tmp_path / "b", progress=False, steps=1)
+    assert _digest(second) == _digest(first)
+    assert read_checkpoint(second)["training"]["step"] == 1
