@@ -32,7 +32,8 @@ def load_model(
 ) -> MSCVNet:
     """MSCVNet in eval mode on `device`.
 
-    weights: a checkpoint path; None = the shipped weights; "untrained" = random weights
+    For inference only: BatchNorm is folded into the convolutions. weights: a checkpoint path;
+    None = the shipped weights; "untrained" = random weights
     (with a loud warning: its disparities are meaningless). Until shipped weights exist, None
     also falls back to an untrained model with that warning.
     """
@@ -44,10 +45,19 @@ def load_model(
         log.warning(msg)
         model = MSCVNet(config or preset("mscvnet-fast"))
         model.provenance = {"weights": UNTRAINED}
-        return model.to(device).eval().to(memory_format=torch.channels_last)
+        return _for_inference(model.to(device))
     model, payload = model_from_checkpoint(weights, device, config)
     model.provenance = dict(payload.get("provenance", {}), weights=str(weights))
-    return model.to(memory_format=torch.channels_last)  # ~15 % faster convolutions on CPU (oneDNN)
+    return _for_inference(model)
+
+
+def _for_inference(model: MSCVNet) -> MSCVNet:
+    """BatchNorm folded into convolutions (same function, one pass fewer) and channels_last
+    (measured ~15 % faster convolutions on this CPU). The result is for inference only."""
+    from mscv_viz.model.fusion import fold_batchnorm
+
+    fold_batchnorm(model.eval())
+    return model.to(memory_format=torch.channels_last)
 
 
 def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> torch.Tensor:
