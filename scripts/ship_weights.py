@@ -1,0 +1,44 @@
+"""Turn a training checkpoint into the shipped weights: fp16, no optimizer state, with provenance.
+
+    python scripts/ship_weights.py runs/synthetic-cpu/last.pt [--out mscv_viz/weights/mscvnet.pt]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from pathlib import Path
+
+import torch
+
+from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
+
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mscv_viz" / "weights" / "mscvnet.pt"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    p.add_argument("--note", default="", help="a line of provenance to add (e.g. where the run stopped and why)")
+    args = p.parse_args()
+    payload = read_checkpoint(args.checkpoint)
+    model, _ = model_from_checkpoint(args.checkpoint)
+    training = payload.get("training", {})
+    provenance = dict(payload.get("provenance", {}))
+    provenance.update(
+        source_checkpoint=str(args.checkpoint),
+        train_config=training.get("train_config"),
+        machine=provenance.get("machine", f"{platform.machine()} CPU"),
+        stored_as="float16",
+    )
+    if args.note:
+        provenance["note"] = args.note
+    save_checkpoint(args.out, model, provenance=provenance, half=True)
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): step {provenance.get('steps')}, "
+          f"{provenance.get('wall_s', 0) / 3600:.2f} h")
+
+
+if __name__ == "__main__":
+    torch.set_grad_enabled(False)
+    main()
