@@ -70,10 +70,18 @@ def bench(
     device: str = "cpu",
     disparities: tuple[int, ...] = (96, 192),
     log_rerun: bool = True,
+    onnx: bool = False,
     progress=print,
 ) -> dict:
-    """Run every measurement; returns a JSON-able dict and prints a table as it goes."""
+    """Run every measurement; returns a JSON-able dict and prints a table as it goes.
+
+    onnx: also time the exported graph in ONNX Runtime (`--method mscvnet-onnx`)."""
     model = load_model(weights, device)
+    onnx_predictor = None
+    if onnx:
+        from mscv_viz.export import OnnxPredictor, onnx_for_weights
+
+        onnx_predictor = OnnxPredictor(onnx_for_weights(weights))
     exact = model
     paths = {"fp32": "fp32"}
     if device == "cuda" or bf16_supported():
@@ -102,6 +110,12 @@ def bench(
             d = run_model(model, left, right, precision=precision).disparity
             row[f"mscvnet_{name}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
             row[f"ratio_{name}_vs_sgbm"] = row[f"mscvnet_{name}_s"] / row["sgbm_s"]
+        if onnx_predictor is not None:
+            onnx_predictor(left, right)
+            row["mscvnet_onnx_s"] = _median_time(lambda a=left, b=right: onnx_predictor(a, b), repeats)
+            row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
+            d = onnx_predictor(left, right)
+            row["mscvnet_onnx_mean_abs_diff_px"] = float(np.abs(d - ref[0, 0].float().cpu().numpy()).mean())
         if batch > 1:
             lt = torch.from_numpy(left).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
             rt = torch.from_numpy(right).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
@@ -144,6 +158,9 @@ def _format_row(row: dict, paths: dict) -> str:
             f"{row[f'ratio_{name}_vs_sgbm']:.2f}; |d - d_fp32| {row[f'mscvnet_{name}_mean_abs_diff_px']:.3f} px)"
             f"\n    stages ms: {stages}"
         )
+    if "mscvnet_onnx_s" in row:
+        lines.append(f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
+                     f"{row['ratio_onnx_vs_sgbm']:.2f}; |d - d_fp32| {row['mscvnet_onnx_mean_abs_diff_px']:.4f} px)")
     lines.append(f"  peak RSS {row['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)
 

@@ -132,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--no-rerun", action="store_true", help="skip timing the Rerun logging of every stage")
+    p.add_argument("--method", choices=("mscvnet", "mscvnet-onnx"), default="mscvnet",
+                   help="mscvnet-onnx also times the exported graph in ONNX Runtime (PyTorch stays the baseline)")
     p.add_argument("--json", type=Path, default=None, help="write every figure here")
 
     p = sub.add_parser("export", help="export MSCVNet to ONNX (dynamic height and width)")
@@ -412,6 +414,7 @@ def cmd_bench(args) -> int:
         weights=args.weights,
         device=args.device,
         log_rerun=not args.no_rerun,
+        onnx=args.method == "mscvnet-onnx",
     )
     if args.json:
         with atomic_write(args.json, "w") as f:

@@ -117,10 +117,12 @@ def onnx_for_weights(weights: str | Path | None) -> Path:
     from mscv_viz.inference import SHIPPED_WEIGHTS, load_model
 
     model = load_model(weights)
-    source = Path(weights) if weights not in (None, "untrained") else SHIPPED_WEIGHTS
-    digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16] if source.is_file() else "untrained"
+    untrained = str(weights) == "untrained" or (weights is None and not SHIPPED_WEIGHTS.is_file())
+    source = Path(weights) if weights is not None and not untrained else SHIPPED_WEIGHTS
+    digest = "untrained" if untrained else hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+    CACHE.mkdir(parents=True, exist_ok=True)
     path = CACHE / f"mscvnet-{digest}.onnx"
-    if not path.is_file() or digest == "untrained":
+    if not path.is_file() or untrained:  # random weights differ every time: always export
         log.info(
             "exporting %s to ONNX (once; cached at %s)",
             source if source.is_file() else "the untrained model",

@@ -22,3 +22,21 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     assert row["mscvnet_fp32_mean_abs_diff_px"] == 0.0
     assert [d["max_disp"] for d in r["disparities"]] == [96, 192]
     assert r["rerun"]["rrd_mb"] > 0
+
+
+def test_bench_onnx_rows(tmp_path, capsys):
+    import pytest
+
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    from mscv_viz.config import PRESETS
+    from mscv_viz.model.checkpoint import save_checkpoint
+    from mscv_viz.model.mscvnet import MSCVNet
+
+    ckpt = save_checkpoint(tmp_path / "w.pt", MSCVNet(PRESETS["mscvnet-fast"]))  # one set of weights for both
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--size", "64x256", "--repeats", "1", "--weights", str(ckpt), "--no-rerun",
+                 "--method", "mscvnet-onnx", "--json", str(out)]) == 0
+    assert "ONNX Runtime" in capsys.readouterr().out
+    row = json.loads(out.read_text())["sizes"][0]
+    assert row["mscvnet_onnx_s"] > 0 and row["mscvnet_onnx_mean_abs_diff_px"] < 0.05
