@@ -1,7 +1,7 @@
 """Inspect one KITTI pair's cost volumes: which volume alone would have been right where.
 
 python examples/inspect_kitti_cost_volumes.py                      # the bundled sample
-python examples/inspect_kitti_cost_volumes.py --root /work/shared/data/kitti2015 --index 1
+python examples/inspect_kitti_cost_volumes.py --root ../shared/data/kitti2015 --index 1
 rerun outputs/kitti_cost_volumes.rrd                               # then open the 'Cost volumes' tab
 """
 

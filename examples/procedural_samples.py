@@ -1,7 +1,7 @@
 """Log a few procedural stereo samples to a Rerun .rrd file, to look at what the network trains on.
 
-    python examples/procedural_samples.py --out /tmp/procedural.rrd --png /tmp/procedural_sample.png
-    rerun /tmp/procedural.rrd
+    python examples/procedural_samples.py --out outputs/procedural.rrd --png outputs/procedural_sample.png
+    rerun outputs/procedural.rrd
 
 Each frame of the `frame` timeline is one sample: left, right, left and right disparity (turbo over
 0..max_disparity px) and the occlusion mask (left pixels hidden in the right view).
@@ -30,7 +30,7 @@ def _uint8(img) -> np.ndarray:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="/tmp/procedural_samples.rrd", help=".rrd file to write")
+    p.add_argument("--out", default="outputs/procedural_samples.rrd", help=".rrd file to write")
     p.add_argument("--png", default=None, help="also write sample 0 as left | right | disparity")
     p.add_argument("--num", type=int, default=8, help="number of samples")
     p.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,6 @@
 """Step through a Scene Flow folder: every pair on the Rerun `frame` timeline of one recording.
 
-    python examples/step_through_sceneflow.py                                  # /work/shared/data sample
+    python examples/step_through_sceneflow.py                                  # ../shared/data sample
     python examples/step_through_sceneflow.py --root DIR --split TEST --limit 20 --method sgbm
     rerun outputs/sceneflow.rrd                                                # drag the frame slider
 
@@ -23,7 +23,7 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument(
     "--root",
     type=Path,
-    default=Path("/work/shared/data/sceneflow/FlyingThings3D"),
+    default=Path(__file__).resolve().parents[2] / "shared" / "data" / "sceneflow" / "FlyingThings3D",
     help="Scene Flow subset folder (FlyingThings3D, Driving, Monkaa) or a folder of them",
 )
 parser.add_argument("--split", default=None, help="TRAIN, TEST or both (default)")

@@ -82,10 +82,9 @@ def bench(
         from mscv_viz.export import OnnxPredictor, onnx_for_weights
 
         onnx_predictor = OnnxPredictor(onnx_for_weights(weights))
-    exact = model
-    paths = {"fp32": "fp32"}
+    precisions = ["fp32"]
     if device == "cuda" or bf16_supported():
-        paths["bf16"] = "bf16"
+        precisions.append("bf16")
     results: dict = {
         "device": device,
         "torch": torch.__version__,
@@ -99,17 +98,17 @@ def bench(
         for mode in ("sgbm", "sgbm3way"):
             sgbm_disparity(left, right, mode)
             row[f"{mode}_s"] = _median_time(lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m), repeats)
-        ref = run_model(exact, left, right, precision="fp32").disparity
-        for name, precision in paths.items():
+        ref = run_model(model, left, right, precision="fp32").disparity
+        for precision in precisions:
             for _ in range(2):
                 run_model(model, left, right, precision=precision)
-            row[f"mscvnet_{name}_s"] = _median_time(
+            row[f"mscvnet_{precision}_s"] = _median_time(
                 lambda p=precision, a=left, b=right: run_model(model, a, b, precision=p), repeats
             )
-            row[f"mscvnet_{name}_stages_s"] = stage_times(model, left, right, precision)
+            row[f"mscvnet_{precision}_stages_s"] = stage_times(model, left, right, precision)
             d = run_model(model, left, right, precision=precision).disparity
-            row[f"mscvnet_{name}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
-            row[f"ratio_{name}_vs_sgbm"] = row[f"mscvnet_{name}_s"] / row["sgbm_s"]
+            row[f"mscvnet_{precision}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
+            row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
         if onnx_predictor is not None:
             onnx_predictor(left, right)
             row["mscvnet_onnx_s"] = _median_time(lambda a=left, b=right: onnx_predictor(a, b), repeats)
@@ -119,7 +118,7 @@ def bench(
         if batch > 1:
             lt = torch.from_numpy(left).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
             rt = torch.from_numpy(right).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
-            best = "bf16" if "bf16" in paths else "fp32"
+            best = precisions[-1]
             with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=best == "bf16"):
                 model(lt, rt)
                 row[f"batch{batch}_s_per_pair"] = (
@@ -127,13 +126,13 @@ def bench(
                 )
         row["peak_rss_mb"] = peak_rss_mb()
         results["sizes"].append(row)
-        progress(_format_row(row, paths))
+        progress(_format_row(row, precisions))
     # Growth with the number of disparities, at the first size, on a fresh (untrained) model.
     left, right = load_bench_pair(sizes[0])
     results["disparities"] = []
     for nd in disparities:
         m = MSCVNet(replace(model.config, max_disp=nd)).eval()
-        precision = "bf16" if "bf16" in paths else "fp32"
+        precision = precisions[-1]
         run_model(m, left, right, precision=precision)
         t = _median_time(lambda m=m, p=precision: run_model(m, left, right, precision=p), max(2, repeats // 2))
         results["disparities"].append({"max_disp": nd, "mscvnet_s": t})
@@ -148,9 +147,9 @@ def bench(
     return results
 
 
-def _format_row(row: dict, paths: dict) -> str:
+def _format_row(row: dict, precisions: list[str]) -> str:
     lines = [f"{row['size']}: SGBM {row['sgbm_s'] * 1e3:.0f} ms, SGBM_3WAY {row['sgbm3way_s'] * 1e3:.0f} ms"]
-    for name in paths:
+    for name in precisions:
         st = row[f"mscvnet_{name}_stages_s"]
         stages = ", ".join(f"{k} {st[k] * 1e3:.0f}" for k in STAGE_NAMES if k in st)
         lines.append(

@@ -38,6 +38,11 @@ def _method_args(p: argparse.ArgumentParser) -> None:
         help="mscvnet (the network, default), mscvnet-onnx (the same in ONNX Runtime), "
         "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way",
     )
+    add_model_arguments(p)
+
+
+def add_model_arguments(p) -> None:
+    """--weights, --device, --precision: the MSCVNet flags of every command and of app.py."""
     p.add_argument(
         "--weights",
         default=None,

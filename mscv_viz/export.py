@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import warnings
 from dataclasses import replace
 from pathlib import Path
@@ -21,7 +22,9 @@ from mscv_viz.errors import InputError, MissingDependencyError
 from mscv_viz.model.mscvnet import MSCVNet
 
 log = logging.getLogger(__name__)
-CACHE = Path.home() / ".cache" / "mscv_viz"
+def cache_dir() -> Path:
+    """Where exports of checkpoints are cached: $MSCV_VIZ_CACHE, else ~/.cache/mscv_viz."""
+    return Path(os.environ.get("MSCV_VIZ_CACHE", Path.home() / ".cache" / "mscv_viz"))
 
 
 class _DisparityOnly(torch.nn.Module):
@@ -116,17 +119,17 @@ def onnx_for_weights(weights: str | Path | None) -> Path:
         return Path(weights)
     from mscv_viz.inference import SHIPPED_WEIGHTS, load_model
 
-    model = load_model(weights)
     untrained = str(weights) == "untrained" or (weights is None and not SHIPPED_WEIGHTS.is_file())
     source = Path(weights) if weights is not None and not untrained else SHIPPED_WEIGHTS
     digest = "untrained" if untrained else hashlib.sha256(source.read_bytes()).hexdigest()[:16]
-    CACHE.mkdir(parents=True, exist_ok=True)
-    path = CACHE / f"mscvnet-{digest}.onnx"
+    cache = cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"mscvnet-{digest}.onnx"
     if not path.is_file() or untrained:  # random weights differ every time: always export
         log.info(
             "exporting %s to ONNX (once; cached at %s)",
-            source if source.is_file() else "the untrained model",
+            "the untrained model" if untrained else source,
             path,
         )
-        export_onnx(model, path)
+        export_onnx(load_model(weights), path)  # loaded only when there is no cached export
     return path

@@ -467,18 +467,9 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         default="mscvnet",
         help="mscvnet (default: every stage) or OpenCV SGBM (sgbm, sgbm3way: its own SAD / SGM cost)",
     )
-    g.add_argument(
-        "--weights",
-        default=None,
-        help="MSCVNet checkpoint; default: the shipped weights; 'untrained' for random weights",
-    )
-    g.add_argument("--device", default="cpu", help="torch device for MSCVNet (cpu, cuda)")
-    g.add_argument(
-        "--precision",
-        choices=("auto", "bf16", "fp32"),
-        default="auto",
-        help="MSCVNet arithmetic: auto = bf16 where the CPU has fast bf16",
-    )
+    from mscv_viz.cli import add_model_arguments
+
+    add_model_arguments(g)
     g = p.add_argument_group("diagnostics")
     g.add_argument(
         "--pixel",

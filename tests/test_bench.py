@@ -24,9 +24,10 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     assert r["rerun"]["rrd_mb"] > 0
 
 
-def test_bench_onnx_rows(tmp_path, capsys):
+def test_bench_onnx_rows(tmp_path, capsys, monkeypatch):
     import pytest
 
+    monkeypatch.setenv("MSCV_VIZ_CACHE", str(tmp_path / "cache"))  # a fresh export, never a cached one
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnxscript")
     from mscv_viz.config import PRESETS
@@ -40,3 +41,4 @@ def test_bench_onnx_rows(tmp_path, capsys):
     assert "ONNX Runtime" in capsys.readouterr().out
     row = json.loads(out.read_text())["sizes"][0]
     assert row["mscvnet_onnx_s"] > 0 and row["mscvnet_onnx_mean_abs_diff_px"] < 0.05
+    assert len(list((tmp_path / "cache").glob("mscvnet-*.onnx"))) == 1

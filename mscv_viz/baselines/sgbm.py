@@ -5,6 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from mscv_viz.errors import InputError
+
 SGBM_NUM_DISP = 192
 SGBM_BLOCK = 5
 SGBM_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY}
@@ -33,8 +35,6 @@ def sgbm_disparity(
     match (OpenCV's invalid value, and the leftmost num_disp columns it cannot search).
     """
     if left.shape[1] <= num_disp + SGBM_BLOCK // 2:
-        from mscv_viz.errors import InputError
-
         raise InputError(
             f"image is {left.shape[1]} px wide: SGBM with {num_disp} disparities needs more than "
             f"{num_disp + SGBM_BLOCK // 2} px"

@@ -352,12 +352,12 @@ class MSCVNet(nn.Module):
 def _crop_stages(s: Stages, H: int, W: int) -> Stages:
     """Crop every padded stage to ceil(H / stride) x ceil(W / stride)."""
     for name, t in s.items():
-        stride = Hp_stride(name)
+        stride = stage_stride(name)
         setattr(s, name, t[..., : math.ceil(H / stride), : math.ceil(W / stride)])
     return s
 
 
-def Hp_stride(name: str) -> int:  # noqa: N802
+def stage_stride(name: str) -> int:
     """Stride of a stage from its field name (`_s4` -> 4; `disparity` -> 1)."""
     for token in ("_s16", "_s8", "_s4", "_s2"):
         if token in name:
