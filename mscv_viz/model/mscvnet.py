@@ -34,6 +34,7 @@ from mscv_viz.config import MSCVConfig
 from mscv_viz.model.blocks import ConvNormAct, FuseBlock, ResBlock, UNetUp, UpConvNormAct
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.ops.absdiff import ad_cost_volume
+from mscv_viz.ops.aggregate import box_filter
 from mscv_viz.ops.census import census_cost_volume
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.correlation import correlation_volume
@@ -185,14 +186,23 @@ class Hourglass(nn.Module):
 
 
 class SoftArgminHead(nn.Module):
-    """Logits over D/2 disparities = learned mix of the cost volumes + zero-initialised correction.
+    """Logits over D/2 disparities from the cost volumes, window-aggregated, plus a correction.
 
-    logits = correction(refined) + sum_k mix_k * (vol_k - mean_k) / std_k over (census, AD-U,
-    AD-V, correlation); the means are constant over d, so they cancel in the softmax and are
-    dropped: each volume is read once, scaled by mix_k / std_k.
+    base = sum_k mix_k * (vol_k - mean_k) / std_k over (census, AD-U, AD-V, correlation); the
+    means are constant over d, so they cancel in the softmax and are dropped: each volume is read
+    once, scaled by mix_k / std_k.
+
+    Without `radii`: logits = correction(refined) + base (the first shipped head).
+    With `radii` (window half-widths at 1/2 resolution, e.g. (0, 2, 4, 8)):
+    logits = correction(refined) + sum_r g_r(x) * box_r(base), with per-pixel positive weights
+    g = exp(scale(refined)). The weights choose the window per pixel (small at depth edges, large
+    on weak texture) and set the softmax temperature; they start at `initial_temperatures` (the
+    9 x 9 window dominant: its census-plus-AD soft-argmin alone has 10-15 % D1 on the KITTI pairs,
+    where a one-pixel cost at temperature 1 gives a nearly uniform softmax). The correction starts
+    at zero, so an untrained network already matches fixed-window aggregation.
     """
 
-    def __init__(self, cin: int, num_disp: int):
+    def __init__(self, cin: int, num_disp: int, radii: tuple[int, ...] = ()):
         super().__init__()
         self.correction = nn.Conv2d(cin, num_disp, 1)
         nn.init.zeros_(self.correction.weight)
@@ -200,26 +210,50 @@ class SoftArgminHead(nn.Module):
         # Weights of (normalised census, normalised AD-U, normalised AD-V, correlation): cost
         # volumes enter with a negative sign (lower cost = more likely).
         self.mix = nn.Parameter(torch.tensor([-1.0, -0.25, -0.25, 1.0]))
-        self.num_disp = num_disp
+        self.num_disp, self.radii = num_disp, tuple(radii)
+        if self.radii:
+            self.scale = nn.Conv2d(cin, len(self.radii), 1)
+            nn.init.zeros_(self.scale.weight)
+            with torch.no_grad():
+                self.scale.bias.copy_(torch.log(torch.tensor(initial_temperatures(self.radii))))
 
     def forward(
         self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
-            logits = self.correction(refined.float())
+            refined = refined.float()
+            logits = self.correction(refined)
+            base = logits if not self.radii else None
             for weight, item in zip(self.mix, volumes):
                 if item is None:
                     continue
                 vol, std = item
-                if torch.is_grad_enabled():
-                    logits = logits + (weight / std) * vol.float()
+                if base is None:
+                    base = (weight / std) * vol.float()
+                elif torch.is_grad_enabled():
+                    base = base + (weight / std) * vol.float()
                 else:  # inference: accumulate in place, one pass per volume
-                    logits.add_(vol, alpha=float(weight) / std)
+                    base.add_(vol, alpha=float(weight) / std)
+            if self.radii:
+                gains = torch.exp(self.scale(refined).clamp(max=MAX_LOG_GAIN))
+                for k, radius in enumerate(self.radii):
+                    logits = logits + gains[:, k : k + 1] * box_filter(base, radius)
+            else:
+                logits = base
             prob = torch.softmax(logits, dim=1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
             disparity_s2 = (prob * d).sum(dim=1, keepdim=True)
         return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
+
+
+MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite
+
+
+def initial_temperatures(radii: tuple[int, ...]) -> list[float]:
+    """Starting gain per window: 32 for the window closest to r = 4, 1 for the others."""
+    main = min(range(len(radii)), key=lambda k: abs(radii[k] - 4))
+    return [32.0 if k == main else 1.0 for k in range(len(radii))]
 
 
 class RegressionHead(nn.Module):
@@ -260,7 +294,7 @@ class MSCVNet(nn.Module):
         else:
             self.merge = ConvNormAct(64, hc[0], 3, 1, cfg.norm)
         if cfg.head == "soft_argmin":
-            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2)
+            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2, cfg.head_radii)
         else:
             self.head = RegressionHead(hc[0], cfg.regression_bias)
 

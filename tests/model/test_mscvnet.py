@@ -4,8 +4,9 @@ import pytest
 import torch
 
 from mscv_viz.config import PRESETS, MSCVConfig
-from mscv_viz.model.mscvnet import MSCVNet, count_parameters
+from mscv_viz.model.mscvnet import MSCVNet, count_parameters, initial_temperatures
 from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.ops.aggregate import box_filter
 from mscv_viz.ops.census import census_transform, popcount24
 
 SMALL = dict(
@@ -71,7 +72,7 @@ def test_stages_match_an_independent_computation():
 def test_full_model_parameter_count_is_stable():
     # README states the parameter count; this keeps it honest.
     assert count_parameters(MSCVNet(PRESETS["mscvnet"])) == 1_606_537
-    assert count_parameters(MSCVNet(PRESETS["mscvnet-fast"])) == 1_609_676
+    assert count_parameters(MSCVNet(PRESETS["mscvnet-fast"])) == 1_609_808
 
 
 def test_gradients_reach_every_learned_stage():
@@ -88,6 +89,7 @@ def test_gradients_reach_every_learned_stage():
         "features.stem.0.weight",
         "hourglass1.stem.0.weight",
         "head.mix",
+        "head.scale.weight",
     ):
         assert dict(model.named_parameters())[name].grad.abs().sum() > 0, name
 
@@ -104,3 +106,41 @@ def test_config_validation():
     with pytest.raises(ValueError, match="at least one"):
         MSCVConfig(use_traditional=False, use_correlation=False)
     assert MSCVConfig.from_dict(PRESETS["mscvnet-fast"].to_dict()) == PRESETS["mscvnet-fast"]
+
+
+def test_windowed_head_starts_as_fixed_window_aggregation():
+    # Correction and gain weights start at zero, so the untrained logits are the temperatures
+    # times box-filtered costs: recompute them from the stages by hand.
+    cfg = small("mscvnet-fast")
+    assert cfg.head_radii == (0, 2, 4, 8)
+    model = MSCVNet(cfg).eval()
+    torch.manual_seed(3)
+    left, right = torch.rand(1, 3, 48, 96), torch.rand(1, 3, 48, 96)
+    with torch.no_grad():
+        s = model(left, right, return_stages=True).stages
+    n, mix = model.normalisation, model.head.mix.detach()
+    base = (
+        mix[0] * s.census_cost_s2 / n.census_std
+        + mix[1] * s.ad_u_cost_s2 / n.u_std
+        + mix[2] * s.ad_v_cost_s2 / n.v_std
+        + mix[3] * s.corr_s2
+    )
+    temps = initial_temperatures(cfg.head_radii)
+    assert temps == [1.0, 1.0, 32.0, 1.0]
+    expect = sum(t * box_filter(base, r) for t, r in zip(temps, cfg.head_radii))
+    torch.testing.assert_close(s.logits_s2, expect, rtol=1e-4, atol=1e-4)
+
+
+def test_configs_saved_before_head_radii_build_the_first_head():
+    old = PRESETS["mscvnet-fast"].to_dict()
+    del old["head_radii"]
+    model = MSCVNet(MSCVConfig.from_dict(old))
+    assert model.config.head_radii == () and not hasattr(model.head, "scale")
+    assert count_parameters(model) == 1_609_676
+
+
+def test_head_radii_validation():
+    with pytest.raises(ValueError, match="soft_argmin head only"):
+        MSCVConfig(head_radii=(2,))
+    with pytest.raises(ValueError, match="distinct"):
+        MSCVConfig(head="soft_argmin", head_radii=(2, 2))
