@@ -184,6 +184,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None, help="peak learning rate")
     p.add_argument("--model-preset", default=None, help="model preset (see mscv_viz.config.PRESETS)")
     p.add_argument(
+        "--procedural",
+        action="append",
+        type=_key_value,
+        metavar="FIELD=VALUE",
+        help="procedural data: set a ProceduralStereoConfig field (repeatable), e.g. low_texture_prob=0.3",
+    )
+    p.add_argument(
         "--loss-lambda", type=float, default=None, help="discontinuity-mask weight (0 = paper baseline)"
     )
     p.add_argument(
@@ -378,8 +385,19 @@ def _fmt(v) -> str:
     return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
+def _key_value(text: str) -> tuple[str, float]:
+    """FIELD=VALUE with a numeric value (the procedural generator's knobs are numbers)."""
+    key, sep, value = text.partition("=")
+    try:
+        if not sep or not key:
+            raise ValueError
+        return key, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FIELD=NUMBER, got {text!r}") from None
+
+
 def cmd_train(args) -> int:
-    from mscv_viz.train.recipe import recipe
+    from mscv_viz.train.recipe import RECIPES, recipe
     from mscv_viz.train.trainer import train
 
     cfg = recipe(
@@ -391,6 +409,7 @@ def cmd_train(args) -> int:
         crop=args.crop,
         lr=args.lr,
         model_preset=args.model_preset,
+        procedural={**RECIPES[args.recipe].procedural, **dict(args.procedural)} if args.procedural else None,
         loss_lambda=args.loss_lambda,
         loss_warmup_steps=args.loss_warmup_steps,
         precision=args.precision,

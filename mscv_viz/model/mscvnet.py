@@ -193,13 +193,19 @@ class SoftArgminHead(nn.Module):
     once, scaled by mix_k / std_k.
 
     Without `radii`: logits = correction(refined) + base (the first shipped head).
-    With `radii` (window half-widths at 1/2 resolution, e.g. (0, 2, 4, 8)):
-    logits = correction(refined) + sum_r g_r(x) * box_r(base), with per-pixel positive weights
-    g = exp(scale(refined)). The weights choose the window per pixel (small at depth edges, large
-    on weak texture) and set the softmax temperature; they start at `initial_temperatures` (the
-    9 x 9 window dominant: its census-plus-AD soft-argmin alone has 10-15 % D1 on the KITTI pairs,
-    where a one-pixel cost at temperature 1 gives a nearly uniform softmax). The correction starts
-    at zero, so an untrained network already matches fixed-window aggregation.
+    With `radii` (window half-widths at 1/4 resolution, e.g. (1, 2, 4)):
+
+        logits = correction(refined) + g_0 * base + up2(sum_r g_r * box_r(pool2(base)))
+
+    pool2 is a 2 x 2 mean, box_r the mean over (2r + 1)^2 windows at 1/4 resolution, up2 bilinear
+    up-sampling back to 1/2. The positive per-pixel gains g = exp(scale(refined)) (the 1/4 ones
+    2 x 2 mean-pooled in log space) choose the window per pixel (small at depth edges, large on
+    weak texture) and set the softmax temperature. They start at `initial_temperatures`, with the
+    r = 2 window (10 x 10 at 1/2) dominant: its census-plus-AD soft-argmin alone has 9-14 % D1 on
+    the KITTI pairs in ../shared/data, where a one-pixel cost at temperature 1 gives a nearly
+    uniform softmax. The correction starts at zero, so an untrained network is exactly this
+    fixed-window aggregation. Aggregating at 1/4 costs a quarter of doing it at 1/2 and scored
+    the same there (r = 2 at 1/4: 14.0 / 9.5 % D1, r = 4 at 1/2: 15.3 / 9.8 %).
     """
 
     def __init__(self, cin: int, num_disp: int, radii: tuple[int, ...] = ()):
@@ -212,7 +218,7 @@ class SoftArgminHead(nn.Module):
         self.mix = nn.Parameter(torch.tensor([-1.0, -0.25, -0.25, 1.0]))
         self.num_disp, self.radii = num_disp, tuple(radii)
         if self.radii:
-            self.scale = nn.Conv2d(cin, len(self.radii), 1)
+            self.scale = nn.Conv2d(cin, 1 + len(self.radii), 1)  # log-gains: the 1/2 term, then each radius
             nn.init.zeros_(self.scale.weight)
             with torch.no_grad():
                 self.scale.bias.copy_(torch.log(torch.tensor(initial_temperatures(self.radii))))
@@ -235,25 +241,32 @@ class SoftArgminHead(nn.Module):
                     base = base + (weight / std) * vol.float()
                 else:  # inference: accumulate in place, one pass per volume
                     base.add_(vol, alpha=float(weight) / std)
-            if self.radii:
-                gains = torch.exp(self.scale(refined).clamp(max=MAX_LOG_GAIN))
-                for k, radius in enumerate(self.radii):
-                    logits = logits + gains[:, k : k + 1] * box_filter(base, radius)
-            else:
-                logits = base
+            logits = self._aggregate(logits, base, refined) if self.radii else base
             prob = torch.softmax(logits, dim=1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
             disparity_s2 = (prob * d).sum(dim=1, keepdim=True)
         return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
+
+    def _aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
+        log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
+        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2, ceil_mode=True))
+        quarter = F.avg_pool2d(base, 2, 2, ceil_mode=True)
+        coarse = sum(quarter_gains[:, k : k + 1] * box_filter(quarter, r) for k, r in enumerate(self.radii))
+        coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
+        fine = torch.exp(log_gains[:, :1]) * base
+        if torch.is_grad_enabled():
+            return logits + fine + coarse
+        return logits.add_(fine).add_(coarse)
 
 
 MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite
 
 
 def initial_temperatures(radii: tuple[int, ...]) -> list[float]:
-    """Starting gain per window: 32 for the window closest to r = 4, 1 for the others."""
-    main = min(range(len(radii)), key=lambda k: abs(radii[k] - 4))
-    return [32.0 if k == main else 1.0 for k in range(len(radii))]
+    """Starting gains: 1 for the 1/2-resolution term, 32 for the window closest to r = 2 at 1/4,
+    1 for the other windows."""
+    main = min(range(len(radii)), key=lambda k: abs(radii[k] - 2))
+    return [1.0] + [32.0 if k == main else 1.0 for k in range(len(radii))]
 
 
 class RegressionHead(nn.Module):

@@ -18,6 +18,9 @@ class TrainConfig:
     model_overrides: dict = field(
         default_factory=dict
     )  # MSCVConfig fields replaced on the preset (tests shrink it)
+    procedural: dict = field(
+        default_factory=dict
+    )  # ProceduralStereoConfig fields replaced for data="procedural" (e.g. low_texture_prob)
     steps: int = 100_000  # total optimizer steps
     batch_size: int = 4  # per process
     crop: tuple[int, int] = (128, 256)  # training crop (height, width), multiples of 16
@@ -53,7 +56,7 @@ class TrainConfig:
                 raise ValueError(f"unknown training config key {k!r}")
             if k == "lr_milestones":
                 v = tuple(tuple(p) for p in v)
-            elif k == "model_overrides":
+            elif k in ("model_overrides", "procedural"):
                 v = dict(v)
             elif isinstance(v, list):
                 v = tuple(v)
@@ -63,7 +66,9 @@ class TrainConfig:
 
 RECIPES: dict[str, TrainConfig] = {
     # (a) what runs here: procedural scenes on 2 CPU cores.
-    "synthetic-cpu": TrainConfig(),
+    # Weak texture is common on real roads and walls: three times the generator's default share
+    # of low-texture layers teaches the head to widen its windows there.
+    "synthetic-cpu": TrainConfig(procedural={"low_texture_prob": 0.3}),
     # (b) the paper's Scene Flow pre-training: batch 4, Adam 1e-4, 500k iterations.
     "sceneflow": TrainConfig(
         name="sceneflow",

@@ -8,6 +8,8 @@ atomically; `--resume` continues exactly (data items are pure functions of their
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import logging
 import math
@@ -79,7 +81,19 @@ def build_training_data(cfg: TrainConfig):
     from mscv_viz.train.data import ProceduralCrops, RealStereoCrops
 
     if cfg.data == "procedural":
-        return ProceduralCrops(cfg.crop, cfg.seed), False
+        from mscv_viz.train.procedural import ProceduralStereoConfig
+
+        known = {f.name: f for f in dataclasses.fields(ProceduralStereoConfig)}
+        unknown = sorted(set(cfg.procedural) - set(known))
+        if unknown:
+            raise ValueError(f"procedural data has no field {', '.join(unknown)}; fields: {', '.join(known)}")
+        ranges = sorted(k for k in cfg.procedural if isinstance(known[k].default, tuple))
+        if ranges:
+            raise ValueError(f"procedural data: {', '.join(ranges)} take a range; set them in Python")
+        # Numbers from the command line arrive as floats: give int and bool fields their type.
+        fields = {k: type(known[k].default)(v) for k, v in cfg.procedural.items()}
+        config = ProceduralStereoConfig(**{"height": cfg.crop[0], "width": cfg.crop[1], "occlusion": False, **fields})
+        return ProceduralCrops(cfg.crop, cfg.seed, config), False
     from mscv_viz.datasets import open_dataset
 
     names = {

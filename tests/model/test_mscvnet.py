@@ -110,9 +110,9 @@ def test_config_validation():
 
 def test_windowed_head_starts_as_fixed_window_aggregation():
     # Correction and gain weights start at zero, so the untrained logits are the temperatures
-    # times box-filtered costs: recompute them from the stages by hand.
+    # times the cost at 1/2 plus up-sampled box-filtered costs at 1/4: recompute them by hand.
     cfg = small("mscvnet-fast")
-    assert cfg.head_radii == (0, 2, 4, 8)
+    assert cfg.head_radii == (1, 2, 4)
     model = MSCVNet(cfg).eval()
     torch.manual_seed(3)
     left, right = torch.rand(1, 3, 48, 96), torch.rand(1, 3, 48, 96)
@@ -127,7 +127,9 @@ def test_windowed_head_starts_as_fixed_window_aggregation():
     )
     temps = initial_temperatures(cfg.head_radii)
     assert temps == [1.0, 1.0, 32.0, 1.0]
-    expect = sum(t * box_filter(base, r) for t, r in zip(temps, cfg.head_radii))
+    quarter = torch.nn.functional.avg_pool2d(base, 2, 2)
+    coarse = sum(t * box_filter(quarter, r) for t, r in zip(temps[1:], cfg.head_radii))
+    expect = temps[0] * base + torch.nn.functional.interpolate(coarse, size=base.shape[-2:], mode="bilinear")
     torch.testing.assert_close(s.logits_s2, expect, rtol=1e-4, atol=1e-4)
 
 
@@ -144,3 +146,5 @@ def test_head_radii_validation():
         MSCVConfig(head_radii=(2,))
     with pytest.raises(ValueError, match="distinct"):
         MSCVConfig(head="soft_argmin", head_radii=(2, 2))
+    with pytest.raises(ValueError, match=">= 1"):
+        MSCVConfig(head="soft_argmin", head_radii=(0, 2))

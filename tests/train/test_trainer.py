@@ -118,3 +118,29 @@ def test_init_from_starts_with_those_weights(tmp_path):
     second = train(cfg, tmp_path / "b", progress=False, steps=1)
     assert _digest(second) == _digest(first)
     assert read_checkpoint(second)["training"]["step"] == 1
+
+
+def test_procedural_overrides_reach_the_generator():
+    from mscv_viz.train.trainer import build_training_data
+
+    data, _ = build_training_data(replace(TINY, procedural={"low_texture_prob": 1.0, "max_disparity": 40.0}))
+    assert data.config.low_texture_prob == 1.0 and data.config.max_disparity == 40
+    assert isinstance(data.config.max_disparity, int) and (data.config.height, data.config.width) == TINY.crop
+    assert float(data[0]["disparity"].max()) < 40
+    assert RECIPES["synthetic-cpu"].procedural == {"low_texture_prob": 0.3}
+    with pytest.raises(ValueError, match="no field nope"):
+        build_training_data(replace(TINY, procedural={"nope": 1.0}))
+    with pytest.raises(ValueError, match="take a range"):
+        build_training_data(replace(TINY, procedural={"gain": 1.0}))
+
+
+def test_procedural_flag_parses_and_merges_with_the_recipe(monkeypatch, tmp_path):
+    import mscv_viz.train.trainer as trainer
+    from mscv_viz.cli import main
+
+    seen = {}
+    monkeypatch.setattr(trainer, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and out)
+    assert main(["train", "--out", str(tmp_path), "--procedural", "blur_prob=0.5"]) == 0
+    assert seen["cfg"].procedural == {"low_texture_prob": 0.3, "blur_prob": 0.5}
+    with pytest.raises(SystemExit):
+        main(["train", "--out", str(tmp_path), "--procedural", "blur_prob"])
