@@ -9,7 +9,6 @@ atomically; `--resume` continues exactly (data items are pure functions of their
 from __future__ import annotations
 
 import dataclasses
-
 import json
 import logging
 import math
