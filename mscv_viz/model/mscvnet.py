@@ -98,16 +98,47 @@ class TraditionalVolume(nn.Module):
         return yuv_l, yuv_r, census, ad_u, ad_v
 
     def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
+        if torch.is_grad_enabled() or self.exportable:
+            reduced = self.reduce(self._stack_normalised(census, ad_u, ad_v, n))
+        else:
+            reduced = self._reduce_inference(census, ad_u, ad_v, n)
+        return self.harvest(torch.cat([reduced, left_s2_normalised.to(reduced.dtype)], dim=1))
+
+    @staticmethod
+    def _stack_normalised(census, ad_u, ad_v, n: Normalisation) -> torch.Tensor:
+        """(B, 3D, H, W): channel 3 d + k interleaves census, U, V per disparity as the paper's C(x, y)."""
         stacked = torch.stack(
-            (
-                (census - n.census_mean) / n.census_std,
-                (ad_u - n.u_mean) / n.u_std,
-                (ad_v - n.v_mean) / n.v_std,
-            ),
+            ((census - n.census_mean) / n.census_std, (ad_u - n.u_mean) / n.u_std, (ad_v - n.v_mean) / n.v_std),
             dim=2,
-        )  # (B, D, 3, H, W): channel 3 d + k interleaves census, U, V per disparity as the paper's C(x, y)
-        volume = stacked.flatten(1, 2)
-        return self.harvest(torch.cat([self.reduce(volume), left_s2_normalised], dim=1))
+        )  # (B, D, 3, H, W)
+        return stacked.flatten(1, 2)
+
+    def _reduce_inference(self, census, ad_u, ad_v, n: Normalisation) -> torch.Tensor:
+        """`reduce` of the stacked volume in fewer passes over memory, the same function.
+
+        The per-channel normalisation is folded into the first 1x1 convolution (weights scaled,
+        a bias added), and the three raw volumes are interleaved straight into one channels-last
+        tensor of the compute dtype (bf16 under autocast), which that convolution reads as is.
+        """
+        conv = self.reduce[0][0]
+        B, D, H, W = census.shape
+        dtype = torch.get_autocast_dtype("cpu" if census.device.type == "cpu" else census.device.type)
+        if not torch.is_autocast_enabled(census.device.type):
+            dtype = census.dtype
+        mean = census.new_tensor([n.census_mean, n.u_mean, n.v_mean]).repeat(D)
+        std = census.new_tensor([n.census_std, n.u_std, n.v_std]).repeat(D)
+        weight = conv.weight.float() / std.view(1, -1, 1, 1)
+        bias = -(weight.flatten(1) * mean).sum(dim=1)
+        if conv.bias is not None:
+            bias = bias + conv.bias.float()
+        x = torch.empty((B, H, W, D, 3), dtype=dtype, device=census.device)
+        for k, volume in enumerate((census, ad_u, ad_v)):
+            x[..., k] = volume.permute(0, 2, 3, 1)
+        x = x.view(B, H, W, 3 * D).permute(0, 3, 1, 2)  # channels-last (B, 3D, H, W)
+        y = F.conv2d(x, weight.to(dtype), bias.to(dtype))
+        for layer in list(self.reduce[0])[1:]:
+            y = layer(y)
+        return self.reduce[1:](y)
 
 
 class UNetFeatures(nn.Module):
@@ -243,20 +274,19 @@ class SoftArgminHead(nn.Module):
                     base.add_(vol, alpha=float(weight) / std)
             logits = self._aggregate(logits, base, refined) if self.radii else base
             prob = torch.softmax(logits, dim=1)
-            d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
-            disparity_s2 = (prob * d).sum(dim=1, keepdim=True)
+            d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device)
+            disparity_s2 = torch.einsum("bdhw,d->bhw", prob, d).unsqueeze(1)  # one read of prob
         return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
 
     def _aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
         log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
-        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2, ceil_mode=True))
-        quarter = F.avg_pool2d(base, 2, 2, ceil_mode=True)
+        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))  # even sizes: padded to 16
+        quarter = F.avg_pool2d(base, 2, 2)
         coarse = sum(quarter_gains[:, k : k + 1] * box_filter(quarter, r) for k, r in enumerate(self.radii))
         coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
-        fine = torch.exp(log_gains[:, :1]) * base
         if torch.is_grad_enabled():
-            return logits + fine + coarse
-        return logits.add_(fine).add_(coarse)
+            return logits + torch.exp(log_gains[:, :1]) * base + coarse
+        return logits.addcmul_(torch.exp(log_gains[:, :1]), base).add_(coarse)
 
 
 MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite

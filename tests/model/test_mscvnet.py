@@ -148,3 +148,21 @@ def test_head_radii_validation():
         MSCVConfig(head="soft_argmin", head_radii=(2, 2))
     with pytest.raises(ValueError, match=">= 1"):
         MSCVConfig(head="soft_argmin", head_radii=(0, 2))
+
+
+def test_traditional_inference_path_matches_the_training_path():
+    # Inference folds the normalisation into the first 1x1 conv and interleaves the volumes
+    # channels-last: the same function as stacking normalised volumes.
+    torch.manual_seed(5)
+    model = MSCVNet(small("mscvnet-fast")).eval()
+    t, n, D = model.traditional, model.normalisation, model.config.num_disp_s2
+    census = torch.randint(0, 25, (2, D, 12, 20)).float()
+    ad_u, ad_v = torch.rand(2, D, 12, 20) * 0.1, torch.rand(2, D, 12, 20) * 0.1
+    image = torch.randn(2, 3, 12, 20)
+    with torch.no_grad():
+        expect = t.harvest(torch.cat([t.reduce(t._stack_normalised(census, ad_u, ad_v, n)), image], 1))
+    with torch.inference_mode():
+        got = t(census, ad_u, ad_v, image, n)
+    torch.testing.assert_close(got, expect, rtol=1e-4, atol=1e-4)
+    channels = t._stack_normalised(census, ad_u, ad_v, n)
+    torch.testing.assert_close(channels[:, 3 * 7 + 1], (ad_u[:, 7] - n.u_mean) / n.u_std)  # channel 3d + k
