@@ -18,7 +18,9 @@ silent, MSCVNET.md decides; the remaining choices made here:
   in full-resolution pixels and run in fp32 under autocast. "soft_argmin" (a documented
   deviation offered because it trains much faster from nothing) forms logits over the 96
   half-resolution disparities from the cost volumes (learned scalar weights) plus a 1x1-conv
-  correction from the refined volume that starts at zero, and takes their expectation.
+  correction from the refined volume that starts at zero, and takes their expectation. With
+  `head_radii` (the shipped `mscvnet-fast`) the costs are also mean-aggregated over windows at
+  1/4 resolution with per-pixel learned gains (SoftArgminHead).
 """
 
 from __future__ import annotations
@@ -91,8 +93,8 @@ class TraditionalVolume(nn.Module):
         yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
         method = "gather" if self.exportable else "matmul"
         census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, method)
-        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "gather" if self.exportable else "loop")
-        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "gather" if self.exportable else "loop")
+        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "gather" if self.exportable else "index")
+        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "gather" if self.exportable else "index")
         pad = (0, left_s2.shape[-1] - w, 0, left_s2.shape[-2] - h)
         census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
         return yuv_l, yuv_r, census, ad_u, ad_v
@@ -273,9 +275,11 @@ class SoftArgminHead(nn.Module):
                 else:  # inference: accumulate in place, one pass per volume
                     base.add_(vol, alpha=float(weight) / std)
             logits = self._aggregate(logits, base, refined) if self.radii else base
-            prob = torch.softmax(logits, dim=1)
+            # Softmax and expectation over the last memory dimension: contiguous for the
+            # channels-last logits of inference.
+            prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device)
-            disparity_s2 = torch.einsum("bdhw,d->bhw", prob, d).unsqueeze(1)  # one read of prob
+            disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, H, W)
         return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
 
     def _aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:

@@ -29,12 +29,19 @@ def box_filter(volume: torch.Tensor, radius: int) -> torch.Tensor:
     """Mean of `volume` (B, D, H, W) over (2 radius + 1)^2 windows clipped to the image; same shape.
 
     Computed in the volume's dtype with the matrix product's own accumulation (fp32 for bf16).
-    radius 0 returns the volume itself.
+    radius 0 returns the volume itself. A channels-last volume stays channels-last.
     """
     if radius < 0:
         raise ValueError(f"radius must be >= 0, got {radius}")
     if radius == 0:
         return volume
-    H, W = volume.shape[-2:]
-    along_w = volume @ box_band(W, radius, volume.dtype, volume.device)
-    return box_band(H, radius, volume.dtype, volume.device).transpose(0, 1) @ along_w
+    B, D, H, W = volume.shape
+    band_w = box_band(W, radius, volume.dtype, volume.device)
+    band_h = box_band(H, radius, volume.dtype, volume.device)
+    if D > 1 and volume.is_contiguous(memory_format=torch.channels_last):
+        # (B, H, W, D) memory: both products read and write it contiguously, no transposes.
+        last = volume.permute(0, 2, 3, 1)
+        along_w = band_w.transpose(0, 1) @ last.reshape(B * H, W, D)
+        out = band_h.transpose(0, 1) @ along_w.view(B, H, W * D)
+        return out.view(B, H, W, D).permute(0, 3, 1, 2)
+    return band_h.transpose(0, 1) @ (volume @ band_w)

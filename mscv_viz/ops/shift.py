@@ -53,7 +53,8 @@ def banded_dot_volume(
     right columns it can match, and the disparity band is gathered out. Matrix products run on
     the CPU's matrix units (AMX under bf16), which makes this several times faster than the loop.
 
-    left, right: (B, C, H, W). Returns (B, num_disp, H, W) in the product's dtype.
+    left, right: (B, C, H, W). Returns (B, num_disp, H, W) in the product's dtype (channels-last
+    memory for "strided").
     band: "strided" reads the band as a strided view (fastest); "gather" gathers it with an index
     tensor in one block of the whole width (a Python loop over blocks would freeze the export's
     width), which exports to ONNX (MatMul + GatherElements) with dynamic image sizes.
@@ -73,7 +74,14 @@ def banded_dot_volume(
         idx = (W - 1) - i + torch.arange(D, device=left.device).view(1, D)
         prod = torch.bmm(rows_l, rows_r)  # (BH, W, W + D - 1)
         return torch.gather(prod, 2, idx.expand(B * H, W, D)).reshape(B, H, W, D).permute(0, 3, 1, 2)
-    vol = torch.empty((B, D, H, W), dtype=torch.promote_types(left.dtype, right.dtype), device=left.device)
+    # Channels-last memory ((B, H, W, D) order): the band of each block is written contiguously,
+    # and the convolutions and the head that read the volume want that layout anyway.
+    vol = torch.empty(
+        (B, D, H, W),
+        dtype=torch.promote_types(left.dtype, right.dtype),
+        device=left.device,
+        memory_format=torch.channels_last,
+    )
     for x0 in range(0, W, block):
         wb = min(block, W - x0)
         lo = W - x0 - wb  # reversed index of padded column x0 + wb + D - 2

@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from mscv_viz.ops.absdiff import ad_cost_volume
@@ -24,3 +25,14 @@ def test_gather_path_identical():
     left, right = torch.rand(2, 1, 6, 40), torch.rand(2, 1, 6, 40)
     for d in (1, 9, 50):
         assert torch.equal(ad_cost_volume(left, right, d, "gather"), ad_cost_volume(left, right, d))
+
+
+def test_index_path_identical_and_channels_last():
+    torch.manual_seed(2)
+    left, right = torch.rand(2, 1, 6, 40), torch.rand(2, 1, 6, 40)
+    for d in (1, 9, 50):
+        vol = ad_cost_volume(left, right, d, "index")
+        assert torch.equal(vol, ad_cost_volume(left, right, d, "loop"))
+        assert d == 1 or vol.is_contiguous(memory_format=torch.channels_last)
+    with pytest.raises(ValueError, match="unknown AD method"):
+        ad_cost_volume(left, right, 4, "nope")

@@ -51,3 +51,12 @@ def test_gradient_is_the_adjoint():
     torch.manual_seed(1)
     x = torch.randn(1, 1, 6, 9, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda t: box_filter(t, 2), (x,))
+
+
+def test_channels_last_volume_gives_the_same_mean_and_keeps_its_layout():
+    torch.manual_seed(2)
+    x = torch.randn(2, 7, 9, 13, dtype=torch.float64)
+    cl = x.contiguous(memory_format=torch.channels_last)
+    out = box_filter(cl, 2)
+    torch.testing.assert_close(out, box_filter(x, 2))
+    assert out.is_contiguous(memory_format=torch.channels_last)
