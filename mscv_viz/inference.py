@@ -14,17 +14,12 @@ from mscv_viz.errors import InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
+from mscv_viz.ops.hardware import bf16_supported  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
 UNTRAINED = "untrained"
-
-
-def bf16_supported() -> bool:
-    """True where bf16 autocast is fast on this CPU (AVX-512 BF16 / AMX)."""
-    cap = torch.backends.cpu.get_cpu_capability()
-    return cap in ("AVX512", "AVX512_BF16", "AMX") or "AMX" in cap
 
 
 def load_model(

@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mscv_viz.ops.hardware import fast_exact_dtype
 from mscv_viz.ops.shift import banded_dot_volume, shifted_volume
 
 CENSUS_OFFSETS: tuple[tuple[int, int], ...] = tuple(
@@ -93,16 +94,17 @@ def hamming_cost_volume_matmul(
 ) -> torch.Tensor:
     """The same volume as a banded matrix product: |a| + |b| - 2 a.b over the 24 bit channels.
 
-    Computed in float32 with autocast off; every value is a small integer, so it is exact.
+    Both popcounts ride along as extra channels (left [-2a, 1, |a|] . right [b, |b|, 1]), so one
+    product gives the distance. Every operand and result is a small integer, exact in bf16, so
+    the product runs in bf16 where that is fast (`fast_exact_dtype`); returns float32.
     """
     with torch.autocast(device_type=bits_left.device.type, enabled=False):
-        bl, br = bits_left.float(), bits_right.float()
+        dtype = fast_exact_dtype(bits_left.device)
+        bl, br = bits_left.to(dtype), bits_right.to(dtype)
         ones = torch.ones_like(bl[:, :1])
-        # One product gives -2 a.b + |b(x - d)|: the right popcount rides along as a 25th channel.
-        vol = banded_dot_volume(
-            torch.cat([-2.0 * bl, ones], 1), torch.cat([br, br.sum(1, keepdim=True)], 1), num_disp, band=band
-        )
-        return vol + bl.sum(1, keepdim=True)
+        left = torch.cat([-2.0 * bl, ones, bl.sum(1, keepdim=True)], 1)
+        right = torch.cat([br, br.sum(1, keepdim=True), ones], 1)
+        return banded_dot_volume(left, right, num_disp, band=band).float()
 
 
 CENSUS_METHODS = ("matmul", "gather", "swar", "bits")
