@@ -33,6 +33,7 @@ class TrainConfig:
     loss_warmup_steps: int = 20_000  # smooth-L1 before this step: the paper's loss gives tiny gradients early
     loss_lambda: float = 0.5  # discontinuity-mask weight (0 = the paper's baseline row)
     loss_tau: float = 1.0
+    ignore_out_of_view: bool = False  # no loss where x - d_gt < 0 (unmatchable: beyond the right image)
     precision: str = "bf16"  # "bf16" autocast or "fp32"
     num_workers: int = 1  # data-loader worker processes (procedural data is generated there)
     init_from: str = ""  # checkpoint whose weights start the run (e.g. Scene Flow weights for KITTI fine-tuning)
@@ -68,7 +69,12 @@ RECIPES: dict[str, TrainConfig] = {
     # (a) what runs here: procedural scenes on 2 CPU cores.
     # Weak texture is common on real roads and walls: three times the generator's default share
     # of low-texture layers teaches the head to widen its windows there.
-    "synthetic-cpu": TrainConfig(procedural={"low_texture_prob": 0.3}),
+    # Small crops make wide scenes mostly unmatchable (d up to 190 in 320 px), and learning to
+    # guess there taught the net priors that hurt real pairs: fewer wide scenes, no loss beyond
+    # the right image's edge.
+    "synthetic-cpu": TrainConfig(
+        procedural={"low_texture_prob": 0.3, "wide_prob": 0.1}, ignore_out_of_view=True, lr=2e-4
+    ),
     # (b) the paper's Scene Flow pre-training: batch 4, Adam 1e-4, 500k iterations.
     "sceneflow": TrainConfig(
         name="sceneflow",

@@ -136,6 +136,13 @@ def _set_rng_state(state: dict) -> None:
     random.setstate(state["python"])
 
 
+def out_of_view_as_invalid(gt: torch.Tensor) -> torch.Tensor:
+    """gt with NaN where x - d < 0: those left pixels see past the right image's left edge, so
+    nothing there can be matched (in a 320-px crop with d up to 190, over half of a wide scene)."""
+    x = torch.arange(gt.shape[-1], device=gt.device, dtype=gt.dtype)
+    return gt.masked_fill(x - gt < 0, float("nan"))
+
+
 def compute_loss(
     cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tensor
 ) -> tuple[torch.Tensor, str]:
@@ -243,6 +250,8 @@ def train(
         left = batch["left"].to(device).contiguous(memory_format=torch.channels_last)
         right = batch["right"].to(device).contiguous(memory_format=torch.channels_last)
         gt = batch["disparity"].to(device)
+        if cfg.ignore_out_of_view:
+            gt = out_of_view_as_invalid(gt)
         lr = learning_rate(cfg, step)
         for group in optimizer.param_groups:
             group["lr"] = lr

@@ -127,7 +127,7 @@ def test_procedural_overrides_reach_the_generator():
     assert data.config.low_texture_prob == 1.0 and data.config.max_disparity == 40
     assert isinstance(data.config.max_disparity, int) and (data.config.height, data.config.width) == TINY.crop
     assert float(data[0]["disparity"].max()) < 40
-    assert RECIPES["synthetic-cpu"].procedural == {"low_texture_prob": 0.3}
+    assert RECIPES["synthetic-cpu"].procedural == {"low_texture_prob": 0.3, "wide_prob": 0.1}
     with pytest.raises(ValueError, match="no field nope"):
         build_training_data(replace(TINY, procedural={"nope": 1.0}))
     with pytest.raises(ValueError, match="take a range"):
@@ -141,6 +141,14 @@ def test_procedural_flag_parses_and_merges_with_the_recipe(monkeypatch, tmp_path
     seen = {}
     monkeypatch.setattr(trainer, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and out)
     assert main(["train", "--out", str(tmp_path), "--procedural", "blur_prob=0.5"]) == 0
-    assert seen["cfg"].procedural == {"low_texture_prob": 0.3, "blur_prob": 0.5}
+    assert seen["cfg"].procedural == {"low_texture_prob": 0.3, "wide_prob": 0.1, "blur_prob": 0.5}
     with pytest.raises(SystemExit):
         main(["train", "--out", str(tmp_path), "--procedural", "blur_prob"])
+
+
+def test_out_of_view_pixels_leave_the_loss():
+    from mscv_viz.train.trainer import out_of_view_as_invalid
+
+    gt = torch.tensor([[[[0.0, 3.0, 1.5, 2.0]]]])  # x = 0, 1, 2, 3
+    out = out_of_view_as_invalid(gt)
+    assert torch.equal(torch.isnan(out), torch.tensor([[[[False, True, False, False]]]]))
