@@ -20,6 +20,7 @@ class MSCVConfig:
     guidance_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # guidance widths at 1/2 .. 1/16
     hourglass_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # hourglass widths at 1/2 .. 1/16
     head_radii: tuple[int, ...] = ()  # soft-argmin head: window half-widths at 1/4 res aggregating the costs
+    head_gains: str = "per_pixel"  # with head_radii: window gains "per_pixel" (learned) or "fixed" (constants)
     regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
     exportable: bool = False  # volumes by index gathers instead of strided views: exports to ONNX
 
@@ -42,6 +43,8 @@ class MSCVConfig:
             raise ValueError(f"norm must be 'batch', 'group' or 'none', got {self.norm!r}")
         if any(r < 1 for r in self.head_radii) or len(set(self.head_radii)) != len(self.head_radii):
             raise ValueError(f"head_radii must be distinct and >= 1, got {self.head_radii}")
+        if self.head_gains not in ("per_pixel", "fixed"):
+            raise ValueError(f"head_gains must be 'per_pixel' or 'fixed', got {self.head_gains!r}")
         if self.head_radii and self.head != "soft_argmin":
             raise ValueError("head_radii applies to the soft_argmin head only")
         if self.max_disp % 4 or self.max_disp < 8:
@@ -73,7 +76,7 @@ PRESETS: dict[str, MSCVConfig] = {
     # What this project ships (see README): row 6 with a soft-argmin head over window-aggregated
     # costs and GroupNorm, which train far faster from nothing on 2 CPU cores than direct
     # regression with BatchNorm.
-    "mscvnet-fast": replace(_PAPER, head="soft_argmin", norm="group", head_radii=(1, 2, 4)),
+    "mscvnet-fast": replace(_PAPER, head="soft_argmin", norm="group", head_radii=(1, 2, 4), head_gains="fixed"),
 }
 PRESETS["mscvnet"] = PRESETS["table2-row6-mscvnet"]
 

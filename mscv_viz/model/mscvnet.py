@@ -233,7 +233,10 @@ class SoftArgminHead(nn.Module):
     pool2 is a 2 x 2 mean, box_r the mean over (2r + 1)^2 windows at 1/4 resolution, up2 bilinear
     up-sampling back to 1/2. The positive per-pixel gains g = exp(scale(refined)) (the 1/4 ones
     2 x 2 mean-pooled in log space) choose the window per pixel (small at depth edges, large on
-    weak texture) and set the softmax temperature. They start at `initial_temperatures`, with the
+    weak texture) and set the softmax temperature; with gains="fixed" (the shipped preset) they
+    stay at `initial_temperatures`: learned per-pixel gains fitted the procedural training scenes
+    and cost 3-6 points of KITTI D1 (resetting them to these constants after 250 steps took the
+    KITTI pairs from 15.4 / 14.3 % to 11.2 / 8.7 %). They start at `initial_temperatures`, with the
     r = 2 window (10 x 10 at 1/2) dominant: its census-plus-AD soft-argmin alone has 9-14 % D1 on
     the KITTI pairs in ../shared/data, where a one-pixel cost at temperature 1 gives a nearly
     uniform softmax. The correction starts at zero, so an untrained network is exactly this
@@ -241,7 +244,7 @@ class SoftArgminHead(nn.Module):
     the same there (r = 2 at 1/4: 14.0 / 9.5 % D1, r = 4 at 1/2: 15.3 / 9.8 %).
     """
 
-    def __init__(self, cin: int, num_disp: int, radii: tuple[int, ...] = ()):
+    def __init__(self, cin: int, num_disp: int, radii: tuple[int, ...] = (), gains: str = "per_pixel"):
         super().__init__()
         self.correction = nn.Conv2d(cin, num_disp, 1)
         nn.init.zeros_(self.correction.weight)
@@ -250,7 +253,10 @@ class SoftArgminHead(nn.Module):
         # volumes enter with a negative sign (lower cost = more likely).
         self.mix = nn.Parameter(torch.tensor([-1.0, -0.25, -0.25, 1.0]))
         self.num_disp, self.radii = num_disp, tuple(radii)
-        if self.radii:
+        self.gains = gains
+        if self.radii and gains == "fixed":
+            self.fixed_gains = tuple(initial_temperatures(self.radii))  # constants, not parameters
+        elif self.radii:
             self.scale = nn.Conv2d(cin, 1 + len(self.radii), 1)  # log-gains: the 1/2 term, then each radius
             nn.init.zeros_(self.scale.weight)
             with torch.no_grad():
@@ -283,9 +289,16 @@ class SoftArgminHead(nn.Module):
         return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
 
     def _aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
+        quarter = F.avg_pool2d(base, 2, 2)  # even sizes: padded to 16
+        if self.gains == "fixed":
+            g = self.fixed_gains
+            coarse = sum(gain * box_filter(quarter, r) for gain, r in zip(g[1:], self.radii))
+            coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
+            if torch.is_grad_enabled():
+                return logits + g[0] * base + coarse
+            return logits.add_(base, alpha=g[0]).add_(coarse)
         log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
-        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))  # even sizes: padded to 16
-        quarter = F.avg_pool2d(base, 2, 2)
+        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))
         coarse = sum(quarter_gains[:, k : k + 1] * box_filter(quarter, r) for k, r in enumerate(self.radii))
         coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
         if torch.is_grad_enabled():
@@ -341,7 +354,7 @@ class MSCVNet(nn.Module):
         else:
             self.merge = ConvNormAct(64, hc[0], 3, 1, cfg.norm)
         if cfg.head == "soft_argmin":
-            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2, cfg.head_radii)
+            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2, cfg.head_radii, cfg.head_gains)
         else:
             self.head = RegressionHead(hc[0], cfg.regression_bias)
 

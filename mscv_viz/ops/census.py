@@ -99,7 +99,8 @@ def hamming_cost_volume_matmul(
     the product runs in bf16 where that is fast (`fast_exact_dtype`); returns float32.
     """
     with torch.autocast(device_type=bits_left.device.type, enabled=False):
-        dtype = fast_exact_dtype(bits_left.device)
+        # "gather" is the ONNX path: fp32 there, as ONNX Runtime's CPU kernels lack most bf16 ops.
+        dtype = torch.float32 if band == "gather" else fast_exact_dtype(bits_left.device)
         bl, br = bits_left.to(dtype), bits_right.to(dtype)
         ones = torch.ones_like(bl[:, :1])
         left = torch.cat([-2.0 * bl, ones, bl.sum(1, keepdim=True)], 1)

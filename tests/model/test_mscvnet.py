@@ -72,7 +72,7 @@ def test_stages_match_an_independent_computation():
 def test_full_model_parameter_count_is_stable():
     # README states the parameter count; this keeps it honest.
     assert count_parameters(MSCVNet(PRESETS["mscvnet"])) == 1_606_537
-    assert count_parameters(MSCVNet(PRESETS["mscvnet-fast"])) == 1_609_808
+    assert count_parameters(MSCVNet(PRESETS["mscvnet-fast"])) == 1_609_676  # fixed window gains: no parameters
 
 
 def test_gradients_reach_every_learned_stage():
@@ -89,9 +89,19 @@ def test_gradients_reach_every_learned_stage():
         "features.stem.0.weight",
         "hourglass1.stem.0.weight",
         "head.mix",
-        "head.scale.weight",
     ):
         assert dict(model.named_parameters())[name].grad.abs().sum() > 0, name
+
+
+def test_per_pixel_window_gains_learn():
+    model = MSCVNet(small("mscvnet-fast", head_gains="per_pixel")).train()
+    assert count_parameters(model) - count_parameters(MSCVNet(small("mscvnet-fast"))) == 9 * 4  # 8 ch + bias
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    for _ in range(2):
+        opt.zero_grad()
+        model(torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64)).disparity.mean().backward()
+        opt.step()
+    assert model.head.scale.weight.grad.abs().sum() > 0
 
 
 def test_bad_inputs_are_refused():
@@ -146,6 +156,8 @@ def test_head_radii_validation():
         MSCVConfig(head_radii=(2,))
     with pytest.raises(ValueError, match="distinct"):
         MSCVConfig(head="soft_argmin", head_radii=(2, 2))
+    with pytest.raises(ValueError, match="head_gains"):
+        MSCVConfig(head="soft_argmin", head_radii=(2,), head_gains="nope")
     with pytest.raises(ValueError, match=">= 1"):
         MSCVConfig(head="soft_argmin", head_radii=(0, 2))
 
