@@ -194,6 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--loss-lambda", type=float, default=None, help="discontinuity-mask weight (0 = paper baseline)"
     )
     p.add_argument(
+        "--out-of-view",
+        choices=("ignore", "include"),
+        default=None,
+        help="pixels whose match lies beyond the right image's edge (x - d < 0): leave them out of the "
+        "loss, or train on them (the network then learns to extrapolate there)",
+    )
+    p.add_argument(
         "--loss-warmup-steps", type=int, default=None, help="smooth-L1 steps before the paper's loss"
     )
     p.add_argument(
@@ -411,6 +418,7 @@ def cmd_train(args) -> int:
         model_preset=args.model_preset,
         procedural={**RECIPES[args.recipe].procedural, **dict(args.procedural)} if args.procedural else None,
         loss_lambda=args.loss_lambda,
+        ignore_out_of_view=None if args.out_of_view is None else args.out_of_view == "ignore",
         loss_warmup_steps=args.loss_warmup_steps,
         precision=args.precision,
         num_workers=args.workers,

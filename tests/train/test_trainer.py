@@ -142,6 +142,10 @@ def test_procedural_flag_parses_and_merges_with_the_recipe(monkeypatch, tmp_path
     monkeypatch.setattr(trainer, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and out)
     assert main(["train", "--out", str(tmp_path), "--procedural", "blur_prob=0.5"]) == 0
     assert seen["cfg"].procedural == {"low_texture_prob": 0.3, "wide_prob": 0.1, "blur_prob": 0.5}
+    assert seen["cfg"].ignore_out_of_view
+    seen.clear()
+    assert main(["train", "--out", str(tmp_path), "--out-of-view", "include"]) == 0
+    assert not seen["cfg"].ignore_out_of_view
     with pytest.raises(SystemExit):
         main(["train", "--out", str(tmp_path), "--procedural", "blur_prob"])
 
