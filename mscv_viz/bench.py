@@ -16,8 +16,9 @@ import numpy as np
 import torch
 
 from mscv_viz.baselines.sgbm import sgbm_disparity
-from mscv_viz.inference import bf16_supported, load_model, run_model
+from mscv_viz.inference import load_model, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
+from mscv_viz.ops.hardware import bf16_supported
 
 SAMPLE = Path(__file__).resolve().parent / "samples" / "kitti2015" / "training"
 

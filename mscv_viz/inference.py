@@ -14,7 +14,7 @@ from mscv_viz.errors import InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
-from mscv_viz.ops.hardware import bf16_supported  # noqa: F401 (re-exported)
+from mscv_viz.ops.hardware import bf16_supported
 
 log = logging.getLogger(__name__)
 

@@ -30,20 +30,14 @@ def small_pair(tmp_path_factory):
     return d
 
 
+def _pair_args(pair_dir) -> list[str]:
+    return ["--left", str(pair_dir / "left.png"), "--right", str(pair_dir / "right.png")]
+
+
 def test_predict_every_output_format(small_pair, tmp_path, capsys):
     for suffix in (".pfm", ".npy", ".png"):
         out = tmp_path / f"d{suffix}"
-        args = [
-            "predict",
-            "--left",
-            str(small_pair / "left.png"),
-            "--right",
-            str(small_pair / "right.png"),
-            "--output",
-            str(out),
-            "--weights",
-            "untrained",
-        ]
+        args = ["predict", *_pair_args(small_pair), "--output", str(out), "--weights", "untrained"]
         assert main(args + (["--color", str(tmp_path / "c.png")] if suffix == ".png" else [])) == 0
         d = read_disparity(out)
         assert d.shape == (128, 320) and np.isfinite(d).all()
@@ -53,22 +47,7 @@ def test_predict_every_output_format(small_pair, tmp_path, capsys):
 
 def test_predict_sgbm(small_pair, tmp_path):
     out = tmp_path / "sgbm.npy"
-    assert (
-        main(
-            [
-                "predict",
-                "--left",
-                str(small_pair / "left.png"),
-                "--right",
-                str(small_pair / "right.png"),
-                "--output",
-                str(out),
-                "--method",
-                "sgbm",
-            ]
-        )
-        == 0
-    )
+    assert main(["predict", *_pair_args(small_pair), "--output", str(out), "--method", "sgbm"]) == 0
     assert np.isnan(np.load(out)[:, :100]).all()  # SGBM cannot search the leftmost 192 columns
 
 
@@ -78,10 +57,7 @@ def test_stages_dump_matches_an_independent_computation(small_pair, tmp_path):
         main(
             [
                 "stages",
-                "--left",
-                str(small_pair / "left.png"),
-                "--right",
-                str(small_pair / "right.png"),
+                *_pair_args(small_pair),
                 "--gt",
                 str(small_pair / "gt.png"),
                 "--output",
@@ -176,10 +152,7 @@ def test_eval_pred_dir_matches_independent_d1(tmp_path, capsys):
     assert abs(summary["d1_all"] - 100 * outliers.mean()) < 1e-6
     valid = np.isfinite(gt)
     assert (
-        abs(
-            json.loads((tmp_path / "m.json").read_text())["pairs"][0]["epe"]
-            - np.abs(pred_read - gt)[valid].mean()
-        )
+        abs(json.loads((tmp_path / "m.json").read_text())["pairs"][0]["epe"] - np.abs(pred_read - gt)[valid].mean())
         < 1e-4
     )
 

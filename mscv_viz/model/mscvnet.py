@@ -124,9 +124,8 @@ class TraditionalVolume(nn.Module):
         """
         conv = self.reduce[0][0]
         B, D, H, W = census.shape
-        dtype = torch.get_autocast_dtype("cpu" if census.device.type == "cpu" else census.device.type)
-        if not torch.is_autocast_enabled(census.device.type):
-            dtype = census.dtype
+        kind = census.device.type
+        dtype = torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else census.dtype
         mean = census.new_tensor([n.census_mean, n.u_mean, n.v_mean]).repeat(D)
         std = census.new_tensor([n.census_std, n.u_std, n.v_std]).repeat(D)
         weight = conv.weight.float() / std.view(1, -1, 1, 1)
@@ -269,18 +268,10 @@ class SoftArgminHead(nn.Module):
         with torch.autocast(device_type=refined.device.type, enabled=False):
             refined = refined.float()
             logits = self.correction(refined)
-            base = logits if not self.radii else None
-            for weight, item in zip(self.mix, volumes):
-                if item is None:
-                    continue
-                vol, std = item
-                if base is None:
-                    base = (weight / std) * vol.float()
-                elif torch.is_grad_enabled():
-                    base = base + (weight / std) * vol.float()
-                else:  # inference: accumulate in place, one pass per volume
-                    base.add_(vol, alpha=float(weight) / std)
-            logits = self._aggregate(logits, base, refined) if self.radii else base
+            if self.radii:
+                logits = self._aggregate(logits, self._cost_mix(volumes), refined)
+            else:
+                logits = self._cost_mix(volumes, into=logits)
             # Softmax and expectation over the last memory dimension: contiguous for the
             # channels-last logits of inference.
             prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
@@ -288,22 +279,40 @@ class SoftArgminHead(nn.Module):
             disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, H, W)
         return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
 
+    def _cost_mix(
+        self, volumes: list[tuple[torch.Tensor, float] | None], into: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """sum_k mix_k * vol_k / std_k in fp32, added onto `into` when given (in place at inference)."""
+        total = into
+        for weight, item in zip(self.mix, volumes):
+            if item is None:
+                continue
+            vol, std = item
+            if total is None:
+                total = (weight / std) * vol.float()
+            elif torch.is_grad_enabled():
+                total = total + (weight / std) * vol.float()
+            else:  # inference: one pass per volume
+                total.add_(vol, alpha=float(weight) / std)
+        return total
+
     def _aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
-        quarter = F.avg_pool2d(base, 2, 2)  # even sizes: padded to 16
+        """logits + g_0 * base + up2(sum_r g_r * box_r(pool2(base))), gains fixed or per pixel."""
         if self.gains == "fixed":
-            g = self.fixed_gains
-            coarse = sum(gain * box_filter(quarter, r) for gain, r in zip(g[1:], self.radii))
-            coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
-            if torch.is_grad_enabled():
-                return logits + g[0] * base + coarse
-            return logits.add_(base, alpha=g[0]).add_(coarse)
-        log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
-        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))
-        coarse = sum(quarter_gains[:, k : k + 1] * box_filter(quarter, r) for k, r in enumerate(self.radii))
+            fine_gain, coarse_gains = self.fixed_gains[0], self.fixed_gains[1:]
+        else:
+            log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
+            fine_gain = torch.exp(log_gains[:, :1])
+            quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))
+            coarse_gains = [quarter_gains[:, k : k + 1] for k in range(len(self.radii))]
+        quarter = F.avg_pool2d(base, 2, 2)  # even sizes: padded to 16
+        coarse = sum(g * box_filter(quarter, r) for g, r in zip(coarse_gains, self.radii))
         coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
         if torch.is_grad_enabled():
-            return logits + torch.exp(log_gains[:, :1]) * base + coarse
-        return logits.addcmul_(torch.exp(log_gains[:, :1]), base).add_(coarse)
+            return logits + fine_gain * base + coarse
+        if isinstance(fine_gain, float):
+            return logits.add_(base, alpha=fine_gain).add_(coarse)
+        return logits.addcmul_(fine_gain, base).add_(coarse)
 
 
 MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite

@@ -63,8 +63,7 @@ def banded_dot_volume(
         raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} differ")
     B, C, H, W = left.shape
     D = num_disp
-    # Replicating the right view's first column D - 1 times to the left realises x - d clamped to 0.
-    right_padded = torch.cat([right[..., :1].expand(B, C, H, D - 1), right], dim=-1) if D > 1 else right
+    right_padded = _pad_left_edge(right, D)
     rows_l = left.permute(0, 2, 3, 1).reshape(B * H, W, C)  # (BH, W, C)
     # Right columns in reverse order, so that the disparity band of each product block is a plain
     # strided view: left column i and disparity d meet reversed column (wb - 1 - i + d).
@@ -86,11 +85,17 @@ def banded_dot_volume(
         wb = min(block, W - x0)
         lo = W - x0 - wb  # reversed index of padded column x0 + wb + D - 2
         prod = torch.bmm(rows_l[:, x0 : x0 + wb], rows_r[:, :, lo : lo + wb + D - 1])  # (BH, wb, wb + D - 1)
-        diag = prod.as_strided(
-            (B * H, wb, D), (wb * (wb + D - 1), wb + D - 2, 1), prod.storage_offset() + wb - 1
-        )
+        diag = prod.as_strided((B * H, wb, D), (wb * (wb + D - 1), wb + D - 2, 1), prod.storage_offset() + wb - 1)
         vol[..., x0 : x0 + wb] = diag.view(B, H, wb, D).permute(0, 3, 1, 2)
     return vol
+
+
+def _pad_left_edge(right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """The right view with its first column replicated num_disp - 1 times to the left: column
+    x - d + (num_disp - 1) of the result is right[x - d] with x - d clamped to 0 (the border rule)."""
+    if num_disp <= 1:
+        return right
+    return torch.cat([right[..., :1].expand(*right.shape[:-1], num_disp - 1), right], dim=-1)
 
 
 def gathered_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn) -> torch.Tensor:
@@ -101,9 +106,23 @@ def gathered_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair
     """
     B, H, W = left.shape
     D = num_disp
-    right_padded = torch.cat([right[..., :1].expand(B, H, D - 1), right], dim=-1) if D > 1 else right
+    right_padded = _pad_left_edge(right, D)
     x = torch.arange(W, device=left.device).view(1, 1, 1, W)
     d = torch.arange(D, device=left.device).view(1, D, 1, 1)
     idx = (x - d + (D - 1)).expand(B, D, H, W)
     shifted = torch.gather(right_padded.unsqueeze(1).expand(B, D, H, W + D - 1), 3, idx)
     return pair_fn(left.unsqueeze(1).expand(B, D, H, W), shifted)
+
+
+def indexed_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn) -> torch.Tensor:
+    """The same volume as `gathered_volume`, indexed in (B, H, W, D) order: returned as a
+    (B, D, H, W) view of channels-last memory.
+
+    pair_fn gets left (B, H, W, 1) and the freshly indexed right (B, H, W, D), which it may
+    overwrite in place.
+    """
+    W, D = left.shape[-1], num_disp
+    x = torch.arange(W, device=left.device).view(W, 1)
+    d = torch.arange(D, device=left.device).view(1, D)
+    shifted = _pad_left_edge(right, D)[..., x - d + (D - 1)]
+    return pair_fn(left.unsqueeze(-1), shifted).permute(0, 3, 1, 2)

@@ -10,14 +10,10 @@ class TrainConfig:
     """One training run. `mscv train` maps its flags onto these fields."""
 
     name: str = "synthetic-cpu"
-    data: str = (
-        "procedural"  # "procedural", "sceneflow", "kitti" (2012 + 2015 combined), "kitti2015", "kitti2012"
-    )
+    data: str = "procedural"  # "procedural", "sceneflow", "kitti" (2012 + 2015 combined), "kitti2015", "kitti2012"
     data_roots: tuple[str, ...] = ()  # dataset root folders (one per dataset for "kitti")
     model_preset: str = "mscvnet-fast"  # a name from mscv_viz.config.PRESETS
-    model_overrides: dict = field(
-        default_factory=dict
-    )  # MSCVConfig fields replaced on the preset (tests shrink it)
+    model_overrides: dict = field(default_factory=dict)  # MSCVConfig fields replaced on the preset (tests shrink it)
     procedural: dict = field(
         default_factory=dict
     )  # ProceduralStereoConfig fields replaced for data="procedural" (e.g. low_texture_prob)
@@ -65,6 +61,18 @@ class TrainConfig:
         return TrainConfig(**kw)
 
 
+# What the paper's three stages share: its model, batch 4 of 256 x 512 crops, its loss from step 0.
+_PAPER_RECIPE = TrainConfig(
+    model_preset="mscvnet",
+    batch_size=4,
+    crop=(256, 512),
+    lr_warmup_steps=0,
+    loss_warmup_steps=0,
+    num_workers=4,
+    checkpoint_every=5000,
+    validate_every=5000,
+)
+
 RECIPES: dict[str, TrainConfig] = {
     # (a) what runs here: procedural scenes on 2 CPU cores.
     # Weak texture is common on real roads and walls: three times the generator's default share
@@ -76,53 +84,28 @@ RECIPES: dict[str, TrainConfig] = {
         procedural={"low_texture_prob": 0.3, "wide_prob": 0.1}, ignore_out_of_view=True, lr=2e-4
     ),
     # (b) the paper's Scene Flow pre-training: batch 4, Adam 1e-4, 500k iterations.
-    "sceneflow": TrainConfig(
+    "sceneflow": replace(
+        _PAPER_RECIPE,
         name="sceneflow",
         data="sceneflow",
-        model_preset="mscvnet",
         steps=500_000,
-        batch_size=4,
-        crop=(256, 512),
         lr=1e-4,
         lr_schedule="constant",
-        lr_warmup_steps=0,
-        loss_warmup_steps=0,
-        num_workers=4,
-        checkpoint_every=5000,
         validate_every=10_000,
     ),
     # (c) the paper's KITTI fine-tuning: 2012 + 2015 together, 100k at 1e-4 then 50k at 1e-5.
-    "kitti-finetune": TrainConfig(
+    "kitti-finetune": replace(
+        _PAPER_RECIPE,
         name="kitti-finetune",
         data="kitti",
-        model_preset="mscvnet",
         steps=150_000,
-        batch_size=4,
-        crop=(256, 512),
         lr=1e-4,
         lr_schedule="piecewise",
         lr_milestones=((0, 1e-4), (100_000, 1e-5)),
-        lr_warmup_steps=0,
-        loss_warmup_steps=0,
-        num_workers=4,
-        checkpoint_every=5000,
-        validate_every=5000,
     ),
     # ... and the final 50k at 2e-5 on one KITTI dataset (run once per dataset, --data kitti2015 / kitti2012).
-    "kitti-final": TrainConfig(
-        name="kitti-final",
-        data="kitti2015",
-        model_preset="mscvnet",
-        steps=50_000,
-        batch_size=4,
-        crop=(256, 512),
-        lr=2e-5,
-        lr_schedule="constant",
-        lr_warmup_steps=0,
-        loss_warmup_steps=0,
-        num_workers=4,
-        checkpoint_every=5000,
-        validate_every=5000,
+    "kitti-final": replace(
+        _PAPER_RECIPE, name="kitti-final", data="kitti2015", steps=50_000, lr=2e-5, lr_schedule="constant"
     ),
 }
 
