@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from mscv_viz.baselines.sgbm import sgbm_disparity
-from mscv_viz.inference import load_model, run_model
+from mscv_viz.inference import load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
 from mscv_viz.ops.hardware import bf16_supported
 
@@ -103,8 +103,9 @@ def bench(
         for precision in precisions:
             for _ in range(2):
                 run_model(model, left, right, precision=precision)
+            # What a user waits for: predict() (the network, the left-right check and the fill).
             row[f"mscvnet_{precision}_s"] = _median_time(
-                lambda p=precision, a=left, b=right: run_model(model, a, b, precision=p), repeats
+                lambda p=precision, a=left, b=right: predict(a, b, model=model, precision=p), repeats
             )
             row[f"mscvnet_{precision}_stages_s"] = stage_times(model, left, right, precision)
             d = run_model(model, left, right, precision=precision).disparity
@@ -114,7 +115,7 @@ def bench(
             onnx_predictor(left, right)
             row["mscvnet_onnx_s"] = _median_time(lambda a=left, b=right: onnx_predictor(a, b), repeats)
             row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
-            d = onnx_predictor(left, right)
+            d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
             row["mscvnet_onnx_mean_abs_diff_px"] = float(np.abs(d - ref[0, 0].float().cpu().numpy()).mean())
         if batch > 1:
             lt = torch.from_numpy(left).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)

@@ -36,7 +36,7 @@ def _method_args(p: argparse.ArgumentParser) -> None:
         choices=METHOD_NAMES,
         default="mscvnet",
         help="mscvnet (the network, default), mscvnet-onnx (the same in ONNX Runtime), "
-        "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way",
+        "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way / sgbm-filtered (MODE_SGBM + uniqueness and speckle filters)",
     )
     add_model_arguments(p)
 
@@ -73,6 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="output by suffix: .pfm or .npy (float32 pixels), .png (KITTI uint16, d * 256)",
     )
     p.add_argument("--color", type=Path, default=None, help="also write a colour-mapped disparity PNG here")
+    p.add_argument(
+        "--holes",
+        action="store_true",
+        help="leave pixels that fail MSCVNet's left-right check (occluded, out of view) empty: NaN in "
+        ".pfm / .npy, 0 (invalid) in KITTI .png; default: filled from their consistent neighbours",
+    )
     _method_args(p)
 
     p = sub.add_parser("stages", help="dump every MSCVNet stage tensor of one pair to an .npz")
@@ -240,7 +246,7 @@ def cmd_predict(args) -> int:
         from mscv_viz.inference import validate_pair
 
         validate_pair(left, right, what=str(args.left))
-    method = get_method(args.method, args.weights, args.device, args.precision)
+    method = get_method(args.method, args.weights, args.device, args.precision, fill=not args.holes)
     disparity = method(left, right)
     write_disparity(args.output, disparity)
     log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)
@@ -455,8 +461,8 @@ def cmd_bench(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from mscv_viz.export import OnnxPredictor, export_onnx
-    from mscv_viz.inference import load_model, predict
+    from mscv_viz.export import OnnxPredictor, export_onnx, parity
+    from mscv_viz.inference import load_model
 
     model = load_model(args.weights)
     export_onnx(model, args.onnx)
@@ -465,12 +471,12 @@ def cmd_export(args) -> int:
         from mscv_viz.io.images import read_pair
 
         left, right = read_pair(*args.check)
-        delta = np.abs(
-            OnnxPredictor(args.onnx)(left, right) - predict(left, right, model=model, precision="fp32")
-        )
+        p = parity(OnnxPredictor(args.onnx), model, left, right)
         print(
-            f"ONNX Runtime vs PyTorch fp32 on {args.check[0].name}: "
-            f"max |delta d| {delta.max():.5f} px, mean {delta.mean():.5f} px"
+            f"ONNX Runtime vs PyTorch fp32 on {args.check[0].name}: max |delta d| {p['max_delta_px']:.5f} px, "
+            f"mean {p['mean_delta_px']:.5f} px; left-right verdicts agree on "
+            f"{100 * p['consistency_agreement']:.3f} % of pixels; final disparity within 0.05 px on "
+            f"{100 * p['final_within_0.05px']:.3f} %"
         )
     return 0
 

@@ -22,6 +22,7 @@ class MSCVConfig:
     head_radii: tuple[int, ...] = ()  # soft-argmin head: window half-widths at 1/4 res aggregating the costs
     head_gains: str = "per_pixel"  # with head_radii: window gains "per_pixel" (learned) or "fixed" (constants)
     regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
+    lr_check_px: float = 0.0  # soft-argmin head: left-right check threshold, full-res px (0 = off)
     exportable: bool = False  # volumes by index gathers instead of strided views: exports to ONNX
 
     @property
@@ -47,6 +48,8 @@ class MSCVConfig:
             raise ValueError(f"head_gains must be 'per_pixel' or 'fixed', got {self.head_gains!r}")
         if self.head_radii and self.head != "soft_argmin":
             raise ValueError("head_radii applies to the soft_argmin head only")
+        if self.lr_check_px < 0 or (self.lr_check_px > 0 and self.head != "soft_argmin"):
+            raise ValueError(f"lr_check_px needs the soft_argmin head and must be >= 0, got {self.lr_check_px}")
         if self.max_disp % 4 or self.max_disp < 8:
             raise ValueError(f"max_disp must be a multiple of 4 and >= 8, got {self.max_disp}")
 
@@ -76,7 +79,10 @@ PRESETS: dict[str, MSCVConfig] = {
     # What this project ships (see README): row 6 with a soft-argmin head over window-aggregated
     # costs and GroupNorm, which train far faster from nothing on 2 CPU cores than direct
     # regression with BatchNorm.
-    "mscvnet-fast": replace(_PAPER, head="soft_argmin", norm="group", head_radii=(1, 2, 4), head_gains="fixed"),
+    # Its left-right check (2 px) marks occluded, out-of-view and mismatched pixels for filling.
+    "mscvnet-fast": replace(
+        _PAPER, head="soft_argmin", norm="group", head_radii=(1, 2, 4), head_gains="fixed", lr_check_px=2.0
+    ),
 }
 PRESETS["mscvnet"] = PRESETS["table2-row6-mscvnet"]
 

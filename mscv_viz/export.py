@@ -27,13 +27,16 @@ def cache_dir() -> Path:
     return Path(os.environ.get("MSCV_VIZ_CACHE", Path.home() / ".cache" / "mscv_viz"))
 
 
-class _DisparityOnly(torch.nn.Module):
+class _Outputs(torch.nn.Module):
+    """The model's output as plain tensors: disparity, then the consistency mask where it checks."""
+
     def __init__(self, model: MSCVNet):
         super().__init__()
         self.model = model
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        return self.model(left, right).disparity
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = self.model(left, right)
+        return (out.disparity,) if out.consistent is None else (out.disparity, out.consistent)
 
 
 def exportable_copy(model: MSCVNet) -> MSCVNet:
@@ -45,7 +48,8 @@ def exportable_copy(model: MSCVNet) -> MSCVNet:
 
 def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None) -> Path:
     """Write `model` as ONNX with inputs `left`, `right` (1, 3, H, W) float32 RGB in [0, 1] and
-    output `disparity` (1, 1, H, W) pixels; H and W are dynamic. Written atomically."""
+    outputs `disparity` (1, 1, H, W) pixels and, where the model checks left-right consistency,
+    `consistent` (1, 1, H, W) bool; H and W are dynamic. Written atomically."""
     try:
         import onnx  # noqa: F401
         import onnxscript  # noqa: F401
@@ -55,7 +59,8 @@ def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None
         ) from e
     from mscv_viz.io.atomic import atomic_path
 
-    net = _DisparityOnly(exportable_copy(model))
+    net = _Outputs(exportable_copy(model))
+    output_names = ["disparity", "consistent"] if net.model.checks_consistency else ["disparity"]
     example = (torch.rand(1, 3, 96, 320), torch.rand(1, 3, 96, 320))
     H = torch.export.Dim("H", min=16, max=4096)
     W = torch.export.Dim("W", min=16, max=8192)
@@ -68,7 +73,7 @@ def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None
             optimize=False,
             verbose=False,
             input_names=["left", "right"],
-            output_names=["disparity"],
+            output_names=output_names,
             dynamic_shapes={"left": {2: H, 3: W}, "right": {2: H, 3: W}},
         )
     import onnx
@@ -85,7 +90,11 @@ def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None
 
 
 class OnnxPredictor:
-    """Runs an exported MSCVNet with ONNX Runtime on (H, W, 3) uint8 RGB pairs."""
+    """Runs an exported MSCVNet with ONNX Runtime on (H, W, 3) uint8 RGB pairs.
+
+    Calling it returns what `inference.predict` returns (inconsistent pixels filled, or NaN with
+    fill=False); `raw` returns the graph's outputs.
+    """
 
     def __init__(self, path: str | Path, threads: int = 0):
         try:
@@ -103,12 +112,48 @@ class OnnxPredictor:
             raise InputError(f"{path}: not a loadable ONNX model ({str(e).splitlines()[0][:120]})") from e
         self.path = Path(path)
 
-    def __call__(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    def raw(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(H, W) float32 disparity of every pixel and the (H, W) bool consistency mask (None
+        for graphs exported without the check)."""
         from mscv_viz.inference import validate_pair
 
         validate_pair(left, right)
         to = lambda im: np.ascontiguousarray(im.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0  # noqa: E731
-        return self.session.run(None, {"left": to(left), "right": to(right)})[0][0, 0]
+        outputs = self.session.run(None, {"left": to(left), "right": to(right)})
+        return outputs[0][0, 0], (outputs[1][0, 0].astype(bool) if len(outputs) > 1 else None)
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, fill: bool = True) -> np.ndarray:
+        from mscv_viz.ops.consistency import fill_inconsistent
+
+        disparity, consistent = self.raw(left, right)
+        if consistent is None:
+            return disparity
+        if fill:
+            return fill_inconsistent(disparity, consistent)
+        return np.where(consistent, disparity, np.nan).astype(np.float32)
+
+
+def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np.ndarray) -> dict[str, float]:
+    """ONNX Runtime against PyTorch fp32 on one pair: max / mean |delta d| of the raw disparities,
+    the fraction of pixels whose consistency verdict agrees (1.0 without the check), and the
+    fraction of final (filled) disparities within 0.05 px. A verdict can flip where the two
+    views' disparities differ by almost exactly the threshold; its filled value then differs."""
+    from mscv_viz.inference import disparity_to_numpy, run_model
+
+    d_onnx, c_onnx = predictor.raw(left, right)
+    out = run_model(model, left, right, precision="fp32")
+    d_torch = out.disparity[0, 0].float().numpy()
+    delta = np.abs(d_onnx - d_torch)
+    agree = 1.0
+    if c_onnx is not None and out.consistent is not None:
+        agree = float((c_onnx == out.consistent[0, 0].numpy()).mean())
+    final = np.abs(predictor(left, right) - disparity_to_numpy(out))
+    return {
+        "max_delta_px": float(delta.max()),
+        "mean_delta_px": float(delta.mean()),
+        "consistency_agreement": agree,
+        "final_within_0.05px": float((final < 0.05).mean()),
+    }
 
 
 def onnx_for_weights(weights: str | Path | None) -> Path:

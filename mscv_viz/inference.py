@@ -14,6 +14,7 @@ from mscv_viz.errors import InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
+from mscv_viz.ops.consistency import fill_inconsistent
 from mscv_viz.ops.hardware import bf16_supported
 
 log = logging.getLogger(__name__)
@@ -97,8 +98,25 @@ def predict(
     weights: str | Path | None = None,
     device: str = "cpu",
     precision: str = "auto",
+    fill: bool = True,
 ) -> np.ndarray:
-    """Disparity of a rectified RGB uint8 pair: (H, W) float32 pixels of the left image."""
+    """Disparity of a rectified RGB uint8 pair: (H, W) float32 pixels of the left image.
+
+    Where the model checks left-right consistency (config.lr_check_px > 0, the shipped model),
+    pixels that fail it are filled from their consistent neighbours (fill=True) or NaN (fill=False,
+    the holes SGBM leaves too).
+    """
     model = model or load_model(weights, device)
     out = run_model(model, left, right, precision=precision)
-    return out.disparity[0, 0].float().cpu().numpy()
+    return disparity_to_numpy(out, fill)
+
+
+def disparity_to_numpy(out: MSCVOutput, fill: bool = True, index: int = 0) -> np.ndarray:
+    """Pair `index` of a model output as (H, W) float32 pixels, inconsistent pixels filled or NaN."""
+    disparity = out.disparity[index, 0].float().cpu().numpy()
+    if out.consistent is None:
+        return disparity
+    consistent = out.consistent[index, 0].cpu().numpy()
+    if fill:
+        return fill_inconsistent(disparity, consistent)
+    return np.where(consistent, disparity, np.nan).astype(np.float32)

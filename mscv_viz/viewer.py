@@ -40,14 +40,14 @@ from mscv_viz.sinks.entities import FEATURE_STAGES
 
 log = logging.getLogger(__name__)
 
-VIEWER_METHODS = ("mscvnet", "sgbm", "sgbm3way")
+VIEWER_METHODS = ("mscvnet", "sgbm", "sgbm3way", "sgbm-filtered")
 
 
 @dataclass(frozen=True)
 class ViewerOptions:
     """What the viewer computes for each pair. app.py maps its flags onto these fields."""
 
-    method: str = "mscvnet"  # mscvnet, sgbm or sgbm3way
+    method: str = "mscvnet"  # mscvnet, sgbm, sgbm3way or sgbm-filtered
     weights: str | None = None  # checkpoint; None = shipped weights; "untrained" = random
     device: str = "cpu"  # torch device for MSCVNet
     precision: str = "auto"  # MSCVNet arithmetic: auto, bf16 or fp32
@@ -106,6 +106,8 @@ class FrameDiagnostics:
     curves: list[PixelCurves]
     max_depth_m: float
     timings: dict[str, float] = field(default_factory=dict)
+    # (H, W) bool: pixels that failed the model's left-right check and were filled (None: no check)
+    inconsistent: np.ndarray | None = None
     pair: str = ""  # the pair's name in its dataset (file names of its outputs); default: `name`
 
     def __post_init__(self) -> None:
@@ -154,6 +156,9 @@ class FrameDiagnostics:
             rows.append("| (no ground truth) | |")
         if self.mask is not None:
             rows.append(f"| discontinuity mask | {int(self.mask.sum())} px |")
+        if self.inconsistent is not None:
+            n = int(self.inconsistent.sum())
+            rows.append(f"| left-right check: filled | {n} px ({100 * n / self.inconsistent.size:.1f} %) |")
         out = [f"### {self.name} ({self.method})", "", *rows]
         if self.wta_metrics:
             out += [
@@ -181,6 +186,10 @@ class FrameDiagnostics:
             overlay = self.left.copy()
             overlay[cv2.dilate(self.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0] = (255, 0, 255)
             out[E.mask] = overlay
+        if self.inconsistent is not None:
+            overlay = self.left.copy()
+            overlay[self.inconsistent] = INCONSISTENT_RGB
+            out[E.inconsistent] = overlay
         if self.loss_weight is not None:
             out[E.loss_weight] = scalar_to_rgb(self.loss_weight, 1 - self.loss_lambda, 1.0, "viridis")
         if self.error_map is not None:
@@ -192,6 +201,9 @@ class FrameDiagnostics:
         for name, rgb in self.features.items():
             out[E.feature(name)] = rgb
         return out
+
+
+INCONSISTENT_RGB = (0, 255, 255)  # cyan: pixels the left-right check filled
 
 
 def parse_pixel(text: str) -> tuple[int, int]:
@@ -227,26 +239,30 @@ class Pipeline:
                 self.model = load_model(opt.weights, opt.device)
             self.weights = str(getattr(self.model, "provenance", {}).get("weights", opt.weights or UNTRAINED))
 
-    def _run_method(self, sample: StereoSample) -> tuple[np.ndarray, list[Volume], dict[str, np.ndarray]]:
+    def _run_method(
+        self, sample: StereoSample
+    ) -> tuple[np.ndarray, list[Volume], dict[str, np.ndarray], np.ndarray | None]:
+        """(prediction, volumes, feature images, pixels the left-right check filled or None)."""
         opt = self.options
         if opt.method == "mscvnet":
-            from mscv_viz.inference import run_model
+            from mscv_viz.inference import disparity_to_numpy, run_model
 
             out = run_model(
                 self.model, sample.left, sample.right, return_stages=True, precision=opt.precision
             )
             stages = out.stages
-            prediction = out.disparity[0, 0].float().cpu().numpy()
+            prediction = disparity_to_numpy(out, fill=True)
+            inconsistent = None if out.consistent is None else ~out.consistent[0, 0].cpu().numpy()
             features = {}
             for name in FEATURE_STAGES:
                 t = getattr(stages, name)
                 if t is not None:
                     features[name] = pca_rgb(t[0].float().cpu().numpy())
-            return prediction, volumes_from_stages(stages), features
+            return prediction, volumes_from_stages(stages), features, inconsistent
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
         prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)
-        return prediction, sgbm_volumes(sample.left, sample.right), {}
+        return prediction, sgbm_volumes(sample.left, sample.right), {}, None
 
     def check_pixels(self, shape: tuple[int, int]) -> None:
         """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""
@@ -280,7 +296,7 @@ class Pipeline:
             calib_warning = f"{sample.name} has no calibration: using the {calib.source}"
             log.warning(calib_warning)
 
-        prediction, volumes, features = self._run_method(sample)
+        prediction, volumes, features, inconsistent = self._run_method(sample)
         timings["method"] = time.perf_counter() - t0
 
         t = time.perf_counter()
@@ -358,6 +374,7 @@ class Pipeline:
             curves=curves,
             max_depth_m=opt.max_depth_m,
             timings=timings,
+            inconsistent=inconsistent,
         )
 
 
@@ -465,7 +482,7 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         "--method",
         choices=VIEWER_METHODS,
         default="mscvnet",
-        help="mscvnet (default: every stage) or OpenCV SGBM (sgbm, sgbm3way: its own SAD / SGM cost)",
+        help="mscvnet (default: every stage) or OpenCV SGBM (sgbm, sgbm3way, sgbm-filtered: its own SAD / SGM cost)",
     )
     from mscv_viz.cli import add_model_arguments
 

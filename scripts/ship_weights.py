@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -20,10 +21,17 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", type=Path)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    p.add_argument(
+        "--lr-check-px",
+        type=float,
+        default=2.0,
+        help="left-right check threshold stored in the shipped config (full-res px; 0 = off; default 2)",
+    )
     p.add_argument("--note", default="", help="a line of provenance to add (e.g. where the run stopped and why)")
     args = p.parse_args()
     payload = read_checkpoint(args.checkpoint)
     model, _ = model_from_checkpoint(args.checkpoint)
+    model.config = replace(model.config, lr_check_px=args.lr_check_px)  # inference-only: same weights
     training = payload.get("training", {})
     provenance = dict(payload.get("provenance", {}))
     provenance.update(

@@ -45,6 +45,18 @@ def test_predict_every_output_format(small_pair, tmp_path, capsys):
     assert colour.shape == (128, 320, 3) and colour.std() > 0
 
 
+def test_predict_holes_leaves_the_left_right_check_failures_empty(small_pair, tmp_path):
+    # The shipped model checks left-right consistency; --holes keeps what fails it empty.
+    filled, holes = tmp_path / "filled.npy", tmp_path / "holes.npy"
+    assert main(["predict", *_pair_args(small_pair), "--output", str(filled)]) == 0
+    assert main(["predict", *_pair_args(small_pair), "--output", str(holes), "--holes"]) == 0
+    filled, holes = np.load(filled), np.load(holes)
+    empty = np.isnan(holes)
+    assert np.isfinite(filled).all() and 0.01 < empty.mean() < 0.5
+    assert empty[:, :10].mean() > 0.5  # the left border: the right camera does not see it
+    np.testing.assert_array_equal(filled[~empty], holes[~empty])
+
+
 def test_predict_sgbm(small_pair, tmp_path):
     out = tmp_path / "sgbm.npy"
     assert main(["predict", *_pair_args(small_pair), "--output", str(out), "--method", "sgbm"]) == 0

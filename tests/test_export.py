@@ -27,16 +27,20 @@ def exported(tmp_path_factory):
 
 
 def test_parity_on_a_real_pair_of_another_size(exported):
-    from mscv_viz.export import OnnxPredictor
-    from mscv_viz.inference import load_model, predict
+    from mscv_viz.export import OnnxPredictor, parity
+    from mscv_viz.inference import load_model
 
     ckpt, onnx_path = exported
     left, right = read_pair(SAMPLE / "image_2" / "000000_10.png", SAMPLE / "image_3" / "000000_10.png")
     left, right = left[100:375, 300:941], right[100:375, 300:941]  # 641 x 275: odd, not the export size
-    d_onnx = OnnxPredictor(onnx_path)(left, right)
-    d_torch = predict(left, right, model=load_model(ckpt), precision="fp32")
-    assert d_onnx.shape == (275, 641)
-    assert np.abs(d_onnx - d_torch).max() < 0.05
+    predictor = OnnxPredictor(onnx_path)
+    d_onnx, consistent = predictor.raw(left, right)
+    assert d_onnx.shape == consistent.shape == (275, 641)
+    assert 0.3 < consistent.mean() < 1.0  # the exported graph checks left-right consistency
+    p = parity(predictor, load_model(ckpt), left, right)
+    assert p["max_delta_px"] < 0.05
+    assert p["consistency_agreement"] > 0.999
+    assert p["final_within_0.05px"] > 0.99
 
 
 def test_method_in_predict(exported, tmp_path):

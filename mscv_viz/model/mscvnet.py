@@ -39,11 +39,20 @@ from mscv_viz.ops.absdiff import ad_cost_volume
 from mscv_viz.ops.aggregate import box_filter
 from mscv_viz.ops.census import census_cost_volume
 from mscv_viz.ops.color import rgb_to_yuv
+from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
 from mscv_viz.ops.correlation import correlation_volume
 from mscv_viz.ops.pooling import mean_pool2x2
 
 PAD_MULTIPLE = 16
-STAGE_NAMES = ("census_ad_volume", "traditional_net", "unet_features", "correlation", "aggregation", "head")
+STAGE_NAMES = (
+    "census_ad_volume",
+    "traditional_net",
+    "unet_features",
+    "correlation",
+    "aggregation",
+    "head",
+    "left_right_check",
+)
 
 
 def stage(name: str):
@@ -264,7 +273,9 @@ class SoftArgminHead(nn.Module):
     def forward(
         self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
+        """(disparity at 1/2 resolution in 1/2-resolution pixels (B, 1, h, w), logits (B, D/2, h, w)).
+
+        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
             refined = refined.float()
             logits = self.correction(refined)
@@ -276,8 +287,8 @@ class SoftArgminHead(nn.Module):
             # channels-last logits of inference.
             prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device)
-            disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, H, W)
-        return 2.0 * F.interpolate(disparity_s2, scale_factor=2, mode="bilinear", align_corners=False), logits
+            disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, h, w)
+        return disparity_s2, logits
 
     def _cost_mix(
         self, volumes: list[tuple[torch.Tensor, float] | None], into: torch.Tensor | None = None
@@ -431,11 +442,21 @@ class MSCVNet(nn.Module):
 
         with stage("head"):
             disparity = self._head(s, n)
+        consistent = None
+        if self.checks_consistency:
+            with stage("left_right_check"):
+                consistent = self._left_right_check(s, extent_s2)
+            consistent = consistent[..., :H, :W]
         disparity = disparity[..., :H, :W]
         if not return_stages:
-            return MSCVOutput(disparity=disparity)
-        s.disparity = disparity
-        return MSCVOutput(disparity=disparity, stages=_crop_stages(s, H, W))
+            return MSCVOutput(disparity=disparity, consistent=consistent)
+        s.disparity, s.consistent = disparity, consistent
+        return MSCVOutput(disparity=disparity, consistent=consistent, stages=_crop_stages(s, H, W))
+
+    @property
+    def checks_consistency(self) -> bool:
+        """Whether forward returns `consistent`: lr_check_px > 0, at inference (not in training mode)."""
+        return self.config.lr_check_px > 0 and not self.training
 
     def _head(self, s: Stages, n: Normalisation) -> torch.Tensor:
         cfg = self.config
@@ -447,9 +468,24 @@ class MSCVNet(nn.Module):
                     (s.ad_u_cost_s2, n.u_std),
                     (s.ad_v_cost_s2, n.v_std),
                 ]
-            disparity, s.logits_s2 = self.head(s.refined_s2, volumes)
-            return disparity
+            s.disparity_s2, s.logits_s2 = self.head(s.refined_s2, volumes)
+            return 2.0 * F.interpolate(s.disparity_s2, scale_factor=2, mode="bilinear", align_corners=False)
         return self.head(s.refined_s2)
+
+    def _left_right_check(self, s: Stages, extent_s2: tuple[int, int]) -> torch.Tensor:
+        """(B, 1, 2h, 2w) bool at full resolution: the 1/2-resolution soft-argmin disparities of
+        the left and the right view (both from `logits_s2`) agree within lr_check_px / 2.
+
+        Checked over the image's own extent at 1/2 (not the replicate padding, whose right
+        columns would offer false partners), then nearest-neighbour up-sampled."""
+        with torch.autocast(device_type=s.logits_s2.device.type, enabled=False):
+            h, w = extent_s2
+            logits = s.logits_s2[..., :h, :w].float()
+            s.disparity_right_s2 = soft_argmin_rows(right_view_logits(logits, self.config.exportable)).unsqueeze(1)
+            consistent = left_right_consistent(
+                s.disparity_s2[:, 0, :h, :w].float(), s.disparity_right_s2[:, 0], self.config.lr_check_px / 2
+            )
+        return consistent.unsqueeze(1).repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)
 
 
 def _crop_stages(s: Stages, H: int, W: int) -> Stages:

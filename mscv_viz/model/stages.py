@@ -38,7 +38,10 @@ class Stages:
     hourglass2_s2: torch.Tensor | None = None  # (B, 32, h2, w2) the refined cost volume
     refined_s2: torch.Tensor | None = None  # (B, 32, h2, w2) what the head reads (= hourglass2_s2 with 2)
     logits_s2: torch.Tensor | None = None  # (B, D/2, h2, w2) soft-argmin head only: matching logits
+    disparity_s2: torch.Tensor | None = None  # (B, 1, h2, w2) soft-argmin head only: 1/2-res pixels
+    disparity_right_s2: torch.Tensor | None = None  # (B, 1, h2, w2) right view's, from logits_s2 (lr check)
     disparity: torch.Tensor | None = None  # (B, 1, H, W) full-resolution disparity, pixels
+    consistent: torch.Tensor | None = None  # (B, 1, H, W) bool left-right check (lr_check_px > 0)
 
     def items(self) -> list[tuple[str, torch.Tensor]]:
         """(name, tensor) of every stage that was computed, in pipeline order."""
@@ -49,5 +52,8 @@ class Stages:
 class MSCVOutput:
     """What `MSCVNet.forward` always returns."""
 
-    disparity: torch.Tensor  # (B, 1, H, W) pixels of the full-resolution input
+    disparity: torch.Tensor  # (B, 1, H, W) pixels of the full-resolution input, every pixel
+    # (B, 1, H, W) bool: passed the left-right check (config.lr_check_px > 0, eval mode only);
+    # the API's predict() fills the others (ops.consistency.fill_inconsistent)
+    consistent: torch.Tensor | None = None
     stages: Stages | None = None

@@ -6,6 +6,8 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `description` | TextDocument (markdown) | pair, method, weights, calibration, warnings |
 | `input/left`, `input/right` | EncodedImage (PNG) | the rectified pair |
 | `input/left/discontinuity` | SegmentationImage + AnnotationContext | the mask over the left image, 0 clear |
+| `input/left/inconsistent` | SegmentationImage + AnnotationContext | pixels failing MSCVNet's left-right |
+|  |  | check (occluded, out of view, mismatched), filled from their neighbours; 0 clear |
 | `input/left/pixels` | Points2D | the pixels of the cost curves |
 | `world` | ViewCoordinates RDF (static) | camera frame: x right, y down, z forward |
 | `world/camera` | Transform3D (static) | the left camera (identity: clouds are in its frame) |
@@ -52,6 +54,7 @@ class EntityPaths:
     left: str = "input/left"
     right: str = "input/right"
     mask: str = "input/left/discontinuity"
+    inconsistent: str = "input/left/inconsistent"
     pixels: str = "input/left/pixels"
     world: str = "world"
     camera: str = "world/camera"

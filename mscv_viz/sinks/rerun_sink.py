@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 APPLICATION_ID = "mscv_viz"
 TIMELINE = "frame"
 MASK_CLASSES = [(0, "smooth", (0, 0, 0, 0)), (1, "discontinuity", (255, 0, 255, 255))]
+INCONSISTENT_CLASSES = [(0, "consistent", (0, 0, 0, 0)), (1, "filled: failed the left-right check", (0, 255, 255, 255))]
 CURVE_COLORS = {
     "census": (255, 150, 30),
     "ad_u": (40, 200, 255),
@@ -61,7 +62,7 @@ def _slider_index(frame: FrameDiagnostics, stride: int) -> int:
 def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
     """Tabs: Overview, Cost volumes, Features, Mask and errors, 3D (built from the first frame)."""
     image = rrb.Spatial2DView
-    left_only = ["+ $origin/**", f"- {E.mask}"]
+    left_only = ["+ $origin/**", f"- {E.mask}", f"- {E.inconsistent}"]
     overview = rrb.Grid(
         image(origin=E.left, contents=left_only, name="left (+ curve pixels)"),
         image(origin=E.right, name="right"),
@@ -116,6 +117,11 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
     mask_tab = rrb.Grid(
         image(
             origin=E.left, contents=["+ $origin", f"+ {E.mask}"], name="discontinuity mask on the left image"
+        ),
+        image(
+            origin=E.left,
+            contents=["+ $origin", f"+ {E.inconsistent}"],
+            name="left-right check: filled pixels (cyan) on the left image",
         ),
         image(origin=E.loss_weight, name="loss weight 1 - lambda * mask"),
         image(origin=E.error_map, name="KITTI error map"),
@@ -279,6 +285,7 @@ class RerunSink:
         self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
         self.rec.log(E.world, rr.ViewCoordinates.RDF, static=True)
         self.rec.log(E.mask, rr.AnnotationContext(MASK_CLASSES), static=True)
+        self.rec.log(E.inconsistent, rr.AnnotationContext(INCONSISTENT_CLASSES), static=True)
         self.rec.log(
             E.camera, rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True
         )  # the cloud lives in the camera's frame
@@ -347,6 +354,10 @@ class RerunSink:
             )
         if frame.error_map is not None:
             rec.log(E.error_map, _png(frame.error_map))
+        if frame.inconsistent is not None:
+            rec.log(E.inconsistent, rr.SegmentationImage(frame.inconsistent.astype(np.uint8), opacity=0.6))
+        else:
+            rec.log(E.inconsistent, rr.Clear(recursive=False))
         extra = (
             {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
         )

@@ -178,3 +178,33 @@ def test_traditional_inference_path_matches_the_training_path():
     torch.testing.assert_close(got, expect, rtol=1e-4, atol=1e-4)
     channels = t._stack_normalised(census, ad_u, ad_v, n)
     torch.testing.assert_close(channels[:, 3 * 7 + 1], (ad_u[:, 7] - n.u_mean) / n.u_std)  # channel 3d + k
+
+
+def test_left_right_check_finds_the_out_of_view_border():
+    # Right = left shifted by 12 px: left columns x < 12 have no partner in the right image. The
+    # untrained fast model (fixed-window census + AD) matches the rest, and its left-right check
+    # flags the border and keeps the interior.
+    cfg = small("mscvnet-fast")
+    assert cfg.lr_check_px == 2.0
+    model = MSCVNet(cfg).eval()
+    g = torch.Generator().manual_seed(0)
+    wide = torch.nn.functional.interpolate(torch.rand(1, 3, 32, 80, generator=g), scale_factor=2, mode="nearest")
+    left, right = wide[..., 12:140], wide[..., 24:152]  # left(x) = right(x - 12)
+    with torch.no_grad():
+        out = model(left, right, return_stages=True)
+    ok = out.consistent[0, 0]
+    assert out.consistent.shape == out.disparity.shape and ok.dtype == torch.bool
+    assert ok[:, :8].float().mean() < 0.2
+    assert ok[:, 24:-8].float().mean() > 0.9
+    assert (out.disparity[0, 0, :, 24:-8][ok[:, 24:-8]] - 12).abs().median() < 1
+    assert out.stages.disparity_right_s2.shape == out.stages.disparity_s2.shape == (1, 1, 32, 64)
+
+
+def test_left_right_check_only_at_inference_and_only_where_configured():
+    left, right = torch.rand(1, 3, 32, 64), torch.rand(1, 3, 32, 64)
+    model = MSCVNet(small("mscvnet-fast"))
+    assert model.train()(left, right).consistent is None
+    assert model.eval()(left, right).consistent is not None
+    assert MSCVNet(small("mscvnet-fast", lr_check_px=0.0)).eval()(left, right).consistent is None
+    with pytest.raises(ValueError, match="lr_check_px"):
+        MSCVConfig(lr_check_px=2.0)  # the regression head has no logits to check

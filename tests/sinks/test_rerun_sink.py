@@ -60,6 +60,8 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
         (E.right, "EncodedImage:blob", "EncodedImage"),
         (E.mask, "SegmentationImage:buffer", "SegmentationImage"),
         (E.mask, "AnnotationContext:context", "AnnotationContext"),
+        (E.inconsistent, "SegmentationImage:buffer", "SegmentationImage"),
+        (E.inconsistent, "AnnotationContext:context", "AnnotationContext"),
         (E.pixels, "Points2D:positions", "Points2D"),
         (E.world, "ViewCoordinates:xyz", "ViewCoordinates"),
         (E.camera, "Transform3D:translation", "Transform3D"),
@@ -128,6 +130,8 @@ def test_values_come_back(frame, tmp_path):
     assert len(points) == len(voxel_downsample(frame.cloud, 0.05)) > 0
     mask = cols[("/" + E.mask, "SegmentationImage:buffer")][0].as_py()[0]
     assert len(mask) == frame.mask.size and sum(mask) == int(frame.mask.sum())
+    filled = cols[("/" + E.inconsistent, "SegmentationImage:buffer")][0].as_py()[0]
+    assert len(filled) == frame.inconsistent.size and sum(filled) == int(frame.inconsistent.sum()) > 0
     assert "UNTRAINED" in cols[("/" + E.description, "TextDocument:text")][0].as_py()[0]
 
 
