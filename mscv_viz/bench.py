@@ -18,7 +18,7 @@ import torch
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.inference import load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
-from mscv_viz.ops.hardware import bf16_supported
+from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
 
 SAMPLE = Path(__file__).resolve().parent / "samples" / "kitti2015" / "training"
 
@@ -91,6 +91,7 @@ def bench(
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "malloc_keeps_freed_memory": keep_freed_memory(),
         "sizes": [],
     }
     for size in sizes:

@@ -20,3 +20,39 @@ def fast_exact_dtype(device: torch.device) -> torch.dtype:
     if device.type == "cuda" or (device.type == "cpu" and bf16_supported()):
         return torch.bfloat16
     return torch.float32
+
+
+_ALLOCATOR_TUNED: bool | None = None
+M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4  # glibc mallopt() parameters (malloc.h)
+
+
+def keep_freed_memory() -> bool:
+    """Make glibc's malloc keep freed blocks for reuse instead of returning them to the system.
+
+    By default glibc serves every block over 32 MB (each cost volume here is 22-45 MB) with a
+    fresh mmap and unmaps it when freed, so every forward pass page-faults its volumes in again:
+    on the KITTI pair on this machine's 2 cores, predict() took 705 ms (median of 20) that way and
+    487 ms with mmap off and trimming at 1 GiB. The price: resident memory stays at its peak
+    between pairs (1.03 GB instead of falling back to 0.61 GB; it does not grow further).
+    Process-wide and permanent, so it is done once, on Linux with glibc only;
+    MSCV_VIZ_MALLOC_TUNING=0 turns it off. Returns whether it is in effect.
+    """
+    global _ALLOCATOR_TUNED
+    if _ALLOCATOR_TUNED is not None:
+        return _ALLOCATOR_TUNED
+    _ALLOCATOR_TUNED = False
+    import os
+    import platform
+
+    if os.environ.get("MSCV_VIZ_MALLOC_TUNING", "1") == "0" or platform.system() != "Linux":
+        return False
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        _ALLOCATOR_TUNED = bool(libc.mallopt(M_MMAP_MAX, 0)) and bool(libc.mallopt(M_TRIM_THRESHOLD, 1 << 30))
+    except (OSError, AttributeError):
+        pass
+    return _ALLOCATOR_TUNED
