@@ -96,23 +96,50 @@ class TraditionalVolume(nn.Module):
         )
 
     def volumes(self, left_s2: torch.Tensor, right_s2: torch.Tensor, extent: tuple[int, int]):
-        """Raw volumes on the un-padded extent (h2, w2), then replicate-padded to the network size."""
+        """Raw volumes on the un-padded extent (h2, w2), then replicate-padded to the network size.
+
+        Returns (yuv_left, yuv_right, census, ad_u, ad_v, planar). At inference (no grad, not
+        exportable) the three volumes are computed straight into one channels-last buffer of the
+        compute dtype (bf16 under autocast), census, U and V planes side by side in each pixel:
+        `planar` is that buffer as (B, 3D, H, W), the first 1x1 convolution reads it as is, and
+        census / ad_u / ad_v are views of it. Elsewhere planar is None and the volumes are fp32.
+        """
         h, w = extent
         yuv_l, yuv_r = rgb_to_yuv(left_s2.float()), rgb_to_yuv(right_s2.float())
         yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
-        method = "gather" if self.exportable else "matmul"
-        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, method)
-        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "gather" if self.exportable else "index")
-        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "gather" if self.exportable else "index")
-        pad = (0, left_s2.shape[-1] - w, 0, left_s2.shape[-2] - h)
-        census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
-        return yuv_l, yuv_r, census, ad_u, ad_v
+        if torch.is_grad_enabled() or self.exportable:
+            method = "gather" if self.exportable else "matmul"
+            census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, method)
+            ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "gather" if self.exportable else "index")
+            ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "gather" if self.exportable else "index")
+            pad = (0, left_s2.shape[-1] - w, 0, left_s2.shape[-2] - h)
+            census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
+            return yuv_l, yuv_r, census, ad_u, ad_v, None
+        buffer = self._planar_buffer(left_s2)  # (B, H, W, 3, D)
+        census, ad_u, ad_v = (buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3))
+        census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "matmul", out=census[..., :h, :w])
+        ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "index", out=ad_u[..., :h, :w])
+        ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "index", out=ad_v[..., :h, :w])
+        buffer[:, h:, :w] = buffer[:, h - 1 : h, :w]  # replicate padding, in place
+        buffer[:, :, w:] = buffer[:, :, w - 1 : w]
+        planar = buffer.flatten(3).permute(0, 3, 1, 2)
+        return yuv_l, yuv_r, census, ad_u, ad_v, planar
 
-    def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
+    def _planar_buffer(self, like: torch.Tensor) -> torch.Tensor:
+        """Uninitialised (B, H, W, 3, D) in the compute dtype (bf16 under autocast)."""
+        B, _, H, W = like.shape
+        kind = like.device.type
+        dtype = torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else torch.float32
+        return torch.empty((B, H, W, 3, self.num_disp), dtype=dtype, device=like.device)
+
+    def forward(
+        self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation, planar: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """planar: the buffer `volumes` returns at inference (else the three volumes are stacked)."""
         if torch.is_grad_enabled() or self.exportable:
             reduced = self.reduce(self._stack_normalised(census, ad_u, ad_v, n))
         else:
-            reduced = self._reduce_inference(census, ad_u, ad_v, n)
+            reduced = self._reduce_inference(census, ad_u, ad_v, n, planar)
         return self.harvest(torch.cat([reduced, left_s2_normalised.to(reduced.dtype)], dim=1))
 
     @staticmethod
@@ -124,28 +151,30 @@ class TraditionalVolume(nn.Module):
         )  # (B, D, 3, H, W)
         return stacked.flatten(1, 2)
 
-    def _reduce_inference(self, census, ad_u, ad_v, n: Normalisation) -> torch.Tensor:
+    def _reduce_inference(self, census, ad_u, ad_v, n: Normalisation, planar: torch.Tensor | None) -> torch.Tensor:
         """`reduce` of the stacked volume in fewer passes over memory, the same function.
 
         The per-channel normalisation is folded into the first 1x1 convolution (weights scaled,
-        a bias added), and the three raw volumes are interleaved straight into one channels-last
-        tensor of the compute dtype (bf16 under autocast), which that convolution reads as is.
+        a bias added), and its input channels are permuted from the paper's interleaved order
+        (3 d + k) to the planar order of the volumes' buffer (k D + d), which it reads as is.
+        Without `planar` the three volumes are first copied into such a buffer.
         """
         conv = self.reduce[0][0]
-        B, D, H, W = census.shape
-        kind = census.device.type
-        dtype = torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else census.dtype
-        mean = census.new_tensor([n.census_mean, n.u_mean, n.v_mean]).repeat(D)
-        std = census.new_tensor([n.census_std, n.u_std, n.v_std]).repeat(D)
-        weight = conv.weight.float() / std.view(1, -1, 1, 1)
+        D = self.num_disp
+        if planar is None:
+            buffer = self._planar_buffer(census)
+            for k, volume in enumerate((census, ad_u, ad_v)):
+                buffer[:, :, :, k] = volume.permute(0, 2, 3, 1)
+            planar = buffer.flatten(3).permute(0, 3, 1, 2)
+        mean = census.new_tensor([n.census_mean, n.u_mean, n.v_mean]).float().repeat_interleave(D)
+        std = census.new_tensor([n.census_std, n.u_std, n.v_std]).float().repeat_interleave(D)
+        cout = conv.weight.shape[0]
+        weight = conv.weight.float().view(cout, D, 3).transpose(1, 2).reshape(cout, 3 * D, 1, 1)
+        weight = weight / std.view(1, -1, 1, 1)
         bias = -(weight.flatten(1) * mean).sum(dim=1)
         if conv.bias is not None:
             bias = bias + conv.bias.float()
-        x = torch.empty((B, H, W, D, 3), dtype=dtype, device=census.device)
-        for k, volume in enumerate((census, ad_u, ad_v)):
-            x[..., k] = volume.permute(0, 2, 3, 1)
-        x = x.view(B, H, W, 3 * D).permute(0, 3, 1, 2)  # channels-last (B, 3D, H, W)
-        y = F.conv2d(x, weight.to(dtype), bias.to(dtype))
+        y = F.conv2d(planar, weight.to(planar.dtype), bias.to(planar.dtype))
         for layer in list(self.reduce[0])[1:]:
             y = layer(y)
         return self.reduce[1:](y)
@@ -401,7 +430,7 @@ class MSCVNet(nn.Module):
         guidance = None
         if cfg.use_traditional:
             with torch.no_grad(), stage("census_ad_volume"):
-                s.yuv_left_s2, s.yuv_right_s2, s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2 = (
+                s.yuv_left_s2, s.yuv_right_s2, s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, planar = (
                     self.traditional.volumes(left_s2, right_s2, extent_s2)
                 )
             with stage("traditional_net"):
@@ -411,7 +440,9 @@ class MSCVNet(nn.Module):
                     s.ad_v_cost_s2,
                     (left_s2 - n.image_mean) / n.image_std,
                     n,
+                    planar,
                 )
+                del planar
                 guidance = self.guidance(s.traditional_s2)
             s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
         if cfg.use_correlation:

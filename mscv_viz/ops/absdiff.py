@@ -7,7 +7,9 @@ import torch
 from mscv_viz.ops.shift import gathered_volume, indexed_volume, shifted_volume
 
 
-def ad_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, method: str = "loop") -> torch.Tensor:
+def ad_cost_volume(
+    left: torch.Tensor, right: torch.Tensor, num_disp: int, method: str = "loop", out: torch.Tensor | None = None
+) -> torch.Tensor:
     """|left(x) - right(x - d)| of one channel.
 
     left, right: (B, 1, H, W) float (U or V of YUV). Returns (B, num_disp, H, W) cost in the
@@ -17,11 +19,14 @@ def ad_cost_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, metho
     comes out in channels-last memory like the census and correlation volumes). Alone, "index"
     is slower (27 vs 16 ms for 96 x 188 x 621 here); inside the whole network the two measured
     the same within noise (730-786 vs 755-760 ms per KITTI pair).
+    out: ("index" only) a (B, num_disp, H, W) tensor or view the volume is written into.
     """
+    if out is not None and method != "index":
+        raise ValueError(f"out= needs method='index', not {method!r}")
     if method == "gather":
         return gathered_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: (a - b).abs())
     if method == "index":
-        return indexed_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: b.sub_(a).abs_())
+        return indexed_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: b.sub_(a).abs_(), out=out)
     if method != "loop":
         raise ValueError(f"unknown AD method {method!r}; choose loop, gather or index")
     return shifted_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: (a - b).abs())

@@ -90,13 +90,18 @@ def hamming_cost_volume_bits(
 
 
 def hamming_cost_volume_matmul(
-    bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int, band: str = "strided"
+    bits_left: torch.Tensor,
+    bits_right: torch.Tensor,
+    num_disp: int,
+    band: str = "strided",
+    out: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The same volume as a banded matrix product: |a| + |b| - 2 a.b over the 24 bit channels.
 
     Both popcounts ride along as extra channels (left [-2a, 1, |a|] . right [b, |b|, 1]), so one
     product gives the distance. Every operand and result is a small integer, exact in bf16, so
-    the product runs in bf16 where that is fast (`fast_exact_dtype`); returns float32.
+    the product runs in bf16 where that is fast (`fast_exact_dtype`); returns float32, or
+    writes into `out` ("strided" band only; any dtype holding 0..24 exactly) and returns it.
     """
     with torch.autocast(device_type=bits_left.device.type, enabled=False):
         # "gather" is the ONNX path: fp32 there, as ONNX Runtime's CPU kernels lack most bf16 ops.
@@ -105,6 +110,8 @@ def hamming_cost_volume_matmul(
         ones = torch.ones_like(bl[:, :1])
         left = torch.cat([-2.0 * bl, ones, bl.sum(1, keepdim=True)], 1)
         right = torch.cat([br, br.sum(1, keepdim=True), ones], 1)
+        if out is not None:
+            return banded_dot_volume(left, right, num_disp, band=band, out=out)
         return banded_dot_volume(left, right, num_disp, band=band).float()
 
 
@@ -112,17 +119,24 @@ CENSUS_METHODS = ("matmul", "gather", "swar", "bits")
 
 
 def census_cost_volume(
-    y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, method: str = "matmul"
+    y_left: torch.Tensor,
+    y_right: torch.Tensor,
+    num_disp: int,
+    method: str = "matmul",
+    out: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24.
 
     method: "matmul" (fast default), "gather" (the matmul path with an ONNX-exportable band
     gather), "swar" (packed codes) or "bits" (float bit channels, one slice per disparity).
+    out: ("matmul" only) a (B, num_disp, H, W) tensor or view written in place and returned.
     """
+    if out is not None and method != "matmul":
+        raise ValueError(f"out= needs method='matmul', not {method!r}")
     if method in ("matmul", "gather"):
         band = "strided" if method == "matmul" else "gather"
         return hamming_cost_volume_matmul(
-            census_bits(y_left.float()), census_bits(y_right.float()), num_disp, band
+            census_bits(y_left.float()), census_bits(y_right.float()), num_disp, band, out
         )
     if method == "swar":
         return hamming_cost_volume(census_transform(y_left), census_transform(y_right), num_disp)

@@ -44,7 +44,12 @@ def shifted_volume(
 
 
 def banded_dot_volume(
-    left: torch.Tensor, right: torch.Tensor, num_disp: int, block: int = 128, band: str = "strided"
+    left: torch.Tensor,
+    right: torch.Tensor,
+    num_disp: int,
+    block: int = 128,
+    band: str = "strided",
+    out: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """vol[:, d, y, x] = sum_c left[:, c, y, x] * right[:, c, y, x - d], with the border rule above.
 
@@ -58,6 +63,8 @@ def banded_dot_volume(
     band: "strided" reads the band as a strided view (fastest); "gather" gathers it with an index
     tensor in one block of the whole width (a Python loop over blocks would freeze the export's
     width), which exports to ONNX (MatMul + GatherElements) with dynamic image sizes.
+    out: ("strided" only) a (B, num_disp, H, W) tensor or view to write the volume into, in its
+    own dtype (e.g. one plane of a larger buffer); returned.
     """
     if left.shape != right.shape:
         raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} differ")
@@ -75,7 +82,9 @@ def banded_dot_volume(
         return torch.gather(prod, 2, idx.expand(B * H, W, D)).reshape(B, H, W, D).permute(0, 3, 1, 2)
     # Channels-last memory ((B, H, W, D) order): the band of each block is written contiguously,
     # and the convolutions and the head that read the volume want that layout anyway.
-    vol = torch.empty(
+    if out is not None and out.shape != (B, D, H, W):
+        raise ValueError(f"out is {tuple(out.shape)}, the volume {(B, D, H, W)}")
+    vol = out if out is not None else torch.empty(
         (B, D, H, W),
         dtype=torch.promote_types(left.dtype, right.dtype),
         device=left.device,
@@ -114,9 +123,12 @@ def gathered_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair
     return pair_fn(left.unsqueeze(1).expand(B, D, H, W), shifted)
 
 
-def indexed_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn) -> torch.Tensor:
+def indexed_volume(
+    left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn, out: torch.Tensor | None = None
+) -> torch.Tensor:
     """The same volume as `gathered_volume`, indexed in (B, H, W, D) order: returned as a
-    (B, D, H, W) view of channels-last memory.
+    (B, D, H, W) view of channels-last memory, or copied into `out` (a (B, D, H, W) tensor or
+    view, any dtype) and `out` returned.
 
     pair_fn gets left (B, H, W, 1) and the freshly indexed right (B, H, W, D), which it may
     overwrite in place.
@@ -125,4 +137,5 @@ def indexed_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_
     x = torch.arange(W, device=left.device).view(W, 1)
     d = torch.arange(D, device=left.device).view(1, D)
     shifted = _pad_left_edge(right, D)[..., x - d + (D - 1)]
-    return pair_fn(left.unsqueeze(-1), shifted).permute(0, 3, 1, 2)
+    vol = pair_fn(left.unsqueeze(-1), shifted).permute(0, 3, 1, 2)
+    return vol if out is None else out.copy_(vol)

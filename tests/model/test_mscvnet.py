@@ -180,6 +180,21 @@ def test_traditional_inference_path_matches_the_training_path():
     torch.testing.assert_close(channels[:, 3 * 7 + 1], (ad_u[:, 7] - n.u_mean) / n.u_std)  # channel 3d + k
 
 
+def test_planar_volume_buffer_gives_the_training_path_disparity():
+    # At inference the volumes are computed into one planar buffer (with in-place replicate
+    # padding) that the permuted first 1x1 conv reads; with grad enabled they are computed,
+    # padded and stacked separately. Same function: odd sizes exercise the padding.
+    torch.manual_seed(8)
+    model = MSCVNet(small("mscvnet-fast")).eval()
+    left, right = torch.rand(1, 3, 45, 83), torch.rand(1, 3, 45, 83)
+    with torch.no_grad():
+        fast = model(left, right, return_stages=True).stages
+    reference = model(left, right, return_stages=True).stages  # grad enabled: the training path
+    assert fast.census_cost_s2.stride()[1] == 1  # a view of the planar buffer
+    for name in ("census_cost_s2", "ad_u_cost_s2", "ad_v_cost_s2", "traditional_s2", "disparity"):
+        torch.testing.assert_close(getattr(fast, name), getattr(reference, name).detach(), rtol=1e-4, atol=1e-4)
+
+
 def test_left_right_check_finds_the_out_of_view_border():
     # Right = left shifted by 12 px: left columns x < 12 have no partner in the right image. The
     # untrained fast model (fixed-window census + AD) matches the rest, and its left-right check

@@ -36,3 +36,16 @@ def test_index_path_identical_and_channels_last():
         assert d == 1 or vol.is_contiguous(memory_format=torch.channels_last)
     with pytest.raises(ValueError, match="unknown AD method"):
         ad_cost_volume(left, right, 4, "nope")
+
+
+def test_index_path_writes_into_a_plane_of_a_larger_buffer():
+    # The network computes U and V volumes straight into one (B, H, W, 3, D) buffer.
+    torch.manual_seed(4)
+    left, right = torch.rand(2, 1, 6, 40), torch.rand(2, 1, 6, 40)
+    buffer = torch.zeros(2, 6, 40, 3, 9)
+    plane = buffer[:, :, :, 1].permute(0, 3, 1, 2)
+    assert ad_cost_volume(left, right, 9, "index", out=plane) is plane
+    assert torch.equal(buffer[:, :, :, 1].permute(0, 3, 1, 2), ad_cost_volume(left, right, 9, "loop"))
+    assert not buffer[:, :, :, (0, 2)].any()  # the other planes are untouched
+    with pytest.raises(ValueError, match="out= needs"):
+        ad_cost_volume(left, right, 9, "loop", out=plane)

@@ -1,3 +1,4 @@
+import pytest
 import torch
 import torch.nn.functional
 
@@ -91,3 +92,15 @@ def test_module_twin_agrees():
 def test_width_below_disparity_range_is_defined():
     vol = census_cost_volume(torch.rand(1, 1, 8, 10), torch.rand(1, 1, 8, 10), 16)
     assert vol.shape == (1, 16, 8, 10) and torch.isfinite(vol).all()
+
+
+def test_matmul_path_writes_into_a_bf16_plane_exactly():
+    torch.manual_seed(6)
+    yl, yr = torch.rand(1, 1, 9, 50), torch.rand(1, 1, 9, 50)
+    buffer = torch.full((1, 9, 50, 3, 20), -1.0, dtype=torch.bfloat16)
+    plane = buffer[:, :, :, 0].permute(0, 3, 1, 2)
+    census_cost_volume(yl, yr, 20, "matmul", out=plane)
+    assert torch.equal(plane.float(), census_cost_volume(yl, yr, 20, "swar"))  # 0..24 is exact in bf16
+    assert (buffer[:, :, :, 1:] == -1).all()
+    with pytest.raises(ValueError, match="out= needs"):
+        census_cost_volume(yl, yr, 20, "bits", out=plane)
