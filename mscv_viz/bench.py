@@ -21,6 +21,7 @@ from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
 from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
 
 SAMPLE = Path(__file__).resolve().parent / "samples" / "kitti2015" / "training"
+HALF_SCALE = 0.5  # the input scale bench also times (`mscv predict --scale`)
 
 
 def load_bench_pair(size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +113,13 @@ def bench(
             d = run_model(model, left, right, precision=precision).disparity
             row[f"mscvnet_{precision}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
             row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
+        # The speed knob: the network on the pair resized by HALF_SCALE (predict(scale=...)).
+        best = precisions[-1]
+        predict(left, right, model=model, precision=best, scale=HALF_SCALE)
+        row["mscvnet_half_scale_s"] = _median_time(
+            lambda a=left, b=right: predict(a, b, model=model, precision=best, scale=HALF_SCALE), repeats
+        )
+        row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
         if onnx_predictor is not None:
             onnx_predictor(left, right)
             row["mscvnet_onnx_s"] = _median_time(lambda a=left, b=right: onnx_predictor(a, b), repeats)
@@ -160,6 +168,10 @@ def _format_row(row: dict, precisions: list[str]) -> str:
             f"{row[f'ratio_{name}_vs_sgbm']:.2f}; |d - d_fp32| {row[f'mscvnet_{name}_mean_abs_diff_px']:.3f} px)"
             f"\n    stages ms: {stages}"
         )
+    lines.append(
+        f"  MSCVNet {precisions[-1]} at input scale {HALF_SCALE}: {row['mscvnet_half_scale_s'] * 1e3:.0f} ms  "
+        f"(MSCVNet / SGBM = {row['ratio_half_scale_vs_sgbm']:.2f}; less accurate, see the README)"
+    )
     if "mscvnet_onnx_s" in row:
         lines.append(f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
                      f"{row['ratio_onnx_vs_sgbm']:.2f}; |d - d_fp32| {row['mscvnet_onnx_mean_abs_diff_px']:.4f} px)")

@@ -38,6 +38,13 @@ def _method_args(p: argparse.ArgumentParser) -> None:
         help="mscvnet (the network, default), mscvnet-onnx (the same in ONNX Runtime), "
         "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way / sgbm-filtered (MODE_SGBM + uniqueness and speckle filters)",
     )
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="mscvnet: run the network on the pair resized by this factor in (0, 1] and up-sample its "
+        "disparity (0.5: about 4x faster, less accurate; see the README's Speed section); default 1",
+    )
     add_model_arguments(p)
 
 
@@ -246,7 +253,9 @@ def cmd_predict(args) -> int:
         from mscv_viz.inference import validate_pair
 
         validate_pair(left, right, what=str(args.left))
-    method = get_method(args.method, args.weights, args.device, args.precision, fill=not args.holes)
+    method = get_method(
+        args.method, args.weights, args.device, args.precision, fill=not args.holes, scale=args.scale
+    )
     disparity = method(left, right)
     write_disparity(args.output, disparity)
     log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)
@@ -330,7 +339,9 @@ def cmd_eval(args) -> int:
         from mscv_viz.methods import get_method
 
         rows, summary = evaluate_dataset(
-            args.dataset, dataset, method=get_method(args.method, args.weights, args.device, args.precision)
+            args.dataset,
+            dataset,
+            method=get_method(args.method, args.weights, args.device, args.precision, scale=args.scale),
         )
         method = args.method
     _print_table(rows, summary, f"{args.dataset} ({method})")

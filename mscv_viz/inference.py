@@ -101,16 +101,39 @@ def predict(
     device: str = "cpu",
     precision: str = "auto",
     fill: bool = True,
+    scale: float = 1.0,
 ) -> np.ndarray:
     """Disparity of a rectified RGB uint8 pair: (H, W) float32 pixels of the left image.
 
     Where the model checks left-right consistency (config.lr_check_px > 0, the shipped model),
     pixels that fail it are filled from their consistent neighbours (fill=True) or NaN (fill=False,
     the holes SGBM leaves too).
+
+    scale < 1 trades accuracy for speed: the pair is area-resized by `scale`, the network runs
+    there, and its disparity is bilinearly up-sampled to H x W and multiplied by the width ratio
+    (holes nearest-neighbour). At 0.5 it takes about a quarter of the time.
     """
+    if not 0 < scale <= 1:
+        raise InputError(f"scale must be in (0, 1], got {scale}")
     model = model or load_model(weights, device)
-    out = run_model(model, left, right, precision=precision)
-    return disparity_to_numpy(out, fill)
+    if scale == 1:
+        return disparity_to_numpy(run_model(model, left, right, precision=precision), fill)
+    H, W = left.shape[:2]
+    size = (max(1, round(W * scale)), max(1, round(H * scale)))
+    if min(size) < MIN_INPUT_SIZE:
+        raise InputError(
+            f"scale {scale}: {W}x{H} becomes {size[0]}x{size[1]}, below MSCVNet's {MIN_INPUT_SIZE} px minimum"
+        )
+    import cv2
+
+    small = [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (left, right)]
+    out = run_model(model, *small, precision=precision)
+    filled = cv2.resize(disparity_to_numpy(out, fill=True), (W, H), interpolation=cv2.INTER_LINEAR)
+    filled *= W / size[0]
+    if fill or out.consistent is None:
+        return filled
+    consistent = cv2.resize(out.consistent[0, 0].numpy().astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST)
+    return np.where(consistent > 0, filled, np.nan).astype(np.float32)
 
 
 def disparity_to_numpy(out: MSCVOutput, fill: bool = True, index: int = 0) -> np.ndarray:

@@ -17,6 +17,7 @@ def get_method(
     device: str = "cpu",
     precision: str = "auto",
     fill: bool = True,
+    scale: float = 1.0,
 ) -> MethodFn:
     """A method by name: 'mscvnet' (PyTorch), 'mscvnet-onnx' (ONNX Runtime; `weights` may be an
     .onnx file, else the checkpoint is exported once and cached), 'sgbm' / 'sgbm3way' / 'sgbm-filtered'
@@ -24,14 +25,19 @@ def get_method(
 
     fill: MSCVNet's pixels that fail its left-right check are filled from their neighbours
     (True) or left NaN (False), the holes SGBM leaves where its own check fails.
+    scale: 'mscvnet' only: run the network on the pair resized by this factor (`inference.predict`).
     """
+    if scale != 1 and name != "mscvnet":
+        from mscv_viz.errors import InputError
+
+        raise InputError(f"--scale applies to --method mscvnet only, not {name}")
     if name == "mscvnet":
         from mscv_viz.inference import load_model, predict
 
         model = load_model(weights, device)
 
         def run(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-            return predict(left, right, model=model, precision=precision, fill=fill)
+            return predict(left, right, model=model, precision=precision, fill=fill, scale=scale)
 
         run.model = model  # type: ignore[attr-defined]
         return run

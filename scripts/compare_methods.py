@@ -23,9 +23,10 @@ def main() -> None:
     p.add_argument("--root", type=Path, default=default_validation_root())
     p.add_argument("--weights", default=None, help="MSCVNet checkpoint (default: the shipped weights)")
     p.add_argument("--methods", nargs="+", default=["mscvnet", "sgbm"])
+    p.add_argument("--scale", type=float, default=1.0, help="MSCVNet input scale (see mscv predict --scale)")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args()
-    methods = {m: get_method(m, args.weights) for m in args.methods}
+    methods = {m: get_method(m, args.weights, scale=args.scale if m == "mscvnet" else 1.0) for m in args.methods}
     report = {}
     for label, name, dataset in discover_datasets(args.root):
         keys = KEYS.get(name, ("epe",))

@@ -20,6 +20,7 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
         row["mscvnet_fp32_stages_s"]
     )
     assert row["mscvnet_fp32_mean_abs_diff_px"] == 0.0
+    assert row["mscvnet_half_scale_s"] > 0 and "input scale 0.5" in text
     assert [d["max_disp"] for d in r["disparities"]] == [96, 192]
     assert r["rerun"]["rrd_mb"] > 0
 

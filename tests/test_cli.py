@@ -57,6 +57,19 @@ def test_predict_holes_leaves_the_left_right_check_failures_empty(small_pair, tm
     np.testing.assert_array_equal(filled[~empty], holes[~empty])
 
 
+def test_predict_at_half_scale(small_pair, tmp_path):
+    # The speed knob: the network runs on a 160 x 64 pair and its disparity comes back at
+    # 320 x 128 in full-resolution pixels, close to the full-scale prediction on the road.
+    full, half = tmp_path / "full.npy", tmp_path / "half.npy"
+    assert main(["predict", *_pair_args(small_pair), "--output", str(full)]) == 0
+    assert main(["predict", *_pair_args(small_pair), "--output", str(half), "--scale", "0.5"]) == 0
+    full, half = np.load(full), np.load(half)
+    assert half.shape == full.shape == (128, 320) and np.isfinite(half).all()
+    assert np.median(np.abs(half - full)[64:, 100:]) < 1.5
+    assert main(["predict", *_pair_args(small_pair), "--output", str(half), "--scale", "0.05"]) == 2
+    assert main(["predict", *_pair_args(small_pair), "--output", str(half), "--method", "sgbm", "--scale", "0.5"]) == 2
+
+
 def test_predict_sgbm(small_pair, tmp_path):
     out = tmp_path / "sgbm.npy"
     assert main(["predict", *_pair_args(small_pair), "--output", str(out), "--method", "sgbm"]) == 0
