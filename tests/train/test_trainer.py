@@ -47,9 +47,20 @@ def _digest(path: Path) -> str:
 
 def test_sigkill_then_resume_matches_uninterrupted(tmp_path):
     reference = train(TINY, tmp_path / "ref", progress=False, steps=10)
+    # The child stalls for a minute after writing the step-4 checkpoint, so the kill lands
+    # mid-run however fast or slow this machine is (polling alone raced a fast run to step 10).
     script = (
-        f"from mscv_viz.train.trainer import train; from mscv_viz.train.recipe import TrainConfig; "
-        f"train(TrainConfig.from_dict({TINY.to_dict()!r}), {str(tmp_path / 'run')!r}, progress=False)"
+        "import time\n"
+        "import mscv_viz.train.trainer as t\n"
+        "from mscv_viz.train.recipe import TrainConfig\n"
+        "save = t.save_checkpoint\n"
+        "def stalling(path, *a, training=None, **k):\n"
+        "    out = save(path, *a, training=training, **k)\n"
+        "    if training and training['step'] == 4 and str(path).endswith('last.pt'):\n"
+        "        time.sleep(60)\n"
+        "    return out\n"
+        "t.save_checkpoint = stalling\n"
+        f"t.train(TrainConfig.from_dict({TINY.to_dict()!r}), {str(tmp_path / 'run')!r}, progress=False)\n"
     )
     proc = subprocess.Popen(
         [sys.executable, "-c", script], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
@@ -62,7 +73,7 @@ def test_sigkill_then_resume_matches_uninterrupted(tmp_path):
         time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert 4 <= step < 10, f"checkpoint at step {step}: the run was too fast or too slow to interrupt"
+    assert step == 4, f"checkpoint at step {step}: the run was not interrupted where it stalled"
     resumed = train(TINY, tmp_path / "run", resume=True, progress=False, steps=10)
     assert read_checkpoint(resumed)["training"]["step"] == 10
     assert _digest(resumed) == _digest(reference)
