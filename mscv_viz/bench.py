@@ -117,7 +117,7 @@ def bench(
         best = precisions[-1]
         predict(left, right, model=model, precision=best, scale=HALF_SCALE)
         row["mscvnet_half_scale_s"] = _median_time(
-            lambda a=left, b=right: predict(a, b, model=model, precision=best, scale=HALF_SCALE), repeats
+            lambda a=left, b=right, p=best: predict(a, b, model=model, precision=p, scale=HALF_SCALE), repeats
         )
         row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
         if onnx_predictor is not None:

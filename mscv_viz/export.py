@@ -123,7 +123,7 @@ class OnnxPredictor:
         return outputs[0][0, 0], (outputs[1][0, 0].astype(bool) if len(outputs) > 1 else None)
 
     def __call__(self, left: np.ndarray, right: np.ndarray, fill: bool = True) -> np.ndarray:
-        from mscv_viz.ops.consistency import fill_inconsistent
+        from mscv_viz.metrics.interpolation import fill_inconsistent
 
         disparity, consistent = self.raw(left, right)
         if consistent is None:

@@ -11,10 +11,10 @@ import torch
 
 from mscv_viz.config import MSCVConfig, preset
 from mscv_viz.errors import InputError
+from mscv_viz.metrics.interpolation import fill_inconsistent
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
-from mscv_viz.ops.consistency import fill_inconsistent
 from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
 
 log = logging.getLogger(__name__)

@@ -59,3 +59,12 @@ def fill_prediction(disp: np.ndarray) -> np.ndarray:
     out = kitti_interpolate(disp)
     out[np.isnan(out)] = 0.0
     return out
+
+
+def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray:
+    """(H, W) float32: inconsistent pixels replaced by the devkit's background interpolation of
+    the consistent ones; where a row offers nothing (no consistent pixel in the image), the
+    network's own disparity stays."""
+    holes = np.where(consistent, disparity, np.nan).astype(np.float32)
+    filled = kitti_interpolate(holes)
+    return np.where(np.isfinite(filled), filled, disparity).astype(np.float32)

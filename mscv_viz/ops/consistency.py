@@ -4,14 +4,13 @@ The soft-argmin head scores every left pixel x against right pixel x - d. Read a
 diagonal, the same scores rank, for each right pixel x', the left pixels x' + d: the right view's
 disparity costs nothing but one more softmax over the volume. A left pixel whose disparity sends
 it to a right pixel that disagrees (|d_left(x) - d_right(x - d_left(x))| > threshold), or out of
-the right image, is occluded, out of view or mismatched; `fill_inconsistent` replaces it with
-the KITTI devkit's background interpolation (the smaller of the nearest consistent disparities
-to its left and right in the row), as SGM's holes are filled before scoring.
+the right image, is occluded, out of view or mismatched; `metrics.interpolation.fill_inconsistent`
+replaces it with the KITTI devkit's background interpolation (the smaller of the nearest
+consistent disparities to its left and right in the row), as SGM's holes are filled before scoring.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 NEG_LOGIT = -1e4  # a logit no softmax weight survives: right pixels whose partner x' + d is off the image
@@ -58,14 +57,3 @@ def left_right_consistent(
     partner = partner.clamp(0, w - 1).long()
     agree = (disparity_left - torch.gather(disparity_right, 2, partner)).abs() <= threshold
     return inside & agree
-
-
-def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray:
-    """(H, W) float32: inconsistent pixels replaced by the devkit's background interpolation of
-    the consistent ones; where a row offers nothing (no consistent pixel in the image), the
-    network's own disparity stays."""
-    from mscv_viz.metrics.interpolation import kitti_interpolate
-
-    holes = np.where(consistent, disparity, np.nan).astype(np.float32)
-    filled = kitti_interpolate(holes)
-    return np.where(np.isfinite(filled), filled, disparity).astype(np.float32)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mscv_viz.metrics.interpolation import density, fill_prediction, kitti_interpolate
+from mscv_viz.metrics.interpolation import density, fill_inconsistent, fill_prediction, kitti_interpolate
 
 N = np.nan
 
@@ -76,3 +76,13 @@ def test_density():
     disp = np.array([[1, N, 0, -2], [np.inf, 3, 4, 5]], np.float32)
     assert density(disp) == pytest.approx(5 / 8)
     assert density(disp, where=np.array([[1, 1, 0, 0], [0, 0, 0, 0]], bool)) == pytest.approx(0.5)
+
+
+def test_fill_inconsistent_takes_the_background_neighbour():
+    disparity = np.array([[7.0, 7.0, 30.0, 10.0, 12.0, 12.0]], np.float32)
+    consistent = np.array([[False, False, True, False, True, True]])
+    filled = fill_inconsistent(disparity, consistent)
+    # Left border run: the nearest consistent value; inner run: the smaller neighbour (background).
+    np.testing.assert_array_equal(filled, [[30.0, 30.0, 30.0, 12.0, 12.0, 12.0]])
+    nothing = np.zeros_like(consistent)
+    np.testing.assert_array_equal(fill_inconsistent(disparity, nothing), disparity)  # no row to fill from

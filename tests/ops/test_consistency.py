@@ -1,12 +1,10 @@
-"""Left-right consistency: the right view's logits, the check, and the fill."""
+"""Left-right consistency: the right view's logits and the check."""
 
-import numpy as np
 import pytest
 import torch
 
 from mscv_viz.ops.consistency import (
     NEG_LOGIT,
-    fill_inconsistent,
     left_right_consistent,
     right_view_logits,
     soft_argmin_rows,
@@ -57,13 +55,3 @@ def test_check_flags_out_of_view_and_disagreeing_pixels():
     assert torch.equal(ok, expect)
     d_right[0, 0, 6] = 4.9  # within the threshold
     assert left_right_consistent(d_left, d_right, threshold=1.0)[0, 0, 10]
-
-
-def test_fill_takes_the_background_neighbour():
-    disparity = np.array([[7.0, 7.0, 30.0, 10.0, 12.0, 12.0]], np.float32)
-    consistent = np.array([[False, False, True, False, True, True]])
-    filled = fill_inconsistent(disparity, consistent)
-    # Left border run: the nearest consistent value; inner run: the smaller neighbour (background).
-    np.testing.assert_array_equal(filled, [[30.0, 30.0, 30.0, 12.0, 12.0, 12.0]])
-    nothing = np.zeros_like(consistent)
-    np.testing.assert_array_equal(fill_inconsistent(disparity, nothing), disparity)  # no row to fill from
