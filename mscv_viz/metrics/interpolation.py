@@ -36,12 +36,14 @@ def kitti_interpolate(disp: np.ndarray) -> np.ndarray:
     disp = np.asarray(disp, dtype=np.float32)
     valid = valid_prediction(disp)
     H, W = disp.shape
-    cols = np.arange(W)
-    prev = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)  # last valid column at or left of x
-    nxt = np.minimum.accumulate(np.where(valid, cols, W)[:, ::-1], axis=1)[:, ::-1]  # first at or right
-    rows = np.arange(H)[:, None]
-    left = disp[rows, np.clip(prev, 0, W - 1)]
-    right = disp[rows, np.clip(nxt, 0, W - 1)]
+    cols = np.arange(W, dtype=np.int32)  # int32: the running max / min are 4x faster than on int64
+    prev = np.maximum.accumulate(np.where(valid, cols, np.int32(-1)), axis=1)  # last valid column at or left of x
+    reversed_next = np.where(valid[:, ::-1], cols[::-1], np.int32(W))
+    nxt = np.minimum.accumulate(reversed_next, axis=1)[:, ::-1]  # first valid column at or right of x
+    offsets = (np.arange(H, dtype=np.int64) * W)[:, None]
+    flat = disp.ravel()
+    left = flat.take(np.clip(prev, 0, W - 1) + offsets)
+    right = flat.take(np.clip(nxt, 0, W - 1) + offsets)
     has_left, has_right = prev >= 0, nxt < W
     fill = np.where(has_left & has_right, np.minimum(left, right), np.where(has_left, left, right))
     out = np.where(valid, disp, np.where(has_left | has_right, fill, np.nan)).astype(np.float32)
