@@ -45,6 +45,20 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _interleaved_medians(fns: dict, repeats: int, warmup: int = 2) -> dict[str, float]:
+    """Median seconds of each function, timed in turns (one call of each per round)."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(ts) for name, ts in times.items()}
+
+
 def stage_times(model: MSCVNet, left: np.ndarray, right: np.ndarray, precision: str) -> dict[str, float]:
     """Seconds per labelled stage of one forward pass (profiler wall time of each label)."""
     from torch.profiler import ProfilerActivity, profile
@@ -98,31 +112,30 @@ def bench(
     for size in sizes:
         left, right = load_bench_pair(size)
         row: dict = {"size": f"{size[0]}x{size[1]}"}
-        for mode in ("sgbm", "sgbm3way"):
-            sgbm_disparity(left, right, mode)
-            row[f"{mode}_s"] = _median_time(lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m), repeats)
+        best = precisions[-1]
+        # Every method timed in turns, repeat by repeat, so that the machine's drift (10-20 % over
+        # minutes here) moves all of them alike and the ratios stay honest. MSCVNet is timed as
+        # a user waits for it: predict() (the network, the left-right check and the fill).
+        timed = {
+            mode: (lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m)) for mode in ("sgbm", "sgbm3way")
+        }
+        for precision in precisions:
+            timed[f"mscvnet_{precision}"] = lambda p=precision, a=left, b=right: predict(a, b, model=model, precision=p)
+        # The speed knob: the network on the pair resized by HALF_SCALE (predict(scale=...)).
+        timed["mscvnet_half_scale"] = lambda a=left, b=right, p=best: predict(
+            a, b, model=model, precision=p, scale=HALF_SCALE
+        )
+        if onnx_predictor is not None:
+            timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
+        row.update({f"{name}_s": t for name, t in _interleaved_medians(timed, repeats).items()})
         ref = run_model(model, left, right, precision="fp32").disparity
         for precision in precisions:
-            for _ in range(2):
-                run_model(model, left, right, precision=precision)
-            # What a user waits for: predict() (the network, the left-right check and the fill).
-            row[f"mscvnet_{precision}_s"] = _median_time(
-                lambda p=precision, a=left, b=right: predict(a, b, model=model, precision=p), repeats
-            )
             row[f"mscvnet_{precision}_stages_s"] = stage_times(model, left, right, precision)
             d = run_model(model, left, right, precision=precision).disparity
             row[f"mscvnet_{precision}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
             row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
-        # The speed knob: the network on the pair resized by HALF_SCALE (predict(scale=...)).
-        best = precisions[-1]
-        predict(left, right, model=model, precision=best, scale=HALF_SCALE)
-        row["mscvnet_half_scale_s"] = _median_time(
-            lambda a=left, b=right, p=best: predict(a, b, model=model, precision=p, scale=HALF_SCALE), repeats
-        )
         row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
         if onnx_predictor is not None:
-            onnx_predictor(left, right)
-            row["mscvnet_onnx_s"] = _median_time(lambda a=left, b=right: onnx_predictor(a, b), repeats)
             row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
             d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
             row["mscvnet_onnx_mean_abs_diff_px"] = float(np.abs(d - ref[0, 0].float().cpu().numpy()).mean())
