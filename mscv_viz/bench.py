@@ -45,14 +45,14 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def _interleaved_medians(fns: dict, repeats: int, warmup: int = 2) -> dict[str, float]:
-    """Median seconds of each function, timed in turns (one call of each per round)."""
-    for fn in fns.values():
-        for _ in range(warmup):
-            fn()
+def _interleaved_medians(fns: dict, repeats: int) -> dict[str, float]:
+    """Median seconds of each function, timed in turns: each round calls every function twice in
+    a row and times the second call (the first re-warms caches and the allocator after the
+    others, as a user running one method over and over would have them)."""
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
+            fn()
             t0 = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t0)
