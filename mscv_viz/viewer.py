@@ -108,6 +108,8 @@ class FrameDiagnostics:
     timings: dict[str, float] = field(default_factory=dict)
     # (H, W) bool: pixels that failed the model's left-right check and were filled (None: no check)
     inconsistent: np.ndarray | None = None
+    # (H, W) float32: the right view's disparity that check compared with, full-res pixels of the right image
+    right_view: np.ndarray | None = None
     pair: str = ""  # the pair's name in its dataset (file names of its outputs); default: `name`
 
     def __post_init__(self) -> None:
@@ -186,6 +188,8 @@ class FrameDiagnostics:
             overlay = self.left.copy()
             overlay[cv2.dilate(self.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0] = (255, 0, 255)
             out[E.mask] = overlay
+        if self.right_view is not None:
+            out[E.right_view] = colorize_disparity(self.right_view, lo, hi)
         if self.inconsistent is not None:
             overlay = self.left.copy()
             overlay[self.inconsistent] = INCONSISTENT_RGB
@@ -241,8 +245,9 @@ class Pipeline:
 
     def _run_method(
         self, sample: StereoSample
-    ) -> tuple[np.ndarray, list[Volume], dict[str, np.ndarray], np.ndarray | None]:
-        """(prediction, volumes, feature images, pixels the left-right check filled or None)."""
+    ) -> tuple[np.ndarray, list[Volume], dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(prediction, volumes, feature images, left-right check: {"inconsistent": (H, W) bool
+        filled pixels, "right_view": (H, W) right-view disparity}, empty without the check)."""
         opt = self.options
         if opt.method == "mscvnet":
             from mscv_viz.inference import disparity_to_numpy, run_model
@@ -252,17 +257,22 @@ class Pipeline:
             )
             stages = out.stages
             prediction = disparity_to_numpy(out, fill=True)
-            inconsistent = None if out.consistent is None else ~out.consistent[0, 0].cpu().numpy()
+            check = {}
+            if out.consistent is not None:
+                H, W = prediction.shape
+                right = stages.disparity_right_s2[0, 0].float().cpu().numpy()
+                check["inconsistent"] = ~out.consistent[0, 0].cpu().numpy()
+                check["right_view"] = 2.0 * np.repeat(np.repeat(right, 2, 0), 2, 1)[:H, :W]
             features = {}
             for name in FEATURE_STAGES:
                 t = getattr(stages, name)
                 if t is not None:
                     features[name] = pca_rgb(t[0].float().cpu().numpy())
-            return prediction, volumes_from_stages(stages), features, inconsistent
+            return prediction, volumes_from_stages(stages), features, check
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
         prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)
-        return prediction, sgbm_volumes(sample.left, sample.right), {}, None
+        return prediction, sgbm_volumes(sample.left, sample.right), {}, {}
 
     def check_pixels(self, shape: tuple[int, int]) -> None:
         """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""
@@ -296,7 +306,7 @@ class Pipeline:
             calib_warning = f"{sample.name} has no calibration: using the {calib.source}"
             log.warning(calib_warning)
 
-        prediction, volumes, features, inconsistent = self._run_method(sample)
+        prediction, volumes, features, check = self._run_method(sample)
         timings["method"] = time.perf_counter() - t0
 
         t = time.perf_counter()
@@ -374,7 +384,8 @@ class Pipeline:
             curves=curves,
             max_depth_m=opt.max_depth_m,
             timings=timings,
-            inconsistent=inconsistent,
+            inconsistent=check.get("inconsistent"),
+            right_view=check.get("right_view"),
         )
 
 

@@ -16,6 +16,8 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `world/points/prediction` | Points3D | reprojected prediction, coloured from the left image |
 | `world/points/ground_truth` | Points3D | reprojected ground truth |
 | `disparity/prediction`, `.../ground_truth` | DepthImage (float16) | full-resolution pixels, turbo |
+| `disparity/right_view` | DepthImage (float16) | MSCVNet's right-view disparity that the left-right |
+|  |  | check compares with (in right-image coordinates, full-res pixels) |
 | `volumes/<name>` | Tensor (uint8) + AnyValues | (disparity, height, width) with value range; AnyValues: |
 |  |  | offset, scale (value = offset + scale * q), stride, polarity |
 | `wta/<name>` | DepthImage | winner-take-all disparity of one volume alone, full-res pixels |
@@ -64,6 +66,7 @@ class EntityPaths:
     cloud_ground_truth: str = "world/points/ground_truth"
     prediction: str = "disparity/prediction"
     ground_truth: str = "disparity/ground_truth"
+    right_view: str = "disparity/right_view"
     loss_weight: str = "mask/loss_weight"
     error_map: str = "errors/kitti"
     metrics: str = "metrics"

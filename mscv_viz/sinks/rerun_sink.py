@@ -123,6 +123,7 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
             contents=["+ $origin", f"+ {E.inconsistent}"],
             name="left-right check: filled pixels (cyan) on the left image",
         ),
+        image(origin=E.right_view, name="right-view disparity the check compares with"),
         image(origin=E.loss_weight, name="loss weight 1 - lambda * mask"),
         image(origin=E.error_map, name="KITTI error map"),
         image(origin=E.prediction, name="predicted disparity"),
@@ -356,8 +357,10 @@ class RerunSink:
             rec.log(E.error_map, _png(frame.error_map))
         if frame.inconsistent is not None:
             rec.log(E.inconsistent, rr.SegmentationImage(frame.inconsistent.astype(np.uint8), opacity=0.6))
+            rec.log(E.right_view, _depth_image(frame.right_view, frame))
         else:
-            rec.log(E.inconsistent, rr.Clear(recursive=False))
+            for path in (E.inconsistent, E.right_view):
+                rec.log(path, rr.Clear(recursive=False))
         extra = (
             {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
         )

@@ -62,6 +62,7 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
         (E.mask, "AnnotationContext:context", "AnnotationContext"),
         (E.inconsistent, "SegmentationImage:buffer", "SegmentationImage"),
         (E.inconsistent, "AnnotationContext:context", "AnnotationContext"),
+        (E.right_view, "DepthImage:buffer", "DepthImage"),
         (E.pixels, "Points2D:positions", "Points2D"),
         (E.world, "ViewCoordinates:xyz", "ViewCoordinates"),
         (E.camera, "Transform3D:translation", "Transform3D"),
@@ -184,3 +185,16 @@ def test_a_full_kitti_pair_stays_under_60_mb(sample, tmp_path):
     assert len(frame.cloud) > 400_000
     path = log_to(tmp_path / "kitti.rrd", frame)
     assert path.stat().st_size < 60e6
+
+
+def test_right_view_is_what_the_check_compared_with(frame, tmp_path):
+    # A consistent left pixel x with disparity d sees (about) d again in the right view at x - d,
+    # in full-resolution pixels of the right image.
+    H, W = frame.shape
+    ys, xs = np.nonzero(~frame.inconsistent)
+    d = frame.prediction[ys, xs]
+    partner = np.clip(np.round(xs - d).astype(int), 0, W - 1)
+    agree = np.abs(frame.right_view[ys, partner] - d) <= 3.0
+    assert agree.mean() > 0.9
+    cols = data_columns(log_to(tmp_path / "pair.rrd", frame))
+    assert ("/" + E.right_view, "DepthImage:buffer") in cols
