@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from mscv_viz.baselines.sgbm import sgbm_disparity
-from mscv_viz.inference import load_model, predict, run_model
+from mscv_viz.inference import for_inference, load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
 from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
 
@@ -151,14 +151,15 @@ def bench(
         row["peak_rss_mb"] = peak_rss_mb()
         results["sizes"].append(row)
         progress(_format_row(row, precisions))
-    # Growth with the number of disparities, at the first size, on a fresh (untrained) model.
+    # Growth with the number of disparities, at the first size, on a fresh (untrained) model
+    # prepared for inference as load_model prepares the shipped one, timed as predict().
     left, right = load_bench_pair(sizes[0])
     results["disparities"] = []
     for nd in disparities:
-        m = MSCVNet(replace(model.config, max_disp=nd)).eval()
+        m = for_inference(MSCVNet(replace(model.config, max_disp=nd)))
         precision = precisions[-1]
-        run_model(m, left, right, precision=precision)
-        t = _median_time(lambda m=m, p=precision: run_model(m, left, right, precision=p), max(2, repeats // 2))
+        predict(left, right, model=m, precision=precision)
+        t = _median_time(lambda m=m, p=precision: predict(left, right, model=m, precision=p), max(2, repeats // 2))
         results["disparities"].append({"max_disp": nd, "mscvnet_s": t})
         progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
     if log_rerun:

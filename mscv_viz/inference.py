@@ -43,13 +43,13 @@ def load_model(
         log.warning(msg)
         model = MSCVNet(config or preset("mscvnet-fast"))
         model.provenance = {"weights": UNTRAINED}
-        return _for_inference(model.to(device))
+        return for_inference(model.to(device))
     model, payload = model_from_checkpoint(weights, device, config)
     model.provenance = dict(payload.get("provenance", {}), weights=str(weights))
-    return _for_inference(model)
+    return for_inference(model)
 
 
-def _for_inference(model: MSCVNet) -> MSCVNet:
+def for_inference(model: MSCVNet) -> MSCVNet:
     """BatchNorm folded into convolutions (same function, one pass fewer) and channels_last
     (measured ~15 % faster convolutions on this CPU). The result is for inference only."""
     from mscv_viz.model.fusion import fold_batchnorm
