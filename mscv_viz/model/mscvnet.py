@@ -118,8 +118,8 @@ class TraditionalVolume(nn.Module):
         buffer = self._planar_buffer(left_s2)  # (B, H, W, 3, D)
         census, ad_u, ad_v = (buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3))
         census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "matmul", out=census[..., :h, :w])
-        ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "index", out=ad_u[..., :h, :w])
-        ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "index", out=ad_v[..., :h, :w])
+        ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "window", out=ad_u[..., :h, :w])
+        ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "window", out=ad_v[..., :h, :w])
         buffer[:, h:, :w] = buffer[:, h - 1 : h, :w]  # replicate padding, in place
         buffer[:, :, w:] = buffer[:, :, w - 1 : w]
         planar = buffer.flatten(3).permute(0, 3, 1, 2)

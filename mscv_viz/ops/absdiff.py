@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from mscv_viz.ops.shift import gathered_volume, indexed_volume, shifted_volume
+from mscv_viz.ops.shift import gathered_volume, indexed_volume, shifted_volume, windowed_volume
 
 
 def ad_cost_volume(
@@ -19,14 +19,18 @@ def ad_cost_volume(
     comes out in channels-last memory like the census and correlation volumes). Alone, "index"
     is slower (27 vs 16 ms for 96 x 188 x 621 here); inside the whole network the two measured
     the same within noise (730-786 vs 755-760 ms per KITTI pair).
-    out: ("index" only) a (B, num_disp, H, W) tensor or view the volume is written into.
+    "window" reads each pixel's partners as one window of the reversed right row (no index
+    tensor; the network's inference path: 27 vs 40 ms for "index" with out=, here).
+    out: ("index" or "window") a (B, num_disp, H, W) tensor or view the volume is written into.
     """
-    if out is not None and method != "index":
-        raise ValueError(f"out= needs method='index', not {method!r}")
+    if out is not None and method not in ("index", "window"):
+        raise ValueError(f"out= needs method='index' or 'window', not {method!r}")
+    if method == "window":
+        return windowed_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: torch.sub(b, a).abs_(), out=out)
     if method == "gather":
         return gathered_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: (a - b).abs())
     if method == "index":
         return indexed_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: b.sub_(a).abs_(), out=out)
     if method != "loop":
-        raise ValueError(f"unknown AD method {method!r}; choose loop, gather or index")
+        raise ValueError(f"unknown AD method {method!r}; choose loop, gather, index or window")
     return shifted_volume(left[:, 0], right[:, 0], num_disp, lambda a, b: (a - b).abs())

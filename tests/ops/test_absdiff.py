@@ -49,3 +49,17 @@ def test_index_path_writes_into_a_plane_of_a_larger_buffer():
     assert not buffer[:, :, :, (0, 2)].any()  # the other planes are untouched
     with pytest.raises(ValueError, match="out= needs"):
         ad_cost_volume(left, right, 9, "loop", out=plane)
+
+
+def test_window_path_identical_for_ranges_below_and_above_the_width():
+    torch.manual_seed(5)
+    left, right = torch.rand(2, 1, 5, 30), torch.rand(2, 1, 5, 30)
+    for d in (1, 7, 30, 45):
+        vol = ad_cost_volume(left, right, d, "window")
+        assert torch.equal(vol, ad_cost_volume(left, right, d, "loop")), d
+        assert d == 1 or vol.is_contiguous(memory_format=torch.channels_last)
+    buffer = torch.zeros(2, 5, 30, 3, 7, dtype=torch.bfloat16)
+    plane = buffer[:, :, :, 2].permute(0, 3, 1, 2)
+    ad_cost_volume(left, right, 7, "window", out=plane)
+    assert torch.equal(plane, ad_cost_volume(left, right, 7, "loop").to(torch.bfloat16))
+    assert not buffer[:, :, :, :2].any()
