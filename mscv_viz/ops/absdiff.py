@@ -20,7 +20,8 @@ def ad_cost_volume(
     is slower (27 vs 16 ms for 96 x 188 x 621 here); inside the whole network the two measured
     the same within noise (730-786 vs 755-760 ms per KITTI pair).
     "window" reads each pixel's partners as one window of the reversed right row (no index
-    tensor; the network's inference path: 27 vs 40 ms for "index" with out=, here).
+    tensor; the network's inference path: alone 27 vs 40 ms for "index" with out=, 7 ms less per
+    KITTI pair in the whole network).
     out: ("index" or "window") a (B, num_disp, H, W) tensor or view the volume is written into.
     """
     if out is not None and method not in ("index", "window"):

@@ -151,7 +151,8 @@ def windowed_volume(
     With the right row padded (the border rule) and reversed, the D partners of left column x
     are one contiguous window of it, starting at W - 1 - x: `unfold` reads them all in place, so
     the volume comes out in reversed column order and `index_copy_` writes it back in order.
-    Faster than gathering (measured 27 vs 40 ms for 96 x 188 x 621 here). pair_fn gets the
+    Faster than gathering: alone 27 vs 40 ms for 96 x 188 x 621 here, in the whole network
+    432 vs 439 ms per KITTI pair. pair_fn gets the
     reversed left (B, H, W, 1) and the windows (B, H, W, D), a view that must not be written.
     """
     W, D = left.shape[-1], num_disp
