@@ -64,6 +64,9 @@ def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None
     example = (torch.rand(1, 3, 96, 320), torch.rand(1, 3, 96, 320))
     H = torch.export.Dim("H", min=16, max=4096)
     W = torch.export.Dim("W", min=16, max=8192)
+    # Their pass-by-pass INFO lines and torchvision notices are not the user's concern.
+    for chatty, level in (("onnx_ir", logging.WARNING), ("onnxscript", logging.WARNING), ("torch.onnx", logging.ERROR)):
+        logging.getLogger(chatty).setLevel(level)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         program = torch.onnx.export(
@@ -104,6 +107,7 @@ class OnnxPredictor:
                 "--method mscvnet-onnx needs onnxruntime: pip install 'mscv-viz[onnx]'"
             ) from e
         options = ort.SessionOptions()
+        options.log_severity_level = 3  # errors only: its constant-folding notices are harmless
         if threads:
             options.intra_op_num_threads = threads
         try:
