@@ -6,7 +6,10 @@ same run on the same image. Stage times come from the profiler labels in `MSCVNe
 
 from __future__ import annotations
 
+import contextlib
+import os
 import statistics
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -59,11 +62,31 @@ def _interleaved_medians(fns: dict, repeats: int) -> dict[str, float]:
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """File descriptor 2 to /dev/null: the profiler's C++ side prints "profiler_start/stop" lines
+    there that no flag turns off. A no-op where stderr has no descriptor (captured output)."""
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is an OSError
+        yield
+        return
+    sys.stderr.flush()
+    saved, devnull = os.dup(fd), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    try:
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
 def stage_times(model: MSCVNet, left: np.ndarray, right: np.ndarray, precision: str) -> dict[str, float]:
     """Seconds per labelled stage of one forward pass (profiler wall time of each label)."""
     from torch.profiler import ProfilerActivity, profile
 
-    with profile(activities=[ProfilerActivity.CPU]) as prof:
+    with _native_stderr_silenced(), profile(activities=[ProfilerActivity.CPU]) as prof:
         run_model(model, left, right, precision=precision)
     out = {}
     for evt in prof.key_averages():
