@@ -54,6 +54,7 @@ class ViewerOptions:
     pixels: tuple[tuple[int, int], ...] = ()  # cost-curve pixels (x, y); empty = the worst errors
     num_pixels: int = 3  # how many worst-error pixels when `pixels` is empty
     max_depth_m: float = 80.0  # point clouds drop points farther than this
+    cloud_filled: bool = False  # also reproject pixels MSCVNet's left-right check filled (guesses)
     log_volumes: bool = True  # keep (quantised) volumes for the sinks; False saves ~45 MB per KITTI pair
     loss_lambda: float = 0.5  # the loss weight map shows 1 - lambda * mask
     mask_eps: float = 1.0  # discontinuity mask threshold, pixels
@@ -353,7 +354,12 @@ class Pipeline:
         timings["volumes"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        cloud = disparity_to_points(prediction, calib, sample.left, opt.max_depth_m)
+        # The filled pixels are extrapolations (occlusions, the left border, sky): streaks in 3-D.
+        inconsistent = check.get("inconsistent")
+        reprojected = prediction
+        if inconsistent is not None and not opt.cloud_filled:
+            reprojected = np.where(inconsistent, np.nan, prediction)
+        cloud = disparity_to_points(reprojected, calib, sample.left, opt.max_depth_m)
         cloud_gt = disparity_to_points(gt, calib, sample.left, opt.max_depth_m) if gt is not None else None
         timings["clouds"] = time.perf_counter() - t
         return FrameDiagnostics(
@@ -514,6 +520,11 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         "--max-depth", type=float, default=80.0, help="clip point clouds at this depth, m (default 80)"
     )
     g.add_argument(
+        "--cloud-filled",
+        action="store_true",
+        help="point clouds also show the pixels MSCVNet's left-right check filled (default: only checked ones)",
+    )
+    g.add_argument(
         "--no-volumes",
         action="store_true",
         help="do not log the cost volumes as tensors (saves ~45 MB per KITTI pair)",
@@ -651,6 +662,7 @@ def run_app(args) -> int:
         pixels=tuple(args.pixel),
         num_pixels=args.worst,
         max_depth_m=args.max_depth,
+        cloud_filled=args.cloud_filled,
         log_volumes=not args.no_volumes,
     )
     cleanup = CleanupOptions(voxel_m=args.voxel_size, outlier_neighbors=20 if args.remove_outliers else 0)

@@ -198,3 +198,11 @@ def test_right_view_is_what_the_check_compared_with(frame, tmp_path):
     assert agree.mean() > 0.9
     cols = data_columns(log_to(tmp_path / "pair.rrd", frame))
     assert ("/" + E.right_view, "DepthImage:buffer") in cols
+
+
+def test_cloud_leaves_out_the_filled_pixels_unless_asked(sample, frame):
+    small = crop_sample(sample, 64, 192)
+    filled = Pipeline(ViewerOptions(weights="untrained", num_pixels=1, cloud_filled=True)).run(small, "kitti2015")
+    kept = set(frame.cloud.pixel_index.tolist())
+    assert kept and not kept & set(np.flatnonzero(frame.inconsistent.ravel()).tolist())
+    assert len(filled.cloud) > len(frame.cloud)
