@@ -127,14 +127,9 @@ class OnnxPredictor:
         return outputs[0][0, 0], (outputs[1][0, 0].astype(bool) if len(outputs) > 1 else None)
 
     def __call__(self, left: np.ndarray, right: np.ndarray, fill: bool = True) -> np.ndarray:
-        from mscv_viz.metrics.interpolation import fill_inconsistent
+        from mscv_viz.metrics.interpolation import apply_consistency
 
-        disparity, consistent = self.raw(left, right)
-        if consistent is None:
-            return disparity
-        if fill:
-            return fill_inconsistent(disparity, consistent)
-        return np.where(consistent, disparity, np.nan).astype(np.float32)
+        return apply_consistency(*self.raw(left, right), fill)
 
 
 def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np.ndarray) -> dict[str, float]:
@@ -143,6 +138,7 @@ def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np
     fraction of final (filled) disparities within 0.05 px. A verdict can flip where the two
     views' disparities differ by almost exactly the threshold; its filled value then differs."""
     from mscv_viz.inference import disparity_to_numpy, run_model
+    from mscv_viz.metrics.interpolation import apply_consistency
 
     d_onnx, c_onnx = predictor.raw(left, right)
     out = run_model(model, left, right, precision="fp32")
@@ -151,7 +147,7 @@ def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np
     agree = 1.0
     if c_onnx is not None and out.consistent is not None:
         agree = float((c_onnx == out.consistent[0, 0].numpy()).mean())
-    final = np.abs(predictor(left, right) - disparity_to_numpy(out))
+    final = np.abs(apply_consistency(d_onnx, c_onnx) - disparity_to_numpy(out))
     return {
         "max_delta_px": float(delta.max()),
         "mean_delta_px": float(delta.mean()),

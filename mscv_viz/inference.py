@@ -11,7 +11,7 @@ import torch
 
 from mscv_viz.config import MSCVConfig, preset
 from mscv_viz.errors import InputError
-from mscv_viz.metrics.interpolation import fill_inconsistent
+from mscv_viz.metrics.interpolation import apply_consistency
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
@@ -34,7 +34,7 @@ def load_model(
     (with a loud warning: its disparities are meaningless). Until shipped weights exist, None
     also falls back to an untrained model with that warning.
     """
-    keep_freed_memory()  # about 20 % faster inference on this CPU: volumes are not page-faulted in again
+    keep_freed_memory()  # predict 705 -> 487 ms on the KITTI pair: volumes are not page-faulted in again
     if weights is None and SHIPPED_WEIGHTS.is_file():
         weights = SHIPPED_WEIGHTS
     if weights is None or str(weights) == UNTRAINED:
@@ -133,15 +133,10 @@ def predict(
     if fill or out.consistent is None:
         return filled
     consistent = cv2.resize(out.consistent[0, 0].numpy().astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST)
-    return np.where(consistent > 0, filled, np.nan).astype(np.float32)
+    return apply_consistency(filled, consistent > 0, fill=False)
 
 
 def disparity_to_numpy(out: MSCVOutput, fill: bool = True, index: int = 0) -> np.ndarray:
     """Pair `index` of a model output as (H, W) float32 pixels, inconsistent pixels filled or NaN."""
-    disparity = out.disparity[index, 0].float().cpu().numpy()
-    if out.consistent is None:
-        return disparity
-    consistent = out.consistent[index, 0].cpu().numpy()
-    if fill:
-        return fill_inconsistent(disparity, consistent)
-    return np.where(consistent, disparity, np.nan).astype(np.float32)
+    consistent = None if out.consistent is None else out.consistent[index, 0].cpu().numpy()
+    return apply_consistency(out.disparity[index, 0].float().cpu().numpy(), consistent, fill)

@@ -227,6 +227,17 @@ def _finite_max(a: np.ndarray | None) -> float:
     return float(finite.max()) if finite.size else math.nan
 
 
+@dataclass
+class MethodResult:
+    """What one method gives the pipeline for a pair."""
+
+    prediction: np.ndarray  # (H, W) float32 pixels, NaN where the method gave none
+    volumes: list[Volume]
+    features: dict[str, np.ndarray] = field(default_factory=dict)  # stage name -> (h, w, 3) PCA RGB
+    inconsistent: np.ndarray | None = None  # (H, W) bool: failed MSCVNet's left-right check, filled
+    right_view: np.ndarray | None = None  # (H, W) right view's disparity that check compared with
+
+
 class Pipeline:
     """Runs one method on samples and computes their diagnostics. The model is loaded once."""
 
@@ -244,11 +255,7 @@ class Pipeline:
                 self.model = load_model(opt.weights, opt.device)
             self.weights = str(getattr(self.model, "provenance", {}).get("weights", opt.weights or UNTRAINED))
 
-    def _run_method(
-        self, sample: StereoSample
-    ) -> tuple[np.ndarray, list[Volume], dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """(prediction, volumes, feature images, left-right check: {"inconsistent": (H, W) bool
-        filled pixels, "right_view": (H, W) right-view disparity}, empty without the check)."""
+    def _run_method(self, sample: StereoSample) -> MethodResult:
         opt = self.options
         if opt.method == "mscvnet":
             from mscv_viz.inference import disparity_to_numpy, run_model
@@ -257,23 +264,21 @@ class Pipeline:
                 self.model, sample.left, sample.right, return_stages=True, precision=opt.precision
             )
             stages = out.stages
-            prediction = disparity_to_numpy(out, fill=True)
-            check = {}
+            result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
             if out.consistent is not None:
-                H, W = prediction.shape
+                H, W = result.prediction.shape
                 right = stages.disparity_right_s2[0, 0].float().cpu().numpy()
-                check["inconsistent"] = ~out.consistent[0, 0].cpu().numpy()
-                check["right_view"] = 2.0 * np.repeat(np.repeat(right, 2, 0), 2, 1)[:H, :W]
-            features = {}
+                result.inconsistent = ~out.consistent[0, 0].cpu().numpy()
+                result.right_view = 2.0 * np.repeat(np.repeat(right, 2, 0), 2, 1)[:H, :W]
             for name in FEATURE_STAGES:
                 t = getattr(stages, name)
                 if t is not None:
-                    features[name] = pca_rgb(t[0].float().cpu().numpy())
-            return prediction, volumes_from_stages(stages), features, check
+                    result.features[name] = pca_rgb(t[0].float().cpu().numpy())
+            return result
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
         prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)
-        return prediction, sgbm_volumes(sample.left, sample.right), {}, {}
+        return MethodResult(prediction, sgbm_volumes(sample.left, sample.right))
 
     def check_pixels(self, shape: tuple[int, int]) -> None:
         """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""
@@ -307,7 +312,8 @@ class Pipeline:
             calib_warning = f"{sample.name} has no calibration: using the {calib.source}"
             log.warning(calib_warning)
 
-        prediction, volumes, features, check = self._run_method(sample)
+        result = self._run_method(sample)
+        prediction, volumes = result.prediction, result.volumes
         timings["method"] = time.perf_counter() - t0
 
         t = time.perf_counter()
@@ -355,10 +361,9 @@ class Pipeline:
 
         t = time.perf_counter()
         # The filled pixels are extrapolations (occlusions, the left border, sky): streaks in 3-D.
-        inconsistent = check.get("inconsistent")
         reprojected = prediction
-        if inconsistent is not None and not opt.cloud_filled:
-            reprojected = np.where(inconsistent, np.nan, prediction)
+        if result.inconsistent is not None and not opt.cloud_filled:
+            reprojected = np.where(result.inconsistent, np.nan, prediction)
         cloud = disparity_to_points(reprojected, calib, sample.left, opt.max_depth_m)
         cloud_gt = disparity_to_points(gt, calib, sample.left, opt.max_depth_m) if gt is not None else None
         timings["clouds"] = time.perf_counter() - t
@@ -379,7 +384,7 @@ class Pipeline:
             wta_metrics=wta_metrics,
             epipolar_row=row,
             epipolar=epipolar,
-            features=features,
+            features=result.features,
             mask=mask,
             loss_weight=loss_weight,
             loss_lambda=opt.loss_lambda,
@@ -390,8 +395,8 @@ class Pipeline:
             curves=curves,
             max_depth_m=opt.max_depth_m,
             timings=timings,
-            inconsistent=check.get("inconsistent"),
-            right_view=check.get("right_view"),
+            inconsistent=result.inconsistent,
+            right_view=result.right_view,
         )
 
 

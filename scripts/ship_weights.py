@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from mscv_viz.config import PRESETS
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mscv_viz" / "weights" / "mscvnet.pt"
@@ -24,8 +25,9 @@ def main() -> None:
     p.add_argument(
         "--lr-check-px",
         type=float,
-        default=2.0,
-        help="left-right check threshold stored in the shipped config (full-res px; 0 = off; default 2)",
+        default=PRESETS["mscvnet-fast"].lr_check_px,
+        help="left-right check threshold stored in the shipped config (full-res px; 0 = off; default: "
+        "the mscvnet-fast preset's)",
     )
     p.add_argument("--note", default="", help="a line of provenance to add (e.g. where the run stopped and why)")
     args = p.parse_args()

@@ -63,6 +63,17 @@ def fill_prediction(disp: np.ndarray) -> np.ndarray:
     return out
 
 
+def apply_consistency(disparity: np.ndarray, consistent: np.ndarray | None, fill: bool = True) -> np.ndarray:
+    """(H, W) float32 prediction from a network disparity and its left-right verdicts: the
+    inconsistent pixels filled (`fill_inconsistent`) or NaN (fill=False, the holes SGBM leaves);
+    unchanged where there are no verdicts (None)."""
+    if consistent is None:
+        return disparity
+    if fill:
+        return fill_inconsistent(disparity, consistent)
+    return np.where(consistent, disparity, np.nan).astype(np.float32)
+
+
 def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray:
     """(H, W) float32: inconsistent pixels replaced by the devkit's background interpolation of
     the consistent ones; where a row offers nothing (no consistent pixel in the image), the

@@ -152,8 +152,8 @@ def windowed_volume(
     are one contiguous window of it, starting at W - 1 - x: `unfold` reads them all in place, so
     the volume comes out in reversed column order and `index_copy_` writes it back in order.
     Faster than gathering: alone 27 vs 40 ms for 96 x 188 x 621 here, in the whole network
-    432 vs 439 ms per KITTI pair. pair_fn gets the
-    reversed left (B, H, W, 1) and the windows (B, H, W, D), a view that must not be written.
+    432 vs 439 ms per KITTI pair. pair_fn gets the reversed left (B, H, W, 1) and the windows
+    (B, H, W, D), a view that must not be written.
     """
     W, D = left.shape[-1], num_disp
     windows = _pad_left_edge(right, D).flip(-1).unfold(-1, D, 1)  # [..., i, d] = right[W - 1 - i - d]
