@@ -3,7 +3,7 @@
 #   make test   installs what is missing (test tools and headless Chromium too), then runs the suite
 PYTHON ?= python3
 PIP := $(PYTHON) -m pip
-APT_PACKAGES := libusb-1.0-0
+APT_PACKAGES := libusb-1.0-0 g++
 TEST_APT_PACKAGES := chromium
 ARGS ?=
 

@@ -50,11 +50,13 @@ def load_model(
 
 
 def for_inference(model: MSCVNet) -> MSCVNet:
-    """BatchNorm folded into convolutions (same function, one pass fewer) and channels_last
-    (measured ~15 % faster convolutions on this CPU). The result is for inference only."""
-    from mscv_viz.model.fusion import fold_batchnorm
+    """BatchNorm folded into convolutions and GroupNorm fused with its ReLU (same function, one
+    pass fewer each), and channels_last (measured ~15 % faster convolutions on this CPU). The
+    result is for inference only."""
+    from mscv_viz.model.fusion import fold_batchnorm, fuse_group_norm_act
 
     fold_batchnorm(model.eval())
+    fuse_group_norm_act(model)
     return model.to(memory_format=torch.channels_last)
 
 

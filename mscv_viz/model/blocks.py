@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from mscv_viz.ops import native
+
 
 def norm_layer(kind: str, channels: int) -> nn.Module:
     """BatchNorm (the paper), GroupNorm (8 channels a group: batch-size independent) or nothing."""
@@ -13,6 +15,24 @@ def norm_layer(kind: str, channels: int) -> nn.Module:
     if kind == "group":
         return nn.GroupNorm(max(1, channels // 8), channels)
     return nn.Identity()
+
+
+class GroupNormAct(nn.GroupNorm):
+    """GroupNorm, optionally + a residual, optionally then ReLU, as one fused pass at inference.
+
+    `model.fusion.fuse_group_norm_act` swaps it in for a GroupNorm (and the ReLU after it) when
+    a model is prepared for inference; parameters and state-dict keys are the GroupNorm's. Where
+    the native kernel applies (ops.native.group_norm_act: CPU, channels-last, no autograd) the
+    input is normalised in place, else it is F.group_norm (+ residual) (+ ReLU).
+    """
+
+    def __init__(self, num_groups: int, num_channels: int, eps: float = 1e-5, affine: bool = True, relu: bool = True):
+        super().__init__(num_groups, num_channels, eps, affine)
+        self.relu = relu
+
+    def forward(self, x: torch.Tensor, residual: torch.Tensor | None = None, relu: bool | None = None) -> torch.Tensor:
+        relu = self.relu if relu is None else relu
+        return native.group_norm_act(x, self.num_groups, self.weight, self.bias, self.eps, relu, residual)
 
 
 class ConvNormAct(nn.Sequential):
@@ -55,6 +75,9 @@ class ResBlock(nn.Module):
         self.act = nn.ReLU(inplace=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        norm = self.conv2[1]
+        if isinstance(norm, GroupNormAct):  # inference: GroupNorm + skip + ReLU in one pass
+            return norm(self.conv2[0](self.conv1(x)), residual=self.skip(x), relu=True)
         return self.act(self.conv2(self.conv1(x)) + self.skip(x))
 
 
@@ -68,7 +91,7 @@ class UNetUp(nn.Module):
         self.conv = ConvNormAct(cout, cout, 3, 1, norm)
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-        return self.conv(self.reduce(torch.cat([self.up(x), skip], dim=1)))
+        return self.conv(self.reduce(native.cat_channels([self.up(x), skip])))
 
 
 class FuseBlock(nn.Module):
@@ -90,4 +113,4 @@ class FuseBlock(nn.Module):
         if self.up is not None:
             x = self.up(x)
         parts = [x] + [t for t in (skip, guidance) if t is not None]
-        return self.conv(self.reduce(torch.cat(parts, dim=1)))
+        return self.conv(self.reduce(native.cat_channels(parts)))

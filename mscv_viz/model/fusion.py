@@ -1,9 +1,12 @@
-"""Inference-time folding of BatchNorm into the convolution before it (eval mode only)."""
+"""Inference-time rewrites that compute the same function in fewer passes (eval mode only):
+BatchNorm folded into the convolution before it, GroupNorm fused with the ReLU after it."""
 
 from __future__ import annotations
 
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from mscv_viz.model.blocks import GroupNormAct
 
 
 def fold_batchnorm(model: nn.Module) -> int:
@@ -26,3 +29,29 @@ def fold_batchnorm(model: nn.Module) -> int:
                 module[i + 1] = nn.Identity()
                 folded += 1
     return folded
+
+
+def fuse_group_norm_act(model: nn.Module) -> int:
+    """Replace every GroupNorm inside an nn.Sequential by a `GroupNormAct` sharing its parameters,
+    in place; a ReLU right after it is absorbed (becomes an Identity). Returns the number replaced.
+
+    Same function, one pass fewer per ReLU where the native kernel runs (ops.native), and the
+    ResBlocks' GroupNorm + skip + ReLU become one pass. For inference only (eval mode).
+    """
+    if model.training:
+        raise ValueError("fuse_group_norm_act needs a model in eval mode")
+    fused = 0
+    for module in model.modules():
+        if not isinstance(module, nn.Sequential):
+            continue
+        for i, norm in enumerate(module):
+            if type(norm) is not nn.GroupNorm:
+                continue
+            relu = i + 1 < len(module) and isinstance(module[i + 1], nn.ReLU)
+            new = GroupNormAct(norm.num_groups, norm.num_channels, norm.eps, norm.affine, relu=relu)
+            new.weight, new.bias = norm.weight, norm.bias
+            module[i] = new
+            if relu:
+                module[i + 1] = nn.Identity()
+            fused += 1
+    return fused

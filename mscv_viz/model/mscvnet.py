@@ -35,6 +35,7 @@ from torch import nn
 from mscv_viz.config import MSCVConfig
 from mscv_viz.model.blocks import ConvNormAct, FuseBlock, ResBlock, UNetUp, UpConvNormAct
 from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.ops import native
 from mscv_viz.ops.absdiff import ad_cost_volume
 from mscv_viz.ops.aggregate import box_filter
 from mscv_viz.ops.census import census_cost_volume
@@ -117,9 +118,10 @@ class TraditionalVolume(nn.Module):
             return yuv_l, yuv_r, census, ad_u, ad_v, None
         buffer = self._planar_buffer(left_s2)  # (B, H, W, 3, D)
         census, ad_u, ad_v = (buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3))
-        census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "matmul", out=census[..., :h, :w])
-        ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "window", out=ad_u[..., :h, :w])
-        ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "window", out=ad_v[..., :h, :w])
+        if not native.census_ad_planar(yuv_l, yuv_r, self.num_disp, buffer, extent):  # one fused pass
+            census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "matmul", out=census[..., :h, :w])
+            ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "window", out=ad_u[..., :h, :w])
+            ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "window", out=ad_v[..., :h, :w])
         buffer[:, h:, :w] = buffer[:, h - 1 : h, :w]  # replicate padding, in place
         buffer[:, :, w:] = buffer[:, :, w - 1 : w]
         planar = buffer.flatten(3).permute(0, 3, 1, 2)
@@ -140,7 +142,7 @@ class TraditionalVolume(nn.Module):
             reduced = self.reduce(self._stack_normalised(census, ad_u, ad_v, n))
         else:
             reduced = self._reduce_inference(census, ad_u, ad_v, n, planar)
-        return self.harvest(torch.cat([reduced, left_s2_normalised.to(reduced.dtype)], dim=1))
+        return self.harvest(native.cat_channels([reduced, left_s2_normalised.to(reduced.dtype)]))
 
     @staticmethod
     def _stack_normalised(census, ad_u, ad_v, n: Normalisation) -> torch.Tensor:
@@ -306,6 +308,9 @@ class SoftArgminHead(nn.Module):
 
         volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
+            fused = self._fused_inference(refined, volumes)
+            if fused is not None:
+                return fused
             refined = refined.float()
             logits = self.correction(refined)
             if self.radii:
@@ -317,6 +322,27 @@ class SoftArgminHead(nn.Module):
             prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device)
             disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, h, w)
+        return disparity_s2, logits
+
+    def _fused_inference(
+        self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The fixed-gain windowed head in three native kernels (ops.native): correction + cost
+        mix + fine term + 2 x 2 pooling in one pass, the box filters, then up-sampling +
+        soft-argmin. The same (disparity_s2, logits) as the PyTorch path; None where the kernels
+        do not apply."""
+        if not self.radii or self.gains != "fixed" or torch.is_grad_enabled() or any(v is None for v in volumes):
+            return None
+        weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
+        fine_gain, coarse_gains = self.fixed_gains[0], self.fixed_gains[1:]
+        first = native.head_mix_pool(refined, self.correction, [v for v, _ in volumes], weights, fine_gain)
+        if first is None:
+            return None
+        logits, quarter = first
+        coarse = native.box_mix(quarter, self.radii, coarse_gains)
+        disparity_s2 = native.head_upsample_softargmin(logits, coarse)
+        if disparity_s2 is None:  # the same tensors passed the first kernel's checks
+            raise RuntimeError("native head: the first pass ran but the last cannot")
         return disparity_s2, logits
 
     def _cost_mix(
@@ -465,7 +491,7 @@ class MSCVNet(nn.Module):
 
         with stage("aggregation"):
             s.hourglass1_s4 = self.hourglass1(s.corr_s4 if cfg.use_correlation else s.guidance_s4, guidance)
-            merged = torch.cat([self.lift(s.hourglass1_s4), partner_s2], dim=1)
+            merged = native.cat_channels([self.lift(s.hourglass1_s4), partner_s2])
             if cfg.num_hourglass == 2:
                 s.hourglass2_s2 = s.refined_s2 = self.hourglass2(merged, guidance)
             else:
@@ -511,8 +537,10 @@ class MSCVNet(nn.Module):
         columns would offer false partners), then nearest-neighbour up-sampled."""
         with torch.autocast(device_type=s.logits_s2.device.type, enabled=False):
             h, w = extent_s2
-            logits = s.logits_s2[..., :h, :w].float()
-            s.disparity_right_s2 = soft_argmin_rows(right_view_logits(logits, self.config.exportable)).unsqueeze(1)
+            right = None if self.config.exportable else native.right_softargmin(s.logits_s2, extent_s2)
+            if right is None:
+                right = soft_argmin_rows(right_view_logits(s.logits_s2[..., :h, :w].float(), self.config.exportable))
+            s.disparity_right_s2 = right.unsqueeze(1)
             consistent = left_right_consistent(
                 s.disparity_s2[:, 0, :h, :w].float(), s.disparity_right_s2[:, 0], self.config.lr_check_px / 2
             )

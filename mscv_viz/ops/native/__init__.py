@@ -1,0 +1,290 @@
+"""Fused CPU kernels (kernels.cpp), compiled on first use with the system's g++ and loaded with ctypes.
+
+PyTorch's CPU inference spends most of MSCVNet's time in passes over memory, not arithmetic:
+a GroupNorm, then a separate ReLU pass, then a copy for a dtype change. The kernels here do
+such a sequence in one or two passes and compute the same function (tests/test_native.py
+compares each with the PyTorch path it replaces). No torch headers: the library builds in
+about a second, with `-march=native` for the machine it runs on, and is cached under
+`~/.cache/mscv_viz/native` (or $MSCV_VIZ_CACHE/native) keyed by the source, the flags and the
+CPU's feature flags. OpenMP threads come from the libgomp PyTorch has already loaded.
+
+Where g++ is missing or the build fails, `library()` returns None (with one warning) and every
+caller falls back to its PyTorch path; MSCV_VIZ_NATIVE=0 turns the kernels off.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("kernels.cpp")
+FLAGS = ("-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
+ABI_VERSION = 1
+_i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
+SIGNATURES = {
+    "mscv_group_norm_act_f32": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
+    "mscv_group_norm_act_bf16": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
+    "mscv_census_ad_planar_f32": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
+    "mscv_census_ad_planar_bf16": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
+    "mscv_head_mix_pool_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32, _ptr, _ptr],
+    "mscv_head_mix_pool_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32, _ptr, _ptr],
+    "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],
+    "mscv_cat_channels": [_ptr, _ptr, _i64, _i64, _i64, _ptr],
+    "mscv_head_upsample_softargmin": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr],
+    "mscv_right_softargmin": [_ptr, _i64, _i64, _i64, _i64, _i64, _i64, _ptr],
+}
+
+
+def enabled() -> bool:
+    """True where the kernels are switched on (MSCV_VIZ_NATIVE is not 0) and built."""
+    return os.environ.get("MSCV_VIZ_NATIVE", "1") != "0" and library() is not None
+
+
+@functools.cache
+def library() -> ctypes.CDLL | None:
+    """The compiled kernels, built on first call; None (with a warning) where that fails."""
+    compiler = os.environ.get("CXX", "g++")
+    if shutil.which(compiler) is None:
+        log.warning("native kernels off: no C++ compiler %r found (install g++); using the PyTorch paths", compiler)
+        return None
+    path = _cache_dir() / f"kernels-{_build_key(compiler)}.so"
+    try:
+        if not path.is_file():
+            _compile(compiler, path)
+        lib = ctypes.CDLL(str(path))
+    except (OSError, subprocess.CalledProcessError) as err:
+        detail = getattr(err, "stderr", "") or err
+        log.warning("native kernels off: building %s failed (%s); using the PyTorch paths", SOURCE.name, detail)
+        return None
+    if lib.mscv_abi_version() != ABI_VERSION:
+        log.warning("native kernels off: %s has ABI %d, expected %d", path, lib.mscv_abi_version(), ABI_VERSION)
+        return None
+    for name, argtypes in SIGNATURES.items():
+        getattr(lib, name).argtypes = argtypes
+        getattr(lib, name).restype = None
+    return lib
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("MSCV_VIZ_CACHE") or Path.home() / ".cache" / "mscv_viz"
+    path = Path(root) / "native"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _build_key(compiler: str) -> str:
+    """Hash of the source, compiler, flags and CPU features: -march=native code is per machine."""
+    h = hashlib.sha256(SOURCE.read_bytes())
+    h.update(" ".join((compiler, *FLAGS)).encode())
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        flags = torch.backends.cpu.get_cpu_capability()
+    h.update(flags.encode())
+    return h.hexdigest()[:16]
+
+
+def _compile(compiler: str, path: Path) -> None:
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+        staged = Path(tmp) / path.name
+        subprocess.run(
+            [compiler, *FLAGS, "-o", str(staged), str(SOURCE)], check=True, capture_output=True, text=True
+        )
+        staged.replace(path)  # atomic: a concurrent build never loads a half-written file
+    log.info("built native kernels in %.1f s: %s", time.perf_counter() - start, path)
+
+
+def pointer(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
+
+
+SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
+
+
+def _native_ok(*tensors: torch.Tensor | None) -> bool:
+    """Whether the kernels may run on these tensors: built and on, no autograd or graph capture
+    (tracing, torch.compile, ONNX export take the PyTorch path), CPU, one supported dtype."""
+    if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
+        return False
+    present = [t for t in tensors if t is not None]
+    if any(t.device.type != "cpu" or t.dtype != present[0].dtype for t in present):
+        return False
+    return present[0].dtype in SUPPORTED_DTYPES and enabled()
+
+
+def _is_channels_last(t: torch.Tensor) -> bool:
+    """Dense (N, H, W, C) memory (strides checked exactly: no size-1 ambiguity)."""
+    if t.dim() != 4:
+        return False
+    N, C, H, W = t.shape
+    return t.stride() == (H * W * C, 1, W * C, C)
+
+
+def group_norm_act(
+    x: torch.Tensor,
+    num_groups: int,
+    weight: torch.Tensor | None,
+    bias: torch.Tensor | None,
+    eps: float,
+    relu: bool,
+    residual: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """relu?(group_norm(x) + residual?), computed IN PLACE in x where the kernel applies.
+
+    The kernel takes channels-last fp32 / bf16 x (and residual of the same layout and dtype) at
+    inference; anything else goes through F.group_norm (+ add, + relu) and returns a new tensor.
+    """
+    lib = library() if _native_ok(x, residual) else None
+    dense = _is_channels_last(x) and (residual is None or (_is_channels_last(residual) and residual.shape == x.shape))
+    if lib is None or not dense or x.shape[1] % num_groups:
+        y = torch.nn.functional.group_norm(x, num_groups, weight, bias, eps)
+        if residual is not None:
+            y = y + residual
+        return torch.relu_(y) if relu else y
+    N, C, H, W = x.shape
+    params = [None if p is None else p.detach().float().contiguous() for p in (weight, bias)]
+    kernel = lib.mscv_group_norm_act_bf16 if x.dtype == torch.bfloat16 else lib.mscv_group_norm_act_f32
+    kernel(x.data_ptr(), pointer(residual), N, H * W, C, num_groups, *map(pointer, params), eps, int(relu))
+    return x
+
+
+def census_ad_planar(
+    yuv_left: torch.Tensor, yuv_right: torch.Tensor, num_disp: int, out: torch.Tensor, extent: tuple[int, int]
+) -> bool:
+    """Census, AD-U and AD-V volumes of the (B, 3, >= h, >= w) YUV pair's top-left h x w into
+    `out` (B, H, W, 3, D) planar buffer ([..., 0, :] census, 1 U, 2 V), fp32 or bf16.
+
+    Returns False (nothing written) where the kernel does not apply; the caller then takes the
+    PyTorch path (ops.census / ops.absdiff), which gives the same volumes."""
+    lib = library() if _native_ok(yuv_left, yuv_right) and yuv_left.dtype == torch.float32 else None
+    if lib is None or out.dtype not in SUPPORTED_DTYPES or not out.is_contiguous() or out.dim() != 5:
+        return False
+    h, w = extent
+    B, Hb, Wb = out.shape[:3]
+    if out.shape[3:] != (3, num_disp) or yuv_left.shape[0] != B or h > Hb or w > Wb:
+        raise ValueError(f"out {tuple(out.shape)} does not hold {B} x {h} x {w} x 3 x {num_disp}")
+    planes = [t[:, k, :h, :w].contiguous() for t in (yuv_left, yuv_right) for k in range(3)]
+    kernel = lib.mscv_census_ad_planar_bf16 if out.dtype == torch.bfloat16 else lib.mscv_census_ad_planar_f32
+    kernel(*(p.data_ptr() for p in planes), B, h, w, num_disp, out.data_ptr(), Hb, Wb)
+    return True
+
+
+def head_mix_pool(
+    refined: torch.Tensor,
+    correction: torch.nn.Conv2d,
+    volumes: list[torch.Tensor],
+    weights: list[float],
+    fine_gain: float,
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The soft-argmin head's first pass: logits = correction(refined) + fine_gain * base with
+    base = sum_k weights[k] * volumes[k] (census, AD-U, AD-V, correlation), and the 2 x 2 mean of
+    base. Returns (logits (B, D, H, W), quarter (B, D, H/2, W/2)), fp32 channels-last.
+
+    refined (B, C, H, W) channels-last and the volumes ((B, D, H, W), unit stride along D) share
+    one dtype; correction is the head's 1x1 convolution C -> D. H and W even. None where the
+    kernel does not apply."""
+    tensors = [*volumes, refined]
+    lib = library() if len(volumes) == 4 and _native_ok(*tensors) else None
+    B, C, H, W = refined.shape
+    D = correction.out_channels
+    if (
+        lib is None
+        or H % 2
+        or W % 2
+        or correction.kernel_size != (1, 1)
+        or correction.in_channels != C
+        or correction.bias is None
+        or any(v.shape != (B, D, H, W) for v in volumes)
+        or any(t.stride(1) != 1 for t in tensors)
+    ):
+        return None
+    weight_t = correction.weight.detach().float().view(D, C).t().contiguous()  # (C, D)
+    bias = correction.bias.detach().float().contiguous()
+    logits = torch.empty((B, D, H, W), dtype=torch.float32, memory_format=torch.channels_last)
+    quarter = torch.empty((B, D, H // 2, W // 2), dtype=torch.float32, memory_format=torch.channels_last)
+    ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
+    strides = (ctypes.c_int64 * 15)(*(s for t in tensors for s in (t.stride(0), t.stride(2), t.stride(3))))
+    a = (ctypes.c_float * 4)(*weights)
+    kernel = lib.mscv_head_mix_pool_bf16 if refined.dtype == torch.bfloat16 else lib.mscv_head_mix_pool_f32
+    kernel(ptrs, strides, B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain,
+           logits.data_ptr(), quarter.data_ptr())
+    return logits, quarter
+
+
+def box_mix(quarter: torch.Tensor, radii: tuple[int, ...], gains: tuple[float, ...]) -> torch.Tensor | None:
+    """sum_r gains[r] * ops.aggregate.box_filter(quarter, radii[r]) in one kernel (a direct
+    separable window sum instead of banded products, which spend most of their work on zeros).
+    quarter: (B, D, h, w) fp32 channels-last. None where the kernel does not apply."""
+    lib = library() if _native_ok(quarter) else None
+    if lib is None or quarter.dtype != torch.float32 or not _is_channels_last(quarter) or not radii:
+        return None
+    if len(gains) != len(radii) or min(radii) < 1:
+        raise ValueError(f"radii {radii} (each >= 1) and gains {gains} must pair up")
+    B, D, h, w = quarter.shape
+    coarse = torch.empty_like(quarter, memory_format=torch.channels_last)
+    r = (ctypes.c_int64 * len(radii))(*radii)
+    g = (ctypes.c_float * len(gains))(*gains)
+    lib.mscv_box_mix(quarter.data_ptr(), B, h, w, D, r, g, len(radii), coarse.data_ptr())
+    return coarse
+
+
+def head_upsample_softargmin(logits: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor | None:
+    """The head's second pass: logits += bilinear 2x up-sampling of coarse (align_corners=False)
+    in place, then the soft-argmin expectation over D: (B, 1, H, W) fp32. None where the kernel
+    does not apply (both must be fp32 channels-last, coarse (B, D, H/2, W/2))."""
+    B, D, H, W = logits.shape
+    lib = library() if _native_ok(logits, coarse) else None
+    if (
+        lib is None
+        or logits.dtype != torch.float32
+        or coarse.shape != (B, D, H // 2, W // 2)
+        or not (_is_channels_last(logits) and _is_channels_last(coarse))
+    ):
+        return None
+    disparity = torch.empty((B, 1, H, W), dtype=torch.float32)
+    lib.mscv_head_upsample_softargmin(logits.data_ptr(), coarse.data_ptr(), B, H, W, D, disparity.data_ptr())
+    return disparity
+
+
+def right_softargmin(logits: torch.Tensor, extent: tuple[int, int]) -> torch.Tensor | None:
+    """The right view's soft-argmin over the top-left h x w of the left-view logits (B, D, H, W)
+    fp32 channels-last: (B, h, w), the same as ops.consistency.soft_argmin_rows(right_view_logits(
+    logits[..., :h, :w])). None where the kernel does not apply."""
+    lib = library() if _native_ok(logits) else None
+    if lib is None or logits.dtype != torch.float32 or not _is_channels_last(logits):
+        return None
+    B, D, H, W = logits.shape
+    h, w = extent
+    disparity = torch.empty((B, h, w), dtype=torch.float32)
+    lib.mscv_right_softargmin(logits.data_ptr(), B, H, W, h, w, D, disparity.data_ptr())
+    return disparity
+
+
+def cat_channels(tensors: list[torch.Tensor]) -> torch.Tensor:
+    """torch.cat(tensors, dim=1), channels-last, in one pass where the kernel applies (CPU,
+    no autograd, dense channels-last fp32 / bf16 of one shape but channels): PyTorch's cat
+    of this layout takes about four times a plain copy. Otherwise torch.cat."""
+    first = tensors[0]
+    same_pixels = all(t.shape[0] == first.shape[0] and t.shape[2:] == first.shape[2:] for t in tensors)
+    if len(tensors) < 2 or not same_pixels or not all(map(_is_channels_last, tensors)) or not _native_ok(*tensors):
+        return torch.cat(tensors, dim=1)
+    N, _, H, W = first.shape
+    channels = [t.shape[1] for t in tensors]
+    out = torch.empty((N, sum(channels), H, W), dtype=first.dtype, memory_format=torch.channels_last)
+    parts = (ctypes.c_void_p * len(tensors))(*(t.data_ptr() for t in tensors))
+    sizes = (ctypes.c_int64 * len(tensors))(*channels)
+    library().mscv_cat_channels(parts, sizes, len(tensors), N * H * W, first.element_size(), out.data_ptr())
+    return out

@@ -1,0 +1,534 @@
+// Fused CPU kernels for MSCVNet inference (mscv_viz.ops.native loads them with ctypes).
+//
+// Each kernel replaces a sequence of PyTorch passes over a large tensor with one or two passes,
+// and computes the same function as the PyTorch path it replaces (tests/test_native.py compares
+// them). Plain C ABI, raw pointers to contiguous memory; bf16 is stored as uint16_t and
+// converted with round-to-nearest-even like PyTorch. Threads: OpenMP, the same libgomp runtime
+// (and thread count) PyTorch uses once it is loaded.
+
+#include <omp.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <vector>
+
+namespace {
+
+inline float bf16_to_float(uint16_t v) {
+    uint32_t bits = static_cast<uint32_t>(v) << 16;
+    float f;
+    std::memcpy(&f, &bits, 4);
+    return f;
+}
+
+inline uint16_t float_to_bf16(float f) {
+    uint32_t bits;
+    std::memcpy(&bits, &f, 4);
+    const uint32_t rounded = (bits + 0x7fffu + ((bits >> 16) & 1u)) >> 16;
+    const uint32_t quiet_nan = (bits >> 16) | 0x40u;  // NaN stays NaN (branch-free: vectorises)
+    return static_cast<uint16_t>((bits & 0x7fffffffu) > 0x7f800000u ? quiet_nan : rounded);
+}
+
+inline float load(const float* p, int64_t i) { return p[i]; }
+inline float load(const uint16_t* p, int64_t i) { return bf16_to_float(p[i]); }
+inline void store(float* p, int64_t i, float v) { p[i] = v; }
+inline void store(uint16_t* p, int64_t i, float v) { p[i] = float_to_bf16(v); }
+
+// ---------------------------------------------------------------------------------------------
+// GroupNorm (+ residual) (+ ReLU), in place, channels-last (N, P, C) memory.
+//
+// y = x * a_c + b_c (+ r), a_c = gamma_c / sqrt(var_g + eps), b_c = beta_c - mean_g a_c, where
+// mean_g / var_g are the biased moments of sample n over its P pixels and the group's channels.
+// One read for the moments (per-channel sums in fp32 over blocks of pixels, combined in double),
+// one read-write for the affine map: PyTorch's group_norm then relu_ take one pass more.
+
+constexpr int64_t kMomentBlock = 1024;  // pixels summed in fp32 before going into double
+
+template <typename T, bool kResidual, bool kRelu>
+void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a, const float* b) {
+#pragma omp parallel for schedule(static)
+    for (int64_t p = 0; p < P; ++p) {
+        T* row = x + p * C;
+#pragma omp simd
+        for (int64_t c = 0; c < C; ++c) {
+            float v = load(row, c) * a[c] + b[c];
+            if (kResidual) v += load(residual + p * C, c);
+            if (kRelu) v = v > 0.0f ? v : 0.0f;
+            store(row, c, v);
+        }
+    }
+}
+
+// Per-channel sums of v and v^2 over pixels [p0, p1) of (P, C) memory, added to sums[0..2C).
+// kC > 0: the channel count known at compile time, so the fp32 accumulators stay in registers
+// (a runtime C keeps them in memory, a store-to-load chain per pixel: 2-3x slower).
+template <typename T, int kC>
+void channel_moments(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
+    const int64_t c_n = kC > 0 ? kC : C;
+    float s_fixed[kC > 0 ? kC : 1], q_fixed[kC > 0 ? kC : 1];
+    std::vector<float> s_heap(kC > 0 ? 0 : C), q_heap(kC > 0 ? 0 : C);
+    float* s = kC > 0 ? s_fixed : s_heap.data();
+    float* q = kC > 0 ? q_fixed : q_heap.data();
+    for (int64_t c = 0; c < c_n; ++c) s[c] = q[c] = 0.0f;
+    for (int64_t p = p0; p < p1; ++p) {
+        const T* row = x + p * c_n;
+#pragma omp simd
+        for (int64_t c = 0; c < c_n; ++c) {
+            const float v = load(row, c);
+            s[c] += v;
+            q[c] += v * v;
+        }
+    }
+    for (int64_t c = 0; c < c_n; ++c) {
+        sums[c] += s[c];
+        sums[c_n + c] += q[c];
+    }
+}
+
+template <typename T>
+void channel_moments_any(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
+    switch (C) {
+        case 16: return channel_moments<T, 16>(x, C, p0, p1, sums);
+        case 32: return channel_moments<T, 32>(x, C, p0, p1, sums);
+        case 48: return channel_moments<T, 48>(x, C, p0, p1, sums);
+        case 64: return channel_moments<T, 64>(x, C, p0, p1, sums);
+        default: return channel_moments<T, 0>(x, C, p0, p1, sums);
+    }
+}
+
+template <typename T>
+void group_norm_act(T* x, const T* residual, int64_t N, int64_t P, int64_t C, int64_t G, const float* gamma,
+                    const float* beta, float eps, bool relu) {
+    const int64_t cpg = C / G;
+    const int64_t blocks = (P + kMomentBlock - 1) / kMomentBlock;
+    std::vector<double> sums(2 * C);
+    std::vector<float> scale(C), shift(C);
+    for (int64_t n = 0; n < N; ++n) {
+        T* xn = x + n * P * C;
+        const T* rn = residual ? residual + n * P * C : nullptr;
+        std::fill(sums.begin(), sums.end(), 0.0);
+#pragma omp parallel
+        {
+            std::vector<double> local(2 * C, 0.0);
+#pragma omp for schedule(static)
+            for (int64_t blk = 0; blk < blocks; ++blk)
+                channel_moments_any(xn, C, blk * kMomentBlock, std::min(P, (blk + 1) * kMomentBlock), local.data());
+#pragma omp critical
+            for (int64_t c = 0; c < 2 * C; ++c) sums[c] += local[c];
+        }
+        for (int64_t g = 0; g < G; ++g) {
+            double s = 0.0, q = 0.0;
+            for (int64_t c = g * cpg; c < (g + 1) * cpg; ++c) {
+                s += sums[c];
+                q += sums[C + c];
+            }
+            const double count = static_cast<double>(P * cpg);
+            const double mean = s / count;
+            const double var = std::max(q / count - mean * mean, 0.0);
+            const double rstd = 1.0 / std::sqrt(var + eps);
+            for (int64_t c = g * cpg; c < (g + 1) * cpg; ++c) {
+                const double a = (gamma ? gamma[c] : 1.0) * rstd;
+                scale[c] = static_cast<float>(a);
+                shift[c] = static_cast<float>((beta ? beta[c] : 0.0) - mean * a);
+            }
+        }
+        if (rn && relu) apply_affine<T, true, true>(xn, rn, P, C, scale.data(), shift.data());
+        else if (rn) apply_affine<T, true, false>(xn, rn, P, C, scale.data(), shift.data());
+        else if (relu) apply_affine<T, false, true>(xn, rn, P, C, scale.data(), shift.data());
+        else apply_affine<T, false, false>(xn, rn, P, C, scale.data(), shift.data());
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Census (5x5, Hamming) and AD-U / AD-V volumes straight into the planar (B, H, W, 3, D) buffer.
+//
+// Same rules as ops.census / ops.absdiff / ops.shift: bit i of the code is [centre > neighbour i]
+// for the 24 neighbours in raster order, the image replicated outward; the partner of left
+// column x at disparity d is right column max(x - d, 0). Writes [b, y, x, k, d] for y < h,
+// x < w of a buffer whose rows are Hb x Wb pixels (the caller pads the rest).
+
+void census_codes(const float* img, int64_t h, int64_t w, uint32_t* codes) {
+#pragma omp parallel for schedule(static)
+    for (int64_t y = 0; y < h; ++y) {
+        for (int64_t x = 0; x < w; ++x) {
+            const float centre = img[y * w + x];
+            uint32_t code = 0;
+            int bit = 0;
+            for (int dy = -2; dy <= 2; ++dy) {
+                const int64_t yy = std::min(std::max(y + dy, int64_t{0}), h - 1);
+                for (int dx = -2; dx <= 2; ++dx) {
+                    if (dy == 0 && dx == 0) continue;
+                    const int64_t xx = std::min(std::max(x + dx, int64_t{0}), w - 1);
+                    code |= static_cast<uint32_t>(centre > img[yy * w + xx]) << bit;
+                    ++bit;
+                }
+            }
+            codes[y * w + x] = code;
+        }
+    }
+}
+
+template <typename T>
+void census_ad_planar(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
+                      const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, T* out, int64_t Hb, int64_t Wb) {
+    std::vector<uint32_t> code_l(h * w), code_r(h * w);
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t off = b * h * w;
+        census_codes(yl + off, h, w, code_l.data());
+        census_codes(yr + off, h, w, code_r.data());
+        T* ob = out + b * Hb * Wb * 3 * D;
+#pragma omp parallel
+        {
+            // Right row reversed and padded with its first column: partner of x at d is rev[w - 1 - x + d].
+            std::vector<uint32_t> rc(w + D);
+            std::vector<float> ru(w + D), rv(w + D);
+#pragma omp for schedule(static)
+            for (int64_t y = 0; y < h; ++y) {
+                const int64_t row = off + y * w;
+                for (int64_t j = 0; j < w + D; ++j) {
+                    const int64_t xr = std::max(w - 1 - j, int64_t{0});
+                    rc[j] = code_r[y * w + xr];
+                    ru[j] = ur[row + xr];
+                    rv[j] = vr[row + xr];
+                }
+                for (int64_t x = 0; x < w; ++x) {
+                    const uint32_t cl = code_l[y * w + x];
+                    const float u = ul[row + x], v = vl[row + x];
+                    const int64_t j0 = w - 1 - x;
+                    T* px = ob + (y * Wb + x) * 3 * D;
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) store(px, d, static_cast<float>(__builtin_popcount(cl ^ rc[j0 + d])));
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) store(px, D + d, std::fabs(ru[j0 + d] - u));
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) store(px, 2 * D + d, std::fabs(rv[j0 + d] - v));
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Soft-argmin head (model.mscvnet.SoftArgminHead with fixed gains) in three passes.
+//
+// head_mix_pool: base = sum_k a_k vol_k over census, AD-U, AD-V, correlation (bf16 or fp32
+// views with unit stride along d), logits += g0 * base in place, quarter = 2 x 2 mean of base.
+// head_upsample_softargmin: logits += bilinear x2 (align_corners=False) of coarse, then the
+// expectation of softmax(logits) over d. right_softargmin: the right view's expectation,
+// R[d, y, x'] = L[d, y, x' + d] for x' + d < w (the rest weigh exp(-1e4) = 0 in fp32).
+
+inline float exp_approx(float x) {
+    // Cephes expf: 2^n e^r with |r| <= ln2 / 2, degree-6 polynomial, ~1 ulp; vectorises.
+    x = std::min(std::max(x, -87.3f), 88.7f);
+    const float n = std::nearbyint(x * 1.44269504088896341f);
+    const float r = x - n * 0.693359375f + n * 2.12194440e-4f;
+    float p = 1.9875691500e-4f;
+    p = p * r + 1.3981999507e-3f;
+    p = p * r + 8.3334519073e-3f;
+    p = p * r + 4.1665795894e-2f;
+    p = p * r + 1.6666665459e-1f;
+    p = p * r + 5.0000001201e-1f;
+    p = p * r * r + r + 1.0f;
+    const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
+    float scale;
+    std::memcpy(&scale, &bits, 4);
+    return p * scale;
+}
+
+struct HeadInputs {
+    const void* ptr[5];     // census, AD-U, AD-V, correlation, refined features
+    int64_t stride[5][3];   // b, y, x in elements; the channel / disparity stride is 1
+};
+
+constexpr int64_t kLanes = 16;  // fp32 lanes of an AVX-512 register
+
+// Disparities [d0, d0 + kW) of one pixel: logits = bias + W^T refined + g0 * base, base =
+// sum_k a_k vol_k. kW is a compile-time width, so the accumulators stay in registers.
+template <typename T, int64_t kW>
+inline void mix_chunk(const T* const* src, const float* feat, int64_t Cr, const float* weight_t, const float* bias,
+                      const float* a, float g0, int64_t D, int64_t d0, float* lg, float* base) {
+    float acc[kW];
+#pragma omp simd
+    for (int64_t j = 0; j < kW; ++j) acc[j] = bias[d0 + j];
+    for (int64_t c = 0; c < Cr; ++c) {
+        const float f = feat[c];
+        const float* wc = weight_t + c * D + d0;
+#pragma omp simd
+        for (int64_t j = 0; j < kW; ++j) acc[j] += f * wc[j];
+    }
+#pragma omp simd
+    for (int64_t j = 0; j < kW; ++j) {
+        const int64_t d = d0 + j;
+        float t = load(src[0], d) * a[0];
+        t += load(src[1], d) * a[1];
+        t += load(src[2], d) * a[2];
+        t += load(src[3], d) * a[3];
+        base[d] = t;
+        lg[d] = acc[j] + t * g0;
+    }
+}
+
+// logits = correction(refined) + g0 * base (written), quarter = 2 x 2 mean of base.
+template <typename T>
+void head_mix_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, int64_t Cr,
+                   const float* weight_t, const float* bias, const float* a, float g0, float* logits,
+                   float* quarter) {
+    const int64_t H2 = H / 2, W2 = W / 2;
+#pragma omp parallel
+    {
+        std::vector<float> base(D), acc(D), feat(Cr);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t b = 0; b < B; ++b) {
+            for (int64_t qy = 0; qy < H2; ++qy) {
+                for (int64_t qx = 0; qx < W2; ++qx) {
+                    for (int k = 0; k < 4; ++k) {
+                        const int64_t y = 2 * qy + k / 2, x = 2 * qx + k % 2;
+                        const T* src[5];
+                        for (int m = 0; m < 5; ++m)
+                            src[m] = static_cast<const T*>(in.ptr[m]) + b * in.stride[m][0] + y * in.stride[m][1] +
+                                     x * in.stride[m][2];
+                        float* lg = logits + ((b * H + y) * W + x) * D;
+                        for (int64_t c = 0; c < Cr; ++c) feat[c] = load(src[4], c);
+                        int64_t d0 = 0;
+                        // A whole 96- or 48-disparity row at once: independent accumulators hide
+                        // the FMA latency that one 16-lane chunk at a time waits on (2x slower).
+                        if (D == 96) mix_chunk<T, 96>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
+                        if (D == 48) mix_chunk<T, 48>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
+                        if (D == 96 || D == 48) d0 = D;
+                        for (; d0 + kLanes <= D; d0 += kLanes)
+                            mix_chunk<T, kLanes>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
+                        for (; d0 < D; ++d0)
+                            mix_chunk<T, 1>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
+                        if (k == 0) std::copy(base.begin(), base.end(), acc.begin());
+                        else
+#pragma omp simd
+                            for (int64_t d = 0; d < D; ++d) acc[d] += base[d];
+                    }
+                    float* q = quarter + ((b * H2 + qy) * W2 + qx) * D;
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) q[d] = acc[d] / 4.0f;
+                }
+            }
+        }
+    }
+}
+
+// coarse = sum_r g_r * box_r(quarter): means over (2r + 1)^2 windows clipped to the image, along
+// W then H (ops.aggregate.box_filter), in (B, h, w, D) memory.
+void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, const int64_t* radii,
+             const float* gains, int64_t n, float* coarse) {
+    std::vector<float> tmp(B * h * w * D);
+    for (int64_t k = 0; k < n; ++k) {
+        const int64_t r = radii[k];
+        const float g = gains[k];
+#pragma omp parallel for collapse(2) schedule(static)
+        for (int64_t b = 0; b < B; ++b) {
+            for (int64_t y = 0; y < h; ++y) {
+                const float* row = quarter + (b * h + y) * w * D;
+                float* out = tmp.data() + (b * h + y) * w * D;
+                for (int64_t x = 0; x < w; ++x) {
+                    const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
+                    float* o = out + x * D;
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) o[d] = row[x0 * D + d];
+                    for (int64_t i = x0 + 1; i <= x1; ++i)
+#pragma omp simd
+                        for (int64_t d = 0; d < D; ++d) o[d] += row[i * D + d];
+                    const float inv = 1.0f / static_cast<float>(x1 - x0 + 1);
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) o[d] *= inv;
+                }
+            }
+        }
+#pragma omp parallel
+        {
+            std::vector<float> sum(w * D);
+#pragma omp for collapse(2) schedule(static)
+            for (int64_t b = 0; b < B; ++b) {
+                for (int64_t y = 0; y < h; ++y) {
+                    const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
+                    const float* first = tmp.data() + (b * h + y0) * w * D;
+                    std::copy(first, first + w * D, sum.begin());
+                    for (int64_t j = y0 + 1; j <= y1; ++j) {
+                        const float* src = tmp.data() + (b * h + j) * w * D;
+#pragma omp simd
+                        for (int64_t i = 0; i < w * D; ++i) sum[i] += src[i];
+                    }
+                    const float scale = g / static_cast<float>(y1 - y0 + 1);
+                    float* out = coarse + (b * h + y) * w * D;
+                    if (k == 0)
+#pragma omp simd
+                        for (int64_t i = 0; i < w * D; ++i) out[i] = sum[i] * scale;
+                    else
+#pragma omp simd
+                        for (int64_t i = 0; i < w * D; ++i) out[i] += sum[i] * scale;
+                }
+            }
+        }
+    }
+}
+
+// Source taps of exact 2x bilinear up-sampling, align_corners=False (PyTorch's rule).
+inline void upsample_taps(int64_t i, int64_t n_in, int64_t& i0, int64_t& i1, float& w1) {
+    const float src = std::max(0.5f * (static_cast<float>(i) + 0.5f) - 0.5f, 0.0f);
+    i0 = static_cast<int64_t>(src);
+    i1 = i0 + (i0 < n_in - 1 ? 1 : 0);
+    w1 = src - static_cast<float>(i0);
+}
+
+inline float softargmin(const float* lg, int64_t D) {
+    float m = lg[0];
+#pragma omp simd reduction(max : m)
+    for (int64_t d = 1; d < D; ++d) m = std::max(m, lg[d]);
+    float total = 0.0f, moment = 0.0f;
+#pragma omp simd reduction(+ : total, moment)
+    for (int64_t d = 0; d < D; ++d) {
+        const float e = exp_approx(lg[d] - m);
+        total += e;
+        moment += e * static_cast<float>(d);
+    }
+    return moment / total;
+}
+
+void head_upsample_softargmin(float* logits, const float* coarse, int64_t B, int64_t H, int64_t W, int64_t D,
+                              float* disparity) {
+    const int64_t H2 = H / 2, W2 = W / 2;
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int64_t b = 0; b < B; ++b) {
+        for (int64_t y = 0; y < H; ++y) {
+            int64_t y0, y1;
+            float wy1;
+            upsample_taps(y, H2, y0, y1, wy1);
+            const float wy0 = 1.0f - wy1;
+            for (int64_t x = 0; x < W; ++x) {
+                int64_t x0, x1;
+                float wx1;
+                upsample_taps(x, W2, x0, x1, wx1);
+                const float wx0 = 1.0f - wx1;
+                const float* c00 = coarse + ((b * H2 + y0) * W2 + x0) * D;
+                const float* c01 = coarse + ((b * H2 + y0) * W2 + x1) * D;
+                const float* c10 = coarse + ((b * H2 + y1) * W2 + x0) * D;
+                const float* c11 = coarse + ((b * H2 + y1) * W2 + x1) * D;
+                float* lg = logits + ((b * H + y) * W + x) * D;
+#pragma omp simd
+                for (int64_t d = 0; d < D; ++d)
+                    lg[d] += wy0 * (wx0 * c00[d] + wx1 * c01[d]) + wy1 * (wx0 * c10[d] + wx1 * c11[d]);
+                disparity[(b * H + y) * W + x] = softargmin(lg, D);
+            }
+        }
+    }
+}
+
+void right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w, int64_t D,
+                      float* disparity) {
+#pragma omp parallel
+    {
+        std::vector<float> row(D);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t b = 0; b < B; ++b) {
+            for (int64_t y = 0; y < h; ++y) {
+                const float* lrow = logits + (b * H + y) * W * D;
+                for (int64_t x = 0; x < w; ++x) {
+                    const int64_t n = std::min(D, w - x);
+                    for (int64_t d = 0; d < n; ++d) row[d] = lrow[(x + d) * D + d];
+                    disparity[(b * h + y) * w + x] = softargmin(row.data(), n);
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// torch.cat along channels of channels-last tensors: per pixel, each part's channels in turn.
+// (PyTorch's cat takes ~4x a plain copy here for this layout.)
+
+template <typename T>
+void cat_channels(const void* const* parts, const int64_t* channels, int64_t n, int64_t pixels, T* out) {
+    int64_t total = 0;
+    for (int64_t k = 0; k < n; ++k) total += channels[k];
+#pragma omp parallel for schedule(static)
+    for (int64_t p = 0; p < pixels; ++p) {
+        T* dst = out + p * total;
+        for (int64_t k = 0; k < n; ++k) {
+            const int64_t c_n = channels[k];
+            const T* src = static_cast<const T*>(parts[k]) + p * c_n;
+#pragma omp simd
+            for (int64_t c = 0; c < c_n; ++c) dst[c] = src[c];
+            dst += c_n;
+        }
+    }
+}
+
+}  // namespace
+
+extern "C" {
+
+int mscv_abi_version() { return 1; }
+
+void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
+                             const float* gamma, const float* beta, float eps, int relu) {
+    group_norm_act(x, residual, N, P, C, G, gamma, beta, eps, relu != 0);
+}
+
+void mscv_group_norm_act_bf16(uint16_t* x, const uint16_t* residual, int64_t N, int64_t P, int64_t C, int64_t G,
+                              const float* gamma, const float* beta, float eps, int relu) {
+    group_norm_act(x, residual, N, P, C, G, gamma, beta, eps, relu != 0);
+}
+
+void mscv_census_ad_planar_f32(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
+                               const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, float* out, int64_t Hb,
+                               int64_t Wb) {
+    census_ad_planar(yl, ul, vl, yr, ur, vr, B, h, w, D, out, Hb, Wb);
+}
+
+void mscv_census_ad_planar_bf16(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
+                                const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, uint16_t* out, int64_t Hb,
+                                int64_t Wb) {
+    census_ad_planar(yl, ul, vl, yr, ur, vr, B, h, w, D, out, Hb, Wb);
+}
+
+static HeadInputs head_inputs(const void* const* ptrs, const int64_t* strides) {
+    HeadInputs in;
+    for (int m = 0; m < 5; ++m) {
+        in.ptr[m] = ptrs[m];
+        for (int j = 0; j < 3; ++j) in.stride[m][j] = strides[3 * m + j];
+    }
+    return in;
+}
+
+void mscv_head_mix_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W,
+                            int64_t D, int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
+                            float* logits, float* quarter) {
+    head_mix_pool<float>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, logits, quarter);
+}
+
+void mscv_head_mix_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W,
+                             int64_t D, int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
+                             float* logits, float* quarter) {
+    head_mix_pool<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, logits, quarter);
+}
+
+void mscv_box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, const int64_t* radii,
+                  const float* gains, int64_t n, float* coarse) {
+    box_mix(quarter, B, h, w, D, radii, gains, n, coarse);
+}
+
+void mscv_head_upsample_softargmin(float* logits, const float* coarse, int64_t B, int64_t H, int64_t W, int64_t D,
+                                   float* disparity) {
+    head_upsample_softargmin(logits, coarse, B, H, W, D, disparity);
+}
+
+void mscv_right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w, int64_t D,
+                           float* disparity) {
+    right_softargmin(logits, B, H, W, h, w, D, disparity);
+}
+
+void mscv_cat_channels(const void* const* parts, const int64_t* channels, int64_t n, int64_t pixels,
+                       int64_t element_size, void* out) {
+    if (element_size == 2) cat_channels(parts, channels, n, pixels, static_cast<uint16_t*>(out));
+    else cat_channels(parts, channels, n, pixels, static_cast<float*>(out));
+}
+
+}  // extern "C"

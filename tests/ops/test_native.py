@@ -1,0 +1,192 @@
+"""The fused native kernels compute what the PyTorch paths they replace compute."""
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from mscv_viz.inference import load_model, predict
+from mscv_viz.model.blocks import GroupNormAct
+from mscv_viz.model.fusion import fuse_group_norm_act
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.ops import native
+from mscv_viz.ops.absdiff import ad_cost_volume
+from mscv_viz.ops.aggregate import box_filter
+from mscv_viz.ops.census import census_cost_volume
+from mscv_viz.ops.color import rgb_to_yuv
+from mscv_viz.ops.consistency import right_view_logits, soft_argmin_rows
+
+from ..model.test_mscvnet import small
+
+pytestmark = pytest.mark.skipif(native.library() is None, reason="native kernels could not be built here")
+
+CL = torch.channels_last
+
+
+def _cl(t: torch.Tensor) -> torch.Tensor:
+    return t.contiguous(memory_format=CL)
+
+
+@pytest.mark.parametrize("channels, groups", [(16, 2), (32, 4), (36, 4), (144, 18)])
+@pytest.mark.parametrize("residual", [False, True])
+def test_group_norm_act_matches_torch_in_fp32(channels, groups, residual):
+    torch.manual_seed(channels)
+    x = _cl(torch.randn(2, channels, 13, 37) * 3 + 1)
+    r = _cl(torch.randn_like(x)) if residual else None
+    w, b = torch.rand(channels) + 0.5, torch.randn(channels)
+    expect = F.group_norm(x, groups, w, b, 1e-5) + (r if residual else 0)
+    with torch.inference_mode():
+        got = native.group_norm_act(x.clone(), groups, w, b, 1e-5, relu=True, residual=r)
+    torch.testing.assert_close(got, F.relu(expect), atol=2e-5, rtol=1e-5)
+
+
+def test_group_norm_act_in_bf16_rounds_once():
+    # PyTorch rounds group_norm's output to bf16 and then the residual sum again; the kernel
+    # rounds once, so it is at least as close to the fp32 result.
+    torch.manual_seed(1)
+    x32 = _cl(torch.randn(1, 32, 40, 64))
+    r32 = _cl(torch.randn_like(x32))
+    w, b = torch.rand(32) + 0.5, torch.randn(32)
+    exact = F.relu(F.group_norm(x32.bfloat16().float(), 4, w, b) + r32.bfloat16().float())
+    with torch.inference_mode():
+        got = native.group_norm_act(x32.bfloat16(), 4, w, b, 1e-5, True, r32.bfloat16())
+        torch_bf16 = F.relu(F.group_norm(x32.bfloat16(), 4, w, b) + r32.bfloat16())
+    assert got.dtype == torch.bfloat16 and got.is_contiguous(memory_format=CL)
+    err_native, err_torch = ((t.float() - exact).abs().mean() for t in (got, torch_bf16))
+    assert err_native <= err_torch
+    torch.testing.assert_close(got.float(), exact, atol=0.04, rtol=0.01)
+
+
+def test_group_norm_act_falls_back_outside_its_domain():
+    x = torch.randn(1, 16, 8, 8)  # NCHW, not channels-last
+    w, b = torch.ones(16), torch.zeros(16)
+    with torch.inference_mode():
+        y = native.group_norm_act(x, 2, w, b, 1e-5, True)
+    assert y.data_ptr() != x.data_ptr()  # a new tensor: the PyTorch path
+    torch.testing.assert_close(y, F.relu(F.group_norm(x, 2, w, b)))
+    xg = _cl(torch.randn(1, 16, 8, 8)).requires_grad_()
+    native.group_norm_act(xg, 2, w, b, 1e-5, True).sum().backward()  # autograd: the PyTorch path
+    assert xg.grad is not None
+
+
+def test_fused_model_keeps_state_dict_keys_and_output():
+    torch.manual_seed(3)
+    model = MSCVNet(small("mscvnet-fast")).eval().to(memory_format=CL)
+    keys = list(model.state_dict())
+    left, right = torch.rand(1, 3, 45, 83), torch.rand(1, 3, 45, 83)
+    with torch.inference_mode():
+        before = model(left, right).disparity
+        n = fuse_group_norm_act(model)
+        after = model(left, right).disparity
+    assert n > 50 and list(model.state_dict()) == keys
+    assert sum(isinstance(m, GroupNormAct) for m in model.modules()) == n
+    torch.testing.assert_close(after, before, atol=1e-3, rtol=1e-4)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("h, w", [(23, 61), (9, 40)])  # w < D: partners clamp at the left border
+def test_census_ad_planar_is_exactly_the_torch_volumes(dtype, h, w):
+    torch.manual_seed(h)
+    D = 48
+    yuv_l, yuv_r = (rgb_to_yuv(torch.rand(2, 3, h + 3, w + 5)) for _ in range(2))
+    out = torch.zeros(2, h + 3, w + 5, 3, D, dtype=dtype)
+    with torch.inference_mode():
+        assert native.census_ad_planar(yuv_l, yuv_r, D, out, (h, w))
+    yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
+    census = census_cost_volume(yl[:, :1], yr[:, :1], D, "swar")
+    ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], D, "loop")
+    ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], D, "loop")
+    for k, expect in enumerate((census, ad_u, ad_v)):
+        got = out[:, :h, :w, k].permute(0, 3, 1, 2)
+        assert torch.equal(got, expect.to(dtype)), k
+    assert not out[:, h:].any() and not out[:, :, w:].any()  # only the extent is written
+
+
+def test_box_mix_is_the_sum_of_box_filters():
+    torch.manual_seed(4)
+    quarter = _cl(torch.randn(2, 24, 17, 29))
+    radii, gains = (1, 2, 4), (1.0, 32.0, 0.5)
+    expect = sum(g * box_filter(quarter, r) for g, r in zip(gains, radii))
+    with torch.inference_mode():
+        got = native.box_mix(quarter, radii, gains)
+    torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
+
+
+def test_right_softargmin_is_the_right_view_soft_argmin():
+    torch.manual_seed(6)
+    logits = _cl(torch.randn(2, 32, 14, 50) * 4)
+    h, w = 12, 47
+    expect = soft_argmin_rows(right_view_logits(logits[..., :h, :w]))
+    with torch.inference_mode():
+        got = native.right_softargmin(logits, (h, w))
+    torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_native_head_gives_the_torch_head(dtype, monkeypatch):
+    torch.manual_seed(7)
+    model = MSCVNet(small("mscvnet-fast")).eval()
+    head, D = model.head, model.config.num_disp_s2
+    with torch.no_grad():
+        head.correction.weight.normal_(std=0.3)
+        head.correction.bias.normal_()
+    B, H, W = 1, 20, 44
+    buffer = torch.randint(0, 25, (B, H, W, 3, D)).to(dtype)
+    buffer[..., 1:, :] = torch.rand(B, H, W, 2, D).to(dtype)
+    planes = [buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3)]
+    corr = _cl(torch.randn(B, D, H, W)).to(dtype)
+    refined = _cl(torch.randn(B, head.correction.in_channels, H, W)).to(dtype)
+    volumes = [(planes[0], 5.1), (planes[1], 0.03), (planes[2], 0.04), (corr, 1.0)]
+    with torch.inference_mode():
+        got_d, got_logits = head(refined, volumes)
+        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+        expect_d, expect_logits = head(refined, volumes)
+    torch.testing.assert_close(got_logits, expect_logits, atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(got_d, expect_d, atol=1e-3, rtol=1e-4)
+
+
+def test_cat_channels_is_torch_cat():
+    parts = [_cl(torch.randn(2, c, 7, 9)).bfloat16() for c in (16, 3, 32)]
+    with torch.inference_mode():
+        got = native.cat_channels(parts)
+    assert got.is_contiguous(memory_format=CL)
+    assert torch.equal(got, torch.cat(parts, dim=1))
+
+
+def test_shipped_model_native_and_torch_paths_agree(shared_data, monkeypatch):
+    # The kernels change only rounding: on a real KITTI pair the disparities agree far inside
+    # the 0.1 px bound the fast path keeps against fp32.
+    import cv2
+
+    root = shared_data / "kitti2015" / "training"
+    left, right = (cv2.imread(str(root / d / "000000_10.png"))[:, :, ::-1].copy() for d in ("image_2", "image_3"))
+    left, right = left[:192, :640], right[:192, :640]
+    model = load_model()
+    fast = predict(left, right, model)
+    monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    reference = predict(left, right, model)
+    assert np.abs(fast - reference).mean() < 0.01
+
+
+def test_a_missing_compiler_turns_the_kernels_off(monkeypatch, caplog):
+    native.library.cache_clear()
+    monkeypatch.setenv("CXX", "no-such-compiler")
+    try:
+        with caplog.at_level(logging.WARNING, logger="mscv_viz.ops.native"):
+            assert native.library() is None and not native.enabled()
+        assert "no C++ compiler" in caplog.text
+        x = _cl(torch.randn(1, 16, 4, 4))
+        with torch.inference_mode():
+            y = native.group_norm_act(x, 2, None, None, 1e-5, False)
+        torch.testing.assert_close(y, F.group_norm(x, 2))
+    finally:
+        monkeypatch.delenv("CXX")
+        native.library.cache_clear()
+    assert native.library() is not None
+
+
+def test_switch_off_by_environment(monkeypatch):
+    monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    assert not native.enabled()
