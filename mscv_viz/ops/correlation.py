@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from mscv_viz.ops import native
 from mscv_viz.ops.shift import banded_dot_volume, shifted_volume
 
 
@@ -15,9 +16,14 @@ def correlation_volume(
 
     features_*: (B, C, H, W). Returns (B, num_disp, H, W), a similarity (higher is better), in
     the features' dtype. Columns x < d use the clamped partner (see ops.shift).
-    method: "matmul" (banded batched matrix products, fast), "gather" (the same with an
-    ONNX-exportable band gather) or "loop" (one whole-image slice per disparity: the reference).
+    method: "matmul" (banded batched matrix products, fast; at inference on the CPU the native
+    kernel, ops.native.correlation, when it applies), "gather" (the same with an ONNX-exportable
+    band gather) or "loop" (one whole-image slice per disparity: the reference).
     """
+    if method == "matmul":
+        fused = native.correlation(features_left, features_right, num_disp)
+        if fused is not None:
+            return fused
     if method in ("matmul", "gather"):
         band = "strided" if method == "matmul" else "gather"
         return banded_dot_volume(features_left, features_right, num_disp, band=band) / features_left.shape[1]

@@ -190,3 +190,15 @@ def test_a_missing_compiler_turns_the_kernels_off(monkeypatch, caplog):
 def test_switch_off_by_environment(monkeypatch):
     monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
     assert not native.enabled()
+
+
+@pytest.mark.parametrize("D", [96, 48, 20, 7])  # the register-blocked widths, 16-lane chunks, a tail
+def test_correlation_matches_the_loop_reference(D):
+    from mscv_viz.ops.correlation import correlation_volume
+
+    torch.manual_seed(D)
+    fl, fr = (_cl(torch.randn(2, 24, 5, 70)) for _ in range(2))
+    with torch.inference_mode():
+        got = native.correlation(fl, fr, D)
+    assert got.is_contiguous(memory_format=CL)
+    torch.testing.assert_close(got, correlation_volume(fl, fr, D, "loop"), atol=1e-5, rtol=1e-5)

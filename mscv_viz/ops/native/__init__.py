@@ -42,6 +42,8 @@ SIGNATURES = {
     "mscv_head_mix_pool_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32, _ptr, _ptr],
     "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],
     "mscv_cat_channels": [_ptr, _ptr, _i64, _i64, _i64, _ptr],
+    "mscv_correlation_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
+    "mscv_correlation_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_head_upsample_softargmin": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr],
     "mscv_right_softargmin": [_ptr, _i64, _i64, _i64, _i64, _i64, _i64, _ptr],
 }
@@ -287,4 +289,22 @@ def cat_channels(tensors: list[torch.Tensor]) -> torch.Tensor:
     parts = (ctypes.c_void_p * len(tensors))(*(t.data_ptr() for t in tensors))
     sizes = (ctypes.c_int64 * len(tensors))(*channels)
     library().mscv_cat_channels(parts, sizes, len(tensors), N * H * W, first.element_size(), out.data_ptr())
+    return out
+
+
+def correlation(features_left: torch.Tensor, features_right: torch.Tensor, num_disp: int) -> torch.Tensor | None:
+    """ops.correlation.correlation_volume in one pass: (B, D, H, W) channels-last in the features'
+    dtype (accumulated in fp32, rounded once). Both (B, C, H, W) channels-last, one dtype. None
+    where the kernel does not apply."""
+    lib = library() if _native_ok(features_left, features_right) else None
+    if (
+        lib is None
+        or features_left.shape != features_right.shape
+        or not (_is_channels_last(features_left) and _is_channels_last(features_right))
+    ):
+        return None
+    B, C, H, W = features_left.shape
+    out = torch.empty((B, num_disp, H, W), dtype=features_left.dtype, memory_format=torch.channels_last)
+    kernel = lib.mscv_correlation_bf16 if features_left.dtype == torch.bfloat16 else lib.mscv_correlation_f32
+    kernel(features_left.data_ptr(), features_right.data_ptr(), B, H, W, C, num_disp, out.data_ptr())
     return out

@@ -461,6 +461,130 @@ void cat_channels(const void* const* parts, const int64_t* channels, int64_t n, 
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// 1D correlation volume (ops.correlation): out[b, y, x, d] = mean_c L[b, y, x, c] R[b, y, max(x - d, 0), c],
+// channels-last in and out. Per row, the right features are laid out by channel with the row
+// reversed and padded by its first column, so the partners of x for d0..d0+15 are 16
+// consecutive floats: a broadcast-multiply-add per channel and 16 disparities.
+
+// GCC vector extension: 16 floats, lowered to AVX-512, AVX2 or SSE by -march (no intrinsics).
+typedef float v16f __attribute__((vector_size(64)));
+
+inline v16f load16(const float* p) {
+    v16f v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+
+inline void store16(float* p, v16f v) { std::memcpy(p, &v, sizeof v); }
+
+template <int64_t kW>
+inline void correlate_chunk(const float* fl, const float* rev, int64_t C, int64_t stride, int64_t j0, float inv_c,
+                            float* out) {
+    if constexpr (kW % 16 == 0) {
+        // kW / 16 vector accumulators, fully unrolled: they stay in registers.
+        constexpr int64_t kV = kW / 16;
+        v16f acc[kV];
+#pragma GCC unroll 8
+        for (int64_t v = 0; v < kV; ++v) acc[v] = v16f{};
+        for (int64_t c = 0; c < C; ++c) {
+            const float* r = rev + c * stride + j0;
+            const v16f f = v16f{} + fl[c];
+#pragma GCC unroll 8
+            for (int64_t v = 0; v < kV; ++v) acc[v] += f * load16(r + 16 * v);
+        }
+#pragma GCC unroll 8
+        for (int64_t v = 0; v < kV; ++v) store16(out + 16 * v, acc[v] * inv_c);
+    } else {
+        float acc[kW] = {};
+        for (int64_t c = 0; c < C; ++c) {
+            const float f = fl[c];
+            const float* r = rev + c * stride + j0;
+            for (int64_t j = 0; j < kW; ++j) acc[j] += f * r[j];
+        }
+        for (int64_t j = 0; j < kW; ++j) out[j] = acc[j] * inv_c;
+    }
+}
+
+// kP neighbouring pixels at once, an outer product over channels: the D partners of each pixel
+// lie in one window of kV * 16 reversed-row floats, aligned to 64 bytes and shared by the kP
+// pixels (each offset by one), so a channel costs kV aligned loads and kP * kV multiply-adds.
+// (Unaligned windows split most loads across cache lines: 2x slower.) The band is copied out
+// from L1.
+template <typename T, int kP, int kV>
+inline void correlate_block(const T* lrow, int64_t x0, const float* rev, int64_t C, int64_t stride, int64_t W,
+                            int64_t D, float inv_c, T* out) {
+    v16f acc[kP][kV];
+#pragma GCC unroll 8
+    for (int p = 0; p < kP; ++p)
+#pragma GCC unroll 8
+        for (int v = 0; v < kV; ++v) acc[p][v] = v16f{};
+    const int64_t jfirst = W - 1 - (x0 + kP - 1);  // the block's smallest reversed index
+    const int64_t jstart = jfirst & ~int64_t{15};
+    for (int64_t c = 0; c < C; ++c) {
+        const float* r = rev + c * stride + jstart;
+        v16f window[kV];
+#pragma GCC unroll 8
+        for (int v = 0; v < kV; ++v) window[v] = *reinterpret_cast<const v16f*>(r + 16 * v);
+#pragma GCC unroll 8
+        for (int p = 0; p < kP; ++p) {
+            const v16f f = v16f{} + load(lrow, (x0 + p) * C + c);
+#pragma GCC unroll 8
+            for (int v = 0; v < kV; ++v) acc[p][v] += f * window[v];
+        }
+    }
+    alignas(64) float buf[kV * 16];
+    for (int p = 0; p < kP; ++p) {
+#pragma GCC unroll 8
+        for (int v = 0; v < kV; ++v) store16(buf + 16 * v, acc[p][v] * inv_c);
+        const float* band = buf + (W - 1 - (x0 + p) - jstart);
+        T* o = out + (x0 + p) * D;
+#pragma omp simd
+        for (int64_t d = 0; d < D; ++d) store(o, d, band[d]);
+    }
+}
+
+template <typename T>
+void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D, T* out) {
+    // Rows of 64-byte multiples with room for a block's last aligned vector.
+    const int64_t stride = (W + D + 32 + 15) & ~int64_t{15};
+    const float inv_c = 1.0f / static_cast<float>(C);
+    constexpr int kP = 2;
+#pragma omp parallel
+    {
+        std::vector<float> storage(C * stride + 16), fl(C), row(D);
+        float* rev = storage.data() + ((16 - (reinterpret_cast<uintptr_t>(storage.data()) / 4) % 16) % 16);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t b = 0; b < B; ++b) {
+            for (int64_t y = 0; y < H; ++y) {
+                const T* rrow = right + (b * H + y) * W * C;
+                const T* lrow = left + (b * H + y) * W * C;
+                T* orow = out + (b * H + y) * W * D;
+                for (int64_t c = 0; c < C; ++c)
+                    for (int64_t j = 0; j < stride; ++j)
+                        rev[c * stride + j] = load(rrow, std::max(W - 1 - j, int64_t{0}) * C + c);
+                int64_t x = 0;
+                // kV = ceil((D + kP - 1 + 15) / 16): the band plus the alignment slack
+                if (D == 96)
+                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 7>(lrow, x, rev, C, stride, W, D, inv_c, orow);
+                if (D == 48)
+                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 4>(lrow, x, rev, C, stride, W, D, inv_c, orow);
+                for (; x < W; ++x) {
+                    for (int64_t c = 0; c < C; ++c) fl[c] = load(lrow, x * C + c);
+                    const int64_t j0 = W - 1 - x;
+                    int64_t d0 = 0;
+                    for (; d0 + kLanes <= D; d0 += kLanes)
+                        correlate_chunk<kLanes>(fl.data(), rev, C, stride, j0 + d0, inv_c, row.data() + d0);
+                    for (; d0 < D; ++d0) correlate_chunk<1>(fl.data(), rev, C, stride, j0 + d0, inv_c, row.data() + d0);
+                    T* o = orow + x * D;
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) store(o, d, row[d]);
+                }
+            }
+        }
+    }
+}
+
 }  // namespace
 
 extern "C" {
@@ -529,6 +653,16 @@ void mscv_cat_channels(const void* const* parts, const int64_t* channels, int64_
                        int64_t element_size, void* out) {
     if (element_size == 2) cat_channels(parts, channels, n, pixels, static_cast<uint16_t*>(out));
     else cat_channels(parts, channels, n, pixels, static_cast<float*>(out));
+}
+
+void mscv_correlation_f32(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t C,
+                          int64_t D, float* out) {
+    correlation(left, right, B, H, W, C, D, out);
+}
+
+void mscv_correlation_bf16(const uint16_t* left, const uint16_t* right, int64_t B, int64_t H, int64_t W, int64_t C,
+                           int64_t D, uint16_t* out) {
+    correlation(left, right, B, H, W, C, D, out);
 }
 
 }  // extern "C"
