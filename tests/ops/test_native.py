@@ -202,3 +202,23 @@ def test_correlation_matches_the_loop_reference(D):
         got = native.correlation(fl, fr, D)
     assert got.is_contiguous(memory_format=CL)
     torch.testing.assert_close(got, correlation_volume(fl, fr, D, "loop"), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("case", ["random", "empty rows", "none consistent", "negative"])
+def test_fill_inconsistent_is_bit_identical(case, monkeypatch):
+    from mscv_viz.metrics.interpolation import fill_inconsistent
+
+    rng = np.random.default_rng(3)
+    disparity = rng.uniform(0, 80, (37, 53)).astype(np.float32)
+    consistent = rng.random((37, 53)) > 0.6
+    if case == "empty rows":
+        consistent[:4] = consistent[10:13] = consistent[-3:] = False  # top, middle and bottom rows
+    if case == "none consistent":
+        consistent[:] = False
+    if case == "negative":
+        disparity[::3] *= -1  # negative disparities are invalid even where consistent
+        disparity[5, 7] = np.nan
+    got = native.fill_inconsistent(disparity, consistent)
+    monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    expect = fill_inconsistent(disparity, consistent)
+    np.testing.assert_array_equal(got, expect)

@@ -25,12 +25,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("kernels.cpp")
-FLAGS = ("-O3", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
 ABI_VERSION = 1
 _i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
 SIGNATURES = {
@@ -42,6 +43,7 @@ SIGNATURES = {
     "mscv_head_mix_pool_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32, _ptr, _ptr],
     "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],
     "mscv_cat_channels": [_ptr, _ptr, _i64, _i64, _i64, _ptr],
+    "mscv_fill_inconsistent": [_ptr, _ptr, _i64, _i64, _ptr],
     "mscv_correlation_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_correlation_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_head_upsample_softargmin": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr],
@@ -307,4 +309,17 @@ def correlation(features_left: torch.Tensor, features_right: torch.Tensor, num_d
     out = torch.empty((B, num_disp, H, W), dtype=features_left.dtype, memory_format=torch.channels_last)
     kernel = lib.mscv_correlation_bf16 if features_left.dtype == torch.bfloat16 else lib.mscv_correlation_f32
     kernel(features_left.data_ptr(), features_right.data_ptr(), B, H, W, C, num_disp, out.data_ptr())
+    return out
+
+
+def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray | None:
+    """metrics.interpolation.fill_inconsistent on (H, W) float32 / bool arrays in one pass per row,
+    bit-identical (values are copied or min-ed only). None where the kernels are off."""
+    lib = library() if os.environ.get("MSCV_VIZ_NATIVE", "1") != "0" else None
+    if lib is None or disparity.ndim != 2 or consistent.shape != disparity.shape:
+        return None
+    d = np.ascontiguousarray(disparity, dtype=np.float32)
+    ok = np.ascontiguousarray(consistent, dtype=np.bool_)
+    out = np.empty_like(d)
+    lib.mscv_fill_inconsistent(d.ctypes.data, ok.ctypes.data, *d.shape, out.ctypes.data)
     return out

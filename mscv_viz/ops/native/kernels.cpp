@@ -12,6 +12,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <vector>
 
 namespace {
@@ -93,7 +94,11 @@ void channel_moments_any(const T* x, int64_t C, int64_t p0, int64_t p1, double* 
         case 16: return channel_moments<T, 16>(x, C, p0, p1, sums);
         case 32: return channel_moments<T, 32>(x, C, p0, p1, sums);
         case 48: return channel_moments<T, 48>(x, C, p0, p1, sums);
+        case 36: return channel_moments<T, 36>(x, C, p0, p1, sums);
         case 64: return channel_moments<T, 64>(x, C, p0, p1, sums);
+        case 72: return channel_moments<T, 72>(x, C, p0, p1, sums);
+        case 96: return channel_moments<T, 96>(x, C, p0, p1, sums);
+        case 144: return channel_moments<T, 144>(x, C, p0, p1, sums);
         default: return channel_moments<T, 0>(x, C, p0, p1, sums);
     }
 }
@@ -432,7 +437,7 @@ void right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int6
                 const float* lrow = logits + (b * H + y) * W * D;
                 for (int64_t x = 0; x < w; ++x) {
                     const int64_t n = std::min(D, w - x);
-                    for (int64_t d = 0; d < n; ++d) row[d] = lrow[(x + d) * D + d];
+                    for (int64_t d = 0; d < n; ++d) row[d] = lrow[(x + d) * D + d];  // stride D + 1
                     disparity[(b * h + y) * w + x] = softargmin(row.data(), n);
                 }
             }
@@ -585,6 +590,53 @@ void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W,
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// metrics.interpolation.fill_inconsistent: the KITTI devkit's background interpolation of the
+// consistent pixels (valid: consistent, finite, >= 0), then the network's own disparity where
+// that finds nothing. Values are only copied or min-ed: the result is bit-identical.
+
+void fill_inconsistent(const float* disp, const uint8_t* consistent, int64_t H, int64_t W, float* out) {
+    const float nan = std::numeric_limits<float>::quiet_NaN();
+    std::vector<uint8_t> row_valid(H, 0);
+#pragma omp parallel for schedule(static)
+    for (int64_t y = 0; y < H; ++y) {
+        const float* d = disp + y * W;
+        const uint8_t* ok = consistent + y * W;
+        float* o = out + y * W;
+        float left = nan;  // last valid value at or left of x (NaN: none)
+        for (int64_t x = 0; x < W; ++x) {
+            const bool valid = ok[x] && std::isfinite(d[x]) && d[x] >= 0.0f;
+            if (valid) left = d[x];
+            o[x] = left;  // provisional: the left candidate
+            if (valid) row_valid[y] = 1;
+        }
+        float right = nan;
+        for (int64_t x = W - 1; x >= 0; --x) {
+            const bool valid = ok[x] && std::isfinite(d[x]) && d[x] >= 0.0f;
+            if (valid) {
+                right = d[x];
+                continue;
+            }
+            const float l = o[x];
+            if (!std::isnan(l) && !std::isnan(right)) o[x] = std::min(l, right);
+            else if (std::isnan(l)) o[x] = right;
+        }
+    }
+    int64_t first = -1, last = -1;
+    for (int64_t y = 0; y < H; ++y)
+        if (row_valid[y]) {
+            if (first < 0) first = y;
+            last = y;
+        }
+    if (first >= 0) {
+        for (int64_t y = 0; y < first; ++y) std::copy(out + first * W, out + (first + 1) * W, out + y * W);
+        for (int64_t y = last + 1; y < H; ++y) std::copy(out + last * W, out + (last + 1) * W, out + y * W);
+    }
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < H * W; ++i)
+        if (!std::isfinite(out[i])) out[i] = disp[i];
+}
+
 }  // namespace
 
 extern "C" {
@@ -663,6 +715,10 @@ void mscv_correlation_f32(const float* left, const float* right, int64_t B, int6
 void mscv_correlation_bf16(const uint16_t* left, const uint16_t* right, int64_t B, int64_t H, int64_t W, int64_t C,
                            int64_t D, uint16_t* out) {
     correlation(left, right, B, H, W, C, D, out);
+}
+
+void mscv_fill_inconsistent(const float* disp, const uint8_t* consistent, int64_t H, int64_t W, float* out) {
+    fill_inconsistent(disp, consistent, H, W, out);
 }
 
 }  // extern "C"
