@@ -6,6 +6,7 @@
 // converted with round-to-nearest-even like PyTorch. Threads: OpenMP, the same libgomp runtime
 // (and thread count) PyTorch uses once it is loaded.
 
+#include <immintrin.h>
 #include <omp.h>
 
 #include <algorithm>
@@ -37,6 +38,42 @@ inline float load(const uint16_t* p, int64_t i) { return bf16_to_float(p[i]); }
 inline void store(float* p, int64_t i, float v) { p[i] = v; }
 inline void store(uint16_t* p, int64_t i, float v) { p[i] = float_to_bf16(v); }
 
+// GCC vector extension: 16 floats, lowered to AVX-512, AVX2 or SSE by -march (no intrinsics).
+typedef float v16f __attribute__((vector_size(64)));
+
+inline v16f load16(const float* p) {
+    v16f v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+
+inline void store16(float* p, v16f v) { std::memcpy(p, &v, sizeof v); }
+
+typedef uint16_t v16u16 __attribute__((vector_size(32)));
+typedef uint32_t v16u32 __attribute__((vector_size(64)));
+
+inline v16f load16(const uint16_t* p) {  // bf16 -> float: the 16 bits become the high half
+    v16u16 h;
+    std::memcpy(&h, p, sizeof h);
+    const v16u32 bits = __builtin_convertvector(h, v16u32) << 16;
+    v16f v;
+    std::memcpy(&v, &bits, sizeof v);
+    return v;
+}
+
+// 16 floats -> bf16, round to nearest even: one instruction with AVX512-BF16 (which treats
+// denormal inputs as zero), else the scalar rule above.
+inline void store16(uint16_t* p, v16f v) {
+#if defined(__AVX512BF16__)
+    const __m256bh r = _mm512_cvtneps_pbh(reinterpret_cast<__m512>(v));
+    std::memcpy(p, &r, 32);
+#else
+    alignas(64) float f[16];
+    store16(f, v);
+    for (int i = 0; i < 16; ++i) p[i] = float_to_bf16(f[i]);
+#endif
+}
+
 // ---------------------------------------------------------------------------------------------
 // GroupNorm (+ residual) (+ ReLU), in place, channels-last (N, P, C) memory.
 //
@@ -49,13 +86,20 @@ constexpr int64_t kMomentBlock = 1024;  // pixels summed in fp32 before going in
 
 template <typename T, bool kResidual, bool kRelu>
 void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a, const float* b) {
+    const int64_t c_vec = C / 16 * 16;
 #pragma omp parallel for schedule(static)
     for (int64_t p = 0; p < P; ++p) {
         T* row = x + p * C;
-#pragma omp simd
-        for (int64_t c = 0; c < C; ++c) {
+        const T* rrow = kResidual ? residual + p * C : nullptr;
+        for (int64_t c = 0; c < c_vec; c += 16) {  // 16 channels at a time, one conversion each way
+            v16f v = load16(row + c) * load16(a + c) + load16(b + c);
+            if (kResidual) v += load16(rrow + c);
+            if (kRelu) v = v > 0.0f ? v : v16f{};
+            store16(row + c, v);
+        }
+        for (int64_t c = c_vec; c < C; ++c) {
             float v = load(row, c) * a[c] + b[c];
-            if (kResidual) v += load(residual + p * C, c);
+            if (kResidual) v += load(rrow, c);
             if (kRelu) v = v > 0.0f ? v : 0.0f;
             store(row, c, v);
         }
@@ -472,16 +516,6 @@ void cat_channels(const void* const* parts, const int64_t* channels, int64_t n, 
 // reversed and padded by its first column, so the partners of x for d0..d0+15 are 16
 // consecutive floats: a broadcast-multiply-add per channel and 16 disparities.
 
-// GCC vector extension: 16 floats, lowered to AVX-512, AVX2 or SSE by -march (no intrinsics).
-typedef float v16f __attribute__((vector_size(64)));
-
-inline v16f load16(const float* p) {
-    v16f v;
-    std::memcpy(&v, p, sizeof v);
-    return v;
-}
-
-inline void store16(float* p, v16f v) { std::memcpy(p, &v, sizeof v); }
 
 template <int64_t kW>
 inline void correlate_chunk(const float* fl, const float* rev, int64_t C, int64_t stride, int64_t j0, float inv_c,
@@ -544,8 +578,9 @@ inline void correlate_block(const T* lrow, int64_t x0, const float* rev, int64_t
         for (int v = 0; v < kV; ++v) store16(buf + 16 * v, acc[p][v] * inv_c);
         const float* band = buf + (W - 1 - (x0 + p) - jstart);
         T* o = out + (x0 + p) * D;
-#pragma omp simd
-        for (int64_t d = 0; d < D; ++d) store(o, d, band[d]);
+        int64_t d = 0;
+        for (; d + 16 <= D; d += 16) store16(o + d, load16(band + d));
+        for (; d < D; ++d) store(o, d, band[d]);
     }
 }
 
