@@ -111,6 +111,26 @@ void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a,
 // (a runtime C keeps them in memory, a store-to-load chain per pixel: 2-3x slower).
 template <typename T, int kC>
 void channel_moments(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
+    if constexpr (kC > 0 && kC % 16 == 0) {  // whole vectors: kC / 16 accumulators of each kind
+        constexpr int kV = kC / 16;
+        v16f s[kV], q[kV];
+#pragma GCC unroll 16
+        for (int v = 0; v < kV; ++v) s[v] = q[v] = v16f{};
+        for (int64_t p = p0; p < p1; ++p) {
+#pragma GCC unroll 16
+            for (int v = 0; v < kV; ++v) {
+                const v16f val = load16(x + p * kC + 16 * v);
+                s[v] += val;
+                q[v] += val * val;
+            }
+        }
+        for (int v = 0; v < kV; ++v)
+            for (int i = 0; i < 16; ++i) {
+                sums[16 * v + i] += s[v][i];
+                sums[kC + 16 * v + i] += q[v][i];
+            }
+        return;
+    }
     const int64_t c_n = kC > 0 ? kC : C;
     float s_fixed[kC > 0 ? kC : 1], q_fixed[kC > 0 ? kC : 1];
     std::vector<float> s_heap(kC > 0 ? 0 : C), q_heap(kC > 0 ? 0 : C);
@@ -428,9 +448,18 @@ inline void upsample_taps(int64_t i, int64_t n_in, int64_t& i0, int64_t& i1, flo
 }
 
 inline float softargmin(const float* lg, int64_t D) {
+    // Maximum by 16-lane vectors (a scalar max chain waits 4 cycles per element: half the time).
     float m = lg[0];
-#pragma omp simd reduction(max : m)
-    for (int64_t d = 1; d < D; ++d) m = std::max(m, lg[d]);
+    int64_t d_vec = 0;
+    if (D >= 16) {
+        v16f vm = load16(lg);
+        for (d_vec = 16; d_vec + 16 <= D; d_vec += 16) {
+            const v16f v = load16(lg + d_vec);
+            vm = vm > v ? vm : v;
+        }
+        for (int i = 0; i < 16; ++i) m = std::max(m, vm[i]);
+    }
+    for (int64_t d = d_vec; d < D; ++d) m = std::max(m, lg[d]);
     float total = 0.0f, moment = 0.0f;
 #pragma omp simd reduction(+ : total, moment)
     for (int64_t d = 0; d < D; ++d) {
