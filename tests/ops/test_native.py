@@ -222,3 +222,18 @@ def test_fill_inconsistent_is_bit_identical(case, monkeypatch):
     monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
     expect = fill_inconsistent(disparity, consistent)
     np.testing.assert_array_equal(got, expect)
+
+
+def test_an_unwritable_cache_turns_the_kernels_off(monkeypatch, tmp_path, caplog):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    native.library.cache_clear()
+    monkeypatch.setenv("MSCV_VIZ_CACHE", str(blocker))  # the cache folder cannot be made under a file
+    try:
+        with caplog.at_level(logging.WARNING, logger="mscv_viz.ops.native"):
+            assert native.library() is None
+        assert "native kernels off" in caplog.text
+    finally:
+        monkeypatch.delenv("MSCV_VIZ_CACHE")
+        native.library.cache_clear()
+    assert native.library() is not None

@@ -63,8 +63,8 @@ def library() -> ctypes.CDLL | None:
     if shutil.which(compiler) is None:
         log.warning("native kernels off: no C++ compiler %r found (install g++); using the PyTorch paths", compiler)
         return None
-    path = _cache_dir() / f"kernels-{_build_key(compiler)}.so"
     try:
+        path = _cache_dir() / f"kernels-{_build_key(compiler)}.so"  # an unwritable cache is an OSError too
         if not path.is_file():
             _compile(compiler, path)
         lib = ctypes.CDLL(str(path))
