@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mscv_viz.ops import native
+
 
 def valid_prediction(disp: np.ndarray) -> np.ndarray:
     """(H, W) bool: finite and >= 0."""
@@ -79,8 +81,6 @@ def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarr
     the consistent ones; where a row offers nothing (no consistent pixel in the image), the
     network's own disparity stays. Computed by the native kernel where it is built (ops.native:
     the same values, 15 -> ~1 ms at KITTI size)."""
-    from mscv_viz.ops import native
-
     fused = native.fill_inconsistent(disparity, consistent)
     if fused is not None:
         return fused

@@ -9,6 +9,13 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from mscv_viz.model.blocks import GroupNormAct
 
 
+def _sequentials(model: nn.Module, what: str) -> list[nn.Sequential]:
+    """Every nn.Sequential in `model` (the rewrites work on neighbours inside one); eval mode only."""
+    if model.training:
+        raise ValueError(f"{what} needs a model in eval mode")
+    return [m for m in model.modules() if isinstance(m, nn.Sequential)]
+
+
 def fold_batchnorm(model: nn.Module) -> int:
     """Fold every (Conv2d | ConvTranspose2d, BatchNorm2d) pair inside an nn.Sequential, in place.
 
@@ -16,12 +23,8 @@ def fold_batchnorm(model: nn.Module) -> int:
     computes the same function in eval mode with one pass fewer over memory. Returns the number of
     pairs folded. Only for inference: the model must be in eval mode.
     """
-    if model.training:
-        raise ValueError("fold_batchnorm needs a model in eval mode")
     folded = 0
-    for module in model.modules():
-        if not isinstance(module, nn.Sequential):
-            continue
+    for module in _sequentials(model, "fold_batchnorm"):
         for i in range(len(module) - 1):
             conv, bn = module[i], module[i + 1]
             if isinstance(conv, (nn.Conv2d, nn.ConvTranspose2d)) and isinstance(bn, nn.BatchNorm2d):
@@ -38,12 +41,8 @@ def fuse_group_norm_act(model: nn.Module) -> int:
     Same function, one pass fewer per ReLU where the native kernel runs (ops.native), and the
     ResBlocks' GroupNorm + skip + ReLU become one pass. For inference only (eval mode).
     """
-    if model.training:
-        raise ValueError("fuse_group_norm_act needs a model in eval mode")
     fused = 0
-    for module in model.modules():
-        if not isinstance(module, nn.Sequential):
-            continue
+    for module in _sequentials(model, "fuse_group_norm_act"):
         for i, norm in enumerate(module):
             if type(norm) is not nn.GroupNorm:
                 continue

@@ -2,7 +2,7 @@
 
 PyTorch's CPU inference spends most of MSCVNet's time in passes over memory, not arithmetic:
 a GroupNorm, then a separate ReLU pass, then a copy for a dtype change. The kernels here do
-such a sequence in one or two passes and compute the same function (tests/test_native.py
+such a sequence in one or two passes and compute the same function (tests/ops/test_native.py
 compares each with the PyTorch path it replaces). No torch headers: the library builds in
 about a second, with `-march=native` for the machine it runs on, and is cached under
 `~/.cache/mscv_viz/native` (or $MSCV_VIZ_CACHE/native) keyed by the source, the flags and the
@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("kernels.cpp")
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
 ABI_VERSION = 1
+SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
 _i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
 SIGNATURES = {
     "mscv_group_norm_act_f32": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
@@ -115,7 +116,9 @@ def pointer(t: torch.Tensor | None) -> int | None:
     return None if t is None else t.data_ptr()
 
 
-SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
+def _for_dtype(lib: ctypes.CDLL, name: str, dtype: torch.dtype):
+    """The kernel `name`_bf16 or `name`_f32 for tensors of `dtype`."""
+    return getattr(lib, f"{name}_bf16" if dtype == torch.bfloat16 else f"{name}_f32")
 
 
 def _native_ok(*tensors: torch.Tensor | None) -> bool:
@@ -160,7 +163,7 @@ def group_norm_act(
         return torch.relu_(y) if relu else y
     N, C, H, W = x.shape
     params = [None if p is None else p.detach().float().contiguous() for p in (weight, bias)]
-    kernel = lib.mscv_group_norm_act_bf16 if x.dtype == torch.bfloat16 else lib.mscv_group_norm_act_f32
+    kernel = _for_dtype(lib, "mscv_group_norm_act", x.dtype)
     kernel(x.data_ptr(), pointer(residual), N, H * W, C, num_groups, *map(pointer, params), eps, int(relu))
     return x
 
@@ -181,7 +184,7 @@ def census_ad_planar(
     if out.shape[3:] != (3, num_disp) or yuv_left.shape[0] != B or h > Hb or w > Wb:
         raise ValueError(f"out {tuple(out.shape)} does not hold {B} x {h} x {w} x 3 x {num_disp}")
     planes = [t[:, k, :h, :w].contiguous() for t in (yuv_left, yuv_right) for k in range(3)]
-    kernel = lib.mscv_census_ad_planar_bf16 if out.dtype == torch.bfloat16 else lib.mscv_census_ad_planar_f32
+    kernel = _for_dtype(lib, "mscv_census_ad_planar", out.dtype)
     kernel(*(p.data_ptr() for p in planes), B, h, w, num_disp, out.data_ptr(), Hb, Wb)
     return True
 
@@ -222,7 +225,7 @@ def head_mix_pool(
     ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
     strides = (ctypes.c_int64 * 15)(*(s for t in tensors for s in (t.stride(0), t.stride(2), t.stride(3))))
     a = (ctypes.c_float * 4)(*weights)
-    kernel = lib.mscv_head_mix_pool_bf16 if refined.dtype == torch.bfloat16 else lib.mscv_head_mix_pool_f32
+    kernel = _for_dtype(lib, "mscv_head_mix_pool", refined.dtype)
     kernel(ptrs, strides, B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain,
            logits.data_ptr(), quarter.data_ptr())
     return logits, quarter
@@ -307,7 +310,7 @@ def correlation(features_left: torch.Tensor, features_right: torch.Tensor, num_d
         return None
     B, C, H, W = features_left.shape
     out = torch.empty((B, num_disp, H, W), dtype=features_left.dtype, memory_format=torch.channels_last)
-    kernel = lib.mscv_correlation_bf16 if features_left.dtype == torch.bfloat16 else lib.mscv_correlation_f32
+    kernel = _for_dtype(lib, "mscv_correlation", features_left.dtype)
     kernel(features_left.data_ptr(), features_right.data_ptr(), B, H, W, C, num_disp, out.data_ptr())
     return out
 
@@ -315,7 +318,7 @@ def correlation(features_left: torch.Tensor, features_right: torch.Tensor, num_d
 def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray | None:
     """metrics.interpolation.fill_inconsistent on (H, W) float32 / bool arrays in one pass per row,
     bit-identical (values are copied or min-ed only). None where the kernels are off."""
-    lib = library() if os.environ.get("MSCV_VIZ_NATIVE", "1") != "0" else None
+    lib = library() if enabled() else None
     if lib is None or disparity.ndim != 2 or consistent.shape != disparity.shape:
         return None
     d = np.ascontiguousarray(disparity, dtype=np.float32)

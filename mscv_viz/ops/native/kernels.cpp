@@ -1,12 +1,14 @@
 // Fused CPU kernels for MSCVNet inference (mscv_viz.ops.native loads them with ctypes).
 //
 // Each kernel replaces a sequence of PyTorch passes over a large tensor with one or two passes,
-// and computes the same function as the PyTorch path it replaces (tests/test_native.py compares
+// and computes the same function as the PyTorch path it replaces (tests/ops/test_native.py compares
 // them). Plain C ABI, raw pointers to contiguous memory; bf16 is stored as uint16_t and
 // converted with round-to-nearest-even like PyTorch. Threads: OpenMP, the same libgomp runtime
 // (and thread count) PyTorch uses once it is loaded.
 
+#if defined(__AVX512BF16__)
 #include <immintrin.h>
+#endif
 #include <omp.h>
 
 #include <algorithm>

@@ -1,0 +1,99 @@
+"""Each native kernel against the PyTorch path it replaces, on KITTI-size tensors, in one run.
+
+    python scripts/bench_native.py [--repeats N]
+
+Prints milliseconds (medians, the two paths timed in turns so the machine's drift moves both)
+and PyTorch / native, then how far the two paths' disparities are apart on the bundled KITTI
+pair. Shapes are those of the shipped network at 375 x 1242 (padded to
+384 x 1248, bf16). The figures quoted in the README's speed section come from this script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from mscv_viz.bench import load_bench_pair
+from mscv_viz.inference import load_model, predict
+from mscv_viz.metrics.interpolation import fill_inconsistent
+from mscv_viz.ops import native
+from mscv_viz.ops.color import rgb_to_yuv
+from mscv_viz.ops.correlation import correlation_volume
+from mscv_viz.ops.hardware import keep_freed_memory
+
+CL = torch.channels_last
+
+
+def _timed(fn, native_on: bool) -> float:
+    os.environ["MSCV_VIZ_NATIVE"] = "1" if native_on else "0"
+    fn()  # warm-up: caches, allocator
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def compare(name: str, fn, repeats: int) -> None:
+    times: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(repeats):
+        for on in (False, True):
+            times[on].append(_timed(fn, on))
+    torch_ms, native_ms = (statistics.median(times[on]) * 1e3 for on in (False, True))
+    print(f"| {name} | {torch_ms:.1f} | {native_ms:.1f} | {torch_ms / native_ms:.1f} |")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeats", type=int, default=9)
+    args = p.parse_args()
+    if native.library() is None:
+        raise SystemExit("native kernels could not be built here (see the warning above)")
+    keep_freed_memory()
+    torch.manual_seed(0)
+    model = load_model()  # GroupNormAct layers, fixed-gain head, as predict() runs them
+    bf16 = torch.bfloat16
+    stem = torch.randn(2, 16, 384, 1248).to(bf16).contiguous(memory_format=CL)
+    norm = model.features.stem[1]  # the U-Net stem's GroupNorm + ReLU (in place where native)
+    yuv_l, yuv_r = (rgb_to_yuv(torch.rand(1, 3, 192, 624)) for _ in range(2))
+    planar = torch.rand(1, 192, 624, 3, 96).to(bf16)
+    D = model.config.num_disp_s2
+    f2 = [torch.randn(1, 32, 192, 624).to(bf16).contiguous(memory_format=CL) for _ in range(2)]
+    head = model.head
+    volumes = [(planar[:, :, :, k].permute(0, 3, 1, 2), s) for k, s in enumerate((5.1, 0.03, 0.04))]
+    volumes.append((torch.randn(1, D, 192, 624).to(bf16).contiguous(memory_format=CL), 1.0))
+    refined = torch.randn(1, 32, 192, 624).to(bf16).contiguous(memory_format=CL)
+    parts = [torch.randn(1, 32, 192, 624).to(bf16).contiguous(memory_format=CL) for _ in range(3)]
+    rng = np.random.default_rng(0)
+    disparity = rng.uniform(0, 90, (375, 1242)).astype(np.float32)
+    consistent = rng.random((375, 1242)) > 0.2
+    print("| kernel (KITTI-size tensors) | PyTorch ms | native ms | PyTorch / native |\n|---|---|---|---|")
+    with torch.inference_mode():
+        compare("GroupNorm + ReLU, U-Net stem (2, 16, 384, 1248)", lambda: norm(stem), args.repeats)
+        compare(
+            "census + AD-U + AD-V volumes (96 x 188 x 621)",
+            lambda: model.traditional.volumes(yuv_l, yuv_r, (188, 621)),
+            args.repeats,
+        )
+        compare("correlation, 1/2 resolution (96 disparities)", lambda: correlation_volume(*f2, D), args.repeats)
+        compare("soft-argmin head (fixed window gains)", lambda: head(refined, volumes), args.repeats)
+        compare("channels-last cat of three 32-channel maps", lambda: native.cat_channels(parts), args.repeats)
+        fill = lambda: fill_inconsistent(disparity, consistent)  # noqa: E731
+        compare("fill of inconsistent pixels (375 x 1242)", fill, args.repeats)
+    left, right = load_bench_pair()
+    by_path = {}
+    for on in ("0", "1"):
+        os.environ["MSCV_VIZ_NATIVE"] = on
+        by_path[on] = predict(left, right, model, fill=False)
+    both = np.isfinite(by_path["0"]) & np.isfinite(by_path["1"])
+    diff = np.abs(by_path["0"] - by_path["1"])[both]
+    holes = (np.isnan(by_path["0"]) != np.isnan(by_path["1"])).mean()
+    print(f"\nbundled KITTI pair, predict() native vs PyTorch: mean |delta d| {diff.mean():.4f} px, "
+          f"max {diff.max():.2f} px, left-right verdicts differing {100 * holes:.2f} %")
+
+
+if __name__ == "__main__":
+    main()
