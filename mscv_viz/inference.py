@@ -64,8 +64,8 @@ def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> to
     """(H, W, 3) uint8 RGB -> (1, 3, H, W) float32 in [0, 1]."""
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
-    tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].to(device).float() / 255.0
-    return tensor.contiguous(memory_format=torch.channels_last)
+    scaled = np.divide(image, np.float32(255), dtype=np.float32)  # one pass; the same values as .float() / 255
+    return torch.from_numpy(scaled).permute(2, 0, 1)[None].to(device).contiguous(memory_format=torch.channels_last)
 
 
 def validate_pair(left: np.ndarray, right: np.ndarray, what: str = "image", stages: bool = False) -> None:

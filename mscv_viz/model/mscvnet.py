@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -84,6 +85,17 @@ class Normalisation:
         return asdict(self)
 
 
+class Inputs(NamedTuple):
+    """The network's prepared pair (MSCVNet._prepare_inputs); Hp x Wp the padded size."""
+
+    both_normalised: torch.Tensor  # (2B, 3, Hp, Wp): left views, then right, (x - mean) / std
+    left_s2: torch.Tensor  # (B, 3, Hp/2, Wp/2) RGB in [0, 1], 2 x 2 means of the padded image
+    right_s2: torch.Tensor
+    yuv_left_s2: torch.Tensor  # (B, 3, Hp/2, Wp/2) fp32 YUV of left_s2
+    yuv_right_s2: torch.Tensor
+    left_s2_normalised: torch.Tensor  # (B, 3, Hp/2, Wp/2) (left_s2 - mean) / std
+
+
 class TraditionalVolume(nn.Module):
     """Census + AD-U + AD-V volumes at 1/2 -> 288 channels -> 1x1 convs to 32 -> + left image -> 3x3 convs."""
 
@@ -96,27 +108,27 @@ class TraditionalVolume(nn.Module):
             ConvNormAct(35, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm)
         )
 
-    def volumes(self, left_s2: torch.Tensor, right_s2: torch.Tensor, extent: tuple[int, int]):
-        """Raw volumes on the un-padded extent (h2, w2), then replicate-padded to the network size.
+    def volumes(self, yuv_l: torch.Tensor, yuv_r: torch.Tensor, extent: tuple[int, int]):
+        """Raw volumes of the (B, 3, H, W) fp32 YUV pair (the padded 1/2-resolution views) on the
+        un-padded extent (h2, w2), then replicate-padded to the network size.
 
-        Returns (yuv_left, yuv_right, census, ad_u, ad_v, planar). At inference (no grad, not
+        Returns (census, ad_u, ad_v, planar). At inference (no grad, not
         exportable) the three volumes are computed straight into one channels-last buffer of the
         compute dtype (bf16 under autocast), census, U and V planes side by side in each pixel:
         `planar` is that buffer as (B, 3D, H, W), the first 1x1 convolution reads it as is, and
         census / ad_u / ad_v are views of it. Elsewhere planar is None and the volumes are fp32.
         """
         h, w = extent
-        yuv_l, yuv_r = rgb_to_yuv(left_s2.float()), rgb_to_yuv(right_s2.float())
         yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
         if torch.is_grad_enabled() or self.exportable:
             method = "gather" if self.exportable else "matmul"
             census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, method)
             ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "gather" if self.exportable else "index")
             ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "gather" if self.exportable else "index")
-            pad = (0, left_s2.shape[-1] - w, 0, left_s2.shape[-2] - h)
+            pad = (0, yuv_l.shape[-1] - w, 0, yuv_l.shape[-2] - h)
             census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
-            return yuv_l, yuv_r, census, ad_u, ad_v, None
-        buffer = self._planar_buffer(left_s2)  # (B, H, W, 3, D)
+            return census, ad_u, ad_v, None
+        buffer = self._planar_buffer(yuv_l)  # (B, H, W, 3, D)
         census, ad_u, ad_v = (buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3))
         if not native.census_ad_planar(yuv_l, yuv_r, self.num_disp, buffer, extent):  # one fused pass
             census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "matmul", out=census[..., :h, :w])
@@ -125,7 +137,7 @@ class TraditionalVolume(nn.Module):
         buffer[:, h:, :w] = buffer[:, h - 1 : h, :w]  # replicate padding, in place
         buffer[:, :, w:] = buffer[:, :, w - 1 : w]
         planar = buffer.flatten(3).permute(0, 3, 1, 2)
-        return yuv_l, yuv_r, census, ad_u, ad_v, planar
+        return census, ad_u, ad_v, planar
 
     def _planar_buffer(self, like: torch.Tensor) -> torch.Tensor:
         """Uninitialised (B, H, W, 3, D) in the compute dtype (bf16 under autocast)."""
@@ -444,37 +456,26 @@ class MSCVNet(nn.Module):
             raise ValueError(
                 f"input {W}x{H} is smaller than the minimum {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px"
             )
-        # Non-negative integer arithmetic (ONNX integer division truncates) and unconditional pads
-        # keep the exported graph valid for any size.
-        Hp, Wp = ((s + PAD_MULTIPLE - 1) // PAD_MULTIPLE * PAD_MULTIPLE for s in (H, W))
-        pad = (0, Wp - W, 0, Hp - H)
-        left_p, right_p = F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate")
         extent_s2 = ((H + 1) // 2, (W + 1) // 2)
-
-        left_s2, right_s2 = mean_pool2x2(left_p), mean_pool2x2(right_p)
-        s = Stages(left_s2=left_s2, right_s2=right_s2)
+        inputs = self._prepare_inputs(left, right)
+        s = Stages(left_s2=inputs.left_s2, right_s2=inputs.right_s2)
         guidance = None
         if cfg.use_traditional:
+            s.yuv_left_s2, s.yuv_right_s2 = inputs.yuv_left_s2, inputs.yuv_right_s2
             with torch.no_grad(), stage("census_ad_volume"):
-                s.yuv_left_s2, s.yuv_right_s2, s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, planar = (
-                    self.traditional.volumes(left_s2, right_s2, extent_s2)
+                s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, planar = self.traditional.volumes(
+                    s.yuv_left_s2, s.yuv_right_s2, extent_s2
                 )
             with stage("traditional_net"):
                 s.traditional_s2 = self.traditional(
-                    s.census_cost_s2,
-                    s.ad_u_cost_s2,
-                    s.ad_v_cost_s2,
-                    (left_s2 - n.image_mean) / n.image_std,
-                    n,
-                    planar,
+                    s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, inputs.left_s2_normalised, n, planar
                 )
                 del planar
                 guidance = self.guidance(s.traditional_s2)
             s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
         if cfg.use_correlation:
             with stage("unet_features"):
-                both = torch.cat([left_p, right_p], dim=0)
-                f2, f4 = self.features((both - n.image_mean) / n.image_std)
+                f2, f4 = self.features(inputs.both_normalised)
             s.features_s2_left, s.features_s2_right = f2.chunk(2, dim=0)
             s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
             corr_method = "gather" if cfg.exportable else "matmul"
@@ -509,6 +510,35 @@ class MSCVNet(nn.Module):
             return MSCVOutput(disparity=disparity, consistent=consistent)
         s.disparity, s.consistent = disparity, consistent
         return MSCVOutput(disparity=disparity, consistent=consistent, stages=_crop_stages(s, H, W))
+
+    def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> Inputs:
+        """The pair replicate-padded to a multiple of PAD_MULTIPLE, normalised for the U-Net, and
+        its 2 x 2 means (RGB, YUV, normalised left) for the traditional volume. At inference one
+        native pass (ops.native.prepare_pair, bit-identical; the normalised images then already in
+        the compute dtype), else these PyTorch ops."""
+        H, W = left.shape[-2:]
+        # Non-negative integer arithmetic (ONNX integer division truncates) and unconditional pads
+        # keep the exported graph valid for any size.
+        Hp, Wp = ((s + PAD_MULTIPLE - 1) // PAD_MULTIPLE * PAD_MULTIPLE for s in (H, W))
+        n, B = self.normalisation, left.shape[0]
+        if not self.config.exportable:
+            kind = left.device.type
+            dtype = torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else torch.float32
+            prepared = native.prepare_pair(left, right, (Hp, Wp), n.image_mean, n.image_std, dtype)
+            if prepared is not None:
+                full, half, yuv, left_half_normalised = prepared
+                return Inputs(full, half[:B], half[B:], yuv[:B], yuv[B:], left_half_normalised)
+        pad = (0, Wp - W, 0, Hp - H)
+        left_p, right_p = F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate")
+        left_s2, right_s2 = mean_pool2x2(left_p), mean_pool2x2(right_p)
+        return Inputs(
+            both_normalised=(torch.cat([left_p, right_p], dim=0) - n.image_mean) / n.image_std,
+            left_s2=left_s2,
+            right_s2=right_s2,
+            yuv_left_s2=rgb_to_yuv(left_s2.float()),
+            yuv_right_s2=rgb_to_yuv(right_s2.float()),
+            left_s2_normalised=(left_s2 - n.image_mean) / n.image_std,
+        )
 
     @property
     def checks_consistency(self) -> bool:

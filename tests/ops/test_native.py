@@ -104,6 +104,25 @@ def test_census_ad_planar_is_exactly_the_torch_volumes(dtype, h, w):
     assert not out[:, h:].any() and not out[:, :, w:].any()  # only the extent is written
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("layout", ["channels_last", "contiguous"])
+@pytest.mark.parametrize("H, W", [(37, 50), (32, 48)])  # padded on both sides / already a multiple of 16
+def test_prepare_pair_is_bit_identical_to_the_torch_inputs(dtype, layout, H, W, monkeypatch):
+    torch.manual_seed(H)
+    model = MSCVNet(small("mscvnet-fast")).eval()
+    left, right = (torch.rand(2, 3, H, W) for _ in range(2))
+    if layout == "channels_last":
+        left, right = _cl(left), _cl(right)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        got = model._prepare_inputs(left, right)
+        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+        expect = model._prepare_inputs(left, right)
+    assert got.both_normalised.dtype == dtype and got.both_normalised.is_contiguous(memory_format=CL)
+    assert got.both_normalised.shape == ((4, 3, 48, 64) if W == 50 else (4, 3, 32, 48))
+    for name, a, b in zip(got._fields, got, expect):
+        assert a.shape == b.shape and torch.equal(a, b.to(a.dtype)), name
+
+
 def test_box_mix_is_the_sum_of_box_filters():
     torch.manual_seed(4)
     quarter = _cl(torch.randn(2, 24, 17, 29))

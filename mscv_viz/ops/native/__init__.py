@@ -49,6 +49,8 @@ SIGNATURES = {
     "mscv_correlation_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_head_upsample_softargmin": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr],
     "mscv_right_softargmin": [_ptr, _i64, _i64, _i64, _i64, _i64, _i64, _ptr],
+    "mscv_prepare_pair_f32": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
+    "mscv_prepare_pair_bf16": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
 }
 
 
@@ -166,6 +168,39 @@ def group_norm_act(
     kernel = _for_dtype(lib, "mscv_group_norm_act", x.dtype)
     kernel(x.data_ptr(), pointer(residual), N, H * W, C, num_groups, *map(pointer, params), eps, int(relu))
     return x
+
+
+def prepare_pair(
+    left: torch.Tensor, right: torch.Tensor, padded: tuple[int, int], mean: float, std: float, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """MSCVNet's input preparation in one pass: the (B, 3, H, W) fp32 pair (any strides)
+    replicate-padded to `padded` = (Hp, Wp), then
+
+    - full: both views normalised, (x - mean) / std, (2B, 3, Hp, Wp) channels-last in `dtype`,
+    - half: their 2 x 2 means, (2B, 3, Hp/2, Wp/2) channels-last fp32,
+    - yuv: rgb_to_yuv(half), (2B, 3, Hp/2, Wp/2) contiguous fp32,
+    - left_half_normalised: the left half normalised, (B, 3, Hp/2, Wp/2) channels-last in `dtype`.
+
+    Left views first, then right. None where the kernel does not apply."""
+    lib = library() if _native_ok(left, right) and left.dtype == torch.float32 else None
+    if lib is None or dtype not in SUPPORTED_DTYPES or left.shape != right.shape or left.stride() != right.stride():
+        return None
+    B, C, H, W = left.shape
+    Hp, Wp = padded
+    if C != 3 or Hp < H or Wp < W or Hp % 2 or Wp % 2:
+        return None
+    h2, w2 = Hp // 2, Wp // 2
+    full = torch.empty((2 * B, 3, Hp, Wp), dtype=dtype, memory_format=torch.channels_last)
+    half = torch.empty((2 * B, 3, h2, w2), memory_format=torch.channels_last)
+    yuv = torch.empty((2 * B, 3, h2, w2))
+    left_half_normalised = torch.empty((B, 3, h2, w2), dtype=dtype, memory_format=torch.channels_last)
+    strides = (ctypes.c_int64 * 4)(*left.stride())
+    kernel = _for_dtype(lib, "mscv_prepare_pair", dtype)
+    kernel(
+        left.data_ptr(), right.data_ptr(), strides, B, H, W, Hp, Wp, mean, std,
+        *(t.data_ptr() for t in (full, half, yuv, left_half_normalised)),
+    )  # fmt: skip
+    return full, half, yuv, left_half_normalised
 
 
 def census_ad_planar(
