@@ -503,8 +503,7 @@ class MSCVNet(nn.Module):
         consistent = None
         if self.checks_consistency:
             with stage("left_right_check"):
-                consistent = self._left_right_check(s, extent_s2)
-            consistent = consistent[..., :H, :W]
+                consistent = self._left_right_check(s, extent_s2, (H, W))
         disparity = disparity[..., :H, :W]
         if not return_stages:
             return MSCVOutput(disparity=disparity, consistent=consistent)
@@ -559,22 +558,28 @@ class MSCVNet(nn.Module):
             return 2.0 * F.interpolate(s.disparity_s2, scale_factor=2, mode="bilinear", align_corners=False)
         return self.head(s.refined_s2)
 
-    def _left_right_check(self, s: Stages, extent_s2: tuple[int, int]) -> torch.Tensor:
-        """(B, 1, 2h, 2w) bool at full resolution: the 1/2-resolution soft-argmin disparities of
-        the left and the right view (both from `logits_s2`) agree within lr_check_px / 2.
+    def _left_right_check(self, s: Stages, extent_s2: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:
+        """(B, 1, H, W) bool at full resolution `size`: the 1/2-resolution soft-argmin disparities
+        of the left and the right view (both from `logits_s2`) agree within lr_check_px / 2.
 
         Checked over the image's own extent at 1/2 (not the replicate padding, whose right
-        columns would offer false partners), then nearest-neighbour up-sampled."""
+        columns would offer false partners), then nearest-neighbour up-sampled. At inference one
+        native pass per row (ops.native.right_check), else these PyTorch ops."""
+        threshold = self.config.lr_check_px / 2
         with torch.autocast(device_type=s.logits_s2.device.type, enabled=False):
+            checked = None
+            if not self.config.exportable:
+                checked = native.right_check(s.logits_s2, s.disparity_s2, extent_s2, threshold, size)
+            if checked is not None:
+                right, consistent = checked
+                s.disparity_right_s2 = right.unsqueeze(1)
+                return consistent
             h, w = extent_s2
-            right = None if self.config.exportable else native.right_softargmin(s.logits_s2, extent_s2)
-            if right is None:
-                right = soft_argmin_rows(right_view_logits(s.logits_s2[..., :h, :w].float(), self.config.exportable))
+            right = soft_argmin_rows(right_view_logits(s.logits_s2[..., :h, :w].float(), self.config.exportable))
             s.disparity_right_s2 = right.unsqueeze(1)
-            consistent = left_right_consistent(
-                s.disparity_s2[:, 0, :h, :w].float(), s.disparity_right_s2[:, 0], self.config.lr_check_px / 2
-            )
-        return consistent.unsqueeze(1).repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)
+            consistent = left_right_consistent(s.disparity_s2[:, 0, :h, :w].float(), right, threshold)
+        consistent = consistent.unsqueeze(1).repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)
+        return consistent[..., : size[0], : size[1]]
 
 
 def _crop_stages(s: Stages, H: int, W: int) -> Stages:

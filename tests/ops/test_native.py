@@ -16,7 +16,7 @@ from mscv_viz.ops.absdiff import ad_cost_volume
 from mscv_viz.ops.aggregate import box_filter
 from mscv_viz.ops.census import census_cost_volume
 from mscv_viz.ops.color import rgb_to_yuv
-from mscv_viz.ops.consistency import right_view_logits, soft_argmin_rows
+from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
 
 from ..model.test_mscvnet import small
 
@@ -133,14 +133,25 @@ def test_box_mix_is_the_sum_of_box_filters():
     torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
 
 
-def test_right_softargmin_is_the_right_view_soft_argmin():
-    torch.manual_seed(6)
-    logits = _cl(torch.randn(2, 32, 14, 50) * 4)
-    h, w = 12, 47
-    expect = soft_argmin_rows(right_view_logits(logits[..., :h, :w]))
+@pytest.mark.parametrize("D, w", [(32, 47), (48, 100), (20, 33)])  # 16-lane blocks and tails, D not a multiple of 16
+def test_right_check_is_the_right_view_soft_argmin_and_the_check(D, w):
+    torch.manual_seed(D)
+    B, H, W, h = 2, 14, w + 3, 12
+    peak = (torch.arange(D) == 5).float().view(1, D, 1, 1)
+    logits = _cl(torch.randn(B, D, H, W) + 8 * peak)  # a scene at disparity 5, noisy matches
+    disparity = soft_argmin_rows(logits.permute(0, 2, 3, 1)).unsqueeze(1) + torch.randn(B, 1, H, W) * 0.7
+    disparity[0, 0, 3, 10] = 7.5  # partner 2.5 exactly: rounds to even (2), as torch.round
+    size = (2 * h - 1, 2 * w - 1)
+    right = soft_argmin_rows(right_view_logits(logits[..., :h, :w]))
+    expect = left_right_consistent(disparity[:, 0, :h, :w], right, 1.0)
+    expect = expect.repeat_interleave(2, dim=1).repeat_interleave(2, dim=2)[:, None, : size[0], : size[1]]
     with torch.inference_mode():
-        got = native.right_softargmin(logits, (h, w))
-    torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
+        got_right, got = native.right_check(logits, disparity, (h, w), 1.0, size)
+    torch.testing.assert_close(got_right, right, atol=1e-4, rtol=1e-5)
+    assert got.dtype == torch.bool and got.shape == expect.shape
+    # A right disparity within float rounding of the threshold may flip; none does here.
+    assert torch.equal(got, expect)
+    assert 0.2 < expect.float().mean() < 0.8  # both verdicts occur
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])

@@ -48,7 +48,7 @@ SIGNATURES = {
     "mscv_correlation_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_correlation_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_head_upsample_softargmin": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr],
-    "mscv_right_softargmin": [_ptr, _i64, _i64, _i64, _i64, _i64, _i64, _ptr],
+    "mscv_right_check": [_ptr, _ptr] + [_i64] * 6 + [_f32, _i64, _i64, _ptr, _ptr],
     "mscv_prepare_pair_f32": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
     "mscv_prepare_pair_bf16": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
 }
@@ -301,18 +301,34 @@ def head_upsample_softargmin(logits: torch.Tensor, coarse: torch.Tensor) -> torc
     return disparity
 
 
-def right_softargmin(logits: torch.Tensor, extent: tuple[int, int]) -> torch.Tensor | None:
-    """The right view's soft-argmin over the top-left h x w of the left-view logits (B, D, H, W)
-    fp32 channels-last: (B, h, w), the same as ops.consistency.soft_argmin_rows(right_view_logits(
-    logits[..., :h, :w])). None where the kernel does not apply."""
-    lib = library() if _native_ok(logits) else None
-    if lib is None or logits.dtype != torch.float32 or not _is_channels_last(logits):
-        return None
+def right_check(
+    logits: torch.Tensor, disparity: torch.Tensor, extent: tuple[int, int], threshold: float, size: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The left-right check in one pass per row: the right view's soft-argmin over the top-left
+    h x w of the left-view logits (B, D, H, W) fp32 channels-last, and the verdicts of the left
+    disparity (B, 1, H, W) fp32 contiguous against it, nearest-neighbour up-sampled to `size` =
+    (Hf, Wf) <= (2h, 2w). Returns (right disparity (B, h, w), consistent (B, 1, Hf, Wf) bool):
+    soft_argmin_rows(right_view_logits(logits[..., :h, :w])) and left_right_consistent(...)
+    up-sampled, as MSCVNet._left_right_check computes them. None where the kernel does not apply."""
+    lib = library() if _native_ok(logits, disparity) else None
     B, D, H, W = logits.shape
-    h, w = extent
-    disparity = torch.empty((B, h, w), dtype=torch.float32)
-    lib.mscv_right_softargmin(logits.data_ptr(), B, H, W, h, w, D, disparity.data_ptr())
-    return disparity
+    (h, w), (Hf, Wf) = extent, size
+    if (
+        lib is None
+        or logits.dtype != torch.float32
+        or not _is_channels_last(logits)
+        or disparity.shape != (B, 1, H, W)
+        or not disparity.is_contiguous()
+        or not (h <= H and w <= W and Hf <= 2 * h and Wf <= 2 * w)
+    ):
+        return None
+    right = torch.empty((B, h, w), dtype=torch.float32)
+    consistent = torch.empty((B, 1, Hf, Wf), dtype=torch.bool)
+    lib.mscv_right_check(
+        logits.data_ptr(), disparity.data_ptr(), B, H, W, h, w, D, threshold, Hf, Wf,
+        right.data_ptr(), consistent.data_ptr(),
+    )  # fmt: skip
+    return right, consistent
 
 
 def cat_channels(tensors: list[torch.Tensor]) -> torch.Tensor:

@@ -386,55 +386,90 @@ void head_mix_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_
     }
 }
 
-// coarse = sum_r g_r * box_r(quarter): means over (2r + 1)^2 windows clipped to the image, along
-// W then H (ops.aggregate.box_filter), in (B, h, w, D) memory.
+// coarse = sum_k g_k * box_{r_k}(quarter): means over (2 r_k + 1)^2 windows clipped to the image,
+// along W then H (ops.aggregate.box_filter), in (B, h, w, D) memory. Per tile of kBoxTile columns
+// (its horizontal means of every radius, all rows, stay in L2: ~0.9 MB at D = 96), two steps:
+// the horizontal means of all radii together (the windows are nested, so each radius's sum
+// extends the next smaller one's: 2 r_max additions per value in all), then per output row the
+// vertical sums of each radius's 2 r_k + 1 rows, four 16-lane vectors at a time in registers.
+constexpr int64_t kBoxTile = 8;  // pixels
+
+inline void box_horizontal(const float* q, int64_t x, int64_t w, int64_t D, int64_t d0, int64_t lanes,
+                           const int64_t* radii, const int64_t* order, int64_t n, float* const* dst) {
+    v16f acc{};
+    alignas(64) float lane_buf[16] = {};
+    auto load_part = [&](const float* src) {
+        if (lanes == kLanes) return load16(src);
+        std::copy(src, src + lanes, lane_buf);
+        return load16(lane_buf);
+    };
+    acc = load_part(q + x * D + d0);
+    int64_t count = 1, next = 0;
+    const int64_t r_max = radii[order[n - 1]];
+    for (int64_t i = 1; i <= r_max; ++i) {
+        if (x - i >= 0) acc += load_part(q + (x - i) * D + d0), ++count;
+        if (x + i < w) acc += load_part(q + (x + i) * D + d0), ++count;
+        for (; next < n && radii[order[next]] == i; ++next) {
+            const v16f mean = acc * (1.0f / static_cast<float>(count));
+            if (lanes == kLanes) store16(dst[order[next]] + d0, mean);
+            else
+                for (int64_t j = 0; j < lanes; ++j) dst[order[next]][d0 + j] = mean[j];
+        }
+    }
+}
+
 void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, const int64_t* radii,
              const float* gains, int64_t n, float* coarse) {
-    std::vector<float> tmp(B * h * w * D);
-    for (int64_t k = 0; k < n; ++k) {
-        const int64_t r = radii[k];
-        const float g = gains[k];
-#pragma omp parallel for collapse(2) schedule(static)
-        for (int64_t b = 0; b < B; ++b) {
-            for (int64_t y = 0; y < h; ++y) {
-                const float* row = quarter + (b * h + y) * w * D;
-                float* out = tmp.data() + (b * h + y) * w * D;
-                for (int64_t x = 0; x < w; ++x) {
-                    const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-                    float* o = out + x * D;
-#pragma omp simd
-                    for (int64_t d = 0; d < D; ++d) o[d] = row[x0 * D + d];
-                    for (int64_t i = x0 + 1; i <= x1; ++i)
-#pragma omp simd
-                        for (int64_t d = 0; d < D; ++d) o[d] += row[i * D + d];
-                    const float inv = 1.0f / static_cast<float>(x1 - x0 + 1);
-#pragma omp simd
-                    for (int64_t d = 0; d < D; ++d) o[d] *= inv;
-                }
-            }
-        }
+    std::vector<int64_t> order(n);  // radii ascending
+    for (int64_t k = 0; k < n; ++k) order[k] = k;
+    std::sort(order.begin(), order.end(), [&](int64_t a, int64_t b) { return radii[a] < radii[b]; });
+    const int64_t tiles = (w + kBoxTile - 1) / kBoxTile, tile_row = kBoxTile * D;
 #pragma omp parallel
-        {
-            std::vector<float> sum(w * D);
+    {
+        std::vector<float> horizontal(n * h * tile_row);  // [k][y][x in tile][d]
+        std::vector<float*> dst(n);
 #pragma omp for collapse(2) schedule(static)
-            for (int64_t b = 0; b < B; ++b) {
+        for (int64_t b = 0; b < B; ++b) {
+            for (int64_t t = 0; t < tiles; ++t) {
+                const int64_t xa = t * kBoxTile, xb = std::min(xa + kBoxTile, w), values = (xb - xa) * D;
                 for (int64_t y = 0; y < h; ++y) {
-                    const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                    const float* first = tmp.data() + (b * h + y0) * w * D;
-                    std::copy(first, first + w * D, sum.begin());
-                    for (int64_t j = y0 + 1; j <= y1; ++j) {
-                        const float* src = tmp.data() + (b * h + j) * w * D;
-#pragma omp simd
-                        for (int64_t i = 0; i < w * D; ++i) sum[i] += src[i];
+                    const float* q = quarter + (b * h + y) * w * D;
+                    for (int64_t x = xa; x < xb; ++x) {
+                        for (int64_t k = 0; k < n; ++k) dst[k] = horizontal.data() + (k * h + y) * tile_row + (x - xa) * D;
+                        for (int64_t d0 = 0; d0 < D; d0 += kLanes)
+                            box_horizontal(q, x, w, D, d0, std::min(kLanes, D - d0), radii, order.data(), n, dst.data());
                     }
-                    const float scale = g / static_cast<float>(y1 - y0 + 1);
-                    float* out = coarse + (b * h + y) * w * D;
-                    if (k == 0)
-#pragma omp simd
-                        for (int64_t i = 0; i < w * D; ++i) out[i] = sum[i] * scale;
-                    else
-#pragma omp simd
-                        for (int64_t i = 0; i < w * D; ++i) out[i] += sum[i] * scale;
+                }
+                for (int64_t y = 0; y < h; ++y) {
+                    float* out = coarse + ((b * h + y) * w + xa) * D;
+                    constexpr int64_t kStep = 4 * kLanes;
+                    int64_t i = 0;
+                    for (; i + kStep <= values; i += kStep) {
+                        v16f total[4] = {};
+                        for (int64_t k = 0; k < n; ++k) {
+                            const int64_t y0 = std::max(y - radii[k], int64_t{0}), y1 = std::min(y + radii[k], h - 1);
+                            const float* src = horizontal.data() + (k * h + y0) * tile_row + i;
+                            v16f sum[4] = {};
+                            for (int64_t j = y0; j <= y1; ++j, src += tile_row)
+#pragma GCC unroll 4
+                                for (int v = 0; v < 4; ++v) sum[v] += load16(src + v * kLanes);
+                            const float scale = gains[k] / static_cast<float>(y1 - y0 + 1);
+#pragma GCC unroll 4
+                            for (int v = 0; v < 4; ++v) total[v] += sum[v] * scale;
+                        }
+#pragma GCC unroll 4
+                        for (int v = 0; v < 4; ++v) store16(out + i + v * kLanes, total[v]);
+                    }
+                    for (; i < values; ++i) {  // the tail when a tile's values are not a multiple of 64
+                        float total = 0.0f;
+                        for (int64_t k = 0; k < n; ++k) {
+                            const int64_t y0 = std::max(y - radii[k], int64_t{0}), y1 = std::min(y + radii[k], h - 1);
+                            float sum = 0.0f;
+                            for (int64_t j = y0; j <= y1; ++j) sum += horizontal[(k * h + j) * tile_row + i];
+                            total += sum * (gains[k] / static_cast<float>(y1 - y0 + 1));
+                        }
+                        out[i] = total;
+                    }
                 }
             }
         }
@@ -501,19 +536,115 @@ void head_upsample_softargmin(float* logits, const float* coarse, int64_t B, int
     }
 }
 
-void right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w, int64_t D,
-                      float* disparity) {
+typedef int32_t v16i32 __attribute__((vector_size(64)));
+
+// exp_approx on 16 lanes (the same operations; rounding to nearest even by the 1.5 * 2^23 trick,
+// exact for |x * log2 e| < 2^22, which the clamp guarantees).
+inline v16f exp16(v16f x) {
+    const v16f lo = v16f{} - 87.3f, hi = v16f{} + 88.7f;
+    x = x < lo ? lo : x;
+    x = x > hi ? hi : x;
+    const v16f magic = v16f{} + 12582912.0f;
+    const v16f n = (x * 1.44269504088896341f + magic) - magic;
+    const v16f r = x - n * 0.693359375f + n * 2.12194440e-4f;
+    v16f p = v16f{} + 1.9875691500e-4f;
+    p = p * r + 1.3981999507e-3f;
+    p = p * r + 8.3334519073e-3f;
+    p = p * r + 4.1665795894e-2f;
+    p = p * r + 1.6666665459e-1f;
+    p = p * r + 5.0000001201e-1f;
+    p = p * r * r + r + 1.0f;
+    const v16i32 bits = (__builtin_convertvector(n, v16i32) + 127) << 23;
+    v16f scale;
+    std::memcpy(&scale, &bits, sizeof scale);
+    return p * scale;
+}
+
+// In-register transpose of 16 rows of 16 floats: four rounds, each swapping the off-diagonal
+// k x k blocks of every 2k x 2k block (k = 8, 4, 2, 1), one two-source shuffle per row and round.
+inline void transpose16(v16f* r) {
+#pragma GCC unroll 4
+    for (int k = 8; k >= 1; k /= 2) {
+        v16i32 keep_a, keep_b;
+        for (int j = 0; j < 16; ++j) {
+            keep_a[j] = (j & k) ? 16 + j - k : j;
+            keep_b[j] = (j & k) ? 16 + j : j + k;
+        }
+#pragma GCC unroll 16
+        for (int i = 0; i < 16; ++i) {
+            if (i & k) continue;
+            const v16f a = r[i], b = r[i + k];
+            r[i] = __builtin_shuffle(a, b, keep_a);
+            r[i + k] = __builtin_shuffle(a, b, keep_b);
+        }
+    }
+}
+
+// The right view's soft-argmin and the left-right check, one row at a time.
+//
+// Per row, the left logits L[x][d] (pixel-major) are transposed into T[d][x] (disparity-major,
+// each row padded with NEG_LOGIT past w), where the right view R[x'][d] = L[x' + d][d] =
+// T[d][x' + d] is a contiguous load: 16 right pixels per vector, the max and the sums over d
+// vertical (no gathers, no horizontal reductions). Then consistent[x] = the left disparity's
+// partner round(x - d_left) is in the image and its right disparity within `threshold`, written
+// nearest-neighbour up-sampled into the full-resolution (B, Hf, Wf) mask.
+constexpr float kNegLogit = -1e4f;  // ops.consistency.NEG_LOGIT
+
+void right_check(const float* logits, const float* left_disparity, int64_t B, int64_t H, int64_t W, int64_t h,
+                 int64_t w, int64_t D, float threshold, int64_t Hf, int64_t Wf, float* right, uint8_t* consistent) {
+    const int64_t w_blocks = (w + kLanes - 1) / kLanes;
+    const int64_t t_stride = w_blocks * kLanes + D + kLanes;  // T rows: w values, then NEG_LOGIT
 #pragma omp parallel
     {
-        std::vector<float> row(D);
+        std::vector<float> t(D * t_stride);
+        std::vector<uint8_t> verdict(w);
 #pragma omp for collapse(2) schedule(static)
         for (int64_t b = 0; b < B; ++b) {
             for (int64_t y = 0; y < h; ++y) {
                 const float* lrow = logits + (b * H + y) * W * D;
+                for (int64_t d = 0; d < D; ++d) std::fill(t.begin() + d * t_stride + w, t.begin() + (d + 1) * t_stride, kNegLogit);
+                const int64_t d_vec = D / kLanes * kLanes;
+                for (int64_t x0 = 0; x0 + kLanes <= w; x0 += kLanes) {
+                    for (int64_t d0 = 0; d0 < d_vec; d0 += kLanes) {
+                        v16f r[16];
+                        for (int i = 0; i < 16; ++i) r[i] = load16(lrow + (x0 + i) * D + d0);
+                        transpose16(r);
+                        for (int j = 0; j < 16; ++j) store16(t.data() + (d0 + j) * t_stride + x0, r[j]);
+                    }
+                }
+                for (int64_t x = 0; x < w; ++x) {  // what the 16 x 16 blocks left: the row's tail, odd D
+                    const int64_t d_from = x < w / kLanes * kLanes ? d_vec : 0;
+                    for (int64_t d = d_from; d < D; ++d) t[d * t_stride + x] = lrow[x * D + d];
+                }
+                float* rrow = right + (b * h + y) * w;
+                for (int64_t xb = 0; xb < w_blocks; ++xb) {
+                    const int64_t x = xb * kLanes;
+                    v16f m = load16(t.data() + x);
+                    for (int64_t d = 1; d < D; ++d) {
+                        const v16f v = load16(t.data() + d * t_stride + x + d);
+                        m = m > v ? m : v;
+                    }
+                    v16f total{}, moment{}, dv{};
+                    for (int64_t d = 0; d < D; ++d) {
+                        const v16f e = exp16(load16(t.data() + d * t_stride + x + d) - m);
+                        total += e;
+                        moment += e * dv;
+                        dv += 1.0f;
+                    }
+                    const v16f result = moment / total;
+                    const int64_t n = std::min(kLanes, w - x);
+                    for (int64_t i = 0; i < n; ++i) rrow[x + i] = result[i];
+                }
+                // ops.consistency.left_right_consistent on this row
+                const float* drow = left_disparity + (b * H + y) * W;
                 for (int64_t x = 0; x < w; ++x) {
-                    const int64_t n = std::min(D, w - x);
-                    for (int64_t d = 0; d < n; ++d) row[d] = lrow[(x + d) * D + d];  // stride D + 1
-                    disparity[(b * h + y) * w + x] = softargmin(row.data(), n);
+                    const float partner = std::nearbyint(static_cast<float>(x) - drow[x]);
+                    const int64_t p = static_cast<int64_t>(std::min(std::max(partner, 0.0f), static_cast<float>(w - 1)));
+                    verdict[x] = partner >= 0.0f && std::fabs(drow[x] - rrow[p]) <= threshold;
+                }
+                for (int64_t fy = 2 * y; fy < std::min(2 * y + 2, Hf); ++fy) {
+                    uint8_t* out = consistent + (b * Hf + fy) * Wf;
+                    for (int64_t fx = 0; fx < Wf; ++fx) out[fx] = verdict[fx / 2];
                 }
             }
         }
@@ -811,9 +942,9 @@ void mscv_head_upsample_softargmin(float* logits, const float* coarse, int64_t B
     head_upsample_softargmin(logits, coarse, B, H, W, D, disparity);
 }
 
-void mscv_right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w, int64_t D,
-                           float* disparity) {
-    right_softargmin(logits, B, H, W, h, w, D, disparity);
+void mscv_right_check(const float* logits, const float* left_disparity, int64_t B, int64_t H, int64_t W, int64_t h,
+                      int64_t w, int64_t D, float threshold, int64_t Hf, int64_t Wf, float* right, uint8_t* consistent) {
+    right_check(logits, left_disparity, B, H, W, h, w, D, threshold, Hf, Wf, right, consistent);
 }
 
 void mscv_cat_channels(const void* const* parts, const int64_t* channels, int64_t n, int64_t pixels,
