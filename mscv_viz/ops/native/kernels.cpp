@@ -507,35 +507,6 @@ inline float softargmin(const float* lg, int64_t D) {
     return moment / total;
 }
 
-void head_upsample_softargmin(float* logits, const float* coarse, int64_t B, int64_t H, int64_t W, int64_t D,
-                              float* disparity) {
-    const int64_t H2 = H / 2, W2 = W / 2;
-#pragma omp parallel for collapse(2) schedule(static)
-    for (int64_t b = 0; b < B; ++b) {
-        for (int64_t y = 0; y < H; ++y) {
-            int64_t y0, y1;
-            float wy1;
-            upsample_taps(y, H2, y0, y1, wy1);
-            const float wy0 = 1.0f - wy1;
-            for (int64_t x = 0; x < W; ++x) {
-                int64_t x0, x1;
-                float wx1;
-                upsample_taps(x, W2, x0, x1, wx1);
-                const float wx0 = 1.0f - wx1;
-                const float* c00 = coarse + ((b * H2 + y0) * W2 + x0) * D;
-                const float* c01 = coarse + ((b * H2 + y0) * W2 + x1) * D;
-                const float* c10 = coarse + ((b * H2 + y1) * W2 + x0) * D;
-                const float* c11 = coarse + ((b * H2 + y1) * W2 + x1) * D;
-                float* lg = logits + ((b * H + y) * W + x) * D;
-#pragma omp simd
-                for (int64_t d = 0; d < D; ++d)
-                    lg[d] += wy0 * (wx0 * c00[d] + wx1 * c01[d]) + wy1 * (wx0 * c10[d] + wx1 * c11[d]);
-                disparity[(b * H + y) * W + x] = softargmin(lg, D);
-            }
-        }
-    }
-}
-
 typedef int32_t v16i32 __attribute__((vector_size(64)));
 
 // exp_approx on 16 lanes (the same operations; rounding to nearest even by the 1.5 * 2^23 trick,
@@ -580,6 +551,81 @@ inline void transpose16(v16f* r) {
     }
 }
 
+// Soft-argmin of 16 pixels at once, one per lane: their logit for disparity d is the vector at
+// t + d * step (a block transposed to disparity-major, or its skewed diagonal for the right view),
+// so the max and the sums over d are vertical: no horizontal reductions.
+inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
+    v16f m = load16(t);
+    for (int64_t d = 1; d < D; ++d) {
+        const v16f v = load16(t + d * step);
+        m = m > v ? m : v;
+    }
+    v16f total{}, moment{}, dv{};
+    for (int64_t d = 0; d < D; ++d) {
+        const v16f e = exp16(load16(t + d * step) - m);
+        total += e;
+        moment += e * dv;
+        dv += 1.0f;
+    }
+    return moment / total;
+}
+
+// Rows [0, 16) of pixel-major logits (pixel i at src + i * D) -> disparity-major t[d * t_stride + i].
+inline void transpose_block(const float* src, int64_t D, float* t, int64_t t_stride) {
+    const int64_t d_vec = D / kLanes * kLanes;
+    for (int64_t d0 = 0; d0 < d_vec; d0 += kLanes) {
+        v16f r[16];
+        for (int i = 0; i < 16; ++i) r[i] = load16(src + i * D + d0);
+        transpose16(r);
+        for (int j = 0; j < 16; ++j) store16(t + (d0 + j) * t_stride, r[j]);
+    }
+    for (int64_t d = d_vec; d < D; ++d)
+        for (int i = 0; i < 16; ++i) t[d * t_stride + i] = src[i * D + d];
+}
+
+void head_upsample_softargmin(float* logits, const float* coarse, int64_t B, int64_t H, int64_t W, int64_t D,
+                              float* disparity) {
+    const int64_t H2 = H / 2, W2 = W / 2;
+#pragma omp parallel
+    {
+        std::vector<float> t(D * kLanes);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t b = 0; b < B; ++b) {
+            for (int64_t y = 0; y < H; ++y) {
+                int64_t y0, y1;
+                float wy1;
+                upsample_taps(y, H2, y0, y1, wy1);
+                const float wy0 = 1.0f - wy1;
+                float* row = logits + (b * H + y) * W * D;
+                for (int64_t xa = 0; xa < W; xa += kLanes) {  // 16 pixels: add the coarse term, then soft-argmin
+                    const int64_t xb = std::min(xa + kLanes, W);
+                    for (int64_t x = xa; x < xb; ++x) {
+                        int64_t x0, x1;
+                        float wx1;
+                        upsample_taps(x, W2, x0, x1, wx1);
+                        const float wx0 = 1.0f - wx1;
+                        const float* c00 = coarse + ((b * H2 + y0) * W2 + x0) * D;
+                        const float* c01 = coarse + ((b * H2 + y0) * W2 + x1) * D;
+                        const float* c10 = coarse + ((b * H2 + y1) * W2 + x0) * D;
+                        const float* c11 = coarse + ((b * H2 + y1) * W2 + x1) * D;
+                        float* lg = row + x * D;
+#pragma omp simd
+                        for (int64_t d = 0; d < D; ++d)
+                            lg[d] += wy0 * (wx0 * c00[d] + wx1 * c01[d]) + wy1 * (wx0 * c10[d] + wx1 * c11[d]);
+                    }
+                    float* out = disparity + (b * H + y) * W;
+                    if (xb - xa == kLanes) {
+                        transpose_block(row + xa * D, D, t.data(), kLanes);
+                        store16(out + xa, softargmin_lanes(t.data(), D, kLanes));
+                    } else {
+                        for (int64_t x = xa; x < xb; ++x) out[x] = softargmin(row + x * D, D);
+                    }
+                }
+            }
+        }
+    }
+}
+
 // The right view's soft-argmin and the left-right check, one row at a time.
 //
 // Per row, the left logits L[x][d] (pixel-major) are transposed into T[d][x] (disparity-major,
@@ -603,35 +649,14 @@ void right_check(const float* logits, const float* left_disparity, int64_t B, in
             for (int64_t y = 0; y < h; ++y) {
                 const float* lrow = logits + (b * H + y) * W * D;
                 for (int64_t d = 0; d < D; ++d) std::fill(t.begin() + d * t_stride + w, t.begin() + (d + 1) * t_stride, kNegLogit);
-                const int64_t d_vec = D / kLanes * kLanes;
-                for (int64_t x0 = 0; x0 + kLanes <= w; x0 += kLanes) {
-                    for (int64_t d0 = 0; d0 < d_vec; d0 += kLanes) {
-                        v16f r[16];
-                        for (int i = 0; i < 16; ++i) r[i] = load16(lrow + (x0 + i) * D + d0);
-                        transpose16(r);
-                        for (int j = 0; j < 16; ++j) store16(t.data() + (d0 + j) * t_stride + x0, r[j]);
-                    }
-                }
-                for (int64_t x = 0; x < w; ++x) {  // what the 16 x 16 blocks left: the row's tail, odd D
-                    const int64_t d_from = x < w / kLanes * kLanes ? d_vec : 0;
-                    for (int64_t d = d_from; d < D; ++d) t[d * t_stride + x] = lrow[x * D + d];
-                }
+                const int64_t w_vec = w / kLanes * kLanes;
+                for (int64_t x0 = 0; x0 < w_vec; x0 += kLanes) transpose_block(lrow + x0 * D, D, t.data() + x0, t_stride);
+                for (int64_t x = w_vec; x < w; ++x)  // the row's tail
+                    for (int64_t d = 0; d < D; ++d) t[d * t_stride + x] = lrow[x * D + d];
                 float* rrow = right + (b * h + y) * w;
                 for (int64_t xb = 0; xb < w_blocks; ++xb) {
                     const int64_t x = xb * kLanes;
-                    v16f m = load16(t.data() + x);
-                    for (int64_t d = 1; d < D; ++d) {
-                        const v16f v = load16(t.data() + d * t_stride + x + d);
-                        m = m > v ? m : v;
-                    }
-                    v16f total{}, moment{}, dv{};
-                    for (int64_t d = 0; d < D; ++d) {
-                        const v16f e = exp16(load16(t.data() + d * t_stride + x + d) - m);
-                        total += e;
-                        moment += e * dv;
-                        dv += 1.0f;
-                    }
-                    const v16f result = moment / total;
+                    const v16f result = softargmin_lanes(t.data() + x, D, t_stride + 1);  // T[d][x + d]
                     const int64_t n = std::min(kLanes, w - x);
                     for (int64_t i = 0; i < n; ++i) rrow[x + i] = result[i];
                 }
