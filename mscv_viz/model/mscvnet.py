@@ -295,8 +295,11 @@ class SoftArgminHead(nn.Module):
     the same there (r = 2 at 1/4: 14.0 / 9.5 % D1, r = 4 at 1/2: 15.3 / 9.8 %).
     """
 
-    def __init__(self, cin: int, num_disp: int, radii: tuple[int, ...] = (), gains: str = "per_pixel"):
+    def __init__(
+        self, cin: int, num_disp: int, radii: tuple[int, ...] = (), gains: str = "per_pixel", exportable: bool = False
+    ):
         super().__init__()
+        self.exportable = exportable  # the right view by an index gather (ONNX has no strided views)
         self.correction = nn.Conv2d(cin, num_disp, 1)
         nn.init.zeros_(self.correction.weight)
         nn.init.zeros_(self.correction.bias)
@@ -314,13 +317,20 @@ class SoftArgminHead(nn.Module):
                 self.scale.bias.copy_(torch.log(torch.tensor(initial_temperatures(self.radii))))
 
     def forward(
-        self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(disparity at 1/2 resolution in 1/2-resolution pixels (B, 1, h, w), logits (B, D/2, h, w)).
+        self,
+        refined: torch.Tensor,
+        volumes: list[tuple[torch.Tensor, float] | None],
+        right_extent: tuple[int, int] | None = None,
+        keep_logits: bool = True,
+    ) -> HeadOutput:
+        """Disparity at 1/2 resolution in 1/2-resolution pixels (B, 1, h, w) and the logits
+        (B, D/2, h, w); with right_extent = (h', w') also the right view's soft-argmin from the
+        same logits over their top-left h' x w' (the left-right check reads it).
 
-        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
+        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1).
+        keep_logits=False lets the fused inference path skip storing the logits (logits None)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
-            fused = self._fused_inference(refined, volumes)
+            fused = self._fused_inference(refined, volumes, right_extent, keep_logits)
             if fused is not None:
                 return fused
             refined = refined.float()
@@ -334,28 +344,39 @@ class SoftArgminHead(nn.Module):
             prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device)
             disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, h, w)
-        return disparity_s2, logits
+            right = None
+            if right_extent is not None:
+                h, w = right_extent
+                right = None if self.exportable else native.right_softargmin(logits, right_extent)
+                if right is None:
+                    right = soft_argmin_rows(right_view_logits(logits[..., :h, :w], self.exportable))
+        return HeadOutput(disparity_s2, logits, right)
 
     def _fused_inference(
-        self, refined: torch.Tensor, volumes: list[tuple[torch.Tensor, float] | None]
-    ) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """The fixed-gain windowed head in three native kernels (ops.native): correction + cost
-        mix + fine term + 2 x 2 pooling in one pass, the box filters, then up-sampling +
-        soft-argmin. The same (disparity_s2, logits) as the PyTorch path; None where the kernels
-        do not apply."""
+        self,
+        refined: torch.Tensor,
+        volumes: list[tuple[torch.Tensor, float] | None],
+        right_extent: tuple[int, int] | None,
+        keep_logits: bool,
+    ) -> HeadOutput | None:
+        """The fixed-gain windowed head in three native kernels (ops.native): the 2 x 2 mean of
+        the cost mix, the box filters, then one pass per row for correction + cost mix + fine
+        term + up-sampled coarse term, the soft-argmin and the right view's. The same outputs as
+        the PyTorch path; None where the kernels do not apply."""
         if not self.radii or self.gains != "fixed" or torch.is_grad_enabled() or any(v is None for v in volumes):
             return None
         weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
-        fine_gain, coarse_gains = self.fixed_gains[0], self.fixed_gains[1:]
-        first = native.head_mix_pool(refined, self.correction, [v for v, _ in volumes], weights, fine_gain)
-        if first is None:
+        tensors = [v for v, _ in volumes]
+        quarter = native.head_pool(tensors, refined, weights)
+        if quarter is None:
             return None
-        logits, quarter = first
-        coarse = native.box_mix(quarter, self.radii, coarse_gains)
-        disparity_s2 = native.head_upsample_softargmin(logits, coarse)
-        if disparity_s2 is None:  # the same tensors passed the first kernel's checks
+        coarse = native.box_mix(quarter, self.radii, self.fixed_gains[1:])
+        finished = native.head_finish(
+            tensors, refined, weights, self.correction, self.fixed_gains[0], coarse, keep_logits, right_extent
+        )
+        if finished is None:  # the same tensors passed the first kernel's checks
             raise RuntimeError("native head: the first pass ran but the last cannot")
-        return disparity_s2, logits
+        return HeadOutput(*finished)
 
     def _cost_mix(
         self, volumes: list[tuple[torch.Tensor, float] | None], into: torch.Tensor | None = None
@@ -391,6 +412,14 @@ class SoftArgminHead(nn.Module):
         if isinstance(fine_gain, float):
             return logits.add_(base, alpha=fine_gain).add_(coarse)
         return logits.addcmul_(fine_gain, base).add_(coarse)
+
+
+class HeadOutput(NamedTuple):
+    """What SoftArgminHead returns."""
+
+    disparity_s2: torch.Tensor  # (B, 1, h, w) in 1/2-resolution pixels
+    logits: torch.Tensor | None  # (B, D/2, h, w) fp32; None where the fused path was told not to keep them
+    disparity_right_s2: torch.Tensor | None = None  # (B, h', w') the right view's, where right_extent was given
 
 
 MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite
@@ -441,7 +470,7 @@ class MSCVNet(nn.Module):
         else:
             self.merge = ConvNormAct(64, hc[0], 3, 1, cfg.norm)
         if cfg.head == "soft_argmin":
-            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2, cfg.head_radii, cfg.head_gains)
+            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2, cfg.head_radii, cfg.head_gains, cfg.exportable)
         else:
             self.head = RegressionHead(hc[0], cfg.regression_bias)
 
@@ -499,7 +528,7 @@ class MSCVNet(nn.Module):
                 s.refined_s2 = self.merge(merged)
 
         with stage("head"):
-            disparity = self._head(s, n)
+            disparity = self._head(s, n, extent_s2, keep_logits=return_stages)
         consistent = None
         if self.checks_consistency:
             with stage("left_right_check"):
@@ -544,7 +573,10 @@ class MSCVNet(nn.Module):
         """Whether forward returns `consistent`: lr_check_px > 0, at inference (not in training mode)."""
         return self.config.lr_check_px > 0 and not self.training
 
-    def _head(self, s: Stages, n: Normalisation) -> torch.Tensor:
+    def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int], keep_logits: bool) -> torch.Tensor:
+        """Full-resolution disparity (B, 1, H', W') of the padded input. The soft-argmin head also
+        fills s.disparity_s2, s.logits_s2 (None at fused inference unless keep_logits) and, where
+        the left-right check runs, s.disparity_right_s2 over extent_s2."""
         cfg = self.config
         if cfg.head == "soft_argmin":
             volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
@@ -554,30 +586,29 @@ class MSCVNet(nn.Module):
                     (s.ad_u_cost_s2, n.u_std),
                     (s.ad_v_cost_s2, n.v_std),
                 ]
-            s.disparity_s2, s.logits_s2 = self.head(s.refined_s2, volumes)
+            right_extent = extent_s2 if self.checks_consistency else None
+            out = self.head(s.refined_s2, volumes, right_extent, keep_logits)
+            s.disparity_s2, s.logits_s2 = out.disparity_s2, out.logits
+            if out.disparity_right_s2 is not None:
+                s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)
             return 2.0 * F.interpolate(s.disparity_s2, scale_factor=2, mode="bilinear", align_corners=False)
         return self.head(s.refined_s2)
 
     def _left_right_check(self, s: Stages, extent_s2: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:
         """(B, 1, H, W) bool at full resolution `size`: the 1/2-resolution soft-argmin disparities
-        of the left and the right view (both from `logits_s2`) agree within lr_check_px / 2.
+        of the left and the right view (both from the head's logits; the head computes the
+        right one, s.disparity_right_s2) agree within lr_check_px / 2.
 
         Checked over the image's own extent at 1/2 (not the replicate padding, whose right
-        columns would offer false partners), then nearest-neighbour up-sampled. At inference one
-        native pass per row (ops.native.right_check), else these PyTorch ops."""
+        columns would offer false partners), then nearest-neighbour up-sampled; at inference in
+        one native pass (ops.native.lr_verdicts), else these PyTorch ops."""
         threshold = self.config.lr_check_px / 2
-        with torch.autocast(device_type=s.logits_s2.device.type, enabled=False):
-            checked = None
-            if not self.config.exportable:
-                checked = native.right_check(s.logits_s2, s.disparity_s2, extent_s2, threshold, size)
-            if checked is not None:
-                right, consistent = checked
-                s.disparity_right_s2 = right.unsqueeze(1)
-                return consistent
-            h, w = extent_s2
-            right = soft_argmin_rows(right_view_logits(s.logits_s2[..., :h, :w].float(), self.config.exportable))
-            s.disparity_right_s2 = right.unsqueeze(1)
-            consistent = left_right_consistent(s.disparity_s2[:, 0, :h, :w].float(), right, threshold)
+        h, w = extent_s2
+        left, right = s.disparity_s2.float(), s.disparity_right_s2[:, 0].float()
+        consistent = None if self.config.exportable else native.lr_verdicts(left, right, threshold, size)
+        if consistent is not None:
+            return consistent
+        consistent = left_right_consistent(left[:, 0, :h, :w], right, threshold)
         consistent = consistent.unsqueeze(1).repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)
         return consistent[..., : size[0], : size[1]]
 

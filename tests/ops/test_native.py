@@ -134,7 +134,7 @@ def test_box_mix_is_the_sum_of_box_filters():
 
 
 @pytest.mark.parametrize("D, w", [(32, 47), (48, 100), (20, 33)])  # 16-lane blocks and tails, D not a multiple of 16
-def test_right_check_is_the_right_view_soft_argmin_and_the_check(D, w):
+def test_right_softargmin_and_verdicts_are_the_torch_check(D, w):
     torch.manual_seed(D)
     B, H, W, h = 2, 14, w + 3, 12
     peak = (torch.arange(D) == 5).float().view(1, D, 1, 1)
@@ -146,35 +146,41 @@ def test_right_check_is_the_right_view_soft_argmin_and_the_check(D, w):
     expect = left_right_consistent(disparity[:, 0, :h, :w], right, 1.0)
     expect = expect.repeat_interleave(2, dim=1).repeat_interleave(2, dim=2)[:, None, : size[0], : size[1]]
     with torch.inference_mode():
-        got_right, got = native.right_check(logits, disparity, (h, w), 1.0, size)
+        got_right = native.right_softargmin(logits, (h, w))
+        got = native.lr_verdicts(disparity, right, 1.0, size)
     torch.testing.assert_close(got_right, right, atol=1e-4, rtol=1e-5)
     assert got.dtype == torch.bool and got.shape == expect.shape
-    # A right disparity within float rounding of the threshold may flip; none does here.
     assert torch.equal(got, expect)
     assert 0.2 < expect.float().mean() < 0.8  # both verdicts occur
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
-def test_native_head_gives_the_torch_head(dtype, monkeypatch):
+@pytest.mark.parametrize("keep_logits", [True, False])
+def test_native_head_gives_the_torch_head(dtype, keep_logits, monkeypatch):
     torch.manual_seed(7)
     model = MSCVNet(small("mscvnet-fast")).eval()
     head, D = model.head, model.config.num_disp_s2
     with torch.no_grad():
         head.correction.weight.normal_(std=0.3)
         head.correction.bias.normal_()
-    B, H, W = 1, 20, 44
+    B, H, W = 2, 20, 44  # W: two 16-pixel blocks and a tail
     buffer = torch.randint(0, 25, (B, H, W, 3, D)).to(dtype)
     buffer[..., 1:, :] = torch.rand(B, H, W, 2, D).to(dtype)
     planes = [buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3)]
     corr = _cl(torch.randn(B, D, H, W)).to(dtype)
     refined = _cl(torch.randn(B, head.correction.in_channels, H, W)).to(dtype)
     volumes = [(planes[0], 5.1), (planes[1], 0.03), (planes[2], 0.04), (corr, 1.0)]
+    extent = (H - 3, W - 5)
     with torch.inference_mode():
-        got_d, got_logits = head(refined, volumes)
+        got = head(refined, volumes, extent, keep_logits)
         monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
-        expect_d, expect_logits = head(refined, volumes)
-    torch.testing.assert_close(got_logits, expect_logits, atol=1e-3, rtol=1e-4)
-    torch.testing.assert_close(got_d, expect_d, atol=1e-3, rtol=1e-4)
+        expect = head(refined, volumes, extent)
+    assert (got.logits is None) == (not keep_logits)
+    if keep_logits:
+        torch.testing.assert_close(got.logits, expect.logits, atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(got.disparity_s2, expect.disparity_s2, atol=1e-3, rtol=1e-4)
+    assert got.disparity_right_s2.shape == (B, *extent)
+    torch.testing.assert_close(got.disparity_right_s2, expect.disparity_right_s2, atol=1e-3, rtol=1e-4)
 
 
 def test_cat_channels_is_torch_cat():

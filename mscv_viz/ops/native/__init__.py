@@ -40,15 +40,17 @@ SIGNATURES = {
     "mscv_group_norm_act_bf16": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
     "mscv_census_ad_planar_f32": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
     "mscv_census_ad_planar_bf16": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
-    "mscv_head_mix_pool_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32, _ptr, _ptr],
-    "mscv_head_mix_pool_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32, _ptr, _ptr],
+    "mscv_head_pool_f32": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr],
+    "mscv_head_pool_bf16": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr],
+    "mscv_head_finish_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr],
+    "mscv_head_finish_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr],
     "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],
     "mscv_cat_channels": [_ptr, _ptr, _i64, _i64, _i64, _ptr],
     "mscv_fill_inconsistent": [_ptr, _ptr, _i64, _i64, _ptr],
     "mscv_correlation_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_correlation_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
-    "mscv_head_upsample_softargmin": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr],
-    "mscv_right_check": [_ptr, _ptr] + [_i64] * 6 + [_f32, _i64, _i64, _ptr, _ptr],
+    "mscv_right_softargmin": [_ptr] + [_i64] * 6 + [_ptr],
+    "mscv_lr_verdicts": [_ptr, _ptr] + [_i64] * 5 + [_f32, _i64, _i64, _ptr],
     "mscv_prepare_pair_f32": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
     "mscv_prepare_pair_bf16": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
 }
@@ -224,46 +226,82 @@ def census_ad_planar(
     return True
 
 
-def head_mix_pool(
-    refined: torch.Tensor,
-    correction: torch.nn.Conv2d,
-    volumes: list[torch.Tensor],
-    weights: list[float],
-    fine_gain: float,
-) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """The soft-argmin head's first pass: logits = correction(refined) + fine_gain * base with
-    base = sum_k weights[k] * volumes[k] (census, AD-U, AD-V, correlation), and the 2 x 2 mean of
-    base. Returns (logits (B, D, H, W), quarter (B, D, H/2, W/2)), fp32 channels-last.
-
-    refined (B, C, H, W) channels-last and the volumes ((B, D, H, W), unit stride along D) share
-    one dtype; correction is the head's 1x1 convolution C -> D. H and W even. None where the
-    kernel does not apply."""
+def _head_inputs(volumes: list[torch.Tensor], refined: torch.Tensor) -> tuple | None:
+    """ctypes (pointers, strides) of the head's five inputs: four (B, D, H, W) volumes and the
+    refined (B, C, H, W) features, one dtype, unit stride along D / C, H and W even. None where
+    the kernels do not apply."""
     tensors = [*volumes, refined]
-    lib = library() if len(volumes) == 4 and _native_ok(*tensors) else None
+    if len(volumes) != 4 or not _native_ok(*tensors):
+        return None
+    B, _, H, W = refined.shape
+    D = volumes[0].shape[1]
+    if H % 2 or W % 2 or any(v.shape != (B, D, H, W) for v in volumes) or any(t.stride(1) != 1 for t in tensors):
+        return None
+    ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
+    strides = (ctypes.c_int64 * 15)(*(s for t in tensors for s in (t.stride(0), t.stride(2), t.stride(3))))
+    return ptrs, strides
+
+
+def head_pool(volumes: list[torch.Tensor], refined: torch.Tensor, weights: list[float]) -> torch.Tensor | None:
+    """The soft-argmin head's first pass: the 2 x 2 mean of base = sum_k weights[k] * volumes[k]
+    (census, AD-U, AD-V, correlation), (B, D, H/2, W/2) fp32 channels-last. None where the kernel
+    does not apply (see _head_inputs)."""
+    inputs = _head_inputs(volumes, refined)
+    if inputs is None:
+        return None
+    B, D, H, W = volumes[0].shape
+    quarter = torch.empty((B, D, H // 2, W // 2), dtype=torch.float32, memory_format=torch.channels_last)
+    a = (ctypes.c_float * 4)(*weights)
+    _for_dtype(library(), "mscv_head_pool", refined.dtype)(*inputs, B, H, W, D, a, quarter.data_ptr())
+    return quarter
+
+
+def head_finish(
+    volumes: list[torch.Tensor],
+    refined: torch.Tensor,
+    weights: list[float],
+    correction: torch.nn.Conv2d,
+    fine_gain: float,
+    coarse: torch.Tensor,
+    keep_logits: bool,
+    right_extent: tuple[int, int] | None,
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None] | None:
+    """The soft-argmin head's last pass: logits = correction(refined) + fine_gain * base +
+    bilinear x2 (align_corners=False) of coarse (B, D, H/2, W/2) fp32 channels-last, and their
+    soft-argmin, one row at a time. Returns (disparity (B, 1, H, W); logits (B, D, H, W) fp32
+    channels-last where keep_logits, else None; where right_extent = (h, w) is given, the right
+    view's soft-argmin over the logits' top-left h x w (B, h, w), else None): what the PyTorch
+    head and soft_argmin_rows(right_view_logits(logits[..., :h, :w])) give. correction: the
+    head's 1x1 convolution C -> D. None where the kernel does not apply."""
+    inputs = _head_inputs(volumes, refined)
     B, C, H, W = refined.shape
     D = correction.out_channels
     if (
-        lib is None
-        or H % 2
-        or W % 2
+        inputs is None
         or correction.kernel_size != (1, 1)
         or correction.in_channels != C
         or correction.bias is None
-        or any(v.shape != (B, D, H, W) for v in volumes)
-        or any(t.stride(1) != 1 for t in tensors)
+        or volumes[0].shape[1] != D
+        or coarse.dtype != torch.float32
+        or coarse.shape != (B, D, H // 2, W // 2)
+        or not _is_channels_last(coarse)
     ):
         return None
+    h, w = right_extent or (0, 0)
+    if h > H or w > W:
+        raise ValueError(f"right extent {right_extent} exceeds the logits' {H} x {W}")
     weight_t = correction.weight.detach().float().view(D, C).t().contiguous()  # (C, D)
     bias = correction.bias.detach().float().contiguous()
-    logits = torch.empty((B, D, H, W), dtype=torch.float32, memory_format=torch.channels_last)
-    quarter = torch.empty((B, D, H // 2, W // 2), dtype=torch.float32, memory_format=torch.channels_last)
-    ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
-    strides = (ctypes.c_int64 * 15)(*(s for t in tensors for s in (t.stride(0), t.stride(2), t.stride(3))))
+    disparity = torch.empty((B, 1, H, W), dtype=torch.float32)
+    logits = torch.empty((B, D, H, W), dtype=torch.float32, memory_format=torch.channels_last) if keep_logits else None
+    right = torch.empty((B, h, w), dtype=torch.float32) if right_extent else None
     a = (ctypes.c_float * 4)(*weights)
-    kernel = _for_dtype(lib, "mscv_head_mix_pool", refined.dtype)
-    kernel(ptrs, strides, B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain,
-           logits.data_ptr(), quarter.data_ptr())
-    return logits, quarter
+    kernel = _for_dtype(library(), "mscv_head_finish", refined.dtype)
+    kernel(
+        *inputs, B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain, coarse.data_ptr(),
+        pointer(logits), disparity.data_ptr(), h, w, pointer(right),
+    )  # fmt: skip
+    return disparity, logits, right
 
 
 def box_mix(quarter: torch.Tensor, radii: tuple[int, ...], gains: tuple[float, ...]) -> torch.Tensor | None:
@@ -283,52 +321,39 @@ def box_mix(quarter: torch.Tensor, radii: tuple[int, ...], gains: tuple[float, .
     return coarse
 
 
-def head_upsample_softargmin(logits: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor | None:
-    """The head's second pass: logits += bilinear 2x up-sampling of coarse (align_corners=False)
-    in place, then the soft-argmin expectation over D: (B, 1, H, W) fp32. None where the kernel
-    does not apply (both must be fp32 channels-last, coarse (B, D, H/2, W/2))."""
-    B, D, H, W = logits.shape
-    lib = library() if _native_ok(logits, coarse) else None
-    if (
-        lib is None
-        or logits.dtype != torch.float32
-        or coarse.shape != (B, D, H // 2, W // 2)
-        or not (_is_channels_last(logits) and _is_channels_last(coarse))
-    ):
+def right_softargmin(logits: torch.Tensor, extent: tuple[int, int]) -> torch.Tensor | None:
+    """The right view's soft-argmin over the top-left h x w of the left-view logits (B, D, H, W)
+    fp32 channels-last: (B, h, w), the same as ops.consistency.soft_argmin_rows(right_view_logits(
+    logits[..., :h, :w])). For heads whose last pass does not compute it. None where the kernel
+    does not apply."""
+    lib = library() if _native_ok(logits) else None
+    if lib is None or logits.dtype != torch.float32 or not _is_channels_last(logits):
         return None
-    disparity = torch.empty((B, 1, H, W), dtype=torch.float32)
-    lib.mscv_head_upsample_softargmin(logits.data_ptr(), coarse.data_ptr(), B, H, W, D, disparity.data_ptr())
-    return disparity
-
-
-def right_check(
-    logits: torch.Tensor, disparity: torch.Tensor, extent: tuple[int, int], threshold: float, size: tuple[int, int]
-) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """The left-right check in one pass per row: the right view's soft-argmin over the top-left
-    h x w of the left-view logits (B, D, H, W) fp32 channels-last, and the verdicts of the left
-    disparity (B, 1, H, W) fp32 contiguous against it, nearest-neighbour up-sampled to `size` =
-    (Hf, Wf) <= (2h, 2w). Returns (right disparity (B, h, w), consistent (B, 1, Hf, Wf) bool):
-    soft_argmin_rows(right_view_logits(logits[..., :h, :w])) and left_right_consistent(...)
-    up-sampled, as MSCVNet._left_right_check computes them. None where the kernel does not apply."""
-    lib = library() if _native_ok(logits, disparity) else None
     B, D, H, W = logits.shape
-    (h, w), (Hf, Wf) = extent, size
-    if (
-        lib is None
-        or logits.dtype != torch.float32
-        or not _is_channels_last(logits)
-        or disparity.shape != (B, 1, H, W)
-        or not disparity.is_contiguous()
-        or not (h <= H and w <= W and Hf <= 2 * h and Wf <= 2 * w)
-    ):
-        return None
+    h, w = extent
     right = torch.empty((B, h, w), dtype=torch.float32)
+    lib.mscv_right_softargmin(logits.data_ptr(), B, H, W, h, w, D, right.data_ptr())
+    return right
+
+
+def lr_verdicts(
+    disparity: torch.Tensor, right: torch.Tensor, threshold: float, size: tuple[int, int]
+) -> torch.Tensor | None:
+    """ops.consistency.left_right_consistent(disparity[:, 0, :h, :w], right, threshold) for the left
+    disparity (B, 1, H, W) and the right one (B, h, w), both fp32 contiguous, nearest-neighbour
+    up-sampled to size = (Hf, Wf) <= (2h, 2w): (B, 1, Hf, Wf) bool. None where the kernel does not
+    apply."""
+    lib = library() if _native_ok(disparity, right) else None
+    if lib is None or disparity.dtype != torch.float32 or not (disparity.is_contiguous() and right.is_contiguous()):
+        return None
+    B, _, H, W = disparity.shape
+    (h, w), (Hf, Wf) = right.shape[1:], size
+    if disparity.shape[1] != 1 or right.shape[0] != B or h > H or w > W or Hf > 2 * h or Wf > 2 * w:
+        return None
     consistent = torch.empty((B, 1, Hf, Wf), dtype=torch.bool)
-    lib.mscv_right_check(
-        logits.data_ptr(), disparity.data_ptr(), B, H, W, h, w, D, threshold, Hf, Wf,
-        right.data_ptr(), consistent.data_ptr(),
-    )  # fmt: skip
-    return right, consistent
+    pointers = disparity.data_ptr(), right.data_ptr()
+    lib.mscv_lr_verdicts(*pointers, B, H, W, h, w, threshold, Hf, Wf, consistent.data_ptr())
+    return consistent
 
 
 def cat_channels(tensors: list[torch.Tensor]) -> torch.Tensor:

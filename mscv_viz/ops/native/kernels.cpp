@@ -284,10 +284,10 @@ void census_ad_planar(const float* yl, const float* ul, const float* vl, const f
 // ---------------------------------------------------------------------------------------------
 // Soft-argmin head (model.mscvnet.SoftArgminHead with fixed gains) in three passes.
 //
-// head_mix_pool: base = sum_k a_k vol_k over census, AD-U, AD-V, correlation (bf16 or fp32
-// views with unit stride along d), logits += g0 * base in place, quarter = 2 x 2 mean of base.
-// head_upsample_softargmin: logits += bilinear x2 (align_corners=False) of coarse, then the
-// expectation of softmax(logits) over d. right_softargmin: the right view's expectation,
+// base = sum_k a_k vol_k over census, AD-U, AD-V, correlation (bf16 or fp32 views with unit
+// stride along d). head_pool: quarter = 2 x 2 mean of base. box_mix: coarse = the gains' sum of
+// box means of quarter. head_finish: logits = correction(refined) + g0 * base + bilinear x2 of
+// coarse, the expectation of softmax(logits) over d, and the right view's from the same logits,
 // R[d, y, x'] = L[d, y, x' + d] for x' + d < w (the rest weigh exp(-1e4) = 0 in fp32).
 
 inline float exp_approx(float x) {
@@ -341,39 +341,44 @@ inline void mix_chunk(const T* const* src, const float* feat, int64_t Cr, const 
     }
 }
 
-// logits = correction(refined) + g0 * base (written), quarter = 2 x 2 mean of base.
+// Pointers to pixel (b, y, x) of the five head inputs.
 template <typename T>
-void head_mix_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, int64_t Cr,
-                   const float* weight_t, const float* bias, const float* a, float g0, float* logits,
-                   float* quarter) {
+inline void head_pixel(const HeadInputs& in, int64_t b, int64_t y, int64_t x, const T** src) {
+    for (int m = 0; m < 5; ++m)
+        src[m] = static_cast<const T*>(in.ptr[m]) + b * in.stride[m][0] + y * in.stride[m][1] + x * in.stride[m][2];
+}
+
+// base = sum_k a_k vol_k of one pixel, all D disparities.
+template <typename T>
+inline void cost_mix(const T* const* src, const float* a, int64_t D, float* base) {
+#pragma omp simd
+    for (int64_t d = 0; d < D; ++d) {
+        float t = load(src[0], d) * a[0];
+        t += load(src[1], d) * a[1];
+        t += load(src[2], d) * a[2];
+        t += load(src[3], d) * a[3];
+        base[d] = t;
+    }
+}
+
+// The head's first pass: quarter = 2 x 2 mean of base (the coarse windows' input). The logits
+// come in the last pass, which recomputes base: reading the volumes twice costs less than
+// writing and re-reading fp32 logits.
+template <typename T>
+void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, const float* a, float* quarter) {
     const int64_t H2 = H / 2, W2 = W / 2;
 #pragma omp parallel
     {
-        std::vector<float> base(D), acc(D), feat(Cr);
+        std::vector<float> base(D), acc(D);
 #pragma omp for collapse(2) schedule(static)
         for (int64_t b = 0; b < B; ++b) {
             for (int64_t qy = 0; qy < H2; ++qy) {
                 for (int64_t qx = 0; qx < W2; ++qx) {
                     for (int k = 0; k < 4; ++k) {
-                        const int64_t y = 2 * qy + k / 2, x = 2 * qx + k % 2;
                         const T* src[5];
-                        for (int m = 0; m < 5; ++m)
-                            src[m] = static_cast<const T*>(in.ptr[m]) + b * in.stride[m][0] + y * in.stride[m][1] +
-                                     x * in.stride[m][2];
-                        float* lg = logits + ((b * H + y) * W + x) * D;
-                        for (int64_t c = 0; c < Cr; ++c) feat[c] = load(src[4], c);
-                        int64_t d0 = 0;
-                        // A whole 96- or 48-disparity row at once: independent accumulators hide
-                        // the FMA latency that one 16-lane chunk at a time waits on (2x slower).
-                        if (D == 96) mix_chunk<T, 96>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
-                        if (D == 48) mix_chunk<T, 48>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
-                        if (D == 96 || D == 48) d0 = D;
-                        for (; d0 + kLanes <= D; d0 += kLanes)
-                            mix_chunk<T, kLanes>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
-                        for (; d0 < D; ++d0)
-                            mix_chunk<T, 1>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
-                        if (k == 0) std::copy(base.begin(), base.end(), acc.begin());
-                        else
+                        head_pixel(in, b, 2 * qy + k / 2, 2 * qx + k % 2, src);
+                        cost_mix(src, a, D, k == 0 ? acc.data() : base.data());
+                        if (k > 0)
 #pragma omp simd
                             for (int64_t d = 0; d < D; ++d) acc[d] += base[d];
                     }
@@ -583,67 +588,86 @@ inline void transpose_block(const float* src, int64_t D, float* t, int64_t t_str
         for (int i = 0; i < 16; ++i) t[d * t_stride + i] = src[i * D + d];
 }
 
-void head_upsample_softargmin(float* logits, const float* coarse, int64_t B, int64_t H, int64_t W, int64_t D,
-                              float* disparity) {
+// The head's last pass, one row at a time: logits = correction(refined) + g0 * base + bilinear x2
+// (align_corners=False) of coarse, stored only where `logits` is given (the row otherwise lives
+// in a per-thread buffer), then the row transposed to disparity-major T[d][x] for the left
+// view's soft-argmin (16 pixels per vector, vertical) and, for rows y < h when w > 0, the right
+// view's over the extent h x w: R[x'][d] = T[d][x' + d], NEG_LOGIT past w
+// (ops.consistency.right_view_logits). The volumes' bf16 reads are cheaper than fp32 logits.
+constexpr float kNegLogit = -1e4f;  // ops.consistency.NEG_LOGIT
+
+template <typename T>
+void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, int64_t Cr, const float* weight_t,
+                 const float* bias, const float* a, float g0, const float* coarse, float* logits, float* disparity,
+                 int64_t h, int64_t w, float* right) {
     const int64_t H2 = H / 2, W2 = W / 2;
+    const int64_t W16 = (W + kLanes - 1) / kLanes * kLanes, t_stride = W16 + D + kLanes;
 #pragma omp parallel
     {
-        std::vector<float> t(D * kLanes);
+        std::vector<float> own_row(logits ? 0 : W * D), base(D), feat(Cr), t(D * t_stride);
 #pragma omp for collapse(2) schedule(static)
         for (int64_t b = 0; b < B; ++b) {
             for (int64_t y = 0; y < H; ++y) {
+                float* row = logits ? logits + (b * H + y) * W * D : own_row.data();
                 int64_t y0, y1;
                 float wy1;
                 upsample_taps(y, H2, y0, y1, wy1);
                 const float wy0 = 1.0f - wy1;
-                float* row = logits + (b * H + y) * W * D;
-                for (int64_t xa = 0; xa < W; xa += kLanes) {  // 16 pixels: add the coarse term, then soft-argmin
-                    const int64_t xb = std::min(xa + kLanes, W);
-                    for (int64_t x = xa; x < xb; ++x) {
-                        int64_t x0, x1;
-                        float wx1;
-                        upsample_taps(x, W2, x0, x1, wx1);
-                        const float wx0 = 1.0f - wx1;
-                        const float* c00 = coarse + ((b * H2 + y0) * W2 + x0) * D;
-                        const float* c01 = coarse + ((b * H2 + y0) * W2 + x1) * D;
-                        const float* c10 = coarse + ((b * H2 + y1) * W2 + x0) * D;
-                        const float* c11 = coarse + ((b * H2 + y1) * W2 + x1) * D;
-                        float* lg = row + x * D;
+                for (int64_t x = 0; x < W; ++x) {
+                    const T* src[5];
+                    head_pixel(in, b, y, x, src);
+                    for (int64_t c = 0; c < Cr; ++c) feat[c] = load(src[4], c);
+                    float* lg = row + x * D;
+                    int64_t d0 = 0;
+                    // A whole 96- or 48-disparity row at once: independent accumulators hide
+                    // the FMA latency that one 16-lane chunk at a time waits on (2x slower).
+                    if (D == 96) mix_chunk<T, 96>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
+                    if (D == 48) mix_chunk<T, 48>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
+                    if (D == 96 || D == 48) d0 = D;
+                    for (; d0 + kLanes <= D; d0 += kLanes)
+                        mix_chunk<T, kLanes>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
+                    for (; d0 < D; ++d0)
+                        mix_chunk<T, 1>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
+                    int64_t x0, x1;
+                    float wx1;
+                    upsample_taps(x, W2, x0, x1, wx1);
+                    const float wx0 = 1.0f - wx1;
+                    const float* c00 = coarse + ((b * H2 + y0) * W2 + x0) * D;
+                    const float* c01 = coarse + ((b * H2 + y0) * W2 + x1) * D;
+                    const float* c10 = coarse + ((b * H2 + y1) * W2 + x0) * D;
+                    const float* c11 = coarse + ((b * H2 + y1) * W2 + x1) * D;
 #pragma omp simd
-                        for (int64_t d = 0; d < D; ++d)
-                            lg[d] += wy0 * (wx0 * c00[d] + wx1 * c01[d]) + wy1 * (wx0 * c10[d] + wx1 * c11[d]);
-                    }
-                    float* out = disparity + (b * H + y) * W;
-                    if (xb - xa == kLanes) {
-                        transpose_block(row + xa * D, D, t.data(), kLanes);
-                        store16(out + xa, softargmin_lanes(t.data(), D, kLanes));
-                    } else {
-                        for (int64_t x = xa; x < xb; ++x) out[x] = softargmin(row + x * D, D);
-                    }
+                    for (int64_t d = 0; d < D; ++d)
+                        lg[d] += wy0 * (wx0 * c00[d] + wx1 * c01[d]) + wy1 * (wx0 * c10[d] + wx1 * c11[d]);
+                }
+                const int64_t W_vec = W / kLanes * kLanes;
+                for (int64_t xa = 0; xa < W_vec; xa += kLanes) transpose_block(row + xa * D, D, t.data() + xa, t_stride);
+                for (int64_t x = W_vec; x < W; ++x)
+                    for (int64_t d = 0; d < D; ++d) t[d * t_stride + x] = row[x * D + d];
+                float* out = disparity + (b * H + y) * W;
+                for (int64_t xa = 0; xa < W_vec; xa += kLanes) store16(out + xa, softargmin_lanes(t.data() + xa, D, t_stride));
+                for (int64_t x = W_vec; x < W; ++x) out[x] = softargmin(row + x * D, D);
+                if (w <= 0 || y >= h) continue;
+                for (int64_t d = 0; d < D; ++d) std::fill(t.begin() + d * t_stride + w, t.begin() + (d + 1) * t_stride, kNegLogit);
+                float* rrow = right + (b * h + y) * w;
+                for (int64_t xa = 0; xa < w; xa += kLanes) {
+                    const v16f r = softargmin_lanes(t.data() + xa, D, t_stride + 1);  // T[d][x' + d]
+                    for (int64_t i = 0; i < std::min(kLanes, w - xa); ++i) rrow[xa + i] = r[i];
                 }
             }
         }
     }
 }
 
-// The right view's soft-argmin and the left-right check, one row at a time.
-//
-// Per row, the left logits L[x][d] (pixel-major) are transposed into T[d][x] (disparity-major,
-// each row padded with NEG_LOGIT past w), where the right view R[x'][d] = L[x' + d][d] =
-// T[d][x' + d] is a contiguous load: 16 right pixels per vector, the max and the sums over d
-// vertical (no gathers, no horizontal reductions). Then consistent[x] = the left disparity's
-// partner round(x - d_left) is in the image and its right disparity within `threshold`, written
-// nearest-neighbour up-sampled into the full-resolution (B, Hf, Wf) mask.
-constexpr float kNegLogit = -1e4f;  // ops.consistency.NEG_LOGIT
-
-void right_check(const float* logits, const float* left_disparity, int64_t B, int64_t H, int64_t W, int64_t h,
-                 int64_t w, int64_t D, float threshold, int64_t Hf, int64_t Wf, float* right, uint8_t* consistent) {
-    const int64_t w_blocks = (w + kLanes - 1) / kLanes;
-    const int64_t t_stride = w_blocks * kLanes + D + kLanes;  // T rows: w values, then NEG_LOGIT
+// The right view's soft-argmin over the top-left h x w of (B, H, W, D) left-view logits, one row at
+// a time (for heads whose last pass does not compute it): the row transposed to T[d][x] with
+// NEG_LOGIT past w, then R[x'][d] = T[d][x' + d] 16 right pixels per vector.
+void right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w, int64_t D,
+                      float* right) {
+    const int64_t w16 = (w + kLanes - 1) / kLanes * kLanes, t_stride = w16 + D + kLanes;
 #pragma omp parallel
     {
         std::vector<float> t(D * t_stride);
-        std::vector<uint8_t> verdict(w);
 #pragma omp for collapse(2) schedule(static)
         for (int64_t b = 0; b < B; ++b) {
             for (int64_t y = 0; y < h; ++y) {
@@ -654,18 +678,31 @@ void right_check(const float* logits, const float* left_disparity, int64_t B, in
                 for (int64_t x = w_vec; x < w; ++x)  // the row's tail
                     for (int64_t d = 0; d < D; ++d) t[d * t_stride + x] = lrow[x * D + d];
                 float* rrow = right + (b * h + y) * w;
-                for (int64_t xb = 0; xb < w_blocks; ++xb) {
-                    const int64_t x = xb * kLanes;
-                    const v16f result = softargmin_lanes(t.data() + x, D, t_stride + 1);  // T[d][x + d]
-                    const int64_t n = std::min(kLanes, w - x);
-                    for (int64_t i = 0; i < n; ++i) rrow[x + i] = result[i];
+                for (int64_t xa = 0; xa < w; xa += kLanes) {
+                    const v16f r = softargmin_lanes(t.data() + xa, D, t_stride + 1);  // T[d][x' + d]
+                    for (int64_t i = 0; i < std::min(kLanes, w - xa); ++i) rrow[xa + i] = r[i];
                 }
-                // ops.consistency.left_right_consistent on this row
-                const float* drow = left_disparity + (b * H + y) * W;
+            }
+        }
+    }
+}
+
+// ops.consistency.left_right_consistent over the extent h x w (left disparities (B, H, W), right
+// (B, h, w)), nearest-neighbour up-sampled into the full-resolution (B, Hf, Wf) mask.
+void lr_verdicts(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w,
+                 float threshold, int64_t Hf, int64_t Wf, uint8_t* consistent) {
+#pragma omp parallel
+    {
+        std::vector<uint8_t> verdict(w);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t b = 0; b < B; ++b) {
+            for (int64_t y = 0; y < h; ++y) {
+                const float* drow = left + (b * H + y) * W;
+                const float* rrow = right + (b * h + y) * w;
                 for (int64_t x = 0; x < w; ++x) {
                     const float partner = std::nearbyint(static_cast<float>(x) - drow[x]);
-                    const int64_t p = static_cast<int64_t>(std::min(std::max(partner, 0.0f), static_cast<float>(w - 1)));
-                    verdict[x] = partner >= 0.0f && std::fabs(drow[x] - rrow[p]) <= threshold;
+                    const float clamped = std::min(std::max(partner, 0.0f), static_cast<float>(w - 1));
+                    verdict[x] = partner >= 0.0f && std::fabs(drow[x] - rrow[static_cast<int64_t>(clamped)]) <= threshold;
                 }
                 for (int64_t fy = 2 * y; fy < std::min(2 * y + 2, Hf); ++fy) {
                     uint8_t* out = consistent + (b * Hf + fy) * Wf;
@@ -945,16 +982,28 @@ static HeadInputs head_inputs(const void* const* ptrs, const int64_t* strides) {
     return in;
 }
 
-void mscv_head_mix_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W,
-                            int64_t D, int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
-                            float* logits, float* quarter) {
-    head_mix_pool<float>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, logits, quarter);
+void mscv_head_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
+                        const float* a, float* quarter) {
+    head_pool<float>(head_inputs(ptrs, strides), B, H, W, D, a, quarter);
 }
 
-void mscv_head_mix_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W,
-                             int64_t D, int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
-                             float* logits, float* quarter) {
-    head_mix_pool<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, logits, quarter);
+void mscv_head_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
+                         const float* a, float* quarter) {
+    head_pool<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, a, quarter);
+}
+
+void mscv_head_finish_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
+                          int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
+                          const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right) {
+    head_finish<float>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity, h,
+                       w, right);
+}
+
+void mscv_head_finish_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
+                           int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
+                           const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right) {
+    head_finish<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity,
+                          h, w, right);
 }
 
 void mscv_box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, const int64_t* radii,
@@ -962,14 +1011,14 @@ void mscv_box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t
     box_mix(quarter, B, h, w, D, radii, gains, n, coarse);
 }
 
-void mscv_head_upsample_softargmin(float* logits, const float* coarse, int64_t B, int64_t H, int64_t W, int64_t D,
-                                   float* disparity) {
-    head_upsample_softargmin(logits, coarse, B, H, W, D, disparity);
+void mscv_right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w, int64_t D,
+                           float* right) {
+    right_softargmin(logits, B, H, W, h, w, D, right);
 }
 
-void mscv_right_check(const float* logits, const float* left_disparity, int64_t B, int64_t H, int64_t W, int64_t h,
-                      int64_t w, int64_t D, float threshold, int64_t Hf, int64_t Wf, float* right, uint8_t* consistent) {
-    right_check(logits, left_disparity, B, H, W, h, w, D, threshold, Hf, Wf, right, consistent);
+void mscv_lr_verdicts(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w,
+                      float threshold, int64_t Hf, int64_t Wf, uint8_t* consistent) {
+    lr_verdicts(left, right, B, H, W, h, w, threshold, Hf, Wf, consistent);
 }
 
 void mscv_cat_channels(const void* const* parts, const int64_t* channels, int64_t n, int64_t pixels,
