@@ -29,7 +29,7 @@ def _cl(t: torch.Tensor) -> torch.Tensor:
     return t.contiguous(memory_format=CL)
 
 
-@pytest.mark.parametrize("channels, groups", [(16, 2), (32, 4), (36, 4), (144, 18)])
+@pytest.mark.parametrize("channels, groups", [(16, 2), (32, 4), (36, 4), (72, 9), (144, 18), (24, 3)])
 @pytest.mark.parametrize("residual", [False, True])
 def test_group_norm_act_matches_torch_in_fp32(channels, groups, residual):
     torch.manual_seed(channels)

@@ -16,6 +16,7 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <numeric>
 #include <vector>
 
 namespace {
@@ -86,25 +87,32 @@ inline void store16(uint16_t* p, v16f v) {
 
 constexpr int64_t kMomentBlock = 1024;  // pixels summed in fp32 before going into double
 
+// Channel counts that are not a multiple of 16 (72, 36 here) are walked in "super-pixels" of
+// lcm(C, 16) values (2 pixels of 72 channels, 4 of 36): whole vectors, the channel of a lane
+// repeating with that period, instead of a scalar tail per pixel (2-3x slower at C = 72).
+inline int64_t super_pixel(int64_t C) { return std::lcm(C, int64_t{16}); }
+
 template <typename T, bool kResidual, bool kRelu>
 void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a, const float* b) {
-    const int64_t c_vec = C / 16 * 16;
+    const int64_t L = super_pixel(C), per = L / C, supers = P / per;
+    std::vector<float> a_ext(L), b_ext(L);  // a, b repeated over the super-pixel
+    for (int64_t i = 0; i < L; ++i) a_ext[i] = a[i % C], b_ext[i] = b[i % C];
 #pragma omp parallel for schedule(static)
-    for (int64_t p = 0; p < P; ++p) {
-        T* row = x + p * C;
-        const T* rrow = kResidual ? residual + p * C : nullptr;
-        for (int64_t c = 0; c < c_vec; c += 16) {  // 16 channels at a time, one conversion each way
-            v16f v = load16(row + c) * load16(a + c) + load16(b + c);
-            if (kResidual) v += load16(rrow + c);
+    for (int64_t sp = 0; sp < supers; ++sp) {
+        T* row = x + sp * L;
+        const T* rrow = kResidual ? residual + sp * L : nullptr;
+        for (int64_t i = 0; i < L; i += 16) {  // 16 values at a time, one conversion each way
+            v16f v = load16(row + i) * load16(a_ext.data() + i) + load16(b_ext.data() + i);
+            if (kResidual) v += load16(rrow + i);
             if (kRelu) v = v > 0.0f ? v : v16f{};
-            store16(row + c, v);
+            store16(row + i, v);
         }
-        for (int64_t c = c_vec; c < C; ++c) {
-            float v = load(row, c) * a[c] + b[c];
-            if (kResidual) v += load(rrow, c);
-            if (kRelu) v = v > 0.0f ? v : 0.0f;
-            store(row, c, v);
-        }
+    }
+    for (int64_t i = supers * L; i < P * C; ++i) {  // the pixels after the last whole super-pixel
+        float v = load(x, i) * a[i % C] + b[i % C];
+        if (kResidual) v += load(residual, i);
+        if (kRelu) v = v > 0.0f ? v : 0.0f;
+        store(x, i, v);
     }
 }
 
@@ -113,12 +121,13 @@ void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a,
 // (a runtime C keeps them in memory, a store-to-load chain per pixel: 2-3x slower).
 template <typename T, int kC>
 void channel_moments(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
-    if constexpr (kC > 0 && kC % 16 == 0) {  // whole vectors: kC / 16 accumulators of each kind
-        constexpr int kV = kC / 16;
+    if constexpr (kC > 0) {  // whole vectors over super-pixels: kL / 16 accumulators of each kind
+        constexpr int64_t kL = std::lcm(int64_t{kC}, int64_t{16}), kPer = kL / kC, kV = kL / 16;
         v16f s[kV], q[kV];
 #pragma GCC unroll 16
         for (int v = 0; v < kV; ++v) s[v] = q[v] = v16f{};
-        for (int64_t p = p0; p < p1; ++p) {
+        const int64_t p_end = p0 + (p1 - p0) / kPer * kPer;
+        for (int64_t p = p0; p < p_end; p += kPer) {
 #pragma GCC unroll 16
             for (int v = 0; v < kV; ++v) {
                 const v16f val = load16(x + p * kC + 16 * v);
@@ -128,8 +137,14 @@ void channel_moments(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums
         }
         for (int v = 0; v < kV; ++v)
             for (int i = 0; i < 16; ++i) {
-                sums[16 * v + i] += s[v][i];
-                sums[kC + 16 * v + i] += q[v][i];
+                sums[(16 * v + i) % kC] += s[v][i];
+                sums[kC + (16 * v + i) % kC] += q[v][i];
+            }
+        for (int64_t p = p_end; p < p1; ++p)  // pixels after the last whole super-pixel
+            for (int64_t c = 0; c < kC; ++c) {
+                const float v = load(x, p * kC + c);
+                sums[c] += v;
+                sums[kC + c] += static_cast<double>(v * v);
             }
         return;
     }
