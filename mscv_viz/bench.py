@@ -227,6 +227,7 @@ def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
     sample = open_dataset("kitti2015", SAMPLE)[0]
     pipeline = Pipeline(ViewerOptions())
     pipeline.model = model
+    pipeline.run(sample, "kitti2015")  # warm-up: the first call with stages allocates their memory
     frame = pipeline.run(sample, "kitti2015")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

@@ -21,6 +21,7 @@ import torch
 from mscv_viz.bench import load_bench_pair
 from mscv_viz.inference import load_model, predict
 from mscv_viz.metrics.interpolation import fill_inconsistent
+from mscv_viz.model.stages import Stages
 from mscv_viz.ops import native
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.correlation import correlation_volume
@@ -44,6 +45,13 @@ def compare(name: str, fn, repeats: int) -> None:
             times[on].append(_timed(fn, on))
     torch_ms, native_ms = (statistics.median(times[on]) * 1e3 for on in (False, True))
     print(f"| {name} | {torch_ms:.1f} | {native_ms:.1f} | {torch_ms / native_ms:.1f} |")
+
+
+def _check_stages(left: torch.Tensor, right: torch.Tensor) -> Stages:
+    """The two stages MSCVNet._left_right_check reads: the left and right 1/2-resolution disparities."""
+    s = Stages(left_s2=left, right_s2=left)
+    s.disparity_s2, s.disparity_right_s2 = left, right.unsqueeze(1)
+    return s
 
 
 def main() -> None:
@@ -79,7 +87,19 @@ def main() -> None:
             args.repeats,
         )
         compare("correlation, 1/2 resolution (96 disparities)", lambda: correlation_volume(*f2, D), args.repeats)
-        compare("soft-argmin head (fixed window gains)", lambda: head(refined, volumes), args.repeats)
+        extent = (188, 621)
+        compare(
+            "soft-argmin head + right view (fixed window gains)",
+            lambda: head(refined, volumes, extent, keep_logits=False),
+            args.repeats,
+        )
+        d_left, d_right = torch.rand(1, 1, 192, 624) * 90, torch.rand(1, 188, 621) * 90
+        compare("left-right verdicts, up-sampled", lambda: model._left_right_check(_check_stages(d_left, d_right),
+                extent, (375, 1242)), args.repeats)  # fmt: skip
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            pair = [torch.rand(1, 3, 375, 1242).contiguous(memory_format=CL) for _ in range(2)]
+            compare("input preparation (pad, normalise, 2x2 means, YUV)", lambda: model._prepare_inputs(*pair),
+                    args.repeats)  # fmt: skip
         compare("channels-last cat of three 32-channel maps", lambda: native.cat_channels(parts), args.repeats)
         fill = lambda: fill_inconsistent(disparity, consistent)  # noqa: E731
         compare("fill of inconsistent pixels (375 x 1242)", fill, args.repeats)
