@@ -189,8 +189,10 @@ def bench(
         results["rerun"] = _bench_logging(model, sizes[0])
         r = results["rerun"]
         progress(
-            f"  viewer: logging every stage to Rerun {r['log_s']:.2f} s, diagnostics {r['diagnostics_s']:.2f} s, "
-            f".rrd {r['rrd_mb']:.1f} MB (inference with stages {r['inference_s']:.2f} s)"
+            f"  viewer: logging every stage to Rerun {r['log_s']:.2f} s for the first pair "
+            f"({r['rrd_mb']:.1f} MB .rrd), {r['log_next_s']:.2f} s for each next; "
+            f"inference with stages {r['inference_s']:.2f} s, "
+            f"diagnostics {r['diagnostics_s']:.2f} s"
         )
     return results
 
@@ -217,7 +219,10 @@ def _format_row(row: dict, precisions: list[str]) -> str:
 
 
 def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
-    """Time to compute the diagnostics and log every stage of the KITTI pair to an .rrd, and its size."""
+    """Time to compute the diagnostics and log every stage of the KITTI pair to an .rrd, and its size.
+
+    log_s: the first pair into a new recording (with the recording's setup and first-use imports);
+    log_next_s: one more pair into the same recording, what each further pair of a sequence costs."""
     import tempfile
 
     from mscv_viz.datasets import open_dataset
@@ -235,9 +240,17 @@ def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
         sink.log_frame(0, frame)
         path = sink.finish_file()
         log_s = time.perf_counter() - t0
-        return {
-            "log_s": log_s,
-            "rrd_mb": path.stat().st_size / 1e6,
-            "inference_s": frame.timings.get("method", float("nan")),
-            "diagnostics_s": sum(frame.timings.get(k, 0.0) for k in ("metrics", "volumes", "clouds")),
-        }
+        size_mb = path.stat().st_size / 1e6
+        sink = RerunSink(Path(tmp) / "next.rrd", None)
+        sink.log_frame(0, frame)
+        t0 = time.perf_counter()
+        sink.log_frame(1, frame)
+        log_next_s = time.perf_counter() - t0
+        sink.finish_file()
+    return {
+        "log_s": log_s,
+        "log_next_s": log_next_s,
+        "rrd_mb": size_mb,
+        "inference_s": frame.timings.get("method", float("nan")),
+        "diagnostics_s": sum(frame.timings.get(k, 0.0) for k in ("views", "metrics", "volumes", "clouds")),
+    }

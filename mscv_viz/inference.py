@@ -21,6 +21,7 @@ log = logging.getLogger(__name__)
 
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
 UNTRAINED = "untrained"
+UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
 
 
 def load_model(
@@ -30,9 +31,9 @@ def load_model(
 
     For inference only: BatchNorm is folded into the convolutions, and glibc's malloc is told to
     keep freed memory (`ops.hardware.keep_freed_memory`, process-wide). weights: a checkpoint path;
-    None = the shipped weights; "untrained" = random weights
-    (with a loud warning: its disparities are meaningless). Until shipped weights exist, None
-    also falls back to an untrained model with that warning.
+    None = the shipped weights; "untrained" = random weights, the same every time (seed
+    UNTRAINED_SEED; with a loud warning: its disparities are meaningless). Until shipped weights
+    exist, None also falls back to an untrained model with that warning.
     """
     keep_freed_memory()  # predict 705 -> 487 ms on the KITTI pair: volumes are not page-faulted in again
     if weights is None and SHIPPED_WEIGHTS.is_file():
@@ -41,8 +42,10 @@ def load_model(
         msg = "UNTRAINED MSCVNet: no weights given or shipped; its disparities are meaningless"
         warnings.warn(msg, stacklevel=2)
         log.warning(msg)
-        model = MSCVNet(config or preset("mscvnet-fast"))
-        model.provenance = {"weights": UNTRAINED}
+        with torch.random.fork_rng(devices=[]):  # the same random weights every time, global RNG untouched
+            torch.manual_seed(UNTRAINED_SEED)
+            model = MSCVNet(config or preset("mscvnet-fast"))
+        model.provenance = {"weights": UNTRAINED, "seed": UNTRAINED_SEED}
         return for_inference(model.to(device))
     model, payload = model_from_checkpoint(weights, device, config)
     model.provenance = dict(payload.get("provenance", {}), weights=str(weights))

@@ -236,6 +236,7 @@ class MethodResult:
     features: dict[str, np.ndarray] = field(default_factory=dict)  # stage name -> (h, w, 3) PCA RGB
     inconsistent: np.ndarray | None = None  # (H, W) bool: failed MSCVNet's left-right check, filled
     right_view: np.ndarray | None = None  # (H, W) right view's disparity that check compared with
+    views_s: float = 0.0  # seconds spent turning the stages into volume slices and feature images
 
 
 class Pipeline:
@@ -264,6 +265,7 @@ class Pipeline:
                 self.model, sample.left, sample.right, return_stages=True, precision=opt.precision
             )
             stages = out.stages
+            t0 = time.perf_counter()
             result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
             if out.consistent is not None:
                 H, W = result.prediction.shape
@@ -274,6 +276,7 @@ class Pipeline:
                 t = getattr(stages, name)
                 if t is not None:
                     result.features[name] = pca_rgb(t[0].float().cpu().numpy())
+            result.views_s = time.perf_counter() - t0
             return result
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
@@ -314,7 +317,8 @@ class Pipeline:
 
         result = self._run_method(sample)
         prediction, volumes = result.prediction, result.volumes
-        timings["method"] = time.perf_counter() - t0
+        timings["method"] = time.perf_counter() - t0 - result.views_s
+        timings["views"] = result.views_s
 
         t = time.perf_counter()
         gt = sample.disparity

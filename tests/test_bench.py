@@ -22,7 +22,7 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     assert row["mscvnet_fp32_mean_abs_diff_px"] == 0.0
     assert row["mscvnet_half_scale_s"] > 0 and "input scale 0.5" in text
     assert [d["max_disp"] for d in r["disparities"]] == [96, 192]
-    assert r["rerun"]["rrd_mb"] > 0
+    assert r["rerun"]["rrd_mb"] > 0 and r["rerun"]["log_next_s"] > 0 and r["rerun"]["inference_s"] > 0
 
 
 def test_bench_onnx_rows(tmp_path, capsys, monkeypatch):

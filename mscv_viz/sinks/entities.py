@@ -4,7 +4,7 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | path | Rerun archetype | what |
 |---|---|---|
 | `description` | TextDocument (markdown) | pair, method, weights, calibration, warnings |
-| `input/left`, `input/right` | EncodedImage (PNG) | the rectified pair |
+| `input/left`, `input/right` | Image (raw RGB, lossless) | the rectified pair |
 | `input/left/discontinuity` | SegmentationImage + AnnotationContext | the mask over the left image, 0 clear |
 | `input/left/inconsistent` | SegmentationImage + AnnotationContext | pixels failing MSCVNet's left-right |
 |  |  | check (occluded, out of view, mismatched), filled from their neighbours; 0 clear |

@@ -155,7 +155,7 @@ def _depth_image(d: np.ndarray, frame: FrameDiagnostics) -> rr.DepthImage:
 
 def _png(rgb: np.ndarray) -> rr.EncodedImage:
     """Lossless and small for flat colour maps (error map, loss weight, epipolar slices)."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise ValueError(f"cannot PNG-encode an image of shape {rgb.shape}")
     return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG)
@@ -300,8 +300,8 @@ class RerunSink:
         H, W = frame.shape
         md = rr.MediaType.MARKDOWN
         rec.log(E.description, rr.TextDocument(frame.description_markdown(), media_type=md))
-        rec.log(E.left, _png(frame.left))
-        rec.log(E.right, _png(frame.right))
+        rec.log(E.left, rr.Image(frame.left))  # raw: lossless, and PNG of a photo costs ~40 ms each
+        rec.log(E.right, rr.Image(frame.right))
         rec.log(
             E.pinhole,
             rr.Pinhole(

@@ -49,3 +49,19 @@ def test_other_configuration_names_the_keys(tmp_path):
 
 def test_paper_config_is_default_shape():
     assert PRESETS["mscvnet"].head == "regression" and PRESETS["mscvnet"].norm == "batch"
+
+
+def test_untrained_weights_are_the_same_every_time_and_leave_the_global_rng_alone():
+    import warnings
+
+    from mscv_viz.inference import load_model
+
+    torch.manual_seed(123)
+    expect_next = torch.rand(1)
+    torch.manual_seed(123)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the loud "UNTRAINED" warning
+        first, second = load_model("untrained"), load_model("untrained")
+    assert torch.equal(torch.rand(1), expect_next)
+    for (name, a), b in zip(first.state_dict().items(), second.state_dict().values()):
+        assert torch.equal(a, b), name

@@ -56,8 +56,8 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
     """(entity, component, archetype) that every stage of an MSCVNet frame must have."""
     rows = [
         (E.description, "TextDocument:text", "TextDocument"),
-        (E.left, "EncodedImage:blob", "EncodedImage"),
-        (E.right, "EncodedImage:blob", "EncodedImage"),
+        (E.left, "Image:buffer", "Image"),
+        (E.right, "Image:buffer", "Image"),
         (E.mask, "SegmentationImage:buffer", "SegmentationImage"),
         (E.mask, "AnnotationContext:context", "AnnotationContext"),
         (E.inconsistent, "SegmentationImage:buffer", "SegmentationImage"),
