@@ -269,6 +269,14 @@ class Hourglass(nn.Module):
         return y
 
 
+class HeadOutput(NamedTuple):
+    """What SoftArgminHead returns."""
+
+    disparity_s2: torch.Tensor  # (B, 1, h, w) in 1/2-resolution pixels
+    logits: torch.Tensor | None  # (B, D/2, h, w) fp32; None where the fused path was told not to keep them
+    disparity_right_s2: torch.Tensor | None = None  # (B, h', w') the right view's, where right_extent was given
+
+
 class SoftArgminHead(nn.Module):
     """Logits over D/2 disparities from the cost volumes, window-aggregated, plus a correction.
 
@@ -412,14 +420,6 @@ class SoftArgminHead(nn.Module):
         if isinstance(fine_gain, float):
             return logits.add_(base, alpha=fine_gain).add_(coarse)
         return logits.addcmul_(fine_gain, base).add_(coarse)
-
-
-class HeadOutput(NamedTuple):
-    """What SoftArgminHead returns."""
-
-    disparity_s2: torch.Tensor  # (B, 1, h, w) in 1/2-resolution pixels
-    logits: torch.Tensor | None  # (B, D/2, h, w) fp32; None where the fused path was told not to keep them
-    disparity_right_s2: torch.Tensor | None = None  # (B, h', w') the right view's, where right_extent was given
 
 
 MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite
