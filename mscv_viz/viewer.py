@@ -29,6 +29,7 @@ from mscv_viz.diagnostics.volumes import (
     epipolar_rgb,
     quantize,
     sgbm_volumes,
+    upsample_nearest,
     volumes_from_stages,
     wta_disparity,
 )
@@ -351,7 +352,7 @@ class Pipeline:
         for v in volumes:
             wta[v.name] = wta_disparity(v)
             if gt is not None:
-                m = pairs_metrics(wta_disparity(v, (H, W)), gt)
+                m = pairs_metrics(upsample_nearest(wta[v.name], v.stride, (H, W)), gt)
                 wta_metrics[v.name] = {"epe": m["epe"], "bad_3": m["bad_3"]}
             epipolar[v.name] = epipolar_rgb(v, row // v.stride, gt, prediction)
         curves = [pixel_cost_curves(volumes, x, y, prediction, gt) for x, y in pixels]

@@ -109,26 +109,30 @@ def pca_rgb(features: np.ndarray) -> np.ndarray:
 
     Deterministic: components are ordered by variance and each eigenvector's largest-magnitude
     loading is made positive. Pixels with any non-finite channel are left out of the fit and
-    painted black; components that do not exist (C < 3) or are constant are 0.
+    painted black; components that do not exist (C < 3) or are constant are 0. Computed in float32
+    on the (pixels, C) layout, which channels-last features already are (no transposing copy); the
+    C x C eigen-problem in float64.
     """
-    features = np.asarray(features, dtype=np.float64)
+    features = np.asarray(features)
     if features.ndim != 3:
         raise ValueError(f"pca_rgb needs (C, H, W) features, got shape {features.shape}")
     C, H, W = features.shape
-    X = features.reshape(C, -1)
-    finite = np.isfinite(X).all(axis=0)
-    out = np.zeros((3, H * W))
+    X = features.transpose(1, 2, 0).reshape(-1, C).astype(np.float32, copy=False)  # (H W, C)
+    finite = np.isfinite(X).all(axis=1)
+    out = np.zeros((H * W, 3), np.uint8)
     if finite.sum() >= 2:
-        Xf = X[:, finite]
-        Xc = Xf - Xf.mean(axis=1, keepdims=True)
-        eigvals, eigvecs = np.linalg.eigh(Xc @ Xc.T / Xc.shape[1])
+        Xc = X[finite] if not finite.all() else X
+        Xc = Xc - Xc.mean(axis=0, dtype=np.float64).astype(np.float32)
+        eigvals, eigvecs = np.linalg.eigh((Xc.T @ Xc).astype(np.float64) / Xc.shape[0])
         k = min(3, C)
         V = eigvecs[:, ::-1][:, :k]
         V *= np.where(V[np.abs(V).argmax(axis=0), np.arange(k)] < 0, -1.0, 1.0)
-        P = V.T @ Xc
+        P = Xc @ V.astype(np.float32)  # (pixels, k)
         variances = eigvals[::-1][:k]
         for i in range(k):
-            lo, hi = np.percentile(P[i], [1, 99])
+            lo, hi = np.percentile(P[:, i], [1, 99])
             if variances[i] > 1e-12 * variances[0] and hi > lo:
-                out[i, finite] = np.clip((P[i] - lo) / (hi - lo), 0, 1) * 255
-    return np.round(out).astype(np.uint8).reshape(3, H, W).transpose(1, 2, 0).copy()
+                out[finite, i] = np.round(np.clip((P[:, i] - lo) / (hi - lo), 0, 1) * 255).astype(np.uint8)
+    return out.reshape(H, W, 3)
+
+

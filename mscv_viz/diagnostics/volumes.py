@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import torch
 
 from mscv_viz.diagnostics.colors import scalar_to_rgb
 from mscv_viz.model.stages import Stages
@@ -66,7 +67,8 @@ def volumes_from_stages(stages: Stages) -> list[Volume]:
     for field, key, stride, polarity, label, known in STAGE_VOLUMES:
         tensor = getattr(stages, field)
         if tensor is not None:
-            data = np.ascontiguousarray(tensor[0].detach().float().cpu().numpy())
+            # One (multi-threaded) pass from the channels-last stage to contiguous (D, h, w) float32.
+            data = tensor[0].detach().to(torch.float32, memory_format=torch.contiguous_format).cpu().numpy()
             out.append(Volume(key, data, stride, polarity, label, known))
     return out
 
@@ -132,18 +134,43 @@ def robust_range(
     return (lo, hi) if hi > lo else (lo, lo + 1.0)
 
 
+CHUNK_VALUES = 1 << 20  # values per slab of the volume processed at once: stays in cache
+
+
+def _slabs(data: np.ndarray):
+    """Slices along axis 0 of about CHUNK_VALUES values each."""
+    step = max(1, CHUNK_VALUES // max(1, data[0].size))
+    return (slice(i, i + step) for i in range(0, data.shape[0], step))
+
+
+def _integer_range(data: np.ndarray) -> tuple[float, float] | None:
+    """(min, max) of the finite values where all of them are integers in 0..255 (and at least
+    one exists), else None. Slab by slab, stopping at the first slab that rules it out."""
+    lo, hi = math.inf, -math.inf
+    for sl in _slabs(data):
+        finite = data[sl][np.isfinite(data[sl])]
+        if finite.size == 0:
+            continue
+        lo, hi = min(lo, float(finite.min())), max(hi, float(finite.max()))
+        if lo < 0 or hi > 255 or not np.array_equal(finite, np.round(finite)):
+            return None
+    return (lo, hi) if lo <= hi else None
+
+
 def quantize_volume(data: np.ndarray, lo: float | None = None, hi: float | None = None) -> QuantizedVolume:
     """Compact uint8 copy of a (D, h, w) volume (4x smaller than float32).
 
     Integer-valued volumes inside 0..255 (census Hamming distances) are stored exactly. Others
     are mapped linearly from [lo, hi] (default: the 0.5 / 99.5 percentiles) to 0..255 and
-    clipped, a step of (hi - lo) / 255. NaN becomes 0.
+    clipped, a step of (hi - lo) / 255. NaN becomes 0. Slab by slab (a few MB each, in cache).
     """
     data = np.asarray(data, dtype=np.float32)
-    finite = data[np.isfinite(data)]
-    if finite.size and finite.min() >= 0 and finite.max() <= 255 and np.array_equal(finite, np.round(finite)):
-        q = np.nan_to_num(data, nan=0.0).astype(np.uint8)
-        vr = (float(finite.min()) if lo is None else lo, float(finite.max()) if hi is None else hi)
+    q = np.empty(data.shape, np.uint8)
+    exact = _integer_range(data)
+    if exact is not None:
+        for sl in _slabs(data):
+            q[sl] = np.nan_to_num(data[sl], nan=0.0)
+        vr = (exact[0] if lo is None else lo, exact[1] if hi is None else hi)
         return QuantizedVolume(q, 0.0, 1.0, (vr[0], vr[1] if vr[1] > vr[0] else vr[0] + 1.0))
     rlo, rhi = robust_range(data)
     lo = rlo if lo is None else lo
@@ -151,7 +178,12 @@ def quantize_volume(data: np.ndarray, lo: float | None = None, hi: float | None 
     if not hi > lo:
         hi = lo + 1.0
     scale = (hi - lo) / 255.0
-    q = np.clip(np.round((np.nan_to_num(data, nan=lo) - lo) / scale), 0, 255).astype(np.uint8)
+    for sl in _slabs(data):
+        t = np.subtract(data[sl], np.float32(lo))  # NaN stays NaN here and becomes 0 below, as lo would
+        np.divide(t, np.float32(scale), out=t)
+        np.rint(t, out=t)
+        np.clip(t, 0, 255, out=t)
+        q[sl] = np.nan_to_num(t, copy=False, nan=0.0)
     return QuantizedVolume(q, lo, scale, (0.0, 255.0))
 
 

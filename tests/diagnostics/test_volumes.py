@@ -67,6 +67,20 @@ def test_quantize_floats_within_half_a_step_and_clipped():
     assert quantize_volume(np.zeros((1, 2, 2), np.float32) + 0.5).data.shape == (1, 2, 2)  # constant
 
 
+def test_quantize_decides_over_every_slab(monkeypatch):
+    # The volume is processed a few slices at a time: one non-integer in the last slab still
+    # sends it to the linear mapping, and an all-NaN first slab does not decide anything.
+    monkeypatch.setattr("mscv_viz.diagnostics.volumes.CHUNK_VALUES", 6)  # one (2, 3) slice per slab
+    data = np.random.default_rng(1).integers(0, 25, (5, 2, 3)).astype(np.float32)
+    data[0] = np.nan
+    exact = quantize_volume(data)
+    assert exact.scale == 1.0 and exact.data[0].max() == 0
+    np.testing.assert_array_equal(exact.data[1:], data[1:])
+    data[-1, -1, -1] = 3.5
+    mapped = quantize_volume(data)
+    assert mapped.scale != 1.0 and mapped.value_range == (0.0, 255.0)
+
+
 def test_epipolar_slice_and_image_mark_the_best_path():
     data = np.ones((6, 4, 8), np.float32)
     data[2, 1, :] = 0.0  # row 1: best disparity index 2 everywhere
