@@ -334,7 +334,7 @@ constexpr int64_t kLanes = 16;  // fp32 lanes of an AVX-512 register
 // sum_k a_k vol_k. kW is a compile-time width, so the accumulators stay in registers.
 template <typename T, int64_t kW>
 inline void mix_chunk(const T* const* src, const float* feat, int64_t Cr, const float* weight_t, const float* bias,
-                      const float* a, float g0, int64_t D, int64_t d0, float* lg, float* base) {
+                      const float* a, float g0, int64_t D, int64_t d0, float* lg) {
     float acc[kW];
 #pragma omp simd
     for (int64_t j = 0; j < kW; ++j) acc[j] = bias[d0 + j];
@@ -351,7 +351,6 @@ inline void mix_chunk(const T* const* src, const float* feat, int64_t Cr, const 
         t += load(src[1], d) * a[1];
         t += load(src[2], d) * a[2];
         t += load(src[3], d) * a[3];
-        base[d] = t;
         lg[d] = acc[j] + t * g0;
     }
 }
@@ -619,7 +618,7 @@ void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t 
     const int64_t W16 = (W + kLanes - 1) / kLanes * kLanes, t_stride = W16 + D + kLanes;
 #pragma omp parallel
     {
-        std::vector<float> own_row(logits ? 0 : W * D), base(D), feat(Cr), t(D * t_stride);
+        std::vector<float> own_row(logits ? 0 : W * D), feat(Cr), t(D * t_stride);
 #pragma omp for collapse(2) schedule(static)
         for (int64_t b = 0; b < B; ++b) {
             for (int64_t y = 0; y < H; ++y) {
@@ -636,13 +635,13 @@ void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t 
                     int64_t d0 = 0;
                     // A whole 96- or 48-disparity row at once: independent accumulators hide
                     // the FMA latency that one 16-lane chunk at a time waits on (2x slower).
-                    if (D == 96) mix_chunk<T, 96>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
-                    if (D == 48) mix_chunk<T, 48>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg, base.data());
+                    if (D == 96) mix_chunk<T, 96>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg);
+                    if (D == 48) mix_chunk<T, 48>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg);
                     if (D == 96 || D == 48) d0 = D;
                     for (; d0 + kLanes <= D; d0 += kLanes)
-                        mix_chunk<T, kLanes>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
+                        mix_chunk<T, kLanes>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg);
                     for (; d0 < D; ++d0)
-                        mix_chunk<T, 1>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg, base.data());
+                        mix_chunk<T, 1>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg);
                     int64_t x0, x1;
                     float wx1;
                     upsample_taps(x, W2, x0, x1, wx1);
