@@ -53,7 +53,8 @@ def add_model_arguments(p) -> None:
     p.add_argument(
         "--weights",
         default=None,
-        help="MSCVNet checkpoint (.pt); default: the shipped weights; 'untrained' for random weights",
+        help="MSCVNet checkpoint (.pt); default: the shipped weights; 'mscvnet-bn' for them with GroupNorm "
+        "frozen into BatchNorm (~20 %% faster on a CPU, a slightly different model); 'untrained' for random weights",
     )
     p.add_argument("--device", default="cpu", help="torch device for MSCVNet: cpu (default) or cuda")
     p.add_argument(

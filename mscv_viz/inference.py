@@ -21,6 +21,10 @@ log = logging.getLogger(__name__)
 
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
 UNTRAINED = "untrained"
+# The shipped weights with GroupNorm frozen into BatchNorm (model.frozen_norm,
+# scripts/freeze_group_norm.py): ~20 % faster on the CPU, a slightly different model (README).
+FROZEN = "mscvnet-bn"
+FROZEN_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-bn.pt")
 UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
 
 
@@ -31,11 +35,14 @@ def load_model(
 
     For inference only: BatchNorm is folded into the convolutions, and glibc's malloc is told to
     keep freed memory (`ops.hardware.keep_freed_memory`, process-wide). weights: a checkpoint path;
-    None = the shipped weights; "untrained" = random weights, the same every time (seed
+    None = the shipped weights; "mscvnet-bn" = them with GroupNorm frozen into BatchNorm
+    (FROZEN_WEIGHTS); "untrained" = random weights, the same every time (seed
     UNTRAINED_SEED; with a loud warning: its disparities are meaningless). Until shipped weights
     exist, None also falls back to an untrained model with that warning.
     """
     keep_freed_memory()  # predict 705 -> 487 ms on the KITTI pair: volumes are not page-faulted in again
+    if str(weights) == FROZEN:
+        weights = FROZEN_WEIGHTS
     if weights is None and SHIPPED_WEIGHTS.is_file():
         weights = SHIPPED_WEIGHTS
     if weights is None or str(weights) == UNTRAINED:
@@ -53,13 +60,14 @@ def load_model(
 
 
 def for_inference(model: MSCVNet) -> MSCVNet:
-    """BatchNorm folded into convolutions and GroupNorm fused with its ReLU (same function, one
-    pass fewer each), and channels_last (measured ~15 % faster convolutions on this CPU). The
-    result is for inference only."""
-    from mscv_viz.model.fusion import fold_batchnorm, fuse_group_norm_act
+    """BatchNorm folded into convolutions, GroupNorm fused with its ReLU, a ReLU right after a
+    convolution run inside it (same function, one pass fewer each), and channels_last (measured
+    ~15 % faster convolutions on this CPU). The result is for inference only."""
+    from mscv_viz.model.fusion import fold_batchnorm, fuse_conv_relu, fuse_group_norm_act
 
     fold_batchnorm(model.eval())
     fuse_group_norm_act(model)
+    fuse_conv_relu(model)
     return model.to(memory_format=torch.channels_last)
 
 

@@ -35,6 +35,49 @@ class GroupNormAct(nn.GroupNorm):
         return native.group_norm_act(x, self.num_groups, self.weight, self.bias, self.eps, relu, residual)
 
 
+def _onednn_inference(x: torch.Tensor) -> bool:
+    """Whether a ReLU may run inside oneDNN's convolution: CPU inference outside graph capture."""
+    if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
+        return False
+    return x.device.type == "cpu" and torch.backends.mkldnn.is_available()
+
+
+def _compute_dtype(x: torch.Tensor) -> torch.dtype:
+    """What autocast would run a convolution of x in (the custom oneDNN op is not autocast-aware)."""
+    return torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+
+
+class ConvReLU(nn.Conv2d):
+    """relu(conv(x)), the ReLU as a post-op inside oneDNN's convolution at CPU inference: one pass
+    over the output instead of two. `model.fusion.fuse_conv_relu` swaps it in where a convolution
+    is followed by a ReLU with nothing between (BatchNorm folded away, or no norm); parameters and
+    state-dict keys are the Conv2d's. Elsewhere relu(conv2d(x))."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not _onednn_inference(x) or self.padding_mode != "zeros" or isinstance(self.padding, str):
+            return torch.relu(super().forward(x))
+        dtype = _compute_dtype(x)
+        bias = None if self.bias is None else self.bias.to(dtype)
+        return torch.ops.mkldnn._convolution_pointwise(
+            x.to(dtype), self.weight.to(dtype), bias, list(self.padding), list(self.stride), list(self.dilation),
+            self.groups, "relu", [None], "",
+        )  # fmt: skip
+
+
+class ConvTransposeReLU(nn.ConvTranspose2d):
+    """ConvReLU's twin for the transposed convolution of the up-sampling blocks."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not _onednn_inference(x) or self.padding_mode != "zeros":
+            return torch.relu(super().forward(x))
+        dtype = _compute_dtype(x)
+        bias = None if self.bias is None else self.bias.to(dtype)
+        return torch.ops.mkldnn._convolution_transpose_pointwise(
+            x.to(dtype), self.weight.to(dtype), bias, list(self.padding), list(self.output_padding),
+            list(self.stride), list(self.dilation), self.groups, "relu", [None], "",
+        )  # fmt: skip
+
+
 class ConvNormAct(nn.Sequential):
     """Conv2d -> norm -> ReLU (the paper: BatchNorm and ReLU after each conv)."""
 

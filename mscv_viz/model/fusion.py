@@ -1,12 +1,13 @@
 """Inference-time rewrites that compute the same function in fewer passes (eval mode only):
-BatchNorm folded into the convolution before it, GroupNorm fused with the ReLU after it."""
+BatchNorm folded into the convolution before it, GroupNorm fused with the ReLU after it, and a
+ReLU right after a convolution run inside it."""
 
 from __future__ import annotations
 
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from mscv_viz.model.blocks import GroupNormAct
+from mscv_viz.model.blocks import ConvReLU, ConvTransposeReLU, GroupNormAct
 
 
 def _sequentials(model: nn.Module, what: str) -> list[nn.Sequential]:
@@ -52,5 +53,38 @@ def fuse_group_norm_act(model: nn.Module) -> int:
             module[i] = new
             if relu:
                 module[i + 1] = nn.Identity()
+            fused += 1
+    return fused
+
+
+def fuse_conv_relu(model: nn.Module) -> int:
+    """Replace every Conv2d / ConvTranspose2d followed (past Identities only) by a ReLU inside an
+    nn.Sequential with a ConvReLU / ConvTransposeReLU sharing its parameters, in place; the ReLU
+    becomes an Identity. Returns the number replaced.
+
+    After fold_batchnorm a BatchNorm model's ConvNormAct is [conv, Identity, ReLU]: this makes it
+    one oneDNN call (measured on the KITTI pair, an untrained BatchNorm mscvnet-fast: 195 -> 137
+    ms; its outputs bit-identical). GroupNorm models keep their ReLU in GroupNormAct. For
+    inference only (eval mode)."""
+    fused = 0
+    for module in _sequentials(model, "fuse_conv_relu"):
+        for i, conv in enumerate(module):
+            j = next((k for k in range(i + 1, len(module)) if not isinstance(module[k], nn.Identity)), None)
+            if j is None or not isinstance(module[j], nn.ReLU):
+                continue
+            if type(conv) is nn.Conv2d:
+                new = ConvReLU(
+                    conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                    conv.dilation, conv.groups, conv.bias is not None, conv.padding_mode,
+                )  # fmt: skip
+            elif type(conv) is nn.ConvTranspose2d:
+                new = ConvTransposeReLU(
+                    conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                    conv.output_padding, conv.groups, conv.bias is not None, conv.dilation, conv.padding_mode,
+                )  # fmt: skip
+            else:
+                continue
+            new.weight, new.bias = conv.weight, conv.bias
+            module[i], module[j] = new, nn.Identity()
             fused += 1
     return fused

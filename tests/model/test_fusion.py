@@ -27,3 +27,54 @@ def test_folded_model_computes_the_same_disparity():
 def test_refuses_training_mode():
     with pytest.raises(ValueError, match="eval mode"):
         fold_batchnorm(MSCVNet(small("mscvnet")).train())
+
+
+def _batchnorm_fast_model():
+    from dataclasses import replace
+
+    torch.manual_seed(1)
+    model = MSCVNet(replace(small("mscvnet-fast"), norm="batch"))
+    model.train()
+    with torch.no_grad():  # non-trivial running statistics
+        for _ in range(2):
+            model(torch.rand(2, 3, 48, 96), torch.rand(2, 3, 48, 96))
+    fold_batchnorm(model.eval())
+    return model.to(memory_format=torch.channels_last)
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_relu_inside_the_convolution_is_the_same_function(bf16):
+    from mscv_viz.model.blocks import ConvReLU, ConvTransposeReLU
+    from mscv_viz.model.fusion import fuse_conv_relu
+
+    model = _batchnorm_fast_model()
+    keys = list(model.state_dict())
+    left, right = (torch.rand(1, 3, 48, 96).contiguous(memory_format=torch.channels_last) for _ in range(2))
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        before = model(left, right).disparity
+        n = fuse_conv_relu(model)
+        after = model(left, right).disparity
+    assert n > 40 and list(model.state_dict()) == keys
+    assert any(isinstance(m, ConvTransposeReLU) for m in model.modules())
+    sequentials = [m for m in model.modules() if isinstance(m, torch.nn.Sequential)]
+    assert not any(isinstance(m, torch.nn.ReLU) for seq in sequentials for m in seq)  # ResBlock.act stays
+    assert any(isinstance(m, ConvReLU) for m in model.modules())
+    torch.testing.assert_close(after, before, atol=1e-4, rtol=1e-5)
+
+
+def test_conv_relu_falls_back_with_autograd():
+    from mscv_viz.model.blocks import ConvReLU
+
+    conv = ConvReLU(4, 8, 3, padding=1)
+    x = torch.randn(1, 4, 6, 7, requires_grad=True)
+    y = conv(x)
+    y.sum().backward()  # the PyTorch path: differentiable
+    torch.testing.assert_close(y, torch.relu(torch.nn.functional.conv2d(x, conv.weight, conv.bias, padding=1)))
+
+
+def test_group_norm_models_have_no_conv_relu_pairs_left():
+    from mscv_viz.model.fusion import fuse_conv_relu, fuse_group_norm_act
+
+    model = MSCVNet(small("mscvnet-fast")).eval()
+    fuse_group_norm_act(model)
+    assert fuse_conv_relu(model) == 0

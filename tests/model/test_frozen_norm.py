@@ -1,0 +1,56 @@
+import pytest
+import torch
+
+from mscv_viz.model.frozen_norm import freeze_group_norm
+from mscv_viz.model.mscvnet import MSCVNet
+
+from .test_mscvnet import small
+
+
+def test_frozen_equals_group_norm_on_its_calibration_image():
+    # Calibrated on one pair whose views are the same image, the BatchNorm statistics are that
+    # image's group moments (the U-Net sees both views as a batch of two), so the frozen network
+    # computes the GroupNorm network's function there; elsewhere it differs.
+    torch.manual_seed(0)
+    model = MSCVNet(small("mscvnet-fast")).eval()
+    with torch.no_grad():
+        for m in model.modules():  # non-trivial affine parameters
+            if isinstance(m, torch.nn.GroupNorm):
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.normal_(0, 0.2)
+    left = torch.rand(1, 3, 48, 96)
+    right = left.clone()
+    frozen = freeze_group_norm(model, [(left, right)])
+    assert frozen.config.norm == "batch" and not any(isinstance(m, torch.nn.GroupNorm) for m in frozen.modules())
+    with torch.no_grad():
+        expect, got = model(left, right).disparity, frozen(left, right).disparity
+        other = torch.rand(1, 3, 48, 96), torch.rand(1, 3, 48, 96)
+        apart = (model(*other).disparity - frozen(*other).disparity).abs().max()
+    torch.testing.assert_close(got, expect, atol=2e-3, rtol=1e-4)
+    assert apart > 1e-3
+
+
+def test_freeze_refuses_other_norms_and_no_pairs():
+    with pytest.raises(ValueError, match="GroupNorm model"):
+        freeze_group_norm(MSCVNet(small("mscvnet")), [])
+    with pytest.raises(ValueError, match="at least one"):
+        freeze_group_norm(MSCVNet(small("mscvnet-fast")), [])
+
+
+def test_shipped_frozen_weights_agree_with_the_shipped_model(shared_data):
+    import cv2
+    import numpy as np
+
+    from mscv_viz.inference import FROZEN, load_model, predict
+    from mscv_viz.model.blocks import ConvReLU
+
+    root = shared_data / "kitti2015" / "training"
+    left, right = (cv2.imread(str(root / d / "000000_10.png"))[:, :, ::-1].copy() for d in ("image_2", "image_3"))
+    left, right = left[:192, :640], right[:192, :640]
+    frozen = load_model(FROZEN)
+    assert frozen.config.norm == "batch" and any(isinstance(m, ConvReLU) for m in frozen.modules())
+    shipped = predict(left, right, load_model(), fill=False)
+    approx = predict(left, right, frozen, fill=False)
+    both = np.isfinite(shipped) & np.isfinite(approx)
+    diff = np.abs(shipped - approx)[both]
+    assert both.mean() > 0.8 and np.median(diff) < 0.05 and diff.mean() < 0.3, (np.median(diff), diff.mean())
