@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.ops import native
@@ -54,12 +55,17 @@ class ConvReLU(nn.Conv2d):
     state-dict keys are the Conv2d's. Elsewhere relu(conv2d(x))."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.with_weights(x, self.weight, self.bias)
+
+    def with_weights(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        """relu(conv2d(x, weight, bias)) with this layer's geometry: for callers that fold more
+        into the weights (TraditionalVolume's input normalisation)."""
         if not _onednn_inference(x) or self.padding_mode != "zeros" or isinstance(self.padding, str):
-            return torch.relu(super().forward(x))
+            return torch.relu(F.conv2d(x, weight, bias, self.stride, self.padding, self.dilation, self.groups))
         dtype = _compute_dtype(x)
-        bias = None if self.bias is None else self.bias.to(dtype)
+        bias = None if bias is None else bias.to(dtype)
         return torch.ops.mkldnn._convolution_pointwise(
-            x.to(dtype), self.weight.to(dtype), bias, list(self.padding), list(self.stride), list(self.dilation),
+            x.to(dtype), weight.to(dtype), bias, list(self.padding), list(self.stride), list(self.dilation),
             self.groups, "relu", [None], "",
         )  # fmt: skip
 

@@ -8,8 +8,9 @@ and (biased) variance averaged over calibration pairs, so the BatchNorm network 
 GroupNorm one on an image whose group moments are those averages, and approximates it elsewhere.
 
 A different model, not a rounding of the same one: measured on the real pairs of ../shared/data
-its disparities are 0.24-1.78 px (mean 0.84) from the GroupNorm model's (mostly where the left-right verdicts
-flip), its scores within half a point (README). It is offered as an option, never the default.
+its disparities are 0.23-1.36 px (mean 0.72) from the GroupNorm model's (mostly where the
+left-right verdicts flip), its scores within half a point (README). It is offered as an option,
+never the default.
 """
 
 from __future__ import annotations

@@ -63,8 +63,8 @@ def fuse_conv_relu(model: nn.Module) -> int:
     becomes an Identity. Returns the number replaced.
 
     After fold_batchnorm a BatchNorm model's ConvNormAct is [conv, Identity, ReLU]: this makes it
-    one oneDNN call (measured on the KITTI pair, an untrained BatchNorm mscvnet-fast: 195 -> 137
-    ms; its outputs bit-identical). GroupNorm models keep their ReLU in GroupNormAct. For
+    one oneDNN call (the frozen mscvnet-bn weights on the KITTI pair: 213 -> 160 ms in one A/B
+    run; every stage bit-identical). GroupNorm models keep their ReLU in GroupNormAct. For
     inference only (eval mode)."""
     fused = 0
     for module in _sequentials(model, "fuse_conv_relu"):

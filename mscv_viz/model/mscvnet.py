@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.config import MSCVConfig
-from mscv_viz.model.blocks import ConvNormAct, FuseBlock, ResBlock, UNetUp, UpConvNormAct
+from mscv_viz.model.blocks import ConvNormAct, ConvReLU, FuseBlock, ResBlock, UNetUp, UpConvNormAct
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.ops import native
 from mscv_viz.ops.absdiff import ad_cost_volume
@@ -188,7 +188,11 @@ class TraditionalVolume(nn.Module):
         bias = -(weight.flatten(1) * mean).sum(dim=1)
         if conv.bias is not None:
             bias = bias + conv.bias.float()
-        y = F.conv2d(planar, weight.to(planar.dtype), bias.to(planar.dtype))
+        weight, bias = weight.to(planar.dtype), bias.to(planar.dtype)
+        if isinstance(conv, ConvReLU):  # its ReLU, fused in (model.fusion.fuse_conv_relu), comes along
+            y = conv.with_weights(planar, weight, bias)
+        else:
+            y = F.conv2d(planar, weight, bias)
         for layer in list(self.reduce[0])[1:]:
             y = layer(y)
         return self.reduce[1:](y)

@@ -51,15 +51,16 @@ def test_relu_inside_the_convolution_is_the_same_function(bf16):
     keys = list(model.state_dict())
     left, right = (torch.rand(1, 3, 48, 96).contiguous(memory_format=torch.channels_last) for _ in range(2))
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        before = model(left, right).disparity
+        before = model(left, right, return_stages=True).stages
         n = fuse_conv_relu(model)
-        after = model(left, right).disparity
+        after = model(left, right, return_stages=True).stages
     assert n > 40 and list(model.state_dict()) == keys
     assert any(isinstance(m, ConvTransposeReLU) for m in model.modules())
     sequentials = [m for m in model.modules() if isinstance(m, torch.nn.Sequential)]
     assert not any(isinstance(m, torch.nn.ReLU) for seq in sequentials for m in seq)  # ResBlock.act stays
     assert any(isinstance(m, ConvReLU) for m in model.modules())
-    torch.testing.assert_close(after, before, atol=1e-4, rtol=1e-5)
+    for (name, a), (_, b) in zip(after.items(), before.items()):  # every stage, e.g. traditional_s2
+        assert torch.equal(a, b), name
 
 
 def test_conv_relu_falls_back_with_autograd():
