@@ -21,6 +21,7 @@ import torch
 from mscv_viz.bench import load_bench_pair
 from mscv_viz.inference import load_model, predict
 from mscv_viz.metrics.interpolation import fill_inconsistent
+from mscv_viz.model.blocks import ConvReLU
 from mscv_viz.model.stages import Stages
 from mscv_viz.ops import native
 from mscv_viz.ops.color import rgb_to_yuv
@@ -38,11 +39,12 @@ def _timed(fn, native_on: bool) -> float:
     return time.perf_counter() - t0
 
 
-def compare(name: str, fn, repeats: int) -> None:
+def compare(name: str, fn, repeats: int, fused=None) -> None:
+    """fn with the kernels off, then on; or, with `fused`, fn against fused (both with them on)."""
     times: dict[bool, list[float]] = {False: [], True: []}
     for _ in range(repeats):
         for on in (False, True):
-            times[on].append(_timed(fn, on))
+            times[on].append(_timed(fn, on) if fused is None else _timed(fused if on else fn, True))
     torch_ms, native_ms = (statistics.median(times[on]) * 1e3 for on in (False, True))
     print(f"| {name} | {torch_ms:.1f} | {native_ms:.1f} | {torch_ms / native_ms:.1f} |")
 
@@ -101,6 +103,10 @@ def main() -> None:
             compare("input preparation (pad, normalise, 2x2 means, YUV)", lambda: model._prepare_inputs(*pair),
                     args.repeats)  # fmt: skip
         compare("channels-last cat of three 32-channel maps", lambda: native.cat_channels(parts), args.repeats)
+        conv = ConvReLU(32, 32, 3, padding=1).to(memory_format=CL)  # BatchNorm models (fusion.fuse_conv_relu)
+        compare("3x3 conv + ReLU (1, 32, 192, 624), ReLU inside oneDNN's conv", lambda: torch.relu_(
+            torch.nn.functional.conv2d(f2[0], conv.weight.bfloat16(), conv.bias.bfloat16(), padding=1)),
+            args.repeats, fused=lambda: conv(f2[0]))  # fmt: skip
         fill = lambda: fill_inconsistent(disparity, consistent)  # noqa: E731
         compare("fill of inconsistent pixels (375 x 1242)", fill, args.repeats)
     left, right = load_bench_pair()

@@ -43,9 +43,11 @@ def _onednn_inference(x: torch.Tensor) -> bool:
     return x.device.type == "cpu" and torch.backends.mkldnn.is_available()
 
 
-def _compute_dtype(x: torch.Tensor) -> torch.dtype:
-    """What autocast would run a convolution of x in (the custom oneDNN op is not autocast-aware)."""
-    return torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+def _in_compute_dtype(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> tuple:
+    """x, weight, bias in the dtype autocast would run their convolution in (the custom oneDNN ops
+    are not autocast-aware)."""
+    dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+    return x.to(dtype), weight.to(dtype), None if bias is None else bias.to(dtype)
 
 
 class ConvReLU(nn.Conv2d):
@@ -62,10 +64,8 @@ class ConvReLU(nn.Conv2d):
         into the weights (TraditionalVolume's input normalisation)."""
         if not _onednn_inference(x) or self.padding_mode != "zeros" or isinstance(self.padding, str):
             return torch.relu(F.conv2d(x, weight, bias, self.stride, self.padding, self.dilation, self.groups))
-        dtype = _compute_dtype(x)
-        bias = None if bias is None else bias.to(dtype)
         return torch.ops.mkldnn._convolution_pointwise(
-            x.to(dtype), weight.to(dtype), bias, list(self.padding), list(self.stride), list(self.dilation),
+            *_in_compute_dtype(x, weight, bias), list(self.padding), list(self.stride), list(self.dilation),
             self.groups, "relu", [None], "",
         )  # fmt: skip
 
@@ -76,10 +76,8 @@ class ConvTransposeReLU(nn.ConvTranspose2d):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not _onednn_inference(x) or self.padding_mode != "zeros":
             return torch.relu(super().forward(x))
-        dtype = _compute_dtype(x)
-        bias = None if self.bias is None else self.bias.to(dtype)
         return torch.ops.mkldnn._convolution_transpose_pointwise(
-            x.to(dtype), self.weight.to(dtype), bias, list(self.padding), list(self.output_padding),
+            *_in_compute_dtype(x, self.weight, self.bias), list(self.padding), list(self.output_padding),
             list(self.stride), list(self.dilation), self.groups, "relu", [None], "",
         )  # fmt: skip
 

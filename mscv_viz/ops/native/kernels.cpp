@@ -305,22 +305,39 @@ void census_ad_planar(const float* yl, const float* ul, const float* vl, const f
 // coarse, the expectation of softmax(logits) over d, and the right view's from the same logits,
 // R[d, y, x'] = L[d, y, x' + d] for x' + d < w (the rest weigh exp(-1e4) = 0 in fp32).
 
-inline float exp_approx(float x) {
-    // Cephes expf: 2^n e^r with |r| <= ln2 / 2, degree-6 polynomial, ~1 ulp; vectorises.
-    x = std::min(std::max(x, -87.3f), 88.7f);
-    const float n = std::nearbyint(x * 1.44269504088896341f);
-    const float r = x - n * 0.693359375f + n * 2.12194440e-4f;
-    float p = 1.9875691500e-4f;
+typedef int32_t v16i32 __attribute__((vector_size(64)));
+
+inline int32_t to_int32(float v) { return static_cast<int32_t>(v); }
+inline v16i32 to_int32(v16f v) { return __builtin_convertvector(v, v16i32); }
+inline float from_bits(int32_t b) {
+    float f;
+    std::memcpy(&f, &b, sizeof f);
+    return f;
+}
+inline v16f from_bits(v16i32 b) {
+    v16f f;
+    std::memcpy(&f, &b, sizeof f);
+    return f;
+}
+
+// Cephes expf on a float or 16 lanes (V = float or v16f): 2^n e^r with |r| <= ln2 / 2, degree-6
+// polynomial, ~1 ulp. n rounds to nearest even by the 1.5 * 2^23 trick, exact for
+// |x log2 e| < 2^22, which the clamp guarantees; the scalar form vectorises in `omp simd` loops.
+template <typename V>
+inline V exp_approx(V x) {
+    const V lo = V{} - 87.3f, hi = V{} + 88.7f, magic = V{} + 12582912.0f;
+    x = x < lo ? lo : x;
+    x = x > hi ? hi : x;
+    const V n = (x * 1.44269504088896341f + magic) - magic;
+    const V r = x - n * 0.693359375f + n * 2.12194440e-4f;
+    V p = V{} + 1.9875691500e-4f;
     p = p * r + 1.3981999507e-3f;
     p = p * r + 8.3334519073e-3f;
     p = p * r + 4.1665795894e-2f;
     p = p * r + 1.6666665459e-1f;
     p = p * r + 5.0000001201e-1f;
     p = p * r * r + r + 1.0f;
-    const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
-    float scale;
-    std::memcpy(&scale, &bits, 4);
-    return p * scale;
+    return p * from_bits((to_int32(n) + 127) << 23);
 }
 
 struct HeadInputs {
@@ -519,35 +536,11 @@ inline float softargmin(const float* lg, int64_t D) {
     float total = 0.0f, moment = 0.0f;
 #pragma omp simd reduction(+ : total, moment)
     for (int64_t d = 0; d < D; ++d) {
-        const float e = exp_approx(lg[d] - m);
+        const float e = exp_approx<float>(lg[d] - m);
         total += e;
         moment += e * static_cast<float>(d);
     }
     return moment / total;
-}
-
-typedef int32_t v16i32 __attribute__((vector_size(64)));
-
-// exp_approx on 16 lanes (the same operations; rounding to nearest even by the 1.5 * 2^23 trick,
-// exact for |x * log2 e| < 2^22, which the clamp guarantees).
-inline v16f exp16(v16f x) {
-    const v16f lo = v16f{} - 87.3f, hi = v16f{} + 88.7f;
-    x = x < lo ? lo : x;
-    x = x > hi ? hi : x;
-    const v16f magic = v16f{} + 12582912.0f;
-    const v16f n = (x * 1.44269504088896341f + magic) - magic;
-    const v16f r = x - n * 0.693359375f + n * 2.12194440e-4f;
-    v16f p = v16f{} + 1.9875691500e-4f;
-    p = p * r + 1.3981999507e-3f;
-    p = p * r + 8.3334519073e-3f;
-    p = p * r + 4.1665795894e-2f;
-    p = p * r + 1.6666665459e-1f;
-    p = p * r + 5.0000001201e-1f;
-    p = p * r * r + r + 1.0f;
-    const v16i32 bits = (__builtin_convertvector(n, v16i32) + 127) << 23;
-    v16f scale;
-    std::memcpy(&scale, &bits, sizeof scale);
-    return p * scale;
 }
 
 // In-register transpose of 16 rows of 16 floats: four rounds, each swapping the off-diagonal
@@ -581,7 +574,7 @@ inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
     }
     v16f total{}, moment{}, dv{};
     for (int64_t d = 0; d < D; ++d) {
-        const v16f e = exp16(load16(t + d * step) - m);
+        const v16f e = exp_approx(load16(t + d * step) - m);
         total += e;
         moment += e * dv;
         dv += 1.0f;
@@ -602,13 +595,33 @@ inline void transpose_block(const float* src, int64_t D, float* t, int64_t t_str
         for (int i = 0; i < 16; ++i) t[d * t_stride + i] = src[i * D + d];
 }
 
+// Pixels [0, n) of a pixel-major row (pixel x at row + x D) into T[d][x] (row d at t + d t_stride).
+inline void transpose_row(const float* row, int64_t n, int64_t D, float* t, int64_t t_stride) {
+    const int64_t n_vec = n / kLanes * kLanes;
+    for (int64_t x0 = 0; x0 < n_vec; x0 += kLanes) transpose_block(row + x0 * D, D, t + x0, t_stride);
+    for (int64_t x = n_vec; x < n; ++x)  // the row's tail
+        for (int64_t d = 0; d < D; ++d) t[d * t_stride + x] = row[x * D + d];
+}
+
+// The right view's soft-argmin of one transposed row over its first w columns: R[x'][d] =
+// T[d][x' + d], NEG_LOGIT past w (written here), 16 right pixels per vector. T's rows hold at
+// least w rounded up to 16, plus D + 16 values.
+constexpr float kNegLogit = -1e4f;  // ops.consistency.NEG_LOGIT
+
+inline void right_row(float* t, int64_t D, int64_t t_stride, int64_t w, float* right) {
+    for (int64_t d = 0; d < D; ++d) std::fill(t + d * t_stride + w, t + (d + 1) * t_stride, kNegLogit);
+    for (int64_t xa = 0; xa < w; xa += kLanes) {
+        const v16f r = softargmin_lanes(t + xa, D, t_stride + 1);  // T[d][x' + d]
+        for (int64_t i = 0; i < std::min(kLanes, w - xa); ++i) right[xa + i] = r[i];
+    }
+}
+
 // The head's last pass, one row at a time: logits = correction(refined) + g0 * base + bilinear x2
 // (align_corners=False) of coarse, stored only where `logits` is given (the row otherwise lives
 // in a per-thread buffer), then the row transposed to disparity-major T[d][x] for the left
 // view's soft-argmin (16 pixels per vector, vertical) and, for rows y < h when w > 0, the right
 // view's over the extent h x w: R[x'][d] = T[d][x' + d], NEG_LOGIT past w
 // (ops.consistency.right_view_logits). The volumes' bf16 reads are cheaper than fp32 logits.
-constexpr float kNegLogit = -1e4f;  // ops.consistency.NEG_LOGIT
 
 template <typename T>
 void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, int64_t Cr, const float* weight_t,
@@ -654,20 +667,12 @@ void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t 
                     for (int64_t d = 0; d < D; ++d)
                         lg[d] += wy0 * (wx0 * c00[d] + wx1 * c01[d]) + wy1 * (wx0 * c10[d] + wx1 * c11[d]);
                 }
+                transpose_row(row, W, D, t.data(), t_stride);
                 const int64_t W_vec = W / kLanes * kLanes;
-                for (int64_t xa = 0; xa < W_vec; xa += kLanes) transpose_block(row + xa * D, D, t.data() + xa, t_stride);
-                for (int64_t x = W_vec; x < W; ++x)
-                    for (int64_t d = 0; d < D; ++d) t[d * t_stride + x] = row[x * D + d];
                 float* out = disparity + (b * H + y) * W;
                 for (int64_t xa = 0; xa < W_vec; xa += kLanes) store16(out + xa, softargmin_lanes(t.data() + xa, D, t_stride));
                 for (int64_t x = W_vec; x < W; ++x) out[x] = softargmin(row + x * D, D);
-                if (w <= 0 || y >= h) continue;
-                for (int64_t d = 0; d < D; ++d) std::fill(t.begin() + d * t_stride + w, t.begin() + (d + 1) * t_stride, kNegLogit);
-                float* rrow = right + (b * h + y) * w;
-                for (int64_t xa = 0; xa < w; xa += kLanes) {
-                    const v16f r = softargmin_lanes(t.data() + xa, D, t_stride + 1);  // T[d][x' + d]
-                    for (int64_t i = 0; i < std::min(kLanes, w - xa); ++i) rrow[xa + i] = r[i];
-                }
+                if (w > 0 && y < h) right_row(t.data(), D, t_stride, w, right + (b * h + y) * w);
             }
         }
     }
@@ -685,17 +690,8 @@ void right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int6
 #pragma omp for collapse(2) schedule(static)
         for (int64_t b = 0; b < B; ++b) {
             for (int64_t y = 0; y < h; ++y) {
-                const float* lrow = logits + (b * H + y) * W * D;
-                for (int64_t d = 0; d < D; ++d) std::fill(t.begin() + d * t_stride + w, t.begin() + (d + 1) * t_stride, kNegLogit);
-                const int64_t w_vec = w / kLanes * kLanes;
-                for (int64_t x0 = 0; x0 < w_vec; x0 += kLanes) transpose_block(lrow + x0 * D, D, t.data() + x0, t_stride);
-                for (int64_t x = w_vec; x < w; ++x)  // the row's tail
-                    for (int64_t d = 0; d < D; ++d) t[d * t_stride + x] = lrow[x * D + d];
-                float* rrow = right + (b * h + y) * w;
-                for (int64_t xa = 0; xa < w; xa += kLanes) {
-                    const v16f r = softargmin_lanes(t.data() + xa, D, t_stride + 1);  // T[d][x' + d]
-                    for (int64_t i = 0; i < std::min(kLanes, w - xa); ++i) rrow[xa + i] = r[i];
-                }
+                transpose_row(logits + (b * H + y) * W * D, w, D, t.data(), t_stride);
+                right_row(t.data(), D, t_stride, w, right + (b * h + y) * w);
             }
         }
     }
