@@ -226,6 +226,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--validation-root", default=None, help="folder with real pairs (default: ../shared/data)")
     p.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
+    p.add_argument(
+        "--teacher",
+        default=None,
+        help="distil: learn this checkpoint's disparity on every pixel instead of the ground truth "
+        "(e.g. a GroupNorm model's function taught to its BatchNorm twin)",
+    )
+    p.add_argument(
+        "--frozen-norm",
+        action="store_true",
+        default=None,
+        help="hold BatchNorm's running statistics fixed (its scale and shift still train): for fine-tuning "
+        "a model whose statistics were calibrated, e.g. --init-from mscv_viz/weights/mscvnet-bn.pt "
+        "--model-preset mscvnet-fast-bn, at batch sizes too small to estimate them",
+    )
     p.add_argument("--seed", type=int, default=None, help="random seed")
     p.add_argument(
         "--threads", type=int, default=None, help="torch threads per process (0 = cores / processes)"
@@ -444,6 +458,8 @@ def cmd_train(args) -> int:
         validation_root=args.validation_root,
         checkpoint_every=args.checkpoint_every,
         init_from=args.init_from,
+        teacher=args.teacher,
+        frozen_norm=args.frozen_norm,
         seed=args.seed,
         threads=args.threads,
     )

@@ -84,6 +84,10 @@ PRESETS: dict[str, MSCVConfig] = {
         _PAPER, head="soft_argmin", norm="group", head_radii=(1, 2, 4), head_gains="fixed", lr_check_px=2.0
     ),
 }
+# The same network with BatchNorm, whose fixed statistics fold into the convolutions at inference:
+# the shipped GroupNorm weights frozen into it (model.frozen_norm) and then fine-tuned with those
+# statistics held fixed (`mscv train --frozen-norm`).
+PRESETS["mscvnet-fast-bn"] = replace(PRESETS["mscvnet-fast"], norm="batch")
 PRESETS["mscvnet"] = PRESETS["table2-row6-mscvnet"]
 
 

@@ -39,6 +39,8 @@ class TrainConfig:
     validation_root: str = ""  # a folder of real pairs in dataset layouts; "" = ../shared/data when present
     log_every: int = 10  # steps between Rerun scalar logs
     max_grad_norm: float = 10.0
+    teacher: str = ""  # checkpoint whose disparity is the target instead of the ground truth (distillation)
+    frozen_norm: bool = False  # BatchNorm keeps its running statistics (eval mode); its scale and shift still train
     threads: int = 0  # torch threads per process; 0 = all cores / processes
 
     def to_dict(self) -> dict:

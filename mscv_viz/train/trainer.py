@@ -25,7 +25,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from mscv_viz.config import preset
 from mscv_viz.errors import CheckpointError
-from mscv_viz.model.checkpoint import read_checkpoint, save_checkpoint
+from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.ops.discontinuity import discontinuity_mask
 from mscv_viz.ops.loss import mscv_loss, smooth_l1_loss, valid_disparity
@@ -200,6 +200,10 @@ def train(
         wall = payload["training"].get("wall_s", 0.0)
         _set_rng_state(payload["training"]["rng"])
     model = model.to(memory_format=torch.channels_last)
+    teacher = None
+    if cfg.teacher:
+        teacher, _ = model_from_checkpoint(cfg.teacher, device)
+        teacher = teacher.eval().requires_grad_(False).to(memory_format=torch.channels_last)
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
     dataset, shuffle = build_training_data(cfg)
@@ -228,7 +232,7 @@ def train(
 
         bar = tqdm(total=end, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True)
     use_bf16 = cfg.precision == "bf16"
-    net.train()
+    _train_mode(net, cfg)
     step, t_last, data_wait = start, time.perf_counter(), 0.0
     batches = iter(loader)
 
@@ -256,6 +260,9 @@ def train(
         for group in optimizer.param_groups:
             group["lr"] = lr
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
+            if teacher is not None:
+                with torch.no_grad():
+                    gt = teacher(left, right).disparity.float()
             pred = net(left, right).disparity
         loss, loss_name = compute_loss(cfg, step, pred.float(), gt)
         loss_value = float(loss.detach())
@@ -309,7 +316,7 @@ def train(
                 if metric < best:
                     best = metric
                     save(out_dir / "best.pt")
-                net.train()
+                _train_mode(net, cfg)
             if step % cfg.checkpoint_every == 0 or step == end:
                 save(last)
     if bar is not None:
@@ -328,6 +335,18 @@ def train(
     if recorder is not None:
         recorder.close()
     return last
+
+
+def _train_mode(net: torch.nn.Module, cfg: TrainConfig) -> None:
+    """Training mode; with cfg.frozen_norm every BatchNorm stays in eval mode (normalises with its
+    running statistics and leaves them as they are) while its affine parameters keep training."""
+    net.train()
+    if cfg.frozen_norm:
+        frozen = [m for m in net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+        if not frozen:
+            raise ValueError(f"frozen_norm: model preset {cfg.model_preset!r} has no BatchNorm to freeze")
+        for m in frozen:
+            m.eval()
 
 
 def weights_digest(model: torch.nn.Module) -> str:

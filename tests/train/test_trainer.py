@@ -167,3 +167,47 @@ def test_out_of_view_pixels_leave_the_loss():
     gt = torch.tensor([[[[0.0, 3.0, 1.5, 2.0]]]])  # x = 0, 1, 2, 3
     out = out_of_view_as_invalid(gt)
     assert torch.equal(torch.isnan(out), torch.tensor([[[[False, True, False, False]]]]))
+
+
+def _norm_tensors(path: Path) -> tuple[dict, dict]:
+    state = read_checkpoint(path)["state_dict"]
+    stats = {k: v for k, v in state.items() if k.endswith(("running_mean", "running_var"))}
+    affine = {k[: -len("running_mean")] + "weight": state[k[: -len("running_mean")] + "weight"]
+              for k in stats if k.endswith("running_mean")}
+    return stats, affine
+
+
+def test_frozen_norm_keeps_batchnorm_statistics_and_trains_its_affine(tmp_path):
+    bn = replace(TINY, model_preset="mscvnet-fast-bn")
+    start = train(bn, tmp_path / "start", progress=False, steps=1)
+    stats0, affine0 = _norm_tensors(start)
+    assert stats0
+    frozen = train(replace(bn, init_from=str(start), frozen_norm=True), tmp_path / "frozen", progress=False, steps=3)
+    free = train(replace(bn, init_from=str(start)), tmp_path / "free", progress=False, steps=3)
+    stats_frozen, affine_frozen = _norm_tensors(frozen)
+    stats_free, _ = _norm_tensors(free)
+    assert all(torch.equal(stats_frozen[k], stats0[k]) for k in stats0)
+    assert any(not torch.equal(stats_free[k], stats0[k]) for k in stats0)  # the control: batch statistics move
+    assert any(not torch.equal(affine_frozen[k], affine0[k]) for k in affine0)
+    with pytest.raises(ValueError, match="no BatchNorm"):
+        train(replace(TINY, frozen_norm=True), tmp_path / "gn", progress=False, steps=1)
+
+
+def test_a_student_learns_its_teachers_disparity(tmp_path):
+    from mscv_viz.train.procedural import ProceduralStereoConfig, generate_batch
+
+    student0 = train(TINY, tmp_path / "student", progress=False, steps=1)
+    teacher = train(replace(TINY, seed=7), tmp_path / "teacher", progress=False, steps=6)
+    start = replace(TINY, init_from=str(student0))
+    distilled = train(replace(start, teacher=str(teacher)), tmp_path / "distil", progress=False, steps=40)
+    control = train(start, tmp_path / "control", progress=False, steps=40)  # the ground truth instead
+    batch = generate_batch(2, torch.Generator().manual_seed(123), ProceduralStereoConfig(height=32, width=64))
+
+    def disparity(path: Path) -> torch.Tensor:
+        model, _ = model_from_checkpoint(path)
+        with torch.no_grad():
+            return model.eval()(batch["left"], batch["right"]).disparity
+
+    target = disparity(teacher)
+    before, after, without = ((disparity(p) - target).abs().mean() for p in (student0, distilled, control))
+    assert after < before and after < 0.6 * without, (before, after, without)  # measured 0.94, 0.78, 1.56
