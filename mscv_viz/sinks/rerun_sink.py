@@ -21,7 +21,6 @@ import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
@@ -143,22 +142,16 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
 def _depth_image(d: np.ndarray, frame: FrameDiagnostics) -> rr.DepthImage:
     """Disparity as a turbo DepthImage over the frame's shared range (0 = no data). float16 (steps
     of 1/16 px at 100 px) halves the size; integer disparities up to 255 are stored as uint8."""
-    d = np.nan_to_num(d, nan=0.0)
-    exact_u8 = d.min() >= 0 and d.max() <= 255 and np.array_equal(d, np.round(d))
+    d = np.where(np.isfinite(d), d, np.float32(0))
+    stored = d.astype(np.uint8) if 0 <= d.min() and d.max() <= 255 else None
+    if stored is None or not np.array_equal(stored, d):
+        stored = d.astype(np.float16)
     return rr.DepthImage(
-        d.astype(np.uint8 if exact_u8 else np.float16),
+        stored,
         meter=1.0,
         colormap="turbo",
         depth_range=list(frame.disparity_range),
     )
-
-
-def _png(rgb: np.ndarray) -> rr.EncodedImage:
-    """Lossless and small for flat colour maps (error map, loss weight, epipolar slices)."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise ValueError(f"cannot PNG-encode an image of shape {rgb.shape}")
-    return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG)
 
 
 def _points(cloud: PointCloud, voxel_m: float) -> rr.Points3D:
@@ -344,17 +337,15 @@ class RerunSink:
         for name, d in frame.wta.items():
             rec.log(E.wta(name), _depth_image(d, frame))
         for name, rgb in frame.epipolar.items():
-            rec.log(E.epipolar(name), _png(rgb))
+            rec.log(E.epipolar(name), rr.Image(rgb))  # raw: the .rrd compresses flat maps as well as PNG
         for name, rgb in frame.features.items():
             rec.log(E.feature(name), rr.Image(rgb).compress(jpeg_quality=90))
 
         if frame.mask is not None:
             rec.log(E.mask, rr.SegmentationImage(frame.mask.astype(np.uint8), opacity=0.7))
-            rec.log(
-                E.loss_weight, _png(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis"))
-            )
+            rec.log(E.loss_weight, rr.Image(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")))
         if frame.error_map is not None:
-            rec.log(E.error_map, _png(frame.error_map))
+            rec.log(E.error_map, rr.Image(frame.error_map))
         if frame.inconsistent is not None:
             rec.log(E.inconsistent, rr.SegmentationImage(frame.inconsistent.astype(np.uint8), opacity=0.6))
             rec.log(E.right_view, _depth_image(frame.right_view, frame))

@@ -58,3 +58,16 @@ def test_voxel_downsample_keeps_the_first_point_per_voxel():
     assert len(down) == 4
     assert down.pixel_index.tolist() == [0, 4, 32, 36]
     assert voxel_downsample(cloud, 0.0) is cloud
+
+
+@pytest.mark.parametrize("voxel_m", [0.3, 1e-7])  # the packed sort, and the fallback for tiny voxels
+def test_voxel_downsample_matches_a_loop_over_points(voxel_m):
+    rng = np.random.default_rng(0)
+    d = rng.uniform(5, 60, (40, 50)).astype(np.float32)
+    cloud = disparity_to_points(d, CALIB, rng.integers(0, 255, (40, 50, 3), dtype=np.uint8))
+    first: dict[tuple, int] = {}
+    for i, p in enumerate(cloud.xyz):
+        first.setdefault(tuple(np.floor(p / voxel_m).astype(np.int64)), i)
+    down = voxel_downsample(cloud, voxel_m)
+    assert down.pixel_index.tolist() == cloud.pixel_index[sorted(first.values())].tolist()
+    assert 0 < len(down) <= len(cloud)

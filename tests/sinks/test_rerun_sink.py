@@ -72,8 +72,8 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
         (E.cloud_ground_truth, "Points3D:positions", "Points3D"),
         (E.prediction, "DepthImage:buffer", "DepthImage"),
         (E.ground_truth, "DepthImage:buffer", "DepthImage"),
-        (E.loss_weight, "EncodedImage:blob", "EncodedImage"),
-        (E.error_map, "EncodedImage:blob", "EncodedImage"),
+        (E.loss_weight, "Image:buffer", "Image"),
+        (E.error_map, "Image:buffer", "Image"),
         (E.metrics, "epe", None),
         (E.metrics, "d1_all", None),
         (E.metrics, "bad_3", None),
@@ -84,7 +84,7 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
             (E.volume(name), "Tensor:data", "Tensor"),
             (E.volume(name), "Tensor:value_range", "Tensor"),
             (E.wta(name), "DepthImage:buffer", "DepthImage"),
-            (E.epipolar(name), "EncodedImage:blob", "EncodedImage"),
+            (E.epipolar(name), "Image:buffer", "Image"),
         ]
     rows += [(E.feature(name), "EncodedImage:blob", "EncodedImage") for name in FEATURE_STAGES]
     for i in range(len(frame.curves)):
@@ -134,6 +134,8 @@ def test_values_come_back(frame, tmp_path):
     filled = cols[("/" + E.inconsistent, "SegmentationImage:buffer")][0].as_py()[0]
     assert len(filled) == frame.inconsistent.size and sum(filled) == int(frame.inconsistent.sum()) > 0
     assert "UNTRAINED" in cols[("/" + E.description, "TextDocument:text")][0].as_py()[0]
+    errors = cols[("/" + E.error_map, "Image:buffer")][0].as_py()[0]  # raw RGB: exact
+    np.testing.assert_array_equal(np.asarray(errors, np.uint8).reshape(frame.error_map.shape), frame.error_map)
 
 
 def test_blueprint_tabs(frame):
