@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from mscv_viz.baselines.sgbm import sgbm_disparity
-from mscv_viz.inference import FROZEN, FROZEN_WEIGHTS, for_inference, load_model, predict, run_model
+from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, for_inference, load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
 from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
 
@@ -116,8 +116,8 @@ def bench(
 
     onnx: also time the exported graph in ONNX Runtime (`--method mscvnet-onnx`)."""
     model = load_model(weights, device)
-    # With the shipped weights, their GroupNorm-frozen BatchNorm variant too (--weights mscvnet-bn).
-    frozen = load_model(FROZEN, device) if weights is None and FROZEN_WEIGHTS.is_file() else None
+    # With the shipped weights, the GroupNorm network they were frozen from too (--weights mscvnet-gn).
+    group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
     onnx_predictor = None
     if onnx:
         from mscv_viz.export import OnnxPredictor, onnx_for_weights
@@ -150,8 +150,8 @@ def bench(
         timed["mscvnet_half_scale"] = lambda a=left, b=right, p=best: predict(
             a, b, model=model, precision=p, scale=HALF_SCALE
         )
-        if frozen is not None:
-            timed["mscvnet_frozen_bn"] = lambda a=left, b=right, p=best: predict(a, b, model=frozen, precision=p)
+        if group_norm is not None:
+            timed["mscvnet_group_norm"] = lambda a=left, b=right, p=best: predict(a, b, model=group_norm, precision=p)
         if onnx_predictor is not None:
             timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
         row.update({f"{name}_s": t for name, t in _interleaved_medians(timed, repeats).items()})
@@ -162,10 +162,10 @@ def bench(
             row[f"mscvnet_{precision}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
             row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
         row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
-        if frozen is not None:
-            row["ratio_frozen_bn_vs_sgbm"] = row["mscvnet_frozen_bn_s"] / row["sgbm_s"]
-            d = run_model(frozen, left, right, precision=best).disparity  # against the shipped model's fp32
-            row["mscvnet_frozen_bn_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
+        if group_norm is not None:
+            row["ratio_group_norm_vs_sgbm"] = row["mscvnet_group_norm_s"] / row["sgbm_s"]
+            d = run_model(group_norm, left, right, precision=best).disparity  # against the shipped model's fp32
+            row["mscvnet_group_norm_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
         if onnx_predictor is not None:
             row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
             d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
@@ -219,11 +219,12 @@ def _format_row(row: dict, precisions: list[str]) -> str:
         f"  MSCVNet {precisions[-1]} at input scale {HALF_SCALE}: {row['mscvnet_half_scale_s'] * 1e3:.0f} ms  "
         f"(MSCVNet / SGBM = {row['ratio_half_scale_vs_sgbm']:.2f}; less accurate, see the README)"
     )
-    if "mscvnet_frozen_bn_s" in row:
+    if "mscvnet_group_norm_s" in row:
         lines.append(
-            f"  MSCVNet {precisions[-1]}, GroupNorm frozen into BatchNorm (--weights mscvnet-bn): "
-            f"{row['mscvnet_frozen_bn_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = {row['ratio_frozen_bn_vs_sgbm']:.2f}; "
-            f"a different model: |d - d_fp32| {row['mscvnet_frozen_bn_mean_abs_diff_px']:.3f} px, see the README)"
+            f"  MSCVNet {precisions[-1]}, the GroupNorm network the shipped weights were frozen from "
+            f"(--weights mscvnet-gn): {row['mscvnet_group_norm_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
+            f"{row['ratio_group_norm_vs_sgbm']:.2f}; a different model: |d - d_fp32| "
+            f"{row['mscvnet_group_norm_mean_abs_diff_px']:.3f} px, see the README)"
         )
     if "mscvnet_onnx_s" in row:
         lines.append(f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "

@@ -53,8 +53,8 @@ def add_model_arguments(p) -> None:
     p.add_argument(
         "--weights",
         default=None,
-        help="MSCVNet checkpoint (.pt); default: the shipped weights; 'mscvnet-bn' for them with GroupNorm "
-        "frozen into BatchNorm (~20 %% faster on a CPU, a slightly different model); 'untrained' for random weights",
+        help="MSCVNet checkpoint (.pt); default: the shipped weights (BatchNorm); 'mscvnet-gn' for the GroupNorm "
+        "network they were frozen from (~20 %% slower on a CPU, as accurate); 'untrained' for random weights",
     )
     p.add_argument("--device", default="cpu", help="torch device for MSCVNet: cpu (default) or cuda")
     p.add_argument(
@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         default=None,
         help="hold BatchNorm's running statistics fixed (its scale and shift still train): for fine-tuning "
-        "a model whose statistics were calibrated, e.g. --init-from mscv_viz/weights/mscvnet-bn.pt "
+        "a model whose statistics were calibrated, e.g. --init-from mscv_viz/weights/mscvnet.pt "
         "--model-preset mscvnet-fast-bn, at batch sizes too small to estimate them",
     )
     p.add_argument("--seed", type=int, default=None, help="random seed")

@@ -85,8 +85,8 @@ PRESETS: dict[str, MSCVConfig] = {
     ),
 }
 # The same network with BatchNorm, whose fixed statistics fold into the convolutions at inference:
-# the shipped GroupNorm weights frozen into it (model.frozen_norm) and then fine-tuned with those
-# statistics held fixed (`mscv train --frozen-norm`).
+# the shipped weights are the trained mscvnet-fast ones frozen into it (model.frozen_norm);
+# `mscv train --frozen-norm` trains it further with those statistics held.
 PRESETS["mscvnet-fast-bn"] = replace(PRESETS["mscvnet-fast"], norm="batch")
 PRESETS["mscvnet"] = PRESETS["table2-row6-mscvnet"]
 

@@ -41,9 +41,13 @@ class _Outputs(torch.nn.Module):
 
 def exportable_copy(model: MSCVNet) -> MSCVNet:
     """The same network and weights with the ONNX-friendly volume paths, in eval mode, on the CPU."""
-    copy = MSCVNet(replace(model.config, exportable=True), model.normalisation)
+    from mscv_viz.model.fusion import fold_batchnorm
+
+    copy = MSCVNet(replace(model.config, exportable=True), model.normalisation).eval()
+    if model.config.norm == "batch" and not any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()):
+        fold_batchnorm(copy)  # `model` came from load_model (BatchNorm folded): the same structure
     copy.load_state_dict({k: v.detach().cpu() for k, v in model.state_dict().items()})
-    return copy.eval()
+    return copy
 
 
 def export_onnx(model: MSCVNet, path: str | Path, provenance: dict | None = None) -> Path:
@@ -162,10 +166,12 @@ def onnx_for_weights(weights: str | Path | None) -> Path:
         if not Path(weights).is_file():
             raise InputError(f"{weights}: ONNX file not found")
         return Path(weights)
-    from mscv_viz.inference import SHIPPED_WEIGHTS, load_model
+    from mscv_viz.inference import UNTRAINED, load_model, weights_path
 
-    untrained = str(weights) == "untrained" or (weights is None and not SHIPPED_WEIGHTS.is_file())
-    source = Path(weights) if weights is not None and not untrained else SHIPPED_WEIGHTS
+    source = weights_path(weights)
+    untrained = source == UNTRAINED
+    if not untrained and not source.is_file():
+        raise InputError(f"{weights}: checkpoint not found")
     digest = "untrained" if untrained else hashlib.sha256(source.read_bytes()).hexdigest()[:16]
     cache = cache_dir()
     cache.mkdir(parents=True, exist_ok=True)

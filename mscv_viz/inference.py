@@ -19,12 +19,13 @@ from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
 
 log = logging.getLogger(__name__)
 
+# The shipped weights: the GroupNorm network trained here (GROUP_NORM_WEIGHTS) frozen into
+# BatchNorm (model.frozen_norm, scripts/freeze_group_norm.py), whose fixed statistics fold into
+# the convolutions: ~20 % faster on the CPU, as accurate on the real pairs (README).
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
+GROUP_NORM = "mscvnet-gn"
+GROUP_NORM_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-gn.pt")
 UNTRAINED = "untrained"
-# The shipped weights with GroupNorm frozen into BatchNorm (model.frozen_norm,
-# scripts/freeze_group_norm.py): ~20 % faster on the CPU, a slightly different model (README).
-FROZEN = "mscvnet-bn"
-FROZEN_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-bn.pt")
 UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
 
 
@@ -35,17 +36,14 @@ def load_model(
 
     For inference only: BatchNorm is folded into the convolutions, and glibc's malloc is told to
     keep freed memory (`ops.hardware.keep_freed_memory`, process-wide). weights: a checkpoint path;
-    None = the shipped weights; "mscvnet-bn" = them with GroupNorm frozen into BatchNorm
-    (FROZEN_WEIGHTS); "untrained" = random weights, the same every time (seed
+    None = the shipped weights; "mscvnet-gn" = the GroupNorm network they were frozen from
+    (GROUP_NORM_WEIGHTS); "untrained" = random weights, the same every time (seed
     UNTRAINED_SEED; with a loud warning: its disparities are meaningless). Until shipped weights
     exist, None also falls back to an untrained model with that warning.
     """
     keep_freed_memory()  # predict 705 -> 487 ms on the KITTI pair: volumes are not page-faulted in again
-    if str(weights) == FROZEN:
-        weights = FROZEN_WEIGHTS
-    if weights is None and SHIPPED_WEIGHTS.is_file():
-        weights = SHIPPED_WEIGHTS
-    if weights is None or str(weights) == UNTRAINED:
+    weights = weights_path(weights)
+    if weights == UNTRAINED:
         msg = "UNTRAINED MSCVNet: no weights given or shipped; its disparities are meaningless"
         warnings.warn(msg, stacklevel=2)
         log.warning(msg)
@@ -57,6 +55,16 @@ def load_model(
     model, payload = model_from_checkpoint(weights, device, config)
     model.provenance = dict(payload.get("provenance", {}), weights=str(weights))
     return for_inference(model)
+
+
+def weights_path(weights: str | Path | None) -> Path | str:
+    """The checkpoint `weights` names (None = the shipped weights, GROUP_NORM = theirs), or
+    UNTRAINED (asked for, or nothing shipped)."""
+    if str(weights) == UNTRAINED or (weights is None and not SHIPPED_WEIGHTS.is_file()):
+        return UNTRAINED
+    if weights is None:
+        return SHIPPED_WEIGHTS
+    return GROUP_NORM_WEIGHTS if str(weights) == GROUP_NORM else Path(weights)
 
 
 def for_inference(model: MSCVNet) -> MSCVNet:

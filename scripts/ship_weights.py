@@ -1,6 +1,10 @@
 """Turn a training checkpoint into the shipped weights: fp16, no optimizer state, with provenance.
 
-    python scripts/ship_weights.py runs/synthetic-cpu/last.pt [--out mscv_viz/weights/mscvnet.pt]
+    python scripts/ship_weights.py runs/synthetic-cpu/last.pt [--out mscv_viz/weights/mscvnet-gn.pt]
+
+A GroupNorm checkpoint (what `mscv train` makes here) goes to mscvnet-gn.pt, and
+scripts/freeze_group_norm.py then writes the shipped mscvnet.pt from it; a BatchNorm checkpoint
+(e.g. from a GPU run) can be shipped as mscvnet.pt directly with --out.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import torch
 from mscv_viz.config import PRESETS
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
 
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mscv_viz" / "weights" / "mscvnet.pt"
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mscv_viz" / "weights" / "mscvnet-gn.pt"
 
 
 def main() -> None:

@@ -64,3 +64,35 @@ def test_method_in_predict(exported, tmp_path):
         == 0
     )
     assert np.load(out).shape == (375, 1242)
+
+
+@pytest.mark.parametrize("folded", [False, True])
+def test_exportable_copy_of_a_batchnorm_model_computes_the_same(folded):
+    # The shipped weights are BatchNorm, folded into the convolutions by load_model: the copy the
+    # export traces must take those weights too (it once failed with missing BatchNorm keys).
+    from mscv_viz.export import exportable_copy
+    from mscv_viz.inference import for_inference
+
+    from .model.test_mscvnet import small
+
+    torch.manual_seed(0)
+    model = MSCVNet(small("mscvnet-fast-bn")).eval()
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.normal_(0, 0.1)
+                m.running_var.uniform_(0.5, 2)
+    left, right = torch.rand(1, 3, 48, 96), torch.rand(1, 3, 48, 96)
+    with torch.no_grad():
+        expect = model(left, right).disparity
+        source = for_inference(model) if folded else model
+        got = exportable_copy(source)(left, right).disparity
+    torch.testing.assert_close(got, expect, atol=1e-3, rtol=1e-4)
+
+
+def test_a_missing_checkpoint_says_so():
+    from mscv_viz.errors import InputError
+    from mscv_viz.export import onnx_for_weights
+
+    with pytest.raises(InputError, match="no-such.pt: checkpoint not found"):
+        onnx_for_weights("no-such.pt")

@@ -9,8 +9,9 @@ GroupNorm one on an image whose group moments are those averages, and approximat
 
 A different model, not a rounding of the same one: measured on the real pairs of ../shared/data
 its disparities are 0.23-1.36 px (mean 0.72) from the GroupNorm model's (mostly where the
-left-right verdicts flip), its scores within half a point (README). It is offered as an option,
-never the default.
+left-right verdicts flip; median 0.002 px where both keep a pixel), its scores within half a
+point, better on some pairs and worse on others (README). The shipped weights are made this way
+(scripts/freeze_group_norm.py).
 """
 
 from __future__ import annotations

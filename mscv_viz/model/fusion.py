@@ -63,7 +63,7 @@ def fuse_conv_relu(model: nn.Module) -> int:
     becomes an Identity. Returns the number replaced.
 
     After fold_batchnorm a BatchNorm model's ConvNormAct is [conv, Identity, ReLU]: this makes it
-    one oneDNN call (the frozen mscvnet-bn weights on the KITTI pair: 213 -> 160 ms in one A/B
+    one oneDNN call (the shipped BatchNorm weights on the KITTI pair: 213 -> 160 ms in one A/B
     run; every stage bit-identical). GroupNorm models keep their ReLU in GroupNormAct. For
     inference only (eval mode)."""
     fused = 0

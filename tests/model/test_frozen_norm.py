@@ -37,20 +37,22 @@ def test_freeze_refuses_other_norms_and_no_pairs():
         freeze_group_norm(MSCVNet(small("mscvnet-fast")), [])
 
 
-def test_shipped_frozen_weights_agree_with_the_shipped_model(shared_data):
+def test_shipped_weights_are_the_group_norm_network_frozen(shared_data):
     import cv2
     import numpy as np
 
-    from mscv_viz.inference import FROZEN, load_model, predict
+    from mscv_viz.inference import GROUP_NORM, load_model, predict
     from mscv_viz.model.blocks import ConvReLU
 
     root = shared_data / "kitti2015" / "training"
     left, right = (cv2.imread(str(root / d / "000000_10.png"))[:, :, ::-1].copy() for d in ("image_2", "image_3"))
     left, right = left[:192, :640], right[:192, :640]
-    frozen = load_model(FROZEN)
-    assert frozen.config.norm == "batch" and any(isinstance(m, ConvReLU) for m in frozen.modules())
-    shipped = predict(left, right, load_model(), fill=False)
-    approx = predict(left, right, frozen, fill=False)
-    both = np.isfinite(shipped) & np.isfinite(approx)
-    diff = np.abs(shipped - approx)[both]
+    shipped, group_norm = load_model(), load_model(GROUP_NORM)
+    assert shipped.config.norm == "batch" and any(isinstance(m, ConvReLU) for m in shipped.modules())
+    assert group_norm.config.norm == "group"
+    assert shipped.provenance["frozen_from"] == "mscvnet-gn.pt"
+    frozen = predict(left, right, shipped, fill=False)
+    reference = predict(left, right, group_norm, fill=False)
+    both = np.isfinite(frozen) & np.isfinite(reference)
+    diff = np.abs(frozen - reference)[both]
     assert both.mean() > 0.8 and np.median(diff) < 0.05 and diff.mean() < 0.3, (np.median(diff), diff.mean())

@@ -191,7 +191,8 @@ def test_cat_channels_is_torch_cat():
     assert torch.equal(got, torch.cat(parts, dim=1))
 
 
-def test_shipped_model_native_and_torch_paths_agree(shared_data, monkeypatch):
+@pytest.mark.parametrize("weights", [None, "mscvnet-gn"])  # BatchNorm (shipped) and GroupNorm kernels
+def test_shipped_model_native_and_torch_paths_agree(shared_data, monkeypatch, weights):
     # The kernels change only rounding: on a real KITTI pair the disparities agree far inside
     # the 0.1 px bound the fast path keeps against fp32.
     import cv2
@@ -199,7 +200,7 @@ def test_shipped_model_native_and_torch_paths_agree(shared_data, monkeypatch):
     root = shared_data / "kitti2015" / "training"
     left, right = (cv2.imread(str(root / d / "000000_10.png"))[:, :, ::-1].copy() for d in ("image_2", "image_3"))
     left, right = left[:192, :640], right[:192, :640]
-    model = load_model()
+    model = load_model(weights)
     fast = predict(left, right, model)
     monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
     reference = predict(left, right, model)

@@ -1,0 +1,47 @@
+"""The shipped weights, their aliases and the default (fast) path against the exact fp32 path."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mscv_viz.bench import load_bench_pair
+from mscv_viz.inference import (
+    GROUP_NORM,
+    GROUP_NORM_WEIGHTS,
+    SHIPPED_WEIGHTS,
+    UNTRAINED,
+    disparity_to_numpy,
+    load_model,
+    run_model,
+    weights_path,
+)
+from mscv_viz.ops.hardware import bf16_supported
+
+
+def test_shipped_weights_are_batchnorm_folded_and_the_alias_loads_group_norm():
+    shipped, group_norm = load_model(), load_model(GROUP_NORM)
+    assert shipped.config.norm == "batch" and group_norm.config.norm == "group"
+    assert not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in shipped.modules())  # folded
+
+
+def test_weights_names_resolve_to_their_files():
+    assert weights_path(None) == SHIPPED_WEIGHTS and SHIPPED_WEIGHTS.is_file()
+    assert weights_path(GROUP_NORM) == GROUP_NORM_WEIGHTS and GROUP_NORM_WEIGHTS.is_file()
+    assert weights_path(UNTRAINED) == UNTRAINED
+    assert weights_path("runs/x/best.pt") == Path("runs/x/best.pt")
+
+
+@pytest.mark.skipif(not bf16_supported(), reason="the default is fp32 on CPUs without fast bf16")
+@pytest.mark.parametrize("weights", [None, GROUP_NORM])
+def test_default_path_stays_within_a_tenth_of_a_pixel_of_fp32(weights):
+    # The issue's bound on the real KITTI pair at full size; measured 0.0076 (network) / 0.018 px
+    # (after the fill) for the shipped weights, 0.0078 / 0.020 px for the GroupNorm ones.
+    left, right = load_bench_pair()
+    model = load_model(weights)
+    fast, exact = (run_model(model, left, right, precision=p) for p in ("auto", "fp32"))
+    assert fast.disparity.dtype == torch.float32
+    raw = (fast.disparity - exact.disparity).abs().mean().item()
+    filled = np.abs(disparity_to_numpy(fast) - disparity_to_numpy(exact)).mean()
+    assert 0 < raw < 0.1 and filled < 0.1, (raw, filled)  # > 0: the default really is the bf16 path
