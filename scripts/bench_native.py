@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from mscv_viz.bench import load_bench_pair
-from mscv_viz.inference import load_model, predict
+from mscv_viz.inference import GROUP_NORM, load_model, predict
 from mscv_viz.metrics.interpolation import fill_inconsistent
 from mscv_viz.model.blocks import ConvReLU
 from mscv_viz.model.stages import Stages
@@ -64,10 +64,11 @@ def main() -> None:
         raise SystemExit("native kernels could not be built here (see the warning above)")
     keep_freed_memory()
     torch.manual_seed(0)
-    model = load_model()  # GroupNormAct layers, fixed-gain head, as predict() runs them
+    model = load_model()  # fixed-gain head, BatchNorm folded, as predict() runs them
+    group_norm = load_model(GROUP_NORM)  # for its GroupNormAct layers
     bf16 = torch.bfloat16
     stem = torch.randn(2, 16, 384, 1248).to(bf16).contiguous(memory_format=CL)
-    norm = model.features.stem[1]  # the U-Net stem's GroupNorm + ReLU (in place where native)
+    norm = group_norm.features.stem[1]  # the U-Net stem's GroupNorm + ReLU (in place where native)
     yuv_l, yuv_r = (rgb_to_yuv(torch.rand(1, 3, 192, 624)) for _ in range(2))
     planar = torch.rand(1, 192, 624, 3, 96).to(bf16)
     D = model.config.num_disp_s2
@@ -110,15 +111,17 @@ def main() -> None:
         fill = lambda: fill_inconsistent(disparity, consistent)  # noqa: E731
         compare("fill of inconsistent pixels (375 x 1242)", fill, args.repeats)
     left, right = load_bench_pair()
-    by_path = {}
-    for on in ("0", "1"):
-        os.environ["MSCV_VIZ_NATIVE"] = on
-        by_path[on] = predict(left, right, model, fill=False)
-    both = np.isfinite(by_path["0"]) & np.isfinite(by_path["1"])
-    diff = np.abs(by_path["0"] - by_path["1"])[both]
-    holes = (np.isnan(by_path["0"]) != np.isnan(by_path["1"])).mean()
-    print(f"\nbundled KITTI pair, predict() native vs PyTorch: mean |delta d| {diff.mean():.4f} px, "
-          f"max {diff.max():.2f} px, left-right verdicts differing {100 * holes:.2f} %")
+    print()
+    for name, net in (("shipped", model), ("GroupNorm", group_norm)):
+        by_path = {}
+        for on in ("0", "1"):
+            os.environ["MSCV_VIZ_NATIVE"] = on
+            by_path[on] = predict(left, right, net, fill=False)
+        both = np.isfinite(by_path["0"]) & np.isfinite(by_path["1"])
+        diff = np.abs(by_path["0"] - by_path["1"])[both]
+        holes = (np.isnan(by_path["0"]) != np.isnan(by_path["1"])).mean()
+        print(f"bundled KITTI pair, {name} weights, predict() native vs PyTorch: mean |delta d| "
+              f"{diff.mean():.4f} px, max {diff.max():.2f} px, left-right verdicts differing {100 * holes:.2f} %")
 
 
 if __name__ == "__main__":
