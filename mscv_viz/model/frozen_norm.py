@@ -8,9 +8,10 @@ and (biased) variance averaged over calibration pairs, so the BatchNorm network 
 GroupNorm one on an image whose group moments are those averages, and approximates it elsewhere.
 
 A different model, not a rounding of the same one: measured on the real pairs of ../shared/data
-its disparities are 0.23-1.37 px (mean 0.72) from the GroupNorm model's (mostly where the
-left-right verdicts flip; median 0.002 px where both keep a pixel), its scores within half a
-point, better on some pairs and worse on others (README). The shipped weights are made this way
+its disparities are 0.23-1.37 px (mean 0.72) from the GroupNorm model's, mostly where the
+left-right verdicts flip (median under 0.004 px where both keep a pixel;
+`scripts/disparity_gap.py --against mscvnet-gn`); its scores are within half a point, better on
+some pairs and worse on others (README). The shipped weights are made this way
 (scripts/freeze_group_norm.py).
 """
 

@@ -337,7 +337,7 @@ class RerunSink:
         for name, d in frame.wta.items():
             rec.log(E.wta(name), _depth_image(d, frame))
         for name, rgb in frame.epipolar.items():
-            rec.log(E.epipolar(name), rr.Image(rgb))  # raw: the .rrd compresses flat maps as well as PNG
+            rec.log(E.epipolar(name), rr.Image(rgb))  # raw: the .rrd compresses flat maps (+0.1 MB a pair vs PNG)
         for name, rgb in frame.features.items():
             rec.log(E.feature(name), rr.Image(rgb).compress(jpeg_quality=90))
 

@@ -253,16 +253,17 @@ def train(
         data_wait += time.perf_counter() - t0
         left = batch["left"].to(device).contiguous(memory_format=torch.channels_last)
         right = batch["right"].to(device).contiguous(memory_format=torch.channels_last)
-        gt = batch["disparity"].to(device)
-        if cfg.ignore_out_of_view:
-            gt = out_of_view_as_invalid(gt)
         lr = learning_rate(cfg, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-            if teacher is not None:
+            if teacher is not None:  # distillation: the teacher's disparity on every pixel is the target
                 with torch.no_grad():
                     gt = teacher(left, right).disparity.float()
+            else:
+                gt = batch["disparity"].to(device)
+                if cfg.ignore_out_of_view:
+                    gt = out_of_view_as_invalid(gt)
             pred = net(left, right).disparity
         loss, loss_name = compute_loss(cfg, step, pred.float(), gt)
         loss_value = float(loss.detach())

@@ -37,16 +37,14 @@ def test_freeze_refuses_other_norms_and_no_pairs():
         freeze_group_norm(MSCVNet(small("mscvnet-fast")), [])
 
 
-def test_shipped_weights_are_the_group_norm_network_frozen(shared_data):
-    import cv2
+def test_shipped_weights_are_the_group_norm_network_frozen():
     import numpy as np
 
+    from mscv_viz.bench import load_bench_pair
     from mscv_viz.inference import GROUP_NORM, load_model, predict
     from mscv_viz.model.blocks import ConvReLU
 
-    root = shared_data / "kitti2015" / "training"
-    left, right = (cv2.imread(str(root / d / "000000_10.png"))[:, :, ::-1].copy() for d in ("image_2", "image_3"))
-    left, right = left[:192, :640], right[:192, :640]
+    left, right = (image[:192, :640] for image in load_bench_pair())  # the bundled KITTI pair
     shipped, group_norm = load_model(), load_model(GROUP_NORM)
     assert shipped.config.norm == "batch" and any(isinstance(m, ConvReLU) for m in shipped.modules())
     assert group_norm.config.norm == "group"

@@ -192,14 +192,12 @@ def test_cat_channels_is_torch_cat():
 
 
 @pytest.mark.parametrize("weights", [None, "mscvnet-gn"])  # BatchNorm (shipped) and GroupNorm kernels
-def test_shipped_model_native_and_torch_paths_agree(shared_data, monkeypatch, weights):
+def test_shipped_model_native_and_torch_paths_agree(monkeypatch, weights):
     # The kernels change only rounding: on a real KITTI pair the disparities agree far inside
     # the 0.1 px bound the fast path keeps against fp32.
-    import cv2
+    from mscv_viz.bench import load_bench_pair
 
-    root = shared_data / "kitti2015" / "training"
-    left, right = (cv2.imread(str(root / d / "000000_10.png"))[:, :, ::-1].copy() for d in ("image_2", "image_3"))
-    left, right = left[:192, :640], right[:192, :640]
+    left, right = (image[:192, :640] for image in load_bench_pair())
     model = load_model(weights)
     fast = predict(left, right, model)
     monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
