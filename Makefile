@@ -12,8 +12,13 @@ ARGS ?=
 run: install
 	$(PYTHON) app.py $(ARGS)
 
+# The model-level tests run twice: with the native CPU kernels, then without them
+# (MSCV_VIZ_NATIVE=0), the plain PyTorch path that GPUs and other CPUs take.
+MODEL_TESTS := tests/model tests/ops tests/test_inference.py
+
 test: install-test
 	$(PYTHON) -m pytest tests $(ARGS)
+	MSCV_VIZ_NATIVE=0 $(PYTHON) -m pytest $(MODEL_TESTS) $(ARGS)
 
 install:
 	@bash scripts/install.sh $(APT_PACKAGES)

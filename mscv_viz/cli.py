@@ -218,7 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--loss-warmup-steps", type=int, default=None, help="smooth-L1 steps before the paper's loss"
     )
     p.add_argument(
-        "--precision", choices=("bf16", "fp32"), default=None, help="bf16 autocast (default) or fp32"
+        "--precision", choices=("auto", "bf16", "fp32"), default=None,
+        help="bf16 autocast, fp32, or auto (default: bf16 on CUDA and on CPUs with AVX512-BF16 / AMX, else fp32)"
     )
     p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
     p.add_argument(
@@ -244,8 +245,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--threads", type=int, default=None, help="torch threads per process (0 = cores / processes)"
     )
+    p.add_argument(
+        "--unlabeled",
+        action="append",
+        default=None,
+        metavar="[LAYOUT:]ROOT",
+        help="real pairs without ground truth to mix in (repeatable): a pairs.csv manifest or its folder, or "
+        "LAYOUT:ROOT with LAYOUT kitti2015 / kitti2012 / sceneflow / middlebury2014 (their ground truth is not read)",
+    )
+    _config_flags(p, ("real_fraction", "proxy_weight", "photometric_weight", "smoothness_weight", "volume_loss_weight"))
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def _config_flags(p: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
+    """One --flag per TrainConfig field, typed and documented from the field itself (default: the recipe's)."""
+    import dataclasses
+
+    from mscv_viz.train.recipe import TrainConfig
+
+    docs = _field_comments(TrainConfig)
+    kinds = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    for name in names:
+        kind = type(kinds[name].default)
+        flag, doc = f"--{name.replace('_', '-')}", docs.get(name, "")
+        p.add_argument(flag, type=kind, default=None, help=f"{doc} (default: the recipe's)")
+
+
+def _field_comments(cls) -> dict[str, str]:
+    """{field: its trailing '# comment'} from a dataclass's source: the one-line doc of each field."""
+    import inspect
+    import re
+
+    out = {}
+    for line in inspect.getsource(cls).splitlines():
+        m = re.match(r"\s+(\w+): [^=]+=.*#\s*(.+)$", line)
+        if m:
+            out[m.group(1)] = m.group(2).replace("%", "%%")
+    return out
 
 
 def _write_color(path: Path, disparity: np.ndarray) -> None:
@@ -462,6 +499,12 @@ def cmd_train(args) -> int:
         frozen_norm=args.frozen_norm,
         seed=args.seed,
         threads=args.threads,
+        unlabeled=tuple(args.unlabeled) if args.unlabeled else None,
+        real_fraction=args.real_fraction,
+        proxy_weight=args.proxy_weight,
+        photometric_weight=args.photometric_weight,
+        smoothness_weight=args.smoothness_weight,
+        volume_loss_weight=args.volume_loss_weight,
     )
     path = train(cfg, args.out, resume=args.resume, progress=not args.no_progress, steps=args.steps)
     log.info("checkpoint: %s", path)
@@ -522,6 +565,9 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="mscv: %(message)s")
+    from mscv_viz.ops.hardware import keep_freed_memory
+
+    keep_freed_memory()  # this process only runs the network: keep its volumes' memory mapped
     try:
         return COMMANDS[args.command](args)
     except MscvError as e:

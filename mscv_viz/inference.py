@@ -15,7 +15,7 @@ from mscv_viz.metrics.interpolation import apply_consistency
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
-from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
+from mscv_viz.ops.hardware import bf16_supported, check_device
 
 log = logging.getLogger(__name__)
 
@@ -34,14 +34,16 @@ def load_model(
 ) -> MSCVNet:
     """MSCVNet in eval mode on `device`.
 
-    For inference only: BatchNorm is folded into the convolutions, and glibc's malloc is told to
-    keep freed memory (`ops.hardware.keep_freed_memory`, process-wide). weights: a checkpoint path;
+    For inference only: BatchNorm is folded into the convolutions. No process-wide setting is
+    touched: `mscv` and app.py opt into `ops.hardware.keep_freed_memory` themselves (predict
+    705 -> 487 ms on the KITTI pair). `device` must exist here (else InputError, one line).
+    weights: a checkpoint path;
     None = the shipped weights; "mscvnet-gn" = the GroupNorm network they were frozen from
     (GROUP_NORM_WEIGHTS); "untrained" = random weights, the same every time (seed
     UNTRAINED_SEED; with a loud warning: its disparities are meaningless). Until shipped weights
     exist, None also falls back to an untrained model with that warning.
     """
-    keep_freed_memory()  # predict 705 -> 487 ms on the KITTI pair: volumes are not page-faulted in again
+    device = check_device(device)
     weights = weights_path(weights)
     if weights == UNTRAINED:
         msg = "UNTRAINED MSCVNet: no weights given or shipped; its disparities are meaningless"

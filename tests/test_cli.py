@@ -216,3 +216,27 @@ def test_help_explains_every_command():
             [sys.executable, "-m", "mscv_viz", cmd, "--help"], capture_output=True, text=True, timeout=60
         )
         assert proc.returncode == 0 and "--" in proc.stdout
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present: --device cuda is valid here")
+@pytest.mark.parametrize("command", ["predict", "app"])
+def test_cuda_without_cuda_is_one_line_exit_2(command, small_pair, tmp_path, capsys):
+    if command == "predict":
+        code = main(["predict", *_pair_args(small_pair), "--output", str(tmp_path / "d.pfm"), "--device", "cuda"])
+    else:
+        from app import main as app_main
+
+        code = app_main(["--device", "cuda", "--no-serve", "--rrd", str(tmp_path / "x.rrd")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "has no CUDA; use --device cpu" in err[0]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (runs wherever a GPU is visible)")
+def test_predict_on_cuda_matches_the_cpu(small_pair, tmp_path):
+    outs = {}
+    for device in ("cpu", "cuda"):
+        out = tmp_path / f"{device}.pfm"
+        assert main(["predict", *_pair_args(small_pair), "--output", str(out), "--device", device,
+                     "--precision", "fp32"]) == 0
+        outs[device] = read_disparity(out)
+    assert np.nanmean(np.abs(outs["cpu"] - outs["cuda"])) < 0.05

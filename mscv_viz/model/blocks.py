@@ -7,6 +7,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.ops import native
+from mscv_viz.ops.hardware import onednn_fused_conv_supported
 
 
 def norm_layer(kind: str, channels: int) -> nn.Module:
@@ -37,10 +38,15 @@ class GroupNormAct(nn.GroupNorm):
 
 
 def _onednn_inference(x: torch.Tensor) -> bool:
-    """Whether a ReLU may run inside oneDNN's convolution: CPU inference outside graph capture."""
+    """Whether a ReLU may run inside oneDNN's convolution: CPU inference outside graph capture,
+    where this CPU's oneDNN has the fused operator for the compute dtype (its bf16 kernels need
+    AVX-512 BW/VL/DQ or AVX-NE-CONVERT: an AVX2-only CPU takes the plain path under bf16)."""
     if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
         return False
-    return x.device.type == "cpu" and torch.backends.mkldnn.is_available()
+    if x.device.type != "cpu":
+        return False
+    dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+    return onednn_fused_conv_supported(dtype)
 
 
 def _in_compute_dtype(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> tuple:

@@ -6,9 +6,30 @@ import torch
 
 
 def bf16_supported() -> bool:
-    """True where bf16 arithmetic is fast on this CPU (AVX-512 BF16 / AMX)."""
-    cap = torch.backends.cpu.get_cpu_capability()
-    return cap in ("AVX512", "AVX512_BF16", "AMX") or "AMX" in cap
+    """True where bf16 arithmetic is fast on this CPU: AVX512-BF16 or AMX instructions.
+
+    Plain AVX-512 is not enough: on a Skylake-class Xeon (AVX-512, no BF16) a training step of
+    the shipped preset took 5.9 s under bf16 autocast and 3.0 s in fp32 (batch 6, 128 x 320).
+    """
+    cpu = torch.cpu
+    return bool(getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()) or bool(
+        getattr(cpu, "_is_amx_tile_supported", lambda: False)()
+    )
+
+
+def onednn_fused_conv_supported(dtype: torch.dtype) -> bool:
+    """Whether oneDNN's fused convolution + ReLU (private `torch.ops.mkldnn` operators) runs here
+    for `dtype`: the operator exists in this PyTorch build, and for bf16 / fp16 this CPU has the
+    instructions oneDNN's kernels for them need (else the operator raises at call time)."""
+    ops = torch.ops.mkldnn
+    names = ("_convolution_pointwise", "_convolution_transpose_pointwise")
+    if not (torch.backends.mkldnn.is_available() and all(hasattr(ops, n) for n in names)):
+        return False
+    if dtype == torch.bfloat16:
+        return bool(ops._is_mkldnn_bf16_supported())
+    if dtype == torch.float16:
+        return bool(ops._is_mkldnn_fp16_supported())
+    return dtype == torch.float32
 
 
 def fast_exact_dtype(device: torch.device) -> torch.dtype:
@@ -20,6 +41,27 @@ def fast_exact_dtype(device: torch.device) -> torch.dtype:
     if device.type == "cuda" or (device.type == "cpu" and bf16_supported()):
         return torch.bfloat16
     return torch.float32
+
+
+def check_device(device: str | torch.device) -> torch.device:
+    """`device` as a torch.device, or InputError (one line) where this PyTorch cannot use it."""
+    from mscv_viz.errors import InputError
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise InputError(f"--device {device!r} is not a torch device (cpu, cuda, cuda:1, ...)") from e
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            build = "a CPU-only build" if torch.version.cuda is None else f"CUDA {torch.version.cuda}, no GPU visible"
+            raise InputError(
+                f"--device {device}: this PyTorch ({torch.__version__}, {build}) has no CUDA; use --device cpu"
+            )
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise InputError(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) here")
+    elif dev.type not in ("cpu", "mps", "xpu"):
+        raise InputError(f"--device {device}: mscv_viz runs on cpu or cuda")
+    return dev
 
 
 _ALLOCATOR_TUNED: bool | None = None

@@ -79,3 +79,30 @@ def test_group_norm_models_have_no_conv_relu_pairs_left():
     model = MSCVNet(small("mscvnet-fast")).eval()
     fuse_group_norm_act(model)
     assert fuse_conv_relu(model) == 0
+
+
+def test_conv_relu_takes_the_plain_path_where_onednn_lacks_bf16(monkeypatch):
+    """An AVX2-only CPU: oneDNN's bf16 convolution raises there, so ConvReLU must not call it."""
+    import mscv_viz.model.blocks as blocks
+    from mscv_viz.model.blocks import ConvReLU, ConvTransposeReLU
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the fused oneDNN operator was called")
+
+    monkeypatch.setattr(blocks.torch.ops.mkldnn, "_convolution_pointwise", refuse, raising=False)
+    monkeypatch.setattr(blocks.torch.ops.mkldnn, "_convolution_transpose_pointwise", refuse, raising=False)
+    conv, up = ConvReLU(4, 8, 3, padding=1), ConvTransposeReLU(4, 8, 2, 2)
+    x = torch.randn(1, 4, 6, 8)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        y, z = conv(x), up(x)
+    assert y.dtype == torch.bfloat16 and z.shape == (1, 8, 12, 16) and bool((y >= 0).all())
+
+
+def test_fused_conv_capability_by_dtype(monkeypatch):
+    from mscv_viz.ops.hardware import onednn_fused_conv_supported
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    assert not onednn_fused_conv_supported(torch.bfloat16)
+    assert onednn_fused_conv_supported(torch.float32) == torch.backends.mkldnn.is_available()

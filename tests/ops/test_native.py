@@ -20,7 +20,9 @@ from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, s
 
 from ..model.test_mscvnet import small
 
-pytestmark = pytest.mark.skipif(native.library() is None, reason="native kernels could not be built here")
+pytestmark = pytest.mark.skipif(
+    not native.enabled(), reason="native kernels turned off (MSCV_VIZ_NATIVE=0) or not buildable here"
+)
 
 CL = torch.channels_last
 
