@@ -57,3 +57,31 @@ def sgbm_disparity(
     disparity = raw.astype(np.float32) / 16.0  # OpenCV returns fixed point with 4 fractional bits
     disparity[raw < 0] = np.nan
     return disparity
+
+
+def sgbm_confident_disparity(
+    left: np.ndarray, right: np.ndarray, num_disp: int = SGBM_NUM_DISP, max_diff: float = 1.0
+) -> np.ndarray:
+    """SGBM disparity kept only where it is left-right consistent: proxy labels for real pairs.
+
+    left, right: (H, W, 3) uint8 RGB. Returns (H, W) float32 pixels, NaN where SGBM found no
+    match, where the right view's own SGBM disparity at x - d disagrees by more than `max_diff`
+    px, or where x - d falls off the right image. Both views are padded on the left by
+    `num_disp` replicated columns first, so the leftmost columns are searched too (their
+    out-of-view guesses then fail the check). Uses "sgbm-filtered" (uniqueness and speckle
+    filters): fewer, surer labels.
+    """
+    H, W = left.shape[:2]
+    pad = num_disp + SGBM_BLOCK
+    grow = lambda image: cv2.copyMakeBorder(image, 0, 0, pad, 0, cv2.BORDER_REPLICATE)  # noqa: E731
+    d_left = sgbm_disparity(grow(left), grow(right), "sgbm-filtered", num_disp)[:, pad:]
+    # The right view's disparity: SGBM on the mirrored pair, mirrored back.
+    mirrored = sgbm_disparity(grow(right[:, ::-1].copy()), grow(left[:, ::-1].copy()), "sgbm-filtered", num_disp)
+    d_right = mirrored[:, pad:][:, ::-1]
+    x = np.arange(W, dtype=np.float32)[None]
+    partner = np.round(x - d_left)
+    inside = np.isfinite(d_left) & (partner >= 0)
+    cols = np.clip(np.nan_to_num(partner, nan=0.0), 0, W - 1).astype(np.int64)
+    back = np.take_along_axis(d_right, cols, axis=1)
+    keep = inside & (np.abs(d_left - back) <= max_diff)
+    return np.where(keep, d_left, np.nan).astype(np.float32)

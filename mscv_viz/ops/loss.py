@@ -41,3 +41,31 @@ def smooth_l1_loss(pred: torch.Tensor, gt: torch.Tensor, max_disp: float = 192.0
     if not bool(valid.any()):
         return pred.sum() * 0.0
     return torch.nn.functional.smooth_l1_loss(pred[valid], gt[valid], beta=1.0)
+
+
+def volume_matching_loss(
+    volume: torch.Tensor, target: torch.Tensor, stride: int, temperature: torch.Tensor | float = 1.0
+) -> torch.Tensor:
+    """Cross-entropy of one volume's own softmax over disparity against a target disparity.
+
+    What makes a volume "earn its place" by itself: the winner-take-all of a correlation volume
+    is only as good as its softmax is peaked at the right disparity. volume: (B, D, h, w), a
+    similarity (higher is better; pass -cost for a cost volume) at 1/stride resolution; target:
+    (B, 1, H, W) full-resolution pixels, NaN = no label. The target is sampled at each volume
+    pixel's centre, divided by the stride, and split between its two neighbouring disparity
+    bins (two-hot, so the expectation is exact). Pixels with no label, a label beyond D - 1, or
+    a match off the right image (x - d < 0, where every volume clamps) are left out.
+    """
+    B, D, h, w = volume.shape
+    t = target[..., stride // 2 :: stride, stride // 2 :: stride][..., :h, :w] / stride
+    x = torch.arange(t.shape[-1], device=t.device, dtype=t.dtype)
+    valid = torch.isfinite(t) & (t >= 0) & (t <= D - 1) & (x - t >= 0)
+    if t.shape[-2:] != (h, w) or not bool(valid.any()):
+        return volume.sum() * 0.0
+    t = torch.where(valid, t, torch.zeros_like(t))
+    low = t.floor().clamp(max=D - 2)
+    frac = t - low
+    log_p = torch.log_softmax(volume.float() * temperature, dim=1)
+    low_i = low.long()
+    nll = -((1 - frac) * log_p.gather(1, low_i) + frac * log_p.gather(1, low_i + 1))
+    return nll[valid].mean()

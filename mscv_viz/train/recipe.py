@@ -30,7 +30,7 @@ class TrainConfig:
     loss_lambda: float = 0.5  # discontinuity-mask weight (0 = the paper's baseline row)
     loss_tau: float = 1.0
     ignore_out_of_view: bool = False  # no loss where x - d_gt < 0 (unmatchable: beyond the right image)
-    precision: str = "bf16"  # "bf16" autocast or "fp32"
+    precision: str = "auto"  # "bf16" autocast, "fp32", or "auto": bf16 where the CPU has fast bf16 (or on CUDA)
     num_workers: int = 1  # data-loader worker processes (procedural data is generated there)
     init_from: str = ""  # checkpoint whose weights start the run (e.g. Scene Flow weights for KITTI fine-tuning)
     seed: int = 0
@@ -42,6 +42,14 @@ class TrainConfig:
     teacher: str = ""  # checkpoint whose disparity is the target instead of the ground truth (distillation)
     frozen_norm: bool = False  # BatchNorm keeps its running statistics (eval mode); its scale and shift still train
     threads: int = 0  # torch threads per process; 0 = all cores / processes
+    # Real pairs without ground truth (self-supervision), mixed into `data`: each "LAYOUT:ROOT"
+    # with LAYOUT a dataset of mscv_viz.datasets, or a pairs.csv manifest path alone.
+    unlabeled: tuple[str, ...] = ()
+    real_fraction: float = 0.5  # share of training items drawn from `unlabeled` (when given)
+    proxy_weight: float = 1.0  # real items: smooth-L1 to the left-right consistent SGBM proxy label
+    photometric_weight: float = 1.0  # real items: SSIM + L1 of the right view warped by the prediction
+    smoothness_weight: float = 0.05  # real items: edge-aware smoothness of the prediction
+    volume_loss_weight: float = 0.0  # cross-entropy of corr_s2 (+ half of corr_s4) alone against the target
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -55,6 +63,8 @@ class TrainConfig:
                 raise ValueError(f"unknown training config key {k!r}")
             if k == "lr_milestones":
                 v = tuple(tuple(p) for p in v)
+            elif k == "unlabeled":
+                v = tuple(v)
             elif k in ("model_overrides", "procedural"):
                 v = dict(v)
             elif isinstance(v, list):
@@ -84,6 +94,25 @@ RECIPES: dict[str, TrainConfig] = {
     # the right image's edge.
     "synthetic-cpu": TrainConfig(
         procedural={"low_texture_prob": 0.3, "wide_prob": 0.1}, ignore_out_of_view=True, lr=2e-4
+    ),
+    # (a') the learned half trained on real images too: procedural scenes with their ground truth
+    # (half the items) and real rectified pairs without it (the other half: SGBM proxy labels
+    # where left-right consistent, photometric SSIM + L1 through the left-right check, edge-aware
+    # smoothness), every correlation volume supervised by itself (volume_loss_weight). Give the
+    # real pairs with --unlabeled; starts from the shipped GroupNorm weights.
+    "real-mix-cpu": TrainConfig(
+        name="real-mix-cpu",
+        procedural={"low_texture_prob": 0.3, "wide_prob": 0.1},
+        ignore_out_of_view=True,
+        steps=3000,
+        batch_size=6,
+        crop=(128, 320),
+        lr=1e-4,
+        lr_warmup_steps=50,
+        loss="smooth_l1",
+        real_fraction=0.5,
+        volume_loss_weight=0.5,
+        validate_every=500,
     ),
     # (b) the paper's Scene Flow pre-training: batch 4, Adam 1e-4, 500k iterations.
     "sceneflow": replace(

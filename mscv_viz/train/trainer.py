@@ -75,8 +75,34 @@ def _worker_init(_: int) -> None:
     torch.set_num_threads(1)
 
 
-def build_training_data(cfg: TrainConfig):
-    """The map-style dataset a config trains on."""
+def build_training_data(cfg: TrainConfig, cache_dir: Path | None = None):
+    """The map-style dataset a config trains on, and whether it is finite (shuffled per epoch).
+
+    With cfg.unlabeled, real pairs without ground truth are mixed in (MixedCrops); their proxy
+    labels are cached under `cache_dir`."""
+    labelled, finite = _labelled_data(cfg)
+    if not cfg.unlabeled:
+        return labelled, finite
+    from mscv_viz.train.data import MixedCrops, UnlabeledCrops
+
+    unlabeled = UnlabeledCrops([open_unlabeled(spec) for spec in cfg.unlabeled], cfg.crop, cfg.seed, cache_dir)
+    return MixedCrops(labelled, unlabeled, cfg.real_fraction), finite
+
+
+def open_unlabeled(spec: str):
+    """A dataset of pairs from "LAYOUT:ROOT" (LAYOUT one of datasets.DATASET_NAMES) or a manifest path."""
+    from mscv_viz.datasets import DATASET_NAMES, open_dataset
+
+    layout, sep, root = spec.partition(":")
+    if sep and layout in DATASET_NAMES:
+        return open_dataset(layout, root)
+    path = Path(spec)
+    if path.is_dir() and (path / "pairs.csv").is_file():
+        path = path / "pairs.csv"
+    return open_dataset("pairs", path)
+
+
+def _labelled_data(cfg: TrainConfig):
     from mscv_viz.train.data import ProceduralCrops, RealStereoCrops
 
     if cfg.data == "procedural":
@@ -153,6 +179,70 @@ def compute_loss(
     return mscv_loss(pred, gt, mask, tau=cfg.loss_tau, lam=cfg.loss_lambda), "paper"
 
 
+def training_loss(
+    cfg: TrainConfig, step: int, out, left: torch.Tensor, right: torch.Tensor, target: torch.Tensor, real: torch.Tensor
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The whole objective of one batch and its terms (for logging).
+
+    Labelled items (real == 0): `compute_loss` against their ground truth. Real items without
+    ground truth (real == 1): proxy_weight * smooth-L1 to their proxy label + photometric_weight *
+    SSIM + L1 of the right view warped by the prediction, over the pixels that pass the
+    left-right check (`self_supervised_valid`) + smoothness_weight * edge-aware smoothness. Each
+    part is weighted by its share of the batch. With volume_loss_weight, every item with a
+    target also trains corr_s2 (and corr_s4 at half weight) by itself (`volume_matching_loss`).
+    """
+    from mscv_viz.ops.loss import volume_matching_loss
+    from mscv_viz.ops.photometric import edge_aware_smoothness, photometric_loss
+
+    pred = out.disparity.float()
+    is_real = real > 0.5
+    B, n_real = pred.shape[0], int(is_real.sum())
+    total, terms = pred.sum() * 0.0, {}
+    if n_real < B:
+        lab = ~is_real
+        loss, name = compute_loss(cfg, step, pred[lab], target[lab])
+        total = total + (B - n_real) / B * loss
+        terms[f"loss/{name}"] = float(loss.detach())
+    if n_real:
+        p, l, r = pred[is_real], left[is_real].float(), right[is_real].float()
+        valid = self_supervised_valid(out.stages, is_real, p)
+        photometric = photometric_loss(l, r, p, valid)
+        smooth = edge_aware_smoothness(p, l)
+        proxy = smooth_l1_loss(p, target[is_real])
+        real_loss = cfg.proxy_weight * proxy + cfg.photometric_weight * photometric + cfg.smoothness_weight * smooth
+        total = total + n_real / B * real_loss
+        terms.update({"loss/proxy": float(proxy.detach()), "loss/photometric": float(photometric.detach()),
+                      "loss/smoothness": float(smooth.detach())})  # fmt: skip
+    stages = out.stages
+    if cfg.volume_loss_weight and stages is not None and stages.corr_s2 is not None:
+        volume = volume_matching_loss(stages.corr_s2, target, 2) + 0.5 * volume_matching_loss(stages.corr_s4, target, 4)
+        total = total + cfg.volume_loss_weight * volume
+        terms["loss/volume"] = float(volume.detach())
+    return total, terms
+
+
+def self_supervised_valid(stages, rows: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """(n, 1, H, W) bool: pixels of the selected batch items whose photometric error counts.
+
+    With the soft-argmin head, the left-right check the model runs at inference, on its own
+    training logits (detached): the right view's disparity from the same logits must agree
+    within 1 px at 1/2 resolution and the match must fall inside the right image. Otherwise
+    (regression head) the prediction's own geometry decides (`visible_in_right`).
+    """
+    from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
+    from mscv_viz.ops.photometric import visible_in_right
+
+    if stages is None or stages.logits_s2 is None:
+        return visible_in_right(disparity.detach())
+    with torch.no_grad():
+        logits = stages.logits_s2[rows].float()
+        left = stages.disparity_s2[rows][:, 0].float()
+        right = soft_argmin_rows(right_view_logits(logits))
+        ok = left_right_consistent(left, right, 1.0)
+        ok = ok.repeat_interleave(2, dim=1).repeat_interleave(2, dim=2).unsqueeze(1)
+        return ok[..., : disparity.shape[-2], : disparity.shape[-1]]
+
+
 def train(
     cfg: TrainConfig,
     out_dir: str | Path,
@@ -206,7 +296,7 @@ def train(
         teacher = teacher.eval().requires_grad_(False).to(memory_format=torch.channels_last)
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
-    dataset, shuffle = build_training_data(cfg)
+    dataset, shuffle = build_training_data(cfg, out_dir / "proxy-cache")
     sampler = StepSampler(len(dataset), rank, world, start * cfg.batch_size, cfg.seed, shuffle)
     loader = DataLoader(
         dataset,
@@ -231,7 +321,7 @@ def train(
         from tqdm import tqdm
 
         bar = tqdm(total=end, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True)
-    use_bf16 = cfg.precision == "bf16"
+    use_bf16 = training_uses_bf16(cfg, device)
     _train_mode(net, cfg)
     step, t_last, data_wait = start, time.perf_counter(), 0.0
     batches = iter(loader)
@@ -256,6 +346,7 @@ def train(
         lr = learning_rate(cfg, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
+        real = batch["real"].to(device) if "real" in batch else torch.zeros(left.shape[0], device=device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
             if teacher is not None:  # distillation: the teacher's disparity on every pixel is the target
                 with torch.no_grad():
@@ -264,8 +355,10 @@ def train(
                 gt = batch["disparity"].to(device)
                 if cfg.ignore_out_of_view:
                     gt = out_of_view_as_invalid(gt)
-            pred = net(left, right).disparity
-        loss, loss_name = compute_loss(cfg, step, pred.float(), gt)
+            needs_stages = bool(cfg.volume_loss_weight) or bool(real.any())
+            out = net(left, right, return_stages=needs_stages)
+            pred = out.disparity
+        loss, terms = training_loss(cfg, step, out, left, right, gt, real)
         loss_value = float(loss.detach())
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -299,7 +392,8 @@ def train(
                 recorder.log_scalars(
                     step,
                     {
-                        f"loss/{loss_name}": loss_value,
+                        "loss/total": loss_value,
+                        **terms,
                         "train/epe": epe,
                         "train/d1": d1,
                         "lr": lr,
@@ -338,6 +432,15 @@ def train(
     return last
 
 
+def training_uses_bf16(cfg: TrainConfig, device: torch.device) -> bool:
+    """bf16 autocast for cfg.precision "bf16", and for "auto" on CUDA or a CPU with fast bf16."""
+    from mscv_viz.ops.hardware import bf16_supported
+
+    if cfg.precision == "auto":
+        return device.type == "cuda" or (device.type == "cpu" and bf16_supported())
+    return cfg.precision == "bf16"
+
+
 def _train_mode(net: torch.nn.Module, cfg: TrainConfig) -> None:
     """Training mode; with cfg.frozen_norm every BatchNorm stays in eval mode (normalises with its
     running statistics and leaves them as they are) while its affine parameters keep training."""
@@ -362,11 +465,16 @@ def weights_digest(model: torch.nn.Module) -> str:
 
 def _provenance(cfg: TrainConfig, step: int, wall: float) -> dict:
     import platform
+    import sys
 
+    labelled = cfg.data if cfg.data != "procedural" else "procedural scenes (mscv_viz.train.procedural)"
+    data = labelled + ", no real pairs"
+    if cfg.unlabeled:
+        data = (f"{1 - cfg.real_fraction:.0%} {labelled} with ground truth, {cfg.real_fraction:.0%} real pairs "
+                f"without it ({', '.join(cfg.unlabeled)}): SGBM proxy labels, photometric, smoothness")  # fmt: skip
     return {
-        "data": cfg.data
-        if cfg.data != "procedural"
-        else "procedural scenes (mscv_viz.train.procedural), no real pairs",
+        "data": data,
+        "command": " ".join(sys.argv),
         "recipe": cfg.name,
         "steps": step,
         "batch_size": cfg.batch_size,
@@ -389,7 +497,8 @@ def _validate(model: MSCVNet, cfg: TrainConfig, step: int, recorder, out_dir: Pa
     from mscv_viz.inference import predict
 
     def method(left, right):
-        return predict(left, right, model=model, precision="bf16" if cfg.precision == "bf16" else "fp32")
+        bf16 = training_uses_bf16(cfg, next(model.parameters()).device)
+        return predict(left, right, model=model, precision="bf16" if bf16 else "fp32")
 
     scores, values = [], {}
     for label, name, dataset in discover_datasets(root):

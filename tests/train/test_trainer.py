@@ -211,3 +211,76 @@ def test_a_student_learns_its_teachers_disparity(tmp_path):
     target = disparity(teacher)
     before, after, without = ((disparity(p) - target).abs().mean() for p in (student0, distilled, control))
     assert after < before and after < 0.6 * without, (before, after, without)  # measured 0.94, 0.78, 1.56
+
+
+SAMPLE = REPO / "mscv_viz" / "samples" / "kitti2015" / "training"
+
+
+def _unlabeled_manifest(tmp_path: Path) -> Path:
+    """Two real pairs without ground truth: crops of the bundled KITTI pair, in a pairs.csv."""
+    import cv2
+
+    rows = ["left,right"]
+    for k, x in enumerate((300, 700)):
+        for view, sub in (("left", "image_2"), ("right", "image_3")):
+            image = cv2.imread(str(SAMPLE / sub / "000000_10.png"))[150:246, x : x + 320]
+            cv2.imwrite(str(tmp_path / f"{k}_{view}.png"), image)
+        rows.append(f"{k}_left.png,{k}_right.png")
+    (tmp_path / "pairs.csv").write_text("\n".join(rows) + "\n")
+    return tmp_path / "pairs.csv"
+
+
+def test_mixed_crops_are_a_pure_function_of_the_index(tmp_path):
+    from mscv_viz.train.data import MixedCrops, ProceduralCrops, UnlabeledCrops
+    from mscv_viz.train.trainer import open_unlabeled
+
+    real = UnlabeledCrops([open_unlabeled(str(_unlabeled_manifest(tmp_path)))], (32, 64), 0, tmp_path / "cache")
+    mixed = MixedCrops(ProceduralCrops((32, 64)), real, 0.5)
+    flags = [mixed.is_real(i) for i in range(400)]
+    assert 0.4 < sum(flags) / 400 < 0.6
+    i = flags.index(True)
+    a, b = mixed[i], mixed[i]
+    assert float(a["real"]) == 1.0 and torch.equal(a["left"], b["left"])
+    assert torch.equal(torch.isnan(a["disparity"]), torch.isnan(b["disparity"]))
+    assert len(list((tmp_path / "cache").glob("proxy-*.npy"))) == 1  # cached once per pair seen
+    assert float(mixed[flags.index(False)]["real"]) == 0.0
+    with pytest.raises(ValueError, match="real_fraction"):
+        MixedCrops(ProceduralCrops((32, 64)), real, 0.0)
+
+
+def test_training_loss_has_every_term_and_trains_the_features():
+    from mscv_viz.model.mscvnet import MSCVNet
+    from mscv_viz.train.trainer import training_loss
+
+    cfg = replace(TINY, volume_loss_weight=0.5)
+    model = MSCVNet(replace(RECIPE_MODEL, max_disp=32)).train()
+    torch.manual_seed(0)
+    left, right = torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64)
+    target = torch.full((2, 1, 32, 64), 6.0)
+    target[1, :, :, :20] = float("nan")  # a proxy label with holes
+    out = model(left, right, return_stages=True)
+    loss, terms = training_loss(cfg, 10, out, left, right, target, torch.tensor([0.0, 1.0]))
+    assert {"loss/paper", "loss/proxy", "loss/photometric", "loss/smoothness", "loss/volume"} <= set(terms)
+    loss.backward()
+    unet = [p.grad for n, p in model.named_parameters() if n.startswith("features.")]
+    assert all(g is not None for g in unet) and sum(float(g.abs().sum()) for g in unet) > 0
+
+
+RECIPE_MODEL = replace(
+    __import__("mscv_viz.config", fromlist=["preset"]).preset("mscvnet-fast"),
+    feature_channels=(8, 8, 8, 8), guidance_channels=(32, 8, 8, 8), hourglass_channels=(8, 8, 8, 8),
+)  # fmt: skip
+
+
+def test_a_run_with_real_pairs_records_its_data_mix(tmp_path):
+    manifest = _unlabeled_manifest(tmp_path)
+    cfg = replace(
+        TINY, unlabeled=(str(manifest),), real_fraction=0.5, volume_loss_weight=0.5, model_preset="mscvnet-fast"
+    )
+    last = train(cfg, tmp_path / "run", progress=False, steps=3)
+    payload = read_checkpoint(last)
+    prov = payload["provenance"]
+    assert prov["steps"] == 3 and "real pairs without it" in prov["data"] and str(manifest) in prov["data"]
+    assert "command" in prov and prov["wall_s"] > 0
+    assert list(payload["training"]["train_config"]["unlabeled"]) == [str(manifest)]
+    assert list((tmp_path / "run" / "proxy-cache").glob("proxy-*.npy"))
