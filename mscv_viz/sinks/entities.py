@@ -21,10 +21,10 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `volumes/<name>` | Tensor (uint8) + AnyValues | (disparity, height, width) with value range; AnyValues: |
 |  |  | offset, scale (value = offset + scale * q), stride, polarity |
 | `wta/<name>` | DepthImage | winner-take-all disparity of one volume alone, full-res pixels |
-| `epipolar/<name>` | EncodedImage (PNG) | one row, disparity x width: WTA white, truth green, pred red |
+| `epipolar/<name>` | Image (raw RGB) | one row, disparity x width: WTA white, truth green, pred red |
 | `features/<name>` | EncodedImage (JPEG) | PCA-to-RGB of FEATURE_STAGES |
-| `mask/loss_weight` | EncodedImage (PNG) | 1 - lambda * mask over pixels with ground truth |
-| `errors/kitti` | EncodedImage (PNG) | KITTI devkit error map |
+| `mask/loss_weight` | Image (raw RGB) | 1 - lambda * mask over pixels with ground truth |
+| `errors/kitti` | Image (raw RGB) | KITTI devkit error map |
 | `metrics` | AnyValues | epe, d1_all, bad_1/2/3, the dataset's own metrics, mask_pixels |
 | `metrics/table` | TextDocument (markdown) | the same, with each volume's WTA scores |
 | `curves/pixel_<i>/<name>` | LineStrips2D | cost of one volume over disparity at pixel i (own lane) |

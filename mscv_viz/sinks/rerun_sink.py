@@ -238,9 +238,10 @@ class RerunSink:
     """Logs frames to one RecordingStream, teed to an .rrd file and/or a gRPC server URL.
 
     The blueprint is built from the first frame (its volumes, features and curve pixels). Compact
-    encodings keep a KITTI pair under 60 MB: volumes uint8, inputs and diagnostic maps PNG, PCA
-    features JPEG, disparities float16, clouds voxel-down-sampled to `cloud_voxel_m` (0: every
-    point; the Viser scene and PLY export keep every point regardless).
+    encodings keep a KITTI pair under 60 MB: volumes uint8, inputs and diagnostic maps raw RGB (the
+    .rrd compresses them about as well as PNG would, without the encoding time), PCA features JPEG,
+    disparities float16, clouds voxel-down-sampled to `cloud_voxel_m` (0: every point; the Viser
+    scene and PLY export keep every point regardless).
     """
 
     def __init__(
@@ -259,7 +260,6 @@ class RerunSink:
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()))
         self.tmp: Path | None = None
         self.blueprint: rrb.Blueprint | None = None
-        self.frames_logged = 0
 
     def _start(self, frame: FrameDiagnostics) -> None:
         self.blueprint = build_blueprint(frame)
@@ -371,10 +371,6 @@ class RerunSink:
             )
         for i, c in enumerate(frame.curves):
             _curve_plot(rec, E.curves(i), c)
-        self.frames_logged += 1
-
-    def flush(self) -> None:
-        self.rec.flush()
 
     def finish_file(self) -> Path | None:
         """Finalise the .rrd and rename it into place; a gRPC sink keeps streaming."""
@@ -402,12 +398,6 @@ class RerunSink:
             if self.tmp is not None:
                 self.tmp.unlink(missing_ok=True)
                 self.tmp = None
-
-    def close(self) -> None:
-        if self.tmp is not None:
-            self.finish_file()
-        self.rec.flush()
-        self.rec.disconnect()
 
 
 # --- Serving ---------------------------------------------------------------------------------
