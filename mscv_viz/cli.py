@@ -255,6 +255,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _config_flags(p, ("real_fraction", "proxy_weight", "photometric_weight", "smoothness_weight", "volume_loss_weight"))
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser(
+        "adapt",
+        help="adapt a checkpoint to your own pairs without ground truth (self-supervised), with a before/after report",
+    )
+    p.add_argument(
+        "pairs",
+        nargs="+",
+        metavar="[LAYOUT:]ROOT",
+        help="your rectified pairs: a pairs.csv manifest (left,right per row) or its folder, or LAYOUT:ROOT with "
+        "LAYOUT kitti2015 / kitti2012 / sceneflow / middlebury2014 (ground truth, where present, is only scored)",
+    )
+    p.add_argument("--out", required=True, type=Path, help="run folder: last.pt (the adapted weights), report.md")
+    p.add_argument("--weights", default=None, help="checkpoint to adapt; default: the shipped weights")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted adaptation from OUT/last.pt")
+    p.add_argument("--steps", type=int, default=None, help="optimizer steps (default 300)")
+    p.add_argument("--batch-size", type=int, default=None, help="crops per step (default 4)")
+    p.add_argument("--crop", type=_size, default=None, help="crop HxW, multiples of 16 (default 128x320)")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 5e-5)")
+    p.add_argument("--report-limit", type=int, default=None, help="score only the first N pairs before/after")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
@@ -511,6 +532,21 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_adapt(args) -> int:
+    from mscv_viz.inference import weights_path
+    from mscv_viz.train.adapt import adapt
+
+    weights = weights_path(args.weights)
+    if weights == "untrained":
+        raise InputError("adapt needs a trained checkpoint to start from (--weights PATH)")
+    path = adapt(
+        weights, tuple(args.pairs), args.out, resume=args.resume, progress=not args.no_progress,
+        report_limit=args.report_limit, steps=args.steps, batch_size=args.batch_size, crop=args.crop, lr=args.lr,
+    )  # fmt: skip
+    log.info("adapted weights: %s (view them: python app.py --weights %s)", path, path)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from mscv_viz.bench import bench
     from mscv_viz.io.atomic import atomic_write
@@ -559,6 +595,7 @@ COMMANDS = {
     "stages": cmd_stages,
     "eval": cmd_eval,
     "train": cmd_train,
+    "adapt": cmd_adapt,
 }
 
 

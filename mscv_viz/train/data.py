@@ -61,20 +61,21 @@ class RealStereoCrops(Dataset):
 class ProceduralCrops(Dataset):
     """Procedural scenes (mscv_viz.train.procedural) of the crop size; index i uses seed + i."""
 
-    def __init__(self, crop: tuple[int, int], seed: int = 0, config=None):
+    def __init__(self, crop: tuple[int, int], seed: int = 0, config=None, device: str = "cpu"):
         from mscv_viz.train.procedural import ProceduralStereoConfig, generate_batch
 
         self._generate = generate_batch
         self.config = config or ProceduralStereoConfig(height=crop[0], width=crop[1], occlusion=False)
-        self.seed = seed
+        self.seed, self.device = seed, device  # device: where scenes are drawn (cuda: in the main process)
 
     def __len__(self) -> int:
         return VIRTUAL_LENGTH
 
     def __getitem__(self, index: int) -> dict:
         gen = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
-        batch = self._generate(1, gen, self.config)
-        out = {k: batch[k][0] for k in ("left", "right", "disparity", "disparity_right")}
+        batch = self._generate(1, int(torch.randint(0, 2**62, (1,), generator=gen)), self.config, self.device)
+        # Items collate on the CPU with the real pairs' crops; the trainer moves the batch.
+        out = {k: batch[k][0].cpu() for k in ("left", "right", "disparity", "disparity_right")}
         if float(torch.rand((), generator=gen)) < 0.5:  # vertical flip, as the paper augments
             out = {k: v.flip(-2) for k, v in out.items()}
         out.pop("disparity_right")

@@ -10,7 +10,9 @@ class TrainConfig:
     """One training run. `mscv train` maps its flags onto these fields."""
 
     name: str = "synthetic-cpu"
-    data: str = "procedural"  # "procedural", "sceneflow", "kitti" (2012 + 2015 combined), "kitti2015", "kitti2012"
+    # "procedural", "sceneflow", "kitti" (2012 + 2015 combined), "kitti2015", "kitti2012", or "none"
+    # (only the `unlabeled` real pairs: self-supervised adaptation)
+    data: str = "procedural"
     data_roots: tuple[str, ...] = ()  # dataset root folders (one per dataset for "kitti")
     model_preset: str = "mscvnet-fast"  # a name from mscv_viz.config.PRESETS
     model_overrides: dict = field(default_factory=dict)  # MSCVConfig fields replaced on the preset (tests shrink it)
@@ -32,6 +34,7 @@ class TrainConfig:
     ignore_out_of_view: bool = False  # no loss where x - d_gt < 0 (unmatchable: beyond the right image)
     precision: str = "auto"  # "bf16" autocast, "fp32", or "auto": bf16 where the CPU has fast bf16 (or on CUDA)
     num_workers: int = 1  # data-loader worker processes (procedural data is generated there)
+    procedural_device: str = "cpu"  # where procedural scenes are drawn; "cuda" needs num_workers = 0
     init_from: str = ""  # checkpoint whose weights start the run (e.g. Scene Flow weights for KITTI fine-tuning)
     seed: int = 0
     checkpoint_every: int = 200  # steps

@@ -24,7 +24,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 
 from mscv_viz.config import preset
-from mscv_viz.errors import CheckpointError
+from mscv_viz.errors import CheckpointError, InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.ops.discontinuity import discontinuity_mask
@@ -80,12 +80,18 @@ def build_training_data(cfg: TrainConfig, cache_dir: Path | None = None):
 
     With cfg.unlabeled, real pairs without ground truth are mixed in (MixedCrops); their proxy
     labels are cached under `cache_dir`."""
-    labelled, finite = _labelled_data(cfg)
-    if not cfg.unlabeled:
-        return labelled, finite
     from mscv_viz.train.data import MixedCrops, UnlabeledCrops
 
-    unlabeled = UnlabeledCrops([open_unlabeled(spec) for spec in cfg.unlabeled], cfg.crop, cfg.seed, cache_dir)
+    if cfg.data == "none" and not cfg.unlabeled:
+        raise InputError("data 'none' trains on real pairs without ground truth only: give unlabeled pairs")
+    unlabeled = None
+    if cfg.unlabeled:
+        unlabeled = UnlabeledCrops([open_unlabeled(spec) for spec in cfg.unlabeled], cfg.crop, cfg.seed, cache_dir)
+    if cfg.data == "none":  # adaptation: the real pairs alone, shuffled per epoch
+        return unlabeled, True
+    labelled, finite = _labelled_data(cfg)
+    if unlabeled is None:
+        return labelled, finite
     return MixedCrops(labelled, unlabeled, cfg.real_fraction), finite
 
 
@@ -118,7 +124,9 @@ def _labelled_data(cfg: TrainConfig):
         # Numbers from the command line arrive as floats: give int and bool fields their type.
         fields = {k: type(known[k].default)(v) for k, v in cfg.procedural.items()}
         config = ProceduralStereoConfig(**{"height": cfg.crop[0], "width": cfg.crop[1], "occlusion": False, **fields})
-        return ProceduralCrops(cfg.crop, cfg.seed, config), False
+        if cfg.procedural_device != "cpu" and cfg.num_workers:
+            raise InputError(f"procedural_device {cfg.procedural_device!r} draws in the main process: set num_workers 0")
+        return ProceduralCrops(cfg.crop, cfg.seed, config, cfg.procedural_device), False
     from mscv_viz.datasets import open_dataset
 
     names = {
@@ -250,13 +258,15 @@ def train(
     progress: bool = True,
     stop_after: int | None = None,
     steps: int | None = None,
+    time_limit_s: float | None = None,
 ) -> Path:
     """Train per `cfg`, writing `out_dir/last.pt` (and `best.pt` by validation). Returns last.pt.
 
     resume: continue from `out_dir/last.pt` if it exists; the checkpoint's training config is
     used as it was, so the run continues exactly. steps: a new total number of steps (e.g. to
     train longer on resume; with the cosine schedule this reshapes the remaining decay).
-    stop_after: stop after this many steps of this invocation.
+    stop_after: stop after this many steps of this invocation. time_limit_s: stop (with a
+    checkpoint) once this invocation has trained this many seconds (`scripts/gpu_train.py`).
     """
     out_dir = Path(out_dir)
     rank, world, device = _setup_distributed()
@@ -337,7 +347,13 @@ def train(
         }
         save_checkpoint(path, model, provenance=_provenance(cfg, step, wall), training=training)
 
+    t_start = time.perf_counter()
     while step < end:
+        if time_limit_s is not None and time.perf_counter() - t_start > time_limit_s:
+            log.info("time limit of %.0f s reached at step %d", time_limit_s, step)
+            if rank == 0:
+                save(last)
+            break
         t0 = time.perf_counter()
         batch = next(batches)
         data_wait += time.perf_counter() - t0

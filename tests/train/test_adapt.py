@@ -1,0 +1,43 @@
+"""`mscv adapt`: a checkpoint adapted to pairs without ground truth, resumable, with its report."""
+
+import json
+from pathlib import Path
+
+import torch
+
+from mscv_viz.cli import main
+from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint
+
+from .test_trainer import _unlabeled_manifest
+
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED = REPO / "mscv_viz" / "weights" / "mscvnet.pt"
+
+
+def test_adapt_writes_weights_that_load_and_a_before_after_report(tmp_path, capsys):
+    manifest = _unlabeled_manifest(tmp_path)
+    out = tmp_path / "adapted"
+    args = ["adapt", str(manifest), "--out", str(out), "--weights", str(SHIPPED), "--steps", "2",
+            "--batch-size", "2", "--crop", "64x192", "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert len(report["before"]) == len(report["after"]) == 2
+    assert all(0 < r["photometric"] < 1 for r in report["before"] + report["after"])
+    assert "photometric before" in capsys.readouterr().out
+    payload = read_checkpoint(out / "last.pt")
+    assert payload["training"]["step"] == 2 and payload["training"]["train_config"]["data"] == "none"
+    assert payload["training"]["train_config"]["frozen_norm"]  # the shipped BatchNorm statistics are kept
+    model, _ = model_from_checkpoint(out / "last.pt")  # loads like any checkpoint (the viewer's --weights)
+    shipped, _ = model_from_checkpoint(SHIPPED)
+    assert list(model.state_dict()) == list(shipped.state_dict())
+    changed = [k for k, v in model.state_dict().items() if not torch.equal(v, shipped.state_dict()[k].float())]
+    assert changed and not any("running_mean" in k for k in changed)
+    # Resume continues the same run to a new total.
+    assert main(args[:-3] + ["--steps", "3", "--resume", "--no-progress"]) == 0
+    assert read_checkpoint(out / "last.pt")["training"]["step"] == 3
+
+
+def test_adapt_refuses_untrained_weights(tmp_path, capsys):
+    manifest = _unlabeled_manifest(tmp_path)
+    assert main(["adapt", str(manifest), "--out", str(tmp_path / "o"), "--weights", "untrained"]) == 2
+    assert "trained checkpoint" in capsys.readouterr().err
