@@ -125,7 +125,7 @@ def _labelled_data(cfg: TrainConfig):
         fields = {k: type(known[k].default)(v) for k, v in cfg.procedural.items()}
         config = ProceduralStereoConfig(**{"height": cfg.crop[0], "width": cfg.crop[1], "occlusion": False, **fields})
         if cfg.procedural_device != "cpu" and cfg.num_workers:
-            raise InputError(f"procedural_device {cfg.procedural_device!r} draws in the main process: set num_workers 0")
+            raise InputError(f"procedural_device {cfg.procedural_device!r} draws in the main process: num_workers 0")
         return ProceduralCrops(cfg.crop, cfg.seed, config, cfg.procedural_device), False
     from mscv_viz.datasets import open_dataset
 
