@@ -131,7 +131,7 @@ class OnnxPredictor:
         return outputs[0][0, 0], (outputs[1][0, 0].astype(bool) if len(outputs) > 1 else None)
 
     def __call__(self, left: np.ndarray, right: np.ndarray, fill: bool = True) -> np.ndarray:
-        from mscv_viz.metrics.interpolation import apply_consistency
+        from mscv_viz.ops.hole_filling import apply_consistency
 
         return apply_consistency(*self.raw(left, right), fill)
 
@@ -142,7 +142,7 @@ def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np
     fraction of final (filled) disparities within 0.05 px. A verdict can flip where the two
     views' disparities differ by almost exactly the threshold; its filled value then differs."""
     from mscv_viz.inference import disparity_to_numpy, run_model
-    from mscv_viz.metrics.interpolation import apply_consistency
+    from mscv_viz.ops.hole_filling import apply_consistency
 
     d_onnx, c_onnx = predictor.raw(left, right)
     out = run_model(model, left, right, precision="fp32")

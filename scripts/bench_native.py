@@ -20,13 +20,13 @@ import torch
 
 from mscv_viz.bench import load_bench_pair
 from mscv_viz.inference import GROUP_NORM, load_model, predict
-from mscv_viz.metrics.interpolation import fill_inconsistent
 from mscv_viz.model.blocks import ConvReLU
 from mscv_viz.model.stages import Stages
 from mscv_viz.ops import native
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.correlation import correlation_volume
 from mscv_viz.ops.hardware import keep_freed_memory
+from mscv_viz.ops.hole_filling import fill_inconsistent
 
 CL = torch.channels_last
 

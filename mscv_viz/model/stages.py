@@ -54,6 +54,6 @@ class MSCVOutput:
 
     disparity: torch.Tensor  # (B, 1, H, W) pixels of the full-resolution input, every pixel
     # (B, 1, H, W) bool: passed the left-right check (config.lr_check_px > 0, eval mode only);
-    # the API's predict() fills the others (metrics.interpolation.fill_inconsistent)
+    # the API's predict() fills the others (ops.hole_filling.fill_inconsistent)
     consistent: torch.Tensor | None = None
     stages: Stages | None = None

@@ -4,7 +4,7 @@ The soft-argmin head scores every left pixel x against right pixel x - d. Read a
 diagonal, the same scores rank, for each right pixel x', the left pixels x' + d: the right view's
 disparity costs nothing but one more softmax over the volume. A left pixel whose disparity sends
 it to a right pixel that disagrees (|d_left(x) - d_right(x - d_left(x))| > threshold), or out of
-the right image, is occluded, out of view or mismatched; `metrics.interpolation.fill_inconsistent`
+the right image, is occluded, out of view or mismatched; `ops.hole_filling.fill_inconsistent`
 replaces it with the KITTI devkit's background interpolation (the smaller of the nearest
 consistent disparities to its left and right in the row), as SGM's holes are filled before scoring.
 """

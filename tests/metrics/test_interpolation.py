@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from mscv_viz.metrics.interpolation import density, fill_inconsistent, fill_prediction, kitti_interpolate
+from mscv_viz.metrics.interpolation import density, fill_prediction, kitti_interpolate
+from mscv_viz.ops.hole_filling import fill_inconsistent
 
 N = np.nan
 

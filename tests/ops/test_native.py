@@ -243,7 +243,7 @@ def test_correlation_matches_the_loop_reference(D):
 
 @pytest.mark.parametrize("case", ["random", "empty rows", "none consistent", "negative"])
 def test_fill_inconsistent_is_bit_identical(case, monkeypatch):
-    from mscv_viz.metrics.interpolation import fill_inconsistent
+    from mscv_viz.ops.hole_filling import fill_inconsistent
 
     rng = np.random.default_rng(3)
     disparity = rng.uniform(0, 80, (37, 53)).astype(np.float32)
