@@ -39,8 +39,8 @@ def _file(tmp_path: Path, text: str, name: str = "calib.txt") -> Path:
     return tmp_path / name
 
 
-def test_kitti2015_cam_to_cam(shared_data):
-    path = shared_data / "kitti2015" / "training" / "calib_cam_to_cam" / "000000.txt"
+def test_kitti2015_cam_to_cam(kitti_sample):
+    path = kitti_sample / "training" / "calib_cam_to_cam" / "000000.txt"
     calib = read_kitti_cam_to_cam(path)
     assert calib.focal_px == pytest.approx(721.5377)
     assert (calib.cx_px, calib.cy_px) == pytest.approx((609.5593, 172.854))

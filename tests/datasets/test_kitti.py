@@ -6,8 +6,8 @@ from mscv_viz.errors import DatasetLayoutError, InputError
 from tests.datasets.conftest import write_gray, write_rgb
 
 
-def test_kitti2015_shared_sample(shared_data, assert_gt_aligns):
-    ds = KittiDataset(shared_data / "kitti2015")
+def test_kitti2015_sample(sample_data, assert_gt_aligns):
+    ds = KittiDataset(sample_data / "kitti2015")
     assert ds.name == "kitti2015" and len(ds) == 2 and ds.names == ["000000_10", "000001_10"]
     first = ds[0]
     assert first.name == "kitti2015/training/000000_10" and first.left.shape == (375, 1242, 3)
@@ -19,27 +19,28 @@ def test_kitti2015_shared_sample(shared_data, assert_gt_aligns):
     depth = first.calib.focal_px * first.calib.baseline_m / first.disparity
     assert 9.5 < np.nanmedian(depth) < 12
     assert_gt_aligns(first)
-    second = ds["000001_10"]
-    assert second.disparity is not None and second.disparity_noc is None and second.calib is None
+    second = ds["000001_10"]  # another size, occ only, no calibration
+    assert second.left.shape == (370, 1224, 3) and second.disparity_noc is None and second.calib is None
+    assert_gt_aligns(second)
 
 
-def test_split_folder_as_root(shared_data):
-    assert KittiDataset(shared_data / "kitti2015" / "training").names == ["000000_10", "000001_10"]
+def test_split_folder_as_root(sample_data):
+    assert KittiDataset(sample_data / "kitti2015" / "training").names == ["000000_10", "000001_10"]
 
 
-def test_kitti2012_shared_sample(shared_data, assert_gt_aligns):
-    ds = KittiDataset(shared_data / "kitti2012", version=2012)
+def test_kitti2012_sample(sample_data, assert_gt_aligns):
+    ds = KittiDataset(sample_data / "kitti2012", version=2012)
     assert ds.name == "kitti2012" and len(ds) == 2
     sample = ds[1]
     assert sample.left.shape == (370, 1226, 3) and sample.calib is None and sample.disparity_noc is None
     assert_gt_aligns(sample)
 
 
-def test_wrong_layout_says_what_was_expected_and_found(shared_data, tmp_path):
+def test_wrong_layout_says_what_was_expected_and_found(kitti_sample, tmp_path):
     with pytest.raises(DatasetLayoutError) as info:
-        KittiDataset(shared_data / "kitti2015", version=2012)
+        KittiDataset(kitti_sample, version=2012)
     message = str(info.value)
-    assert "training/colored_0/" in message and "found LICENSE-KITTI.txt, training/" in message
+    assert "training/colored_0/" in message and "found LICENSE-KITTI.txt, README.md, training/" in message
     with pytest.raises(DatasetLayoutError, match="does not exist"):
         KittiDataset(tmp_path / "missing")
     (tmp_path / "training" / "image_2").mkdir(parents=True)

@@ -11,11 +11,11 @@ from mscv_viz.errors import InputError, MscvError
 from tests.datasets.conftest import write_rgb
 
 
-def test_relative_and_absolute_paths(shared_data, tmp_path):
+def test_relative_and_absolute_paths(sample_data, kitti_sample, tmp_path):
     write_rgb(tmp_path / "pairs" / "a_left.png")
     write_rgb(tmp_path / "pairs" / "a_right.png", seed=1)
-    cones = shared_data / "middlebury2003" / "cones"
-    calib = shared_data / "kitti2015" / "training" / "calib_cam_to_cam" / "000000.txt"
+    cones = sample_data / "middlebury2003" / "kitti"
+    calib = kitti_sample / "training" / "calib_cam_to_cam" / "000000.txt"
     (tmp_path / "list.csv").write_text(
         "left, right ,disparity,scale,calib\n"
         "pairs/a_left.png,pairs/a_right.png,,,\n"
@@ -26,7 +26,7 @@ def test_relative_and_absolute_paths(shared_data, tmp_path):
     assert manifest.names[0] == "pairs/a_left"
     first, second = manifest[0], manifest[1]
     assert first.disparity is None and first.calib is None and first.left.shape == (6, 8, 3)
-    assert np.nanmax(second.disparity) == 55.0 and second.calib.focal_px == pytest.approx(721.5377)
+    assert np.nanmax(second.disparity) == 63.75 and second.calib.focal_px == pytest.approx(721.5377)
     assert second.meta["line"] == 3
 
 

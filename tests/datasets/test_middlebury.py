@@ -22,22 +22,22 @@ def _scene_2014(folder, inf_at=(0, 0)):
     (folder / "calib.txt").write_text(CALIB)
 
 
-def test_cones_2003(shared_data, assert_gt_aligns):
-    ds = MiddleburyDataset(shared_data / "middlebury2003")
-    assert ds.name == "middlebury2003" and ds.names == ["cones"]
+def test_2003_layout(sample_data, assert_gt_aligns):
+    ds = MiddleburyDataset(sample_data / "middlebury2003")
+    assert ds.name == "middlebury2003" and ds.names == ["kitti"]
     sample = ds[0]
-    raw = cv2.imread(str(shared_data / "middlebury2003" / "cones" / "disp2.png"), cv2.IMREAD_UNCHANGED)
+    raw = cv2.imread(str(sample_data / "middlebury2003" / "kitti" / "disp2.png"), cv2.IMREAD_UNCHANGED)
     np.testing.assert_array_equal(sample.disparity, np.where(raw == 0, np.nan, raw / 4).astype(np.float32))
     assert sample.calib is None
     assert_gt_aligns(sample)
 
 
-def test_aloe_opencv_sample(shared_data, assert_gt_aligns):
-    ds = MiddleburyDataset(shared_data / "middlebury2006-opencv" / "Aloe")
-    assert ds.name == "middlebury2006" and ds.names == ["Aloe"]
-    sample = ds["Aloe"]
-    assert sample.disparity.shape == sample.left.shape[:2] == (1110, 1282)
-    assert np.nanmax(sample.disparity) == 211  # scale 1: values are pixels
+def test_2006_layout_as_opencv_ships_aloe(sample_data, assert_gt_aligns):
+    ds = MiddleburyDataset(sample_data / "middlebury2006-opencv" / "kitti")
+    assert ds.name == "middlebury2006" and ds.names == ["kitti"]
+    sample = ds["kitti"]
+    assert sample.disparity.shape == sample.left.shape[:2] == (320, 600)
+    assert np.nanmax(sample.disparity) == 64  # scale 1: values are pixels (the crop's largest is 64.09 px)
     assert_gt_aligns(sample)
 
 
@@ -55,9 +55,9 @@ def test_2014_scene_and_folder_of_scenes(tmp_path):
     assert single.names == ["Piano-perfect"]
 
 
-def test_mixed_layouts_and_bad_root(shared_data, tmp_path):
+def test_mixed_layouts_and_bad_root(sample_data, tmp_path):
     _scene_2014(tmp_path / "Piano")
-    (tmp_path / "cones").symlink_to(shared_data / "middlebury2003" / "cones")
+    (tmp_path / "kitti").symlink_to(sample_data / "middlebury2003" / "kitti")
     assert MiddleburyDataset(tmp_path).name == "middlebury"
     with pytest.raises(DatasetLayoutError, match=r"expected im0\.png \+ im1\.png \(2014\)"):
-        MiddleburyDataset(shared_data / "kitti2015")
+        MiddleburyDataset(sample_data / "kitti2015")

@@ -7,21 +7,21 @@ from mscv_viz.io.pfm import write_pfm
 from tests.datasets.conftest import write_rgb
 
 
-def test_flyingthings_shared_sample(shared_data, assert_gt_aligns):
-    ds = SceneFlowDataset(shared_data / "sceneflow" / "FlyingThings3D")
+def test_flyingthings_sample(sample_data, assert_gt_aligns):
+    ds = SceneFlowDataset(sample_data / "sceneflow" / "FlyingThings3D")
     assert ds.name == "sceneflow" and len(ds) == 4
     assert ds.names[2] == "FlyingThings3D/clean/TRAIN/A/0000/0006"
     sample = ds["FlyingThings3D/clean/TRAIN/A/0000/0006"]
-    assert sample.disparity.shape == (540, 960) and (sample.disparity > 0).all()
+    assert sample.disparity.shape == (192, 480) and (sample.disparity > 0).all()
     assert sample.disparity_right is None
     calib = sample.calib
-    assert (calib.focal_px, calib.cx_px, calib.cy_px, calib.baseline_m) == (1050, 480, 270, 1.0)
+    assert (calib.focal_px, calib.cx_px, calib.cy_px, calib.baseline_m) == (1050, 240, 96, 1.0)
     assert not calib.is_metric and "arbitrary" in calib.source
     assert_gt_aligns(sample)
 
 
-def test_splits_and_parent_root(shared_data):
-    root = shared_data / "sceneflow"
+def test_splits_and_parent_root(sample_data):
+    root = sample_data / "sceneflow"
     assert len(SceneFlowDataset(root, split="TRAIN")) == 2
     assert all("/TEST/" in n for n in SceneFlowDataset(root, split="TEST").names)
     with pytest.raises(DatasetLayoutError, match="no Scene Flow pairs"):

@@ -32,8 +32,8 @@ def test_uint8_png_needs_a_scale(tmp_path):
     np.testing.assert_array_equal(read_disparity(tmp_path / "m.png", scale=4), [[np.nan, 1.0, 2.5]])
 
 
-def test_middlebury2003_cones(shared_data):
-    path = shared_data / "middlebury2003" / "cones" / "disp2.png"
+def test_middlebury2003_quarter_pixels(sample_data):
+    path = sample_data / "middlebury2003" / "kitti" / "disp2.png"
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     disp = read_disparity(path, scale=4)
     np.testing.assert_array_equal(np.isnan(disp), raw == 0)

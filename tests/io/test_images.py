@@ -44,11 +44,11 @@ def test_16_bit_is_scaled(tmp_path, caplog):
     assert "16-bit scaled to 8-bit" in caplog.text
 
 
-def test_jpeg_and_truncated_jpeg(shared_data, tmp_path):
-    aloe = shared_data / "middlebury2006-opencv" / "Aloe" / "aloeL.jpg"
-    image = read_image(aloe)
-    assert image.shape == (1110, 1282, 3) and image.dtype == np.uint8
-    data = aloe.read_bytes()
+def test_jpeg_and_truncated_jpeg(sample_data, tmp_path):
+    jpeg = sample_data / "middlebury2006-opencv" / "kitti" / "kittiL.jpg"
+    image = read_image(jpeg)
+    assert image.shape == (320, 600, 3) and image.dtype == np.uint8
+    data = jpeg.read_bytes()
     (tmp_path / "cut.jpg").write_bytes(data[: len(data) // 2])
     with pytest.raises(InputError, match="truncated JPEG"):
         read_image(tmp_path / "cut.jpg")

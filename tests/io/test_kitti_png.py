@@ -33,8 +33,8 @@ def test_round_trip_keeps_true_zero_valid(tmp_path):
     np.testing.assert_allclose(back[[0, 1, 1], [1, 1, 2]], [12.34, 100.0, 0.5], atol=1 / 512)
 
 
-def test_kitti2015_ground_truth(shared_data):
-    root = shared_data / "kitti2015" / "training"
+def test_kitti2015_ground_truth(kitti_sample):
+    root = kitti_sample / "training"
     occ = read_kitti_disparity(root / "disp_occ_0" / "000000_10.png")
     noc = read_kitti_disparity(root / "disp_noc_0" / "000000_10.png")
     assert occ.shape == (375, 1242) and occ.dtype == np.float32

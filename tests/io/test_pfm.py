@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from mscv_viz.errors import InputError, MscvError
 from mscv_viz.io.pfm import read_pfm, write_pfm
+from tests.sample_layouts import SCENEFLOW_FRAMES, SCENEFLOW_ROWS, crop
 
 
 def _write(path: Path, header: bytes, values, fmt="<") -> Path:
@@ -74,13 +75,17 @@ def test_write_refuses_bad_shape(tmp_path):
         write_pfm(tmp_path / "x.pfm", np.zeros((2, 2, 2)))
 
 
-def test_flyingthings_pfms(shared_data):
-    files = sorted((shared_data / "sceneflow" / "FlyingThings3D" / "disparity").rglob("*.pfm"))
-    assert len(files) == 4
-    for path in files:
-        disp = read_pfm(path)
-        assert disp.shape == (540, 960) and disp.dtype == np.float32
-        assert (disp > 0).all()
+def test_flyingthings_pfms(sample_data):
+    """Scene Flow's own PFMs (rows bottom-up, little endian) of densified KITTI crops: where the
+    KITTI ground truth has a value, the PFM holds exactly it, in top-down rows."""
+    disparity = sample_data / "sceneflow" / "FlyingThings3D" / "disparity"
+    assert len(list(disparity.rglob("*.pfm"))) == 4
+    for frame, x0 in SCENEFLOW_FRAMES.items():
+        folder, number = frame.rsplit("/", 1)
+        disp = read_pfm(disparity / folder / "left" / f"{number}.pfm")
+        assert disp.shape == (192, 480) and disp.dtype == np.float32 and (disp > 0).all()
+        gt = crop(SCENEFLOW_ROWS, slice(x0, x0 + 480))[2]
+        np.testing.assert_array_equal(disp[gt > 0], gt[gt > 0] / 256.0)
 
 
 VALID = b"Pf\n3 2\n-1.0\n" + np.arange(6, dtype="<f4").tobytes()

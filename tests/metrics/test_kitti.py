@@ -64,10 +64,10 @@ def test_kitti2012_set_is_averaged_per_image():
     assert summary["pairs"] == 2
 
 
-def test_real_ground_truth_against_itself(shared_data):
+def test_real_ground_truth_against_itself(kitti_sample):
     from mscv_viz.io.kitti_png import read_kitti_disparity
 
-    gt = read_kitti_disparity(shared_data / "kitti2015/training/disp_occ_0/000000_10.png")
+    gt = read_kitti_disparity(kitti_sample / "training/disp_occ_0/000000_10.png")
     out = kitti2015_metrics(gt, gt)  # sparse prediction: interpolated, exact where GT exists
     assert out["d1_all"] == 0 and out["density"] == 1.0
     shifted = kitti2015_metrics(gt + 4, gt)  # 4 px > 3 px and > 5 % of every d < 80
