@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -10,15 +12,28 @@ import numpy as np
 
 from mscv_viz.metrics import evaluate_pair, summarize
 
+logger = logging.getLogger(__name__)
+
+VALIDATION_ROOT_ENV = "MSCV_VIZ_VALIDATION_ROOT"
+
 
 def default_validation_root() -> Path | None:
-    """The repository's ../shared/data, when this checkout sits beside it."""
-    root = Path(__file__).resolve().parents[2] / "shared" / "data"
-    return root if root.is_dir() else None
+    """The folder of validation pairs named by $MSCV_VIZ_VALIDATION_ROOT, or None when it is unset
+    (or not a folder: then a warning says so). Never guessed from where the checkout sits."""
+    value = os.environ.get(VALIDATION_ROOT_ENV, "").strip()
+    if not value:
+        return None
+    root = Path(value).expanduser()
+    if not root.is_dir():
+        logger.warning("%s=%s is not a folder; no validation pairs", VALIDATION_ROOT_ENV, value)
+        return None
+    return root
 
 
 def discover_datasets(root: str | Path) -> list[tuple[str, str, object]]:
-    """(label, dataset name, dataset) for every known layout directly under `root` (as ../shared/data has them)."""
+    """(label, dataset name, dataset) for every known layout directly under `root`, a folder of
+    validation pairs (kitti2015/, kitti2012/, middlebury2003/, middlebury2006-opencv/,
+    middlebury2014/, sceneflow/)."""
     from mscv_viz.datasets import open_dataset
 
     root = Path(root)

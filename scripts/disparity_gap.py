@@ -1,7 +1,7 @@
-"""How far two MSCVNet runs' disparities are apart on every real pair (default ../shared/data).
+"""How far two MSCVNet runs' disparities are apart on every pair of a folder of validation pairs.
 
-    python scripts/disparity_gap.py                        # the shipped weights, bf16 (default) vs fp32
-    python scripts/disparity_gap.py --against mscvnet-gn   # the shipped weights vs the GroupNorm ones
+    python scripts/disparity_gap.py --root DIR                        # the shipped weights, bf16 (default) vs fp32
+    python scripts/disparity_gap.py --root DIR --against mscvnet-gn   # the shipped weights vs the GroupNorm ones
 
 Per pair: mean |delta d| of the network's output, of the final (filled) disparity, the median
 where both keep a pixel, and the share of left-right verdicts that differ. The README's
@@ -21,7 +21,8 @@ from mscv_viz.inference import disparity_to_numpy, load_model, run_model
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--root", type=Path, default=default_validation_root())
+    root = default_validation_root()
+    p.add_argument("--root", type=Path, default=root, required=root is None, help="default: $MSCV_VIZ_VALIDATION_ROOT")
     p.add_argument("--weights", default=None, help="MSCVNet checkpoint (default: the shipped weights)")
     p.add_argument("--against", default="fp32", help="'fp32' (the same weights' exact path) or other weights")
     args = p.parse_args()

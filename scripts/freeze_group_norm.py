@@ -5,7 +5,7 @@
 This is how the shipped weights (mscv_viz/weights/mscvnet.pt) are made from mscvnet-gn.pt.
 
 See mscv_viz/model/frozen_norm.py. The calibration pairs are procedural (mscv_viz.train), never
-the evaluation pairs of ../shared/data.
+the validation pairs.
 """
 
 from __future__ import annotations

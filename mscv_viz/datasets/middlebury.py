@@ -1,4 +1,4 @@
-"""Middlebury stereo: the 2014 layout plus the two older layouts of the shared samples.
+"""Middlebury stereo: the 2014 layout plus two older ones (2003, and 2006 as OpenCV ships Aloe).
 
 - middlebury2014: `<scene>/im0.png`, `im1.png`, `disp0GT.pfm` (or `disp0.pfm`; inf = unknown),
   `disp1GT.pfm`, `mask0nocc.png` (255 = non-occluded), `calib.txt`.

@@ -1,7 +1,7 @@
 """Box aggregation of a cost volume over square windows, by banded matrix products.
 
-A (2r + 1)^2 mean of each disparity slice is the classical fixed-window aggregation: on the KITTI
-pairs in ../shared/data, census costs at 1/2 resolution go from 55-61 % D1 (winner-take-all, one
+A (2r + 1)^2 mean of each disparity slice is the classical fixed-window aggregation: on a folder of
+KITTI validation pairs, census costs at 1/2 resolution go from 55-61 % D1 (winner-take-all, one
 pixel) to 10-15 % with r = 4, better than OpenCV SGBM there. Windows are clipped at the image
 border and average only the pixels inside (like `avg_pool2d(count_include_pad=False)`).
 
