@@ -5,16 +5,13 @@ python examples/export_cleaned_ply.py --left L.png --right R.png --calib calib.t
 """
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
-
-from mscv_viz.datasets import StereoSample, open_dataset  # noqa: E402
-from mscv_viz.datasets.calibration import read_calib  # noqa: E402
-from mscv_viz.io.images import read_pair  # noqa: E402
-from mscv_viz.sinks.open3d_sink import CleanupOptions, export_cloud  # noqa: E402
-from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions  # noqa: E402
+from mscv_viz.datasets import StereoSample, open_dataset
+from mscv_viz.datasets.calibration import read_calib
+from mscv_viz.io.images import read_pair
+from mscv_viz.sinks.open3d_sink import CleanupOptions, export_cloud
+from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--left", type=Path, help="left image (default: the bundled KITTI sample)")

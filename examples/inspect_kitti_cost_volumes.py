@@ -1,19 +1,16 @@
 """Inspect one KITTI pair's cost volumes: which volume alone would have been right where.
 
 python examples/inspect_kitti_cost_volumes.py                      # the bundled sample
-python examples/inspect_kitti_cost_volumes.py --root ../shared/data/kitti2015 --index 1
+python examples/inspect_kitti_cost_volumes.py --root DIR/kitti2015 --index 1
 rerun outputs/kitti_cost_volumes.rrd                               # then open the 'Cost volumes' tab
 """
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
-
-from mscv_viz.datasets import open_dataset  # noqa: E402
-from mscv_viz.sinks.rerun_sink import RerunSink  # noqa: E402
-from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions  # noqa: E402
+from mscv_viz.datasets import open_dataset
+from mscv_viz.sinks.rerun_sink import RerunSink
+from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument(

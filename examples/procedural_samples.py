@@ -16,8 +16,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from mscv_viz.diagnostics.colors import colorize_disparity  # noqa: E402
-from mscv_viz.train.procedural import ProceduralStereoConfig, generate_batch  # noqa: E402
+from mscv_viz.diagnostics.colors import colorize_disparity
+from mscv_viz.train.procedural import ProceduralStereoConfig, generate_batch
 
 ROOT = "procedural"
 VIEWS = ("left", "right", "disparity", "disparity_right", "occlusion")

@@ -1,6 +1,6 @@
 """Step through a Scene Flow folder: every pair on the Rerun `frame` timeline of one recording.
 
-    python examples/step_through_sceneflow.py                                  # ../shared/data sample
+    python examples/step_through_sceneflow.py --root DIR/FlyingThings3D
     python examples/step_through_sceneflow.py --root DIR --split TEST --limit 20 --method sgbm
     rerun outputs/sceneflow.rrd                                                # drag the frame slider
 
@@ -8,22 +8,19 @@ Cost volumes are left out unless --volumes (each 960x540 pair adds ~80 MB).
 """
 
 import argparse
-import sys
 from pathlib import Path
 
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
-
-from mscv_viz.datasets import open_dataset  # noqa: E402
-from mscv_viz.sinks.rerun_sink import RerunSink  # noqa: E402
-from mscv_viz.viewer import Pipeline, ViewerOptions  # noqa: E402
+from mscv_viz.datasets import open_dataset
+from mscv_viz.sinks.rerun_sink import RerunSink
+from mscv_viz.viewer import Pipeline, ViewerOptions
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument(
     "--root",
     type=Path,
-    default=Path(__file__).resolve().parents[2] / "shared" / "data" / "sceneflow" / "FlyingThings3D",
+    required=True,
     help="Scene Flow subset folder (FlyingThings3D, Driving, Monkaa) or a folder of them",
 )
 parser.add_argument("--split", default=None, help="TRAIN, TEST or both (default)")

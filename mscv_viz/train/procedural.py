@@ -13,9 +13,7 @@ both seeded from the same integer: the same seed gives identical tensors on a gi
 
 from __future__ import annotations
 
-import argparse
 import math
-import time
 import warnings
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -549,35 +547,3 @@ class ProceduralStereoDataset(torch.utils.data.Dataset):
             raise IndexError(f"index {index} outside 0..{self.length - 1}")
         return {k: v[0] for k, v in generate_batch(1, self.base_seed + index, self.config).items()}
 
-
-def _bench(batch: int, height: int, width: int, repeats: int) -> None:
-    """Mean time per batch on one thread over seeds 1..repeats; CPU time too, as a busy machine
-    inflates wall time. Baseline: the same scenes without the occlusion pass."""
-    torch.set_num_threads(1)
-    base = None
-    for occ in (False, True):
-        cfg = ProceduralStereoConfig(height=height, width=width, occlusion=occ)
-        generate_batch(batch, 0, cfg)  # warm-up, loads the photo pool
-        wall, cpu = time.perf_counter(), time.thread_time()
-        for i in range(repeats):
-            generate_batch(batch, i + 1, cfg)
-        wall, cpu = [(time.perf_counter() - wall) / repeats, (time.thread_time() - cpu) / repeats]
-        base = base or cpu
-        print(
-            f"batch {batch} of {height}x{width}, 1 thread, occlusion={occ}: {wall * 1e3:.1f} ms wall, "
-            f"{cpu * 1e3:.1f} ms CPU per batch ({cpu / base:.2f}x the CPU time without occlusion)"
-        )
-
-
-if __name__ == "__main__":
-    p = argparse.ArgumentParser(description="Procedural stereo generator")
-    p.add_argument("--bench", action="store_true", help="time generate_batch on one CPU thread")
-    p.add_argument("--batch", type=int, default=4)
-    p.add_argument("--height", type=int, default=256)
-    p.add_argument("--width", type=int, default=512)
-    p.add_argument("--repeats", type=int, default=20)
-    args = p.parse_args()
-    if args.bench:
-        _bench(args.batch, args.height, args.width, args.repeats)
-    else:
-        p.print_help()
