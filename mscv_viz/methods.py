@@ -3,12 +3,43 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 MethodFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
-METHOD_NAMES = ("mscvnet", "mscvnet-onnx", "sgbm", "sgbm3way", "sgbm-filtered")
+
+
+@dataclass(frozen=True)
+class MethodInfo:
+    """One entry of the method registry."""
+
+    name: str
+    kind: str  # "network": MSCVNet (--weights, --device, --precision apply); "sgbm": OpenCV SGBM
+    viewer: bool  # app.py can show its stages (the network's, or SGBM's own SAD / SGM volumes)
+    summary: str  # what --help says about it
+
+
+METHODS = {
+    m.name: m
+    for m in (
+        MethodInfo("mscvnet", "network", True, "the network in PyTorch, default"),
+        MethodInfo("mscvnet-onnx", "network", False, "the same network in ONNX Runtime"),
+        MethodInfo("sgbm", "sgbm", True, "OpenCV SGBM, MODE_SGBM"),
+        MethodInfo("sgbm3way", "sgbm", True, "OpenCV SGBM, MODE_SGBM_3WAY"),
+        MethodInfo("sgbm-filtered", "sgbm", True, "OpenCV MODE_SGBM with uniqueness and speckle filters"),
+    )
+}
+METHOD_NAMES = tuple(METHODS)
+NETWORK_METHODS = tuple(n for n, m in METHODS.items() if m.kind == "network")
+SGBM_METHODS = tuple(n for n, m in METHODS.items() if m.kind == "sgbm")  # = baselines.sgbm.SGBM_MODES
+VIEWER_METHODS = tuple(n for n, m in METHODS.items() if m.viewer)
+
+
+def methods_help(names: tuple[str, ...] = METHOD_NAMES) -> str:
+    """'name (summary), ...' of registry entries, for a --method flag's help."""
+    return ", ".join(f"{n} ({METHODS[n].summary})" for n in names)
 
 
 def get_method(
@@ -46,7 +77,7 @@ def get_method(
 
         predictor = OnnxPredictor(onnx_for_weights(weights))
         return lambda left, right: predictor(left, right, fill=fill)
-    if name in ("sgbm", "sgbm3way", "sgbm-filtered"):
+    if name in SGBM_METHODS:
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
         return lambda left, right: sgbm_disparity(left, right, mode=name)

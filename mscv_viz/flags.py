@@ -1,0 +1,89 @@
+"""Command-line flags that `mscv` and `app.py` share, declared once.
+
+Groups: the model (--weights, --device, --precision), the pair (--left, --right), the ground
+truth (--gt, --gt-scale), a dataset (--dataset, --root, --split); the HxW size type. Method and
+dataset choices come from their registries (`methods.METHODS`, `datasets.DATASET_NAMES`).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+WEIGHTS_HELP = (
+    "MSCVNet checkpoint (.pt); default: the shipped weights (BatchNorm); 'mscvnet-gn' for the GroupNorm "
+    "network they were frozen from (~20 %% slower on a CPU, as accurate); 'untrained' for random weights"
+)
+PRECISIONS = ("auto", "bf16", "fp32")
+PRECISION_HELP = "MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32"
+
+
+def size(text: str) -> tuple[int, int]:
+    """'HxW' -> (height, width); an argparse type."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW such as 128x320, got {text!r}") from None
+    return h, w
+
+
+def add_model_flags(
+    p,
+    *,
+    device: bool = True,
+    precision: str | None = "auto",
+    weights_help: str = WEIGHTS_HELP,
+    precision_help: str = PRECISION_HELP,
+) -> None:
+    """--weights, --device (device=False: none), --precision with this default (None: none)."""
+    p.add_argument("--weights", default=None, help=weights_help)
+    if device:
+        p.add_argument("--device", default="cpu", help="torch device for MSCVNet: cpu (default) or cuda")
+    if precision is not None:
+        p.add_argument("--precision", choices=PRECISIONS, default=precision, help=precision_help)
+
+
+def add_method_flag(p, names: tuple[str, ...] | None = None, help_prefix: str = "") -> None:
+    """--method, one of `names` (default: every registered method), default mscvnet."""
+    from mscv_viz.methods import METHOD_NAMES, methods_help
+
+    names = names or METHOD_NAMES
+    p.add_argument("--method", choices=names, default="mscvnet", help=help_prefix + methods_help(names))
+
+
+def add_pair_flags(p, *, required: bool = False) -> None:
+    """--left, --right: a rectified pair."""
+    p.add_argument("--left", type=Path, required=required, help="left image of a rectified pair (PNG, JPEG, ...)")
+    p.add_argument("--right", type=Path, required=required, help="right image, same size as the left")
+
+
+def add_ground_truth_flags(p, *, use: str = "") -> None:
+    """--gt, --gt-scale: the left image's ground-truth disparity; `use` says what it adds."""
+    p.add_argument(
+        "--gt",
+        type=Path,
+        default=None,
+        help="ground-truth disparity of the left image (KITTI PNG, PFM, NPY)" + (f": {use}" if use else ""),
+    )
+    p.add_argument(
+        "--gt-scale",
+        type=float,
+        default=None,
+        help="divisor of an 8-bit ground-truth PNG (Middlebury 2003: 4); 16-bit PNGs use 256",
+    )
+
+
+def add_dataset_flags(p, *, required: bool = False) -> None:
+    """--dataset (a registered layout), --root, --split."""
+    from mscv_viz.datasets import DATASET_NAMES
+
+    p.add_argument(
+        "--dataset",
+        choices=DATASET_NAMES,
+        required=required,
+        help="dataset layout of --root (pairs: --root is a CSV manifest)",
+    )
+    p.add_argument(
+        "--root", type=Path, required=required, help="dataset folder (or the manifest CSV for 'pairs')"
+    )
+    p.add_argument("--split", default=None, help="training/testing (KITTI), TRAIN/TEST (Scene Flow)")
