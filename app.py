@@ -16,7 +16,7 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mscv_viz.viewer import build_parser
+    from mscv_viz.app import build_parser
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="app: %(message)s")
@@ -25,9 +25,9 @@ def main(argv: list[str] | None = None) -> int:
         raise KeyboardInterrupt  # stop the servers the same way Ctrl-C does
 
     previous = signal.signal(signal.SIGTERM, terminate)
+    from mscv_viz.app import run_app
     from mscv_viz.errors import MscvError
     from mscv_viz.ops.hardware import keep_freed_memory
-    from mscv_viz.viewer import run_app
 
     keep_freed_memory()  # the viewer runs the network pair after pair: keep its volumes' memory mapped
 

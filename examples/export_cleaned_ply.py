@@ -7,11 +7,11 @@ python examples/export_cleaned_ply.py --left L.png --right R.png --calib calib.t
 import argparse
 from pathlib import Path
 
-from mscv_viz.datasets import StereoSample, open_dataset
+from mscv_viz.datasets import SAMPLE_ROOT, StereoSample, open_dataset
 from mscv_viz.datasets.calibration import read_calib
 from mscv_viz.io.images import read_pair
+from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.open3d_sink import CleanupOptions, export_cloud
-from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--left", type=Path, help="left image (default: the bundled KITTI sample)")

@@ -8,9 +8,9 @@ rerun outputs/kitti_cost_volumes.rrd                               # then open t
 import argparse
 from pathlib import Path
 
-from mscv_viz.datasets import open_dataset
+from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
+from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.rerun_sink import RerunSink
-from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument(

@@ -13,8 +13,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from mscv_viz.datasets import open_dataset
+from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.rerun_sink import RerunSink
-from mscv_viz.viewer import Pipeline, ViewerOptions
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument(

@@ -241,8 +241,8 @@ def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
     import tempfile
 
     from mscv_viz.datasets import open_dataset
+    from mscv_viz.pipeline import Pipeline, ViewerOptions
     from mscv_viz.sinks.rerun_sink import RerunSink
-    from mscv_viz.viewer import Pipeline, ViewerOptions
 
     sample = open_dataset("kitti2015", SAMPLE)[0]
     pipeline = Pipeline(ViewerOptions())

@@ -11,7 +11,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 import app
-from mscv_viz.viewer import SAMPLE_ROOT
+from mscv_viz.datasets import SAMPLE_ROOT
 
 ROOT = Path(__file__).resolve().parents[1]
 

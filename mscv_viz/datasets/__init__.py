@@ -10,6 +10,7 @@ open_dataset('pairs', 'my_pairs.csv')
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from mscv_viz.datasets.kitti import KittiDataset
 from mscv_viz.datasets.manifest import PairsManifest
@@ -18,7 +19,8 @@ from mscv_viz.datasets.sample import Calibration, StereoSample
 from mscv_viz.datasets.sceneflow import SceneFlowDataset
 from mscv_viz.errors import InputError
 
-DATASET_NAMES = ("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs")
+DATASET_NAMES = ("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs")  # the registry: open_dataset's names
+SAMPLE_ROOT = Path(__file__).resolve().parents[1] / "samples" / "kitti2015" / "training"  # the bundled KITTI pair
 
 __all__ = [
     "DATASET_NAMES",
@@ -26,6 +28,7 @@ __all__ = [
     "KittiDataset",
     "MiddleburyDataset",
     "PairsManifest",
+    "SAMPLE_ROOT",
     "SceneFlowDataset",
     "StereoSample",
     "open_dataset",

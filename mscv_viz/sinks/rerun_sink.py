@@ -31,7 +31,7 @@ from mscv_viz.errors import InputError, MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 
 if TYPE_CHECKING:
-    from mscv_viz.viewer import FrameDiagnostics
+    from mscv_viz.diagnostics.frame import FrameDiagnostics
 
 log = logging.getLogger(__name__)
 

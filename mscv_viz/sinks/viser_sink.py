@@ -20,20 +20,54 @@ import cv2
 import numpy as np
 import viser
 
-from mscv_viz.diagnostics.colors import colorize_disparity, kitti_error_map
+from mscv_viz.diagnostics.colors import colorize_disparity, kitti_error_map, scalar_to_rgb
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import scene_name
 from mscv_viz.sinks.open3d_sink import CleanupOptions
 
 if TYPE_CHECKING:
-    from mscv_viz.viewer import FrameDiagnostics, LoggedVolume
+    from mscv_viz.diagnostics.frame import FrameDiagnostics, LoggedVolume
 
 log = logging.getLogger(__name__)
 
 COLOR_MODES = ("image", "disparity", "error")
 NO_GT_GREY = (110, 110, 110)
 PANEL_WIDTH_PX = 640  # stage images are shrunk to this width for the panel
+INCONSISTENT_RGB = (0, 255, 255)  # cyan: pixels the left-right check filled
+
+
+def stage_images(frame: FrameDiagnostics) -> dict[str, np.ndarray]:
+    """Entity path -> (h, w, 3) uint8 RGB of every image stage (volumes excluded: they need an index)."""
+    lo, hi = frame.disparity_range
+    out = {
+        E.left: frame.left,
+        E.right: frame.right,
+        E.prediction: colorize_disparity(frame.prediction, lo, hi),
+    }
+    if frame.ground_truth is not None:
+        out[E.ground_truth] = colorize_disparity(frame.ground_truth, lo, hi)
+    if frame.mask is not None:  # dilated 3x3 so that one-pixel edges survive the panel's down-scaling
+        overlay = frame.left.copy()
+        overlay[cv2.dilate(frame.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0] = (255, 0, 255)
+        out[E.mask] = overlay
+    if frame.right_view is not None:
+        out[E.right_view] = colorize_disparity(frame.right_view, lo, hi)
+    if frame.inconsistent is not None:
+        overlay = frame.left.copy()
+        overlay[frame.inconsistent] = INCONSISTENT_RGB
+        out[E.inconsistent] = overlay
+    if frame.loss_weight is not None:
+        out[E.loss_weight] = scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")
+    if frame.error_map is not None:
+        out[E.error_map] = frame.error_map
+    for name, d in frame.wta.items():
+        out[E.wta(name)] = colorize_disparity(d, lo, hi)
+    for name, rgb in frame.epipolar.items():
+        out[E.epipolar(name)] = rgb
+    for name, rgb in frame.features.items():
+        out[E.feature(name)] = rgb
+    return out
 
 
 @dataclass
@@ -159,7 +193,7 @@ class ViserSink:
     def show(self, frame: FrameDiagnostics, pair_index: int = 0) -> None:
         """Make `frame` the shown pair (from the main loop)."""
         self.frame, self.pair_index = frame, pair_index
-        self._stage_images = {k: _shrink(v) for k, v in frame.stage_images().items()}
+        self._stage_images = {k: _shrink(v) for k, v in stage_images(frame).items()}
         self._colors = {}
         with self.lock:
             self.state.dirty.add("frame")

@@ -22,9 +22,8 @@ def test_too_narrow_is_a_clear_error():
 
 def test_filtered_mode_sets_the_filters_and_scores_better_on_kitti():
     from mscv_viz.baselines.sgbm import make_sgbm
-    from mscv_viz.datasets import open_dataset
+    from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
     from mscv_viz.metrics import evaluate_pair
-    from mscv_viz.viewer import SAMPLE_ROOT
 
     m = make_sgbm("sgbm-filtered")
     assert (m.getMode(), m.getUniquenessRatio(), m.getSpeckleWindowSize(), m.getSpeckleRange()) == (

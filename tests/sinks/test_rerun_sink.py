@@ -8,14 +8,16 @@ import pytest
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from mscv_viz.datasets import open_dataset
+from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
+from mscv_viz.datasets.crop import crop_sample
+from mscv_viz.diagnostics.frame import LoggedVolume
 from mscv_viz.diagnostics.pointcloud import disparity_to_points, voxel_downsample
 from mscv_viz.diagnostics.volumes import QuantizedVolume
 from mscv_viz.metrics.interpolation import fill_prediction
+from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import FEATURE_STAGES
 from mscv_viz.sinks.rerun_sink import RerunSink, build_blueprint
-from mscv_viz.viewer import SAMPLE_ROOT, LoggedVolume, Pipeline, ViewerOptions, crop_sample
 
 VOLUMES = ("census", "ad_u", "ad_v", "corr_s2", "corr_s4")
 

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from mscv_viz.datasets import open_dataset
+from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
+from mscv_viz.datasets.crop import crop_sample
+from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.viser_sink import ViserSink
-from mscv_viz.viewer import SAMPLE_ROOT, Pipeline, ViewerOptions, crop_sample
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,340 @@
+"""The app behind `python app.py`: its flags, the pairs it shows, and the serving loop that feeds
+the pipeline's records to the sinks (an .rrd, Rerun's web viewer, the Viser scene, PLY files).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from mscv_viz import flags
+from mscv_viz.datasets import SAMPLE_ROOT
+from mscv_viz.datasets.crop import crop_sample
+from mscv_viz.datasets.sample import StereoSample
+from mscv_viz.diagnostics.frame import FrameDiagnostics
+from mscv_viz.errors import InputError
+from mscv_viz.methods import VIEWER_METHODS
+from mscv_viz.pipeline import Pipeline, ViewerOptions
+
+log = logging.getLogger(__name__)
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr and exit code 2 (argparse prints the whole usage)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def parse_pixel(text: str) -> tuple[int, int]:
+    """'X,Y' -> (x, y) integers; InputError otherwise."""
+    try:
+        x, y = (int(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--pixel {text!r}: expected X,Y integers such as 600,300") from None
+    return x, y
+
+
+def _pixel(text: str) -> tuple[int, int]:
+    try:
+        return parse_pixel(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def file_stem(name: str) -> str:
+    """A sample name as a file name: 'kitti2015/training/000000_10' -> 'kitti2015-training-000000_10'."""
+    return "".join(c if c.isalnum() or c in "._-" else "-" for c in name.strip("/")).strip("-") or "pair"
+
+
+def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
+    p = _OneLineParser(
+        prog=prog,
+        description="Show every stage of MSCVNet (or SGBM) on a stereo pair in Rerun and Viser, with Open3D "
+        "point clouds. No arguments: the bundled KITTI 2015 sample with the shipped weights, served on "
+        "127.0.0.1 until Ctrl-C.",
+    )
+    g = p.add_argument_group("input: one pair")
+    flags.add_pair_flags(g)
+    flags.add_ground_truth_flags(g)
+    g.add_argument(
+        "--calib",
+        type=Path,
+        help="calibration file (KITTI calib_cam_to_cam / calib, Middlebury calib.txt); default: "
+        "a stated default camera, with a warning",
+    )
+    g = p.add_argument_group("input: a dataset")
+    flags.add_dataset_flags(g)
+    g.add_argument("--index", type=int, default=0, help="pair to show (default 0)")
+    g.add_argument("--all", action="store_true", help="every pair of the dataset, on the 'frame' timeline")
+    g.add_argument(
+        "--crop",
+        type=flags.size,
+        default=None,
+        metavar="HxW",
+        help="use the bottom-centre HxW window of each pair (fast previews)",
+    )
+    g = p.add_argument_group("method")
+    flags.add_method_flag(g, VIEWER_METHODS, "whose stages to show: ")
+    flags.add_model_flags(g)
+    g = p.add_argument_group("diagnostics")
+    g.add_argument(
+        "--pixel",
+        type=_pixel,
+        action="append",
+        default=[],
+        metavar="X,Y",
+        help="full-resolution pixel whose cost curves to show (repeatable); default: the worst errors",
+    )
+    g.add_argument(
+        "--worst", type=int, default=3, help="how many worst-error pixels when no --pixel (default 3)"
+    )
+    g.add_argument(
+        "--max-depth", type=float, default=80.0, help="clip point clouds at this depth, m (default 80)"
+    )
+    g.add_argument(
+        "--cloud-filled",
+        action="store_true",
+        help="point clouds also show the pixels MSCVNet's left-right check filled (default: only checked ones)",
+    )
+    g.add_argument(
+        "--no-volumes",
+        action="store_true",
+        help="do not log the cost volumes as tensors (saves ~45 MB per KITTI pair)",
+    )
+    g = p.add_argument_group("outputs")
+    g.add_argument(
+        "--rrd",
+        type=Path,
+        default=None,
+        help="Rerun recording to write (default outputs/<pair>.rrd; with --all outputs/<dataset>.rrd)",
+    )
+    g.add_argument(
+        "--ply",
+        type=Path,
+        default=None,
+        help="also write the predicted cloud as PLY here (with --all: a folder, one <pair>.ply each)",
+    )
+    g.add_argument("--voxel-size", type=float, default=0.0, help="voxel down-sampling of the PLY, m (0: off)")
+    g.add_argument(
+        "--remove-outliers",
+        action="store_true",
+        help="statistical outlier removal (20 neighbours, 2 std) before writing the PLY",
+    )
+    g.add_argument(
+        "--rerun-voxel",
+        type=float,
+        default=0.05,
+        help="voxel size of the clouds in the .rrd, m (default 0.05; 0 = every point)",
+    )
+    g = p.add_argument_group("serving")
+    g.add_argument("--no-serve", action="store_true", help="log, write the files and exit (no servers)")
+    g.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address the servers bind (default 127.0.0.1; 0.0.0.0 exposes them to the network)",
+    )
+    g.add_argument(
+        "--viser-port", type=int, default=8080, help="Viser port (default 8080; a busy one: the next)"
+    )
+    g.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC server port (default 9876)")
+    g.add_argument("--web-port", type=int, default=9090, help="Rerun web viewer port (default 9090)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    return p
+
+
+def viewer_options(args) -> ViewerOptions:
+    """The pipeline's options from the parsed flags (InputError for values no pair can use)."""
+    if args.worst < 1 and not args.pixel:
+        raise InputError(f"--worst {args.worst}: must be at least 1")
+    if args.max_depth <= 0:
+        raise InputError(f"--max-depth {args.max_depth}: must be positive")
+    return ViewerOptions(
+        method=args.method,
+        weights=args.weights,
+        device=args.device,
+        precision=args.precision,
+        pixels=tuple(args.pixel),
+        num_pixels=args.worst,
+        max_depth_m=args.max_depth,
+        cloud_filled=args.cloud_filled,
+        log_volumes=not args.no_volumes,
+    )
+
+
+def _one_pair(args) -> StereoSample:
+    from mscv_viz.datasets.calibration import read_calib
+    from mscv_viz.io.disparity import read_disparity
+    from mscv_viz.io.images import read_pair
+
+    if args.left is None or args.right is None:
+        raise InputError("--left and --right go together: give both images of the pair")
+    left, right = read_pair(args.left, args.right)
+    gt = None
+    if args.gt is not None:
+        gt = read_disparity(args.gt, scale=args.gt_scale)
+        if gt.shape != left.shape[:2]:
+            raise InputError(
+                f"{args.gt}: ground truth is {gt.shape[1]}x{gt.shape[0]}, the images are "
+                f"{left.shape[1]}x{left.shape[0]}"
+            )
+    calib = read_calib(args.calib) if args.calib is not None else None
+    return StereoSample(
+        name=args.left.stem,
+        left=left,
+        right=right,
+        disparity=gt,
+        calib=calib,
+        left_path=args.left,
+        right_path=args.right,
+    )
+
+
+class Inputs:
+    """The pairs the app shows: `names`, `len()`, `sample(i)`, and the metric family `dataset`."""
+
+    def __init__(self, args):
+        from mscv_viz.datasets import open_dataset
+
+        self.crop = args.crop
+        if args.left is not None or args.right is not None:
+            if args.dataset or args.root:
+                raise InputError("give either --left/--right or --dataset/--root, not both")
+            self._single = _one_pair(args)
+            self.ds, self.dataset, self.names = None, "pairs", [self._single.name]
+            self.selected = [0]
+            return
+        if args.gt is not None or args.calib is not None:
+            raise InputError("--gt and --calib go with --left/--right (datasets bring their own)")
+        if (args.dataset is None) != (args.root is None):
+            raise InputError("--dataset and --root go together")
+        name, root = (args.dataset, args.root) if args.dataset else ("kitti2015", SAMPLE_ROOT)
+        self.ds = open_dataset(name, root, args.split)
+        self.dataset = name
+        self.names = list(self.ds.names)
+        if args.all:
+            self.selected = list(range(len(self.ds)))
+        elif not 0 <= args.index < len(self.ds):
+            raise InputError(f"--index {args.index}: {root} has {len(self.ds)} pairs (0..{len(self.ds) - 1})")
+        else:
+            self.selected = [args.index]
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def sample(self, i: int) -> StereoSample:
+        s = self._single if self.ds is None else self.ds[i]
+        return crop_sample(s, *self.crop) if self.crop else s
+
+
+def _ssh_hint(host: str, ports: Sequence[int]) -> str:
+    forwards = " ".join(f"-L {p}:127.0.0.1:{p}" for p in ports)
+    return (
+        "remote box? tunnel the ports, then open the URLs on your laptop:\n"
+        f"  ssh -N {forwards} <user>@<this machine>"
+    )
+
+
+def run_app(args) -> int:
+    """What `python app.py` does with parsed arguments: log the selected pairs to the .rrd (and
+    the PLY files), then, unless --no-serve, serve them until Ctrl-C."""
+    from mscv_viz.sinks.open3d_sink import CleanupOptions, export_cloud
+    from mscv_viz.sinks.rerun_sink import RerunServer, RerunSink
+
+    options = viewer_options(args)
+    inputs = Inputs(args)
+    cleanup = CleanupOptions(voxel_m=args.voxel_size, outlier_neighbors=20 if args.remove_outliers else 0)
+    multi = len(inputs.selected) > 1
+    first_name = inputs.names[inputs.selected[0]]
+    rrd = args.rrd or Path("outputs") / (
+        f"{file_stem(inputs.dataset)}.rrd" if multi else f"{file_stem(first_name)}.rrd"
+    )
+    if rrd.suffix != ".rrd":
+        raise InputError(f"--rrd {rrd}: a Rerun recording must end in .rrd")
+    if args.ply is not None and not multi and args.ply.suffix.lower() != ".ply":
+        raise InputError(f"--ply {args.ply}: must end in .ply")
+
+    def ply_path(frame: FrameDiagnostics) -> Path:
+        if args.ply is None:
+            return Path("outputs") / f"{file_stem(frame.pair)}.ply"
+        return args.ply / f"{file_stem(frame.pair)}.ply" if multi else args.ply
+
+    pipeline = Pipeline(options)
+    rerun_server = viser_sink = sink = None
+    try:
+        if not args.no_serve:
+            from mscv_viz.sinks.viser_sink import ViserSink
+
+            rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
+            viser_sink = ViserSink(
+                args.host, args.viser_port, inputs.names, ply_path=ply_path, cleanup=cleanup
+            )
+            if viser_sink.port != args.viser_port:
+                print(f"app: port {args.viser_port} is in use: Viser uses port {viser_sink.port} instead")
+            print(f"Rerun web viewer: {rerun_server.web_url}")
+            print(f"Viser 3D scene:   {viser_sink.url}")
+            print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))
+            if args.host not in ("127.0.0.1", "localhost", "::1"):
+                print(
+                    f"app: warning: the servers listen on {args.host}: anyone who can reach it sees the data"
+                )
+        sink = RerunSink(rrd, rerun_server.grpc_url if rerun_server else None, cloud_voxel_m=args.rerun_voxel)
+        logged: set[int] = set()
+
+        def compute(i: int, log_it: bool = True) -> FrameDiagnostics:
+            frame = pipeline.run(inputs.sample(i), inputs.dataset)
+            frame.pair = inputs.names[i]
+            t = time.perf_counter()
+            if log_it:
+                sink.log_frame(i, frame)
+                logged.add(i)
+            frame.timings["log"] = time.perf_counter() - t
+            return frame
+
+        t0 = time.perf_counter()
+        iterator = inputs.selected
+        if multi:
+            from tqdm import tqdm
+
+            iterator = tqdm(inputs.selected, desc=f"{inputs.dataset} pairs", unit="pair")
+        timings: dict[str, float] = {}
+        for i in iterator:
+            frame = compute(i)
+            for k, v in frame.timings.items():
+                timings[k] = timings.get(k, 0.0) + v
+            if args.ply is not None:
+                path = ply_path(frame)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path, n = export_cloud(path, frame.cloud, cleanup)
+                log.info("wrote %s (%d points)", path, n)
+            if viser_sink is not None and i == inputs.selected[0]:
+                viser_sink.show(frame, i)
+        path = sink.finish_file()
+        elapsed = time.perf_counter() - t0
+        size_mb = path.stat().st_size / 1e6
+        steps = ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())
+        print(f"wrote {path} ({size_mb:.1f} MB): {len(inputs.selected)} pair(s) in {elapsed:.1f} s ({steps})")
+        if viser_sink is None:
+            return 0
+
+        def provider(i: int) -> FrameDiagnostics:  # the pair chosen in Viser's GUI, logged to Rerun once
+            return compute(i, log_it=i not in logged)
+
+        print("serving: Ctrl-C to stop")
+        viser_sink.serve_forever(provider)
+    except KeyboardInterrupt:
+        print("app: stopped")
+        return 0
+    finally:
+        if sink is not None:
+            sink.abort()  # disconnects; removes the temporary .rrd if it was not finished
+        if viser_sink is not None:
+            viser_sink.stop()
+        if rerun_server is not None:
+            rerun_server.stop()
+    return 0
+

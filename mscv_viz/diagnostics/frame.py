@@ -1,0 +1,159 @@
+"""The per-pair record every sink reads: `FrameDiagnostics`, with its volumes as `LoggedVolume`,
+and the small NumPy derivations that fill some of its fields (`pipeline.Pipeline` builds it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mscv_viz.datasets.sample import Calibration
+from mscv_viz.diagnostics.colors import scalar_to_rgb
+from mscv_viz.diagnostics.cost_curves import PixelCurves
+from mscv_viz.diagnostics.pointcloud import PointCloud
+from mscv_viz.diagnostics.volumes import QuantizedVolume
+
+
+@dataclass(frozen=True)
+class LoggedVolume:
+    """A volume as the sinks see it: metadata plus its uint8 copy."""
+
+    name: str
+    label: str
+    stride: int
+    polarity: str
+    quantized: QuantizedVolume
+
+    def slice_rgb(self, index: int) -> np.ndarray:
+        """(h, w, 3) uint8 colour image of disparity index `index` over the volume's value range."""
+        q = self.quantized
+        return scalar_to_rgb(q.data[index].astype(np.float32), *q.value_range, "viridis")
+
+
+@dataclass
+class FrameDiagnostics:
+    """Everything the sinks show for one pair."""
+
+    name: str
+    dataset: str
+    method: str
+    weights: str
+    left: np.ndarray  # (H, W, 3) uint8
+    right: np.ndarray
+    calib: Calibration
+    calib_warning: str | None
+    prediction: np.ndarray  # (H, W) float32 pixels, NaN where the method gave none
+    ground_truth: np.ndarray | None  # (H, W) float32, NaN = none
+    disparity_range: tuple[float, float]  # colour range shared by prediction, truth and WTA images
+    volumes: list[LoggedVolume]
+    wta: dict[str, np.ndarray]  # volume name -> (h, w) full-resolution pixels
+    wta_metrics: dict[str, dict]  # volume name -> {epe, bad_3} against the ground truth
+    epipolar_row: int  # full-resolution row of the epipolar slices
+    epipolar: dict[str, np.ndarray]  # volume name -> (D, w, 3) uint8
+    features: dict[str, np.ndarray]  # stage name -> (h, w, 3) uint8 PCA-to-RGB
+    mask: np.ndarray | None  # (H, W) bool discontinuity mask of the ground truth
+    loss_weight: np.ndarray | None  # (H, W) float32 1 - lambda * mask, NaN without ground truth
+    loss_lambda: float
+    error_map: np.ndarray | None  # (H, W, 3) uint8 KITTI devkit colours
+    metrics: dict[str, float]
+    cloud: PointCloud
+    cloud_ground_truth: PointCloud | None
+    curves: list[PixelCurves]
+    max_depth_m: float
+    timings: dict[str, float] = field(default_factory=dict)
+    # (H, W) bool: pixels that failed the model's left-right check and were filled (None: no check)
+    inconsistent: np.ndarray | None = None
+    # (H, W) float32: the right view's disparity that check compared with, full-res pixels of the right image
+    right_view: np.ndarray | None = None
+    pair: str = ""  # the pair's name in its dataset (file names of its outputs); default: `name`
+
+    def __post_init__(self) -> None:
+        self.pair = self.pair or self.name
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.prediction.shape
+
+    @property
+    def untrained(self) -> bool:
+        return self.weights == "untrained"
+
+    def description_markdown(self) -> str:
+        lines = [f"# {self.name}", "", f"- method: **{self.method}**"]
+        if self.method == "mscvnet":
+            lines.append(
+                f"- weights: `{self.weights}`"
+                + (" — **UNTRAINED: disparities are meaningless**" if self.untrained else "")
+            )
+        c = self.calib
+        lines += [
+            f"- image: {self.shape[1]} x {self.shape[0]} px",
+            f"- camera: f = {c.focal_px:.1f} px, c = ({c.cx_px:.1f}, {c.cy_px:.1f}), "
+            f"baseline = {c.baseline_m:.4g}"
+            f"{' m' if c.is_metric else ' (arbitrary unit)'}, doffs = {c.doffs_px:g} px",
+            f"- calibration: {c.source}",
+        ]
+        if self.calib_warning:
+            lines.append(f"- **warning: {self.calib_warning}**")
+        lines.append(
+            f"- point clouds clipped at {self.max_depth_m:g} {'m' if c.is_metric else 'units'} depth"
+        )
+        return "\n".join(lines)
+
+    def metrics_markdown(self) -> str:
+        rows = ["| metric | value |", "|---|---|"]
+        for key, value in self.metrics.items():
+            unit = (
+                " px"
+                if key.startswith(("epe", "avgerr", "rms", "avg_"))
+                else ("" if key == "density" else " %")
+            )
+            rows.append(f"| {key} | {value:.3f}{unit} |")
+        if len(rows) == 2:
+            rows.append("| (no ground truth) | |")
+        if self.mask is not None:
+            rows.append(f"| discontinuity mask | {int(self.mask.sum())} px |")
+        if self.inconsistent is not None:
+            n = int(self.inconsistent.sum())
+            rows.append(f"| left-right check: filled | {n} px ({100 * n / self.inconsistent.size:.1f} %) |")
+        out = [f"### {self.name} ({self.method})", "", *rows]
+        if self.wta_metrics:
+            out += [
+                "",
+                "#### Winner-take-all of each volume alone",
+                "",
+                "| volume | EPE px | bad 3 px % |",
+                "|---|---|---|",
+            ]
+            for name, m in self.wta_metrics.items():
+                out.append(f"| {name} | {m['epe']:.2f} | {m['bad_3']:.1f} |")
+        return "\n".join(out)
+
+
+def usable_ground_truth(disparity: np.ndarray | None) -> np.ndarray | None:
+    """The ground truth, or None where there is none or it has no finite pixel."""
+    return disparity if disparity is not None and np.isfinite(disparity).any() else None
+
+
+def disparity_range(prediction: np.ndarray, ground_truth: np.ndarray | None) -> tuple[float, float]:
+    """(0, hi) colour range of every disparity image of a pair: the ground truth's maximum, else the
+    prediction's 99.5th percentile (192 px for an empty prediction); at least 1 px."""
+    hi = _finite_max(ground_truth)
+    if not np.isfinite(hi):
+        finite = prediction[np.isfinite(prediction)]
+        hi = float(np.percentile(finite, 99.5)) if finite.size else 192.0
+    return 0.0, max(hi, 1.0)
+
+
+def loss_weight_map(ground_truth: np.ndarray, mask: np.ndarray, loss_lambda: float) -> np.ndarray:
+    """(H, W) float32 weight of the training loss, 1 - lambda * mask, NaN without ground truth."""
+    return np.where(np.isfinite(ground_truth), 1.0 - loss_lambda * mask, np.nan).astype(np.float32)
+
+
+def _finite_max(a: np.ndarray | None) -> float:
+    if a is None:
+        return math.nan
+    finite = a[np.isfinite(a)]
+    return float(finite.max()) if finite.size else math.nan

@@ -1,0 +1,288 @@
+"""The pipeline behind `app.py`: run a method on a StereoSample and compute every diagnostic of
+it, as one `FrameDiagnostics` for the sinks (Rerun, Viser, Open3D).
+
+`Pipeline.run` reads like the record it fills: calibration, the method's outputs, what the ground
+truth gives, the views of the cost volumes, the point clouds; each step returns the fields of
+`FrameDiagnostics` it computes. This module imports no viewer package; the sinks do.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from mscv_viz.datasets.sample import Calibration, StereoSample
+from mscv_viz.diagnostics.colors import kitti_error_map, pca_rgb
+from mscv_viz.diagnostics.cost_curves import PixelCurves, default_pixels, pixel_cost_curves, worst_pixels
+from mscv_viz.diagnostics.frame import (
+    FrameDiagnostics,
+    LoggedVolume,
+    disparity_range,
+    loss_weight_map,
+    usable_ground_truth,
+)
+from mscv_viz.diagnostics.pointcloud import PointCloud, disparity_to_points
+from mscv_viz.diagnostics.volumes import (
+    Volume,
+    epipolar_rgb,
+    quantize,
+    sgbm_volumes,
+    upsample_nearest,
+    volumes_from_stages,
+    wta_disparity,
+)
+from mscv_viz.errors import InputError
+from mscv_viz.methods import VIEWER_METHODS
+from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
+from mscv_viz.ops.discontinuity import discontinuity_mask
+from mscv_viz.sinks.entities import FEATURE_STAGES
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ViewerOptions:
+    """What the viewer computes for each pair. app.py maps its flags onto these fields."""
+
+    method: str = "mscvnet"  # one of methods.VIEWER_METHODS
+    weights: str | None = None  # checkpoint; None = shipped weights; "untrained" = random
+    device: str = "cpu"  # torch device for MSCVNet
+    precision: str = "auto"  # MSCVNet arithmetic: auto, bf16 or fp32
+    pixels: tuple[tuple[int, int], ...] = ()  # cost-curve pixels (x, y); empty = the worst errors
+    num_pixels: int = 3  # how many worst-error pixels when `pixels` is empty
+    max_depth_m: float = 80.0  # point clouds drop points farther than this
+    cloud_filled: bool = False  # also reproject pixels MSCVNet's left-right check filled (guesses)
+    log_volumes: bool = True  # keep (quantised) volumes for the sinks; False saves ~45 MB per KITTI pair
+    loss_lambda: float = 0.5  # the loss weight map shows 1 - lambda * mask
+    mask_eps: float = 1.0  # discontinuity mask threshold, pixels
+
+
+@dataclass
+class MethodResult:
+    """What one method gives the pipeline for a pair."""
+
+    prediction: np.ndarray  # (H, W) float32 pixels, NaN where the method gave none
+    volumes: list[Volume]  # float32, as the method computed them (the record keeps uint8 copies)
+    features: dict[str, np.ndarray] = field(default_factory=dict)  # stage name -> (h, w, 3) PCA RGB
+    inconsistent: np.ndarray | None = None  # (H, W) bool: failed MSCVNet's left-right check, filled
+    right_view: np.ndarray | None = None  # (H, W) right view's disparity that check compared with
+    views_s: float = 0.0  # seconds spent turning the stages into volume slices and feature images
+
+
+@dataclass
+class GroundTruthFields:
+    """The fields of FrameDiagnostics the ground truth gives (None or empty without it)."""
+
+    ground_truth: np.ndarray | None
+    metrics: dict[str, float]
+    mask: np.ndarray | None
+    loss_weight: np.ndarray | None
+    error_map: np.ndarray | None
+
+
+@dataclass
+class VolumeFields:
+    """The fields of FrameDiagnostics derived from the cost volumes."""
+
+    disparity_range: tuple[float, float]
+    volumes: list[LoggedVolume]
+    wta: dict[str, np.ndarray]
+    wta_metrics: dict[str, dict]
+    epipolar_row: int
+    epipolar: dict[str, np.ndarray]
+    curves: list[PixelCurves]
+
+
+@dataclass
+class CloudFields:
+    """The fields of FrameDiagnostics in 3-D."""
+
+    cloud: PointCloud
+    cloud_ground_truth: PointCloud | None
+
+
+@contextmanager
+def _timed(timings: dict[str, float], key: str) -> Iterator[None]:
+    t = time.perf_counter()
+    yield
+    timings[key] = time.perf_counter() - t
+
+
+class Pipeline:
+    """Runs one method on samples and computes their diagnostics. The model is loaded once."""
+
+    def __init__(self, options: ViewerOptions | None = None):
+        self.options = opt = options or ViewerOptions()
+        if opt.method not in VIEWER_METHODS:
+            raise InputError(f"unknown method {opt.method!r}; choose one of {', '.join(VIEWER_METHODS)}")
+        self.model = None
+        self.weights = "-"
+        if opt.method == "mscvnet":
+            from mscv_viz.inference import UNTRAINED, load_model
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # load_model also logs its untrained warning
+                self.model = load_model(opt.weights, opt.device)
+            self.weights = str(getattr(self.model, "provenance", {}).get("weights", opt.weights or UNTRAINED))
+
+    def run(self, sample: StereoSample, dataset: str = "pairs") -> FrameDiagnostics:
+        opt = self.options
+        timings: dict[str, float] = {}
+        family = dataset if dataset in METRIC_FAMILIES or dataset.startswith("middlebury") else "pairs"
+        with _timed(timings, "method"):
+            self.check_pixels(sample.shape)
+            calib, calib_warning = self.calibration(sample)
+            method = self.run_method(sample)
+        timings["method"] -= method.views_s
+        timings["views"] = method.views_s
+        with _timed(timings, "metrics"):
+            truth = self.ground_truth_fields(sample, method.prediction, family)
+        with _timed(timings, "volumes"):
+            views = self.volume_fields(method, truth.ground_truth)
+        with _timed(timings, "clouds"):
+            clouds = self.cloud_fields(sample, calib, method, truth.ground_truth)
+        return FrameDiagnostics(
+            name=sample.name,
+            dataset=family,
+            method=opt.method,
+            weights=self.weights,
+            left=sample.left,
+            right=sample.right,
+            calib=calib,
+            calib_warning=calib_warning,
+            prediction=method.prediction,
+            features=method.features,
+            inconsistent=method.inconsistent,
+            right_view=method.right_view,
+            **vars(truth),
+            **vars(views),
+            **vars(clouds),
+            loss_lambda=opt.loss_lambda,
+            max_depth_m=opt.max_depth_m,
+            timings=timings,
+        )
+
+    def check_pixels(self, shape: tuple[int, int]) -> None:
+        """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""
+        H, W = shape
+        for x, y in self.options.pixels:
+            if not (0 <= x < W and 0 <= y < H):
+                raise InputError(
+                    f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})"
+                )
+
+    def calibration(self, sample: StereoSample) -> tuple[Calibration, str | None]:
+        """calib, calib_warning: the sample's camera, else a stated default one and why."""
+        if sample.calib is not None:
+            return sample.calib, None
+        H, W = sample.shape
+        calib = Calibration.default(W, H)
+        warning = f"{sample.name} has no calibration: using the {calib.source}"
+        log.warning(warning)
+        return calib, warning
+
+    def run_method(self, sample: StereoSample) -> MethodResult:
+        """prediction, features, inconsistent, right_view, and the float32 volumes."""
+        opt = self.options
+        if opt.method == "mscvnet":
+            from mscv_viz.inference import disparity_to_numpy, run_model
+
+            out = run_model(self.model, sample.left, sample.right, return_stages=True, precision=opt.precision)
+            stages = out.stages
+            t0 = time.perf_counter()
+            result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
+            if out.consistent is not None:
+                H, W = result.prediction.shape
+                right = stages.disparity_right_s2[0, 0].float().cpu().numpy()
+                result.inconsistent = ~out.consistent[0, 0].cpu().numpy()
+                result.right_view = 2.0 * np.repeat(np.repeat(right, 2, 0), 2, 1)[:H, :W]
+            for name in FEATURE_STAGES:
+                t = getattr(stages, name)
+                if t is not None:
+                    result.features[name] = pca_rgb(t[0].float().cpu().numpy())
+            result.views_s = time.perf_counter() - t0
+            return result
+        from mscv_viz.baselines.sgbm import sgbm_disparity
+
+        prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)
+        return MethodResult(prediction, sgbm_volumes(sample.left, sample.right))
+
+    def ground_truth_fields(self, sample: StereoSample, prediction: np.ndarray, family: str) -> GroundTruthFields:
+        """ground_truth, metrics, mask, loss_weight, error_map (None or empty without ground truth)."""
+        opt = self.options
+        gt = usable_ground_truth(sample.disparity)
+        if gt is None:
+            return GroundTruthFields(None, {}, None, None, None)
+        raw = {**pairs_metrics(prediction, gt), **evaluate_pair(family, prediction, sample)}
+        metrics = {
+            k: float(v)
+            for k, v in raw.items()
+            if v is not None and np.isfinite(v) and not k.endswith(("_outliers", "_valid"))
+        }
+        mask = discontinuity_mask(torch.from_numpy(np.ascontiguousarray(gt)), opt.mask_eps).numpy()
+        return GroundTruthFields(
+            ground_truth=gt,
+            metrics=metrics,
+            mask=mask,
+            loss_weight=loss_weight_map(gt, mask, opt.loss_lambda),
+            error_map=kitti_error_map(prediction, gt, sample.disparity_noc),
+        )
+
+    def curve_pixels(self, prediction: np.ndarray, gt: np.ndarray | None) -> list[tuple[int, int]]:
+        """The cost-curve pixels: those asked for, else the worst errors, else spread defaults."""
+        opt = self.options
+        if opt.pixels:
+            return list(opt.pixels)
+        if gt is not None:
+            chosen = worst_pixels(prediction, gt, opt.num_pixels)
+            if chosen:
+                return chosen
+        return default_pixels(prediction.shape, opt.num_pixels)
+
+    def volume_fields(self, method: MethodResult, gt: np.ndarray | None) -> VolumeFields:
+        """disparity_range, volumes (uint8 copies), wta, wta_metrics, epipolar_row, epipolar, curves."""
+        prediction = method.prediction
+        H, W = prediction.shape
+        wta, wta_metrics, epipolar = {}, {}, {}
+        pixels = self.curve_pixels(prediction, gt)
+        row = pixels[0][1] if pixels else H // 2  # the epipolar slices show the first curve pixel's row
+        for v in method.volumes:
+            wta[v.name] = wta_disparity(v)
+            if gt is not None:
+                m = pairs_metrics(upsample_nearest(wta[v.name], v.stride, (H, W)), gt)
+                wta_metrics[v.name] = {"epe": m["epe"], "bad_3": m["bad_3"]}
+            epipolar[v.name] = epipolar_rgb(v, row // v.stride, gt, prediction)
+        logged = (
+            [LoggedVolume(v.name, v.label, v.stride, v.polarity, quantize(v)) for v in method.volumes]
+            if self.options.log_volumes
+            else []
+        )
+        return VolumeFields(
+            disparity_range=disparity_range(prediction, gt),
+            volumes=logged,
+            wta=wta,
+            wta_metrics=wta_metrics,
+            epipolar_row=row,
+            epipolar=epipolar,
+            curves=[pixel_cost_curves(method.volumes, x, y, prediction, gt) for x, y in pixels],
+        )
+
+    def cloud_fields(
+        self, sample: StereoSample, calib: Calibration, method: MethodResult, gt: np.ndarray | None
+    ) -> CloudFields:
+        """cloud (the prediction reprojected), cloud_ground_truth."""
+        opt = self.options
+        # The filled pixels are extrapolations (occlusions, the left border, sky): streaks in 3-D.
+        reprojected = method.prediction
+        if method.inconsistent is not None and not opt.cloud_filled:
+            reprojected = np.where(method.inconsistent, np.nan, method.prediction)
+        cloud = disparity_to_points(reprojected, calib, sample.left, opt.max_depth_m)
+        cloud_gt = disparity_to_points(gt, calib, sample.left, opt.max_depth_m) if gt is not None else None
+        return CloudFields(cloud=cloud, cloud_ground_truth=cloud_gt)
