@@ -14,30 +14,36 @@ from pathlib import Path
 
 import numpy as np
 
+from mscv_viz import flags
 from mscv_viz.errors import InputError, MscvError
+from mscv_viz.methods import NETWORK_METHODS
 
 log = logging.getLogger("mscv_viz")
 EXIT_USAGE = 2
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HxW such as 128x256, got {text!r}") from None
-    return h, w
+# `mscv train` flags that are TrainConfig fields of the same name, typed and documented by the field
+TRAIN_CONFIG_FLAGS = (
+    "init_from",
+    "steps",
+    "batch_size",
+    "lr",
+    "model_preset",
+    "loss_lambda",
+    "loss_warmup_steps",
+    "validate_every",
+    "validation_root",
+    "checkpoint_every",
+    "teacher",
+    "threads",
+    "real_fraction",
+    "proxy_weight",
+    "photometric_weight",
+    "smoothness_weight",
+    "volume_loss_weight",
+)
 
 
 def _method_args(p: argparse.ArgumentParser) -> None:
-    from mscv_viz.methods import METHOD_NAMES
-
-    p.add_argument(
-        "--method",
-        choices=METHOD_NAMES,
-        default="mscvnet",
-        help="mscvnet (the network, default), mscvnet-onnx (the same in ONNX Runtime), "
-        "or OpenCV SGBM: sgbm (MODE_SGBM) / sgbm3way / sgbm-filtered (MODE_SGBM + uniqueness and speckle filters)",
-    )
+    flags.add_method_flag(p)
     p.add_argument(
         "--scale",
         type=float,
@@ -45,24 +51,7 @@ def _method_args(p: argparse.ArgumentParser) -> None:
         help="mscvnet: run the network on the pair resized by this factor in (0, 1] and up-sample its "
         "disparity (0.5: about 4x faster, less accurate; see the README's Speed section); default 1",
     )
-    add_model_arguments(p)
-
-
-def add_model_arguments(p) -> None:
-    """--weights, --device, --precision: the MSCVNet flags of every command and of app.py."""
-    p.add_argument(
-        "--weights",
-        default=None,
-        help="MSCVNet checkpoint (.pt); default: the shipped weights (BatchNorm); 'mscvnet-gn' for the GroupNorm "
-        "network they were frozen from (~20 %% slower on a CPU, as accurate); 'untrained' for random weights",
-    )
-    p.add_argument("--device", default="cpu", help="torch device for MSCVNet: cpu (default) or cuda")
-    p.add_argument(
-        "--precision",
-        choices=("auto", "bf16", "fp32"),
-        default="auto",
-        help="MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32",
-    )
+    flags.add_model_flags(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,8 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("predict", help="disparity of one rectified pair")
-    p.add_argument("--left", required=True, type=Path, help="left image (PNG, JPEG, ...)")
-    p.add_argument("--right", required=True, type=Path, help="right image, same size as the left")
+    flags.add_pair_flags(p, required=True)
     p.add_argument(
         "--output",
         required=True,
@@ -90,44 +78,22 @@ def build_parser() -> argparse.ArgumentParser:
     _method_args(p)
 
     p = sub.add_parser("stages", help="dump every MSCVNet stage tensor of one pair to an .npz")
-    p.add_argument("--left", required=True, type=Path, help="left image")
-    p.add_argument("--right", required=True, type=Path, help="right image")
-    p.add_argument(
-        "--gt",
-        type=Path,
-        default=None,
-        help="ground-truth disparity (KITTI PNG, PFM, NPY): adds discontinuity_mask and error",
-    )
-    p.add_argument(
-        "--gt-scale",
-        type=float,
-        default=None,
-        help="divisor for 8-bit ground-truth PNGs (Middlebury 2003: 4)",
-    )
+    flags.add_pair_flags(p, required=True)
+    flags.add_ground_truth_flags(p, use="adds discontinuity_mask and error")
     p.add_argument(
         "--output", required=True, type=Path, help="output .npz (float32 arrays named like the Stages fields)"
     )
-    p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
-    p.add_argument(
-        "--precision",
-        choices=("auto", "bf16", "fp32"),
-        default="fp32",
-        help="fp32 (default: the exact path, what an independent check expects) or bf16",
+    flags.add_model_flags(
+        p,
+        device=False,
+        precision="fp32",
+        precision_help="fp32 (default: the exact path, what an independent check expects) or bf16",
     )
 
     p = sub.add_parser(
         "eval", help="score a method (or predictions on disk) on a dataset with devkit metrics"
     )
-    p.add_argument(
-        "--dataset",
-        required=True,
-        choices=("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs"),
-        help="dataset layout of --root (pairs: --root is a CSV manifest)",
-    )
-    p.add_argument(
-        "--root", required=True, type=Path, help="dataset folder (or the manifest CSV for 'pairs')"
-    )
-    p.add_argument("--split", default=None, help="training/testing (KITTI), TRAIN/TEST (Scene Flow)")
+    flags.add_dataset_flags(p, required=True)
     p.add_argument(
         "--pred-dir",
         type=Path,
@@ -141,23 +107,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="time MSCVNet per stage against OpenCV SGBM on the bundled KITTI pair")
     p.add_argument(
         "--size",
-        type=_size,
+        type=flags.size,
         action="append",
         default=None,
         help="HxW to resize the pair to (repeatable; default 375x1242, 256x832, 192x624)",
     )
     p.add_argument("--batch", type=int, default=1, help="also time a batch of N pairs (seconds per pair)")
     p.add_argument("--repeats", type=int, default=5, help="timed runs per figure (the median is reported)")
-    p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    flags.add_model_flags(p, precision=None)
     p.add_argument("--no-rerun", action="store_true", help="skip timing the Rerun logging of every stage")
-    p.add_argument("--method", choices=("mscvnet", "mscvnet-onnx"), default="mscvnet",
-                   help="mscvnet-onnx also times the exported graph in ONNX Runtime (PyTorch stays the baseline)")
+    flags.add_method_flag(p, NETWORK_METHODS, "mscvnet-onnx also times the exported graph (PyTorch: the baseline): ")
     p.add_argument("--json", type=Path, default=None, help="write every figure here")
 
     p = sub.add_parser("export", help="export MSCVNet to ONNX (dynamic height and width)")
     p.add_argument("--onnx", required=True, type=Path, help="output .onnx file")
-    p.add_argument("--weights", default=None, help="checkpoint; default: the shipped weights")
+    flags.add_model_flags(p, device=False, precision=None)
     p.add_argument(
         "--check",
         type=Path,
@@ -178,8 +142,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, type=Path, help="run folder: last.pt, best.pt, train-*.rrd")
     p.add_argument("--resume", action="store_true", help="continue exactly from OUT/last.pt")
-    p.add_argument("--init-from", default=None,
-                   help="start from this checkpoint's weights (fresh optimizer), e.g. Scene Flow weights for KITTI")
     p.add_argument(
         "--data",
         default=None,
@@ -192,20 +154,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=str,
         help="dataset root (repeat for kitti: first KITTI 2012, then KITTI 2015)",
     )
-    p.add_argument("--steps", type=int, default=None, help="total optimizer steps")
-    p.add_argument("--batch-size", type=int, default=None, help="batch size per process")
-    p.add_argument("--crop", type=_size, default=None, help="training crop HxW, multiples of 16")
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate")
-    p.add_argument("--model-preset", default=None, help="model preset (see mscv_viz.config.PRESETS)")
+    p.add_argument("--crop", type=flags.size, default=None, help="training crop HxW, multiples of 16")
     p.add_argument(
         "--procedural",
         action="append",
         type=_key_value,
         metavar="FIELD=VALUE",
         help="procedural data: set a ProceduralStereoConfig field (repeatable), e.g. low_texture_prob=0.3",
-    )
-    p.add_argument(
-        "--loss-lambda", type=float, default=None, help="discontinuity-mask weight (0 = paper baseline)"
     )
     p.add_argument(
         "--out-of-view",
@@ -215,24 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
         "loss, or train on them (the network then learns to extrapolate there)",
     )
     p.add_argument(
-        "--loss-warmup-steps", type=int, default=None, help="smooth-L1 steps before the paper's loss"
-    )
-    p.add_argument(
-        "--precision", choices=("auto", "bf16", "fp32"), default=None,
+        "--precision", choices=flags.PRECISIONS, default=None,
         help="bf16 autocast, fp32, or auto (default: bf16 on CUDA and on CPUs with AVX512-BF16 / AMX, else fp32)"
     )
     p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
-    p.add_argument(
-        "--validate-every", type=int, default=None, help="steps between validations on real pairs (0 = off)"
-    )
-    p.add_argument("--validation-root", default=None, help="folder with real pairs (default: ../shared/data)")
-    p.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
-    p.add_argument(
-        "--teacher",
-        default=None,
-        help="distil: learn this checkpoint's disparity on every pixel instead of the ground truth "
-        "(e.g. a GroupNorm model's function taught to its BatchNorm twin)",
-    )
     p.add_argument(
         "--frozen-norm",
         action="store_true",
@@ -243,9 +184,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=None, help="random seed")
     p.add_argument(
-        "--threads", type=int, default=None, help="torch threads per process (0 = cores / processes)"
-    )
-    p.add_argument(
         "--unlabeled",
         action="append",
         default=None,
@@ -253,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="real pairs without ground truth to mix in (repeatable): a pairs.csv manifest or its folder, or "
         "LAYOUT:ROOT with LAYOUT kitti2015 / kitti2012 / sceneflow / middlebury2014 (their ground truth is not read)",
     )
-    _config_flags(p, ("real_fraction", "proxy_weight", "photometric_weight", "smoothness_weight", "volume_loss_weight"))
+    _config_flags(p, TRAIN_CONFIG_FLAGS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = sub.add_parser(
@@ -268,11 +206,13 @@ def build_parser() -> argparse.ArgumentParser:
         "LAYOUT kitti2015 / kitti2012 / sceneflow / middlebury2014 (ground truth, where present, is only scored)",
     )
     p.add_argument("--out", required=True, type=Path, help="run folder: last.pt (the adapted weights), report.md")
-    p.add_argument("--weights", default=None, help="checkpoint to adapt; default: the shipped weights")
+    flags.add_model_flags(
+        p, device=False, precision=None, weights_help="checkpoint to adapt; default: the shipped weights"
+    )
     p.add_argument("--resume", action="store_true", help="continue an interrupted adaptation from OUT/last.pt")
     p.add_argument("--steps", type=int, default=None, help="optimizer steps (default 300)")
     p.add_argument("--batch-size", type=int, default=None, help="crops per step (default 4)")
-    p.add_argument("--crop", type=_size, default=None, help="crop HxW, multiples of 16 (default 128x320)")
+    p.add_argument("--crop", type=flags.size, default=None, help="crop HxW, multiples of 16 (default 128x320)")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 5e-5)")
     p.add_argument("--report-limit", type=int, default=None, help="score only the first N pairs before/after")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -501,31 +441,15 @@ def cmd_train(args) -> int:
         args.recipe,
         data=args.data,
         data_roots=tuple(args.data_root) if args.data_root else None,
-        steps=args.steps,
-        batch_size=args.batch_size,
         crop=args.crop,
-        lr=args.lr,
-        model_preset=args.model_preset,
         procedural={**RECIPES[args.recipe].procedural, **dict(args.procedural)} if args.procedural else None,
-        loss_lambda=args.loss_lambda,
         ignore_out_of_view=None if args.out_of_view is None else args.out_of_view == "ignore",
-        loss_warmup_steps=args.loss_warmup_steps,
         precision=args.precision,
         num_workers=args.workers,
-        validate_every=args.validate_every,
-        validation_root=args.validation_root,
-        checkpoint_every=args.checkpoint_every,
-        init_from=args.init_from,
-        teacher=args.teacher,
         frozen_norm=args.frozen_norm,
         seed=args.seed,
-        threads=args.threads,
         unlabeled=tuple(args.unlabeled) if args.unlabeled else None,
-        real_fraction=args.real_fraction,
-        proxy_weight=args.proxy_weight,
-        photometric_weight=args.photometric_weight,
-        smoothness_weight=args.smoothness_weight,
-        volume_loss_weight=args.volume_loss_weight,
+        **{name: getattr(args, name) for name in TRAIN_CONFIG_FLAGS},
     )
     path = train(cfg, args.out, resume=args.resume, progress=not args.no_progress, steps=args.steps)
     log.info("checkpoint: %s", path)

@@ -240,3 +240,22 @@ def test_predict_on_cuda_matches_the_cpu(small_pair, tmp_path):
                      "--precision", "fp32"]) == 0
         outs[device] = read_disparity(out)
     assert np.nanmean(np.abs(outs["cpu"] - outs["cuda"])) < 0.05
+
+
+def test_train_flags_named_like_config_fields_reach_the_config(monkeypatch, tmp_path):
+    import dataclasses
+
+    import mscv_viz.train.trainer as trainer
+    from mscv_viz.cli import TRAIN_CONFIG_FLAGS
+    from mscv_viz.train.recipe import RECIPES
+
+    seen = {}
+    monkeypatch.setattr(trainer, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and out)
+    default = RECIPES["synthetic-cpu"]
+    values = {}
+    for name in TRAIN_CONFIG_FLAGS:  # a value unlike the recipe's, of the field's type
+        kind = type(getattr(default, name))
+        values[name] = {int: 7, float: 0.25, str: "x"}[kind]
+    argv = [a for name, v in values.items() for a in (f"--{name.replace('_', '-')}", str(v))]
+    assert main(["train", "--out", str(tmp_path), *argv]) == 0
+    assert {k: v for k, v in dataclasses.asdict(seen["cfg"]).items() if k in values} == values
