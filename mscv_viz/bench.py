@@ -19,11 +19,11 @@ import numpy as np
 import torch
 
 from mscv_viz.baselines.sgbm import sgbm_disparity
+from mscv_viz.datasets import SAMPLE_ROOT
 from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, for_inference, load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
 from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
 
-SAMPLE = Path(__file__).resolve().parent / "samples" / "kitti2015" / "training"
 HALF_SCALE = 0.5  # the input scale bench also times (`mscv predict --scale`)
 
 
@@ -31,7 +31,7 @@ def load_bench_pair(size: tuple[int, int] | None = None) -> tuple[np.ndarray, np
     """The bundled KITTI pair, resized (area / linear) to size = (H, W) when given."""
     from mscv_viz.io.images import read_pair
 
-    left, right = read_pair(SAMPLE / "image_2" / "000000_10.png", SAMPLE / "image_3" / "000000_10.png")
+    left, right = read_pair(SAMPLE_ROOT / "image_2" / "000000_10.png", SAMPLE_ROOT / "image_3" / "000000_10.png")
     if size is not None and size != left.shape[:2]:
         left, right = (
             cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in (left, right)
@@ -244,7 +244,7 @@ def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:
     from mscv_viz.pipeline import Pipeline, ViewerOptions
     from mscv_viz.sinks.rerun_sink import RerunSink
 
-    sample = open_dataset("kitti2015", SAMPLE)[0]
+    sample = open_dataset("kitti2015", SAMPLE_ROOT)[0]
     pipeline = Pipeline(ViewerOptions())
     pipeline.model = model
     pipeline.run(sample, "kitti2015")  # warm-up: the first call with stages allocates their memory
