@@ -53,6 +53,9 @@ class TrainConfig:
     photometric_weight: float = 1.0  # real items: SSIM + L1 of the right view warped by the prediction
     smoothness_weight: float = 0.05  # real items: edge-aware smoothness of the prediction
     volume_loss_weight: float = 0.0  # cross-entropy of corr_s2 (+ half of corr_s4) alone against the target
+    volume_temperature: float = 10.0  # that cross-entropy's softmax is over temperature * corr
+    reinit: tuple[str, ...] = ()  # parameter-name prefixes that keep their fresh initialisation over init_from
+    lr_scales: dict = field(default_factory=dict)  # {parameter-name prefix: learning-rate multiplier}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,9 +69,9 @@ class TrainConfig:
                 raise ValueError(f"unknown training config key {k!r}")
             if k == "lr_milestones":
                 v = tuple(tuple(p) for p in v)
-            elif k == "unlabeled":
+            elif k in ("unlabeled", "reinit"):
                 v = tuple(v)
-            elif k in ("model_overrides", "procedural"):
+            elif k in ("model_overrides", "procedural", "lr_scales"):
                 v = dict(v)
             elif isinstance(v, list):
                 v = tuple(v)
@@ -115,6 +118,13 @@ RECIPES: dict[str, TrainConfig] = {
         loss="smooth_l1",
         real_fraction=0.5,
         volume_loss_weight=0.5,
+        volume_temperature=10.0,
+        # The shipped U-Net features had settled where correlation carries nothing (its
+        # winner-take-all 95-97 % D1 on real pairs): 30 steps of the volume loss alone moved them
+        # from 93 to 92 % on procedural crops, fresh features from 91 to 80 %. So they restart,
+        # at 5x the learning rate, and the cost-mix weights move at 100x (see parameter_groups).
+        reinit=("features.",),
+        lr_scales={"features.": 5.0, "head.mix": 100.0},
         validate_every=500,
     ),
     # (b) the paper's Scene Flow pre-training: batch 4, Adam 1e-4, 500k iterations.

@@ -223,7 +223,8 @@ def training_loss(
                       "loss/smoothness": float(smooth.detach())})  # fmt: skip
     stages = out.stages
     if cfg.volume_loss_weight and stages is not None and stages.corr_s2 is not None:
-        volume = volume_matching_loss(stages.corr_s2, target, 2) + 0.5 * volume_matching_loss(stages.corr_s4, target, 4)
+        t = cfg.volume_temperature
+        volume = volume_matching_loss(stages.corr_s2, target, 2, t) + 0.5 * volume_matching_loss(stages.corr_s4, target, 4, t)
         total = total + cfg.volume_loss_weight * volume
         terms["loss/volume"] = float(volume.detach())
     return total, terms
@@ -284,12 +285,17 @@ def train(
         **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.model_overrides.items()},
     )
     model = MSCVNet(model_cfg).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
+    optimizer = torch.optim.Adam(parameter_groups(model, cfg), lr=cfg.lr, betas=(0.9, 0.999))
     start, best, wall = 0, math.inf, 0.0
     if payload is None and cfg.init_from:
         init = read_checkpoint(cfg.init_from)
         try:
-            model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in init["state_dict"].items()})
+            state = {k: v.float() if v.is_floating_point() else v for k, v in init["state_dict"].items()}
+            fresh = model.state_dict()
+            for k in state:  # cfg.reinit: these keep their fresh initialisation
+                if k.startswith(cfg.reinit) and cfg.reinit:
+                    state[k] = fresh[k]
+            model.load_state_dict(state)
         except RuntimeError as e:
             raise CheckpointError(f"{cfg.init_from}: weights do not fit --model-preset {cfg.model_preset}: "
                                   f"{str(e).splitlines()[0]}") from e
@@ -361,7 +367,7 @@ def train(
         right = batch["right"].to(device).contiguous(memory_format=torch.channels_last)
         lr = learning_rate(cfg, step)
         for group in optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)
         real = batch["real"].to(device) if "real" in batch else torch.zeros(left.shape[0], device=device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
             if teacher is not None:  # distillation: the teacher's disparity on every pixel is the target
@@ -455,6 +461,19 @@ def training_uses_bf16(cfg: TrainConfig, device: torch.device) -> bool:
     if cfg.precision == "auto":
         return device.type == "cuda" or (device.type == "cpu" and bf16_supported())
     return cfg.precision == "bf16"
+
+
+def parameter_groups(model: torch.nn.Module, cfg: TrainConfig) -> list[dict]:
+    """Adam parameter groups: one per cfg.lr_scales prefix (first match wins), the rest at scale 1.
+
+    Why scales: Adam moves each parameter by about lr per step whatever its gradient, so the
+    head's four cost-mix weights (order 1, needing to move by several units for a volume that
+    became informative) would take 10^4 steps at the network's lr."""
+    groups: dict[float, list] = {}
+    for name, p in model.named_parameters():
+        scale = next((v for k, v in cfg.lr_scales.items() if name.startswith(k)), 1.0)
+        groups.setdefault(float(scale), []).append(p)
+    return [{"params": ps, "lr_scale": scale} for scale, ps in sorted(groups.items())]
 
 
 def _train_mode(net: torch.nn.Module, cfg: TrainConfig) -> None:

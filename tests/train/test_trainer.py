@@ -284,3 +284,23 @@ def test_a_run_with_real_pairs_records_its_data_mix(tmp_path):
     assert "command" in prov and prov["wall_s"] > 0
     assert list(payload["training"]["train_config"]["unlabeled"]) == [str(manifest)]
     assert list((tmp_path / "run" / "proxy-cache").glob("proxy-*.npy"))
+
+
+def test_lr_scales_and_reinit(tmp_path):
+    from mscv_viz.model.mscvnet import MSCVNet
+    from mscv_viz.train.trainer import parameter_groups
+
+    cfg = replace(TINY, model_preset="mscvnet-fast", lr_scales={"features.": 5.0, "head.mix": 100.0})
+    model = MSCVNet(replace(RECIPE_MODEL, max_disp=32))
+    groups = {g["lr_scale"]: g["params"] for g in parameter_groups(model, cfg)}
+    assert set(groups) == {1.0, 5.0, 100.0} and groups[100.0] == [model.head.mix]
+    assert sum(len(v) for v in groups.values()) == len(list(model.parameters()))
+    # init_from with reinit: the U-Net keeps its fresh weights, everything else is loaded.
+    start = train(replace(cfg, lr_scales={}), tmp_path / "a", progress=False, steps=1)
+    run = replace(cfg, init_from=str(start), reinit=("features.",), lr=0.0, lr_warmup_steps=0)
+    last = train(run, tmp_path / "b", progress=False, steps=1)
+    before, after = read_checkpoint(start)["state_dict"], read_checkpoint(last)["state_dict"]
+    differs = {k for k in before if not torch.equal(before[k], after[k])}
+    assert differs and all(k.startswith("features.") for k in differs)
+    groups = read_checkpoint(last)["training"]["optimizer"]["param_groups"]
+    assert sorted(g["lr_scale"] for g in groups) == [1.0, 5.0, 100.0]
