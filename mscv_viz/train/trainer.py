@@ -224,7 +224,8 @@ def training_loss(
     stages = out.stages
     if cfg.volume_loss_weight and stages is not None and stages.corr_s2 is not None:
         t = cfg.volume_temperature
-        volume = volume_matching_loss(stages.corr_s2, target, 2, t) + 0.5 * volume_matching_loss(stages.corr_s4, target, 4, t)
+        volume = volume_matching_loss(stages.corr_s2, target, 2, t)
+        volume = volume + 0.5 * volume_matching_loss(stages.corr_s4, target, 4, t)
         total = total + cfg.volume_loss_weight * volume
         terms["loss/volume"] = float(volume.detach())
     return total, terms
