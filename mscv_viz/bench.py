@@ -22,7 +22,7 @@ from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.datasets import SAMPLE_ROOT
 from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, for_inference, load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
-from mscv_viz.ops.hardware import bf16_supported, keep_freed_memory
+from mscv_viz.ops.hardware import bf16_supported, fast_path_summary, keep_freed_memory
 
 HALF_SCALE = 0.5  # the input scale bench also times (`mscv predict --scale`)
 
@@ -126,14 +126,20 @@ def bench(
     precisions = ["fp32"]
     if device == "cuda" or bf16_supported():
         precisions.append("bf16")
+    path = fast_path_summary(device)
     results: dict = {
-        "device": device,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        **path,
         "malloc_keeps_freed_memory": keep_freed_memory(),
         "sizes": [],
     }
+    features = ", ".join(k[4:] for k, v in path.items() if k.startswith("has_") and v) or "none of AVX2 / AVX-512"
+    progress(
+        f"{device}: {torch.get_num_threads()} threads, vector features {features}; path: "
+        f"{path['default_precision']}, native kernels {'on' if path['native_kernels'] else 'off'}, "
+        f"oneDNN conv+ReLU fusion {'on' if path['onednn_conv_relu_fusion'] else 'off'}"
+    )
     for size in sizes:
         left, right = load_bench_pair(size)
         row: dict = {"size": f"{size[0]}x{size[1]}"}

@@ -23,6 +23,10 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     assert row["mscvnet_half_scale_s"] > 0 and "input scale 0.5" in text
     assert [d["max_disp"] for d in r["disparities"]] == [96, 192]
     assert r["rerun"]["rrd_mb"] > 0 and r["rerun"]["log_next_s"] > 0 and r["rerun"]["inference_s"] > 0
+    # Which path ran, and on what CPU.
+    assert "vector features" in text and "native kernels" in text and "oneDNN conv+ReLU fusion" in text
+    assert r["default_precision"] in ("fp32", "bf16") and isinstance(r["has_avx2"], bool)
+    assert isinstance(r["native_kernels"], bool) and isinstance(r["onednn_conv_relu_fusion"], bool)
 
 
 def test_bench_onnx_rows(tmp_path, capsys, monkeypatch):

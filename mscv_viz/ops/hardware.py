@@ -32,6 +32,38 @@ def onednn_fused_conv_supported(dtype: torch.dtype) -> bool:
     return dtype == torch.float32
 
 
+def cpu_vector_features() -> dict[str, bool]:
+    """The x86 vector extensions PyTorch sees on this CPU (all False elsewhere)."""
+    cpu = torch.cpu
+    probe = {
+        "avx2": "_is_avx2_supported",
+        "avx512": "_is_avx512_supported",
+        "avx512_vnni": "_is_vnni_supported",
+        "avx512_bf16": "_is_avx512_bf16_supported",
+        "amx": "_is_amx_tile_supported",
+    }
+    return {name: bool(getattr(cpu, fn, lambda: False)()) for name, fn in probe.items()}
+
+
+def fast_path_summary(device: torch.device | str = "cpu") -> dict[str, object]:
+    """Which inference path runs here: the vector features, the default precision, whether the
+    native kernels and oneDNN's fused convolution + ReLU are on (what `mscv bench` prints)."""
+    from mscv_viz.ops import native
+
+    dev = torch.device(device)
+    bf16 = dev.type == "cuda" or (dev.type == "cpu" and bf16_supported())
+    dtype = torch.bfloat16 if bf16 else torch.float32
+    cpu = dev.type == "cpu"
+    return {
+        "device": str(dev),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        **{f"has_{k}": v for k, v in cpu_vector_features().items()},
+        "default_precision": "bf16" if bf16 else "fp32",
+        "native_kernels": cpu and native.enabled(),
+        "onednn_conv_relu_fusion": cpu and onednn_fused_conv_supported(dtype),
+    }
+
+
 def fast_exact_dtype(device: torch.device) -> torch.dtype:
     """bf16 where its matrix products are fast (CUDA, or a CPU with bf16 units), else fp32.
 

@@ -50,3 +50,18 @@ def test_a_freed_volume_is_reused_without_page_faults():
     tuned, untuned = faults(None), faults("0")
     assert untuned > 8_000, untuned
     assert tuned < untuned / 2, (tuned, untuned)
+
+
+def test_fast_path_summary_follows_the_capabilities(monkeypatch):
+    import torch
+
+    from mscv_viz.ops import hardware
+
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    assert not hardware.bf16_supported() and hardware.fast_path_summary()["default_precision"] == "fp32"
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
+    summary = hardware.fast_path_summary()
+    assert hardware.bf16_supported() and summary["default_precision"] == "bf16" and summary["has_amx"]
+    monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    assert hardware.fast_path_summary()["native_kernels"] is False
