@@ -16,7 +16,7 @@ SGBM_MODES = {
 }
 # "sgbm-filtered": MODE_SGBM with the post-filters of OpenCV's own stereo_match sample: a
 # uniqueness test (the best cost 10 % below the second best) and speckle removal (blobs under
-# 100 px whose disparity varies by <= 2 px are dropped). On ../shared/data
+# 100 px whose disparity varies by <= 2 px are dropped). On the validation pairs (docs/weights.md)
 # (scripts/compare_methods.py --methods sgbm sgbm-filtered) KITTI 2015 D1-all 17.26 vs 20.67 %,
 # KITTI 2012 Out-All-3 12.03 vs 13.66 %; both are offered as baselines.
 SGBM_FILTERS = {"sgbm-filtered": {"uniquenessRatio": 10, "speckleWindowSize": 100, "speckleRange": 2}}

@@ -7,7 +7,7 @@ sets each BatchNorm channel's running mean and variance to its GroupNorm group's
 and (biased) variance averaged over calibration pairs, so the BatchNorm network equals the
 GroupNorm one on an image whose group moments are those averages, and approximates it elsewhere.
 
-A different model, not a rounding of the same one: measured on the real pairs of ../shared/data
+A different model, not a rounding of the same one: measured on the real validation pairs (docs/weights.md)
 its disparities are 0.23-1.37 px (mean 0.72) from the GroupNorm model's, mostly where the
 left-right verdicts flip (median under 0.004 px where both keep a pixel;
 `scripts/disparity_gap.py --against mscvnet-gn`); its scores are within half a point, better on

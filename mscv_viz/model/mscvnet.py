@@ -301,7 +301,7 @@ class SoftArgminHead(nn.Module):
     and cost 3-6 points of KITTI D1 (resetting them to these constants after 250 steps took the
     KITTI pairs from 15.4 / 14.3 % to 11.2 / 8.7 %). They start at `initial_temperatures`, with the
     r = 2 window (10 x 10 at 1/2) dominant: its census-plus-AD soft-argmin alone has 9-14 % D1 on
-    the KITTI pairs in ../shared/data, where a one-pixel cost at temperature 1 gives a nearly
+    the two KITTI validation pairs, where a one-pixel cost at temperature 1 gives a nearly
     uniform softmax. The correction starts at zero, so an untrained network is exactly this
     fixed-window aggregation. Aggregating at 1/4 costs a quarter of doing it at 1/2 and scored
     the same there (r = 2 at 1/4: 14.0 / 9.5 % D1, r = 4 at 1/2: 15.3 / 9.8 %).

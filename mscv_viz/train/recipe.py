@@ -39,7 +39,7 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 200  # steps
     validate_every: int = 1000  # steps; 0 = never
-    validation_root: str = ""  # a folder of real pairs in dataset layouts; "" = ../shared/data when present
+    validation_root: str = ""  # a folder of real pairs in dataset layouts; "" = $MSCV_VIZ_VALIDATION_ROOT if set
     log_every: int = 10  # steps between Rerun scalar logs
     max_grad_norm: float = 10.0
     teacher: str = ""  # checkpoint whose disparity is the target instead of the ground truth (distillation)
