@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# apply_consistency: inference.py still imports it from here; drop it from this line once it imports
-# mscv_viz.ops.hole_filling itself (filling a network's inconsistent pixels is an op, not a metric).
-from mscv_viz.ops.hole_filling import apply_consistency, kitti_interpolate, valid_prediction  # noqa: F401
+from mscv_viz.ops.hole_filling import kitti_interpolate, valid_prediction
 
 __all__ = ["density", "fill_prediction", "kitti_interpolate", "valid_prediction"]
 
