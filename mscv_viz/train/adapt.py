@@ -36,6 +36,8 @@ ADAPT_RECIPE = replace(
     lr_warmup_steps=20,
     validate_every=0,
     checkpoint_every=25,
+    reinit=(),  # adaptation keeps every trained weight
+    lr_scales={},
 )
 
 
