@@ -127,6 +127,7 @@ def bench(
     if device == "cuda" or bf16_supported():
         precisions.append("bf16")
     path = fast_path_summary(device)
+    path["matmul_gflops_fp32"] = matmul_gflops(device)
     results: dict = {
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
@@ -138,7 +139,8 @@ def bench(
     progress(
         f"{device}: {torch.get_num_threads()} threads, vector features {features}; path: "
         f"{path['default_precision']}, native kernels {'on' if path['native_kernels'] else 'off'}, "
-        f"oneDNN conv+ReLU fusion {'on' if path['onednn_conv_relu_fusion'] else 'off'}"
+        f"oneDNN conv+ReLU fusion {'on' if path['onednn_conv_relu_fusion'] else 'off'}; "
+        f"fp32 matrix product peak measured {path['matmul_gflops_fp32']:.0f} GFLOP/s"
     )
     for size in sizes:
         left, right = load_bench_pair(size)
@@ -185,6 +187,8 @@ def bench(
                 row[f"batch{batch}_s_per_pair"] = (
                     _median_time(lambda a=lt, b=rt: model(a, b), max(2, repeats // 2)) / batch
                 )
+        row["gflop"] = prediction_gflop(model, left, right)
+        row["achieved_gflops_fp32"] = row["gflop"] / row["mscvnet_fp32_s"]
         row["peak_rss_mb"] = peak_rss_mb()
         results["sizes"].append(row)
         progress(_format_row(row, precisions))
@@ -235,8 +239,49 @@ def _format_row(row: dict, precisions: list[str]) -> str:
     if "mscvnet_onnx_s" in row:
         lines.append(f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
                      f"{row['ratio_onnx_vs_sgbm']:.2f}; |d - d_fp32| {row['mscvnet_onnx_mean_abs_diff_px']:.4f} px)")
+    lines.append(
+        f"  one prediction {row['gflop']:.1f} GFLOP (convolutions and matrix products); fp32 ran at "
+        f"{row['achieved_gflops_fp32']:.0f} GFLOP/s"
+    )
     lines.append(f"  peak RSS {row['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)
+
+
+def prediction_gflop(model: MSCVNet, left, right) -> float:
+    """GFLOP of one forward pass: every convolution and matrix product PyTorch runs on the plain
+    path (native kernels off, so their work is counted as the PyTorch ops they replace). The
+    banded products of the census, correlation and box-filter volumes count their zero bands
+    too: an upper bound on the arithmetic the network needs."""
+    import os
+
+    from torch.utils.flop_counter import FlopCounterMode
+
+    previous = os.environ.get("MSCV_VIZ_NATIVE")
+    os.environ["MSCV_VIZ_NATIVE"] = "0"
+    try:
+        counter = FlopCounterMode(display=False)
+        with counter:
+            run_model(model, left, right, precision="fp32")
+    finally:
+        if previous is None:
+            os.environ.pop("MSCV_VIZ_NATIVE")
+        else:
+            os.environ["MSCV_VIZ_NATIVE"] = previous
+    return counter.get_total_flops() / 1e9
+
+
+def matmul_gflops(device: str = "cpu", n: int = 2048, repeats: int = 5) -> float:
+    """fp32 GFLOP/s of an n x n matrix product on `device`: the peak this machine reaches."""
+    a = torch.randn(n, n, device=device)
+    b = torch.randn(n, n, device=device)
+    torch.mm(a, b)
+
+    def product():
+        torch.mm(a, b)
+        if device == "cuda":
+            torch.cuda.synchronize()
+
+    return 2 * n**3 / _median_time(product, repeats) / 1e9
 
 
 def _bench_logging(model: MSCVNet, size: tuple[int, int]) -> dict:

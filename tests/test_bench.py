@@ -26,6 +26,7 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     # Which path ran, and on what CPU.
     assert "vector features" in text and "native kernels" in text and "oneDNN conv+ReLU fusion" in text
     assert r["default_precision"] in ("fp32", "bf16") and isinstance(r["has_avx2"], bool)
+    assert "GFLOP" in text and row["gflop"] > 0.1 and row["achieved_gflops_fp32"] > 0 and r["matmul_gflops_fp32"] > 0
     assert isinstance(r["native_kernels"], bool) and isinstance(r["onednn_conv_relu_fusion"], bool)
 
 
