@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from mscv_viz.config import PRESETS, preset
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint
 from mscv_viz.train.recipe import RECIPES, TrainConfig, learning_rate, recipe
 from mscv_viz.train.trainer import train, weights_digest
@@ -267,7 +268,7 @@ def test_training_loss_has_every_term_and_trains_the_features():
 
 
 RECIPE_MODEL = replace(
-    __import__("mscv_viz.config", fromlist=["preset"]).preset("mscvnet-fast"),
+    preset("mscvnet-fast"),
     feature_channels=(8, 8, 8, 8), guidance_channels=(32, 8, 8, 8), hourglass_channels=(8, 8, 8, 8),
 )  # fmt: skip
 
@@ -304,3 +305,14 @@ def test_lr_scales_and_reinit(tmp_path):
     assert differs and all(k.startswith("features.") for k in differs)
     groups = read_checkpoint(last)["training"]["optimizer"]["param_groups"]
     assert sorted(g["lr_scale"] for g in groups) == [1.0, 5.0, 100.0]
+
+
+@pytest.mark.parametrize("row", [name for name in PRESETS if name.startswith("table2-")])
+def test_every_table2_row_trains_with_the_real_pair_objectives(row, tmp_path):
+    """The same command trains each ablation of the paper's table 2 on procedural + real pairs
+    (the volume loss applies where the row has correlation volumes)."""
+    manifest = _unlabeled_manifest(tmp_path)
+    cfg = replace(TINY, model_preset=row, unlabeled=(str(manifest),), real_fraction=0.5, volume_loss_weight=0.5,
+                  batch_size=2)  # fmt: skip
+    last = train(cfg, tmp_path / "run", progress=False, steps=2)
+    assert read_checkpoint(last)["training"]["step"] == 2
