@@ -191,6 +191,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="real pairs without ground truth to mix in (repeatable): a pairs.csv manifest or its folder, or "
         "LAYOUT:ROOT with LAYOUT kitti2015 / kitti2012 / sceneflow / middlebury2014 (their ground truth is not read)",
     )
+    p.add_argument(
+        "--reinit",
+        action="append",
+        default=None,
+        metavar="PREFIX",
+        help="parameters whose names start with PREFIX keep their fresh initialisation over --init-from "
+        "(repeatable; e.g. features. to restart the U-Net, head.mix for the head's cost-mix weights)",
+    )
+    p.add_argument(
+        "--lr-scale",
+        action="append",
+        default=None,
+        type=_key_value,
+        metavar="PREFIX=FACTOR",
+        help="learning-rate multiplier for the parameters whose names start with PREFIX (repeatable; replaces "
+        "the recipe's; e.g. features.=5)",
+    )
     _config_flags(p, TRAIN_CONFIG_FLAGS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -449,6 +466,8 @@ def cmd_train(args) -> int:
         frozen_norm=args.frozen_norm,
         seed=args.seed,
         unlabeled=tuple(args.unlabeled) if args.unlabeled else None,
+        reinit=tuple(args.reinit) if args.reinit else None,
+        lr_scales=dict(args.lr_scale) if args.lr_scale else None,
         **{name: getattr(args, name) for name in TRAIN_CONFIG_FLAGS},
     )
     path = train(cfg, args.out, resume=args.resume, progress=not args.no_progress, steps=args.steps)

@@ -259,3 +259,16 @@ def test_train_flags_named_like_config_fields_reach_the_config(monkeypatch, tmp_
     argv = [a for name, v in values.items() for a in (f"--{name.replace('_', '-')}", str(v))]
     assert main(["train", "--out", str(tmp_path), *argv]) == 0
     assert {k: v for k, v in dataclasses.asdict(seen["cfg"]).items() if k in values} == values
+
+
+def test_train_reinit_and_lr_scale_flags(monkeypatch, tmp_path):
+    import mscv_viz.train.trainer as trainer
+
+    seen = {}
+    monkeypatch.setattr(trainer, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and out)
+    args = ["train", "--recipe", "real-mix-cpu", "--out", str(tmp_path), "--reinit", "head.mix",
+            "--reinit", "features.", "--lr-scale", "features.=5", "--unlabeled", "pairs.csv"]  # fmt: skip
+    assert main(args) == 0
+    cfg = seen["cfg"]
+    assert cfg.reinit == ("head.mix", "features.") and cfg.lr_scales == {"features.": 5.0}
+    assert cfg.unlabeled == ("pairs.csv",)

@@ -122,9 +122,11 @@ RECIPES: dict[str, TrainConfig] = {
         # The shipped U-Net features had settled where correlation carries nothing (its
         # winner-take-all 95-97 % D1 on real pairs): 30 steps of the volume loss alone moved them
         # from 93 to 92 % on procedural crops, fresh features from 91 to 80 %. So they restart,
-        # at 5x the learning rate, and the cost-mix weights move at 100x (see parameter_groups).
+        # at 5x the learning rate. The head's cost-mix weights stay at 1x: at 100x they drifted to
+        # a flat softmax in 500 steps (census weight -0.97 -> -0.39; KITTI 2015 D1 11.6 %, and
+        # 8.4 % with the same weights but the mix put back).
         reinit=("features.",),
-        lr_scales={"features.": 5.0, "head.mix": 100.0},
+        lr_scales={"features.": 5.0},
         validate_every=500,
     ),
     # (b) the paper's Scene Flow pre-training: batch 4, Adam 1e-4, 500k iterations.
