@@ -25,6 +25,12 @@ log = logging.getLogger(__name__)
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
 GROUP_NORM = "mscvnet-gn"
 GROUP_NORM_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-gn.pt")
+# The GroupNorm network trained further on real pairs without ground truth (recipe real-mix-cpu,
+# docs/weights.md): its correlation volumes match (winner-take-all 40-58 % D1 on the validation
+# pairs, chance before); better than the default on every validation group, not yet better than
+# the untrained network on FlyingThings3D EPE, so an option.
+REAL_MIX = "mscvnet-real"
+NAMED_WEIGHTS = {GROUP_NORM: GROUP_NORM_WEIGHTS, REAL_MIX: SHIPPED_WEIGHTS.with_name("mscvnet-real.pt")}
 UNTRAINED = "untrained"
 UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
 
@@ -60,13 +66,13 @@ def load_model(
 
 
 def weights_path(weights: str | Path | None) -> Path | str:
-    """The checkpoint `weights` names (None = the shipped weights, GROUP_NORM = theirs), or
-    UNTRAINED (asked for, or nothing shipped)."""
+    """The checkpoint `weights` names (None = the shipped weights, a NAMED_WEIGHTS name = that
+    file), or UNTRAINED (asked for, or nothing shipped)."""
     if str(weights) == UNTRAINED or (weights is None and not SHIPPED_WEIGHTS.is_file()):
         return UNTRAINED
     if weights is None:
         return SHIPPED_WEIGHTS
-    return GROUP_NORM_WEIGHTS if str(weights) == GROUP_NORM else Path(weights)
+    return NAMED_WEIGHTS.get(str(weights), Path(weights))
 
 
 def for_inference(model: MSCVNet) -> MSCVNet:

@@ -45,3 +45,12 @@ def test_default_path_stays_within_a_tenth_of_a_pixel_of_fp32(weights):
     raw = (fast.disparity - exact.disparity).abs().mean().item()
     filled = np.abs(disparity_to_numpy(fast) - disparity_to_numpy(exact)).mean()
     assert 0 < raw < 0.1 and filled < 0.1, (raw, filled)  # > 0: the default really is the bf16 path
+
+
+def test_named_weights_resolve_to_shipped_files():
+    from mscv_viz.inference import NAMED_WEIGHTS, weights_path
+
+    for name, path in NAMED_WEIGHTS.items():
+        assert weights_path(name) == path and path.is_file()
+    model = load_model("mscvnet-real")
+    assert model.config.norm == "group" and "real pairs" in model.provenance.get("data", "")
