@@ -41,7 +41,12 @@ from mscv_viz.ops.absdiff import ad_cost_volume
 from mscv_viz.ops.aggregate import box_filter
 from mscv_viz.ops.census import census_cost_volume
 from mscv_viz.ops.color import rgb_to_yuv
-from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
+from mscv_viz.ops.consistency import (
+    left_right_consistent,
+    right_view_logits,
+    soft_argmin_rows,
+    verdicts_to_full_resolution,
+)
 from mscv_viz.ops.correlation import correlation_volume
 from mscv_viz.ops.pooling import mean_pool2x2
 
@@ -612,9 +617,7 @@ class MSCVNet(nn.Module):
         consistent = None if self.config.exportable else native.lr_verdicts(left, right, threshold, size)
         if consistent is not None:
             return consistent
-        consistent = left_right_consistent(left[:, 0, :h, :w], right, threshold)
-        consistent = consistent.unsqueeze(1).repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)
-        return consistent[..., : size[0], : size[1]]
+        return verdicts_to_full_resolution(left_right_consistent(left[:, 0, :h, :w], right, threshold), size)
 
 
 def _crop_stages(s: Stages, H: int, W: int) -> Stages:

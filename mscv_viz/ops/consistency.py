@@ -57,3 +57,9 @@ def left_right_consistent(
     partner = partner.clamp(0, w - 1).long()
     agree = (disparity_left - torch.gather(disparity_right, 2, partner)).abs() <= threshold
     return inside & agree
+
+
+def verdicts_to_full_resolution(consistent: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(B, h, w) verdicts at 1/2 resolution -> (B, 1, H, W) by nearest up-sampling, cropped to `size`."""
+    full = consistent.unsqueeze(1).repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)
+    return full[..., : size[0], : size[1]]

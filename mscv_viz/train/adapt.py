@@ -62,7 +62,7 @@ def photometric_report(weights: str | Path, unlabeled: tuple[str, ...], limit: i
     """Per pair: mean photometric error (SSIM + L1, as trained) of the right view warped by the
     model's filled disparity over the pixels visible in the right view, and the devkit metrics
     where the pair has ground truth."""
-    from mscv_viz.inference import load_model, predict
+    from mscv_viz.inference import image_to_tensor, load_model, predict
     from mscv_viz.metrics import evaluate_pair
     from mscv_viz.ops.photometric import photometric_error, visible_in_right, warp_right_to_left
     from mscv_viz.train.trainer import open_unlabeled
@@ -74,8 +74,7 @@ def photometric_report(weights: str | Path, unlabeled: tuple[str, ...], limit: i
         for i in range(len(dataset) if limit is None else min(limit, len(dataset))):
             sample = dataset[i]
             d = predict(sample.left, sample.right, model=model)
-            to_t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1)[None].float() / 255  # noqa: E731
-            left, right = to_t(sample.left), to_t(sample.right)
+            left, right = image_to_tensor(sample.left), image_to_tensor(sample.right)
             disparity = torch.from_numpy(d)[None, None]
             visible = visible_in_right(disparity)
             error = photometric_error(left, warp_right_to_left(right, disparity))

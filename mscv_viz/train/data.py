@@ -20,9 +20,13 @@ VIRTUAL_LENGTH = 10**9  # procedural data is unbounded; samplers need a length
 log = logging.getLogger(__name__)
 
 
+def _image_tensor(a: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 -> (3, H, W) float32 in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1).float() / 255.0
+
+
 def _to_tensor_sample(sample) -> dict:
-    def img(a: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1).float() / 255.0
+    img = _image_tensor
 
     def disp(a: np.ndarray | None) -> torch.Tensor | None:
         return None if a is None else torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))[None]
@@ -136,8 +140,8 @@ class UnlabeledCrops(Dataset):
         left, right, proxy = self.pair(index % len(self))
         gen = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
         sample = {
-            "left": torch.from_numpy(np.ascontiguousarray(left)).permute(2, 0, 1).float() / 255.0,
-            "right": torch.from_numpy(np.ascontiguousarray(right)).permute(2, 0, 1).float() / 255.0,
+            "left": _image_tensor(left),
+            "right": _image_tensor(right),
             "disparity": torch.from_numpy(proxy)[None],
         }
         out = augment(sample, self.crop, gen, p_hflip=0.0)  # no right-view proxy to swap in

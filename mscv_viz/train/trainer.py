@@ -239,7 +239,12 @@ def self_supervised_valid(stages, rows: torch.Tensor, disparity: torch.Tensor) -
     within 1 px at 1/2 resolution and the match must fall inside the right image. Otherwise
     (regression head) the prediction's own geometry decides (`visible_in_right`).
     """
-    from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
+    from mscv_viz.ops.consistency import (
+        left_right_consistent,
+        right_view_logits,
+        soft_argmin_rows,
+        verdicts_to_full_resolution,
+    )
     from mscv_viz.ops.photometric import visible_in_right
 
     if stages is None or stages.logits_s2 is None:
@@ -248,9 +253,7 @@ def self_supervised_valid(stages, rows: torch.Tensor, disparity: torch.Tensor) -
         logits = stages.logits_s2[rows].float()
         left = stages.disparity_s2[rows][:, 0].float()
         right = soft_argmin_rows(right_view_logits(logits))
-        ok = left_right_consistent(left, right, 1.0)
-        ok = ok.repeat_interleave(2, dim=1).repeat_interleave(2, dim=2).unsqueeze(1)
-        return ok[..., : disparity.shape[-2], : disparity.shape[-1]]
+        return verdicts_to_full_resolution(left_right_consistent(left, right, 1.0), disparity.shape[-2:])
 
 
 def train(
