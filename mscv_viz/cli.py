@@ -209,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the recipe's; e.g. features.=5)",
     )
     _config_flags(p, TRAIN_CONFIG_FLAGS)
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true", help="a plain line every 10 log intervals instead of a bar")
 
     p = sub.add_parser(
         "adapt",

@@ -430,6 +430,13 @@ def train(
                     },
                 )
                 data_wait = 0.0
+                if bar is None and rank == 0 and (step % (cfg.log_every * 10) == 0 or step == end):
+                    # without a progress bar (--no-progress, logs of background runs) a plain line
+                    print(
+                        f"{cfg.name}: step {step}/{end} loss {loss_value:.3f} train EPE {epe:.2f} "
+                        f"lr {lr:.1e} {sps:.1f} samples/s",
+                        flush=True,
+                    )
             if step % (cfg.log_every * 20) == 0:
                 recorder.log_sample(step, left[0], gt[0, 0], pred[0, 0].detach())
             if cfg.validate_every and step % cfg.validate_every == 0:

@@ -132,6 +132,12 @@ def test_init_from_starts_with_those_weights(tmp_path):
     assert read_checkpoint(second)["training"]["step"] == 1
 
 
+def test_a_run_without_progress_bar_prints_a_line_every_ten_log_intervals(tmp_path, capsys):
+    train(TINY, tmp_path / "run", progress=False, steps=10)  # log_every 1: lines at steps 10 (and the end)
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("tiny: step")]
+    assert lines and lines[-1].startswith("tiny: step 10/10 loss ") and "samples/s" in lines[-1]
+
+
 def test_procedural_overrides_reach_the_generator():
     from mscv_viz.train.trainer import build_training_data
 
