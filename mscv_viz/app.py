@@ -93,6 +93,19 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         "--worst", type=int, default=3, help="how many worst-error pixels when no --pixel (default 3)"
     )
     g.add_argument(
+        "--mask-row",
+        type=int,
+        default=None,
+        metavar="Y",
+        help="image row of the discontinuity mask's profile (paper, figure 3); default: the row with most mask pixels",
+    )
+    g.add_argument(
+        "--mask-eps",
+        type=float,
+        default=1.0,
+        help="discontinuity mask threshold eps, px (default 1, the paper's; Viser has a slider)",
+    )
+    g.add_argument(
         "--max-depth", type=float, default=80.0, help="clip point clouds at this depth, m (default 80)"
     )
     g.add_argument(
@@ -151,6 +164,8 @@ def viewer_options(args) -> ViewerOptions:
     """The pipeline's options from the parsed flags (InputError for values no pair can use)."""
     if args.worst < 1 and not args.pixel:
         raise InputError(f"--worst {args.worst}: must be at least 1")
+    if args.mask_eps <= 0:
+        raise InputError(f"--mask-eps {args.mask_eps}: must be positive")
     if args.max_depth <= 0:
         raise InputError(f"--max-depth {args.max_depth}: must be positive")
     return ViewerOptions(
@@ -163,6 +178,8 @@ def viewer_options(args) -> ViewerOptions:
         max_depth_m=args.max_depth,
         cloud_filled=args.cloud_filled,
         log_volumes=not args.no_volumes,
+        mask_row=args.mask_row,
+        mask_eps=args.mask_eps,
     )
 
 

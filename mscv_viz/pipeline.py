@@ -16,7 +16,6 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from mscv_viz.datasets.sample import Calibration, StereoSample
 from mscv_viz.diagnostics.colors import kitti_error_map, pca_rgb
@@ -28,6 +27,7 @@ from mscv_viz.diagnostics.frame import (
     loss_weight_map,
     usable_ground_truth,
 )
+from mscv_viz.diagnostics.mask import MaskDebug, mask_debug
 from mscv_viz.diagnostics.pointcloud import PointCloud, disparity_to_points
 from mscv_viz.diagnostics.volumes import (
     Volume,
@@ -41,7 +41,6 @@ from mscv_viz.diagnostics.volumes import (
 from mscv_viz.errors import InputError
 from mscv_viz.methods import VIEWER_METHODS
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
-from mscv_viz.ops.discontinuity import discontinuity_mask
 from mscv_viz.sinks.entities import FEATURE_STAGES
 
 log = logging.getLogger(__name__)
@@ -62,6 +61,7 @@ class ViewerOptions:
     log_volumes: bool = True  # keep (quantised) volumes for the sinks; False saves ~45 MB per KITTI pair
     loss_lambda: float = 0.5  # the loss weight map shows 1 - lambda * mask
     mask_eps: float = 1.0  # discontinuity mask threshold, pixels
+    mask_row: int | None = None  # row of the mask's profile (figure 3); None = the row with most mask pixels
 
 
 @dataclass
@@ -85,6 +85,7 @@ class GroundTruthFields:
     mask: np.ndarray | None
     loss_weight: np.ndarray | None
     error_map: np.ndarray | None
+    mask_debug: MaskDebug | None = None
 
 
 @dataclass
@@ -165,6 +166,7 @@ class Pipeline:
             **vars(views),
             **vars(clouds),
             loss_lambda=opt.loss_lambda,
+            mask_eps=opt.mask_eps,
             max_depth_m=opt.max_depth_m,
             timings=timings,
         )
@@ -220,19 +222,22 @@ class Pipeline:
         gt = usable_ground_truth(sample.disparity)
         if gt is None:
             return GroundTruthFields(None, {}, None, None, None)
+        if opt.mask_row is not None and not 0 <= opt.mask_row < gt.shape[0]:
+            raise InputError(f"--mask-row {opt.mask_row}: outside the image's rows 0..{gt.shape[0] - 1}")
         raw = {**pairs_metrics(prediction, gt), **evaluate_pair(family, prediction, sample)}
         metrics = {
             k: float(v)
             for k, v in raw.items()
             if v is not None and np.isfinite(v) and not k.endswith(("_outliers", "_valid"))
         }
-        mask = discontinuity_mask(torch.from_numpy(np.ascontiguousarray(gt)), opt.mask_eps).numpy()
+        debug = mask_debug(prediction, gt, opt.mask_eps, opt.loss_lambda, opt.mask_row)
         return GroundTruthFields(
             ground_truth=gt,
             metrics=metrics,
-            mask=mask,
-            loss_weight=loss_weight_map(gt, mask, opt.loss_lambda),
+            mask=debug.mask,
+            loss_weight=loss_weight_map(gt, debug.mask, opt.loss_lambda),
             error_map=kitti_error_map(prediction, gt, sample.disparity_noc),
+            mask_debug=debug,
         )
 
     def curve_pixels(self, prediction: np.ndarray, gt: np.ndarray | None) -> list[tuple[int, int]]:

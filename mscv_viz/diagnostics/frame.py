@@ -12,6 +12,7 @@ import numpy as np
 from mscv_viz.datasets.sample import Calibration
 from mscv_viz.diagnostics.colors import scalar_to_rgb
 from mscv_viz.diagnostics.cost_curves import PixelCurves
+from mscv_viz.diagnostics.mask import MaskDebug
 from mscv_viz.diagnostics.pointcloud import PointCloud
 from mscv_viz.diagnostics.volumes import QuantizedVolume
 
@@ -68,6 +69,8 @@ class FrameDiagnostics:
     # (H, W) float32: the right view's disparity that check compared with, full-res pixels of the right image
     right_view: np.ndarray | None = None
     pair: str = ""  # the pair's name in its dataset (file names of its outputs); default: `name`
+    mask_debug: MaskDebug | None = None  # the mask debugger's loss, classes, statistics, row profile
+    mask_eps: float = 1.0  # threshold the mask was computed with, pixels
 
     def __post_init__(self) -> None:
         self.pair = self.pair or self.name

@@ -23,7 +23,16 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `wta/<name>` | DepthImage | winner-take-all disparity of one volume alone, full-res pixels |
 | `epipolar/<name>` | Image (raw RGB) | one row, disparity x width: WTA white, truth green, pred red |
 | `features/<name>` | EncodedImage (JPEG) | PCA-to-RGB of FEATURE_STAGES |
-| `mask/loss_weight` | Image (raw RGB) | 1 - lambda * mask over pixels with ground truth |
+| `input/left/discontinuity/markers` | Points2D | one dot per mask pixel, a fixed size on screen at any zoom |
+| `input/left/discontinuity/row` | LineStrips2D | the row of the mask's profile |
+| `mask/over_error` | Image (raw RGB) | the KITTI error map under the mask's classes |
+| `mask/over_error/classes` | SegmentationImage + AnnotationContext (+ `/markers` Points2D) | |
+|  |  | 1 marked and correct (white), 2 marked and an error > 3 px (magenta) |
+| `mask/loss` | Image (raw RGB) | per-pixel loss max(tau, abs(e) (1 - lambda M))^(1/8), inferno 1..1.93 |
+| `mask/loss_weight` | Image (raw RGB) (+ `/markers` Points2D) | 1 - lambda * mask over pixels with ground truth |
+| `mask/statistics` | TextDocument (markdown) | pixels, share, errors, mean error and loss per class |
+| `mask/profile/<series>` | BarChart (abscissa x) | figure 3 for one row: y, y_max, difference (continuous |
+|  |  | / hidden), marked (drawn below the axis) |
 | `errors/kitti` | Image (raw RGB) | KITTI devkit error map |
 | `metrics` | AnyValues | epe, d1_all, bad_1/2/3, the dataset's own metrics, mask_pixels |
 | `metrics/table` | TextDocument (markdown) | the same, with each volume's WTA scores |
@@ -68,6 +77,15 @@ class EntityPaths:
     ground_truth: str = "disparity/ground_truth"
     right_view: str = "disparity/right_view"
     loss_weight: str = "mask/loss_weight"
+    mask_markers: str = "input/left/discontinuity/markers"
+    mask_row: str = "input/left/discontinuity/row"
+    mask_over_error: str = "mask/over_error"
+    mask_classes: str = "mask/over_error/classes"
+    mask_class_markers: str = "mask/over_error/classes/markers"
+    loss_weight_markers: str = "mask/loss_weight/markers"
+    loss: str = "mask/loss"
+    mask_statistics: str = "mask/statistics"
+    profile: str = "mask/profile"
     error_map: str = "errors/kitti"
     metrics: str = "metrics"
     metrics_table: str = "metrics/table"

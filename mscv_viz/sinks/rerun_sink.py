@@ -26,6 +26,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from mscv_viz.diagnostics.colors import scalar_to_rgb
+from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug
 from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
 from mscv_viz.errors import InputError, MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
@@ -37,7 +38,36 @@ log = logging.getLogger(__name__)
 
 APPLICATION_ID = "mscv_viz"
 TIMELINE = "frame"
-MASK_CLASSES = [(0, "smooth", (0, 0, 0, 0)), (1, "discontinuity", (255, 0, 255, 255))]
+MASK_RGB = (255, 0, 255)
+MASK_CLASSES = [(0, "smooth", (0, 0, 0, 0)), (1, "discontinuity", (*MASK_RGB, 255))]
+ERROR_CLASSES = [
+    (0, "not marked", (0, 0, 0, 0)),
+    (1, "marked, correct", (255, 255, 255, 255)),
+    (2, f"marked, error > {ERROR_PX:g} px", (*MASK_RGB, 255)),
+]
+MASK_LEGEND = f"""#### How to read this tab
+
+- **mask**: marked pixels as magenta dots of a fixed size on screen (zoom in for the exact
+  pixels); the yellow line is the profile row (`--mask-row Y`; default: the row with most marks).
+- **mask over the error map**: KITTI devkit error colours (blue small .. red large); marked pixels
+  white where the prediction is within {ERROR_PX:g} px, magenta where it is off by more.
+- **per-pixel loss**: max(tau, abs(d_gt - d) (1 - lambda M))^(1/8), inferno from 1 (black) to
+  1.93 (yellow); black too where the loss skips a pixel (no truth, or d_gt >= 192).
+- **loss weight**: 1 - lambda M, viridis from 1 - lambda (purple; dots on the mask) to 1 (yellow).
+- **profile** (paper, figure 3): Y = x - D is where the pixel lands in the right image; its
+  running maximum Ymax (grey, drawn only where above Y) is the nearest surface seen so far.
+  M = Ymax - Y: a pixel is hidden (orange) where M > eps; the marked pixels (magenta, below the
+  axis) are the edges of each hidden run: Ym and y1 always, yn and Yk where Y jumps up again
+  by more than eps (a thin object such as a pole).
+"""
+MARKER_RADIUS = rr.Radius.ui_points(1.5)  # a marked pixel stays visible however far the view is zoomed out
+PROFILE_COLORS = {
+    "y": (90, 160, 255),
+    "y_max": (200, 200, 200),
+    "difference_continuous": (120, 120, 120),
+    "difference_hidden": (255, 160, 40),
+    "marked": MASK_RGB,
+}
 INCONSISTENT_CLASSES = [(0, "consistent", (0, 0, 0, 0)), (1, "filled: failed the left-right check", (0, 255, 255, 255))]
 CURVE_COLORS = {
     "census": (255, 150, 30),
@@ -58,10 +88,10 @@ def _slider_index(frame: FrameDiagnostics, stride: int) -> int:
     return int(round(d / stride)) if np.isfinite(d) else 0
 
 
-def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
+def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Blueprint:
     """Tabs: Overview, Cost volumes, Features, Mask and errors, 3D (built from the first frame)."""
     image = rrb.Spatial2DView
-    left_only = ["+ $origin/**", f"- {E.mask}", f"- {E.inconsistent}"]
+    left_only = ["+ $origin/**", f"- {E.mask}/**", f"- {E.inconsistent}/**"]
     overview = rrb.Grid(
         image(origin=E.left, contents=left_only, name="left (+ curve pixels)"),
         image(origin=E.right, name="right"),
@@ -93,9 +123,7 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
     n_curves = len(frame.curves[0].curves) if frame.curves else 1
     bounds = rrb.VisualBounds2D(x_range=[-6.0, 250.0], y_range=[-8.0, _plot_height(n_curves) + 16.0])
     curves = [
-        image(
-            origin=E.curves(i), name=f"costs at {c.label}: best at the top of each lane", visual_bounds=bounds
-        )
+        image(origin=E.curves(i), name=f"costs at {c.label}: best at the top of each lane", visual_bounds=bounds)
         for i, c in enumerate(frame.curves)
     ]
     no_volumes = [rrb.TextDocumentView(origin=E.description, name="volumes not logged (--no-volumes)")]
@@ -113,29 +141,57 @@ def build_blueprint(frame: FrameDiagnostics) -> rrb.Blueprint:
     features_tab = rrb.Grid(
         *(features or [rrb.TextDocumentView(origin=E.description, name="no features")]), name="Features"
     )
-    mask_tab = rrb.Grid(
-        image(
-            origin=E.left, contents=["+ $origin", f"+ {E.mask}"], name="discontinuity mask on the left image"
+    mask_tab = rrb.Horizontal(
+        rrb.Grid(
+            image(origin=E.left, contents=["+ $origin", f"+ {E.mask}/**"], name="mask on the left image"),
+            image(origin=E.left, contents=[f"+ {E.mask}/**"], name="mask only"),
+            image(origin=E.mask_over_error, name="mask over the error map"),
+            image(origin=E.loss, name="per-pixel loss"),
+            image(origin=E.loss_weight, name="loss weight 1 - lambda M"),
+            grid_columns=2,
         ),
-        image(
-            origin=E.left,
-            contents=["+ $origin", f"+ {E.inconsistent}"],
-            name="left-right check: filled pixels (cyan) on the left image",
+        rrb.Vertical(
+            rrb.BarChartView(
+                origin=E.profile,
+                contents=[f"+ {E.profile}/y", f"+ {E.profile}/y_max"],
+                name="profile row: Y = x - D, Ymax",
+            ),
+            rrb.BarChartView(
+                origin=E.profile,
+                contents=[f"+ {E.profile}/{n}" for n in ("difference_continuous", "difference_hidden", "marked")],
+                name="profile row: M = Ymax - Y, marked",
+            ),
+            rrb.TextDocumentView(origin=E.mask_statistics, name="statistics and how to read this tab"),
+            row_shares=[1, 1, 1.2],
         ),
-        image(origin=E.right_view, name="right-view disparity the check compares with"),
-        image(origin=E.loss_weight, name="loss weight 1 - lambda * mask"),
+        column_shares=[1.2, 1],
+        name="Mask",
+    )
+    lr_views = []
+    if frame.inconsistent is not None:
+        lr_views = [
+            image(
+                origin=E.left,
+                contents=["+ $origin", f"+ {E.inconsistent}"],
+                name="left-right check: filled pixels (cyan) on the left image",
+            ),
+            image(origin=E.right_view, name="right-view disparity the check compares with"),
+        ]
+    errors_tab = rrb.Grid(
         image(origin=E.error_map, name="KITTI error map"),
+        *lr_views,
         image(origin=E.prediction, name="predicted disparity"),
         image(origin=E.ground_truth, name="ground truth"),
         rrb.TextDocumentView(origin=E.metrics_table, name="metrics"),
         grid_columns=2,
-        name="Mask and errors",
+        name="Errors",
     )
     world = rrb.Spatial3DView(origin=E.world, name="3D")
     return rrb.Blueprint(
-        rrb.Tabs(overview, volume_tab, features_tab, mask_tab, world, active_tab=0),
+        rrb.Tabs(overview, volume_tab, features_tab, mask_tab, errors_tab, world, active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
 
 
@@ -234,6 +290,60 @@ def _curve_plot(rec: rr.RecordingStream, path: str, curves) -> None:
             rec.log(f"{path}/{key}", rr.Clear(recursive=False))
 
 
+def _markers(mask: np.ndarray, colors) -> rr.Points2D:
+    """One dot per marked pixel at its centre, a fixed size on screen."""
+    ys, xs = np.nonzero(mask)
+    return rr.Points2D(np.stack([xs + 0.5, ys + 0.5], 1), colors=colors, radii=MARKER_RADIUS)
+
+
+def log_mask_debug(rec: rr.RecordingStream, debug: MaskDebug, error_map: np.ndarray | None) -> None:
+    """The mask debugger: dots over the mask, the mask's classes over the error map, the per-pixel
+    loss, the statistics and the row profile (the paper's figure 3) as bar charts over x."""
+    rec.log(E.mask_markers, _markers(debug.mask, [MASK_RGB]))
+    p = debug.profile
+    W = len(p.x)
+    rec.log(
+        E.mask_row,
+        rr.LineStrips2D(
+            [[(0, p.row + 0.5), (W, p.row + 0.5)]],
+            colors=[(255, 255, 0)],
+            labels=[f"profile row {p.row}"],
+            show_labels=True,
+            radii=rr.Radius.ui_points(0.75),
+        ),
+    )
+    if error_map is not None:
+        rec.log(E.mask_over_error, rr.Image(error_map))
+    rec.log(E.mask_classes, rr.SegmentationImage(debug.classes, opacity=1.0))
+    palette = np.array([c for _, _, c in ERROR_CLASSES], np.uint8)[:, :3]
+    rec.log(E.mask_class_markers, _markers(debug.classes > 0, palette[debug.classes[debug.classes > 0]]))
+    rec.log(E.loss_weight_markers, _markers(debug.mask, [scalar_to_rgb(np.zeros((1, 1)), 0, 1, "viridis")[0, 0]]))
+    rec.log(E.loss, rr.Image(scalar_to_rgb(debug.loss, 1.0, 192.0**0.125, "inferno")))
+    rec.log(
+        E.mask_statistics,
+        rr.TextDocument(
+            f"{debug.markdown()}\n\nprofile row: **{p.row}** ({int(p.marked.sum())} marked, "
+            f"{int(p.hidden.sum())} hidden pixels in it)\n\n{MASK_LEGEND}",
+            media_type=rr.MediaType.MARKDOWN,
+        ),
+    )
+    y = np.nan_to_num(p.y)
+    diff = np.nan_to_num(p.difference)
+    marked_height = -max(2.0 * p.eps, 0.1 * float(diff.max(initial=0.0)))
+    series = {
+        "y": (y, None),
+        "y_max": (np.where(p.hidden, np.nan_to_num(p.y_max), 0.0), np.full(W, 0.4, np.float32)),
+        "difference_continuous": (np.where(p.hidden, 0.0, diff), None),
+        "difference_hidden": (np.where(p.hidden, diff, 0.0), None),
+        "marked": (np.where(p.marked, marked_height, 0.0), None),
+    }
+    for name, (values, widths) in series.items():
+        rec.log(
+            f"{E.profile}/{name}",
+            rr.BarChart(values.astype(np.float32), abscissa=p.x, widths=widths, color=PROFILE_COLORS[name]),
+        )
+
+
 class RerunSink:
     """Logs frames to one RecordingStream, teed to an .rrd file and/or a gRPC server URL.
 
@@ -280,6 +390,7 @@ class RerunSink:
         self.rec.log(E.world, rr.ViewCoordinates.RDF, static=True)
         self.rec.log(E.mask, rr.AnnotationContext(MASK_CLASSES), static=True)
         self.rec.log(E.inconsistent, rr.AnnotationContext(INCONSISTENT_CLASSES), static=True)
+        self.rec.log(E.mask_classes, rr.AnnotationContext(ERROR_CLASSES), static=True)
         self.rec.log(
             E.camera, rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True
         )  # the cloud lives in the camera's frame
@@ -311,16 +422,16 @@ class RerunSink:
             rec.log(E.ground_truth, _depth_image(frame.ground_truth, frame))
             rec.log(E.cloud_ground_truth, _points(frame.cloud_ground_truth, self.cloud_voxel_m))
         else:
-            for path in (E.ground_truth, E.cloud_ground_truth, E.mask, E.loss_weight, E.error_map):
+            for path in (E.ground_truth, E.cloud_ground_truth, E.error_map):
                 rec.log(path, rr.Clear(recursive=False))
+            for path in (E.mask, E.loss_weight, E.mask_over_error, E.loss, E.mask_statistics, E.profile):
+                rec.log(path, rr.Clear(recursive=True))
 
         for v in frame.volumes:
             q = v.quantized
             rec.log(
                 E.volume(v.name),
-                rr.Tensor(
-                    q.data, dim_names=("disparity", "height", "width"), value_range=list(q.value_range)
-                ),
+                rr.Tensor(q.data, dim_names=("disparity", "height", "width"), value_range=list(q.value_range)),
             )
             lo, hi = q.real_range
             rec.log(
@@ -344,6 +455,8 @@ class RerunSink:
         if frame.mask is not None:
             rec.log(E.mask, rr.SegmentationImage(frame.mask.astype(np.uint8), opacity=0.7))
             rec.log(E.loss_weight, rr.Image(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")))
+        if frame.mask_debug is not None:
+            log_mask_debug(rec, frame.mask_debug, frame.error_map)
         if frame.error_map is not None:
             rec.log(E.error_map, rr.Image(frame.error_map))
         if frame.inconsistent is not None:
@@ -352,9 +465,7 @@ class RerunSink:
         else:
             for path in (E.inconsistent, E.right_view):
                 rec.log(path, rr.Clear(recursive=False))
-        extra = (
-            {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
-        )
+        extra = {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
         rec.log(E.metrics, rr.AnyValues(**frame.metrics, **extra))
         rec.log(E.metrics_table, rr.TextDocument(frame.metrics_markdown(), media_type=md))
 
@@ -378,9 +489,7 @@ class RerunSink:
             return None
         self.rec.flush()
         if self.grpc_url is not None:
-            self.rec.set_sinks(
-                rr.GrpcSink(self.grpc_url), default_blueprint=self.blueprint
-            )  # drops the file sink
+            self.rec.set_sinks(rr.GrpcSink(self.grpc_url), default_blueprint=self.blueprint)  # drops the file sink
         else:
             self.rec.disconnect()
         umask = os.umask(0)
@@ -424,9 +533,7 @@ def pick_port(host: str, port: int, what: str, tries: int = 50) -> int:
             if candidate != port:
                 print(f"app: port {port} is in use: {what} uses port {candidate} instead", flush=True)
             return candidate
-    raise MscvError(
-        f"ports {port}..{port + tries - 1} on {host} are all in use: pass another port for {what}"
-    )
+    raise MscvError(f"ports {port}..{port + tries - 1} on {host} are all in use: pass another port for {what}")
 
 
 def connect_host(host: str) -> str:
@@ -467,9 +574,7 @@ class RerunServer:
             "--server-memory-limit",
             memory_limit,
         ]
-        self.process = subprocess.Popen(
-            cmd, stdin=subprocess.DEVNULL, stdout=self.log_file, stderr=subprocess.STDOUT
-        )
+        self.process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log_file, stderr=subprocess.STDOUT)
         self._wait_ready()
 
     @property
@@ -498,8 +603,7 @@ class RerunServer:
             tail = self.log_file.read().decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
             self.stop()
             raise MscvError(
-                f"the Rerun server did not start on {self.host} ports {self.grpc_port}/{self.web_port}: "
-                f"{tail[0]}"
+                f"the Rerun server did not start on {self.host} ports {self.grpc_port}/{self.web_port}: {tail[0]}"
             )
 
     def stop(self) -> None:

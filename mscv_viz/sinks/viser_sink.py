@@ -21,6 +21,7 @@ import numpy as np
 import viser
 
 from mscv_viz.diagnostics.colors import colorize_disparity, kitti_error_map, scalar_to_rgb
+from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, dilate, mask_debug, row_profile
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import scene_name
@@ -35,6 +36,47 @@ COLOR_MODES = ("image", "disparity", "error")
 NO_GT_GREY = (110, 110, 110)
 PANEL_WIDTH_PX = 640  # stage images are shrunk to this width for the panel
 INCONSISTENT_RGB = (0, 255, 255)  # cyan: pixels the left-right check filled
+MASK_RGB = (255, 0, 255)
+MASK_VIEWS = ("mask on the left image", "mask only", "mask over the error map", "per-pixel loss", "loss weight")
+
+
+def _marker_radius(width: int) -> int:
+    """Dilation that keeps one marked pixel at least ~2 panel pixels wide after `_shrink`."""
+    return max(1, math.ceil(width / PANEL_WIDTH_PX))
+
+
+def mask_image(frame: FrameDiagnostics, debug: MaskDebug, view: str) -> np.ndarray:
+    """(H, W, 3) uint8 image of one of MASK_VIEWS, the mask dilated so one pixel stays visible."""
+    H, W = frame.shape
+    r = _marker_radius(W)
+    if view == "per-pixel loss":
+        return scalar_to_rgb(debug.loss, 1.0, 192.0**0.125, "inferno")
+    if view == "loss weight":
+        weight = np.where(np.isfinite(frame.ground_truth), 1.0 - debug.loss_lambda * debug.mask, np.nan)
+        rgb = scalar_to_rgb(weight, 1.0 - debug.loss_lambda, 1.0, "viridis")
+        rgb[dilate(debug.mask, r)] = scalar_to_rgb(np.zeros((1, 1)), 0.0, 1.0, "viridis")[0, 0]
+        return rgb
+    if view == "mask over the error map":
+        rgb = frame.error_map.copy() if frame.error_map is not None else np.zeros((H, W, 3), np.uint8)
+        rgb[dilate(debug.classes == 1, r)] = (255, 255, 255)
+        rgb[dilate(debug.classes == 2, r)] = MASK_RGB
+        return rgb
+    rgb = np.zeros((H, W, 3), np.uint8) if view == "mask only" else frame.left.copy()
+    rgb[dilate(debug.mask, r)] = MASK_RGB
+    row = debug.profile.row
+    rgb[max(0, row - r // 2) : row + r // 2 + 1, :: 2 * r] = (255, 255, 0)  # the profile row, dotted
+    return rgb
+
+
+MASK_CAPTIONS = {
+    "mask on the left image": "marked pixels magenta (dilated to stay visible); the profile row dotted yellow",
+    "mask only": "marked pixels magenta on black; the profile row dotted yellow",
+    "mask over the error map": f"KITTI error colours; marked and correct white, marked and an error > {ERROR_PX:g} px "
+    "magenta",
+    "per-pixel loss": "max(tau, |d_gt - d| (1 - lambda M))^(1/8): inferno, black 1 .. yellow 1.93; black also where "
+    "the loss skips the pixel (no ground truth)",
+    "loss weight": "1 - lambda M: viridis, purple 1 - lambda (the mask, dilated) .. yellow 1",
+}
 
 
 def stage_images(frame: FrameDiagnostics) -> dict[str, np.ndarray]:
@@ -47,9 +89,9 @@ def stage_images(frame: FrameDiagnostics) -> dict[str, np.ndarray]:
     }
     if frame.ground_truth is not None:
         out[E.ground_truth] = colorize_disparity(frame.ground_truth, lo, hi)
-    if frame.mask is not None:  # dilated 3x3 so that one-pixel edges survive the panel's down-scaling
+    if frame.mask is not None:  # dilated so that one-pixel edges survive the panel's down-scaling
         overlay = frame.left.copy()
-        overlay[cv2.dilate(frame.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0] = (255, 0, 255)
+        overlay[dilate(frame.mask, _marker_radius(frame.shape[1]))] = MASK_RGB
         out[E.mask] = overlay
     if frame.right_view is not None:
         out[E.right_view] = colorize_disparity(frame.right_view, lo, hi)
@@ -81,8 +123,21 @@ class ViewState:
     max_depth: float = 80.0
     color_by: str = "image"
     show_ground_truth: bool = False
+    mask_view: str = MASK_VIEWS[0]
+    mask_eps: float = 1.0
+    mask_lambda: float = 0.5
+    mask_row: int | None = None  # None: the row with most mask pixels
     save_requests: list = field(default_factory=list)  # clients (or None) that pressed "save PLY"
-    dirty: set = field(default_factory=set)  # "pair", "frame", "cloud", "style", "stage", "save"
+    dirty: set = field(default_factory=set)  # "pair", "frame", "cloud", "style", "stage", "mask", "save"
+
+
+def _empty_plot(names: Sequence[str]) -> tuple[tuple[np.ndarray, ...], tuple]:
+    """uPlot data and series for an x axis in pixels and the named lines (no data yet)."""
+    colours = ("#5aa0ff", "#c8c8c8", "#ff00ff", "#ffa028", "#40e040", "#ff4040")
+    series = (viser.uplot.Series(label="x (px)"),) + tuple(
+        viser.uplot.Series(label=n, stroke=colours[i % len(colours)], width=1.5) for i, n in enumerate(names)
+    )
+    return tuple(np.zeros(1) for _ in range(len(names) + 1)), series
 
 
 def _shrink(rgb: np.ndarray, width: int = PANEL_WIDTH_PX) -> np.ndarray:
@@ -121,6 +176,7 @@ class ViserSink:
         self._stage_images: dict[str, np.ndarray] = {}
         self._colors: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
         self.cloud_handle = self.gt_handle = self.frustum = None
+        self.mask_debug: MaskDebug | None = None
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
         self.server.scene.set_up_direction("-y")  # camera (RDF) coordinates: y points down
         self._build_gui()
@@ -159,28 +215,40 @@ class ViserSink:
             self.gui_caption = gui.add_markdown("")
         with gui.add_folder("Point cloud"):
             self.gui_color = gui.add_dropdown("colour by", COLOR_MODES, initial_value="image")
-            self.gui_gt = gui.add_checkbox(
-                "ground-truth cloud", False, hint="show the reprojected ground truth"
-            )
+            self.gui_gt = gui.add_checkbox("ground-truth cloud", False, hint="show the reprojected ground truth")
             self.gui_point_size = gui.add_slider("point size", 0.005, 0.3, 0.005, self.state.point_size)
             self.gui_depth = gui.add_slider("max depth", 1.0, 80.0, 0.5, 80.0)
             self.gui_save = gui.add_button(
                 "save PLY", icon=viser.Icon.DOWNLOAD, hint="write the shown cloud as PLY and download it"
             )
+        with gui.add_folder("Discontinuity mask"):
+            self.gui_mask_view = gui.add_dropdown("show", MASK_VIEWS, initial_value=MASK_VIEWS[0])
+            self.gui_eps = gui.add_slider(
+                "eps (px)", 0.25, 8.0, 0.25, 1.0, hint="a pixel is hidden where Ymax - Y > eps (paper III)"
+            )
+            self.gui_lambda = gui.add_slider(
+                "lambda", 0.0, 1.0, 0.05, 0.5, hint="the loss weighs marked pixels by 1 - lambda"
+            )
+            self.gui_row = gui.add_slider("profile row", 0, 1, 1, 0, hint="image row of the profile plots")
+            self.gui_mask_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="mask")
+            self.gui_mask_caption = gui.add_markdown("")
+            self.gui_mask_stats = gui.add_markdown("(no ground truth)")
+            self.gui_profile_y = gui.add_uplot(*_empty_plot(("Y = x - D", "Ymax")), title="profile", aspect=2.0)
+            self.gui_profile_m = gui.add_uplot(*_empty_plot(("M = Ymax - Y", "eps", "marked")), title="M", aspect=2.0)
         with gui.add_folder("Metrics"):
             self.gui_metrics = gui.add_markdown("")
 
         self.gui_pair.on_update(lambda _: self._set("pair", pair=self.pair_names.index(self.gui_pair.value)))
         self.gui_stage.on_update(lambda _: self._set("stage", stage=self.gui_stage.value))
-        self.gui_disparity.on_update(
-            lambda _: self._set("stage", disparity_index=int(self.gui_disparity.value))
-        )
+        self.gui_disparity.on_update(lambda _: self._set("stage", disparity_index=int(self.gui_disparity.value)))
         self.gui_color.on_update(lambda _: self._set("cloud", color_by=self.gui_color.value))
         self.gui_gt.on_update(lambda _: self._set("cloud", show_ground_truth=bool(self.gui_gt.value)))
-        self.gui_point_size.on_update(
-            lambda _: self._set("style", point_size=float(self.gui_point_size.value))
-        )
+        self.gui_point_size.on_update(lambda _: self._set("style", point_size=float(self.gui_point_size.value)))
         self.gui_depth.on_update(lambda _: self._set("cloud", max_depth=float(self.gui_depth.value)))
+        self.gui_mask_view.on_update(lambda _: self._set("mask", mask_view=self.gui_mask_view.value))
+        self.gui_eps.on_update(lambda _: self._set("mask", mask_eps=float(self.gui_eps.value)))
+        self.gui_lambda.on_update(lambda _: self._set("mask", mask_lambda=float(self.gui_lambda.value)))
+        self.gui_row.on_update(lambda _: self._set("mask", mask_row=int(self.gui_row.value)))
 
         @self.gui_save.on_click
         def _(event) -> None:
@@ -236,6 +304,8 @@ class ViserSink:
                         handle.point_size = state.point_size
             if dirty & {"frame", "stage"}:
                 self._apply_stage(state)
+            if dirty & {"frame", "mask"}:
+                self._apply_mask(state, recompute="frame" not in dirty)
         for client in saves:
             self._save_ply(client, state)
         return True
@@ -283,11 +353,7 @@ class ViserSink:
         if mode == "disparity":
             lo, hi = f.disparity_range
             pred = f.cloud.colored_by(colorize_disparity(f.prediction, lo, hi))
-            gt = (
-                gt_cloud.colored_by(colorize_disparity(f.ground_truth, lo, hi))
-                if gt_cloud is not None
-                else None
-            )
+            gt = gt_cloud.colored_by(colorize_disparity(f.ground_truth, lo, hi)) if gt_cloud is not None else None
         elif mode == "error" and f.ground_truth is not None:
             err = kitti_error_map(f.prediction, f.ground_truth)
             err[~(err.any(axis=2))] = NO_GT_GREY  # no ground truth near this pixel
@@ -325,6 +391,55 @@ class ViserSink:
         elif self.gt_handle is not None:
             self.gt_handle.remove()
             self.gt_handle = None
+
+    def _apply_mask(self, state: ViewState, recompute: bool) -> None:
+        """The mask debugger: recompute mask, loss and statistics when eps or lambda changed (the
+        frame's own when it was just shown), redraw the chosen view and the row profile."""
+        f = self.frame
+        if f.ground_truth is None or f.mask_debug is None:
+            self.mask_debug = None
+            self.gui_mask_stats.content = "(no ground truth: no discontinuity mask)"
+            self.gui_mask_image.image = np.zeros((8, 8, 3), np.uint8)
+            return
+        debug = self.mask_debug if recompute and self.mask_debug is not None else f.mask_debug
+        if not recompute:
+            with self.lock:  # a new frame: its own eps, lambda and densest row
+                self.state.mask_eps, self.state.mask_lambda, self.state.mask_row = (
+                    debug.eps,
+                    debug.loss_lambda,
+                    debug.profile.row,
+                )
+                state = replace(state, mask_eps=debug.eps, mask_lambda=debug.loss_lambda, mask_row=debug.profile.row)
+            self.gui_row.max = f.shape[0] - 1
+            for handle, value in (
+                (self.gui_eps, debug.eps),
+                (self.gui_lambda, debug.loss_lambda),
+                (self.gui_row, debug.profile.row),
+            ):
+                if handle.value != value:
+                    handle.value = value
+            self._take()  # those assignments ran the callbacks: nothing more to do
+        elif (state.mask_eps, state.mask_lambda) != (debug.eps, debug.loss_lambda):
+            debug = mask_debug(f.prediction, f.ground_truth, state.mask_eps, state.mask_lambda, state.mask_row)
+        elif state.mask_row is not None and state.mask_row != debug.profile.row:
+            debug = replace(debug, profile=row_profile(f.ground_truth, state.mask_row, debug.eps, debug.mask))
+        self.mask_debug = debug
+        self.gui_mask_image.image = _shrink(mask_image(f, debug, state.mask_view))
+        self.gui_mask_image.label = state.mask_view
+        self.gui_mask_caption.content = MASK_CAPTIONS[state.mask_view]
+        p = debug.profile
+        self.gui_mask_stats.content = (
+            f"{debug.markdown()}\n\nprofile row **{p.row}**: {int(p.marked.sum())} marked, "
+            f"{int(p.hidden.sum())} hidden pixels"
+        )
+        valid = np.isfinite(p.y)
+        x = p.x[valid].astype(np.float64)
+        diff = p.difference[valid].astype(np.float64)
+        top = max(float(diff.max(initial=0.0)), 2.0 * p.eps)
+        self.gui_profile_y.data = (x, p.y[valid].astype(np.float64), p.y_max[valid].astype(np.float64))
+        self.gui_profile_y.title = f"row {p.row}: Y = x - D and its running maximum Ymax (px)"
+        self.gui_profile_m.data = (x, diff, np.full_like(x, p.eps), np.where(p.marked[valid], top, 0.0))
+        self.gui_profile_m.title = f"row {p.row}: M = Ymax - Y; hidden where M > eps; marked pixels (spikes)"
 
     def _volume(self, path: str) -> LoggedVolume | None:
         for v in self.frame.volumes:
@@ -379,9 +494,7 @@ class ViserSink:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
         return f"http://{host}:{self.port}"
 
-    def serve_forever(
-        self, provider: Callable[[int], FrameDiagnostics] | None = None, poll_s: float = 0.05
-    ) -> None:
+    def serve_forever(self, provider: Callable[[int], FrameDiagnostics] | None = None, poll_s: float = 0.05) -> None:
         """Apply state changes until interrupted (Ctrl-C raises KeyboardInterrupt)."""
         while True:
             if not self.apply(provider):

@@ -75,6 +75,16 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
         (E.prediction, "DepthImage:buffer", "DepthImage"),
         (E.ground_truth, "DepthImage:buffer", "DepthImage"),
         (E.loss_weight, "Image:buffer", "Image"),
+        (E.loss_weight_markers, "Points2D:positions", "Points2D"),
+        (E.mask_markers, "Points2D:positions", "Points2D"),
+        (E.mask_row, "LineStrips2D:strips", "LineStrips2D"),
+        (E.mask_over_error, "Image:buffer", "Image"),
+        (E.mask_classes, "SegmentationImage:buffer", "SegmentationImage"),
+        (E.mask_classes, "AnnotationContext:context", "AnnotationContext"),
+        (E.loss, "Image:buffer", "Image"),
+        (E.mask_statistics, "TextDocument:text", "TextDocument"),
+        *((f"{E.profile}/{n}", "BarChart:values", "BarChart") for n in ("y", "y_max", "marked")),
+        (f"{E.profile}/difference_hidden", "BarChart:abscissa", "BarChart"),
         (E.error_map, "Image:buffer", "Image"),
         (E.metrics, "epe", None),
         (E.metrics, "d1_all", None),
@@ -133,6 +143,14 @@ def test_values_come_back(frame, tmp_path):
     assert len(points) == len(voxel_downsample(frame.cloud, 0.05)) > 0
     mask = cols[("/" + E.mask, "SegmentationImage:buffer")][0].as_py()[0]
     assert len(mask) == frame.mask.size and sum(mask) == int(frame.mask.sum())
+    markers = cols[("/" + E.mask_markers, "Points2D:positions")][0].as_py()
+    assert len(markers) == int(frame.mask.sum())  # one dot per marked pixel, at its centre
+    assert sorted((int(y), int(x)) for x, y in markers) == sorted(zip(*np.nonzero(frame.mask)))
+    p = frame.mask_debug.profile
+    y = cols[("/" + E.profile + "/y", "BarChart:values")].flatten()
+    np.testing.assert_array_equal(np.asarray(y.field("buffer")[0].value.values), np.nan_to_num(p.y))
+    stats = cols[("/" + E.mask_statistics, "TextDocument:text")][0].as_py()[0]
+    assert f"profile row: **{p.row}**" in stats and "| no ground truth |" in stats
     filled = cols[("/" + E.inconsistent, "SegmentationImage:buffer")][0].as_py()[0]
     assert len(filled) == frame.inconsistent.size and sum(filled) == int(frame.inconsistent.sum()) > 0
     assert "UNTRAINED" in cols[("/" + E.description, "TextDocument:text")][0].as_py()[0]
@@ -147,7 +165,8 @@ def test_blueprint_tabs(frame):
         "Overview",
         "Cost volumes",
         "Features",
-        "Mask and errors",
+        "Mask",
+        "Errors",
         "3D",
     ]
 

@@ -1,10 +1,14 @@
 """The Viser scene in-process: callbacks only change state, `apply` changes the scene."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
 from mscv_viz.datasets.crop import crop_sample
+from mscv_viz.diagnostics.mask import mask_debug
+from mscv_viz.metrics.interpolation import fill_prediction
 from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.viser_sink import ViserSink
@@ -103,3 +107,33 @@ def test_pair_selector_asks_the_provider(sink, frames):
     sink.apply(provider)
     assert asked == [1] and sink.frame is frames[1] and sink.pair_index == 1
     assert len(sink.cloud_handle.points) == int((frames[1].cloud.depth <= 80).sum())
+
+
+def test_mask_debugger_recomputes_live(sink, frames):
+    # KITTI's sparse truth marks few pixels in a crop: use the filled SGBM disparity as a dense truth.
+    gt = fill_prediction(frames[0].prediction)
+    f = replace(frames[0], ground_truth=gt, mask_debug=mask_debug(frames[0].prediction, gt, 1.0, 0.5))
+    f.mask = f.mask_debug.mask
+    assert f.mask.sum() > 50
+    sink.show(f, 0)
+    assert sink.mask_debug is f.mask_debug and "| discontinuity |" in sink.gui_mask_stats.content
+    assert sink.gui_row.value == f.mask_debug.profile.row and sink.gui_row.max == f.shape[0] - 1
+    before_image, before_stats = sink.gui_mask_image.image.copy(), sink.gui_mask_stats.content
+    sink.gui_eps.value = 4.0  # the slider only changes state ...
+    assert sink.mask_debug is f.mask_debug
+    sink.apply()  # ... apply recomputes mask, loss and statistics
+    assert sink.mask_debug.eps == 4.0 and sink.mask_debug.mask.sum() < f.mask.sum()
+    assert sink.gui_mask_stats.content != before_stats and "eps = 4 px" in sink.gui_mask_stats.content
+    assert not np.array_equal(sink.gui_mask_image.image, before_image)
+    sink.gui_lambda.value = 1.0
+    sink.apply()
+    assert np.nanmax(sink.mask_debug.loss[sink.mask_debug.mask]) == pytest.approx(1.0)  # marked pixels: weight 0
+    sink.gui_row.value = 10
+    sink.apply()
+    assert sink.mask_debug.profile.row == 10 and "row 10" in sink.gui_profile_y.title
+    x, y, y_max = sink.gui_profile_y.data
+    assert len(x) == np.isfinite(f.ground_truth[10]).sum() and (np.asarray(y_max) >= np.asarray(y)).all()
+    for view in ("mask only", "mask over the error map", "per-pixel loss", "loss weight"):
+        sink.gui_mask_view.value = view
+        sink.apply()
+        assert sink.gui_mask_image.label == view and sink.gui_mask_image.image.std() > 0

@@ -1,0 +1,213 @@
+"""The discontinuity-mask debugger: why each pixel was marked (the paper's figure 3 for one row),
+what the mask does to the loss of the current prediction, and statistics per class.
+
+The mask is `ops.discontinuity.discontinuity_mask` (text of paper III, "Training Loss"); the loss
+is the paper's per-pixel term, L = max(tau, |d_gt - d| (1 - lambda M))^(1/8), over pixels with
+0 < d_gt < 192 (NaN elsewhere), whose mean is `ops.loss.mscv_loss`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+from mscv_viz.ops.discontinuity import discontinuity_mask
+
+LOSS_MAX_DISP = 192.0  # the paper's loss uses pixels with 0 < d_gt < 192
+ERROR_PX = 3.0  # a pixel is an error when |d_gt - d| > 3 px (the bad-3 criterion)
+
+
+def compute_mask(ground_truth: np.ndarray, eps: float) -> np.ndarray:
+    """(H, W) bool discontinuity mask of a ground truth (NaN = invalid) at threshold `eps` px."""
+    return discontinuity_mask(torch.from_numpy(np.ascontiguousarray(ground_truth, np.float32)), eps).numpy()
+
+
+def pixel_loss(
+    prediction: np.ndarray,
+    ground_truth: np.ndarray,
+    mask: np.ndarray,
+    loss_lambda: float,
+    tau: float = 1.0,
+    max_disp: float = LOSS_MAX_DISP,
+) -> np.ndarray:
+    """(H, W) float32 per-pixel loss max(tau, |d_gt - d| (1 - lambda mask))^(1/8); NaN where the
+    loss skips the pixel (no ground truth, or d_gt outside (0, max_disp)). Range [tau^(1/8), 1.93]."""
+    gt = np.asarray(ground_truth, np.float32)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(gt) & (gt > 0) & (gt < max_disp)
+        err = np.abs(np.where(valid, gt, 0) - np.nan_to_num(prediction)) * (1.0 - loss_lambda * mask)
+        loss = np.maximum(tau, err) ** 0.125
+    return np.where(valid, loss, np.nan).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class ClassStatistics:
+    """One class of pixels: how many, their share of the image, and how the prediction does there."""
+
+    name: str
+    pixels: int
+    share: float  # of all pixels of the image, 0..1
+    errors: int  # |d_gt - d| > ERROR_PX (0 for the class without ground truth)
+    mean_error_px: float  # NaN without ground truth
+    mean_loss: float  # NaN where the loss skips the class
+
+    @property
+    def error_rate(self) -> float:
+        return self.errors / self.pixels if self.pixels and math.isfinite(self.mean_error_px) else math.nan
+
+
+def class_statistics(
+    prediction: np.ndarray, ground_truth: np.ndarray, mask: np.ndarray, loss: np.ndarray
+) -> list[ClassStatistics]:
+    """Statistics of the classes 'discontinuity' (the mask), 'continuous' (the other pixels with
+    ground truth) and 'no ground truth'."""
+    valid = np.isfinite(ground_truth)
+    err = np.abs(prediction - ground_truth)
+    total = mask.size
+    out = []
+    for name, sel in (
+        ("discontinuity", valid & mask),
+        ("continuous", valid & ~mask),
+        ("no ground truth", ~valid),
+    ):
+        n = int(sel.sum())
+        e, lo = err[sel], loss[sel]
+        e = e[np.isfinite(e)]
+        lo = lo[np.isfinite(lo)]
+        out.append(
+            ClassStatistics(
+                name,
+                n,
+                n / total if total else 0.0,
+                int((e > ERROR_PX).sum()),
+                float(e.mean()) if e.size else math.nan,
+                float(lo.mean()) if lo.size else math.nan,
+            )
+        )
+    return out
+
+
+def statistics_markdown(stats: list[ClassStatistics], eps: float, loss_lambda: float) -> str:
+    rows = [
+        f"#### Discontinuity mask (eps = {eps:g} px, lambda = {loss_lambda:g})",
+        "",
+        f"| class | pixels | share | errors > {ERROR_PX:g} px | mean error | mean loss |",
+        "|---|---|---|---|---|---|",
+    ]
+    for s in stats:
+        if math.isfinite(s.mean_error_px):
+            errors = f"{s.errors} ({100 * s.error_rate:.1f} %)"
+            mean_error = f"{s.mean_error_px:.2f} px"
+        else:
+            errors = mean_error = "-"
+        mean_loss = f"{s.mean_loss:.4f}" if math.isfinite(s.mean_loss) else "-"
+        rows.append(f"| {s.name} | {s.pixels} | {100 * s.share:.2f} % | {errors} | {mean_error} | {mean_loss} |")
+    return "\n".join(rows)
+
+
+@dataclass(frozen=True)
+class RowProfile:
+    """The paper's figure 3 for one image row: for each column x with ground truth, Y = x - D
+    (where the pixel lands in the right image), its running maximum Ymax from the left, the
+    difference M = Ymax - Y (hidden behind an earlier surface where M > eps) and the output mask.
+    Columns without ground truth are NaN (and never hidden or marked)."""
+
+    row: int
+    eps: float
+    x: np.ndarray  # (W,) float32 column
+    y: np.ndarray  # (W,) float32 x - D
+    y_max: np.ndarray  # (W,) float32 running maximum of y over valid columns
+    difference: np.ndarray  # (W,) float32 y_max - y
+    hidden: np.ndarray  # (W,) bool difference > eps
+    marked: np.ndarray  # (W,) bool the output mask of this row
+
+
+def row_profile(ground_truth: np.ndarray, row: int, eps: float, mask: np.ndarray | None = None) -> RowProfile:
+    """The profile of `row` of a ground truth; `mask` (H, W) if already computed at this eps."""
+    H, W = ground_truth.shape
+    if not 0 <= row < H:
+        raise ValueError(f"row {row} outside the image's 0..{H - 1}")
+    d = ground_truth[row].astype(np.float64)
+    valid = np.isfinite(d)
+    x = np.arange(W, dtype=np.float64)
+    y = np.where(valid, x - d, -np.inf)
+    y_max = np.maximum.accumulate(y)
+    with np.errstate(invalid="ignore"):
+        diff = np.where(valid, y_max - y, np.nan)
+    marked = mask[row] if mask is not None else compute_mask(ground_truth[row : row + 1], eps)[0]
+    nan = np.float32(np.nan)
+    return RowProfile(
+        row=row,
+        eps=eps,
+        x=x.astype(np.float32),
+        y=np.where(valid, y, nan).astype(np.float32),
+        y_max=np.where(valid, y_max, nan).astype(np.float32),
+        difference=diff.astype(np.float32),
+        hidden=valid & (np.nan_to_num(diff) > eps),
+        marked=np.asarray(marked, bool),
+    )
+
+
+def densest_row(mask: np.ndarray) -> int:
+    """The row with the most mask pixels (the middle row of an empty mask)."""
+    counts = mask.sum(axis=1)
+    return int(np.argmax(counts)) if counts.any() else mask.shape[0] // 2
+
+
+def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) bool mask grown by `radius` pixels (a square), so one pixel survives down-scaling."""
+    if radius <= 0:
+        return mask
+    k = 2 * radius + 1
+    return cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+
+
+def mask_classes(prediction: np.ndarray, ground_truth: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 for the mask-over-error view: 0 not marked, 1 marked and correct, 2 marked and
+    an error (|d_gt - d| > ERROR_PX)."""
+    with np.errstate(invalid="ignore"):
+        error = np.abs(prediction - ground_truth) > ERROR_PX
+    return np.where(mask, np.where(error, 2, 1), 0).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class MaskDebug:
+    """Everything the mask debugger shows for one (eps, lambda)."""
+
+    eps: float
+    loss_lambda: float
+    mask: np.ndarray  # (H, W) bool
+    loss: np.ndarray  # (H, W) float32, NaN where the loss skips the pixel
+    classes: np.ndarray  # (H, W) uint8, `mask_classes`
+    statistics: list[ClassStatistics]
+    profile: RowProfile
+
+    def markdown(self) -> str:
+        return statistics_markdown(self.statistics, self.eps, self.loss_lambda)
+
+
+def mask_debug(
+    prediction: np.ndarray,
+    ground_truth: np.ndarray,
+    eps: float = 1.0,
+    loss_lambda: float = 0.5,
+    row: int | None = None,
+    tau: float = 1.0,
+) -> MaskDebug:
+    """Mask, per-pixel loss, classes, statistics and the row profile (`row` None: the densest row)."""
+    mask = compute_mask(ground_truth, eps)
+    loss = pixel_loss(prediction, ground_truth, mask, loss_lambda, tau)
+    row = densest_row(mask) if row is None else row
+    return MaskDebug(
+        eps=eps,
+        loss_lambda=loss_lambda,
+        mask=mask,
+        loss=loss,
+        classes=mask_classes(prediction, ground_truth, mask),
+        statistics=class_statistics(prediction, ground_truth, mask, loss),
+        profile=row_profile(ground_truth, row, eps, mask),
+    )
