@@ -102,6 +102,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", type=Path, default=None, help="write per-pair and summary metrics here")
     p.add_argument("--limit", type=int, default=None, help="only the first N pairs")
+    p.add_argument(
+        "--compare",
+        metavar="A,B",
+        default=None,
+        help="score two methods on the same pairs instead of --method: each a method name, weights "
+        "(untrained, mscvnet-real, a checkpoint path) or METHOD@WEIGHTS; pairs where B is worse first",
+    )
     _method_args(p)
 
     p = sub.add_parser("bench", help="time MSCVNet per stage against OpenCV SGBM on the bundled KITTI pair")
@@ -362,6 +369,8 @@ def cmd_eval(args) -> int:
     dataset = open_dataset(args.dataset, args.root, args.split)
     if args.limit is not None:
         dataset = _Limited(dataset, args.limit)
+    if args.compare is not None:
+        return _eval_compare(args, dataset)
     if args.pred_dir is not None:
         rows, summary = evaluate_dataset(args.dataset, dataset, predictions=_prediction_reader(args.pred_dir))
         method = f"predictions in {args.pred_dir}"
@@ -389,6 +398,33 @@ def cmd_eval(args) -> int:
                 indent=2,
                 default=float,
             )
+    return 0
+
+
+def _eval_compare(args, dataset) -> int:
+    from mscv_viz.comparison import compare_dataset, method_from_spec, parse_compare
+    from mscv_viz.io.atomic import atomic_write
+
+    if args.pred_dir is not None or args.scale != 1:
+        raise InputError("--compare runs both methods itself: drop --pred-dir and --scale")
+    a, b = parse_compare(args.compare)
+    fns = [method_from_spec(s, args.device, args.precision) for s in (a, b)]
+    rows, summary = compare_dataset(args.dataset, dataset, *fns)
+    key = summary["metric"]
+    print(f"# {args.dataset}: A = {a.label}, B = {b.label}; {key} per pair, pairs where B is worse first")
+    print(f"# right / wrong per pixel: {summary['rule']}; shares in % of ground-truth pixels")
+    shares = ("only A right", "only B right", "both right", "neither right")
+    print("pair".ljust(36) + "".join(c.rjust(11) for c in ("A", "B", "B - A")) + "".join(s.rjust(15) for s in shares))
+    for r in rows:
+        cells = [_fmt(r["a"]), _fmt(r["b"]), _fmt(r["difference"])]
+        print(str(r["name"])[:35].ljust(36) + "".join(c.rjust(11) for c in cells)
+              + "".join(_fmt(r.get(s)).rjust(15) for s in shares))  # fmt: skip
+    total = [_fmt(summary["a"].get(key)), _fmt(summary["b"].get(key)), _fmt(summary["difference"])]
+    print("summary".ljust(36) + "".join(c.rjust(11) for c in total))
+    if args.json:
+        with atomic_write(args.json, "w") as f:
+            json.dump({"dataset": args.dataset, "root": str(args.root), "a": a.label, "b": b.label,
+                       "pairs": rows, "summary": summary}, f, indent=2, default=float)  # fmt: skip
     return 0
 
 

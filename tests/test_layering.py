@@ -42,8 +42,9 @@ LAYERS = [
     ("io",),
     ("ops",),
     ("model",),
+    ("accel",),  # the one seam for speed: fused twins of model/'s modules, the native operators
     ("datasets", "metrics", "baselines"),
-    ("", "inference", "export", "methods", "evaluation"),  # numpy pairs in, disparities out
+    ("", "inference", "export", "methods", "evaluation", "comparison"),  # numpy pairs in, disparities out
     ("diagnostics",),  # numpy views of one pair's stages
     ("sinks",),  # Rerun, Viser, Open3D, files
     ("pipeline",),  # a sample -> its FrameDiagnostics
@@ -53,8 +54,8 @@ LAYERS = [
 ]
 APART = ("app", "cli")  # neither command line imports the other: what they share is in flags
 RANK = {name: i for i, names in enumerate(LAYERS) for name in names}
-NATIVE = "mscv_viz.ops.native"
-NATIVE_USERS = ("ops", "model")  # the acceleration seam (STYLE.md pattern 11); metrics stay pure NumPy
+NATIVE = "mscv_viz.accel.native"
+NATIVE_USERS = ("accel",)  # the acceleration seam (STYLE.md pattern 11): ops and model stay plain PyTorch
 
 
 def module_name(path: Path) -> str:
@@ -107,7 +108,7 @@ def test_the_command_lines_stay_apart(module):
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))
-def test_only_ops_and_model_call_the_native_kernels(module):
+def test_only_the_acceleration_package_calls_the_native_kernels(module):
     if layer(module) in NATIVE_USERS:
         return
     assert NATIVE not in project_imports(module, MODULES[module])
@@ -115,7 +116,7 @@ def test_only_ops_and_model_call_the_native_kernels(module):
 
 def test_the_checks_see_what_they_guard():
     """Spot checks of the reader itself, so a parsing slip cannot make the tests above vacuous."""
-    assert NATIVE in project_imports("mscv_viz.ops.hole_filling", MODULES["mscv_viz.ops.hole_filling"])
+    assert NATIVE in project_imports("mscv_viz.accel.operators", MODULES["mscv_viz.accel.operators"])
     assert "mscv_viz.diagnostics.frame" in project_imports(
         "mscv_viz.sinks.rerun_sink", MODULES["mscv_viz.sinks.rerun_sink"]
     )  # under TYPE_CHECKING
