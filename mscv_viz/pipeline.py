@@ -19,7 +19,7 @@ import numpy as np
 
 from mscv_viz.datasets.sample import Calibration, StereoSample
 from mscv_viz.diagnostics.colors import kitti_error_map, pca_rgb
-from mscv_viz.diagnostics.cost_curves import PixelCurves, default_pixels, pixel_cost_curves, worst_pixels
+from mscv_viz.diagnostics.cost_curves import PixelCurves, pick_pixels, pixel_cost_curves
 from mscv_viz.diagnostics.frame import (
     FrameDiagnostics,
     LoggedVolume,
@@ -31,6 +31,7 @@ from mscv_viz.diagnostics.mask import MaskDebug, mask_debug
 from mscv_viz.diagnostics.pointcloud import PointCloud, disparity_to_points
 from mscv_viz.diagnostics.volumes import (
     Volume,
+    epipolar_figure,
     epipolar_rgb,
     quantize,
     sgbm_volumes,
@@ -146,7 +147,7 @@ class Pipeline:
         with _timed(timings, "metrics"):
             truth = self.ground_truth_fields(sample, method.prediction, family)
         with _timed(timings, "volumes"):
-            views = self.volume_fields(method, truth.ground_truth)
+            views = self.volume_fields(method, truth.ground_truth, truth.mask)
         with _timed(timings, "clouds"):
             clouds = self.cloud_fields(sample, calib, method, truth.ground_truth)
         return FrameDiagnostics(
@@ -176,9 +177,7 @@ class Pipeline:
         H, W = shape
         for x, y in self.options.pixels:
             if not (0 <= x < W and 0 <= y < H):
-                raise InputError(
-                    f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})"
-                )
+                raise InputError(f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})")
 
     def calibration(self, sample: StereoSample) -> tuple[Calibration, str | None]:
         """calib, calib_warning: the sample's camera, else a stated default one and why."""
@@ -240,30 +239,30 @@ class Pipeline:
             mask_debug=debug,
         )
 
-    def curve_pixels(self, prediction: np.ndarray, gt: np.ndarray | None) -> list[tuple[int, int]]:
-        """The cost-curve pixels: those asked for, else the worst errors, else spread defaults."""
+    def curve_pixels(
+        self, prediction: np.ndarray, gt: np.ndarray | None, mask: np.ndarray | None
+    ) -> list[tuple[int, int, str]]:
+        """The cost-curve pixels (x, y, kind): those asked for, else `pick_pixels`'s defaults."""
         opt = self.options
         if opt.pixels:
-            return list(opt.pixels)
-        if gt is not None:
-            chosen = worst_pixels(prediction, gt, opt.num_pixels)
-            if chosen:
-                return chosen
-        return default_pixels(prediction.shape, opt.num_pixels)
+            return [(x, y, "chosen") for x, y in opt.pixels]
+        return pick_pixels(prediction, gt, mask, opt.num_pixels)
 
-    def volume_fields(self, method: MethodResult, gt: np.ndarray | None) -> VolumeFields:
+    def volume_fields(
+        self, method: MethodResult, gt: np.ndarray | None, mask: np.ndarray | None = None
+    ) -> VolumeFields:
         """disparity_range, volumes (uint8 copies), wta, wta_metrics, epipolar_row, epipolar, curves."""
         prediction = method.prediction
         H, W = prediction.shape
         wta, wta_metrics, epipolar = {}, {}, {}
-        pixels = self.curve_pixels(prediction, gt)
+        pixels = self.curve_pixels(prediction, gt, mask)
         row = pixels[0][1] if pixels else H // 2  # the epipolar slices show the first curve pixel's row
         for v in method.volumes:
             wta[v.name] = wta_disparity(v)
             if gt is not None:
                 m = pairs_metrics(upsample_nearest(wta[v.name], v.stride, (H, W)), gt)
                 wta_metrics[v.name] = {"epe": m["epe"], "bad_3": m["bad_3"]}
-            epipolar[v.name] = epipolar_rgb(v, row // v.stride, gt, prediction)
+            epipolar[v.name] = epipolar_figure(epipolar_rgb(v, row // v.stride, gt, prediction), v.stride)
         logged = (
             [LoggedVolume(v.name, v.label, v.stride, v.polarity, quantize(v)) for v in method.volumes]
             if self.options.log_volumes
@@ -276,7 +275,7 @@ class Pipeline:
             wta_metrics=wta_metrics,
             epipolar_row=row,
             epipolar=epipolar,
-            curves=[pixel_cost_curves(method.volumes, x, y, prediction, gt) for x, y in pixels],
+            curves=[pixel_cost_curves(method.volumes, x, y, prediction, gt, kind) for x, y, kind in pixels],
         )
 
     def cloud_fields(

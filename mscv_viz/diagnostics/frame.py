@@ -11,7 +11,7 @@ import numpy as np
 
 from mscv_viz.datasets.sample import Calibration
 from mscv_viz.diagnostics.colors import scalar_to_rgb
-from mscv_viz.diagnostics.cost_curves import PixelCurves
+from mscv_viz.diagnostics.cost_curves import CostCurve, PixelCurves
 from mscv_viz.diagnostics.mask import MaskDebug
 from mscv_viz.diagnostics.pointcloud import PointCloud
 from mscv_viz.diagnostics.volumes import QuantizedVolume
@@ -52,7 +52,7 @@ class FrameDiagnostics:
     wta: dict[str, np.ndarray]  # volume name -> (h, w) full-resolution pixels
     wta_metrics: dict[str, dict]  # volume name -> {epe, bad_3} against the ground truth
     epipolar_row: int  # full-resolution row of the epipolar slices
-    epipolar: dict[str, np.ndarray]  # volume name -> (D, w, 3) uint8
+    epipolar: dict[str, np.ndarray]  # volume name -> uint8 RGB figure of the slice (volumes.epipolar_figure)
     features: dict[str, np.ndarray]  # stage name -> (h, w, 3) uint8 PCA-to-RGB
     mask: np.ndarray | None  # (H, W) bool discontinuity mask of the ground truth
     loss_weight: np.ndarray | None  # (H, W) float32 1 - lambda * mask, NaN without ground truth
@@ -79,6 +79,24 @@ class FrameDiagnostics:
     def shape(self) -> tuple[int, int]:
         return self.prediction.shape
 
+    def curves_at(self, x: int, y: int, kind: str = "clicked") -> PixelCurves | None:
+        """Cost curves of full-resolution pixel (x, y) read from the logged (uint8) volumes: exact
+        for census, within half a quantisation step elsewhere. None without logged volumes."""
+        if not self.volumes:
+            return None
+        curves = []
+        for v in self.volumes:
+            q = v.quantized
+            D, h, w = q.data.shape
+            column = q.data[:, min(y // v.stride, h - 1), min(x // v.stride, w - 1)].astype(np.float32)
+            disparities = np.arange(D, dtype=np.float32) * v.stride
+            curves.append(CostCurve(v.name, v.label, v.polarity, disparities, q.offset + q.scale * column))
+
+        def at(d: np.ndarray | None) -> float:
+            return float(d[y, x]) if d is not None and np.isfinite(d[y, x]) else math.nan
+
+        return PixelCurves(int(x), int(y), tuple(curves), at(self.ground_truth), at(self.prediction), kind)
+
     @property
     def untrained(self) -> bool:
         return self.weights == "untrained"
@@ -100,19 +118,13 @@ class FrameDiagnostics:
         ]
         if self.calib_warning:
             lines.append(f"- **warning: {self.calib_warning}**")
-        lines.append(
-            f"- point clouds clipped at {self.max_depth_m:g} {'m' if c.is_metric else 'units'} depth"
-        )
+        lines.append(f"- point clouds clipped at {self.max_depth_m:g} {'m' if c.is_metric else 'units'} depth")
         return "\n".join(lines)
 
     def metrics_markdown(self) -> str:
         rows = ["| metric | value |", "|---|---|"]
         for key, value in self.metrics.items():
-            unit = (
-                " px"
-                if key.startswith(("epe", "avgerr", "rms", "avg_"))
-                else ("" if key == "density" else " %")
-            )
+            unit = " px" if key.startswith(("epe", "avgerr", "rms", "avg_")) else ("" if key == "density" else " %")
             rows.append(f"| {key} | {value:.3f}{unit} |")
         if len(rows) == 2:
             rows.append("| (no ground truth) | |")

@@ -227,6 +227,33 @@ def epipolar_rgb(
     return rgb
 
 
+EPIPOLAR_LEGEND = (((255, 255, 255), "WTA"), ((40, 255, 40), "ground truth"), ((255, 40, 40), "prediction"))
+
+
+def epipolar_figure(rgb: np.ndarray, stride: int, tick_px: int = 32) -> np.ndarray:
+    """An `epipolar_rgb` slice made readable: rows repeated so the slice is about 2.5 times wider
+    than tall, a disparity axis on the left (ticks every `tick_px` full-resolution pixels) and a
+    legend strip under it (the colours of the paths; bright = a good match)."""
+    D, w = rgb.shape[:2]
+    k = max(1, round(w / (2.5 * D)))
+    body = np.repeat(rgb, k, axis=0)
+    margin, strip = 40, 20
+    out = np.zeros((D * k + strip, w + margin, 3), np.uint8)
+    out[: D * k, margin:] = body
+    font, grey = cv2.FONT_HERSHEY_SIMPLEX, (200, 200, 200)
+    for d in range(0, D * stride, tick_px):
+        y = int(d / stride * k)
+        out[y, margin - 5 : margin] = grey
+        cv2.putText(out, str(d), (2, min(y + 4, D * k - 2)), font, 0.33, grey, 1, cv2.LINE_AA)
+    x = margin
+    for colour, name in EPIPOLAR_LEGEND:
+        out[D * k + 7 : D * k + 13, x : x + 12] = colour
+        cv2.putText(out, name, (x + 15, D * k + 14), font, 0.35, grey, 1, cv2.LINE_AA)
+        x += 24 + 7 * len(name)
+    cv2.putText(out, "d px down, x across; bright = good match", (x + 6, D * k + 14), font, 0.35, grey, 1, cv2.LINE_AA)
+    return out
+
+
 # --- The SGBM baseline's own volume ---------------------------------------------------------
 
 
@@ -244,9 +271,7 @@ def sad_volume(left: np.ndarray, right: np.ndarray, num_disp: int, block: int = 
     h, w = left.shape
     out = np.empty((num_disp, h, w), np.float32)
     for d in range(num_disp):
-        shifted = np.concatenate(
-            [np.repeat(right[:, :1], min(d, w), axis=1), right[:, : max(w - d, 0)]], axis=1
-        )
+        shifted = np.concatenate([np.repeat(right[:, :1], min(d, w), axis=1), right[:, : max(w - d, 0)]], axis=1)
         out[d] = cv2.boxFilter(
             np.abs(left - shifted), -1, (block, block), normalize=False, borderType=cv2.BORDER_REPLICATE
         )

@@ -18,10 +18,11 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `disparity/prediction`, `.../ground_truth` | DepthImage (float16) | full-resolution pixels, turbo |
 | `disparity/right_view` | DepthImage (float16) | MSCVNet's right-view disparity that the left-right |
 |  |  | check compares with (in right-image coordinates, full-res pixels) |
-| `volumes/<name>` | Tensor (uint8) + AnyValues | (disparity, height, width) with value range; AnyValues: |
+| `volumes/<name>` | Tensor (uint8) + AnyValues | (disparity, rows, columns) with value range; AnyValues: |
 |  |  | offset, scale (value = offset + scale * q), stride, polarity |
 | `wta/<name>` | DepthImage | winner-take-all disparity of one volume alone, full-res pixels |
-| `epipolar/<name>` | Image (raw RGB) | one row, disparity x width: WTA white, truth green, pred red |
+| `epipolar/<name>` | Image (raw RGB) | one row, disparity down x width, with a disparity axis and a |
+|  |  | legend: WTA white, truth green, prediction red |
 | `features/<name>` | EncodedImage (JPEG) | PCA-to-RGB of FEATURE_STAGES |
 | `input/left/discontinuity/markers` | Points2D | one dot per mask pixel, a fixed size on screen at any zoom |
 | `input/left/discontinuity/row` | LineStrips2D | the row of the mask's profile |
@@ -36,8 +37,10 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `errors/kitti` | Image (raw RGB) | KITTI devkit error map |
 | `metrics` | AnyValues | epe, d1_all, bad_1/2/3, the dataset's own metrics, mask_pixels |
 | `metrics/table` | TextDocument (markdown) | the same, with each volume's WTA scores |
-| `curves/pixel_<i>/<name>` | LineStrips2D | cost of one volume over disparity at pixel i (own lane) |
-| `curves/pixel_<i>/true`, `.../predicted` | LineStrips2D | vertical markers |
+| `curves/pixel_<i>/about` | TextDocument (markdown) | where, why (largest error, on the mask, correct, no |
+|  |  | ground truth here), true and predicted disparity |
+| `curves/pixel_<i>/<name>` | BarChart (abscissa: full-res disparity px) | one volume's values at pixel i |
+| `curves/pixel_<i>/<name>/<marker>` | BarChart (one bar) | true_disparity, predicted_disparity, best_match |
 
 Volume names: census, ad_u, ad_v, corr_s2, corr_s4 (MSCVNet); sad_s2, sgm_s2 (SGBM).
 """
@@ -46,11 +49,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# guidance_s2 is not listed: it is traditional_s2 itself (the guidance pyramid starts there).
 FEATURE_STAGES = (
     "traditional_s2",
     "features_s2_left",
     "features_s4_left",
-    "guidance_s2",
     "guidance_s4",
     "guidance_s8",
     "guidance_s16",
@@ -112,6 +115,34 @@ class EntityPaths:
 
 
 ENTITIES = EntityPaths()
+
+_TITLES = {
+    ENTITIES.left: "left image",
+    ENTITIES.right: "right image",
+    ENTITIES.prediction: "predicted disparity",
+    ENTITIES.ground_truth: "ground truth disparity",
+    ENTITIES.mask: "discontinuity mask on the left image",
+    ENTITIES.inconsistent: "left-right check: filled pixels (cyan)",
+    ENTITIES.right_view: "right-view disparity (left-right check)",
+    ENTITIES.loss_weight: "loss weight 1 - lambda M",
+    ENTITIES.error_map: "KITTI error map",
+}
+_PREFIXES = {
+    "volumes/": "cost volume",
+    "wta/": "winner-take-all of",
+    "epipolar/": "epipolar slice of",
+    "features/": "features",
+}
+
+
+def stage_title(path: str) -> str:
+    """What a person reads for an entity path in a stage selector ('wta/census' -> 'winner-take-all of census')."""
+    if path in _TITLES:
+        return _TITLES[path]
+    for prefix, title in _PREFIXES.items():
+        if path.startswith(prefix):
+            return f"{title} {path[len(prefix) :]}" if title != "features" else f"features: {path[len(prefix) :]}"
+    return path
 
 
 def scene_name(path: str) -> str:

@@ -32,6 +32,7 @@ from mscv_viz.errors import InputError, MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 
 if TYPE_CHECKING:
+    from mscv_viz.diagnostics.cost_curves import PixelCurves
     from mscv_viz.diagnostics.frame import FrameDiagnostics
 
 log = logging.getLogger(__name__)
@@ -103,39 +104,58 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         grid_columns=2,
         name="Overview",
     )
-    sliders = [
-        rrb.TensorView(
-            origin=E.volume(v.name),
-            name=f"{v.name}: {v.label}, d slider (index x {v.stride} = px)",
-            slice_selection=rrb.TensorSliceSelection(
-                width=2,
-                height=1,
-                indices=[rr.TensorDimensionIndexSelection(dimension=0, index=_slider_index(frame, v.stride))],
-                slider=[0],
-            ),
-            scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"),
+    volume_pages = []
+    for v in frame.volumes:
+        better = "low" if v.polarity == "cost" else "high"
+        volume_pages.append(
+            rrb.Vertical(
+                rrb.TensorView(
+                    origin=E.volume(v.name),
+                    name=f"{v.label}: slider index k is disparity {v.stride} k px; {better} = good match",
+                    slice_selection=rrb.TensorSliceSelection(
+                        width=2,
+                        height=1,
+                        indices=[rr.TensorDimensionIndexSelection(dimension=0, index=_slider_index(frame, v.stride))],
+                        slider=[0],
+                    ),
+                    scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"),
+                ),
+                rrb.Horizontal(
+                    image(origin=E.epipolar(v.name), name="epipolar slice at the first curve pixel's row"),
+                    image(origin=E.wta(v.name), name="winner-take-all of this volume alone"),
+                ),
+                row_shares=[5, 4],
+                name=v.name,
+            )
         )
-        for v in frame.volumes
-    ]
-    names = [v.name for v in frame.volumes] or list(frame.wta)
-    epipolar = [image(origin=E.epipolar(n), name=f"epipolar {n}, row {frame.epipolar_row}") for n in names]
-    wta = [image(origin=E.wta(n), name=f"WTA {n}") for n in names]
-    n_curves = len(frame.curves[0].curves) if frame.curves else 1
-    bounds = rrb.VisualBounds2D(x_range=[-6.0, 250.0], y_range=[-8.0, _plot_height(n_curves) + 16.0])
-    curves = [
-        image(origin=E.curves(i), name=f"costs at {c.label}: best at the top of each lane", visual_bounds=bounds)
-        for i, c in enumerate(frame.curves)
-    ]
-    no_volumes = [rrb.TextDocumentView(origin=E.description, name="volumes not logged (--no-volumes)")]
-    volume_tab = rrb.Horizontal(
-        rrb.Vertical(*(sliders or no_volumes)),
+    if not volume_pages:  # --no-volumes: the slices and WTA images are still there
+        volume_pages = [
+            rrb.Vertical(
+                image(origin=E.epipolar(n), name="epipolar slice"),
+                image(origin=E.wta(n), name="winner-take-all"),
+                name=n,
+            )
+            for n in frame.wta
+        ]
+    volume_tab = rrb.Tabs(*volume_pages, name="Cost volumes")
+    curve_columns = [
         rrb.Vertical(
-            rrb.Vertical(*epipolar),
-            rrb.Grid(*wta, image(origin=E.ground_truth, name="ground truth"), grid_columns=2),
-        ),
-        rrb.Vertical(*(curves or [rrb.TextDocumentView(origin=E.metrics_table)])),
-        column_shares=[1.3, 1, 1],
-        name="Cost volumes",
+            rrb.TextDocumentView(origin=f"{E.curves(i)}/about", name=f"pixel {i}"),
+            *(
+                rrb.BarChartView(
+                    origin=f"{E.curves(i)}/{c.name}",
+                    name=f"{c.name} ({'lower' if c.polarity == 'cost' else 'higher'} is better)",
+                    plot_legend=rrb.PlotLegend(visible=False),
+                )
+                for c in curves.curves
+            ),
+            row_shares=[0.7] + [1.0] * len(curves.curves),
+        )
+        for i, curves in enumerate(frame.curves)
+    ]
+    curves_tab = rrb.Horizontal(
+        *(curve_columns or [rrb.TextDocumentView(origin=E.metrics_table, name="no cost curves")]),
+        name="Cost curves",
     )
     features = [image(origin=E.feature(n), name=n) for n in frame.features]
     features_tab = rrb.Grid(
@@ -188,7 +208,7 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
     )
     world = rrb.Spatial3DView(origin=E.world, name="3D")
     return rrb.Blueprint(
-        rrb.Tabs(overview, volume_tab, features_tab, mask_tab, errors_tab, world, active_tab=active_tab),
+        rrb.Tabs(overview, volume_tab, curves_tab, features_tab, mask_tab, errors_tab, world, active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
@@ -215,79 +235,40 @@ def _points(cloud: PointCloud, voxel_m: float) -> rr.Points3D:
     return rr.Points3D(c.xyz, colors=c.rgb, radii=rr.Radius.ui_points(1.5))
 
 
-LANE_HEIGHT, LANE_GAP = 20.0, 8.0  # cost-curve plots: one lane per volume, x = full-resolution disparity
+CURVE_MARKERS = (
+    ("true_disparity", (40, 230, 40)),
+    ("predicted_disparity", (255, 50, 50)),
+    ("best_match", (255, 255, 255)),
+)
 
 
-def _plot_height(num_curves: int) -> float:
-    return num_curves * (LANE_HEIGHT + LANE_GAP) - LANE_GAP
+def log_curves(rec: rr.RecordingStream, path: str, pixel: PixelCurves) -> None:
+    """One pixel's curves as bar charts over full-resolution disparity (px), one per volume, each
+    with one-bar markers at the true disparity (green), the prediction (red) and the curve's own
+    best match (white), named in the plot's legend; `path/about` says the values in words."""
+    best = ", ".join(f"{c.name} {c.best_disparity_px:g}" for c in pixel.curves)
+    key = "**green** true" if np.isfinite(pixel.true_disparity) else "(no green: no ground truth here)"
+    text = f"**{pixel.summary()}**\n\n{key}, **red** predicted, **white** each volume's best match: {best} px"
+    rec.log(f"{path}/about", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
+    for c in pixel.curves:
+        base = f"{path}/{c.name}"
+        rec.log(base, rr.BarChart(c.values, abscissa=c.disparity_px, color=CURVE_COLORS.get(c.name, (220, 220, 220))))
+        hi, lo = float(np.nanmax(c.values)), float(np.nanmin(c.values))
+        height = hi if hi > 0 else lo
+        step = float(c.disparity_px[1] - c.disparity_px[0]) if len(c.disparity_px) > 1 else 1.0
+        where = {"true_disparity": pixel.true_disparity, "predicted_disparity": pixel.predicted_disparity}
+        where["best_match"] = c.best_disparity_px
+        for key, colour in CURVE_MARKERS:
+            d = where[key]
+            if np.isfinite(d):
+                rec.log(f"{base}/{key}", rr.BarChart([height], abscissa=[d], widths=[0.6 * step], color=colour))
+            else:
+                rec.log(f"{base}/{key}", rr.Clear(recursive=False))
 
 
-def _curve_plot(rec: rr.RecordingStream, path: str, curves) -> None:
-    """One pixel's curves as LineStrips2D, one lane per volume, each scaled to its own min..max
-    with the best match at the top of its lane (argmin of a cost, argmax of a similarity); the
-    true (green) and predicted (red) disparity as vertical lines; a disparity axis every 32 px."""
-    d_max = max((float(c.disparity_px[-1]) for c in curves.curves), default=192.0)
-    bottom = _plot_height(len(curves.curves))
-    ticks = list(range(0, int(d_max) + 1, 32))
-    axis = [[(0, bottom + 2), (d_max, bottom + 2)]] + [[(t, bottom + 2), (t, bottom + 5)] for t in ticks]
-    rec.log(f"{path}/axis", rr.LineStrips2D(axis, colors=[(150, 150, 150)], radii=rr.Radius.ui_points(0.8)))
-    rec.log(
-        f"{path}/axis/ticks",
-        rr.Points2D(
-            [(t, bottom + 10) for t in ticks],
-            labels=[f"{t}" for t in ticks],
-            radii=0.01,
-            colors=[(150, 150, 150)],
-            show_labels=True,
-        ),
-    )
-    names = []
-    for i, c in enumerate(curves.curves):
-        top = i * (LANE_HEIGHT + LANE_GAP)
-        v = c.values.astype(np.float64)
-        lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
-        t = (v - lo) / (hi - lo) if hi > lo else np.zeros_like(v)
-        y = top + LANE_HEIGHT * (t if c.polarity == "cost" else 1 - t)
-        colour = CURVE_COLORS.get(c.name, (220, 220, 220))
-        label = f"{c.name} {lo:.3g}..{hi:.3g}, best {c.best_disparity_px:g} px"
-        rec.log(
-            f"{path}/{c.name}",
-            rr.LineStrips2D(
-                [np.stack([c.disparity_px, y], 1)],
-                colors=[colour],
-                labels=[label],
-                radii=rr.Radius.ui_points(1.2),
-                show_labels=False,
-            ),
-        )
-        names.append((top + LANE_HEIGHT / 2, f"{c.name} ({c.polarity})", colour))
-    rec.log(
-        f"{path}/names",
-        rr.Points2D(
-            [(d_max + 3, y) for y, _, _ in names],
-            labels=[n for _, n, _ in names],
-            colors=[c for _, _, c in names],
-            radii=0.01,
-            show_labels=True,
-        ),
-    )
-    for key, d, colour in (
-        ("true", curves.true_disparity, (40, 230, 40)),
-        ("predicted", curves.predicted_disparity, (255, 50, 50)),
-    ):
-        if np.isfinite(d):
-            rec.log(
-                f"{path}/{key}",
-                rr.LineStrips2D(
-                    [[(d, -4), (d, bottom)]],
-                    labels=[f"{key} {d:.1f}"],
-                    colors=[colour],
-                    radii=rr.Radius.ui_points(1.2),
-                    show_labels=True,
-                ),
-            )
-        else:
-            rec.log(f"{path}/{key}", rr.Clear(recursive=False))
+def volume_dim_names(stride: int) -> tuple[str, str, str]:
+    """A volume's dimension names as the tensor view's slider and badges show them."""
+    return (f"disparity (x {stride} = px)", f"rows (1/{stride})", f"columns (1/{stride})")
 
 
 def _markers(mask: np.ndarray, colors) -> rr.Points2D:
@@ -431,7 +412,7 @@ class RerunSink:
             q = v.quantized
             rec.log(
                 E.volume(v.name),
-                rr.Tensor(q.data, dim_names=("disparity", "height", "width"), value_range=list(q.value_range)),
+                rr.Tensor(q.data, dim_names=volume_dim_names(v.stride), value_range=list(q.value_range)),
             )
             lo, hi = q.real_range
             rec.log(
@@ -474,14 +455,14 @@ class RerunSink:
                 E.pixels,
                 rr.Points2D(
                     [(c.x, c.y) for c in frame.curves],
-                    labels=[f"{i}: {c.label}" for i, c in enumerate(frame.curves)],
+                    labels=[f"{i}: {c.label} {c.kind}" for i, c in enumerate(frame.curves)],
                     colors=[(255, 255, 0)],
                     radii=rr.Radius.ui_points(5.0),
                     show_labels=True,
                 ),
             )
         for i, c in enumerate(frame.curves):
-            _curve_plot(rec, E.curves(i), c)
+            log_curves(rec, E.curves(i), c)
 
     def finish_file(self) -> Path | None:
         """Finalise the .rrd and rename it into place; a gRPC sink keeps streaming."""

@@ -24,7 +24,7 @@ from mscv_viz.diagnostics.colors import colorize_disparity, kitti_error_map, sca
 from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, dilate, mask_debug, row_profile
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
-from mscv_viz.sinks.entities import scene_name
+from mscv_viz.sinks.entities import scene_name, stage_title
 from mscv_viz.sinks.open3d_sink import CleanupOptions
 
 if TYPE_CHECKING:
@@ -118,7 +118,7 @@ class ViewState:
 
     pair: int = 0
     stage: str = E.left
-    disparity_index: int = 0
+    disparity_px: float = 0.0
     point_size: float = 0.04
     max_depth: float = 80.0
     color_by: str = "image"
@@ -127,8 +127,11 @@ class ViewState:
     mask_eps: float = 1.0
     mask_lambda: float = 0.5
     mask_row: int | None = None  # None: the row with most mask pixels
+    curve_choice: str = ""  # label of the pixel whose curves are shown
+    pick_text: str = ""  # "x,y" typed in the GUI
+    pick_ray: tuple | None = None  # (origin, direction) of the last click in the 3D view
     save_requests: list = field(default_factory=list)  # clients (or None) that pressed "save PLY"
-    dirty: set = field(default_factory=set)  # "pair", "frame", "cloud", "style", "stage", "mask", "save"
+    dirty: set = field(default_factory=set)  # "pair", "frame", "cloud", "style", "stage", "mask", "curves", "save"
 
 
 def _empty_plot(names: Sequence[str]) -> tuple[tuple[np.ndarray, ...], tuple]:
@@ -138,6 +141,36 @@ def _empty_plot(names: Sequence[str]) -> tuple[tuple[np.ndarray, ...], tuple]:
         viser.uplot.Series(label=n, stroke=colours[i % len(colours)], width=1.5) for i, n in enumerate(names)
     )
     return tuple(np.zeros(1) for _ in range(len(names) + 1)), series
+
+
+def _curve_plot(pixel, curve) -> tuple[tuple[np.ndarray, ...], tuple]:
+    """uPlot data and series of one volume's curve at one pixel, spikes from its minimum up to its
+    maximum at the true disparity (when there is one), the prediction and the best match."""
+    d = curve.disparity_px.astype(np.float64)
+    v = curve.values.astype(np.float64)
+    lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
+
+    def spike(at: float) -> np.ndarray:
+        out = np.full_like(d, lo)
+        if math.isfinite(at):
+            out[int(np.argmin(np.abs(d - at)))] = hi
+        return out
+
+    better = "lower" if curve.polarity == "cost" else "higher"
+    true = pixel.true_disparity
+    series = (
+        viser.uplot.Series(label="disparity (px)"),
+        viser.uplot.Series(label=f"{curve.name} ({better} is better)", stroke="#5aa0ff", width=1.5),
+        viser.uplot.Series(
+            label=f"true {true:.1f} px" if math.isfinite(true) else "true: no ground truth here",
+            stroke="#40e040",
+            width=1.0,
+        ),
+        viser.uplot.Series(label=f"predicted {pixel.predicted_disparity:.1f} px", stroke="#ff4040", width=1.0),
+        viser.uplot.Series(label=f"best {curve.best_disparity_px:g} px", stroke="#ffffff", width=1.0),
+    )
+    data = (d, v, spike(true), spike(pixel.predicted_disparity), spike(curve.best_disparity_px))
+    return data, series
 
 
 def _shrink(rgb: np.ndarray, width: int = PANEL_WIDTH_PX) -> np.ndarray:
@@ -177,6 +210,10 @@ class ViserSink:
         self._colors: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
         self.cloud_handle = self.gt_handle = self.frustum = None
         self.mask_debug: MaskDebug | None = None
+        self.picked: dict = {}  # label -> PixelCurves of the pixels picked on this frame
+        self.shown_curves = None
+        self.stage_paths = {stage_title(E.left): E.left}  # selector title -> entity path
+        self.shown_index = np.zeros(0, np.int64)  # cloud points the scene shows (indices into frame.cloud)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
         self.server.scene.set_up_direction("-y")  # camera (RDF) coordinates: y points down
         self._build_gui()
@@ -201,15 +238,15 @@ class ViserSink:
             )
             self.gui_status = gui.add_markdown("starting...")
         with gui.add_folder("Stage"):
-            self.gui_stage = gui.add_dropdown("stage", [E.left], hint="entity path of the stage to show")
+            self.gui_stage = gui.add_dropdown("stage", [stage_title(E.left)], hint="the stage to show")
             self.gui_disparity = gui.add_slider(
-                "disparity index",
+                "disparity (px)",
                 0,
-                95,
-                1,
+                190,
+                2,
                 0,
                 disabled=True,
-                hint="volumes only: index k is disparity k * stride px",
+                hint="volumes only: full-resolution disparity, in steps of the volume's stride",
             )
             self.gui_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label=E.left)
             self.gui_caption = gui.add_markdown("")
@@ -235,14 +272,28 @@ class ViserSink:
             self.gui_mask_stats = gui.add_markdown("(no ground truth)")
             self.gui_profile_y = gui.add_uplot(*_empty_plot(("Y = x - D", "Ymax")), title="profile", aspect=2.0)
             self.gui_profile_m = gui.add_uplot(*_empty_plot(("M = Ymax - Y", "eps", "marked")), title="M", aspect=2.0)
+        with gui.add_folder("Cost curves") as self.gui_curves_folder:
+            self.gui_curve_pixel = gui.add_dropdown("pixel", ["(none)"], hint="the default pixels and the picked ones")
+            self.gui_pick = gui.add_text(
+                "pick x,y", "", hint="type a full-resolution pixel, or click a point of the cloud in the 3D view"
+            )
+            self.gui_curve_summary = gui.add_markdown("")
+        self.curve_plots: list = []
         with gui.add_folder("Metrics"):
             self.gui_metrics = gui.add_markdown("")
 
         self.gui_pair.on_update(lambda _: self._set("pair", pair=self.pair_names.index(self.gui_pair.value)))
-        self.gui_stage.on_update(lambda _: self._set("stage", stage=self.gui_stage.value))
-        self.gui_disparity.on_update(lambda _: self._set("stage", disparity_index=int(self.gui_disparity.value)))
+        self.gui_stage.on_update(lambda _: self._set("stage", stage=self.stage_paths.get(self.gui_stage.value, E.left)))
+        self.gui_disparity.on_update(lambda _: self._set("stage", disparity_px=float(self.gui_disparity.value)))
         self.gui_color.on_update(lambda _: self._set("cloud", color_by=self.gui_color.value))
         self.gui_gt.on_update(lambda _: self._set("cloud", show_ground_truth=bool(self.gui_gt.value)))
+        self.gui_curve_pixel.on_update(lambda _: self._set("curves", curve_choice=self.gui_curve_pixel.value))
+        self.gui_pick.on_update(lambda _: self._set("curves", pick_text=self.gui_pick.value))
+
+        @self.server.scene.on_click()
+        def _(event) -> None:
+            self._set("curves", pick_ray=(tuple(event.ray_origin), tuple(event.ray_direction)))
+
         self.gui_point_size.on_update(lambda _: self._set("style", point_size=float(self.gui_point_size.value)))
         self.gui_depth.on_update(lambda _: self._set("cloud", max_depth=float(self.gui_depth.value)))
         self.gui_mask_view.on_update(lambda _: self._set("mask", mask_view=self.gui_mask_view.value))
@@ -306,6 +357,8 @@ class ViserSink:
                 self._apply_stage(state)
             if dirty & {"frame", "mask"}:
                 self._apply_mask(state, recompute="frame" not in dirty)
+            if dirty & {"frame", "curves"}:
+                self._apply_curves(state, new_frame="frame" in dirty)
         for client in saves:
             self._save_ply(client, state)
         return True
@@ -319,9 +372,10 @@ class ViserSink:
         if self.pair_index is not None and self.gui_pair.value != self.pair_names[self.pair_index]:
             self.gui_pair.value = self.pair_names[self.pair_index]
         stages = list(self._stage_images) + [E.volume(v.name) for v in f.volumes]
+        self.stage_paths = {stage_title(p): p for p in stages}
         current = self.gui_stage.value
-        self.gui_stage.options = stages
-        self.gui_stage.value = current if current in stages else stages[0]
+        self.gui_stage.options = list(self.stage_paths)
+        self.gui_stage.value = current if current in self.stage_paths else stage_title(stages[0])
         self.gui_metrics.content = f.metrics_markdown()
         self.gui_depth.min, self.gui_depth.max = min(1.0, f.max_depth_m / 10), float(f.max_depth_m)
         self.gui_depth.value = min(float(self.gui_depth.value), float(f.max_depth_m))
@@ -370,6 +424,7 @@ class ViserSink:
         f = self.frame
         pred_rgb, gt_rgb = self._cloud_colors(state.color_by)
         keep = f.cloud.depth <= state.max_depth
+        self.shown_index = np.flatnonzero(keep)
         self.cloud_handle = self.server.scene.add_point_cloud(
             scene_name(E.cloud_prediction),
             points=f.cloud.xyz[keep],
@@ -391,6 +446,81 @@ class ViserSink:
         elif self.gt_handle is not None:
             self.gt_handle.remove()
             self.gt_handle = None
+
+    def _pick_from_ray(self, origin, direction) -> tuple[int, int] | None:
+        """Pixel of the shown cloud point nearest (in angle) to a click's ray, None if none is near."""
+        handle = self.cloud_handle
+        if handle is None or not len(self.shown_index):
+            return None
+        o, d = np.asarray(origin, np.float64), np.asarray(direction, np.float64)
+        d /= np.linalg.norm(d)
+        rel = self.frame.cloud.xyz[self.shown_index].astype(np.float64) - o
+        t = rel @ d
+        ahead = t > 1e-6
+        if not ahead.any():
+            return None
+        sin2 = np.where(ahead, 1.0 - t**2 / np.maximum((rel**2).sum(1), 1e-12), np.inf)
+        best = int(np.argmin(sin2))
+        if sin2[best] > math.sin(math.radians(2.0)) ** 2:  # nothing within 2 degrees of the click
+            return None
+        v, u = divmod(int(self.frame.cloud.pixel_index[self.shown_index[best]]), self.frame.shape[1])
+        return u, v
+
+    def _apply_curves(self, state: ViewState, new_frame: bool) -> None:
+        """The chosen pixel's curves, one uPlot per volume: its values over disparity (px) with
+        spikes at the true disparity, the prediction and the volume's best match."""
+        f = self.frame
+        H, W = f.shape
+        if new_frame:
+            self.picked = {}
+        message = ""
+        picked = None
+        if state.pick_ray is not None:
+            picked = self._pick_from_ray(*state.pick_ray)
+            message = "" if picked else "no cloud point near that click"
+        elif state.pick_text.strip():
+            try:
+                x, y = (int(v) for v in state.pick_text.split(","))
+                picked = (x, y) if 0 <= x < W and 0 <= y < H else None
+                message = "" if picked else f"({x}, {y}) is outside the {W}x{H} image"
+            except ValueError:
+                message = f"{state.pick_text!r}: type x,y such as 600,300"
+        with self.lock:
+            self.state.pick_ray, self.state.pick_text = None, ""
+        choices = {f"{i}: {c.label} {c.kind}": c for i, c in enumerate(f.curves)}
+        if picked is not None:
+            curves = f.curves_at(*picked)
+            if curves is None:
+                message = "volumes not logged (--no-volumes): only the default pixels have curves"
+            else:
+                self.picked[f"picked: {curves.label}"] = curves
+        choices.update(self.picked)
+        labels = list(choices) or ["(none)"]
+        choice = state.curve_choice
+        if picked is not None and message == "":
+            choice = labels[-1]
+        if choice not in choices:
+            choice = labels[0]
+        self.gui_curve_pixel.options = labels
+        if self.gui_curve_pixel.value != choice:
+            self.gui_curve_pixel.value = choice
+        self._take()  # the assignments above ran the callbacks
+        shown = choices.get(choice)
+        self.shown_curves = shown
+        if shown is None:
+            self.gui_curve_summary.content = message or "no cost curves for this pair"
+            return
+        self.gui_curve_summary.content = (
+            f"**{shown.summary()}**\n\n"
+            + (f"*{message}*\n\n" if message else "")
+            + "spikes: green true, red predicted, white the volume's best match"
+        )
+        for handle in self.curve_plots:
+            handle.remove()
+        self.curve_plots = []
+        with self.gui_curves_folder:
+            for c in shown.curves:
+                self.curve_plots.append(self.server.gui.add_uplot(*_curve_plot(shown, c), aspect=2.2))
 
     def _apply_mask(self, state: ViewState, recompute: bool) -> None:
         """The mask debugger: recompute mask, loss and statistics when eps or lambda changed (the
@@ -452,20 +582,20 @@ class ViserSink:
         self.gui_disparity.disabled = volume is None
         if volume is None:
             image = self._stage_images.get(state.stage, self._stage_images[E.left])
-            caption = f"`{state.stage}`"
+            caption = stage_title(state.stage)
         else:
-            D = volume.quantized.data.shape[0]
-            if self.gui_disparity.max != D - 1:
-                self.gui_disparity.max = D - 1
-            k = min(max(state.disparity_index, 0), D - 1)
+            D, s = volume.quantized.data.shape[0], volume.stride
+            if (self.gui_disparity.max, self.gui_disparity.step) != ((D - 1) * s, s):
+                self.gui_disparity.step, self.gui_disparity.max = s, (D - 1) * s
+            k = min(max(round(state.disparity_px / s), 0), D - 1)
             image = _shrink(volume.slice_rgb(k))
             lo, hi = volume.quantized.real_range
             caption = (
-                f"`{state.stage}` at d = {k * volume.stride} px (index {k} of {D}); {volume.label}; "
+                f"{stage_title(state.stage)} at d = {k * s} px (index {k} of {D}); {volume.label}; "
                 f"viridis over {lo:.3g}..{hi:.3g}"
             )
         self.gui_image.image = image
-        self.gui_image.label = state.stage
+        self.gui_image.label = stage_title(state.stage)
         self.gui_caption.content = caption
 
     def _save_ply(self, client, state: ViewState) -> None:

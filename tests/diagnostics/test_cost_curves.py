@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from mscv_viz.diagnostics.cost_curves import default_pixels, pixel_cost_curves, worst_pixels
+from mscv_viz.diagnostics.cost_curves import (
+    PIXEL_KINDS,
+    default_pixels,
+    interior,
+    pick_pixels,
+    pixel_cost_curves,
+    worst_pixels,
+)
 from mscv_viz.diagnostics.volumes import Volume
 from mscv_viz.model.stages import Stages
 
@@ -61,5 +68,33 @@ def test_worst_pixels_largest_first_and_apart():
 
 
 def test_default_pixels_inside_the_image():
-    pixels = default_pixels((30, 40), 3)
-    assert pixels == [(10, 20), (20, 20), (30, 20)]
+    pixels = default_pixels((30, 40), 3)  # interior: columns 4..38, rows 2..28
+    assert pixels == [(12, 20), (21, 20), (29, 20)]
+
+
+def test_default_pixels_keep_off_the_borders_and_cover_the_error_types():
+    H, W = 100, 400
+    gt = np.full((H, W), 20.0, np.float32)
+    pred = gt.copy()
+    pred[0, 0] = 90.0  # the largest error of all, on the border: never picked
+    pred[50, 300] = 60.0  # the largest error inside
+    mask = np.zeros((H, W), bool)
+    mask[30, 200] = True
+    pred[30, 200] = 25.0  # an error on the mask
+    picked = pick_pixels(pred, gt, mask, count=3)
+    assert [k for _, _, k in picked] == list(PIXEL_KINDS[:3])
+    assert picked[0][:2] == (300, 50) and picked[1][:2] == (200, 30)
+    x, y, _ = picked[2]
+    assert abs(pred[y, x] - gt[y, x]) < 1.0
+    (x0, x1), (y0, y1) = interior((H, W))
+    assert (x0, x1, y0, y1) == (40, 384, 8, 92)
+    assert all(x0 <= x < x1 and y0 <= y < y1 for x, y, _ in picked)
+    more = pick_pixels(pred, gt, mask, count=5)
+    assert len(more) == 5 and len({(x, y) for x, y, _ in more}) == 5
+
+
+def test_without_ground_truth_the_pixels_say_so():
+    picked = pick_pixels(np.zeros((60, 200), np.float32), None, None, 3)
+    assert len(picked) == 3 and {k for _, _, k in picked} == {"no ground truth here"}
+    curves = pixel_cost_curves([], 10, 10, None, None, kind="no ground truth here")
+    assert "no ground truth here" in curves.summary()

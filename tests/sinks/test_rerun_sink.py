@@ -29,9 +29,7 @@ def sample():
 
 @pytest.fixture(scope="module")
 def frame(sample):
-    return Pipeline(ViewerOptions(weights="untrained", num_pixels=2)).run(
-        crop_sample(sample, 64, 192), "kitti2015"
-    )
+    return Pipeline(ViewerOptions(weights="untrained", num_pixels=2)).run(crop_sample(sample, 64, 192), "kitti2015")
 
 
 def log_to(path: Path, *frames, **kw) -> Path:
@@ -100,10 +98,13 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
         ]
     rows += [(E.feature(name), "EncodedImage:blob", "EncodedImage") for name in FEATURE_STAGES]
     for i in range(len(frame.curves)):
-        rows += [
-            (f"{E.curves(i)}/{name}", "LineStrips2D:strips", "LineStrips2D")
-            for name in (*VOLUMES, "true", "predicted")
-        ]
+        rows.append((f"{E.curves(i)}/about", "TextDocument:text", "TextDocument"))
+        for name in VOLUMES:
+            rows += [
+                (f"{E.curves(i)}/{name}", "BarChart:abscissa", "BarChart"),
+                (f"{E.curves(i)}/{name}/predicted_disparity", "BarChart:values", "BarChart"),
+                (f"{E.curves(i)}/{name}/best_match", "BarChart:values", "BarChart"),
+            ]
     return rows
 
 
@@ -131,7 +132,7 @@ def test_values_come_back(frame, tmp_path):
     census = next(v for v in frame.volumes if v.name == "census")
     td = cols[("/" + E.volume("census"), "Tensor:data")].flatten()
     assert td.field("shape")[0].as_py() == list(census.quantized.data.shape)
-    assert td.field("names")[0].as_py() == ["disparity", "height", "width"]
+    assert td.field("names")[0].as_py() == ["disparity (x 2 = px)", "rows (1/2)", "columns (1/2)"]
     values = np.asarray(td.field("buffer")[0].value.values).reshape(census.quantized.data.shape)
     np.testing.assert_array_equal(values, census.quantized.data)  # uint8, exact
     assert cols[("/" + E.volume("census"), "Tensor:value_range")][0].as_py() == [[0.0, 24.0]]
@@ -154,6 +155,14 @@ def test_values_come_back(frame, tmp_path):
     filled = cols[("/" + E.inconsistent, "SegmentationImage:buffer")][0].as_py()[0]
     assert len(filled) == frame.inconsistent.size and sum(filled) == int(frame.inconsistent.sum()) > 0
     assert "UNTRAINED" in cols[("/" + E.description, "TextDocument:text")][0].as_py()[0]
+    c = frame.curves[0]
+    census = next(k for k in c.curves if k.name == "census")
+    bars = cols[("/" + E.curves(0) + "/census", "BarChart:values")].flatten()
+    np.testing.assert_array_equal(np.asarray(bars.field("buffer")[0].value.values), census.values)
+    x = cols[("/" + E.curves(0) + "/census", "BarChart:abscissa")].flatten()
+    np.testing.assert_array_equal(np.asarray(x.field("buffer")[0].value.values), census.disparity_px)
+    about = cols[("/" + E.curves(0) + "/about", "TextDocument:text")][0].as_py()[0]
+    assert c.kind in about and f"predicted {c.predicted_disparity:.1f} px" in about
     errors = cols[("/" + E.error_map, "Image:buffer")][0].as_py()[0]  # raw RGB: exact
     np.testing.assert_array_equal(np.asarray(errors, np.uint8).reshape(frame.error_map.shape), frame.error_map)
 
@@ -164,6 +173,7 @@ def test_blueprint_tabs(frame):
     assert [c.name for c in tabs.contents] == [
         "Overview",
         "Cost volumes",
+        "Cost curves",
         "Features",
         "Mask",
         "Errors",

@@ -11,6 +11,7 @@ from mscv_viz.diagnostics.mask import mask_debug
 from mscv_viz.metrics.interpolation import fill_prediction
 from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.entities import ENTITIES as E
+from mscv_viz.sinks.entities import stage_title
 from mscv_viz.sinks.viser_sink import ViserSink
 
 
@@ -42,7 +43,8 @@ def test_scene_shows_the_cloud_and_the_camera(sink, frames):
     names = (sink.cloud_handle.name, sink.gt_handle.name, sink.frustum.name)
     assert names == ("/" + E.cloud_prediction, "/" + E.cloud_ground_truth, "/" + E.camera)  # the entity table
     assert len(sink.server.get_scene_serializer().serialize()) > sink.cloud_handle.points.nbytes // 4
-    assert E.volume("sgm_s2") in sink.gui_stage.options and E.error_map in sink.gui_stage.options
+    assert "cost volume sgm_s2" in sink.gui_stage.options and "KITTI error map" in sink.gui_stage.options
+    assert not any("/" in o for o in sink.gui_stage.options)  # titles, not entity paths
     assert "epe" in sink.gui_metrics.content
 
 
@@ -73,15 +75,15 @@ def test_error_colours(sink, frames):
 
 
 def test_stage_selector_and_disparity_slider(sink, frames):
-    sink.gui_stage.value = E.volume("sgm_s2")
+    sink.gui_stage.value = stage_title(E.volume("sgm_s2"))
     sink.apply()
-    assert not sink.gui_disparity.disabled and sink.gui_disparity.max == 95
+    assert not sink.gui_disparity.disabled and sink.gui_disparity.max == 190 and sink.gui_disparity.step == 2
     first = sink.gui_image.image.copy()
-    sink.gui_disparity.value = 40
+    sink.gui_disparity.value = 80  # in pixels
     sink.apply()
-    assert "d = 80 px" in sink.gui_caption.content
+    assert "d = 80 px (index 40 of 96)" in sink.gui_caption.content
     assert sink.gui_image.image.shape[:2] == (48, 160) and not np.array_equal(first, sink.gui_image.image)
-    sink.gui_stage.value = E.error_map
+    sink.gui_stage.value = stage_title(E.error_map)
     sink.apply()
     assert sink.gui_disparity.disabled
     np.testing.assert_array_equal(sink.gui_image.image, frames[0].error_map)
@@ -137,3 +139,26 @@ def test_mask_debugger_recomputes_live(sink, frames):
         sink.gui_mask_view.value = view
         sink.apply()
         assert sink.gui_mask_image.label == view and sink.gui_mask_image.image.std() > 0
+
+
+def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
+    f = frames[0]
+    assert sink.gui_curve_pixel.options[0].startswith("0: ") and len(sink.curve_plots) == len(f.volumes)
+    data = sink.curve_plots[0].data
+    np.testing.assert_array_equal(data[1], f.curves[0].curves[0].values)  # the first volume at pixel 0
+    sink.gui_pick.value = "999,5"
+    sink.apply()
+    assert "outside the 320x96 image" in sink.gui_curve_summary.content
+    sink.gui_pick.value = "100,50"
+    sink.apply()
+    assert sink.gui_curve_pixel.value == "picked: (100, 50)" and sink.shown_curves.kind == "clicked"
+    v = f.volumes[0]
+    exact = v.quantized.dequantize()[:, 25, 50]
+    np.testing.assert_allclose(sink.shown_curves.curves[0].values, exact, rtol=1e-6)
+    # A click in the 3D view: a ray from the camera through pixel (200, 60) picks that pixel's point.
+    i = int(np.flatnonzero(f.cloud.pixel_index == 60 * 320 + 200)[0])
+    point = f.cloud.xyz[i].astype(np.float64)
+    sink.state.pick_ray = ((0.0, 0.0, 0.0), tuple(point / np.linalg.norm(point)))
+    sink.state.dirty.add("curves")
+    sink.apply()
+    assert sink.shown_curves.label == "(200, 60)" and "picked: (200, 60)" in sink.gui_curve_pixel.options
