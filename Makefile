@@ -20,7 +20,7 @@ run: install
 
 # The model-level tests run twice: with the native CPU kernels, then without them
 # (MSCV_VIZ_NATIVE=0), the plain PyTorch path that GPUs and other CPUs take.
-MODEL_TESTS := tests/model tests/ops tests/test_inference.py
+MODEL_TESTS := tests/model tests/ops tests/accel tests/test_inference.py
 
 test: install-test
 	$(PY) -m pytest tests $(ARGS)

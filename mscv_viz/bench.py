@@ -18,9 +18,10 @@ import cv2
 import numpy as np
 import torch
 
+from mscv_viz.accel import accelerate, native_enabled
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.datasets import SAMPLE_ROOT
-from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, for_inference, load_model, predict, run_model
+from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
 from mscv_viz.ops.hardware import bf16_supported, fast_path_summary, keep_freed_memory
 
@@ -126,7 +127,7 @@ def bench(
     precisions = ["fp32"]
     if device == "cuda" or bf16_supported():
         precisions.append("bf16")
-    path = fast_path_summary(device)
+    path = fast_path_summary(device, native_kernels=native_enabled())
     path["matmul_gflops_fp32"] = matmul_gflops(device)
     results: dict = {
         "torch": torch.__version__,
@@ -197,7 +198,7 @@ def bench(
     left, right = load_bench_pair(sizes[0])
     results["disparities"] = []
     for nd in disparities:
-        m = for_inference(MSCVNet(replace(model.config, max_disp=nd)))
+        m = accelerate(MSCVNet(replace(model.config, max_disp=nd)))
         precision = precisions[-1]
         predict(left, right, model=m, precision=precision)
         t = _median_time(lambda m=m, p=precision: predict(left, right, model=m, precision=p), max(2, repeats // 2))

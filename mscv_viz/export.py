@@ -41,7 +41,7 @@ class _Outputs(torch.nn.Module):
 
 def exportable_copy(model: MSCVNet) -> MSCVNet:
     """The same network and weights with the ONNX-friendly volume paths, in eval mode, on the CPU."""
-    from mscv_viz.model.fusion import fold_batchnorm
+    from mscv_viz.accel.fusion import fold_batchnorm
 
     copy = MSCVNet(replace(model.config, exportable=True), model.normalisation).eval()
     if model.config.norm == "batch" and not any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()):
@@ -131,9 +131,9 @@ class OnnxPredictor:
         return outputs[0][0, 0], (outputs[1][0, 0].astype(bool) if len(outputs) > 1 else None)
 
     def __call__(self, left: np.ndarray, right: np.ndarray, fill: bool = True) -> np.ndarray:
-        from mscv_viz.ops.hole_filling import apply_consistency
+        from mscv_viz.inference import consistent_disparity
 
-        return apply_consistency(*self.raw(left, right), fill)
+        return consistent_disparity(*self.raw(left, right), fill)
 
 
 def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np.ndarray) -> dict[str, float]:
@@ -141,8 +141,7 @@ def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np
     the fraction of pixels whose consistency verdict agrees (1.0 without the check), and the
     fraction of final (filled) disparities within 0.05 px. A verdict can flip where the two
     views' disparities differ by almost exactly the threshold; its filled value then differs."""
-    from mscv_viz.inference import disparity_to_numpy, run_model
-    from mscv_viz.ops.hole_filling import apply_consistency
+    from mscv_viz.inference import consistent_disparity, disparity_to_numpy, run_model
 
     d_onnx, c_onnx = predictor.raw(left, right)
     out = run_model(model, left, right, precision="fp32")
@@ -151,7 +150,7 @@ def parity(predictor: OnnxPredictor, model: MSCVNet, left: np.ndarray, right: np
     agree = 1.0
     if c_onnx is not None and out.consistent is not None:
         agree = float((c_onnx == out.consistent[0, 0].numpy()).mean())
-    final = np.abs(apply_consistency(d_onnx, c_onnx) - disparity_to_numpy(out))
+    final = np.abs(consistent_disparity(d_onnx, c_onnx) - disparity_to_numpy(out))
     return {
         "max_delta_px": float(delta.max()),
         "mean_delta_px": float(delta.mean()),

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mscv_viz.accel import accelerate
+from mscv_viz.accel.operators import fill_inconsistent
 from mscv_viz.config import MSCVConfig, preset
 from mscv_viz.errors import InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint
@@ -38,9 +40,8 @@ UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
 def load_model(
     weights: str | Path | None = None, device: str | torch.device = "cpu", config: MSCVConfig | None = None
 ) -> MSCVNet:
-    """MSCVNet in eval mode on `device`.
-
-    For inference only: BatchNorm is folded into the convolutions. No process-wide setting is
+    """MSCVNet in eval mode on `device`, prepared for inference by `accel.accelerate` (BatchNorm
+    folded into the convolutions, fused kernels swapped in: the same function). No process-wide setting is
     touched: `mscv` and app.py opt into `ops.hardware.keep_freed_memory` themselves (predict
     705 -> 487 ms on the KITTI pair). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
@@ -59,10 +60,10 @@ def load_model(
             torch.manual_seed(UNTRAINED_SEED)
             model = MSCVNet(config or preset("mscvnet-fast"))
         model.provenance = {"weights": UNTRAINED, "seed": UNTRAINED_SEED}
-        return for_inference(model.to(device))
+        return accelerate(model.to(device))
     model, payload = model_from_checkpoint(weights, device, config)
     model.provenance = dict(payload.get("provenance", {}), weights=str(weights))
-    return for_inference(model)
+    return accelerate(model)
 
 
 def weights_path(weights: str | Path | None) -> Path | str:
@@ -73,18 +74,6 @@ def weights_path(weights: str | Path | None) -> Path | str:
     if weights is None:
         return SHIPPED_WEIGHTS
     return NAMED_WEIGHTS.get(str(weights), Path(weights))
-
-
-def for_inference(model: MSCVNet) -> MSCVNet:
-    """BatchNorm folded into convolutions, GroupNorm fused with its ReLU, a ReLU right after a
-    convolution run inside it (same function, one pass fewer each), and channels_last (measured
-    ~15 % faster convolutions on this CPU). The result is for inference only."""
-    from mscv_viz.model.fusion import fold_batchnorm, fuse_conv_relu, fuse_group_norm_act
-
-    fold_batchnorm(model.eval())
-    fuse_group_norm_act(model)
-    fuse_conv_relu(model)
-    return model.to(memory_format=torch.channels_last)
 
 
 def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> torch.Tensor:
@@ -162,10 +151,17 @@ def predict(
     if fill or out.consistent is None:
         return filled
     consistent = cv2.resize(out.consistent[0, 0].numpy().astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST)
-    return apply_consistency(filled, consistent > 0, fill=False)
+    return consistent_disparity(filled, consistent > 0, fill=False)
 
 
 def disparity_to_numpy(out: MSCVOutput, fill: bool = True, index: int = 0) -> np.ndarray:
     """Pair `index` of a model output as (H, W) float32 pixels, inconsistent pixels filled or NaN."""
     consistent = None if out.consistent is None else out.consistent[index, 0].cpu().numpy()
-    return apply_consistency(out.disparity[index, 0].float().cpu().numpy(), consistent, fill)
+    return consistent_disparity(out.disparity[index, 0].float().cpu().numpy(), consistent, fill)
+
+
+def consistent_disparity(disparity: np.ndarray, consistent: np.ndarray | None, fill: bool = True) -> np.ndarray:
+    """ops.hole_filling.apply_consistency, the fill by its native twin (accel.operators)."""
+    if consistent is not None and fill:
+        return fill_inconsistent(disparity, consistent)
+    return apply_consistency(disparity, consistent, fill)

@@ -3,7 +3,8 @@
     python scripts/bench_native.py [--repeats N]
 
 Prints milliseconds (medians, the two paths timed in turns so the machine's drift moves both)
-and PyTorch / native, then how far the two paths' disparities are apart on the bundled KITTI
+and PyTorch / native (with MSCV_VIZ_NATIVE=0 each operator of accel.operators runs its PyTorch
+reference), then how far the two paths' disparities are apart on the bundled KITTI
 pair. Shapes are those of the shipped network at 375 x 1242 (padded to
 384 x 1248, bf16). The figures quoted in the README's speed section come from this script.
 """
@@ -18,15 +19,13 @@ import time
 import numpy as np
 import torch
 
+from mscv_viz.accel import native, operators
+from mscv_viz.accel.fusion import ConvReLU
 from mscv_viz.bench import load_bench_pair
 from mscv_viz.inference import GROUP_NORM, load_model, predict
-from mscv_viz.model.blocks import ConvReLU
 from mscv_viz.model.stages import Stages
-from mscv_viz.ops import native
 from mscv_viz.ops.color import rgb_to_yuv
-from mscv_viz.ops.correlation import correlation_volume
 from mscv_viz.ops.hardware import keep_freed_memory
-from mscv_viz.ops.hole_filling import fill_inconsistent
 
 CL = torch.channels_last
 
@@ -74,6 +73,7 @@ def main() -> None:
     D = model.config.num_disp_s2
     f2 = [torch.randn(1, 32, 192, 624).to(bf16).contiguous(memory_format=CL) for _ in range(2)]
     head = model.head
+    head.keep_logits = False  # as predict() runs it
     volumes = [(planar[:, :, :, k].permute(0, 3, 1, 2), s) for k, s in enumerate((5.1, 0.03, 0.04))]
     volumes.append((torch.randn(1, D, 192, 624).to(bf16).contiguous(memory_format=CL), 1.0))
     refined = torch.randn(1, 32, 192, 624).to(bf16).contiguous(memory_format=CL)
@@ -89,11 +89,11 @@ def main() -> None:
             lambda: model.traditional.volumes(yuv_l, yuv_r, (188, 621)),
             args.repeats,
         )
-        compare("correlation, 1/2 resolution (96 disparities)", lambda: correlation_volume(*f2, D), args.repeats)
+        compare("correlation, 1/2 resolution (96 disparities)", lambda: operators.correlation(*f2, D), args.repeats)
         extent = (188, 621)
         compare(
             "soft-argmin head + right view (fixed window gains)",
-            lambda: head(refined, volumes, extent, keep_logits=False),
+            lambda: head(refined, volumes, extent),
             args.repeats,
         )
         d_left, d_right = torch.rand(1, 1, 192, 624) * 90, torch.rand(1, 188, 621) * 90
@@ -103,12 +103,12 @@ def main() -> None:
             pair = [torch.rand(1, 3, 375, 1242).contiguous(memory_format=CL) for _ in range(2)]
             compare("input preparation (pad, normalise, 2x2 means, YUV)", lambda: model._prepare_inputs(*pair),
                     args.repeats)  # fmt: skip
-        compare("channels-last cat of three 32-channel maps", lambda: native.cat_channels(parts), args.repeats)
+        compare("channels-last cat of three 32-channel maps", lambda: operators.cat_channels(parts), args.repeats)
         conv = ConvReLU(32, 32, 3, padding=1).to(memory_format=CL)  # BatchNorm models (fusion.fuse_conv_relu)
         compare("3x3 conv + ReLU (1, 32, 192, 624), ReLU inside oneDNN's conv", lambda: torch.relu_(
             torch.nn.functional.conv2d(f2[0], conv.weight.bfloat16(), conv.bias.bfloat16(), padding=1)),
             args.repeats, fused=lambda: conv(f2[0]))  # fmt: skip
-        fill = lambda: fill_inconsistent(disparity, consistent)  # noqa: E731
+        fill = lambda: operators.fill_inconsistent(disparity, consistent)  # noqa: E731
         compare("fill of inconsistent pixels (375 x 1242)", fill, args.repeats)
     left, right = load_bench_pair()
     print()

@@ -70,8 +70,8 @@ def test_method_in_predict(exported, tmp_path):
 def test_exportable_copy_of_a_batchnorm_model_computes_the_same(folded):
     # The shipped weights are BatchNorm, folded into the convolutions by load_model: the copy the
     # export traces must take those weights too (it once failed with missing BatchNorm keys).
+    from mscv_viz.accel import accelerate
     from mscv_viz.export import exportable_copy
-    from mscv_viz.inference import for_inference
 
     from .model.test_mscvnet import small
 
@@ -85,7 +85,7 @@ def test_exportable_copy_of_a_batchnorm_model_computes_the_same(folded):
     left, right = torch.rand(1, 3, 48, 96), torch.rand(1, 3, 48, 96)
     with torch.no_grad():
         expect = model(left, right).disparity
-        source = for_inference(model) if folded else model
+        source = accelerate(model) if folded else model
         got = exportable_copy(source)(left, right).disparity
     torch.testing.assert_close(got, expect, atol=1e-3, rtol=1e-4)
 

@@ -2,7 +2,7 @@
 
 GroupNorm normalises each image by its own group moments, which costs a statistics pass and a
 normalising pass over every activation at inference; BatchNorm's fixed statistics fold into the
-convolution before it, and its ReLU then runs inside that convolution (model.fusion). Freezing
+convolution before it, and its ReLU then runs inside that convolution (accel.fusion). Freezing
 sets each BatchNorm channel's running mean and variance to its GroupNorm group's per-image mean
 and (biased) variance averaged over calibration pairs, so the BatchNorm network equals the
 GroupNorm one on an image whose group moments are those averages, and approximates it elsewhere.

@@ -21,6 +21,11 @@ silent, MSCVNET.md decides; the remaining choices made here:
   correction from the refined volume that starts at zero, and takes their expectation. With
   `head_radii` (the shipped `mscvnet-fast`) the costs are also mean-aggregated over windows at
   1/4 resolution with per-pixel learned gains (SoftArgminHead).
+
+This is the plain PyTorch definition: autograd, CUDA and ONNX export (`config.exportable`) run
+it as written. What makes CPU inference fast (fused kernels, buffers written in place, folded
+normalisation) is swapped in at one place, `accel.accelerate` (`inference.load_model` calls it),
+which computes the same function.
 """
 
 from __future__ import annotations
@@ -34,9 +39,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.config import MSCVConfig
-from mscv_viz.model.blocks import ConvNormAct, ConvReLU, FuseBlock, ResBlock, UNetUp, UpConvNormAct
+from mscv_viz.model.blocks import ConvNormAct, FuseBlock, ResBlock, UNetUp, UpConvNormAct
 from mscv_viz.model.stages import MSCVOutput, Stages
-from mscv_viz.ops import native
 from mscv_viz.ops.absdiff import ad_cost_volume
 from mscv_viz.ops.aggregate import box_filter
 from mscv_viz.ops.census import census_cost_volume
@@ -47,7 +51,7 @@ from mscv_viz.ops.consistency import (
     soft_argmin_rows,
     verdicts_to_full_resolution,
 )
-from mscv_viz.ops.correlation import correlation_volume
+from mscv_viz.ops.correlation import Correlation
 from mscv_viz.ops.pooling import mean_pool2x2
 
 PAD_MULTIPLE = 16
@@ -113,94 +117,32 @@ class TraditionalVolume(nn.Module):
             ConvNormAct(35, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm)
         )
 
-    def volumes(self, yuv_l: torch.Tensor, yuv_r: torch.Tensor, extent: tuple[int, int]):
-        """Raw volumes of the (B, 3, H, W) fp32 YUV pair (the padded 1/2-resolution views) on the
-        un-padded extent (h2, w2), then replicate-padded to the network size.
-
-        Returns (census, ad_u, ad_v, planar). At inference (no grad, not
-        exportable) the three volumes are computed straight into one channels-last buffer of the
-        compute dtype (bf16 under autocast), census, U and V planes side by side in each pixel:
-        `planar` is that buffer as (B, 3D, H, W), the first 1x1 convolution reads it as is, and
-        census / ad_u / ad_v are views of it. Elsewhere planar is None and the volumes are fp32.
-        """
+    def volumes(
+        self, yuv_l: torch.Tensor, yuv_r: torch.Tensor, extent: tuple[int, int]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(census, ad_u, ad_v), each (B, D, H, W) fp32, of the (B, 3, H, W) fp32 YUV pair (the
+        padded 1/2-resolution views), computed on the un-padded extent (h2, w2) and then
+        replicate-padded to the network size, so their borders follow the census border rule."""
         h, w = extent
         yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
-        if torch.is_grad_enabled() or self.exportable:
-            method = "gather" if self.exportable else "matmul"
-            census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, method)
-            ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "gather" if self.exportable else "index")
-            ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "gather" if self.exportable else "index")
-            pad = (0, yuv_l.shape[-1] - w, 0, yuv_l.shape[-2] - h)
-            census, ad_u, ad_v = (F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
-            return census, ad_u, ad_v, None
-        buffer = self._planar_buffer(yuv_l)  # (B, H, W, 3, D)
-        census, ad_u, ad_v = (buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3))
-        if not native.census_ad_planar(yuv_l, yuv_r, self.num_disp, buffer, extent):  # one fused pass
-            census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, "matmul", out=census[..., :h, :w])
-            ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp, "window", out=ad_u[..., :h, :w])
-            ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp, "window", out=ad_v[..., :h, :w])
-        buffer[:, h:, :w] = buffer[:, h - 1 : h, :w]  # replicate padding, in place
-        buffer[:, :, w:] = buffer[:, :, w - 1 : w]
-        planar = buffer.flatten(3).permute(0, 3, 1, 2)
-        return census, ad_u, ad_v, planar
+        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, self.exportable)
+        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp)
+        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp)
+        pad = (0, yuv_l.shape[-1] - w, 0, yuv_l.shape[-2] - h)
+        return tuple(F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
 
-    def _planar_buffer(self, like: torch.Tensor) -> torch.Tensor:
-        """Uninitialised (B, H, W, 3, D) in the compute dtype (bf16 under autocast)."""
-        B, _, H, W = like.shape
-        kind = like.device.type
-        dtype = torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else torch.float32
-        return torch.empty((B, H, W, 3, self.num_disp), dtype=dtype, device=like.device)
-
-    def forward(
-        self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation, planar: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """planar: the buffer `volumes` returns at inference (else the three volumes are stacked)."""
-        if torch.is_grad_enabled() or self.exportable:
-            reduced = self.reduce(self._stack_normalised(census, ad_u, ad_v, n))
-        else:
-            reduced = self._reduce_inference(census, ad_u, ad_v, n, planar)
-        return self.harvest(native.cat_channels([reduced, left_s2_normalised.to(reduced.dtype)]))
+    def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
+        reduced = self.reduce(self.stack_normalised(census, ad_u, ad_v, n))
+        return self.harvest(torch.cat([reduced, left_s2_normalised.to(reduced.dtype)], dim=1))
 
     @staticmethod
-    def _stack_normalised(census, ad_u, ad_v, n: Normalisation) -> torch.Tensor:
+    def stack_normalised(census, ad_u, ad_v, n: Normalisation) -> torch.Tensor:
         """(B, 3D, H, W): channel 3 d + k interleaves census, U, V per disparity as the paper's C(x, y)."""
         stacked = torch.stack(
             ((census - n.census_mean) / n.census_std, (ad_u - n.u_mean) / n.u_std, (ad_v - n.v_mean) / n.v_std),
             dim=2,
         )  # (B, D, 3, H, W)
         return stacked.flatten(1, 2)
-
-    def _reduce_inference(self, census, ad_u, ad_v, n: Normalisation, planar: torch.Tensor | None) -> torch.Tensor:
-        """`reduce` of the stacked volume in fewer passes over memory, the same function.
-
-        The per-channel normalisation is folded into the first 1x1 convolution (weights scaled,
-        a bias added), and its input channels are permuted from the paper's interleaved order
-        (3 d + k) to the planar order of the volumes' buffer (k D + d), which it reads as is.
-        Without `planar` the three volumes are first copied into such a buffer.
-        """
-        conv = self.reduce[0][0]
-        D = self.num_disp
-        if planar is None:
-            buffer = self._planar_buffer(census)
-            for k, volume in enumerate((census, ad_u, ad_v)):
-                buffer[:, :, :, k] = volume.permute(0, 2, 3, 1)
-            planar = buffer.flatten(3).permute(0, 3, 1, 2)
-        mean = census.new_tensor([n.census_mean, n.u_mean, n.v_mean]).float().repeat_interleave(D)
-        std = census.new_tensor([n.census_std, n.u_std, n.v_std]).float().repeat_interleave(D)
-        cout = conv.weight.shape[0]
-        weight = conv.weight.float().view(cout, D, 3).transpose(1, 2).reshape(cout, 3 * D, 1, 1)
-        weight = weight / std.view(1, -1, 1, 1)
-        bias = -(weight.flatten(1) * mean).sum(dim=1)
-        if conv.bias is not None:
-            bias = bias + conv.bias.float()
-        weight, bias = weight.to(planar.dtype), bias.to(planar.dtype)
-        if isinstance(conv, ConvReLU):  # its ReLU, fused in (model.fusion.fuse_conv_relu), comes along
-            y = conv.with_weights(planar, weight, bias)
-        else:
-            y = F.conv2d(planar, weight, bias)
-        for layer in list(self.reduce[0])[1:]:
-            y = layer(y)
-        return self.reduce[1:](y)
 
 
 class UNetFeatures(nn.Module):
@@ -252,9 +194,7 @@ class Hourglass(nn.Module):
     levels: indices into (1/2, 1/4, 1/8, 1/16) this hourglass spans, e.g. (1, 2, 3) for 1/4..1/16.
     """
 
-    def __init__(
-        self, cin: int, widths: tuple[int, ...], guide_widths: tuple[int, ...] | None, levels, norm: str
-    ):
+    def __init__(self, cin: int, widths: tuple[int, ...], guide_widths: tuple[int, ...] | None, levels, norm: str):
         super().__init__()
         self.levels = tuple(levels)
         w = [widths[i] for i in self.levels]
@@ -282,7 +222,7 @@ class HeadOutput(NamedTuple):
     """What SoftArgminHead returns."""
 
     disparity_s2: torch.Tensor  # (B, 1, h, w) in 1/2-resolution pixels
-    logits: torch.Tensor | None  # (B, D/2, h, w) fp32; None where the fused path was told not to keep them
+    logits: torch.Tensor | None  # (B, D/2, h, w) fp32; None where the accelerated head was told not to keep them
     disparity_right_s2: torch.Tensor | None = None  # (B, h', w') the right view's, where right_extent was given
 
 
@@ -338,97 +278,56 @@ class SoftArgminHead(nn.Module):
         refined: torch.Tensor,
         volumes: list[tuple[torch.Tensor, float] | None],
         right_extent: tuple[int, int] | None = None,
-        keep_logits: bool = True,
     ) -> HeadOutput:
         """Disparity at 1/2 resolution in 1/2-resolution pixels (B, 1, h, w) and the logits
         (B, D/2, h, w); with right_extent = (h', w') also the right view's soft-argmin from the
         same logits over their top-left h' x w' (the left-right check reads it).
 
-        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1).
-        keep_logits=False lets the fused inference path skip storing the logits (logits None)."""
+        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
-            fused = self._fused_inference(refined, volumes, right_extent, keep_logits)
-            if fused is not None:
-                return fused
             refined = refined.float()
             logits = self.correction(refined)
+            base = self.cost_mix(volumes)
             if self.radii:
-                logits = self._aggregate(logits, self._cost_mix(volumes), refined)
-            else:
-                logits = self._cost_mix(volumes, into=logits)
-            # Softmax and expectation over the last memory dimension: contiguous for the
-            # channels-last logits of inference.
+                logits = self.aggregate(logits, base, refined)
+            elif base is not None:
+                logits = logits + base
+            # Softmax and expectation over the last memory dimension: contiguous for
+            # channels-last logits.
             prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
             d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device)
             disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, h, w)
             right = None
             if right_extent is not None:
                 h, w = right_extent
-                right = None if self.exportable else native.right_softargmin(logits, right_extent)
-                if right is None:
-                    right = soft_argmin_rows(right_view_logits(logits[..., :h, :w], self.exportable))
+                right = soft_argmin_rows(right_view_logits(logits[..., :h, :w], self.exportable))
         return HeadOutput(disparity_s2, logits, right)
 
-    def _fused_inference(
-        self,
-        refined: torch.Tensor,
-        volumes: list[tuple[torch.Tensor, float] | None],
-        right_extent: tuple[int, int] | None,
-        keep_logits: bool,
-    ) -> HeadOutput | None:
-        """The fixed-gain windowed head in three native kernels (ops.native): the 2 x 2 mean of
-        the cost mix, the box filters, then one pass per row for correction + cost mix + fine
-        term + up-sampled coarse term, the soft-argmin and the right view's. The same outputs as
-        the PyTorch path; None where the kernels do not apply."""
-        if not self.radii or self.gains != "fixed" or torch.is_grad_enabled() or any(v is None for v in volumes):
-            return None
-        weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
-        tensors = [v for v, _ in volumes]
-        quarter = native.head_pool(tensors, refined, weights)
-        if quarter is None:
-            return None
-        coarse = native.box_mix(quarter, self.radii, self.fixed_gains[1:])
-        finished = native.head_finish(
-            tensors, refined, weights, self.correction, self.fixed_gains[0], coarse, keep_logits, right_extent
-        )
-        if finished is None:  # the same tensors passed the first kernel's checks
-            raise RuntimeError("native head: the first pass ran but the last cannot")
-        return HeadOutput(*finished)
-
-    def _cost_mix(
-        self, volumes: list[tuple[torch.Tensor, float] | None], into: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """sum_k mix_k * vol_k / std_k in fp32, added onto `into` when given (in place at inference)."""
-        total = into
+    def cost_mix(self, volumes: list[tuple[torch.Tensor, float] | None]) -> torch.Tensor | None:
+        """sum_k mix_k * vol_k / std_k in fp32 over the volumes present."""
+        total = None
         for weight, item in zip(self.mix, volumes):
-            if item is None:
-                continue
-            vol, std = item
-            if total is None:
-                total = (weight / std) * vol.float()
-            elif torch.is_grad_enabled():
-                total = total + (weight / std) * vol.float()
-            else:  # inference: one pass per volume
-                total.add_(vol, alpha=float(weight) / std)
+            if item is not None:
+                vol, std = item
+                term = (weight / std) * vol.float()
+                total = term if total is None else total + term
         return total
 
-    def _aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
-        """logits + g_0 * base + up2(sum_r g_r * box_r(pool2(base))), gains fixed or per pixel."""
+    def window_gains(self, refined: torch.Tensor) -> tuple:
+        """(g_0, [g_r]): the fixed constants, or per pixel from the refined volume."""
         if self.gains == "fixed":
-            fine_gain, coarse_gains = self.fixed_gains[0], self.fixed_gains[1:]
-        else:
-            log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
-            fine_gain = torch.exp(log_gains[:, :1])
-            quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))
-            coarse_gains = [quarter_gains[:, k : k + 1] for k in range(len(self.radii))]
+            return self.fixed_gains[0], self.fixed_gains[1:]
+        log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
+        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))
+        return torch.exp(log_gains[:, :1]), [quarter_gains[:, k : k + 1] for k in range(len(self.radii))]
+
+    def aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
+        """logits + g_0 * base + up2(sum_r g_r * box_r(pool2(base))), gains fixed or per pixel."""
+        fine_gain, coarse_gains = self.window_gains(refined)
         quarter = F.avg_pool2d(base, 2, 2)  # even sizes: padded to 16
         coarse = sum(g * box_filter(quarter, r) for g, r in zip(coarse_gains, self.radii))
         coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
-        if torch.is_grad_enabled():
-            return logits + fine_gain * base + coarse
-        if isinstance(fine_gain, float):
-            return logits.add_(base, alpha=fine_gain).add_(coarse)
-        return logits.addcmul_(fine_gain, base).add_(coarse)
+        return logits + fine_gain * base + coarse
 
 
 MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite
@@ -470,6 +369,8 @@ class MSCVNet(nn.Module):
             self.guidance = GuidanceEncoder(gc, cfg.norm)
         if cfg.use_correlation:
             self.features = UNetFeatures(cfg.feature_channels, cfg.norm)
+            self.correlation_s2 = Correlation(cfg.num_disp_s2, cfg.exportable)  # no parameters
+            self.correlation_s4 = Correlation(cfg.num_disp_s4, cfg.exportable)
             self.corr_s2_proj = ConvNormAct(cfg.num_disp_s2, 32, 1, 1, cfg.norm)
         hg1_in = cfg.num_disp_s4 if cfg.use_correlation else gc[1]
         self.hourglass1 = Hourglass(hg1_in, hc, guide, (1, 2, 3), cfg.norm)
@@ -486,14 +387,10 @@ class MSCVNet(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
         cfg, n = self.config, self.normalisation
         if left.shape != right.shape or left.dim() != 4 or left.shape[1] != 3:
-            raise ValueError(
-                f"left {tuple(left.shape)} and right {tuple(right.shape)} must both be (B, 3, H, W)"
-            )
+            raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} must both be (B, 3, H, W)")
         H, W = left.shape[-2:]
         if min(H, W) < MIN_INPUT_SIZE:
-            raise ValueError(
-                f"input {W}x{H} is smaller than the minimum {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px"
-            )
+            raise ValueError(f"input {W}x{H} is smaller than the minimum {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px")
         extent_s2 = ((H + 1) // 2, (W + 1) // 2)
         inputs = self._prepare_inputs(left, right)
         s = Stages(left_s2=inputs.left_s2, right_s2=inputs.right_s2)
@@ -501,14 +398,13 @@ class MSCVNet(nn.Module):
         if cfg.use_traditional:
             s.yuv_left_s2, s.yuv_right_s2 = inputs.yuv_left_s2, inputs.yuv_right_s2
             with torch.no_grad(), stage("census_ad_volume"):
-                s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, planar = self.traditional.volumes(
+                s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2 = self.traditional.volumes(
                     s.yuv_left_s2, s.yuv_right_s2, extent_s2
                 )
             with stage("traditional_net"):
                 s.traditional_s2 = self.traditional(
-                    s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, inputs.left_s2_normalised, n, planar
+                    s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, inputs.left_s2_normalised, n
                 )
-                del planar
                 guidance = self.guidance(s.traditional_s2)
             s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
         if cfg.use_correlation:
@@ -516,28 +412,23 @@ class MSCVNet(nn.Module):
                 f2, f4 = self.features(inputs.both_normalised)
             s.features_s2_left, s.features_s2_right = f2.chunk(2, dim=0)
             s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
-            corr_method = "gather" if cfg.exportable else "matmul"
             with stage("correlation"):
-                s.corr_s2 = correlation_volume(
-                    s.features_s2_left, s.features_s2_right, cfg.num_disp_s2, corr_method
-                )
-                s.corr_s4 = correlation_volume(
-                    s.features_s4_left, s.features_s4_right, cfg.num_disp_s4, corr_method
-                )
+                s.corr_s2 = self.correlation_s2(s.features_s2_left, s.features_s2_right)
+                s.corr_s4 = self.correlation_s4(s.features_s4_left, s.features_s4_right)
             partner_s2 = self.corr_s2_proj(s.corr_s2)
         else:
             partner_s2 = s.traditional_s2
 
         with stage("aggregation"):
             s.hourglass1_s4 = self.hourglass1(s.corr_s4 if cfg.use_correlation else s.guidance_s4, guidance)
-            merged = native.cat_channels([self.lift(s.hourglass1_s4), partner_s2])
+            merged = torch.cat([self.lift(s.hourglass1_s4), partner_s2], dim=1)
             if cfg.num_hourglass == 2:
                 s.hourglass2_s2 = s.refined_s2 = self.hourglass2(merged, guidance)
             else:
                 s.refined_s2 = self.merge(merged)
 
         with stage("head"):
-            disparity = self._head(s, n, extent_s2, keep_logits=return_stages)
+            disparity = self._head(s, n, extent_s2)
         consistent = None
         if self.checks_consistency:
             with stage("left_right_check"):
@@ -550,21 +441,12 @@ class MSCVNet(nn.Module):
 
     def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> Inputs:
         """The pair replicate-padded to a multiple of PAD_MULTIPLE, normalised for the U-Net, and
-        its 2 x 2 means (RGB, YUV, normalised left) for the traditional volume. At inference one
-        native pass (ops.native.prepare_pair, bit-identical; the normalised images then already in
-        the compute dtype), else these PyTorch ops."""
+        its 2 x 2 means (RGB, YUV, normalised left) for the traditional volume."""
         H, W = left.shape[-2:]
         # Non-negative integer arithmetic (ONNX integer division truncates) and unconditional pads
         # keep the exported graph valid for any size.
-        Hp, Wp = ((s + PAD_MULTIPLE - 1) // PAD_MULTIPLE * PAD_MULTIPLE for s in (H, W))
-        n, B = self.normalisation, left.shape[0]
-        if not self.config.exportable:
-            kind = left.device.type
-            dtype = torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else torch.float32
-            prepared = native.prepare_pair(left, right, (Hp, Wp), n.image_mean, n.image_std, dtype)
-            if prepared is not None:
-                full, half, yuv, left_half_normalised = prepared
-                return Inputs(full, half[:B], half[B:], yuv[:B], yuv[B:], left_half_normalised)
+        Hp, Wp = padded_size(H, W)
+        n = self.normalisation
         pad = (0, Wp - W, 0, Hp - H)
         left_p, right_p = F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate")
         left_s2, right_s2 = mean_pool2x2(left_p), mean_pool2x2(right_p)
@@ -582,10 +464,10 @@ class MSCVNet(nn.Module):
         """Whether forward returns `consistent`: lr_check_px > 0, at inference (not in training mode)."""
         return self.config.lr_check_px > 0 and not self.training
 
-    def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int], keep_logits: bool) -> torch.Tensor:
+    def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int]) -> torch.Tensor:
         """Full-resolution disparity (B, 1, H', W') of the padded input. The soft-argmin head also
-        fills s.disparity_s2, s.logits_s2 (None at fused inference unless keep_logits) and, where
-        the left-right check runs, s.disparity_right_s2 over extent_s2."""
+        fills s.disparity_s2, s.logits_s2 and, where the left-right check runs,
+        s.disparity_right_s2 over extent_s2."""
         cfg = self.config
         if cfg.head == "soft_argmin":
             volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
@@ -596,7 +478,7 @@ class MSCVNet(nn.Module):
                     (s.ad_v_cost_s2, n.v_std),
                 ]
             right_extent = extent_s2 if self.checks_consistency else None
-            out = self.head(s.refined_s2, volumes, right_extent, keep_logits)
+            out = self.head(s.refined_s2, volumes, right_extent)
             s.disparity_s2, s.logits_s2 = out.disparity_s2, out.logits
             if out.disparity_right_s2 is not None:
                 s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)
@@ -609,15 +491,16 @@ class MSCVNet(nn.Module):
         right one, s.disparity_right_s2) agree within lr_check_px / 2.
 
         Checked over the image's own extent at 1/2 (not the replicate padding, whose right
-        columns would offer false partners), then nearest-neighbour up-sampled; at inference in
-        one native pass (ops.native.lr_verdicts), else these PyTorch ops."""
+        columns would offer false partners), then nearest-neighbour up-sampled."""
         threshold = self.config.lr_check_px / 2
         h, w = extent_s2
         left, right = s.disparity_s2.float(), s.disparity_right_s2[:, 0].float()
-        consistent = None if self.config.exportable else native.lr_verdicts(left, right, threshold, size)
-        if consistent is not None:
-            return consistent
         return verdicts_to_full_resolution(left_right_consistent(left[:, 0, :h, :w], right, threshold), size)
+
+
+def padded_size(H: int, W: int) -> tuple[int, int]:
+    """(Hp, Wp): H and W rounded up to a multiple of PAD_MULTIPLE."""
+    return tuple((x + PAD_MULTIPLE - 1) // PAD_MULTIPLE * PAD_MULTIPLE for x in (H, W))
 
 
 def _crop_stages(s: Stages, H: int, W: int) -> Stages:

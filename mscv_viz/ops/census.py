@@ -5,12 +5,10 @@ neighbours are taken in raster order (dy, dx) from (-2, -2) to (2, 2), skipping 
 bit i has weight 2**i in the packed code. Border rule: the image is replicated outward, so
 neighbours outside the image equal the nearest edge pixel.
 
-Three equivalent Hamming paths (tests prove they give identical volumes):
-- "matmul" (default, fastest): for bit vectors, hamming(a, b) = |a| + |b| - 2 a.b, so the
-  volume is a banded matrix product of the 24 bit channels (ops.shift.banded_dot_volume);
-- "swar": packed int32 codes with a SWAR popcount, one whole-image slice per disparity;
-- "bits": 24 float bit channels with sum |a - b| per disparity.
-"gather" is the matmul path with the band gathered by index (exports to ONNX).
+The Hamming volume is a banded matrix product: for bit vectors hamming(a, b) = |a| + |b| - 2 a.b
+(ops.shift.banded_dot_volume), with the band read as a strided view or, for ONNX export, gathered
+by index. tests/reference.py holds the slow definitions it is checked against (packed codes with
+a SWAR popcount, and sum |a - b| over float bits).
 """
 
 from __future__ import annotations
@@ -20,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.ops.hardware import fast_exact_dtype
-from mscv_viz.ops.shift import banded_dot_volume, shifted_volume
+from mscv_viz.ops.shift import banded_dot_volume
 
 CENSUS_OFFSETS: tuple[tuple[int, int], ...] = tuple(
     (dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if (dy, dx) != (0, 0)
@@ -38,55 +36,8 @@ def census_bits(y: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"census_bits expects (B, 1, H, W), got {tuple(y.shape)}")
     H, W = y.shape[-2:]
     padded = F.pad(y, (2, 2, 2, 2), mode="replicate")
-    neighbours = torch.cat(
-        [padded[..., 2 + dy : 2 + dy + H, 2 + dx : 2 + dx + W] for dy, dx in CENSUS_OFFSETS], dim=1
-    )
+    neighbours = torch.cat([padded[..., 2 + dy : 2 + dy + H, 2 + dx : 2 + dx + W] for dy, dx in CENSUS_OFFSETS], dim=1)
     return (y > neighbours).to(y.dtype)
-
-
-_BIT_WEIGHTS = 2.0 ** torch.arange(CENSUS_BITS, dtype=torch.float32)
-
-
-def census_transform(y: torch.Tensor) -> torch.Tensor:
-    """Packed 5x5 census codes.
-
-    y: (B, 1, H, W) float. Returns (B, H, W) int32 codes in [0, 2**24). The packing is exact:
-    every partial sum is an integer below 2**24, which float32 represents exactly.
-    """
-    bits = census_bits(y.float())
-    codes = torch.einsum("bchw,c->bhw", bits, _BIT_WEIGHTS.to(bits.device))
-    return codes.to(torch.int32)
-
-
-def popcount24(x: torch.Tensor) -> torch.Tensor:
-    """Number of set bits of int32 values below 2**24 (SWAR: no popcount op exists in torch)."""
-    x = x - ((x >> 1) & 0x55555555)
-    x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
-    x = (x + (x >> 4)) & 0x0F0F0F0F
-    return (x & 0xFF) + ((x >> 8) & 0xFF) + ((x >> 16) & 0xFF)
-
-
-def hamming_cost_volume(codes_left: torch.Tensor, codes_right: torch.Tensor, num_disp: int) -> torch.Tensor:
-    """Hamming distance between left codes at x and right codes at x - d.
-
-    codes_*: (B, H, W) int32 from `census_transform`. Returns (B, num_disp, H, W) float32 cost
-    in 0..24 (lower is better). Columns x < d use the clamped partner (see ops.shift).
-    """
-    return shifted_volume(
-        codes_left, codes_right, num_disp, lambda a, b: popcount24(a ^ b).float(), out_dtype=torch.float32
-    )
-
-
-def hamming_cost_volume_bits(
-    bits_left: torch.Tensor, bits_right: torch.Tensor, num_disp: int
-) -> torch.Tensor:
-    """The same volume from (B, 24, H, W) float bit channels: sum over bits of |a - b|.
-
-    Slower than the packed path but uses only float ops, so it exports to ONNX.
-    """
-    return shifted_volume(
-        bits_left, bits_right, num_disp, lambda a, b: (a - b).abs().sum(dim=1), out_dtype=bits_left.dtype
-    )
 
 
 def hamming_cost_volume_matmul(
@@ -115,42 +66,21 @@ def hamming_cost_volume_matmul(
         return banded_dot_volume(left, right, num_disp, band=band).float()
 
 
-CENSUS_METHODS = ("matmul", "gather", "swar", "bits")
-
-
 def census_cost_volume(
-    y_left: torch.Tensor,
-    y_right: torch.Tensor,
-    num_disp: int,
-    method: str = "matmul",
-    out: torch.Tensor | None = None,
+    y_left: torch.Tensor, y_right: torch.Tensor, num_disp: int, exportable: bool = False
 ) -> torch.Tensor:
-    """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24.
-
-    method: "matmul" (fast default), "gather" (the matmul path with an ONNX-exportable band
-    gather), "swar" (packed codes) or "bits" (float bit channels, one slice per disparity).
-    out: ("matmul" only) a (B, num_disp, H, W) tensor or view written in place and returned.
-    """
-    if out is not None and method != "matmul":
-        raise ValueError(f"out= needs method='matmul', not {method!r}")
-    if method in ("matmul", "gather"):
-        band = "strided" if method == "matmul" else "gather"
-        return hamming_cost_volume_matmul(
-            census_bits(y_left.float()), census_bits(y_right.float()), num_disp, band, out
-        )
-    if method == "swar":
-        return hamming_cost_volume(census_transform(y_left), census_transform(y_right), num_disp)
-    if method == "bits":
-        return hamming_cost_volume_bits(census_bits(y_left.float()), census_bits(y_right.float()), num_disp)
-    raise ValueError(f"unknown census method {method!r}; choose one of {', '.join(CENSUS_METHODS)}")
+    """Census cost volume of two (B, 1, H, W) Y images: (B, num_disp, H, W) float32 in 0..24
+    (lower is better). exportable: the band gathered by index (exports to ONNX), else a strided view."""
+    band = "gather" if exportable else "strided"
+    return hamming_cost_volume_matmul(census_bits(y_left.float()), census_bits(y_right.float()), num_disp, band)
 
 
 class CensusCostVolume(nn.Module):
     """Module twin of `census_cost_volume` (no parameters)."""
 
-    def __init__(self, num_disp: int, method: str = "matmul") -> None:
+    def __init__(self, num_disp: int, exportable: bool = False) -> None:
         super().__init__()
-        self.num_disp, self.method = num_disp, method
+        self.num_disp, self.exportable = num_disp, exportable
 
     def forward(self, y_left: torch.Tensor, y_right: torch.Tensor) -> torch.Tensor:
-        return census_cost_volume(y_left, y_right, self.num_disp, self.method)
+        return census_cost_volume(y_left, y_right, self.num_disp, self.exportable)

@@ -45,11 +45,10 @@ def cpu_vector_features() -> dict[str, bool]:
     return {name: bool(getattr(cpu, fn, lambda: False)()) for name, fn in probe.items()}
 
 
-def fast_path_summary(device: torch.device | str = "cpu") -> dict[str, object]:
+def fast_path_summary(device: torch.device | str = "cpu", native_kernels: bool = False) -> dict[str, object]:
     """Which inference path runs here: the vector features, the default precision, whether the
-    native kernels and oneDNN's fused convolution + ReLU are on (what `mscv bench` prints)."""
-    from mscv_viz.ops import native
-
+    native kernels (`native_kernels`: accel.native_enabled(), which this layer cannot ask) and
+    oneDNN's fused convolution + ReLU are on (what `mscv bench` prints)."""
     dev = torch.device(device)
     bf16 = dev.type == "cuda" or (dev.type == "cpu" and bf16_supported())
     dtype = torch.bfloat16 if bf16 else torch.float32
@@ -59,7 +58,7 @@ def fast_path_summary(device: torch.device | str = "cpu") -> dict[str, object]:
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         **{f"has_{k}": v for k, v in cpu_vector_features().items()},
         "default_precision": "bf16" if bf16 else "fp32",
-        "native_kernels": cpu and native.enabled(),
+        "native_kernels": cpu and native_kernels,
         "onednn_conv_relu_fusion": cpu and onednn_fused_conv_supported(dtype),
     }
 

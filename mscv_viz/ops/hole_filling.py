@@ -4,16 +4,13 @@ A disparity is valid where it is finite and >= 0 (the devkit's `isValid`; a true
 which is also what the KITTI PNG writer keeps by storing it as 1/256). The devkit fills the
 invalid pixels of a prediction before scoring it (`metrics.interpolation.fill_prediction`);
 the network's pixels that fail its left-right check (`ops.consistency`) are filled by the same
-rule (`fill_inconsistent`), as SGM's holes are. `kitti_interpolate` is the reference;
-`fill_inconsistent` runs the native kernel where it is built (the same values, 15 -> ~1 ms at
-KITTI size) and the reference elsewhere.
+rule (`fill_inconsistent`), as SGM's holes are. Pure NumPy: inference runs the native twin of
+`fill_inconsistent` (accel.operators, the same values, 15 -> ~1 ms at KITTI size).
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from mscv_viz.ops import native
 
 
 def valid_prediction(disp: np.ndarray) -> np.ndarray:
@@ -56,10 +53,7 @@ def kitti_interpolate(disp: np.ndarray) -> np.ndarray:
 def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray:
     """(H, W) float32: inconsistent pixels replaced by the devkit's background interpolation of
     the consistent ones; where a row offers nothing (no consistent pixel in the image), the
-    network's own disparity stays. The native kernel where it is built, else `kitti_interpolate`."""
-    fused = native.fill_inconsistent(disparity, consistent)
-    if fused is not None:
-        return fused
+    network's own disparity stays."""
     holes = np.where(consistent, disparity, np.nan).astype(np.float32)
     filled = kitti_interpolate(holes)
     return np.where(np.isfinite(filled), filled, disparity).astype(np.float32)

@@ -16,33 +16,6 @@ import torch
 PairFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-def shifted_volume(
-    left: torch.Tensor,
-    right: torch.Tensor,
-    num_disp: int,
-    pair_fn: PairFn,
-    out_dtype: torch.dtype | None = None,
-) -> torch.Tensor:
-    """Build a (B, num_disp, H, W) volume with vol[:, d, :, x] = pair_fn(left[..., x], right[..., x - d]).
-
-    left, right: (B, ..., H, W) tensors of one view each (extra dims are for pair_fn to reduce).
-    pair_fn maps two equally shaped (B, ..., H, w) slices to (B, H, w). Loops over d with
-    whole-image slices: never materialises a (B, C, D, H, W) tensor.
-    """
-    if left.shape != right.shape:
-        raise ValueError(f"left {tuple(left.shape)} and right {tuple(right.shape)} differ")
-    B, H, W = left.shape[0], left.shape[-2], left.shape[-1]
-    vol = torch.empty((B, num_disp, H, W), dtype=out_dtype or left.dtype, device=left.device)
-    for d in range(num_disp):
-        if d < W:
-            vol[:, d, :, d:] = pair_fn(left[..., d:], right[..., : W - d])
-        if d > 0:
-            k = min(d, W)
-            edge = right[..., :1].expand(*right.shape[:-1], k)
-            vol[:, d, :, :k] = pair_fn(left[..., :k], edge)
-    return vol
-
-
 def banded_dot_volume(
     left: torch.Tensor,
     right: torch.Tensor,
@@ -53,7 +26,7 @@ def banded_dot_volume(
 ) -> torch.Tensor:
     """vol[:, d, y, x] = sum_c left[:, c, y, x] * right[:, c, y, x - d], with the border rule above.
 
-    The same volume as `shifted_volume` with a channel dot product, computed as batched matrix
+    A slice-per-disparity loop's volume (tests/reference.py) with a channel dot product, as batched matrix
     products: each block of `block` left columns is multiplied with the `block + num_disp - 1`
     right columns it can match, and the disparity band is gathered out. Matrix products run on
     the CPU's matrix units (AMX under bf16), which makes this several times faster than the loop.
@@ -84,11 +57,15 @@ def banded_dot_volume(
     # and the convolutions and the head that read the volume want that layout anyway.
     if out is not None and out.shape != (B, D, H, W):
         raise ValueError(f"out is {tuple(out.shape)}, the volume {(B, D, H, W)}")
-    vol = out if out is not None else torch.empty(
-        (B, D, H, W),
-        dtype=torch.promote_types(left.dtype, right.dtype),
-        device=left.device,
-        memory_format=torch.channels_last,
+    vol = (
+        out
+        if out is not None
+        else torch.empty(
+            (B, D, H, W),
+            dtype=torch.promote_types(left.dtype, right.dtype),
+            device=left.device,
+            memory_format=torch.channels_last,
+        )
     )
     for x0 in range(0, W, block):
         wb = min(block, W - x0)
@@ -108,7 +85,7 @@ def _pad_left_edge(right: torch.Tensor, num_disp: int) -> torch.Tensor:
 
 
 def gathered_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn) -> torch.Tensor:
-    """The `shifted_volume` of single-channel maps in one gather: (B, H, W) each -> (B, D, H, W).
+    """The slice-per-disparity volume of single-channel maps in one gather: (B, H, W) each -> (B, D, H, W).
 
     The right map, padded with its first column, is gathered at x - d + (D - 1) for every (d, x);
     few, large ops, so it exports to ONNX compactly. Memory: one (B, D, H, W) tensor.
@@ -123,37 +100,19 @@ def gathered_volume(left: torch.Tensor, right: torch.Tensor, num_disp: int, pair
     return pair_fn(left.unsqueeze(1).expand(B, D, H, W), shifted)
 
 
-def indexed_volume(
-    left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn, out: torch.Tensor | None = None
-) -> torch.Tensor:
-    """The same volume as `gathered_volume`, indexed in (B, H, W, D) order: returned as a
-    (B, D, H, W) view of channels-last memory, or copied into `out` (a (B, D, H, W) tensor or
-    view, any dtype) and `out` returned.
-
-    pair_fn gets left (B, H, W, 1) and the freshly indexed right (B, H, W, D), which it may
-    overwrite in place.
-    """
-    W, D = left.shape[-1], num_disp
-    x = torch.arange(W, device=left.device).view(W, 1)
-    d = torch.arange(D, device=left.device).view(1, D)
-    shifted = _pad_left_edge(right, D)[..., x - d + (D - 1)]
-    vol = pair_fn(left.unsqueeze(-1), shifted).permute(0, 3, 1, 2)
-    return vol if out is None else out.copy_(vol)
-
-
 def windowed_volume(
     left: torch.Tensor, right: torch.Tensor, num_disp: int, pair_fn: PairFn, out: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """The same volume as `indexed_volume`, without an index tensor: (B, H, W) maps ->
+    """The same volume as `gathered_volume`, without an index tensor: (B, H, W) maps ->
     (B, D, H, W) channels-last memory, or written into `out` (a (B, D, H, W) tensor or view,
     any dtype) and `out` returned.
 
     With the right row padded (the border rule) and reversed, the D partners of left column x
     are one contiguous window of it, starting at W - 1 - x: `unfold` reads them all in place, so
     the volume comes out in reversed column order and `index_copy_` writes it back in order.
-    Faster than gathering: alone 27 vs 40 ms for 96 x 188 x 621 here, in the whole network
-    432 vs 439 ms per KITTI pair. pair_fn gets the reversed left (B, H, W, 1) and the windows
-    (B, H, W, D), a view that must not be written.
+    Faster than indexing in (B, H, W, D) order (27 vs 40 ms alone for 96 x 188 x 621): the
+    inference path's AD volumes (accel.operators). pair_fn gets the reversed left (B, H, W, 1)
+    and the windows (B, H, W, D), a view that must not be written.
     """
     W, D = left.shape[-1], num_disp
     windows = _pad_left_edge(right, D).flip(-1).unfold(-1, D, 1)  # [..., i, d] = right[W - 1 - i - d]

@@ -8,6 +8,7 @@ atomically; `--resume` continues exactly (data items are pure functions of their
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import logging
@@ -23,6 +24,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 
+from mscv_viz.accel import accelerate
 from mscv_viz.config import preset
 from mscv_viz.errors import CheckpointError, InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
@@ -313,7 +315,7 @@ def train(
     teacher = None
     if cfg.teacher:
         teacher, _ = model_from_checkpoint(cfg.teacher, device)
-        teacher = teacher.eval().requires_grad_(False).to(memory_format=torch.channels_last)
+        teacher = accelerate(teacher.requires_grad_(False))  # inference only: through the seam
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
     dataset, shuffle = build_training_data(cfg, out_dir / "proxy-cache")
@@ -539,12 +541,13 @@ def _validate(model: MSCVNet, cfg: TrainConfig, step: int, recorder, out_dir: Pa
     root = Path(cfg.validation_root) if cfg.validation_root else default_validation_root()
     if root is None or not root.is_dir():
         return math.inf
-    model.eval()
     from mscv_viz.inference import predict
+
+    frozen = accelerate(copy.deepcopy(model))  # the training model stays plain (and trainable)
 
     def method(left, right):
         bf16 = training_uses_bf16(cfg, next(model.parameters()).device)
-        return predict(left, right, model=model, precision="bf16" if bf16 else "fp32")
+        return predict(left, right, model=frozen, precision="bf16" if bf16 else "fp32")
 
     scores, values = [], {}
     for label, name, dataset in discover_datasets(root):

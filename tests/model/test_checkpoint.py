@@ -1,12 +1,13 @@
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
 
-from mscv_viz.config import PRESETS
+from mscv_viz.config import PRESETS, MSCVConfig
 from mscv_viz.errors import CheckpointError
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
-from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.mscvnet import MSCVNet, Normalisation
 
 from .test_mscvnet import small
 
@@ -65,3 +66,20 @@ def test_untrained_weights_are_the_same_every_time_and_leave_the_global_rng_alon
     assert torch.equal(torch.rand(1), expect_next)
     for (name, a), b in zip(first.state_dict().items(), second.state_dict().values()):
         assert torch.equal(a, b), name
+
+
+SHIPPED = sorted(Path(__file__).resolve().parents[2].glob("mscv_viz/weights/*.pt"))
+RUNS = sorted(Path(__file__).resolve().parents[2].glob("checkpoints/*/last.pt"))
+
+
+@pytest.mark.parametrize("path", SHIPPED + RUNS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_shipped_weight_file_loads_strictly_into_the_plain_model(path):
+    # The state-dict keys are the model's contract with these files: a renamed or added
+    # parameter breaks them. Loaded into the plain model (no acceleration), strict=True.
+    payload = read_checkpoint(path)
+    model = MSCVNet(MSCVConfig.from_dict(payload["config"]), Normalisation(**payload["normalisation"]))
+    model.load_state_dict(payload["state_dict"], strict=True)
+
+
+def test_the_shipped_weights_are_all_there():
+    assert {p.name for p in SHIPPED} >= {"mscvnet.pt", "mscvnet-gn.pt", "mscvnet-real.pt"}

@@ -40,9 +40,9 @@ def test_freeze_refuses_other_norms_and_no_pairs():
 def test_shipped_weights_are_the_group_norm_network_frozen():
     import numpy as np
 
+    from mscv_viz.accel.fusion import ConvReLU
     from mscv_viz.bench import load_bench_pair
     from mscv_viz.inference import GROUP_NORM, load_model, predict
-    from mscv_viz.model.blocks import ConvReLU
 
     left, right = (image[:192, :640] for image in load_bench_pair())  # the bundled KITTI pair
     shipped, group_norm = load_model(), load_model(GROUP_NORM)

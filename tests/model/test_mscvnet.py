@@ -7,7 +7,8 @@ from mscv_viz.config import PRESETS, MSCVConfig
 from mscv_viz.model.mscvnet import MSCVNet, count_parameters, initial_temperatures
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.ops.aggregate import box_filter
-from mscv_viz.ops.census import census_transform, popcount24
+
+from ..reference import census_transform, popcount24
 
 SMALL = dict(
     max_disp=32,
@@ -59,12 +60,8 @@ def test_stages_match_an_independent_computation():
     cl, cr = census_transform(yl[:, :1]), census_transform(yr[:, :1])
     W = cl.shape[-1]
     for d in (0, 5, 15):
-        torch.testing.assert_close(
-            s.census_cost_s2[:, d, :, d:], popcount24(cl[..., d:] ^ cr[..., : W - d]).float()
-        )
-        torch.testing.assert_close(
-            s.ad_u_cost_s2[:, d, :, d:], (yl[:, 1, :, d:] - yr[:, 1, :, : W - d]).abs()
-        )
+        torch.testing.assert_close(s.census_cost_s2[:, d, :, d:], popcount24(cl[..., d:] ^ cr[..., : W - d]).float())
+        torch.testing.assert_close(s.ad_u_cost_s2[:, d, :, d:], (yl[:, 1, :, d:] - yr[:, 1, :, : W - d]).abs())
         fl, fr = s.features_s2_left, s.features_s2_right
         torch.testing.assert_close(s.corr_s2[:, d, :, d:], (fl[..., d:] * fr[..., : W - d]).mean(1))
 
@@ -160,39 +157,6 @@ def test_head_radii_validation():
         MSCVConfig(head="soft_argmin", head_radii=(2,), head_gains="nope")
     with pytest.raises(ValueError, match=">= 1"):
         MSCVConfig(head="soft_argmin", head_radii=(0, 2))
-
-
-def test_traditional_inference_path_matches_the_training_path():
-    # Inference folds the normalisation into the first 1x1 conv and interleaves the volumes
-    # channels-last: the same function as stacking normalised volumes.
-    torch.manual_seed(5)
-    model = MSCVNet(small("mscvnet-fast")).eval()
-    t, n, D = model.traditional, model.normalisation, model.config.num_disp_s2
-    census = torch.randint(0, 25, (2, D, 12, 20)).float()
-    ad_u, ad_v = torch.rand(2, D, 12, 20) * 0.1, torch.rand(2, D, 12, 20) * 0.1
-    image = torch.randn(2, 3, 12, 20)
-    with torch.no_grad():
-        expect = t.harvest(torch.cat([t.reduce(t._stack_normalised(census, ad_u, ad_v, n)), image], 1))
-    with torch.inference_mode():
-        got = t(census, ad_u, ad_v, image, n)
-    torch.testing.assert_close(got, expect, rtol=1e-4, atol=1e-4)
-    channels = t._stack_normalised(census, ad_u, ad_v, n)
-    torch.testing.assert_close(channels[:, 3 * 7 + 1], (ad_u[:, 7] - n.u_mean) / n.u_std)  # channel 3d + k
-
-
-def test_planar_volume_buffer_gives_the_training_path_disparity():
-    # At inference the volumes are computed into one planar buffer (with in-place replicate
-    # padding) that the permuted first 1x1 conv reads; with grad enabled they are computed,
-    # padded and stacked separately. Same function: odd sizes exercise the padding.
-    torch.manual_seed(8)
-    model = MSCVNet(small("mscvnet-fast")).eval()
-    left, right = torch.rand(1, 3, 45, 83), torch.rand(1, 3, 45, 83)
-    with torch.no_grad():
-        fast = model(left, right, return_stages=True).stages
-    reference = model(left, right, return_stages=True).stages  # grad enabled: the training path
-    assert fast.census_cost_s2.stride()[1] == 1  # a view of the planar buffer
-    for name in ("census_cost_s2", "ad_u_cost_s2", "ad_v_cost_s2", "traditional_s2", "disparity"):
-        torch.testing.assert_close(getattr(fast, name), getattr(reference, name).detach(), rtol=1e-4, atol=1e-4)
 
 
 def test_left_right_check_finds_the_out_of_view_border():

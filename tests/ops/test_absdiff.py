@@ -1,7 +1,9 @@
-import pytest
 import torch
 
 from mscv_viz.ops.absdiff import ad_cost_volume
+from mscv_viz.ops.shift import windowed_volume
+
+from ..reference import ad_volume
 
 
 def test_one_row_hand_worked():
@@ -20,46 +22,28 @@ def test_known_shift():
     assert (ad_cost_volume(left, right, 10)[0, :, :, 10:-10].argmin(0) == 4).all()
 
 
-def test_gather_path_identical():
+def test_gather_is_the_reference_loop():
     torch.manual_seed(1)
     left, right = torch.rand(2, 1, 6, 40), torch.rand(2, 1, 6, 40)
     for d in (1, 9, 50):
-        assert torch.equal(ad_cost_volume(left, right, d, "gather"), ad_cost_volume(left, right, d))
+        assert torch.equal(ad_cost_volume(left, right, d), ad_volume(left, right, d))
 
 
-def test_index_path_identical_and_channels_last():
-    torch.manual_seed(2)
-    left, right = torch.rand(2, 1, 6, 40), torch.rand(2, 1, 6, 40)
-    for d in (1, 9, 50):
-        vol = ad_cost_volume(left, right, d, "index")
-        assert torch.equal(vol, ad_cost_volume(left, right, d, "loop"))
-        assert d == 1 or vol.is_contiguous(memory_format=torch.channels_last)
-    with pytest.raises(ValueError, match="unknown AD method"):
-        ad_cost_volume(left, right, 4, "nope")
-
-
-def test_index_path_writes_into_a_plane_of_a_larger_buffer():
-    # The network computes U and V volumes straight into one (B, H, W, 3, D) buffer.
-    torch.manual_seed(4)
-    left, right = torch.rand(2, 1, 6, 40), torch.rand(2, 1, 6, 40)
-    buffer = torch.zeros(2, 6, 40, 3, 9)
-    plane = buffer[:, :, :, 1].permute(0, 3, 1, 2)
-    assert ad_cost_volume(left, right, 9, "index", out=plane) is plane
-    assert torch.equal(buffer[:, :, :, 1].permute(0, 3, 1, 2), ad_cost_volume(left, right, 9, "loop"))
-    assert not buffer[:, :, :, (0, 2)].any()  # the other planes are untouched
-    with pytest.raises(ValueError, match="out= needs"):
-        ad_cost_volume(left, right, 9, "loop", out=plane)
+def _windowed(left, right, d, out=None):
+    return windowed_volume(left[:, 0], right[:, 0], d, lambda a, b: torch.sub(b, a).abs_(), out=out)
 
 
 def test_window_path_identical_for_ranges_below_and_above_the_width():
+    # The inference path (accel.operators.census_ad_planar's reference) writes U and V volumes
+    # straight into one (B, H, W, 3, D) buffer this way.
     torch.manual_seed(5)
     left, right = torch.rand(2, 1, 5, 30), torch.rand(2, 1, 5, 30)
     for d in (1, 7, 30, 45):
-        vol = ad_cost_volume(left, right, d, "window")
-        assert torch.equal(vol, ad_cost_volume(left, right, d, "loop")), d
+        vol = _windowed(left, right, d)
+        assert torch.equal(vol, ad_volume(left, right, d)), d
         assert d == 1 or vol.is_contiguous(memory_format=torch.channels_last)
     buffer = torch.zeros(2, 5, 30, 3, 7, dtype=torch.bfloat16)
     plane = buffer[:, :, :, 2].permute(0, 3, 1, 2)
-    ad_cost_volume(left, right, 7, "window", out=plane)
-    assert torch.equal(plane, ad_cost_volume(left, right, 7, "loop").to(torch.bfloat16))
-    assert not buffer[:, :, :, :2].any()
+    assert _windowed(left, right, 7, out=plane) is plane
+    assert torch.equal(plane, ad_volume(left, right, 7).to(torch.bfloat16))
+    assert not buffer[:, :, :, :2].any()  # the other planes are untouched

@@ -7,11 +7,14 @@ from mscv_viz.ops.census import (
     CensusCostVolume,
     census_bits,
     census_cost_volume,
-    census_transform,
-    hamming_cost_volume,
-    hamming_cost_volume_bits,
-    popcount24,
+    hamming_cost_volume_matmul,
 )
+
+from ..reference import census_transform, census_volume_bits, census_volume_swar, popcount24, shifted_volume
+
+
+def hamming_cost_volume(codes_left, codes_right, num_disp):
+    return shifted_volume(codes_left, codes_right, num_disp, lambda a, b: popcount24(a ^ b).float())
 
 
 def test_census_bits_hand_worked_centre():
@@ -44,7 +47,7 @@ def test_hamming_paths_identical_and_range():
     torch.manual_seed(0)
     yl, yr = torch.rand(2, 1, 17, 41), torch.rand(2, 1, 17, 41)
     packed = hamming_cost_volume(census_transform(yl), census_transform(yr), 12)
-    bits = hamming_cost_volume_bits(census_bits(yl), census_bits(yr), 12)
+    bits = census_volume_bits(census_bits(yl), census_bits(yr), 12)
     assert torch.equal(packed, bits)
     assert packed.shape == (2, 12, 17, 41) and packed.min() >= 0 and packed.max() <= 24
 
@@ -73,20 +76,20 @@ def test_known_shift_recovered():
     assert (aggregated[0][inner].argmin(dim=0) == k).all()
 
 
-def test_all_three_paths_identical():
+def test_both_bands_are_the_reference_volume():
     torch.manual_seed(3)
     yl, yr = torch.rand(2, 1, 19, 70), torch.rand(2, 1, 19, 70)
-    ref = census_cost_volume(yl, yr, 40, "swar")
-    for method in ("matmul", "gather", "bits"):
-        assert torch.equal(census_cost_volume(yl, yr, 40, method), ref), method
+    ref = census_volume_swar(yl, yr, 40)
+    for exportable in (False, True):
+        assert torch.equal(census_cost_volume(yl, yr, 40, exportable), ref), exportable
     with torch.autocast("cpu", dtype=torch.bfloat16):  # exact under autocast too
-        assert torch.equal(census_cost_volume(yl, yr, 40, "matmul"), ref)
+        assert torch.equal(census_cost_volume(yl, yr, 40), ref)
 
 
 def test_module_twin_agrees():
     yl, yr = torch.rand(1, 1, 9, 20), torch.rand(1, 1, 9, 20)
     assert torch.equal(CensusCostVolume(5)(yl, yr), census_cost_volume(yl, yr, 5))
-    assert torch.equal(CensusCostVolume(5, method="bits")(yl, yr), census_cost_volume(yl, yr, 5))
+    assert torch.equal(CensusCostVolume(5, exportable=True)(yl, yr), census_cost_volume(yl, yr, 5))
 
 
 def test_width_below_disparity_range_is_defined():
@@ -99,8 +102,8 @@ def test_matmul_path_writes_into_a_bf16_plane_exactly():
     yl, yr = torch.rand(1, 1, 9, 50), torch.rand(1, 1, 9, 50)
     buffer = torch.full((1, 9, 50, 3, 20), -1.0, dtype=torch.bfloat16)
     plane = buffer[:, :, :, 0].permute(0, 3, 1, 2)
-    census_cost_volume(yl, yr, 20, "matmul", out=plane)
-    assert torch.equal(plane.float(), census_cost_volume(yl, yr, 20, "swar"))  # 0..24 is exact in bf16
+    hamming_cost_volume_matmul(census_bits(yl), census_bits(yr), 20, out=plane)
+    assert torch.equal(plane.float(), census_volume_swar(yl, yr, 20))  # 0..24 is exact in bf16
     assert (buffer[:, :, :, 1:] == -1).all()
-    with pytest.raises(ValueError, match="out= needs"):
-        census_cost_volume(yl, yr, 20, "bits", out=plane)
+    with pytest.raises(ValueError, match="out is"):
+        hamming_cost_volume_matmul(census_bits(yl), census_bits(yr), 21, out=plane)

@@ -2,6 +2,8 @@ import torch
 
 from mscv_viz.ops.correlation import Correlation, correlation_volume
 
+from .. import reference
+
 
 def test_matches_definition_for_x_ge_d():
     torch.manual_seed(0)
@@ -32,13 +34,13 @@ def test_matmul_path_matches_loop_path():
     torch.manual_seed(4)
     fl, fr = torch.randn(2, 8, 5, 150), torch.randn(2, 8, 5, 150)
     for d in (1, 7, 96, 200):
-        ref = correlation_volume(fl, fr, d, "loop")
-        torch.testing.assert_close(correlation_volume(fl, fr, d, "matmul"), ref)
-        torch.testing.assert_close(correlation_volume(fl, fr, d, "gather"), ref)
+        ref = reference.correlation_volume(fl, fr, d)
+        torch.testing.assert_close(correlation_volume(fl, fr, d), ref)
+        torch.testing.assert_close(correlation_volume(fl, fr, d, exportable=True), ref)
 
 
 def test_gradients_flow():
     fl = torch.randn(1, 3, 4, 9, dtype=torch.float64, requires_grad=True)
     fr = torch.randn(1, 3, 4, 9, dtype=torch.float64, requires_grad=True)
-    for method in ("matmul", "loop"):
-        assert torch.autograd.gradcheck(lambda a, b, m=method: correlation_volume(a, b, 4, m), (fl, fr))
+    for exportable in (False, True):
+        assert torch.autograd.gradcheck(lambda a, b, e=exportable: correlation_volume(a, b, 4, e), (fl, fr))

@@ -63,5 +63,5 @@ def test_fast_path_summary_follows_the_capabilities(monkeypatch):
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
     summary = hardware.fast_path_summary()
     assert hardware.bf16_supported() and summary["default_precision"] == "bf16" and summary["has_amx"]
-    monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
-    assert hardware.fast_path_summary()["native_kernels"] is False
+    assert hardware.fast_path_summary(native_kernels=False)["native_kernels"] is False
+    assert hardware.fast_path_summary("cuda", native_kernels=True)["native_kernels"] is False

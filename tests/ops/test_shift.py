@@ -1,6 +1,8 @@
 import torch
 
-from mscv_viz.ops.shift import banded_dot_volume, shifted_volume
+from mscv_viz.ops.shift import banded_dot_volume
+
+from ..reference import shifted_volume
 
 
 def test_banded_matches_loop_for_every_block_and_range():

@@ -1,8 +1,9 @@
-// Fused CPU kernels for MSCVNet inference (mscv_viz.ops.native loads them with ctypes).
+// Fused CPU kernels for MSCVNet inference: mscv_viz.accel.native builds and loads them, and
+// mscv_viz.accel.operators registers each as a typed torch operator that checks its arguments.
 //
 // Each kernel replaces a sequence of PyTorch passes over a large tensor with one or two passes,
-// and computes the same function as the PyTorch path it replaces (tests/ops/test_native.py compares
-// them). Plain C ABI, raw pointers to contiguous memory; bf16 is stored as uint16_t and
+// and computes the same function as the PyTorch path it replaces (tests/accel/test_operators.py
+// compares them). Plain C ABI, raw pointers to contiguous memory; bf16 is stored as uint16_t and
 // converted with round-to-nearest-even like PyTorch. Threads: OpenMP, the same libgomp runtime
 // (and thread count) PyTorch uses once it is loaded.
 

@@ -1,4 +1,5 @@
-"""The fused native kernels compute what the PyTorch paths they replace compute."""
+"""The typed operators (accel.operators): the native kernels compute what the PyTorch paths they
+replace compute, and a wrong argument is a ValueError before any pointer reaches C."""
 
 import logging
 
@@ -7,21 +8,19 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from mscv_viz.accel import accelerate, native, operators
+from mscv_viz.accel.fusion import GroupNormAct, fuse_group_norm_act
 from mscv_viz.inference import load_model, predict
-from mscv_viz.model.blocks import GroupNormAct
-from mscv_viz.model.fusion import fuse_group_norm_act
 from mscv_viz.model.mscvnet import MSCVNet
-from mscv_viz.ops import native
-from mscv_viz.ops.absdiff import ad_cost_volume
 from mscv_viz.ops.aggregate import box_filter
-from mscv_viz.ops.census import census_cost_volume
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
 
+from .. import reference
 from ..model.test_mscvnet import small
 
-pytestmark = pytest.mark.skipif(
-    not native.enabled(), reason="native kernels turned off (MSCV_VIZ_NATIVE=0) or not buildable here"
+native_only = pytest.mark.skipif(
+    not operators.native_enabled(), reason="native kernels turned off (MSCV_VIZ_NATIVE=0) or not buildable here"
 )
 
 CL = torch.channels_last
@@ -40,7 +39,7 @@ def test_group_norm_act_matches_torch_in_fp32(channels, groups, residual):
     w, b = torch.rand(channels) + 0.5, torch.randn(channels)
     expect = F.group_norm(x, groups, w, b, 1e-5) + (r if residual else 0)
     with torch.inference_mode():
-        got = native.group_norm_act(x.clone(), groups, w, b, 1e-5, relu=True, residual=r)
+        got = operators.group_norm_act(x.clone(), groups, w, b, 1e-5, relu=True, residual=r)
     torch.testing.assert_close(got, F.relu(expect), atol=2e-5, rtol=1e-5)
 
 
@@ -53,7 +52,7 @@ def test_group_norm_act_in_bf16_rounds_once():
     w, b = torch.rand(32) + 0.5, torch.randn(32)
     exact = F.relu(F.group_norm(x32.bfloat16().float(), 4, w, b) + r32.bfloat16().float())
     with torch.inference_mode():
-        got = native.group_norm_act(x32.bfloat16(), 4, w, b, 1e-5, True, r32.bfloat16())
+        got = operators.group_norm_act(x32.bfloat16(), 4, w, b, 1e-5, True, r32.bfloat16())
         torch_bf16 = F.relu(F.group_norm(x32.bfloat16(), 4, w, b) + r32.bfloat16())
     assert got.dtype == torch.bfloat16 and got.is_contiguous(memory_format=CL)
     err_native, err_torch = ((t.float() - exact).abs().mean() for t in (got, torch_bf16))
@@ -61,19 +60,69 @@ def test_group_norm_act_in_bf16_rounds_once():
     torch.testing.assert_close(got.float(), exact, atol=0.04, rtol=0.01)
 
 
-def test_group_norm_act_falls_back_outside_its_domain():
+def test_group_norm_act_takes_its_reference_outside_the_kernels_domain():
     x = torch.randn(1, 16, 8, 8)  # NCHW, not channels-last
     w, b = torch.ones(16), torch.zeros(16)
+    expect = F.relu(F.group_norm(x, 2, w, b))
     with torch.inference_mode():
-        y = native.group_norm_act(x, 2, w, b, 1e-5, True)
-    assert y.data_ptr() != x.data_ptr()  # a new tensor: the PyTorch path
-    torch.testing.assert_close(y, F.relu(F.group_norm(x, 2, w, b)))
-    xg = _cl(torch.randn(1, 16, 8, 8)).requires_grad_()
-    native.group_norm_act(xg, 2, w, b, 1e-5, True).sum().backward()  # autograd: the PyTorch path
-    assert xg.grad is not None
+        y = operators.group_norm_act(x, 2, w, b, 1e-5, True)
+    assert y is x  # in place, as the kernel
+    torch.testing.assert_close(y, expect)
 
 
-def test_fused_model_keeps_state_dict_keys_and_output():
+def test_wrong_arguments_are_errors_not_memory_corruption():
+    x = _cl(torch.randn(1, 16, 4, 4))
+    with pytest.raises(ValueError, match="16 channels in 3 groups"):
+        operators.group_norm_act(x, 3, None, None, 1e-5, True)
+    with pytest.raises(ValueError, match=r"residual \(1, 8, 4, 4\) is not x's"):
+        operators.group_norm_act(x, 2, None, None, 1e-5, True, _cl(torch.randn(1, 8, 4, 4)))
+    with pytest.raises(ValueError, match="weight must be"):
+        operators.group_norm_act(x, 2, torch.ones(8), None, 1e-5, True)
+    yuv = torch.rand(1, 3, 8, 16)
+    with pytest.raises(ValueError, match=r"out \(1, 8, 16, 3, 4\) must be \(1, H, W, 3, 5\)"):
+        operators.census_ad_planar(yuv, yuv, 5, torch.empty(1, 8, 16, 3, 4), (8, 16))
+    with pytest.raises(ValueError, match="extent 9 x 16 exceeds"):
+        operators.census_ad_planar(yuv, yuv, 4, torch.empty(1, 8, 16, 3, 4), (9, 16))
+    with pytest.raises(ValueError, match="differ in more than channels"):
+        operators.cat_channels([_cl(torch.randn(1, 2, 4, 4)), _cl(torch.randn(1, 2, 4, 5))])
+    with pytest.raises(ValueError, match="dtypes"):
+        operators.cat_channels([torch.randn(1, 2, 4, 4), torch.randn(1, 2, 4, 4).bfloat16()])
+    with pytest.raises(ValueError, match="must both be"):
+        operators.correlation(torch.randn(1, 4, 5, 6), torch.randn(1, 4, 5, 7), 3)
+    with pytest.raises(ValueError, match="must pair up"):
+        operators.box_mix(torch.randn(1, 4, 5, 6), (1, 2), (1.0,))
+    volumes = [torch.randn(1, 8, 6, 10) for _ in range(4)]
+    with pytest.raises(ValueError, match="must all be"):
+        operators.head_pool(volumes[:3] + [torch.randn(1, 8, 6, 12)], torch.randn(1, 4, 6, 10), [1.0] * 4)
+    with pytest.raises(ValueError, match="must be even"):
+        operators.head_pool([v[..., :5, :] for v in volumes], torch.randn(1, 4, 5, 10), [1.0] * 4)
+    with pytest.raises(ValueError, match="exceeds twice"):
+        operators.lr_verdicts(torch.rand(1, 1, 6, 10), torch.rand(1, 6, 10), 1.0, (13, 20))
+    with pytest.raises(ValueError, match="must both be"):
+        operators.prepare_pair(torch.rand(1, 3, 8, 8), torch.rand(1, 3, 8, 9), (16, 16), 0.5, 0.2, torch.float32)
+    with pytest.raises(ValueError, match="must both be"):
+        operators.fill_inconsistent(np.zeros((4, 5), np.float32), np.zeros((4, 4), bool))
+
+
+def test_the_operators_trace_with_their_fake_kernels():
+    # torch.compile / torch.export see the operators through their fake (meta) kernels: shapes
+    # and dtypes without running the C code.
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    with FakeTensorMode():
+        quarter = torch.empty(2, 8, 5, 7).contiguous(memory_format=CL)
+        coarse = operators.box_mix(quarter, (1, 2), (1.0, 2.0))
+        full, half, yuv, left_half = operators.prepare_pair(
+            torch.empty(1, 3, 30, 40), torch.empty(1, 3, 30, 40), (32, 48), 0.5, 0.2, torch.bfloat16
+        )
+        corr = operators.correlation(torch.empty(1, 4, 6, 9), torch.empty(1, 4, 6, 9), 5)
+    assert coarse.shape == quarter.shape and coarse.is_contiguous(memory_format=CL)
+    assert full.shape == (2, 3, 32, 48) and full.dtype == torch.bfloat16 and half.shape == yuv.shape == (2, 3, 16, 24)
+    assert left_half.shape == (1, 3, 16, 24) and corr.shape == (1, 5, 6, 9)
+    assert str(torch.ops.mscv.head_finish.default._schema).startswith("mscv::head_finish(Tensor[] volumes")
+
+
+def test_fused_group_norm_keeps_state_dict_keys_and_output():
     torch.manual_seed(3)
     model = MSCVNet(small("mscvnet-fast")).eval().to(memory_format=CL)
     keys = list(model.state_dict())
@@ -87,19 +136,22 @@ def test_fused_model_keeps_state_dict_keys_and_output():
     torch.testing.assert_close(after, before, atol=1e-3, rtol=1e-4)
 
 
+@pytest.mark.parametrize("native_on", [True, False])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("h, w", [(23, 61), (9, 40)])  # w < D: partners clamp at the left border
-def test_census_ad_planar_is_exactly_the_torch_volumes(dtype, h, w):
+def test_census_ad_planar_is_exactly_the_reference_volumes(dtype, h, w, native_on, monkeypatch):
+    if not native_on:
+        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")  # the operator's PyTorch reference
     torch.manual_seed(h)
     D = 48
     yuv_l, yuv_r = (rgb_to_yuv(torch.rand(2, 3, h + 3, w + 5)) for _ in range(2))
     out = torch.zeros(2, h + 3, w + 5, 3, D, dtype=dtype)
     with torch.inference_mode():
-        assert native.census_ad_planar(yuv_l, yuv_r, D, out, (h, w))
+        operators.census_ad_planar(yuv_l, yuv_r, D, out, (h, w))
     yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
-    census = census_cost_volume(yl[:, :1], yr[:, :1], D, "swar")
-    ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], D, "loop")
-    ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], D, "loop")
+    census = reference.census_volume_swar(yl[:, :1], yr[:, :1], D)
+    ad_u = reference.ad_volume(yl[:, 1:2], yr[:, 1:2], D)
+    ad_v = reference.ad_volume(yl[:, 2:3], yr[:, 2:3], D)
     for k, expect in enumerate((census, ad_u, ad_v)):
         got = out[:, :h, :w, k].permute(0, 3, 1, 2)
         assert torch.equal(got, expect.to(dtype)), k
@@ -109,16 +161,15 @@ def test_census_ad_planar_is_exactly_the_torch_volumes(dtype, h, w):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("layout", ["channels_last", "contiguous"])
 @pytest.mark.parametrize("H, W", [(37, 50), (32, 48)])  # padded on both sides / already a multiple of 16
-def test_prepare_pair_is_bit_identical_to_the_torch_inputs(dtype, layout, H, W, monkeypatch):
+def test_prepare_pair_is_bit_identical_to_the_model_inputs(dtype, layout, H, W):
     torch.manual_seed(H)
     model = MSCVNet(small("mscvnet-fast")).eval()
     left, right = (torch.rand(2, 3, H, W) for _ in range(2))
     if layout == "channels_last":
         left, right = _cl(left), _cl(right)
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
-        got = model._prepare_inputs(left, right)
-        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
         expect = model._prepare_inputs(left, right)
+        got = accelerate(model)._prepare_inputs(left, right)
     assert got.both_normalised.dtype == dtype and got.both_normalised.is_contiguous(memory_format=CL)
     assert got.both_normalised.shape == ((4, 3, 48, 64) if W == 50 else (4, 3, 32, 48))
     for name, a, b in zip(got._fields, got, expect):
@@ -131,7 +182,7 @@ def test_box_mix_is_the_sum_of_box_filters():
     radii, gains = (1, 2, 4), (1.0, 32.0, 0.5)
     expect = sum(g * box_filter(quarter, r) for g, r in zip(gains, radii))
     with torch.inference_mode():
-        got = native.box_mix(quarter, radii, gains)
+        got = operators.box_mix(quarter, radii, gains)
     torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
 
 
@@ -148,8 +199,8 @@ def test_right_softargmin_and_verdicts_are_the_torch_check(D, w):
     expect = left_right_consistent(disparity[:, 0, :h, :w], right, 1.0)
     expect = expect.repeat_interleave(2, dim=1).repeat_interleave(2, dim=2)[:, None, : size[0], : size[1]]
     with torch.inference_mode():
-        got_right = native.right_softargmin(logits, (h, w))
-        got = native.lr_verdicts(disparity, right, 1.0, size)
+        got_right = operators.right_softargmin(logits, (h, w))
+        got = operators.lr_verdicts(disparity, right, 1.0, size)
     torch.testing.assert_close(got_right, right, atol=1e-4, rtol=1e-5)
     assert got.dtype == torch.bool and got.shape == expect.shape
     assert torch.equal(got, expect)
@@ -158,7 +209,7 @@ def test_right_softargmin_and_verdicts_are_the_torch_check(D, w):
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("keep_logits", [True, False])
-def test_native_head_gives_the_torch_head(dtype, keep_logits, monkeypatch):
+def test_fused_head_gives_the_plain_head(dtype, keep_logits):
     torch.manual_seed(7)
     model = MSCVNet(small("mscvnet-fast")).eval()
     head, D = model.head, model.config.num_disp_s2
@@ -174,9 +225,10 @@ def test_native_head_gives_the_torch_head(dtype, keep_logits, monkeypatch):
     volumes = [(planes[0], 5.1), (planes[1], 0.03), (planes[2], 0.04), (corr, 1.0)]
     extent = (H - 3, W - 5)
     with torch.inference_mode():
-        got = head(refined, volumes, extent, keep_logits)
-        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
         expect = head(refined, volumes, extent)
+        accelerate(model)
+        head.keep_logits = keep_logits
+        got = head(refined, volumes, extent)
     assert (got.logits is None) == (not keep_logits)
     if keep_logits:
         torch.testing.assert_close(got.logits, expect.logits, atol=1e-3, rtol=1e-4)
@@ -188,11 +240,12 @@ def test_native_head_gives_the_torch_head(dtype, keep_logits, monkeypatch):
 def test_cat_channels_is_torch_cat():
     parts = [_cl(torch.randn(2, c, 7, 9)).bfloat16() for c in (16, 3, 32)]
     with torch.inference_mode():
-        got = native.cat_channels(parts)
+        got = operators.cat_channels(parts)
     assert got.is_contiguous(memory_format=CL)
     assert torch.equal(got, torch.cat(parts, dim=1))
 
 
+@native_only
 @pytest.mark.parametrize("weights", [None, "mscvnet-gn"])  # BatchNorm (shipped) and GroupNorm kernels
 def test_shipped_model_native_and_torch_paths_agree(monkeypatch, weights):
     # The kernels change only rounding: on a real KITTI pair the disparities agree far inside
@@ -207,17 +260,19 @@ def test_shipped_model_native_and_torch_paths_agree(monkeypatch, weights):
     assert np.abs(fast - reference).mean() < 0.01
 
 
+@native_only
 def test_a_missing_compiler_turns_the_kernels_off(monkeypatch, caplog):
     native.library.cache_clear()
     monkeypatch.setenv("CXX", "no-such-compiler")
     try:
-        with caplog.at_level(logging.WARNING, logger="mscv_viz.ops.native"):
-            assert native.library() is None and not native.enabled()
+        with caplog.at_level(logging.WARNING, logger="mscv_viz.accel.native"):
+            assert native.library() is None and not operators.native_enabled()
         assert "no C++ compiler" in caplog.text
         x = _cl(torch.randn(1, 16, 4, 4))
+        expect = F.group_norm(x, 2)
         with torch.inference_mode():
-            y = native.group_norm_act(x, 2, None, None, 1e-5, False)
-        torch.testing.assert_close(y, F.group_norm(x, 2))
+            y = operators.group_norm_act(x, 2, None, None, 1e-5, False)
+        torch.testing.assert_close(y, expect)
     finally:
         monkeypatch.delenv("CXX")
         native.library.cache_clear()
@@ -226,23 +281,21 @@ def test_a_missing_compiler_turns_the_kernels_off(monkeypatch, caplog):
 
 def test_switch_off_by_environment(monkeypatch):
     monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
-    assert not native.enabled()
+    assert not operators.native_enabled()
 
 
 @pytest.mark.parametrize("D", [96, 48, 20, 7])  # the register-blocked widths, 16-lane chunks, a tail
 def test_correlation_matches_the_loop_reference(D):
-    from mscv_viz.ops.correlation import correlation_volume
-
     torch.manual_seed(D)
     fl, fr = (_cl(torch.randn(2, 24, 5, 70)) for _ in range(2))
     with torch.inference_mode():
-        got = native.correlation(fl, fr, D)
+        got = operators.correlation(fl, fr, D)
     assert got.is_contiguous(memory_format=CL)
-    torch.testing.assert_close(got, correlation_volume(fl, fr, D, "loop"), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(got, reference.correlation_volume(fl, fr, D), atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize("case", ["random", "empty rows", "none consistent", "negative"])
-def test_fill_inconsistent_is_bit_identical(case, monkeypatch):
+def test_fill_inconsistent_is_bit_identical(case):
     from mscv_viz.ops.hole_filling import fill_inconsistent
 
     rng = np.random.default_rng(3)
@@ -255,19 +308,19 @@ def test_fill_inconsistent_is_bit_identical(case, monkeypatch):
     if case == "negative":
         disparity[::3] *= -1  # negative disparities are invalid even where consistent
         disparity[5, 7] = np.nan
-    got = native.fill_inconsistent(disparity, consistent)
-    monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
-    expect = fill_inconsistent(disparity, consistent)
+    got = operators.fill_inconsistent(disparity, consistent)
+    expect = fill_inconsistent(disparity, consistent)  # the NumPy definition
     np.testing.assert_array_equal(got, expect)
 
 
+@native_only
 def test_an_unwritable_cache_turns_the_kernels_off(monkeypatch, tmp_path, caplog):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
     native.library.cache_clear()
     monkeypatch.setenv("MSCV_VIZ_CACHE", str(blocker))  # the cache folder cannot be made under a file
     try:
-        with caplog.at_level(logging.WARNING, logger="mscv_viz.ops.native"):
+        with caplog.at_level(logging.WARNING, logger="mscv_viz.accel.native"):
             assert native.library() is None
         assert "native kernels off" in caplog.text
     finally:

@@ -1,10 +1,10 @@
 import pytest
 import torch
 
-from mscv_viz.model.fusion import fold_batchnorm
+from mscv_viz.accel.fusion import fold_batchnorm
 from mscv_viz.model.mscvnet import MSCVNet
 
-from .test_mscvnet import small
+from ..model.test_mscvnet import small
 
 
 def test_folded_model_computes_the_same_disparity():
@@ -44,8 +44,7 @@ def _batchnorm_fast_model():
 
 @pytest.mark.parametrize("bf16", [False, True])
 def test_relu_inside_the_convolution_is_the_same_function(bf16):
-    from mscv_viz.model.blocks import ConvReLU, ConvTransposeReLU
-    from mscv_viz.model.fusion import fuse_conv_relu
+    from mscv_viz.accel.fusion import ConvReLU, ConvTransposeReLU, fuse_conv_relu
 
     model = _batchnorm_fast_model()
     keys = list(model.state_dict())
@@ -64,7 +63,7 @@ def test_relu_inside_the_convolution_is_the_same_function(bf16):
 
 
 def test_conv_relu_falls_back_with_autograd():
-    from mscv_viz.model.blocks import ConvReLU
+    from mscv_viz.accel.fusion import ConvReLU
 
     conv = ConvReLU(4, 8, 3, padding=1)
     x = torch.randn(1, 4, 6, 7, requires_grad=True)
@@ -74,7 +73,7 @@ def test_conv_relu_falls_back_with_autograd():
 
 
 def test_group_norm_models_have_no_conv_relu_pairs_left():
-    from mscv_viz.model.fusion import fuse_conv_relu, fuse_group_norm_act
+    from mscv_viz.accel.fusion import fuse_conv_relu, fuse_group_norm_act
 
     model = MSCVNet(small("mscvnet-fast")).eval()
     fuse_group_norm_act(model)
@@ -83,8 +82,8 @@ def test_group_norm_models_have_no_conv_relu_pairs_left():
 
 def test_conv_relu_takes_the_plain_path_where_onednn_lacks_bf16(monkeypatch):
     """An AVX2-only CPU: oneDNN's bf16 convolution raises there, so ConvReLU must not call it."""
-    import mscv_viz.model.blocks as blocks
-    from mscv_viz.model.blocks import ConvReLU, ConvTransposeReLU
+    import mscv_viz.accel.fusion as blocks
+    from mscv_viz.accel.fusion import ConvReLU, ConvTransposeReLU
 
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
 

@@ -1,0 +1,163 @@
+"""Inference-time rewrites that compute the same function in fewer passes (eval mode only):
+BatchNorm folded into the convolution before it, GroupNorm fused with the ReLU after it, and a
+ReLU right after a convolution run inside it. The fused modules keep the parameters and
+state-dict keys of the modules they replace."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from mscv_viz.accel import operators
+from mscv_viz.ops.hardware import onednn_fused_conv_supported
+
+
+class GroupNormAct(nn.GroupNorm):
+    """GroupNorm, optionally + a residual, optionally then ReLU, as one fused pass at inference.
+
+    `fuse_group_norm_act` swaps it in for a GroupNorm (and the ReLU after it) when
+    a model is prepared for inference; parameters and state-dict keys are the GroupNorm's. Where
+    the native kernel applies (accel.operators.group_norm_act: CPU, channels-last) the input is
+    normalised in place in one pass, else by its PyTorch reference (in place too).
+    """
+
+    def __init__(self, num_groups: int, num_channels: int, eps: float = 1e-5, affine: bool = True, relu: bool = True):
+        super().__init__(num_groups, num_channels, eps, affine)
+        self.relu = relu
+
+    def forward(self, x: torch.Tensor, residual: torch.Tensor | None = None, relu: bool | None = None) -> torch.Tensor:
+        relu = self.relu if relu is None else relu
+        return operators.group_norm_act(x, self.num_groups, self.weight, self.bias, self.eps, relu, residual)
+
+
+def _onednn_inference(x: torch.Tensor) -> bool:
+    """Whether a ReLU may run inside oneDNN's convolution: CPU inference outside graph capture,
+    where this CPU's oneDNN has the fused operator for the compute dtype (its bf16 kernels need
+    AVX-512 BW/VL/DQ or AVX-NE-CONVERT: an AVX2-only CPU takes the plain path under bf16)."""
+    if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
+        return False
+    if x.device.type != "cpu":
+        return False
+    dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+    return onednn_fused_conv_supported(dtype)
+
+
+def _in_compute_dtype(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> tuple:
+    """x, weight, bias in the dtype autocast would run their convolution in (the custom oneDNN ops
+    are not autocast-aware)."""
+    dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+    return x.to(dtype), weight.to(dtype), None if bias is None else bias.to(dtype)
+
+
+class ConvReLU(nn.Conv2d):
+    """relu(conv(x)), the ReLU as a post-op inside oneDNN's convolution at CPU inference: one pass
+    over the output instead of two. `fuse_conv_relu` swaps it in where a convolution
+    is followed by a ReLU with nothing between (BatchNorm folded away, or no norm); parameters and
+    state-dict keys are the Conv2d's. Elsewhere relu(conv2d(x))."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.with_weights(x, self.weight, self.bias)
+
+    def with_weights(self, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        """relu(conv2d(x, weight, bias)) with this layer's geometry: for callers that fold more
+        into the weights (TraditionalVolume's input normalisation)."""
+        if not _onednn_inference(x) or self.padding_mode != "zeros" or isinstance(self.padding, str):
+            return torch.relu(F.conv2d(x, weight, bias, self.stride, self.padding, self.dilation, self.groups))
+        return torch.ops.mkldnn._convolution_pointwise(
+            *_in_compute_dtype(x, weight, bias), list(self.padding), list(self.stride), list(self.dilation),
+            self.groups, "relu", [None], "",
+        )  # fmt: skip
+
+
+class ConvTransposeReLU(nn.ConvTranspose2d):
+    """ConvReLU's twin for the transposed convolution of the up-sampling blocks."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not _onednn_inference(x) or self.padding_mode != "zeros":
+            return torch.relu(super().forward(x))
+        return torch.ops.mkldnn._convolution_transpose_pointwise(
+            *_in_compute_dtype(x, self.weight, self.bias), list(self.padding), list(self.output_padding),
+            list(self.stride), list(self.dilation), self.groups, "relu", [None], "",
+        )  # fmt: skip
+
+
+def _sequentials(model: nn.Module, what: str) -> list[nn.Sequential]:
+    """Every nn.Sequential in `model` (the rewrites work on neighbours inside one); eval mode only."""
+    if model.training:
+        raise ValueError(f"{what} needs a model in eval mode")
+    return [m for m in model.modules() if isinstance(m, nn.Sequential)]
+
+
+def fold_batchnorm(model: nn.Module) -> int:
+    """Fold every (Conv2d | ConvTranspose2d, BatchNorm2d) pair inside an nn.Sequential, in place.
+
+    The BatchNorm becomes an Identity and the convolution gains the folded scale and bias, which
+    computes the same function in eval mode with one pass fewer over memory. Returns the number of
+    pairs folded. Only for inference: the model must be in eval mode.
+    """
+    folded = 0
+    for module in _sequentials(model, "fold_batchnorm"):
+        for i in range(len(module) - 1):
+            conv, bn = module[i], module[i + 1]
+            if isinstance(conv, (nn.Conv2d, nn.ConvTranspose2d)) and isinstance(bn, nn.BatchNorm2d):
+                module[i] = fuse_conv_bn_eval(conv, bn, transpose=isinstance(conv, nn.ConvTranspose2d))
+                module[i + 1] = nn.Identity()
+                folded += 1
+    return folded
+
+
+def fuse_group_norm_act(model: nn.Module) -> int:
+    """Replace every GroupNorm inside an nn.Sequential by a `GroupNormAct` sharing its parameters,
+    in place; a ReLU right after it is absorbed (becomes an Identity). Returns the number replaced.
+
+    Same function, one pass fewer per ReLU where the native kernel runs (accel.operators), and the
+    ResBlocks' GroupNorm + skip + ReLU become one pass. For inference only (eval mode).
+    """
+    fused = 0
+    for module in _sequentials(model, "fuse_group_norm_act"):
+        for i, norm in enumerate(module):
+            if type(norm) is not nn.GroupNorm:
+                continue
+            relu = i + 1 < len(module) and isinstance(module[i + 1], nn.ReLU)
+            new = GroupNormAct(norm.num_groups, norm.num_channels, norm.eps, norm.affine, relu=relu)
+            new.weight, new.bias = norm.weight, norm.bias
+            module[i] = new
+            if relu:
+                module[i + 1] = nn.Identity()
+            fused += 1
+    return fused
+
+
+def fuse_conv_relu(model: nn.Module) -> int:
+    """Replace every Conv2d / ConvTranspose2d followed (past Identities only) by a ReLU inside an
+    nn.Sequential with a ConvReLU / ConvTransposeReLU sharing its parameters, in place; the ReLU
+    becomes an Identity. Returns the number replaced.
+
+    After fold_batchnorm a BatchNorm model's ConvNormAct is [conv, Identity, ReLU]: this makes it
+    one oneDNN call (the shipped BatchNorm weights on the KITTI pair: 213 -> 160 ms in one A/B
+    run; every stage bit-identical). GroupNorm models keep their ReLU in GroupNormAct. For
+    inference only (eval mode)."""
+    fused = 0
+    for module in _sequentials(model, "fuse_conv_relu"):
+        for i, conv in enumerate(module):
+            j = next((k for k in range(i + 1, len(module)) if not isinstance(module[k], nn.Identity)), None)
+            if j is None or not isinstance(module[j], nn.ReLU):
+                continue
+            if type(conv) is nn.Conv2d:
+                new = ConvReLU(
+                    conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                    conv.dilation, conv.groups, conv.bias is not None, conv.padding_mode,
+                )  # fmt: skip
+            elif type(conv) is nn.ConvTranspose2d:
+                new = ConvTransposeReLU(
+                    conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                    conv.output_padding, conv.groups, conv.bias is not None, conv.dilation, conv.padding_mode,
+                )  # fmt: skip
+            else:
+                continue
+            new.weight, new.bias = conv.weight, conv.bias
+            module[i], module[j] = new, nn.Identity()
+            fused += 1
+    return fused

@@ -1,0 +1,117 @@
+"""The fused CPU kernels (kernels.cpp): compiled on first use with the system's g++, loaded with ctypes.
+
+Nothing calls this library but `accel.operators`, which registers each kernel as a typed
+PyTorch operator (`torch.ops.mscv.*`): arguments are checked there (shapes, dtypes, memory
+layout) before a pointer reaches C, so the ctypes signatures below are an implementation detail
+of one module, not an API.
+
+Why not a `torch.utils.cpp_extension` build: the kernels include no torch headers, so the
+library builds in a few seconds (g++ -O3, `-march=native` for the machine it runs on), where a
+one-function extension that includes `torch/extension.h` took much longer here (figures in
+`accel.operators`). It is cached under `~/.cache/mscv_viz/native` (or $MSCV_VIZ_CACHE/native)
+keyed by the source, the flags and the CPU's feature flags. OpenMP threads come from the
+libgomp PyTorch has already loaded.
+
+Where g++ is missing or the build fails, `library()` returns None (with one warning) and every
+operator runs its PyTorch reference; MSCV_VIZ_NATIVE=0 turns the kernels off.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("kernels.cpp")
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
+ABI_VERSION = 1
+SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
+_i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
+SIGNATURES = {
+    "mscv_group_norm_act_f32": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
+    "mscv_group_norm_act_bf16": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
+    "mscv_census_ad_planar_f32": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
+    "mscv_census_ad_planar_bf16": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
+    "mscv_head_pool_f32": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr],
+    "mscv_head_pool_bf16": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr],
+    "mscv_head_finish_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr],
+    "mscv_head_finish_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr],
+    "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],
+    "mscv_cat_channels": [_ptr, _ptr, _i64, _i64, _i64, _ptr],
+    "mscv_fill_inconsistent": [_ptr, _ptr, _i64, _i64, _ptr],
+    "mscv_correlation_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
+    "mscv_correlation_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
+    "mscv_right_softargmin": [_ptr] + [_i64] * 6 + [_ptr],
+    "mscv_lr_verdicts": [_ptr, _ptr] + [_i64] * 5 + [_f32, _i64, _i64, _ptr],
+    "mscv_prepare_pair_f32": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
+    "mscv_prepare_pair_bf16": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
+}
+
+
+def enabled() -> bool:
+    """True where the kernels are switched on (MSCV_VIZ_NATIVE is not 0) and built."""
+    return os.environ.get("MSCV_VIZ_NATIVE", "1") != "0" and library() is not None
+
+
+@functools.cache
+def library() -> ctypes.CDLL | None:
+    """The compiled kernels, built on first call; None (with a warning) where that fails."""
+    compiler = os.environ.get("CXX", "g++")
+    if shutil.which(compiler) is None:
+        log.warning("native kernels off: no C++ compiler %r found (install g++); using the PyTorch paths", compiler)
+        return None
+    try:
+        path = _cache_dir() / f"kernels-{_build_key(compiler)}.so"  # an unwritable cache is an OSError too
+        if not path.is_file():
+            _compile(compiler, path)
+        lib = ctypes.CDLL(str(path))
+    except (OSError, subprocess.CalledProcessError) as err:
+        detail = getattr(err, "stderr", "") or err
+        log.warning("native kernels off: building %s failed (%s); using the PyTorch paths", SOURCE.name, detail)
+        return None
+    if lib.mscv_abi_version() != ABI_VERSION:
+        log.warning("native kernels off: %s has ABI %d, expected %d", path, lib.mscv_abi_version(), ABI_VERSION)
+        return None
+    for name, argtypes in SIGNATURES.items():
+        getattr(lib, name).argtypes = argtypes
+        getattr(lib, name).restype = None
+    return lib
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("MSCV_VIZ_CACHE") or Path.home() / ".cache" / "mscv_viz"
+    path = Path(root) / "native"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _build_key(compiler: str) -> str:
+    """Hash of the source, compiler, flags and CPU features: -march=native code is per machine."""
+    h = hashlib.sha256(SOURCE.read_bytes())
+    h.update(" ".join((compiler, *FLAGS)).encode())
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        flags = torch.backends.cpu.get_cpu_capability()
+    h.update(flags.encode())
+    return h.hexdigest()[:16]
+
+
+def _compile(compiler: str, path: Path) -> None:
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+        staged = Path(tmp) / path.name
+        subprocess.run([compiler, *FLAGS, "-o", str(staged), str(SOURCE)], check=True, capture_output=True, text=True)
+        staged.replace(path)  # atomic: a concurrent build never loads a half-written file
+    log.info("built native kernels in %.1f s: %s", time.perf_counter() - start, path)

@@ -1,0 +1,178 @@
+"""Fast twins of MSCVNet's modules for CPU inference: the same functions, fewer passes over memory.
+
+Each twin subclasses the module it replaces and overrides only `forward` (or `volumes`), so the
+swapped module keeps its parameters, children and state-dict keys; `accel.accelerate` swaps
+them in. The plain modules in `model/` stay the definition; tests/accel/test_network.py checks
+each twin against it.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from mscv_viz.accel import operators
+from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
+from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
+from mscv_viz.model.mscvnet import (
+    HeadOutput,
+    Inputs,
+    MSCVNet,
+    Normalisation,
+    SoftArgminHead,
+    TraditionalVolume,
+    padded_size,
+)
+from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.ops.correlation import Correlation
+
+
+def compute_dtype(like: torch.Tensor) -> torch.dtype:
+    """The dtype autocast runs convolutions in on `like`'s device (bf16 under CPU autocast), else fp32."""
+    kind = like.device.type
+    return torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else torch.float32
+
+
+class FastTraditionalVolume(TraditionalVolume):
+    """The three volumes computed straight into one channels-last buffer of the compute dtype
+    (census, U and V planes side by side in each pixel), which the first 1x1 convolution reads
+    as is, with the input normalisation folded into its weights and bias."""
+
+    def volumes(self, yuv_l, yuv_r, extent):
+        """(census, ad_u, ad_v): (B, D, H, W) views of one (B, H, W, 3, D) buffer, replicate-padded
+        in place (the same values as TraditionalVolume.volumes)."""
+        h, w = extent
+        buffer = self._planar_buffer(yuv_l)
+        operators.census_ad_planar(yuv_l, yuv_r, self.num_disp, buffer, extent)  # one fused pass
+        buffer[:, h:, :w] = buffer[:, h - 1 : h, :w]
+        buffer[:, :, w:] = buffer[:, :, w - 1 : w]
+        return tuple(buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3))
+
+    def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
+        planar = self._planar(census, ad_u, ad_v)
+        reduced = self.reduce[1:](self._reduce_first(planar, n))
+        return self.harvest(operators.cat_channels([reduced, left_s2_normalised.to(reduced.dtype)]))
+
+    def _planar_buffer(self, like: torch.Tensor) -> torch.Tensor:
+        """Uninitialised (B, H, W, 3, D) in the compute dtype."""
+        B, _, H, W = like.shape
+        return torch.empty((B, H, W, 3, self.num_disp), dtype=compute_dtype(like), device=like.device)
+
+    def _planar(self, census, ad_u, ad_v) -> torch.Tensor:
+        """(B, 3D, H, W), channel k D + d: the buffer `volumes` returned the three as planes of,
+        or a copy into a new one (volumes from elsewhere)."""
+        B, D, H, W = census.shape
+        strides = (H * W * 3 * D, 1, W * 3 * D, 3 * D)
+        step = D * census.element_size()
+        same_layout = all(v.dtype == census.dtype and v.stride() == strides for v in (census, ad_u, ad_v))
+        offsets = [v.data_ptr() - census.data_ptr() for v in (ad_u, ad_v)]
+        if same_layout and ad_u.shape == ad_v.shape == census.shape and offsets == [step, 2 * step]:
+            return census.as_strided((B, 3 * D, H, W), strides)
+        buffer = self._planar_buffer(census)
+        for k, volume in enumerate((census, ad_u, ad_v)):
+            buffer[:, :, :, k] = volume.permute(0, 2, 3, 1)
+        return buffer.flatten(3).permute(0, 3, 1, 2)
+
+    def _reduce_first(self, planar: torch.Tensor, n: Normalisation) -> torch.Tensor:
+        """The first ConvNormAct of `reduce` on the planar buffer: its input channels permuted from
+        the paper's interleaved order (3 d + k) to the buffer's (k D + d) and the per-channel
+        normalisation folded in (weights scaled, a bias added). The same function as stacking the
+        normalised volumes."""
+        conv, D = self.reduce[0][0], self.num_disp
+        mean = planar.new_tensor([n.census_mean, n.u_mean, n.v_mean], dtype=torch.float32).repeat_interleave(D)
+        std = planar.new_tensor([n.census_std, n.u_std, n.v_std], dtype=torch.float32).repeat_interleave(D)
+        cout = conv.weight.shape[0]
+        weight = conv.weight.float().view(cout, D, 3).transpose(1, 2).reshape(cout, 3 * D, 1, 1)
+        weight = weight / std.view(1, -1, 1, 1)
+        bias = -(weight.flatten(1) * mean).sum(dim=1)
+        if conv.bias is not None:
+            bias = bias + conv.bias.float()
+        weight, bias = weight.to(planar.dtype), bias.to(planar.dtype)
+        if isinstance(conv, ConvReLU):  # its ReLU, fused in (fusion.fuse_conv_relu), comes along
+            y = conv.with_weights(planar, weight, bias)
+        else:
+            y = F.conv2d(planar, weight, bias)
+        for layer in list(self.reduce[0])[1:]:
+            y = layer(y)
+        return y
+
+
+class FastResBlock(ResBlock):
+    """GroupNorm + skip + ReLU in one pass (for GroupNorm blocks, after fusion.fuse_group_norm_act)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        norm: GroupNormAct = self.conv2[1]
+        return norm(self.conv2[0](self.conv1(x)), residual=self.skip(x), relu=True)
+
+
+class FastUNetUp(UNetUp):
+    """The concatenation in one channels-last pass."""
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        return self.conv(self.reduce(operators.cat_channels([self.up(x), skip])))
+
+
+class FastFuseBlock(FuseBlock):
+    """The concatenation in one channels-last pass."""
+
+    def forward(self, x, skip, guidance) -> torch.Tensor:
+        if self.up is not None:
+            x = self.up(x)
+        return self.conv(self.reduce(operators.cat_channels([x] + [t for t in (skip, guidance) if t is not None])))
+
+
+class FastCorrelation(Correlation):
+    """The correlation volume in one pass (channels-last, accumulated in fp32)."""
+
+    def forward(self, features_left: torch.Tensor, features_right: torch.Tensor) -> torch.Tensor:
+        return operators.correlation(features_left, features_right, self.num_disp)
+
+
+class FastSoftArgminHead(SoftArgminHead):
+    """The fixed-gain windowed head in three operators: the 2 x 2 mean of the cost mix, the box
+    filters, then one pass per row for correction + cost mix + fine term + up-sampled coarse
+    term, the soft-argmin and the right view's. Other heads run the plain forward.
+
+    keep_logits: whether to return the logits (FastMSCVNet sets it per call: only the stages
+    record reads them)."""
+
+    keep_logits = True
+
+    def forward(self, refined, volumes, right_extent=None) -> HeadOutput:
+        if not self.radii or self.gains != "fixed" or any(v is None for v in volumes):
+            return super().forward(refined, volumes, right_extent)
+        weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
+        tensors = [v for v, _ in volumes]
+        with torch.autocast(device_type=refined.device.type, enabled=False):
+            quarter = operators.head_pool(tensors, refined, weights)
+            coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
+            return HeadOutput(
+                *operators.head_finish(
+                    tensors, refined, weights, self.correction, self.fixed_gains[0], coarse, self.keep_logits,
+                    right_extent,
+                )
+            )  # fmt: skip
+
+
+class FastMSCVNet(MSCVNet):
+    """MSCVNet for inference only (no autograd): the input preparation and the left-right check
+    in one pass each, the logits kept only where the stages are returned."""
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
+        if isinstance(self.head, FastSoftArgminHead):
+            self.head.keep_logits = return_stages
+        with torch.no_grad():
+            return super().forward(left, right, return_stages)
+
+    def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> Inputs:
+        """The same Inputs as MSCVNet's (bit-identical), the normalised images already in the compute dtype."""
+        n, B = self.normalisation, left.shape[0]
+        padded = padded_size(*left.shape[-2:])
+        full, half, yuv, left_half_normalised = operators.prepare_pair(
+            left, right, padded, n.image_mean, n.image_std, compute_dtype(left)
+        )
+        return Inputs(full, half[:B], half[B:], yuv[:B], yuv[B:], left_half_normalised)
+
+    def _left_right_check(self, s: Stages, extent_s2: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:
+        left, right = s.disparity_s2.float(), s.disparity_right_s2[:, 0].float()
+        return operators.lr_verdicts(left, right, self.config.lr_check_px / 2, size)

@@ -1,0 +1,691 @@
+"""The native kernels as typed PyTorch operators: `torch.ops.mscv.*`.
+
+Each operator has a schema (argument names, types, which tensor it writes), a shape and dtype
+check that raises ValueError with a sentence, a fake (meta) kernel so `torch.compile` and
+`torch.export` can trace it, a PyTorch reference (the kernel for every device: CUDA runs it),
+and a CPU kernel that calls the compiled library (`accel.native`) where it is on (built, and
+MSCV_VIZ_NATIVE not 0) and the tensors have the memory layout the C code reads, else the same
+reference. No pointer reaches C before those checks, so a
+wrong argument is an error, not memory corruption. The operators are for inference: none has
+a backward.
+
+Why a `torch.library` registration over a library built without torch headers, rather than a
+`torch.utils.cpp_extension` build: on the 2-core machine this was written on (training running
+beside it), `load_inline` of a one-function operator that includes `torch/extension.h` took
+87 s, the whole of kernels.cpp with g++ alone 22 s (14 s of CPU time). Dispatch costs
+about 40-60 us a call through `torch.library.Library` (about 500 us through
+`torch.library.custom_op` in the same run); a prediction makes about 20 calls (the shipped
+BatchNorm network) or 90 (the GroupNorm one, a GroupNorm each), 1-5 ms of 0.7-4 s.
+
+The public functions below are the operators' Python faces, with the arguments as the
+modules of `accel.network` hold them.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mscv_viz.accel import native
+from mscv_viz.ops.aggregate import box_filter
+from mscv_viz.ops.census import census_bits, hamming_cost_volume_matmul
+from mscv_viz.ops.color import rgb_to_yuv
+from mscv_viz.ops.consistency import (
+    left_right_consistent,
+    right_view_logits,
+    soft_argmin_rows,
+    verdicts_to_full_resolution,
+)
+from mscv_viz.ops.hole_filling import fill_inconsistent as fill_inconsistent_reference
+from mscv_viz.ops.pooling import mean_pool2x2
+from mscv_viz.ops.shift import banded_dot_volume, windowed_volume
+
+LIB = torch.library.Library("mscv", "DEF")
+KERNEL_DTYPES = (torch.float32, torch.bfloat16)
+CL = torch.channels_last
+
+
+def native_enabled() -> bool:
+    """True where the kernels are switched on (MSCV_VIZ_NATIVE is not 0) and built."""
+    return os.environ.get("MSCV_VIZ_NATIVE", "1") != "0" and native.library() is not None
+
+
+def _operator(schema: str, check, reference, kernel, fake):
+    """Define mscv::<schema>, its reference (every device), CPU kernel and fake; returns the op."""
+    name = schema.split("(", 1)[0]
+    LIB.define(schema)
+
+    def checked_reference(*args):
+        check(*args)
+        return reference(*args)
+
+    def checked_kernel(*args):
+        check(*args)
+        if native_enabled() and not torch.jit.is_tracing():
+            out = kernel(native.library(), *args)
+            if out is not NotImplemented:
+                return out
+        return reference(*args)
+
+    def checked_fake(*args):
+        check(*args)
+        return fake(*args)
+
+    LIB.impl(name, checked_reference, "CompositeExplicitAutograd")
+    LIB.impl(name, checked_kernel, "CPU")
+    torch.library.register_fake(f"mscv::{name}", checked_fake, lib=LIB)
+    return getattr(torch.ops.mscv, name).default
+
+
+def _shape(t: torch.Tensor) -> tuple[int, ...]:
+    return tuple(t.shape)
+
+
+def _channels_last(t: torch.Tensor) -> bool:
+    """Dense (N, H, W, C) memory, strides checked exactly (no size-1 ambiguity)."""
+    if t.dim() != 4:
+        return False
+    _, C, H, W = t.shape
+    return t.stride() == (H * W * C, 1, W * C, C)
+
+
+def _kernel_dtype(*tensors: torch.Tensor | None) -> torch.dtype | None:
+    """The one dtype of `tensors` where the kernels take it (fp32 / bf16), else None."""
+    dtypes = {t.dtype for t in tensors if t is not None}
+    return dtypes.pop() if len(dtypes) == 1 and dtypes <= set(KERNEL_DTYPES) else None
+
+
+def _for_dtype(lib: ctypes.CDLL, name: str, dtype: torch.dtype):
+    return getattr(lib, f"{name}_bf16" if dtype == torch.bfloat16 else f"{name}_f32")
+
+
+def _ptr(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
+
+
+# --- group_norm_act_ --------------------------------------------------------------------------
+
+
+def _check_group_norm(x, residual, num_groups, weight, bias, eps, relu):
+    if x.dim() != 4:
+        raise ValueError(f"group_norm_act: x must be (N, C, H, W), got {_shape(x)}")
+    C = x.shape[1]
+    if not (num_groups > 0 and C % num_groups == 0):
+        raise ValueError(f"group_norm_act: {C} channels in {num_groups} groups")
+    if not (residual is None or residual.shape == x.shape):
+        raise ValueError(f"group_norm_act: residual {_shape(residual)} is not x's {_shape(x)}")
+    for what, p in (("weight", weight), ("bias", bias)):
+        if not (p is None or p.shape == (C,)):
+            raise ValueError(f"group_norm_act: {what} must be ({C},), got {_shape(p)}")
+
+
+def _group_norm_reference(x, residual, num_groups, weight, bias, eps, relu):
+    y = F.group_norm(x, num_groups, weight, bias, eps)
+    if residual is not None:
+        y = y + residual
+    x.copy_(torch.relu(y) if relu else y)
+
+
+def _group_norm_kernel(lib, x, residual, num_groups, weight, bias, eps, relu):
+    dtype = _kernel_dtype(x, residual)
+    if dtype is None or not _channels_last(x) or not (residual is None or _channels_last(residual)):
+        return NotImplemented
+    N, C, H, W = x.shape
+    params = [None if p is None else p.detach().float().contiguous() for p in (weight, bias)]
+    kernel = _for_dtype(lib, "mscv_group_norm_act", dtype)
+    kernel(x.data_ptr(), _ptr(residual), N, H * W, C, num_groups, *map(_ptr, params), eps, int(relu))
+
+
+_group_norm_act_ = _operator(
+    "group_norm_act_(Tensor(a!) x, Tensor? residual, int num_groups, Tensor? weight, Tensor? bias, float eps, "
+    "bool relu) -> ()",
+    _check_group_norm, _group_norm_reference, _group_norm_kernel, lambda *args: None,
+)  # fmt: skip
+
+
+def group_norm_act(
+    x: torch.Tensor,
+    num_groups: int,
+    weight: torch.Tensor | None,
+    bias: torch.Tensor | None,
+    eps: float,
+    relu: bool,
+    residual: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """relu?(group_norm(x) + residual?), written into x (N, C, H, W), which is returned. One pass
+    where x (and residual) are channels-last fp32 / bf16 of one dtype; for inference only."""
+    _group_norm_act_(x, residual, num_groups, weight, bias, eps, relu)
+    return x
+
+
+# --- prepare_pair -----------------------------------------------------------------------------
+
+
+def _check_prepare(left, right, padded_height, padded_width, mean, std, dtype):
+    if not (left.shape == right.shape and left.dim() == 4 and left.shape[1] == 3):
+        raise ValueError(f"prepare_pair: left {_shape(left)} and right {_shape(right)} must both be (B, 3, H, W)")
+    H, W = left.shape[-2:]
+    if not (padded_height >= H and padded_width >= W and padded_height % 2 == 0 and padded_width % 2 == 0):
+        raise ValueError(f"prepare_pair: padded size {padded_height} x {padded_width} must be even and hold {H} x {W}")
+    if dtype not in KERNEL_DTYPES:
+        raise ValueError(f"prepare_pair: dtype must be float32 or bfloat16, got {dtype}")
+
+
+def _prepare_outputs(left, padded_height, padded_width, dtype):
+    B = left.shape[0]
+    h2, w2 = padded_height // 2, padded_width // 2
+    dev = left.device
+    return (
+        torch.empty((2 * B, 3, padded_height, padded_width), dtype=dtype, device=dev).contiguous(memory_format=CL),
+        torch.empty((2 * B, 3, h2, w2), device=dev).contiguous(memory_format=CL),
+        torch.empty((2 * B, 3, h2, w2), device=dev),
+        torch.empty((B, 3, h2, w2), dtype=dtype, device=dev).contiguous(memory_format=CL),
+    )
+
+
+def _prepare_reference(left, right, padded_height, padded_width, mean, std, dtype):
+    H, W = left.shape[-2:]
+    pad = (0, padded_width - W, 0, padded_height - H)
+    both = F.pad(torch.cat([left, right]).float(), pad, mode="replicate")
+    half = mean_pool2x2(both)
+    B = left.shape[0]
+    return (
+        ((both - mean) / std).to(dtype).contiguous(memory_format=CL),
+        half.contiguous(memory_format=CL),
+        rgb_to_yuv(half).contiguous(),
+        ((half[:B] - mean) / std).to(dtype).contiguous(memory_format=CL),
+    )
+
+
+def _prepare_kernel(lib, left, right, padded_height, padded_width, mean, std, dtype):
+    if left.dtype != torch.float32 or right.dtype != torch.float32 or left.stride() != right.stride():
+        return NotImplemented
+    B, _, H, W = left.shape
+    outputs = _prepare_outputs(left, padded_height, padded_width, dtype)
+    strides = (ctypes.c_int64 * 4)(*left.stride())
+    _for_dtype(lib, "mscv_prepare_pair", dtype)(
+        left.data_ptr(), right.data_ptr(), strides, B, H, W, padded_height, padded_width, mean, std,
+        *(t.data_ptr() for t in outputs),
+    )  # fmt: skip
+    return outputs
+
+
+prepare_pair_op = _operator(
+    "prepare_pair(Tensor left, Tensor right, int padded_height, int padded_width, float mean, float std, "
+    "ScalarType dtype) -> (Tensor, Tensor, Tensor, Tensor)",
+    _check_prepare, _prepare_reference, _prepare_kernel,
+    lambda left, right, ph, pw, mean, std, dtype: _prepare_outputs(left, ph, pw, dtype),
+)  # fmt: skip
+
+
+def prepare_pair(
+    left: torch.Tensor, right: torch.Tensor, padded: tuple[int, int], mean: float, std: float, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """MSCVNet's input preparation in one pass: the (B, 3, H, W) pair replicate-padded to
+    `padded` = (Hp, Wp), then
+
+    - full: both views normalised, (x - mean) / std, (2B, 3, Hp, Wp) channels-last in `dtype`,
+    - half: their 2 x 2 means, (2B, 3, Hp/2, Wp/2) channels-last fp32,
+    - yuv: rgb_to_yuv(half), (2B, 3, Hp/2, Wp/2) contiguous fp32,
+    - left_half_normalised: the left half normalised, (B, 3, Hp/2, Wp/2) channels-last in `dtype`.
+
+    Left views first, then right."""
+    return prepare_pair_op(left, right, padded[0], padded[1], mean, std, dtype)
+
+
+# --- census_ad_planar_ ------------------------------------------------------------------------
+
+
+def _check_planar(yuv_left, yuv_right, num_disp, height, width, out):
+    if not (yuv_left.shape == yuv_right.shape and yuv_left.dim() == 4 and yuv_left.shape[1] == 3):
+        raise ValueError(
+            f"census_ad_planar: yuv_left {_shape(yuv_left)} and yuv_right {_shape(yuv_right)} must both be (B, 3, H, W)"
+        )
+    B, _, Hy, Wy = yuv_left.shape
+    if not (out.dim() == 5 and out.shape[0] == B and out.shape[3:] == (3, num_disp)):
+        raise ValueError(f"census_ad_planar: out {_shape(out)} must be ({B}, H, W, 3, {num_disp})")
+    if not (0 < height <= min(Hy, out.shape[1]) and 0 < width <= min(Wy, out.shape[2])):
+        raise ValueError(
+            f"census_ad_planar: extent {height} x {width} exceeds the images {Hy} x {Wy} or out {_shape(out)}"
+        )
+
+
+def _planar_reference(yuv_left, yuv_right, num_disp, height, width, out):
+    yl, yr = yuv_left[..., :height, :width].float(), yuv_right[..., :height, :width].float()
+    census, ad_u, ad_v = (out[:, :height, :width, k].permute(0, 3, 1, 2) for k in range(3))
+    hamming_cost_volume_matmul(census_bits(yl[:, :1]), census_bits(yr[:, :1]), num_disp, out=census)
+    for k, plane in ((1, ad_u), (2, ad_v)):
+        windowed_volume(yl[:, k], yr[:, k], num_disp, lambda a, b: torch.sub(b, a).abs_(), out=plane)
+
+
+def _planar_kernel(lib, yuv_left, yuv_right, num_disp, height, width, out):
+    if yuv_left.dtype != torch.float32 or yuv_right.dtype != torch.float32 or _kernel_dtype(out) is None:
+        return NotImplemented
+    if not out.is_contiguous():
+        return NotImplemented
+    planes = [t[:, k, :height, :width].contiguous() for t in (yuv_left, yuv_right) for k in range(3)]
+    B, Hb, Wb = out.shape[:3]
+    kernel = _for_dtype(lib, "mscv_census_ad_planar", out.dtype)
+    kernel(*(p.data_ptr() for p in planes), B, height, width, num_disp, out.data_ptr(), Hb, Wb)
+
+
+census_ad_planar_ = _operator(
+    "census_ad_planar_(Tensor yuv_left, Tensor yuv_right, int num_disp, int height, int width, Tensor(a!) out) -> ()",
+    _check_planar,
+    _planar_reference,
+    _planar_kernel,
+    lambda *args: None,
+)
+
+
+def census_ad_planar(
+    yuv_left: torch.Tensor, yuv_right: torch.Tensor, num_disp: int, out: torch.Tensor, extent: tuple[int, int]
+) -> None:
+    """Census, AD-U and AD-V volumes of the (B, 3, >= h, >= w) YUV pair's top-left h x w into
+    `out` (B, H, W, 3, D) ([..., 0, :] census, 1 U, 2 V), any dtype that holds them (fp32, bf16):
+    ops.census / ops.absdiff's volumes, in one pass where the kernel runs."""
+    census_ad_planar_(yuv_left, yuv_right, num_disp, extent[0], extent[1], out)
+
+
+# --- the soft-argmin head: head_pool, box_mix, head_finish ------------------------------------
+
+
+def _check_head_inputs(what, volumes, refined, weights):
+    if len(volumes) != 4 or len(weights) != 4:
+        raise ValueError(f"{what}: needs 4 volumes and 4 weights")
+    if refined.dim() != 4:
+        raise ValueError(f"{what}: refined must be (B, C, H, W), got {_shape(refined)}")
+    B, _, H, W = refined.shape
+    D = volumes[0].shape[1] if volumes[0].dim() == 4 else -1
+    if not all(v.shape == (B, D, H, W) for v in volumes):
+        raise ValueError(f"{what}: volumes {[_shape(v) for v in volumes]} must all be ({B}, D, {H}, {W})")
+    if H % 2 or W % 2:
+        raise ValueError(f"{what}: height and width must be even, got {H} x {W}")
+
+
+def _head_pointers(volumes, refined):
+    """(pointers, strides) of the head's five inputs, or None where the kernels cannot read them
+    (one dtype, unit stride along D / C)."""
+    tensors = [*volumes, refined]
+    if _kernel_dtype(*tensors) is None or any(t.stride(1) != 1 for t in tensors):
+        return None
+    ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
+    strides = (ctypes.c_int64 * 15)(*(s for t in tensors for s in (t.stride(0), t.stride(2), t.stride(3))))
+    return ptrs, strides
+
+
+def _cost_mix(volumes, weights) -> torch.Tensor:
+    return sum(w * v.float() for w, v in zip(weights, volumes))
+
+
+def _check_head_pool(volumes, refined, weights):
+    _check_head_inputs("head_pool", volumes, refined, weights)
+
+
+def _head_pool_empty(volumes):
+    B, D, H, W = volumes[0].shape
+    return torch.empty((B, D, H // 2, W // 2), device=volumes[0].device).contiguous(memory_format=CL)
+
+
+def _head_pool_reference(volumes, refined, weights):
+    return F.avg_pool2d(_cost_mix(volumes, weights), 2, 2).contiguous(memory_format=CL)
+
+
+def _head_pool_kernel(lib, volumes, refined, weights):
+    inputs = _head_pointers(volumes, refined)
+    if inputs is None:
+        return NotImplemented
+    B, D, H, W = volumes[0].shape
+    quarter = _head_pool_empty(volumes)
+    a = (ctypes.c_float * 4)(*weights)
+    _for_dtype(lib, "mscv_head_pool", refined.dtype)(*inputs, B, H, W, D, a, quarter.data_ptr())
+    return quarter
+
+
+head_pool_op = _operator(
+    "head_pool(Tensor[] volumes, Tensor refined, float[] weights) -> Tensor",
+    _check_head_pool, _head_pool_reference, _head_pool_kernel,
+    lambda volumes, refined, weights: _head_pool_empty(volumes),
+)  # fmt: skip
+
+
+def head_pool(volumes: Sequence[torch.Tensor], refined: torch.Tensor, weights: Sequence[float]) -> torch.Tensor:
+    """The 2 x 2 mean of base = sum_k weights[k] * volumes[k] (census, AD-U, AD-V, correlation,
+    each (B, D, H, W); refined (B, C, H, W), H and W even): (B, D, H/2, W/2) fp32 channels-last."""
+    return head_pool_op(list(volumes), refined, [float(w) for w in weights])
+
+
+def _check_box_mix(quarter, radii, gains):
+    if not (quarter.dim() == 4 and quarter.dtype == torch.float32):
+        raise ValueError(f"box_mix: quarter must be (B, D, h, w) fp32, got {_shape(quarter)} {quarter.dtype}")
+    if not (len(radii) == len(gains) and len(radii) > 0 and min(radii) >= 1):
+        raise ValueError(f"box_mix: radii {list(radii)} (each >= 1) and gains {list(gains)} must pair up")
+
+
+def _box_mix_reference(quarter, radii, gains):
+    return sum(g * box_filter(quarter, r) for g, r in zip(gains, radii)).contiguous(memory_format=CL)
+
+
+def _box_mix_kernel(lib, quarter, radii, gains):
+    if not _channels_last(quarter):
+        return NotImplemented
+    B, D, h, w = quarter.shape
+    coarse = torch.empty_like(quarter, memory_format=CL)
+    r = (ctypes.c_int64 * len(radii))(*radii)
+    g = (ctypes.c_float * len(gains))(*gains)
+    lib.mscv_box_mix(quarter.data_ptr(), B, h, w, D, r, g, len(radii), coarse.data_ptr())
+    return coarse
+
+
+box_mix_op = _operator(
+    "box_mix(Tensor quarter, int[] radii, float[] gains) -> Tensor",
+    _check_box_mix, _box_mix_reference, _box_mix_kernel,
+    lambda quarter, radii, gains: torch.empty_like(quarter, memory_format=CL),
+)  # fmt: skip
+
+
+def box_mix(quarter: torch.Tensor, radii: Sequence[int], gains: Sequence[float]) -> torch.Tensor:
+    """sum_r gains[r] * ops.aggregate.box_filter(quarter, radii[r]) of quarter (B, D, h, w) fp32:
+    the same shape, channels-last (the kernel: a direct separable window sum)."""
+    return box_mix_op(quarter, list(radii), [float(g) for g in gains])
+
+
+def _check_head_finish(volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent):
+    _check_head_inputs("head_finish", volumes, refined, weights)
+    B, C, H, W = refined.shape
+    D = volumes[0].shape[1]
+    if not (weight.shape == (D, C, 1, 1) and bias.shape == (D,)):
+        raise ValueError(
+            f"head_finish: correction weight {_shape(weight)} / bias {_shape(bias)} must be ({D}, {C}, 1, 1) / ({D},)"
+        )
+    if not (coarse.shape == (B, D, H // 2, W // 2) and coarse.dtype == torch.float32):
+        raise ValueError(
+            f"head_finish: coarse must be ({B}, {D}, {H // 2}, {W // 2}) fp32, got {_shape(coarse)} {coarse.dtype}"
+        )
+    if right_extent is not None:
+        if not (len(right_extent) == 2 and 0 < right_extent[0] <= H and 0 < right_extent[1] <= W):
+            raise ValueError(f"head_finish: right extent {list(right_extent)} exceeds the logits' {H} x {W}")
+
+
+def _head_finish_empty(volumes, refined, keep_logits, right_extent):
+    B, D, H, W = volumes[0].shape
+    dev = refined.device
+    logits = torch.empty((B, D, H, W), device=dev).contiguous(memory_format=CL) if keep_logits else None
+    right = torch.empty((B, *right_extent), device=dev) if right_extent is not None else None
+    return torch.empty((B, 1, H, W), device=dev), logits, right
+
+
+def _head_finish_reference(volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent):
+    base = _cost_mix(volumes, weights)
+    logits = F.conv2d(refined.float(), weight.float(), bias.float()).contiguous(memory_format=CL)
+    logits = logits.add_(base, alpha=fine_gain).add_(
+        F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
+    )
+    prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
+    d = torch.arange(logits.shape[1], dtype=prob.dtype, device=prob.device)
+    disparity = (prob @ d).unsqueeze(1).contiguous()
+    right = None
+    if right_extent is not None:
+        h, w = right_extent
+        right = soft_argmin_rows(right_view_logits(logits[..., :h, :w])).contiguous()
+    return disparity, logits if keep_logits else None, right
+
+
+def _head_finish_kernel(lib, volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent):
+    inputs = _head_pointers(volumes, refined)
+    if inputs is None or not _channels_last(coarse):
+        return NotImplemented
+    B, C, H, W = refined.shape
+    D = volumes[0].shape[1]
+    weight_t = weight.detach().float().view(D, C).t().contiguous()  # (C, D)
+    bias = bias.detach().float().contiguous()
+    disparity, logits, right = _head_finish_empty(volumes, refined, keep_logits, right_extent)
+    h, w = right_extent or (0, 0)
+    a = (ctypes.c_float * 4)(*weights)
+    _for_dtype(lib, "mscv_head_finish", refined.dtype)(
+        *inputs, B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain, coarse.data_ptr(),
+        _ptr(logits), disparity.data_ptr(), h, w, _ptr(right),
+    )  # fmt: skip
+    return disparity, logits, right
+
+
+head_finish_op = _operator(
+    "head_finish(Tensor[] volumes, Tensor refined, float[] weights, Tensor correction_weight, "
+    "Tensor correction_bias, float fine_gain, Tensor coarse, bool keep_logits, int[]? right_extent) "
+    "-> (Tensor, Tensor?, Tensor?)",
+    _check_head_finish, _head_finish_reference, _head_finish_kernel,
+    lambda volumes, refined, w, wt, b, g, c, keep, extent: _head_finish_empty(volumes, refined, keep, extent),
+)  # fmt: skip
+
+
+def head_finish(
+    volumes: Sequence[torch.Tensor],
+    refined: torch.Tensor,
+    weights: Sequence[float],
+    correction: torch.nn.Conv2d,
+    fine_gain: float,
+    coarse: torch.Tensor,
+    keep_logits: bool,
+    right_extent: tuple[int, int] | None,
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """The fixed-gain head's last pass: logits = correction(refined) + fine_gain * base +
+    bilinear x2 (align_corners=False) of coarse (B, D, H/2, W/2) fp32, and their soft-argmin.
+
+    Returns (disparity (B, 1, H, W) fp32; logits (B, D, H, W) fp32 channels-last where
+    keep_logits, else None; where right_extent = (h, w), the right view's soft-argmin over the
+    logits' top-left h x w (B, h, w), else None). correction: the head's 1x1 convolution C -> D."""
+    if correction.bias is None:
+        raise ValueError("head_finish: the correction convolution needs a bias")
+    return head_finish_op(
+        list(volumes), refined, [float(w) for w in weights], correction.weight, correction.bias,
+        float(fine_gain), coarse, keep_logits, None if right_extent is None else list(right_extent),
+    )  # fmt: skip
+
+
+# --- right_softargmin, lr_verdicts ------------------------------------------------------------
+
+
+def _check_right(logits, height, width):
+    if logits.dim() != 4:
+        raise ValueError(f"right_softargmin: logits must be (B, D, H, W), got {_shape(logits)}")
+    H, W = logits.shape[-2:]
+    if not (0 < height <= H and 0 < width <= W):
+        raise ValueError(f"right_softargmin: extent {height} x {width} exceeds {H} x {W}")
+
+
+def _right_reference(logits, height, width):
+    return soft_argmin_rows(right_view_logits(logits[..., :height, :width].float())).contiguous()
+
+
+def _right_kernel(lib, logits, height, width):
+    if logits.dtype != torch.float32 or not _channels_last(logits):
+        return NotImplemented
+    B, D, H, W = logits.shape
+    right = torch.empty((B, height, width), dtype=torch.float32)
+    lib.mscv_right_softargmin(logits.data_ptr(), B, H, W, height, width, D, right.data_ptr())
+    return right
+
+
+right_softargmin_op = _operator(
+    "right_softargmin(Tensor logits, int height, int width) -> Tensor",
+    _check_right, _right_reference, _right_kernel,
+    lambda logits, h, w: logits.new_empty((logits.shape[0], h, w), dtype=torch.float32),
+)  # fmt: skip
+
+
+def right_softargmin(logits: torch.Tensor, extent: tuple[int, int]) -> torch.Tensor:
+    """The right view's soft-argmin (B, h, w) over the top-left h x w of the left-view logits
+    (B, D, H, W): ops.consistency.soft_argmin_rows(right_view_logits(logits[..., :h, :w]))."""
+    return right_softargmin_op(logits, extent[0], extent[1])
+
+
+def _check_verdicts(disparity, right, threshold, height, width):
+    if not (disparity.dim() == 4 and disparity.shape[1] == 1):
+        raise ValueError(f"lr_verdicts: disparity must be (B, 1, H, W), got {_shape(disparity)}")
+    B, _, H, W = disparity.shape
+    if not (right.dim() == 3 and right.shape[0] == B):
+        raise ValueError(f"lr_verdicts: right must be ({B}, h, w), got {_shape(right)}")
+    h, w = right.shape[1:]
+    if h > H or w > W:
+        raise ValueError(f"lr_verdicts: right {_shape(right)} exceeds the disparity's {H} x {W}")
+    if not (0 < height <= 2 * h and 0 < width <= 2 * w):
+        raise ValueError(f"lr_verdicts: size {height} x {width} exceeds twice {h} x {w}")
+
+
+def _verdicts_reference(disparity, right, threshold, height, width):
+    h, w = right.shape[1:]
+    consistent = left_right_consistent(disparity[:, 0, :h, :w].float(), right.float(), threshold)
+    return verdicts_to_full_resolution(consistent, (height, width)).contiguous()
+
+
+def _verdicts_kernel(lib, disparity, right, threshold, height, width):
+    if disparity.dtype != torch.float32 or right.dtype != torch.float32:
+        return NotImplemented
+    if not (disparity.is_contiguous() and right.is_contiguous()):
+        return NotImplemented
+    B, _, H, W = disparity.shape
+    h, w = right.shape[1:]
+    consistent = torch.empty((B, 1, height, width), dtype=torch.bool)
+    lib.mscv_lr_verdicts(
+        disparity.data_ptr(), right.data_ptr(), B, H, W, h, w, threshold, height, width, consistent.data_ptr()
+    )
+    return consistent
+
+
+lr_verdicts_op = _operator(
+    "lr_verdicts(Tensor disparity, Tensor right, float threshold, int height, int width) -> Tensor",
+    _check_verdicts, _verdicts_reference, _verdicts_kernel,
+    lambda d, r, t, h, w: d.new_empty((d.shape[0], 1, h, w), dtype=torch.bool),
+)  # fmt: skip
+
+
+def lr_verdicts(disparity: torch.Tensor, right: torch.Tensor, threshold: float, size: tuple[int, int]) -> torch.Tensor:
+    """ops.consistency.left_right_consistent(disparity[:, 0, :h, :w], right, threshold) of the left
+    disparity (B, 1, H, W) and the right one (B, h, w), nearest-neighbour up-sampled to
+    size = (Hf, Wf) <= (2h, 2w): (B, 1, Hf, Wf) bool."""
+    return lr_verdicts_op(disparity, right, float(threshold), size[0], size[1])
+
+
+# --- cat_channels, correlation ----------------------------------------------------------------
+
+
+def _check_cat(tensors):
+    if not (len(tensors) > 0 and all(t.dim() == 4 for t in tensors)):
+        raise ValueError("cat_channels: needs (N, C, H, W) tensors")
+    first = tensors[0]
+    if not all(t.shape[0] == first.shape[0] and t.shape[2:] == first.shape[2:] for t in tensors):
+        raise ValueError(f"cat_channels: shapes {[_shape(t) for t in tensors]} differ in more than channels")
+    if len({t.dtype for t in tensors}) != 1:
+        raise ValueError(f"cat_channels: dtypes {[t.dtype for t in tensors]} differ")
+
+
+def _cat_reference(tensors):
+    return torch.cat(tensors, dim=1).contiguous(memory_format=CL)
+
+
+def _cat_kernel(lib, tensors):
+    if len(tensors) < 2 or _kernel_dtype(*tensors) is None or not all(map(_channels_last, tensors)):
+        return NotImplemented
+    N, _, H, W = tensors[0].shape
+    channels = [t.shape[1] for t in tensors]
+    out = torch.empty((N, sum(channels), H, W), dtype=tensors[0].dtype, memory_format=CL)
+    parts = (ctypes.c_void_p * len(tensors))(*(t.data_ptr() for t in tensors))
+    sizes = (ctypes.c_int64 * len(tensors))(*channels)
+    lib.mscv_cat_channels(parts, sizes, len(tensors), N * H * W, out.element_size(), out.data_ptr())
+    return out
+
+
+cat_channels_op = _operator(
+    "cat_channels(Tensor[] tensors) -> Tensor", _check_cat, _cat_reference, _cat_kernel, _cat_reference
+)
+
+
+def cat_channels(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+    """torch.cat(tensors, dim=1), channels-last, in one pass where the kernel runs (dense
+    channels-last fp32 / bf16): PyTorch's cat of this layout takes about four times a plain copy."""
+    return cat_channels_op(list(tensors))
+
+
+def _check_correlation(features_left, features_right, num_disp):
+    if not (features_left.shape == features_right.shape and features_left.dim() == 4):
+        raise ValueError(
+            f"correlation: features {_shape(features_left)} and {_shape(features_right)} must both be (B, C, H, W)"
+        )
+    if features_left.dtype != features_right.dtype:
+        raise ValueError("correlation: the features' dtypes differ")
+    if num_disp < 1:
+        raise ValueError(f"correlation: num_disp must be >= 1, got {num_disp}")
+
+
+def _correlation_reference(features_left, features_right, num_disp):
+    return banded_dot_volume(features_left, features_right, num_disp) / features_left.shape[1]
+
+
+def _correlation_kernel(lib, features_left, features_right, num_disp):
+    dtype = _kernel_dtype(features_left, features_right)
+    if dtype is None or not (_channels_last(features_left) and _channels_last(features_right)):
+        return NotImplemented
+    B, C, H, W = features_left.shape
+    out = torch.empty((B, num_disp, H, W), dtype=dtype, memory_format=CL)
+    kernel = _for_dtype(lib, "mscv_correlation", dtype)
+    kernel(features_left.data_ptr(), features_right.data_ptr(), B, H, W, C, num_disp, out.data_ptr())
+    return out
+
+
+correlation_op = _operator(
+    "correlation(Tensor features_left, Tensor features_right, int num_disp) -> Tensor",
+    _check_correlation, _correlation_reference, _correlation_kernel,
+    lambda fl, fr, d: fl.new_empty((fl.shape[0], d, *fl.shape[2:])).contiguous(memory_format=CL),
+)  # fmt: skip
+
+
+def correlation(features_left: torch.Tensor, features_right: torch.Tensor, num_disp: int) -> torch.Tensor:
+    """ops.correlation.correlation_volume (B, D, H, W), channels-last in the features' dtype,
+    in one pass where the kernel runs (accumulated in fp32, rounded once)."""
+    return correlation_op(features_left, features_right, num_disp)
+
+
+# --- fill_inconsistent ------------------------------------------------------------------------
+
+
+def _check_fill(disparity, consistent):
+    if not (disparity.dim() == 2 and consistent.shape == disparity.shape):
+        raise ValueError(
+            f"fill_inconsistent: disparity {_shape(disparity)} and consistent {_shape(consistent)} must both be (H, W)"
+        )
+    if not (disparity.dtype == torch.float32 and consistent.dtype == torch.bool):
+        raise ValueError("fill_inconsistent: needs float32 and bool")
+
+
+def _fill_reference(disparity, consistent):
+    filled = fill_inconsistent_reference(disparity.cpu().numpy(), consistent.cpu().numpy())
+    return torch.from_numpy(filled).to(disparity.device)
+
+
+def _fill_kernel(lib, disparity, consistent):
+    d, ok = disparity.contiguous(), consistent.contiguous()
+    out = torch.empty_like(d)
+    lib.mscv_fill_inconsistent(d.data_ptr(), ok.data_ptr(), *d.shape, out.data_ptr())
+    return out
+
+
+fill_inconsistent_op = _operator(
+    "fill_inconsistent(Tensor disparity, Tensor consistent) -> Tensor",
+    _check_fill,
+    _fill_reference,
+    _fill_kernel,
+    lambda d, c: torch.empty_like(d),
+)
+
+
+def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray:
+    """ops.hole_filling.fill_inconsistent of (H, W) float32 / bool arrays, bit-identical (values
+    are copied or min-ed only), in one pass per row where the kernel runs (15 -> ~1 ms at KITTI size)."""
+    d = torch.from_numpy(np.ascontiguousarray(disparity, dtype=np.float32))
+    ok = torch.from_numpy(np.ascontiguousarray(consistent, dtype=np.bool_))
+    return fill_inconsistent_op(d, ok).numpy()
