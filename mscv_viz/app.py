@@ -143,6 +143,14 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         default=0.05,
         help="voxel size of the clouds in the .rrd, m (default 0.05; 0 = every point)",
     )
+    g.add_argument(
+        "--share",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write the first pair as a folder that opens with only a browser: the Viser scene as one "
+        "HTML page, a small .rrd, a turntable GIF and a README (docs/share.md)",
+    )
     g = p.add_argument_group("serving")
     g.add_argument("--no-serve", action="store_true", help="log, write the files and exit (no servers)")
     g.add_argument(
@@ -330,6 +338,10 @@ def run_app(args) -> int:
                 log.info("wrote %s (%d points)", path, n)
             if viser_sink is not None and i == inputs.selected[0]:
                 viser_sink.show(frame, i)
+            if args.share is not None and i == inputs.selected[0]:
+                from mscv_viz.sinks.share import write_share
+
+                print(write_share(args.share, frame).summary())
         path = sink.finish_file()
         elapsed = time.perf_counter() - t0
         size_mb = path.stat().st_size / 1e6

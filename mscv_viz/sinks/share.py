@@ -1,0 +1,297 @@
+"""`app.py --share DIR`: one pair as a folder that opens with nothing but a browser.
+
+    scene.html      the Viser scene (clouds, the left camera with its image, legend, metrics),
+                    recorded with Viser's scene serialiser and embedded in Viser's built client:
+                    one self-contained page, no server needed, no request outside the file
+    recording.rrd   the pair's stages for Rerun's viewer, with the default blueprint
+    turntable.*     the cloud swinging about its median depth, for slides (GIF and JPEG stills)
+    README.md       how to open each
+
+Sizes stay small enough to e-mail (a KITTI pair: see docs/share.md): the clouds are voxel
+down-sampled and the Viser points stored as float16 (steps of 3 cm at 32-64 m, finer than the
+stereo depth's own at that range), and the .rrd leaves the cost volumes out (11 MB each).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import html
+import io
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mscv_viz.diagnostics.colors import KITTI_ERROR_BINS, KITTI_ERROR_COLORS, kitti_error_map
+from mscv_viz.diagnostics.pointcloud import voxel_downsample
+from mscv_viz.errors import InputError
+from mscv_viz.sinks.entities import ENTITIES as E
+from mscv_viz.sinks.entities import scene_name
+from mscv_viz.sinks.turntable import TurntableOptions, render_turntable, write_turntable
+
+if TYPE_CHECKING:
+    from mscv_viz.diagnostics.frame import FrameDiagnostics
+
+SCENE_FILE = "scene.html"
+RRD_FILE = "recording.rrd"
+ERROR_CLOUD = scene_name(E.cloud_prediction) + "_error"  # a sibling: hiding one leaves the other
+NO_GT_GREY = (110, 110, 110)
+
+
+@contextlib.contextmanager
+def _quiet_server():
+    """Viser prints a URL banner whatever `verbose` says, and websockets logs its port: neither
+    means anything to a person for a server that lives for one second."""
+    socket_log = logging.getLogger("websockets")
+    level = socket_log.level
+    socket_log.setLevel(logging.WARNING)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        socket_log.setLevel(level)
+
+
+@dataclass(frozen=True)
+class ShareOptions:
+    """What goes into the shared folder, and how small."""
+
+    scene_voxel_m: float = 0.05  # voxel down-sampling of the Viser clouds (0: every point)
+    rrd_voxel_m: float = 0.1  # voxel down-sampling of the .rrd's clouds
+    volumes: bool = False  # keep the cost volumes in the .rrd (about 45 MB more for a KITTI pair)
+    turntable: TurntableOptions = field(default_factory=TurntableOptions)
+
+
+@dataclass
+class ShareReport:
+    """What `write_share` wrote: every file with its size."""
+
+    folder: Path
+    sizes: dict[str, int]  # path relative to the folder -> bytes
+    scene_points: int
+    seconds: float
+
+    @property
+    def total_bytes(self) -> int:
+        return sum(self.sizes.values())
+
+    def summary(self) -> str:
+        rows = [f"  {name:<24} {size / 1e6:6.2f} MB" for name, size in self.sizes.items()]
+        return "\n".join(
+            [
+                f"wrote {self.folder}/ ({self.total_bytes / 1e6:.1f} MB, {self.seconds:.1f} s): "
+                f"open {self.folder / SCENE_FILE} in a browser; README.md says how to open the rest",
+                *rows,
+            ]
+        )
+
+
+def _shrink(frame: FrameDiagnostics, voxel_m: float) -> FrameDiagnostics:
+    gt = frame.cloud_ground_truth
+    return replace(
+        frame,
+        cloud=voxel_downsample(frame.cloud, voxel_m),
+        cloud_ground_truth=voxel_downsample(gt, voxel_m) if gt is not None else None,
+    )
+
+
+def _error_colors(frame: FrameDiagnostics) -> np.ndarray:
+    """The prediction cloud in the KITTI devkit's error colours (grey: no ground truth near)."""
+    err = kitti_error_map(frame.prediction, frame.ground_truth)
+    err[~err.any(axis=2)] = NO_GT_GREY
+    return frame.cloud.colored_by(err)
+
+
+def _markdown_tables_html(markdown: str) -> str:
+    """The metrics' markdown (headings and pipe tables only) as HTML."""
+    out, rows = [], []
+
+    def flush() -> None:
+        if rows:
+            head, *body = rows
+            out.append(
+                "<table><tr>"
+                + "".join(f"<th>{c}</th>" for c in head)
+                + "</tr>"
+                + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in body)
+                + "</table>"
+            )
+            rows.clear()
+
+    for line in markdown.splitlines():
+        if line.startswith("|"):
+            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
+            if not all(set(c) <= {"-", ":"} for c in cells):
+                rows.append(cells)
+            continue
+        flush()
+        if line.startswith("#"):
+            out.append(f"<p><b>{html.escape(line.lstrip('#').strip())}</b></p>")
+    flush()
+    return "".join(out)
+
+
+def _legend_html(frame: FrameDiagnostics) -> str:
+    """The page's overlay panel: what the scene's nodes are, the error palette, the metrics."""
+    swatches = "".join(
+        f'<span class="sw" style="background:rgb{tuple(int(c) for c in rgb)}" title="from {lo:g}"></span>'
+        for lo, rgb in zip(KITTI_ERROR_BINS, KITTI_ERROR_COLORS)
+    )
+    rows = ["<li><b>prediction</b>: the predicted disparity back-projected, in the left image's colours</li>"]
+    if frame.ground_truth is not None:
+        rows.append(
+            f"<li><b>prediction_error</b> (hidden): the KITTI devkit colours of min(|err| / 3 px, "
+            f"20 |err| / d), 0 to 16 and over:<br>{swatches} grey: no ground truth near</li>"
+        )
+    if frame.cloud_ground_truth is not None:
+        rows.append("<li><b>ground_truth</b> (hidden): the ground truth back-projected</li>")
+    rows += [
+        "<li>yellow frustum: the left camera, with its image</li>",
+        "<li>show or hide a cloud: the scene-tree button (top right), world, points, its eye</li>",
+        "<li>drag: orbit; right-drag: pan; wheel: zoom</li>",
+    ]
+    title = html.escape(f"{frame.name}: {frame.method}" + (" (UNTRAINED)" if frame.untrained else ""))
+    return f"""<style>
+#mscv-legend {{ position: fixed; left: 10px; bottom: 10px; z-index: 1000; max-width: 360px; max-height: 60vh;
+  overflow: auto; background: rgba(20, 22, 28, 0.85); color: #e6e6e6; border-radius: 6px; padding: 6px 10px;
+  font: 12px/1.4 system-ui, sans-serif; }}
+#mscv-legend summary {{ cursor: pointer; font-weight: 600; }}
+#mscv-legend ul {{ padding-left: 14px; margin: 4px 0; }}
+#mscv-legend p {{ margin: 6px 0 2px; }}
+#mscv-legend table {{ border-collapse: collapse; }}
+#mscv-legend td, #mscv-legend th {{ padding: 0 8px 0 0; text-align: left; font-weight: normal; }}
+#mscv-legend th {{ color: #999; }}
+#mscv-legend .sw {{ display: inline-block; width: 10px; height: 10px; }}
+</style>
+<details id="mscv-legend" open><summary>{title}</summary>
+<ul>{"".join(rows)}</ul>
+<details open><summary>metrics</summary>{_markdown_tables_html(frame.metrics_markdown())}</details>
+</details>
+"""
+
+
+def scene_html(frame: FrameDiagnostics) -> tuple[str, int]:
+    """Viser's client with `frame`'s scene embedded (the live app's scene, recorded), and the number
+    of prediction points in it."""
+    from mscv_viz.sinks.viser_sink import ViserSink
+
+    with _quiet_server():
+        sink = ViserSink("127.0.0.1", 0)  # a private server on a free port: it exists to be recorded
+    try:
+        sink.show(frame)
+        scene = sink.server.scene
+        keep = frame.cloud.depth <= frame.max_depth_m
+        pred = scene.add_point_cloud(  # the same node as the app's, quantised for the file
+            scene_name(E.cloud_prediction),
+            points=frame.cloud.xyz[keep],
+            colors=frame.cloud.rgb[keep],
+            point_size=sink.state.point_size,
+            precision="float16",
+        )
+        if frame.ground_truth is not None:
+            scene.add_point_cloud(
+                ERROR_CLOUD,
+                points=frame.cloud.xyz[keep],  # byte-identical: the serialiser stores it once
+                colors=_error_colors(frame)[keep],
+                point_size=sink.state.point_size,
+                precision="float16",
+                visible=False,
+            )
+        gt = frame.cloud_ground_truth
+        if gt is not None:
+            scene.add_point_cloud(
+                scene_name(E.cloud_ground_truth),
+                points=gt.xyz,
+                colors=gt.rgb,
+                point_size=sink.state.point_size,
+                precision="float16",
+                visible=False,
+            )
+        page = sink.server.get_scene_serializer().as_html(dark_mode=True)
+        return page.replace("</body>", _legend_html(frame) + "</body>", 1), len(pred.points)
+    finally:
+        with _quiet_server():
+            sink.stop()
+
+
+def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int) -> str:
+    import rerun
+
+    volumes = (
+        "with the cost volumes"
+        if options.volumes
+        else "the cost volumes left out: about 11 MB each, `python app.py` on the pair shows them"
+    )
+    weights = f" (`{Path(frame.weights).name}`)" if frame.method == "mscvnet" else ""
+    version = rerun.__version__
+    rows = [
+        ("file", "what", "how to open"),
+        ("---", "---", "---"),
+        (
+            f"`{SCENE_FILE}`",
+            f"the 3D scene: predicted cloud ({points} points, {options.scene_voxel_m:g} m voxels), the left "
+            "camera with its image, the legend and the metrics",
+            f"double-click it, or serve the folder (`python3 -m http.server 8000`, then "
+            f"http://localhost:8000/{SCENE_FILE}); a recent Chrome, Firefox, Edge or Safari; it loads nothing "
+            "from the network",
+        ),
+        (
+            f"`{RRD_FILE}`",
+            f"every stage of the pair for Rerun {version} ({volumes}), on its tabs (the default blueprint); "
+            f"clouds in {options.rrd_voxel_m:g} m voxels",
+            f"`pip install rerun-sdk=={version}` and `rerun {RRD_FILE}`, or drag the file onto the web viewer "
+            f"of that version, https://app.rerun.io/version/{version}/ (the file stays in your browser)",
+        ),
+        (
+            "`turntable.gif`",
+            f"the cloud swinging {options.turntable.yaw_deg:g} degrees either side, for slides",
+            "drop it into a slide; `turntable_*.jpg` are stills",
+        ),
+    ]
+    table = "\n".join("| " + " | ".join(r) + " |" for r in rows)
+    return f"""# {frame.name}: {frame.method}{weights}
+
+Written by `python app.py --share`. Nothing here needs Python.
+
+{table}
+
+In the scene, the scene-tree button at the top right lists the nodes: under world, points, the
+error-coloured cloud and the ground-truth cloud are there, hidden; click an eye to show one. Drag to
+orbit, right-drag to pan, wheel to zoom. The panel at the bottom left is the legend and the metrics.
+
+## Metrics
+
+{frame.metrics_markdown()}
+"""
+
+
+def write_share(folder: str | Path, frame: FrameDiagnostics, options: ShareOptions | None = None) -> ShareReport:
+    """Write the shared folder of one pair (see the module docstring); the folder may exist."""
+    from mscv_viz.sinks.rerun_sink import RerunSink
+
+    options = options or ShareOptions()
+    folder = Path(folder)
+    t0 = time.perf_counter()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--share {folder}: cannot write here ({e.strerror or e})") from None
+    small = _shrink(frame, options.scene_voxel_m)
+    page, points = scene_html(small)
+    (folder / SCENE_FILE).write_text(page, encoding="utf-8")
+
+    sink = RerunSink(folder / RRD_FILE, cloud_voxel_m=options.rrd_voxel_m)
+    try:
+        sink.log_frame(0, frame if options.volumes else replace(frame, volumes=[]))
+        sink.finish_file()
+    finally:
+        sink.abort()
+
+    frames = render_turntable(small.cloud.xyz, small.cloud.rgb, options.turntable)
+    written = write_turntable(folder, frames, options.turntable)
+    (folder / "README.md").write_text(_readme(frame, options, points), encoding="utf-8")
+    names = [SCENE_FILE, RRD_FILE, *(p.name for p in written), "README.md"]
+    return ShareReport(folder, {n: (folder / n).stat().st_size for n in names}, points, time.perf_counter() - t0)
