@@ -1,0 +1,204 @@
+"""Two methods' records of one pair side by side: what `app.py --compare A,B` shows.
+
+`compare_frames` turns two FrameDiagnostics of the same pair (A's and B's, the cost curves at the
+same pixels) into one `FrameComparison`: the signed disparity difference B - A, the signed
+error difference |e_B| - |e_A| where there is ground truth (holes filled by the devkit's
+interpolation first, as they are scored), the who-is-right map by the
+dataset's error rule (`mscv_viz.comparison`), and the tables of both methods' metrics and
+per-volume winner-take-all scores with their differences. The images are uint8 RGB with a key
+below them, so every sink shows the same colours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mscv_viz.comparison import (
+    BOTH_RIGHT,
+    ERROR_RULES,
+    NEITHER_RIGHT,
+    NO_GROUND_TRUTH,
+    ONLY_A_RIGHT,
+    ONLY_B_RIGHT,
+    class_shares,
+    pixel_errors,
+    who_is_right,
+)
+from mscv_viz.diagnostics.frame import FrameDiagnostics
+from mscv_viz.metrics import fill_prediction, metric_family
+
+WHO_COLORS = {
+    NO_GROUND_TRUTH: (0, 0, 0),
+    BOTH_RIGHT: (150, 150, 150),
+    ONLY_A_RIGHT: (40, 120, 255),
+    ONLY_B_RIGHT: (255, 150, 20),
+    NEITHER_RIGHT: (220, 30, 30),
+}
+
+
+@dataclass
+class FrameComparison:
+    """A's and B's records of one pair and what differs between them."""
+
+    label_a: str
+    label_b: str
+    a: FrameDiagnostics
+    b: FrameDiagnostics
+    difference: np.ndarray  # (H, W) float32 B - A disparity, px (NaN where either has none)
+    error_difference: np.ndarray | None  # (H, W) float32 |e_B| - |e_A|, px, NaN without ground truth
+    who: np.ndarray | None  # (H, W) uint8 of comparison.WHO_CLASSES; None without ground truth
+    shares: dict[str, float]  # WHO_CLASSES label -> percent of ground-truth pixels
+    rule: str  # the per-pixel error rule of the who-is-right map
+
+    def difference_rgb(self) -> np.ndarray:
+        """The disparity difference B - A in blue (B lower) - white - red (B higher), with its key."""
+        limit = _symmetric_limit(self.difference)
+        return with_key(diverging_rgb(self.difference, limit), diverging_key(limit, "B - A disparity (px)"))
+
+    def error_difference_rgb(self) -> np.ndarray | None:
+        """|e_B| - |e_A|: blue where B is closer to the truth, red where A is; with its key."""
+        if self.error_difference is None:
+            return None
+        limit = _symmetric_limit(self.error_difference)
+        key = diverging_key(limit, "|e_B| - |e_A| (px): blue B better, red A better")
+        return with_key(diverging_rgb(self.error_difference, limit), key)
+
+    def who_rgb(self) -> np.ndarray | None:
+        """The who-is-right map in WHO_COLORS with a key naming A and B."""
+        if self.who is None:
+            return None
+        return with_key(who_colours(self.who), who_key(self.who.shape[1], self.label_a, self.label_b))
+
+    def metrics_markdown(self) -> str:
+        """Both methods' metrics and B - A, one row per metric either has; then the who-is-right shares."""
+        a, b = self.a.metrics, self.b.metrics
+        lines = [f"| metric | A: {self.label_a} | B: {self.label_b} | B - A |", "|---|---|---|---|"]
+        for key in [k for k in a if k in b] + [k for k in b if k not in a]:
+            va, vb = a.get(key), b.get(key)
+            diff = "-" if va is None or vb is None else f"{vb - va:+.3f}"
+            lines.append(f"| {key} | {_fmt(va)} | {_fmt(vb)} | {diff} |")
+        if not a and not b:
+            lines.append("| (no ground truth: no metrics) | | | |")
+        if self.shares:
+            lines += ["", f"Who is right ({self.rule}), % of ground-truth pixels:", ""]
+            lines += ["| class | % |", "|---|---|"] + [f"| {k} | {v:.2f} |" for k, v in self.shares.items()]
+        return "\n".join(lines)
+
+    def wta_markdown(self) -> str | None:
+        """Each volume's winner-take-all EPE and > 3 px rate for both, where both have that volume."""
+        names = [n for n in self.a.wta_metrics if n in self.b.wta_metrics]
+        if not names:
+            return None
+        lines = ["| volume | EPE A | EPE B | > 3 px % A | > 3 px % B |", "|---|---|---|---|---|"]
+        for n in names:
+            ma, mb = self.a.wta_metrics[n], self.b.wta_metrics[n]
+            lines.append(f"| {n} | {_fmt(ma['epe'])} | {_fmt(mb['epe'])} | {_fmt(ma['bad_3'])} | {_fmt(mb['bad_3'])} |")
+        return "\n".join(lines)
+
+
+def compare_frames(
+    a: FrameDiagnostics, b: FrameDiagnostics, sample, label_a: str = "A", label_b: str = "B"
+) -> FrameComparison:
+    """The comparison of two records of `sample` (the StereoSample both were computed from)."""
+    if a.prediction.shape != b.prediction.shape:
+        raise ValueError(f"compare_frames: predictions of shapes {a.prediction.shape} and {b.prediction.shape}")
+    difference = (b.prediction - a.prediction).astype(np.float32)
+    error_difference = who = None
+    shares: dict[str, float] = {}
+    dataset = a.dataset
+    if sample.disparity is not None and a.ground_truth is not None:
+        has_gt, wrong_a = pixel_errors(dataset, a.prediction, sample)
+        _, wrong_b = pixel_errors(dataset, b.prediction, sample)
+        who = who_is_right(has_gt, wrong_a, wrong_b)
+        shares = class_shares(who)
+        gt = np.where(has_gt, a.ground_truth, 0.0)
+        filled_a, filled_b = fill_prediction(a.prediction), fill_prediction(b.prediction)  # holes as scored
+        error = np.abs(filled_b - gt) - np.abs(filled_a - gt)
+        error_difference = np.where(has_gt, error, np.nan).astype(np.float32)
+    return FrameComparison(
+        label_a, label_b, a, b, difference, error_difference, who, shares, ERROR_RULES[metric_family(dataset)]
+    )
+
+
+def diverging_rgb(x: np.ndarray, limit: float) -> np.ndarray:
+    """(H, W) -> uint8 RGB: -limit blue, 0 white, +limit red (clipped); non-finite black."""
+    t = np.clip(np.nan_to_num(np.asarray(x, np.float32) / max(limit, 1e-6), nan=0.0), -1.0, 1.0)
+    pos, neg = np.clip(t, 0, 1), np.clip(-t, 0, 1)
+    rgb = np.stack([1 - 0.8 * neg, 1 - 0.85 * (pos + neg), 1 - 0.8 * pos], axis=-1)
+    rgb = (255 * np.clip(rgb, 0, 1)).astype(np.uint8)
+    rgb[~np.isfinite(x)] = 0
+    return rgb
+
+
+def diverging_key(limit: float, label: str, width: int = 640, height: int = 44) -> np.ndarray:
+    """The key of `diverging_rgb` over [-limit, limit] with ticks and `label`."""
+    img = np.full((height, width, 3), 24, np.uint8)
+    x0, x1 = min(8 * len(label) + 12, width // 2), width - 24
+    ramp = np.linspace(-limit, limit, max(x1 - x0, 2))[None, :].repeat(14, 0)
+    img[6:20, x0 : x0 + ramp.shape[1]] = diverging_rgb(ramp, limit)
+    _text(img, label, 4, 18, 0.35)
+    step = _nice_step(limit / 3) if limit > 0 else 1.0
+    t = -np.floor(limit / step) * step
+    while t <= limit + 1e-9:
+        x = x0 + int(round((t + limit) / (2 * limit) * (ramp.shape[1] - 1)))
+        img[20:25, x] = 230
+        _text(img, f"{t:g}", max(0, x - 8), 38)
+        t += step
+    return img
+
+
+def who_colours(who: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 classes -> (H, W, 3) uint8 in WHO_COLORS."""
+    palette = np.zeros((256, 3), np.uint8)
+    for c, colour in WHO_COLORS.items():
+        palette[c] = colour
+    return palette[who]
+
+
+def who_key(width: int, label_a: str, label_b: str, height: int = 44) -> np.ndarray:
+    """The key of `who_colours`: a swatch and a name per class."""
+    img = np.full((height, width, 3), 24, np.uint8)
+    names = {
+        BOTH_RIGHT: "both right",
+        ONLY_A_RIGHT: f"only A ({label_a}) right",
+        ONLY_B_RIGHT: f"only B ({label_b}) right",
+        NEITHER_RIGHT: "neither",
+        NO_GROUND_TRUTH: "no ground truth",
+    }
+    cell = max(width // len(names), 60)
+    for i, (c, name) in enumerate(names.items()):
+        x = i * cell + 6
+        img[10:26, x : x + 16] = WHO_COLORS[c] if c != NO_GROUND_TRUTH else (60, 60, 60)
+        _text(img, name[: max(4, (cell - 30) // 7)], x + 20, 23, 0.35)
+    return img
+
+
+def _symmetric_limit(x: np.ndarray) -> float:
+    """The 99th percentile of |x| (finite values), rounded up to a nice step; at least 1 px."""
+    finite = np.abs(x[np.isfinite(x)])
+    raw = float(np.percentile(finite, 99)) if finite.size else 1.0
+    return float(max(1.0, _nice_step(max(raw, 1e-6))))
+
+
+def _nice_step(raw: float) -> float:
+    """1, 2 or 5 times a power of ten, at least `raw`."""
+    power = 10 ** np.floor(np.log10(raw))
+    return float(next(m * power for m in (1, 2, 5, 10) if m * power >= raw))
+
+
+def with_key(image: np.ndarray, key: np.ndarray) -> np.ndarray:
+    """`image` with `key` (resized to its width) stacked below."""
+    if key.shape[1] != image.shape[1]:
+        key = cv2.resize(key, (image.shape[1], key.shape[0]), interpolation=cv2.INTER_AREA)
+    return np.concatenate([image, key], axis=0)
+
+
+def _text(img: np.ndarray, text: str, x: int, y: int, scale: float = 0.4) -> None:
+    cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (230, 230, 230), 1, cv2.LINE_AA)
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.3f}"
