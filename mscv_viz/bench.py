@@ -21,7 +21,7 @@ import torch
 from mscv_viz.accel import accelerate, native_enabled
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.datasets import SAMPLE_ROOT
-from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, load_model, predict, run_model
+from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, image_to_tensor, load_model, predict, run_model
 from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
 from mscv_viz.ops.hardware import bf16_supported, fast_path_summary, keep_freed_memory
 
@@ -249,25 +249,17 @@ def _format_row(row: dict, precisions: list[str]) -> str:
 
 
 def prediction_gflop(model: MSCVNet, left, right) -> float:
-    """GFLOP of one forward pass: every convolution and matrix product PyTorch runs on the plain
-    path (native kernels off, so their work is counted as the PyTorch ops they replace). The
-    banded products of the census, correlation and box-filter volumes count their zero bands
-    too: an upper bound on the arithmetic the network needs."""
-    import os
-
+    """GFLOP of one forward pass: every convolution and matrix product of the plain network
+    (model/, as written; the accelerated one runs the same arithmetic inside its operators,
+    which a FLOP counter cannot see into). The banded products of the census, correlation and
+    box-filter volumes count their zero bands too: an upper bound on the arithmetic the network
+    needs."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    previous = os.environ.get("MSCV_VIZ_NATIVE")
-    os.environ["MSCV_VIZ_NATIVE"] = "0"
-    try:
-        counter = FlopCounterMode(display=False)
-        with counter:
-            run_model(model, left, right, precision="fp32")
-    finally:
-        if previous is None:
-            os.environ.pop("MSCV_VIZ_NATIVE")
-        else:
-            os.environ["MSCV_VIZ_NATIVE"] = previous
+    plain = MSCVNet(model.config, model.normalisation).eval()  # FLOPs do not depend on the weights
+    counter = FlopCounterMode(display=False)
+    with counter, torch.no_grad():
+        plain(image_to_tensor(left), image_to_tensor(right))
     return counter.get_total_flops() / 1e9
 
 
