@@ -170,55 +170,101 @@ def compare_pair(dataset_name: str, sample, method_a: Callable, method_b: Callab
         t0 = time.perf_counter()
         preds.append(np.asarray(method(sample.left, sample.right), np.float32))
         seconds.append(time.perf_counter() - t0)
-    metrics = [evaluate_pair(dataset_name, p, sample) for p in preds]
-    has_gt, wrong_a = pixel_errors(dataset_name, preds[0], sample)
-    _, wrong_b = pixel_errors(dataset_name, preds[1], sample)
-    return PairComparison(str(sample.name), *preds, *metrics, who_is_right(has_gt, wrong_a, wrong_b), *seconds)
+    return score_pair(dataset_name, sample, *preds, *seconds)
+
+
+def score_pair(
+    dataset_name: str, sample, pred_a: np.ndarray, pred_b: np.ndarray, seconds_a: float = 0.0, seconds_b: float = 0.0
+) -> PairComparison:
+    """Both predictions of `sample` scored: metrics and the who-is-right map."""
+    metrics = [evaluate_pair(dataset_name, p, sample) for p in (pred_a, pred_b)]
+    has_gt, wrong_a = pixel_errors(dataset_name, pred_a, sample)
+    _, wrong_b = pixel_errors(dataset_name, pred_b, sample)
+    who = who_is_right(has_gt, wrong_a, wrong_b)
+    return PairComparison(str(sample.name), pred_a, pred_b, *metrics, who, seconds_a, seconds_b)
+
+
+class ComparisonTable:
+    """The per-pair table of compared pairs, added one at a time (their predictions are not kept).
+
+    A row: name, `a` and `b` (the primary metric), `difference` (b - a), the who-is-right shares
+    (percent of ground-truth pixels) and both methods' seconds. The summary: `metric`, `rule`,
+    `a` and `b` (the dataset summaries of both), `difference` (of the primary metric), `pairs`.
+    """
+
+    def __init__(self, dataset_name: str):
+        self.dataset_name = dataset_name
+        self.metric = PRIMARY_METRIC[metric_family(dataset_name)]
+        self._rows: list[dict] = []
+        self._scored: tuple[list[dict], list[dict]] = ([], [])
+
+    def add(self, c: PairComparison) -> dict:
+        key = self.metric
+        row = {
+            "name": c.name,
+            "a": c.metrics_a.get(key),
+            "b": c.metrics_b.get(key),
+            "difference": c.difference(key),
+            **class_shares(c.who),
+            "seconds_a": c.seconds_a,
+            "seconds_b": c.seconds_b,
+        }
+        self._rows.append(row)
+        if c.metrics_a.get(key) is not None:
+            self._scored[0].append(c.metrics_a)
+            self._scored[1].append(c.metrics_b)
+        return row
+
+    def rows(self) -> list[dict]:
+        """The rows sorted so the pairs where B got most worse come first; pairs without ground truth last."""
+        return sorted(self._rows, key=lambda r: (r["difference"] is None, -(r["difference"] or 0.0)))
+
+    def summary(self) -> dict:
+        summary_a, summary_b = (summarize(self.dataset_name, s) if s else {} for s in self._scored)
+        a, b = summary_a.get(self.metric), summary_b.get(self.metric)
+        return {
+            "metric": self.metric,
+            "rule": ERROR_RULES[metric_family(self.dataset_name)],
+            "a": summary_a,
+            "b": summary_b,
+            "difference": None if a is None or b is None else float(b) - float(a),
+            "pairs": len(self._rows),
+        }
+
+    def markdown(self, label_a: str = "A", label_b: str = "B") -> str:
+        """The sorted rows and the summary as a markdown table."""
+        s, key = self.summary(), self.metric
+        shares = ("only A right", "only B right", "both right", "neither right")
+        lines = [
+            f"**A = {label_a}, B = {label_b}**: {key} per pair, the pairs where B got worse first. "
+            f"Right or wrong per pixel: {s['rule']}; shares in % of ground-truth pixels.",
+            "",
+            f"| pair | A | B | B - A | {' | '.join(shares)} |",
+            "|---" * (4 + len(shares)) + "|",
+        ]
+        for r in self.rows():
+            cells = [r["a"], r["b"], r["difference"], *(r.get(k) for k in shares)]
+            lines.append(f"| {r['name']} | " + " | ".join(_fmt(v) for v in cells) + " |")
+        total = [s["a"].get(key), s["b"].get(key), s["difference"]]
+        lines.append("| **summary** | " + " | ".join(_fmt(v) for v in total) + " |" + " |" * len(shares))
+        return "\n".join(lines)
 
 
 def compare_dataset(
     dataset_name: str, dataset, method_a: Callable, method_b: Callable, progress: bool = True
 ) -> tuple[list[dict], dict]:
-    """Per-pair rows sorted so the pairs where B got most worse come first, and the summary.
-
-    A row: name, `a` and `b` (the primary metric), `difference` (b - a), the who-is-right shares
-    (percent of ground-truth pixels) and both methods' seconds. The summary: `metric`, `rule`,
-    `a` and `b` (the dataset summaries of both), `difference` (of the primary metric), `pairs`.
-    Pairs without ground truth sort last.
-    """
-    key = PRIMARY_METRIC[metric_family(dataset_name)]
+    """Per-pair rows sorted so the pairs where B got most worse come first, and the summary
+    (`ComparisonTable`)."""
     indices = range(len(dataset))
     if progress:
         from tqdm import tqdm
 
         indices = tqdm(indices, desc=f"compare {dataset_name}", unit="pair")
-    rows, scored_a, scored_b = [], [], []
+    table = ComparisonTable(dataset_name)
     for i in indices:
-        c = compare_pair(dataset_name, dataset[i], method_a, method_b)
-        rows.append(
-            {
-                "name": c.name,
-                "a": c.metrics_a.get(key),
-                "b": c.metrics_b.get(key),
-                "difference": c.difference(key),
-                **class_shares(c.who),
-                "seconds_a": c.seconds_a,
-                "seconds_b": c.seconds_b,
-            }
-        )
-        if c.metrics_a.get(key) is not None:
-            scored_a.append(c.metrics_a)
-            scored_b.append(c.metrics_b)
-    rows.sort(key=lambda r: (r["difference"] is None, -(r["difference"] or 0.0)))
-    summary_a = summarize(dataset_name, scored_a) if scored_a else {}
-    summary_b = summarize(dataset_name, scored_b) if scored_b else {}
-    a, b = summary_a.get(key), summary_b.get(key)
-    summary = {
-        "metric": key,
-        "rule": ERROR_RULES[metric_family(dataset_name)],
-        "a": summary_a,
-        "b": summary_b,
-        "difference": None if a is None or b is None else float(b) - float(a),
-        "pairs": len(rows),
-    }
-    return rows, summary
+        table.add(compare_pair(dataset_name, dataset[i], method_a, method_b))
+    return table.rows(), table.summary()
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.3f}"

@@ -12,11 +12,13 @@ from mscv_viz.comparison import (
     NO_GROUND_TRUTH,
     ONLY_A_RIGHT,
     ONLY_B_RIGHT,
+    ComparisonTable,
     MethodSpec,
     compare_dataset,
     parse_compare,
     parse_method_spec,
     pixel_errors,
+    score_pair,
     who_is_right,
 )
 from mscv_viz.datasets.sample import StereoSample
@@ -84,6 +86,17 @@ def test_pairs_where_b_got_worse_come_first():
     assert rows[-1]["only B right"] == pytest.approx(100.0) and rows[-1]["only A right"] == 0.0
     assert summary["metric"] == "d1_all" and summary["a"]["d1_all"] == pytest.approx(100.0)
     assert summary["difference"] == pytest.approx(summary["b"]["d1_all"] - 100.0)
+
+
+def test_the_table_as_markdown_puts_b_s_losses_first():
+    gt = np.full((4, 4), 50.0, np.float32)
+    table = ComparisonTable("kitti2015")
+    for name, b in (("same", 50.0), ("b-worse", 60.0)):
+        table.add(score_pair("kitti2015", _sample(gt, name), np.full((4, 4), 50.0, np.float32), np.full((4, 4), b)))
+    lines = table.markdown("old", "new").splitlines()
+    assert lines[0].startswith("**A = old, B = new**: d1_all per pair")
+    assert lines[4].startswith("| b-worse | 0.000 | 100.000 | 100.000 | 100.000 | 0.000 | 0.000 | 0.000 |")
+    assert lines[5].startswith("| same |") and lines[-1].startswith("| **summary** | 0.000 | 50.000 | 50.000 |")
 
 
 def test_method_specs(tmp_path):
