@@ -80,6 +80,13 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
     g = p.add_argument_group("method")
     flags.add_method_flag(g, VIEWER_METHODS, "whose stages to show: ")
     flags.add_model_flags(g)
+    g.add_argument(
+        "--compare",
+        default=None,
+        metavar="A,B",
+        help="two methods side by side instead of --method: names, weights names, checkpoint paths or "
+        "METHOD@WEIGHTS (docs/compare.md); B's cost curves at A's pixels",
+    )
     g = p.add_argument_group("diagnostics")
     g.add_argument(
         "--pixel",
@@ -270,6 +277,8 @@ def run_app(args) -> int:
     from mscv_viz.sinks.open3d_sink import CleanupOptions, export_cloud
     from mscv_viz.sinks.rerun_sink import RerunServer, RerunSink
 
+    if args.compare is not None:
+        return run_compare(args)
     options = viewer_options(args)
     inputs = Inputs(args)
     cleanup = CleanupOptions(voxel_m=args.voxel_size, outlier_neighbors=20 if args.remove_outliers else 0)
@@ -367,3 +376,105 @@ def run_app(args) -> int:
             rerun_server.stop()
     return 0
 
+def run_compare(args) -> int:
+    """`python app.py --compare A,B`: both methods on each selected pair (B's cost curves at A's
+    pixels), logged side by side with their comparison to the .rrd and, unless --no-serve, served
+    (Viser with a method switch). Over several pairs, the per-pair table is logged and printed."""
+    from dataclasses import replace
+
+    from mscv_viz.comparison import ComparisonTable, parse_compare, score_pair
+    from mscv_viz.diagnostics.comparison import compare_frames
+    from mscv_viz.sinks.compare import ComparisonRerunSink, method_names
+    from mscv_viz.sinks.rerun_sink import RerunServer
+
+    specs = parse_compare(args.compare)
+    for s in specs:
+        if s.method not in VIEWER_METHODS:
+            raise InputError(f"--compare {s.label}: app.py shows the stages of {', '.join(VIEWER_METHODS)} only")
+    if args.weights is not None:
+        raise InputError("--compare names each method's weights itself (METHOD@WEIGHTS): drop --weights")
+    for flag, value in (("--share", args.share), ("--ply", args.ply)):
+        if value is not None:
+            raise InputError(f"{flag} writes one method's scene: drop it or --compare")
+    labels = (specs[0].label, specs[1].label)
+    options = viewer_options(args)
+    inputs = Inputs(args)
+    multi = len(inputs.selected) > 1
+    stem = file_stem(inputs.dataset if multi else inputs.names[inputs.selected[0]])
+    rrd = args.rrd or args.outputs / f"{stem}-{'-vs-'.join(method_names(*labels))}.rrd"
+    if rrd.suffix != ".rrd":
+        raise InputError(f"--rrd {rrd}: a Rerun recording must end in .rrd")
+    pipelines = [Pipeline(replace(options, method=s.method, weights=s.weights)) for s in specs]
+    tables: dict[str, ComparisonTable] = {}
+
+    def compare(i: int):
+        sample = inputs.sample(i)
+        a = pipelines[0].run(sample, inputs.dataset)
+        pipelines[1].options = replace(options, method=specs[1].method, weights=specs[1].weights,
+                                       pixels=tuple((p.x, p.y) for p in a.curves) or options.pixels)  # fmt: skip
+        b = pipelines[1].run(sample, inputs.dataset)
+        b.curves = [replace(cb, kind=f"A's pixel: {ca.kind}") for ca, cb in zip(a.curves, b.curves)]
+        a.pair = b.pair = inputs.names[i]
+        shared = (min(a.disparity_range[0], b.disparity_range[0]), max(a.disparity_range[1], b.disparity_range[1]))
+        a.disparity_range = b.disparity_range = shared  # one colour scale for both methods' disparities
+        scored = score_pair(a.dataset, sample, a.prediction, b.prediction, a.timings["method"], b.timings["method"])
+        tables.setdefault(a.dataset, ComparisonTable(a.dataset)).add(scored)
+        return compare_frames(a, b, sample, *labels)
+
+    rerun_server = viser_sink = sink = None
+    try:
+        if not args.no_serve:
+            from mscv_viz.sinks.compare import ComparisonViserSink
+
+            rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
+            viser_sink = ComparisonViserSink(args.host, args.viser_port, inputs.names, labels=labels)
+            print(f"Rerun web viewer: {rerun_server.web_url}")
+            print(f"Viser 3D scene:   {viser_sink.url}")
+            print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))
+        grpc = rerun_server.grpc_url if rerun_server else None
+        sink = ComparisonRerunSink(rrd, grpc, labels=labels, dataset=multi, cloud_voxel_m=args.rerun_voxel)
+        logged: set[int] = set()
+        t0 = time.perf_counter()
+        iterator = inputs.selected
+        if multi:
+            from tqdm import tqdm
+
+            iterator = tqdm(inputs.selected, desc=f"{inputs.dataset} pairs, {' vs '.join(labels)}", unit="pair")
+        for i in iterator:
+            c = compare(i)
+            sink.log_comparison(i, c)
+            logged.add(i)
+            if viser_sink is not None and i == inputs.selected[0]:
+                viser_sink.show_comparison(c, i)
+            if not multi:
+                print(f"{c.a.pair}: A = {labels[0]}, B = {labels[1]}\n{c.metrics_markdown()}")
+        if multi:
+            table = next(iter(tables.values()))
+            sink.log_pairs(table.markdown(*labels))
+            print(table.markdown(*labels))
+        path = sink.finish_file()
+        size_mb = path.stat().st_size / 1e6
+        print(f"wrote {path} ({size_mb:.1f} MB): {len(inputs.selected)} pair(s) in {time.perf_counter() - t0:.1f} s")
+        if viser_sink is None:
+            return 0
+
+        def provider(i: int):  # the pair chosen in Viser's GUI, logged to Rerun once
+            c = compare(i)
+            if i not in logged:
+                sink.log_comparison(i, c)
+                logged.add(i)
+            return c
+
+        print("serving: Ctrl-C to stop")
+        viser_sink.serve_forever(provider)
+    except KeyboardInterrupt:
+        print("app: stopped")
+        return 0
+    finally:
+        if sink is not None:
+            sink.abort()
+        if viser_sink is not None:
+            viser_sink.stop()
+        if rerun_server is not None:
+            rerun_server.stop()
+    return 0

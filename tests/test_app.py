@@ -82,6 +82,32 @@ def test_all_pairs_of_a_dataset_on_the_frame_timeline(tmp_path, capsys):
     assert frames == {0, 1}
 
 
+def test_compare_over_a_dataset(tmp_path, capsys):
+    """--compare A,B --all: both methods under methods/<name>/, the comparison of each pair on the
+    timeline, and the per-pair table logged and printed."""
+    root = tmp_path / "kitti" / "training"
+    for folder in ("image_2", "image_3", "disp_occ_0"):
+        (root / folder).mkdir(parents=True)
+        for name in ("000000_10.png", "000001_10.png"):
+            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    rrd = tmp_path / "compare.rrd"
+    args = ["--dataset", "kitti2015", "--root", str(tmp_path / "kitti"), "--all", "--compare", "untrained,sgbm"]
+    assert app.main([*args, "--crop", "64x256", "--no-volumes", "--no-serve", "--rrd", str(rrd)]) == 0
+    out = capsys.readouterr().out
+    assert "A = untrained, B = sgbm" in out and "000000_10 |" in out and "000001_10 |" in out
+    frames: dict[str, set] = {}
+    for chunk in RrdReader(str(rrd)).stream():
+        path = str(chunk.entity_path)
+        rb = chunk.to_record_batch()
+        if "frame" in rb.schema.names:
+            frames.setdefault(path, set()).update(rb.column(rb.schema.get_field_index("frame")).to_pylist())
+        else:
+            frames.setdefault(path, set())
+    for path in ("/compare/who_is_right/classes", "/compare/scores/b_minus_a", "/methods/sgbm/disparity/prediction"):
+        assert frames[path] == {0, 1}, path
+    assert "/compare/pairs" in frames and "/methods/untrained/wta/census" in frames
+
+
 def write_png(path: Path, h: int, w: int) -> Path:
     cv2.imwrite(str(path), np.zeros((h, w, 3), np.uint8))
     return path
@@ -99,6 +125,11 @@ def write_png(path: Path, h: int, w: int) -> Path:
         ),
         (["--dataset", "kitti2015", "--root", "no/such/folder"], "no/such/folder"),
         (["--left", "L.png", "--right", "L.png", "--gt", "R.png"], "R.png"),
+        (["--compare", "mscvnet,nope"], "'nope' is neither a method"),
+        (["--compare", "sgbm"], "--compare takes two methods as A,B"),
+        (["--compare", "sgbm,sgbm"], "A and B are the same"),
+        (["--compare", "mscvnet-onnx,sgbm"], "app.py shows the stages of"),
+        (["--compare", "mscvnet,sgbm", "--weights", "untrained"], "drop --weights"),
     ],
 )
 def test_user_errors_exit_2_with_one_line(args, message, tmp_path, monkeypatch, capsys):

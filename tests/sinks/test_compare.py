@@ -1,0 +1,140 @@
+"""The comparison of two methods in Rerun (read back from the .rrd) and in Viser (the sink's state)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
+
+from mscv_viz.comparison import pixel_errors, who_is_right
+from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
+from mscv_viz.datasets.crop import crop_sample
+from mscv_viz.diagnostics.comparison import compare_frames
+from mscv_viz.pipeline import Pipeline, ViewerOptions
+from mscv_viz.sinks.compare import (
+    C,
+    ComparisonRerunSink,
+    ComparisonViserSink,
+    comparison_blueprint,
+    difference_colours,
+    method_names,
+)
+from mscv_viz.sinks.entities import ENTITIES as E
+from tests.sinks.test_rerun_sink import data_columns
+
+
+@pytest.fixture(scope="module")
+def sample():
+    return crop_sample(open_dataset("kitti2015", SAMPLE_ROOT)[0], 64, 256)
+
+
+@pytest.fixture(scope="module")
+def frames(sample):
+    a = Pipeline(ViewerOptions(weights="untrained", num_pixels=2)).run(sample, "kitti2015")
+    pixels = tuple((p.x, p.y) for p in a.curves)
+    b = Pipeline(ViewerOptions(method="sgbm", pixels=pixels)).run(sample, "kitti2015")
+    return a, b
+
+
+@pytest.fixture(scope="module")
+def comparison(frames, sample):
+    return compare_frames(*frames, sample, "untrained", "sgbm")
+
+
+@pytest.fixture(scope="module")
+def rrd(comparison, tmp_path_factory):
+    path = tmp_path_factory.mktemp("compare") / "compare.rrd"
+    sink = ComparisonRerunSink(path, labels=("untrained", "sgbm"), recording_id="test")
+    sink.log_comparison(0, comparison)
+    assert sink.finish_file() == path
+    return path
+
+
+def test_method_names_are_entity_path_parts_and_distinct():
+    assert method_names("mscvnet", "checkpoints/real-mix/last.pt") == ("mscvnet", "checkpoints-real-mix-last-pt")
+    assert method_names("a.pt", "a-pt") == ("A-a-pt", "B-a-pt")
+
+
+def test_both_methods_and_the_comparison_come_back(rrd, frames):
+    paths = {str(p).strip("/") for p in RrdReader(str(rrd)).store().schema().entity_paths()}
+    for name in ("untrained", "sgbm"):
+        stages = [E.prediction, E.error_map, E.cloud_prediction, E.left, E.metrics_table, f"{E.curves(1)}/about"]
+        assert {C.method(name, p) for p in stages} <= paths
+    assert C.method("untrained", E.wta("census")) in paths and C.method("sgbm", E.wta("sgm_s2")) in paths
+    assert {C.difference, C.error_difference, C.who, C.who_classes, C.metrics, C.scores} <= paths
+    assert not {E.prediction, E.left} & paths  # nothing at the root: every stage is under its method
+    assert len(RrdReader(str(rrd)).blueprints()) == 1
+
+
+def test_the_who_is_right_map_is_that_of_the_two_predictions(rrd, frames, sample):
+    cols = data_columns(rrd)
+    seg = cols[("/" + C.who_classes, "SegmentationImage:buffer")][0].as_py()[0]
+    logged = np.asarray(seg, np.uint8).reshape(sample.shape)
+    has_gt, wrong_a = pixel_errors("kitti2015", frames[0].prediction, sample)
+    _, wrong_b = pixel_errors("kitti2015", frames[1].prediction, sample)
+    np.testing.assert_array_equal(logged, who_is_right(has_gt, wrong_a, wrong_b))
+    assert len(np.unique(logged)) >= 3  # a real mixture, not one class
+
+
+def test_difference_maps_metrics_and_curves_come_back(rrd, comparison, frames):
+    cols = data_columns(rrd)
+    rgb = comparison.difference_rgb()
+    img = cols[("/" + C.difference, "Image:buffer")][0].as_py()[0]
+    np.testing.assert_array_equal(np.asarray(img, np.uint8).reshape(rgb.shape), rgb)
+    text = cols[("/" + C.metrics, "TextDocument:text")][0].as_py()[0]
+    a, b = frames[0].metrics["d1_all"], frames[1].metrics["d1_all"]
+    assert f"| d1_all | {a:.3f} | {b:.3f} | {b - a:+.3f} |" in text and "Who is right" in text
+    scores = cols[("/" + C.scores, "b_minus_a_d1_all")][0].as_py()
+    assert scores == pytest.approx([b - a], abs=1e-4)
+    for name in ("untrained", "sgbm"):  # the cost curves of both at A's pixels
+        about = cols[("/" + C.method(name, f"{E.curves(0)}/about"), "TextDocument:text")][0].as_py()[0]
+        assert frames[0].curves[0].label in about
+
+
+def test_blueprint_tabs(comparison, frames, sample):
+    tabs = comparison_blueprint(comparison, ("untrained", "sgbm"), dataset=True).root_container
+    assert isinstance(tabs, rrb.Tabs)
+    assert [t.name for t in tabs.contents] == ["Compare", "3D", "Cost curves", "Pairs", "A (untrained)", "B (sgbm)"]
+    both_networks = compare_frames(frames[0], frames[0], sample, "x", "y")
+    names = [t.name for t in comparison_blueprint(both_networks, ("x", "y")).root_container.contents]
+    assert names[:3] == ["Compare", "3D", "Winner-take-all"]
+
+
+def test_the_method_switch_changes_the_drawn_cloud(comparison, frames):
+    a, b = frames
+    sink = ComparisonViserSink(port=0, labels=("untrained", "sgbm"))
+    try:
+        sink.show_comparison(comparison, 0)
+        keep = a.cloud.depth <= a.max_depth_m
+        np.testing.assert_array_equal(sink.cloud_handle.points, a.cloud.xyz[keep])
+        assert "d1_all" in sink.gui_compare.content and "A: untrained" in sink.gui_status.content
+        sink.gui_method.value = "B: sgbm"  # the callback only records the choice
+        np.testing.assert_array_equal(sink.cloud_handle.points, a.cloud.xyz[keep])
+        assert sink.apply()
+        keep = b.cloud.depth <= sink.state.max_depth
+        np.testing.assert_array_equal(sink.cloud_handle.points, b.cloud.xyz[keep])
+        assert "B: sgbm" in sink.gui_status.content
+
+        assert "difference" in sink.gui_color.options
+        sink.gui_color.value = "difference"
+        assert sink.apply()
+        rgb, key, label = difference_colours(comparison, b)
+        np.testing.assert_array_equal(sink.cloud_handle.colors, b.cloud.colored_by(rgb)[keep])
+        assert sink.gui_difference_key.visible and sink.gui_difference_key.label == label
+        assert "|e_B| - |e_A|" in label
+        sink.gui_method.value = "A: untrained"  # the colouring stays: A's cloud in the same difference colours
+        assert sink.apply()
+        keep = a.cloud.depth <= sink.state.max_depth
+        np.testing.assert_array_equal(sink.cloud_handle.colors, a.cloud.colored_by(rgb)[keep])
+    finally:
+        sink.stop()
+
+
+def test_without_ground_truth_the_difference_is_of_disparities(frames, sample):
+    bare = replace(sample, disparity=None, disparity_noc=None)
+    a, b = (replace(f, ground_truth=None) for f in frames)
+    c = compare_frames(a, b, bare, "untrained", "sgbm")
+    rgb, _, label = difference_colours(c, b)
+    np.testing.assert_array_equal(rgb, c.difference_rgb()[: sample.shape[0]])
+    assert label.startswith("B - A disparity")
