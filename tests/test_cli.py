@@ -12,8 +12,9 @@ import torch
 from mscv_viz.cli import main
 from mscv_viz.io.disparity import read_disparity
 from mscv_viz.io.kitti_png import read_kitti_disparity, write_kitti_disparity
-from mscv_viz.ops.census import census_transform, popcount24
 from mscv_viz.ops.discontinuity import discontinuity_mask
+
+from .reference import census_transform, popcount24
 
 SAMPLE = Path(__file__).resolve().parents[1] / "mscv_viz" / "samples" / "kitti2015" / "training"
 
