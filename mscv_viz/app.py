@@ -113,7 +113,15 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         help="discontinuity mask threshold eps, px (default 1, the paper's; Viser has a slider)",
     )
     g.add_argument(
-        "--max-depth", type=float, default=80.0, help="clip point clouds at this depth, m (default 80)"
+        "--max-depth",
+        type=float,
+        default=None,
+        help="clip point clouds at this depth, m (default: fitted, the 98th percentile of the scene's depths)",
+    )
+    g.add_argument(
+        "--keep-sky",
+        action="store_true",
+        help="keep the sky in the point clouds (default: textureless pixels connected to the top are left out)",
     )
     g.add_argument(
         "--cloud-filled",
@@ -127,16 +135,24 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
     )
     g = p.add_argument_group("outputs")
     g.add_argument(
+        "--outputs",
+        type=Path,
+        default=Path("outputs"),
+        metavar="DIR",
+        help="folder of the default outputs: the .rrd and the PLY files Viser's 'save PLY' writes (default outputs/)",
+    )
+    g.add_argument(
         "--rrd",
         type=Path,
         default=None,
-        help="Rerun recording to write (default outputs/<pair>.rrd; with --all outputs/<dataset>.rrd)",
+        help="Rerun recording to write (default DIR/<pair>.rrd; with --all DIR/<dataset>.rrd)",
     )
     g.add_argument(
         "--ply",
         type=Path,
         default=None,
-        help="also write the predicted cloud as PLY here (with --all: a folder, one <pair>.ply each)",
+        help="also write the predicted cloud as PLY here, Y up (docs/viewer.md; with --all: a folder, one "
+        "<pair>.ply each)",
     )
     g.add_argument("--voxel-size", type=float, default=0.0, help="voxel down-sampling of the PLY, m (0: off)")
     g.add_argument(
@@ -147,8 +163,8 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
     g.add_argument(
         "--rerun-voxel",
         type=float,
-        default=0.05,
-        help="voxel size of the clouds in the .rrd, m (default 0.05; 0 = every point)",
+        default=None,
+        help="voxel size of the clouds in the .rrd, m (default: fitted to the scene's point spacing; 0 = every point)",
     )
     g.add_argument(
         "--share",
@@ -181,7 +197,7 @@ def viewer_options(args) -> ViewerOptions:
         raise InputError(f"--worst {args.worst}: must be at least 1")
     if args.mask_eps <= 0:
         raise InputError(f"--mask-eps {args.mask_eps}: must be positive")
-    if args.max_depth <= 0:
+    if args.max_depth is not None and args.max_depth <= 0:
         raise InputError(f"--max-depth {args.max_depth}: must be positive")
     return ViewerOptions(
         method=args.method,
@@ -191,6 +207,7 @@ def viewer_options(args) -> ViewerOptions:
         pixels=tuple(args.pixel),
         num_pixels=args.worst,
         max_depth_m=args.max_depth,
+        drop_sky=not args.keep_sky,
         cloud_filled=args.cloud_filled,
         log_volumes=not args.no_volumes,
         mask_row=args.mask_row,
@@ -284,7 +301,7 @@ def run_app(args) -> int:
     cleanup = CleanupOptions(voxel_m=args.voxel_size, outlier_neighbors=20 if args.remove_outliers else 0)
     multi = len(inputs.selected) > 1
     first_name = inputs.names[inputs.selected[0]]
-    rrd = args.rrd or Path("outputs") / (
+    rrd = args.rrd or args.outputs / (
         f"{file_stem(inputs.dataset)}.rrd" if multi else f"{file_stem(first_name)}.rrd"
     )
     if rrd.suffix != ".rrd":
@@ -294,7 +311,7 @@ def run_app(args) -> int:
 
     def ply_path(frame: FrameDiagnostics) -> Path:
         if args.ply is None:
-            return Path("outputs") / f"{file_stem(frame.pair)}.ply"
+            return args.outputs / f"{file_stem(frame.pair)}.ply"
         return args.ply / f"{file_stem(frame.pair)}.ply" if multi else args.ply
 
     pipeline = Pipeline(options)
@@ -375,6 +392,7 @@ def run_app(args) -> int:
         if rerun_server is not None:
             rerun_server.stop()
     return 0
+
 
 def run_compare(args) -> int:
     """`python app.py --compare A,B`: both methods on each selected pair (B's cost curves at A's

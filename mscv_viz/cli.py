@@ -68,7 +68,20 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="output by suffix: .pfm or .npy (float32 pixels), .png (KITTI uint16, d * 256)",
     )
-    p.add_argument("--color", type=Path, default=None, help="also write a colour-mapped disparity PNG here")
+    p.add_argument(
+        "--color",
+        type=Path,
+        default=None,
+        help="also write a colour-mapped disparity PNG here (turbo, with a colour bar under the image)",
+    )
+    p.add_argument(
+        "--color-range",
+        type=_color_range,
+        default=None,
+        metavar="LO,HI",
+        help="disparity range of --color's colours, px, e.g. 0,96: the same colour means the same disparity in "
+        "every image (default: 0 to this image's 99.5th percentile)",
+    )
     p.add_argument(
         "--holes",
         action="store_true",
@@ -270,14 +283,25 @@ def _field_comments(cls) -> dict[str, str]:
     return out
 
 
-def _write_color(path: Path, disparity: np.ndarray) -> None:
-    from mscv_viz.diagnostics.colors import colorize_disparity
+def _color_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LO,HI in pixels such as 0,96") from None
+    if not hi > lo:
+        raise argparse.ArgumentTypeError(f"{text!r}: HI must be larger than LO")
+    return lo, hi
+
+
+def _write_color(path: Path, disparity: np.ndarray, value_range: tuple[float, float] | None = None) -> None:
+    from mscv_viz.diagnostics.colors import color_bar, colorize_disparity, with_color_bar
     from mscv_viz.io.images import write_png
 
-    finite = disparity[np.isfinite(disparity)]
-    write_png(
-        path, colorize_disparity(disparity, 0, float(np.percentile(finite, 99.5)) if finite.size else 192.0)
-    )
+    if value_range is None:
+        finite = disparity[np.isfinite(disparity)]
+        value_range = (0.0, float(np.percentile(finite, 99.5)) if finite.size else 192.0)
+    image = colorize_disparity(disparity, *value_range)
+    write_png(path, with_color_bar(image, color_bar(image.shape[1], *value_range, "turbo", "disparity (px)")))
 
 
 def cmd_predict(args) -> int:
@@ -297,7 +321,7 @@ def cmd_predict(args) -> int:
     write_disparity(args.output, disparity)
     log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)
     if args.color:
-        _write_color(args.color, disparity)
+        _write_color(args.color, disparity, args.color_range)
         log.info("wrote %s", args.color)
     return 0
 

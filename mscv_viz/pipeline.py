@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mscv_viz.datasets.calibration import default_calibration
 from mscv_viz.datasets.sample import Calibration, StereoSample
 from mscv_viz.diagnostics.colors import kitti_error_map, pca_rgb
 from mscv_viz.diagnostics.cost_curves import PixelCurves, pick_pixels, pixel_cost_curves
@@ -28,7 +29,7 @@ from mscv_viz.diagnostics.frame import (
     usable_ground_truth,
 )
 from mscv_viz.diagnostics.mask import MaskDebug, mask_debug
-from mscv_viz.diagnostics.pointcloud import PointCloud, disparity_to_points
+from mscv_viz.diagnostics.pointcloud import PointCloud, disparity_to_points, scene_cloud
 from mscv_viz.diagnostics.volumes import (
     Volume,
     epipolar_figure,
@@ -57,7 +58,8 @@ class ViewerOptions:
     precision: str = "auto"  # MSCVNet arithmetic: auto, bf16 or fp32
     pixels: tuple[tuple[int, int], ...] = ()  # cost-curve pixels (x, y); empty = the worst errors
     num_pixels: int = 3  # how many worst-error pixels when `pixels` is empty
-    max_depth_m: float = 80.0  # point clouds drop points farther than this
+    max_depth_m: float | None = None  # point clouds drop points farther; None: fitted (pointcloud.scene_cloud)
+    drop_sky: bool = True  # the scene leaves out textureless pixels connected to the top (sky)
     cloud_filled: bool = False  # also reproject pixels MSCVNet's left-right check filled (guesses)
     log_volumes: bool = True  # keep (quantised) volumes for the sinks; False saves ~45 MB per KITTI pair
     loss_lambda: float = 0.5  # the loss weight map shows 1 - lambda * mask
@@ -108,6 +110,10 @@ class CloudFields:
 
     cloud: PointCloud
     cloud_ground_truth: PointCloud | None
+    cloud_dropped: dict[str, int]
+    max_depth_m: float
+    point_size_m: float
+    voxel_m: float
 
 
 @contextmanager
@@ -140,7 +146,7 @@ class Pipeline:
         family = dataset if dataset in METRIC_FAMILIES or dataset.startswith("middlebury") else "pairs"
         with _timed(timings, "method"):
             self.check_pixels(sample.shape)
-            calib, calib_warning = self.calibration(sample)
+            calib, calib_warning = self.calibration(sample, dataset)
             method = self.run_method(sample)
         timings["method"] -= method.views_s
         timings["views"] = method.views_s
@@ -168,7 +174,6 @@ class Pipeline:
             **vars(clouds),
             loss_lambda=opt.loss_lambda,
             mask_eps=opt.mask_eps,
-            max_depth_m=opt.max_depth_m,
             timings=timings,
         )
 
@@ -179,13 +184,13 @@ class Pipeline:
             if not (0 <= x < W and 0 <= y < H):
                 raise InputError(f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})")
 
-    def calibration(self, sample: StereoSample) -> tuple[Calibration, str | None]:
-        """calib, calib_warning: the sample's camera, else a stated default one and why."""
+    def calibration(self, sample: StereoSample, dataset: str = "pairs") -> tuple[Calibration, str | None]:
+        """calib, calib_warning: the sample's camera, else the dataset's typical one and why."""
         if sample.calib is not None:
             return sample.calib, None
         H, W = sample.shape
-        calib = Calibration.default(W, H)
-        warning = f"{sample.name} has no calibration: using the {calib.source}"
+        calib = default_calibration(dataset, W, H)
+        warning = f"{sample.name} has no calibration: using the {calib.source} (give --calib for exact depth)"
         log.warning(warning)
         return calib, warning
 
@@ -281,12 +286,18 @@ class Pipeline:
     def cloud_fields(
         self, sample: StereoSample, calib: Calibration, method: MethodResult, gt: np.ndarray | None
     ) -> CloudFields:
-        """cloud (the prediction reprojected), cloud_ground_truth."""
+        """cloud (the prediction reprojected, sky, low-confidence and far points dropped),
+        cloud_ground_truth, cloud_dropped (counts), the fitted max_depth_m, point_size_m, voxel_m."""
         opt = self.options
         # The filled pixels are extrapolations (occlusions, the left border, sky): streaks in 3-D.
-        reprojected = method.prediction
-        if method.inconsistent is not None and not opt.cloud_filled:
-            reprojected = np.where(method.inconsistent, np.nan, method.prediction)
-        cloud = disparity_to_points(reprojected, calib, sample.left, opt.max_depth_m)
-        cloud_gt = disparity_to_points(gt, calib, sample.left, opt.max_depth_m) if gt is not None else None
-        return CloudFields(cloud=cloud, cloud_ground_truth=cloud_gt)
+        low = method.inconsistent if not opt.cloud_filled else None
+        scene = scene_cloud(method.prediction, calib, sample.left, low, opt.max_depth_m, opt.drop_sky)
+        cloud_gt = disparity_to_points(gt, calib, sample.left, scene.max_depth_m) if gt is not None else None
+        return CloudFields(
+            cloud=scene.cloud,
+            cloud_ground_truth=cloud_gt,
+            cloud_dropped=scene.dropped,
+            max_depth_m=scene.max_depth_m,
+            point_size_m=scene.point_size_m,
+            voxel_m=scene.voxel_m,
+        )

@@ -155,6 +155,16 @@ def test_debug_shows_the_traceback(tmp_path):
     from mscv_viz.errors import InputError
 
     with pytest.raises(InputError, match="file not found"):
-        app.main(
-            ["--left", str(tmp_path / "a.png"), "--right", str(tmp_path / "b.png"), "--no-serve", "--debug"]
-        )
+        app.main(["--left", str(tmp_path / "a.png"), "--right", str(tmp_path / "b.png"), "--no-serve", "--debug"])
+
+
+def test_ply_is_y_up(tmp_path):
+    from mscv_viz.diagnostics.pointcloud import PointCloud
+    from mscv_viz.sinks.open3d_sink import _open3d, export_cloud
+
+    cloud = PointCloud(
+        np.array([[1.0, 2.0, 10.0]], np.float32), np.zeros((1, 3), np.uint8), np.zeros(1, np.int64), (1, 1)
+    )
+    path, n = export_cloud(tmp_path / "c.ply", cloud)
+    xyz = np.asarray(_open3d().io.read_point_cloud(str(path)).points)
+    np.testing.assert_allclose(xyz, [[1.0, -2.0, -10.0]])  # camera RDF -> x right, y up, z towards the viewer

@@ -43,7 +43,20 @@ def test_predict_every_output_format(small_pair, tmp_path, capsys):
         d = read_disparity(out)
         assert d.shape == (128, 320) and np.isfinite(d).all()
     colour = cv2.imread(str(tmp_path / "c.png"))
-    assert colour.shape == (128, 320, 3) and colour.std() > 0
+    assert colour.shape == (128 + 44, 320, 3) and colour.std() > 0  # the image and its colour bar
+
+
+def test_predict_color_with_a_fixed_range(small_pair, tmp_path):
+    # The same disparity gets the same colour whichever method and image: SGBM and MSCVNet at 0..96.
+    paths = {}
+    for method in ("sgbm", "mscvnet"):
+        paths[method] = tmp_path / f"{method}.png"
+        args = ["predict", *_pair_args(small_pair), "--output", str(tmp_path / f"{method}.npy"), "--method", method]
+        assert main(args + ["--color", str(paths[method]), "--color-range", "0,96"]) == 0
+    bars = [cv2.imread(str(p))[128:] for p in paths.values()]
+    np.testing.assert_array_equal(bars[0], bars[1])  # one key for both
+    with pytest.raises(SystemExit):
+        main(["predict", *_pair_args(small_pair), "--output", str(tmp_path / "x.npy"), "--color-range", "9,3"])
 
 
 def test_predict_holes_leaves_the_left_right_check_failures_empty(small_pair, tmp_path):

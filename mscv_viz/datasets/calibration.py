@@ -74,9 +74,7 @@ def read_kitti_cam_to_cam(path: str | os.PathLike) -> Calibration:
     """KITTI 2015 `calib_cam_to_cam/XXXXXX.txt`, from P_rect_02 (left) and P_rect_03 (right)."""
     path = Path(path)
     fields = _fields(path, ":")
-    return _from_projections(
-        path, _numbers(path, fields, "P_rect_02", 12), _numbers(path, fields, "P_rect_03", 12)
-    )
+    return _from_projections(path, _numbers(path, fields, "P_rect_02", 12), _numbers(path, fields, "P_rect_03", 12))
 
 
 def read_kitti2012_calib(path: str | os.PathLike) -> Calibration:
@@ -150,3 +148,57 @@ def read_calib(path: str | os.PathLike) -> Calibration:
     if "P2:" in text:
         return read_kitti2012_calib(path)
     raise InputError(f"{path}: not a KITTI or Middlebury calibration file (no P_rect_02, P2 or cam0 entry)")
+
+
+# Typical rectified cameras of each dataset, for pairs that come without a calibration file:
+# (focal / image width, baseline, doffs / image width, metric?, what it is).
+_DEFAULT_CAMERAS = {
+    "kitti": (
+        721.5377 / 1242,
+        0.54,
+        0.0,
+        True,
+        "KITTI's rectified colour camera (f 721.5 px at 1242 wide, baseline 0.54 m)",
+    ),
+    "middlebury": (
+        1.40,
+        0.18,
+        0.07,
+        True,
+        "a typical Middlebury 2014 camera (f = 1.4 x width, baseline 0.18 m, doffs = 0.07 x width): depth approximate",
+    ),
+    "sceneflow": (1050.0 / 960, 1.0, 0.0, False, "Scene Flow's camera (f 1050 px at 960 wide, baseline 1 scene unit)"),
+    "generic": (1.0, 0.54, 0.0, False, "a generic camera (f = image width, baseline 0.54 m): depth is not metric"),
+}
+
+
+def guess_camera(dataset: str, width: int, height: int) -> str:
+    """Which default camera fits: from the dataset's name, else (single pairs) from the image size."""
+    name = dataset.lower()
+    if name.startswith("kitti"):
+        return "kitti"
+    if name.startswith("middlebury"):
+        return "middlebury"
+    if name in ("sceneflow", "flyingthings3d", "monkaa", "driving"):
+        return "sceneflow"
+    if 1200 <= width <= 1250 and 360 <= height <= 380:
+        return "kitti"
+    if (width, height) == (960, 540):
+        return "sceneflow"
+    return "generic"
+
+
+def default_calibration(dataset: str, width: int, height: int) -> Calibration:
+    """A stated default camera for a pair without calibration, chosen by `guess_camera`; its
+    `source` says which and that it is a default."""
+    kind = guess_camera(dataset, width, height)
+    focal, baseline, doffs, metric, what = _DEFAULT_CAMERAS[kind]
+    return Calibration(
+        focal_px=focal * width,
+        cx_px=(width - 1) / 2.0,
+        cy_px=(height - 1) / 2.0,
+        baseline_m=baseline,
+        doffs_px=doffs * width,
+        is_metric=metric,
+        source=f"default: {what}",
+    )

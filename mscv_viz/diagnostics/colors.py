@@ -6,6 +6,8 @@ explicit arguments, so two images coloured with the same range are comparable.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -87,9 +89,7 @@ def kitti_error_map(pred: np.ndarray, gt_all: np.ndarray, gt_noc: np.ndarray | N
     has_gt = np.isfinite(gt_all) & (gt_all > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         n = np.minimum(err / 3.0, 20.0 * err / np.abs(gt_all))
-    colour = KITTI_ERROR_COLORS[
-        np.clip(np.searchsorted(KITTI_ERROR_BINS, np.nan_to_num(n), side="right") - 1, 0, 9)
-    ]
+    colour = KITTI_ERROR_COLORS[np.clip(np.searchsorted(KITTI_ERROR_BINS, np.nan_to_num(n), side="right") - 1, 0, 9)]
     if gt_noc is not None:
         occluded = has_gt & ~(np.isfinite(gt_noc) & (gt_noc > 0))
         colour[occluded] = colour[occluded] // 2
@@ -136,3 +136,65 @@ def pca_rgb(features: np.ndarray) -> np.ndarray:
     return out.reshape(H, W, 3)
 
 
+# --- Legends: drawn into images, so Rerun, Viser and saved PNGs show the same key ---------------
+
+GROUND_TRUTH_TINT = (0, 220, 255)  # the ground-truth cloud is its image colours blended towards cyan
+
+
+def tint(rgb: np.ndarray, colour: tuple[int, int, int] = GROUND_TRUTH_TINT, amount: float = 0.6) -> np.ndarray:
+    """(N, 3) or (H, W, 3) uint8 colours blended `amount` of the way towards `colour`."""
+    out = (1.0 - amount) * rgb.astype(np.float32) + amount * np.asarray(colour, np.float32)
+    return np.round(out).clip(0, 255).astype(np.uint8)
+
+
+def _text(img: np.ndarray, text: str, x: int, y: int, scale: float = 0.4) -> None:
+    cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (230, 230, 230), 1, cv2.LINE_AA)
+
+
+def color_bar(
+    width: int, vmin: float, vmax: float, colormap: str = "turbo", label: str = "disparity (px)", height: int = 44
+) -> np.ndarray:
+    """(height, width, 3) uint8 key of a colour map: the ramp over [vmin, vmax] with about six
+    labelled ticks and `label` on the left, on a dark background."""
+    img = np.full((height, width, 3), 24, np.uint8)
+    text_w = 8 * len(label) + 12
+    x0, x1 = min(text_w, width // 3), width - 24
+    ramp = np.linspace(vmin, vmax, max(x1 - x0, 2))[None, :].repeat(14, 0)
+    img[6:20, x0 : x0 + ramp.shape[1]] = scalar_to_rgb(ramp, vmin, vmax, colormap)
+    _text(img, label, 4, 18)
+    span = vmax - vmin
+    step = nice_step(span / 6) if span > 0 else 1.0
+    t = math.ceil(vmin / step) * step
+    while t <= vmax + 1e-9:
+        x = x0 + int(round((t - vmin) / span * (ramp.shape[1] - 1))) if span > 0 else x0
+        img[20:25, x] = 230
+        _text(img, f"{t:g}", max(0, x - 8), 38)
+        t += step
+    return img
+
+
+def nice_step(raw: float) -> float:
+    """1, 2 or 5 times a power of ten, at least `raw`."""
+    power = 10 ** math.floor(math.log10(raw))
+    return next(m * power for m in (1, 2, 5, 10) if m * power >= raw)
+
+
+def error_legend(width: int, height: int = 44) -> np.ndarray:
+    """(height, width, 3) uint8 key of `kitti_error_map`: its ten colours with the bins of the
+    normalised error n = min(|e| / 3 px, 20 |e| / d) (1 = the D1 outlier threshold)."""
+    img = np.full((height, width, 3), 24, np.uint8)
+    _text(img, "error n", 4, 18)
+    x0 = 70
+    cell = max(8, (width - x0 - 8) // len(KITTI_ERROR_COLORS))
+    for i, c in enumerate(KITTI_ERROR_COLORS):
+        img[6:20, x0 + i * cell : x0 + (i + 1) * cell - 1] = c
+        if i % 2 == 0 or cell > 40:
+            _text(img, f"{KITTI_ERROR_BINS[i]:g}", x0 + i * cell, 38, 0.35)
+    return img
+
+
+def with_color_bar(image: np.ndarray, bar: np.ndarray) -> np.ndarray:
+    """`image` with `bar` (same width, or resized to it) stacked below."""
+    if bar.shape[1] != image.shape[1]:
+        bar = cv2.resize(bar, (image.shape[1], bar.shape[0]), interpolation=cv2.INTER_AREA)
+    return np.concatenate([image, bar], axis=0)

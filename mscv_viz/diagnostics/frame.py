@@ -62,7 +62,7 @@ class FrameDiagnostics:
     cloud: PointCloud
     cloud_ground_truth: PointCloud | None
     curves: list[PixelCurves]
-    max_depth_m: float
+    max_depth_m: float  # the clouds' depth limit (fitted to the scene unless one was given)
     timings: dict[str, float] = field(default_factory=dict)
     # (H, W) bool: pixels that failed the model's left-right check and were filled (None: no check)
     inconsistent: np.ndarray | None = None
@@ -71,6 +71,9 @@ class FrameDiagnostics:
     pair: str = ""  # the pair's name in its dataset (file names of its outputs); default: `name`
     mask_debug: MaskDebug | None = None  # the mask debugger's loss, classes, statistics, row profile
     mask_eps: float = 1.0  # threshold the mask was computed with, pixels
+    cloud_dropped: dict[str, int] = field(default_factory=dict)  # reason -> points left out of `cloud`
+    point_size_m: float = 0.04  # Viser point size fitted to the scene (the median depth's pixel footprint x 2)
+    voxel_m: float = 0.05  # down-sampling cube fitted the same way (the .rrd's clouds)
 
     def __post_init__(self) -> None:
         self.pair = self.pair or self.name
@@ -120,6 +123,11 @@ class FrameDiagnostics:
             lines.append(f"- **warning: {self.calib_warning}**")
         lines.append(f"- point clouds clipped at {self.max_depth_m:g} {'m' if c.is_metric else 'units'} depth")
         return "\n".join(lines)
+
+    def scene_summary(self) -> str:
+        """What the cloud shows and what it leaves out, in one line."""
+        parts = ", ".join(f"{n} {reason}" for reason, n in self.cloud_dropped.items() if n)
+        return f"{len(self.cloud)} points shown; dropped: {parts or 'none'}"
 
     def metrics_markdown(self) -> str:
         rows = ["| metric | value |", "|---|---|"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from mscv_viz.datasets.sample import Calibration
@@ -84,9 +85,7 @@ def disparity_to_points(
         keep &= grid
     v, u = np.nonzero(keep)
     z = depth[v, u].astype(np.float64)
-    xyz = np.stack(
-        [(u - calib.cx_px) * z / calib.focal_px, (v - calib.cy_px) * z / calib.focal_px, z], axis=1
-    )
+    xyz = np.stack([(u - calib.cx_px) * z / calib.focal_px, (v - calib.cy_px) * z / calib.focal_px, z], axis=1)
     index = v.astype(np.int64) * W + u
     rgb = image.reshape(-1, 3)[index] if image is not None else np.full((len(index), 3), 160, np.uint8)
     return PointCloud(xyz.astype(np.float32), np.ascontiguousarray(rgb, dtype=np.uint8), index, (H, W))
@@ -117,3 +116,87 @@ def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
     first = np.ones(n, dtype=bool)
     np.not_equal(voxel[1:], voxel[:-1], out=first[1:])
     return cloud.subset(np.sort(packed[first] % n))
+
+
+# --- The stakeholder scene: what is dropped, and sizes fitted to the scene ---------------------
+
+
+def sky_mask(
+    image: np.ndarray, max_std: float = 3.0, window: int = 9, max_row_share: float = 0.6, min_grey: float = 140.0
+) -> np.ndarray:
+    """(H, W) bool guess at the sky: bright (grey above `min_grey`, or blue above red) textureless
+    pixels (grey standard deviation below `max_std` over a `window` square) connected to the top
+    row, within the top `max_row_share` of the image. Stereo has nothing to match there, so its
+    disparities are guesses that make streaks; a grey road is darker and not connected to the top."""
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    mean = cv2.boxFilter(grey, -1, (window, window))
+    var = cv2.boxFilter(grey * grey, -1, (window, window)) - mean * mean
+    rgb = image.astype(np.int16)
+    skyish = (grey > min_grey) | ((rgb[..., 2] > rgb[..., 0] + 10) & (rgb[..., 2] > 100))
+    smooth = ((np.sqrt(np.maximum(var, 0.0)) < max_std) & skyish).astype(np.uint8)
+    H = smooth.shape[0]
+    smooth[int(np.ceil(max_row_share * H)) :] = 0
+    _, labels = cv2.connectedComponents(smooth, connectivity=4)
+    top = np.unique(labels[0][smooth[0] > 0])
+    return np.isin(labels, top) & (smooth > 0)
+
+
+@dataclass(frozen=True)
+class SceneCloud:
+    """The reprojected prediction as the 3-D scene shows it, and what was left out of it."""
+
+    cloud: PointCloud
+    dropped: dict[str, int]  # reason -> points: "no disparity", "low confidence", "sky", "far"
+    max_depth_m: float  # depth limit used (fitted unless one was given)
+    point_size_m: float  # a point's side that closes the gaps at the median depth
+    voxel_m: float  # down-sampling cube fitted the same way (the .rrd's clouds)
+
+    def summary(self, unit: str = "m") -> str:
+        parts = ", ".join(f"{n} {reason}" for reason, n in self.dropped.items() if n)
+        return f"{len(self.cloud)} points shown; dropped: {parts or 'none'} (depth limit {self.max_depth_m:.3g} {unit})"
+
+
+def _nice(x: float) -> float:
+    """x rounded to 1, 2 or 5 times a power of ten."""
+    if not np.isfinite(x) or x <= 0:
+        return 0.01
+    power = 10.0 ** np.floor(np.log10(x))
+    return float(min((1, 2, 5, 10), key=lambda m: abs(np.log(m * power / x))) * power)
+
+
+def scene_cloud(
+    disparity: np.ndarray,
+    calib: Calibration,
+    image: np.ndarray,
+    low_confidence: np.ndarray | None = None,
+    max_depth_m: float | None = None,
+    drop_sky: bool = True,
+    far_percentile: float = 98.0,
+    min_disparity_px: float = 8.0,
+) -> SceneCloud:
+    """The prediction's cloud with the sky, low-confidence pixels (`low_confidence` (H, W) bool:
+    MSCVNet's filled pixels) and far points dropped, each counted. The depth limit is
+    `max_depth_m` if given, else the nearer of the `far_percentile` of the remaining depths and
+    the depth of `min_disparity_px` (beyond it one pixel of disparity error moves a point by more
+    than 1/8 of its depth: KITTI's streaks past ~49 m); point and voxel sizes come from the
+    median depth's pixel footprint, depth / focal."""
+    depth = disparity_to_depth(disparity, calib)
+    valid = np.isfinite(depth) & (depth > 0)
+    dropped = {"no disparity": int((~valid).sum())}
+    keep = valid.copy()
+    if low_confidence is not None:
+        dropped["low confidence"] = int((keep & low_confidence).sum())
+        keep &= ~low_confidence
+    if drop_sky:
+        sky = sky_mask(image)
+        dropped["sky"] = int((keep & sky).sum())
+        keep &= ~sky
+    if max_depth_m is None:
+        remaining = depth[keep]
+        max_depth_m = float(np.percentile(remaining, far_percentile)) if remaining.size else 80.0
+        max_depth_m = min(max_depth_m, calib.focal_px * calib.baseline_m / (min_disparity_px + calib.doffs_px))
+        max_depth_m = float(np.ceil(max_depth_m * 10) / 10) if max_depth_m > 0 else 1.0  # one decimal, up
+    dropped["far"] = int((keep & (depth > max_depth_m)).sum())
+    cloud = disparity_to_points(np.where(keep, disparity, np.nan), calib, image, max_depth_m)
+    footprint = float(np.median(cloud.depth)) / calib.focal_px if len(cloud) else 0.01
+    return SceneCloud(cloud, dropped, max_depth_m, _nice(2.0 * footprint), _nice(footprint))

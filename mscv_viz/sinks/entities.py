@@ -14,7 +14,8 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `world/camera/image` | Pinhole | intrinsics from the calibration |
 | `world/camera/image/left` | EncodedImage (JPEG) | the left image in the frustum |
 | `world/points/prediction` | Points3D | reprojected prediction, coloured from the left image |
-| `world/points/ground_truth` | Points3D | reprojected ground truth |
+| `world/points/ground_truth` | Points3D | reprojected ground truth, tinted cyan, hidden by the blueprint |
+| `world_legend` | TextDocument (markdown) | the 3-D scene's colours, what was dropped (sky, far, ...) |
 | `disparity/prediction`, `.../ground_truth` | DepthImage (float16) | full-resolution pixels, turbo |
 | `disparity/right_view` | DepthImage (float16) | MSCVNet's right-view disparity that the left-right |
 |  |  | check compares with (in right-image coordinates, full-res pixels) |
@@ -89,6 +90,7 @@ class EntityPaths:
     loss: str = "mask/loss"
     mask_statistics: str = "mask/statistics"
     profile: str = "mask/profile"
+    scene_legend: str = "world_legend"
     error_map: str = "errors/kitti"
     metrics: str = "metrics"
     metrics_table: str = "metrics/table"

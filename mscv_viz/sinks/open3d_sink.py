@@ -68,13 +68,19 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray) -> Path
     return path
 
 
+# The PLY frame: Y up, as MeshLab, Blender's importer, CloudCompare and three.js expect: x right,
+# y up, z towards the viewer; the left camera sits at the origin looking along -z. It is the
+# camera's RDF frame (x right, y down, z forward) turned 180 degrees about x.
+RDF_TO_PLY = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
+
+
 def export_cloud(
     path: str | os.PathLike,
     cloud: PointCloud,
     options: CleanupOptions | None = None,
     rgb: np.ndarray | None = None,
 ) -> tuple[Path, int]:
-    """Clean `cloud` (coloured by `rgb` if given, else its own colours) and write it as PLY.
-    Returns the path and the number of points written."""
+    """Clean `cloud` (coloured by `rgb` if given, else its own colours) and write it as PLY in
+    the Y-up frame of RDF_TO_PLY. Returns the path and the number of points written."""
     xyz, colors = clean(cloud.xyz, cloud.rgb if rgb is None else rgb, options or CleanupOptions())
-    return write_ply(path, xyz, colors), len(xyz)
+    return write_ply(path, xyz @ RDF_TO_PLY.T, colors), len(xyz)

@@ -25,7 +25,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from mscv_viz.diagnostics.colors import scalar_to_rgb
+from mscv_viz.diagnostics.colors import scalar_to_rgb, tint
 from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug
 from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
 from mscv_viz.errors import InputError, MscvError
@@ -98,7 +98,7 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         image(origin=E.right, name="right"),
         image(origin=E.prediction, name="predicted disparity"),
         image(origin=E.ground_truth, name="ground truth"),
-        rrb.Spatial3DView(origin=E.world, name="point cloud"),
+        scene_view("point cloud", frame),
         rrb.TextDocumentView(origin=E.description, name="about this pair"),
         rrb.TextDocumentView(origin=E.metrics_table, name="metrics"),
         grid_columns=2,
@@ -206,7 +206,12 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         grid_columns=2,
         name="Errors",
     )
-    world = rrb.Spatial3DView(origin=E.world, name="3D")
+    world = rrb.Horizontal(
+        scene_view("3D: prediction (image colours); ground truth (cyan tint) off: eye icon", frame),
+        rrb.TextDocumentView(origin=E.scene_legend, name="legend"),
+        column_shares=[4, 1],
+        name="3D",
+    )
     return rrb.Blueprint(
         rrb.Tabs(overview, volume_tab, curves_tab, features_tab, mask_tab, errors_tab, world, active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
@@ -230,7 +235,38 @@ def _depth_image(d: np.ndarray, frame: FrameDiagnostics) -> rr.DepthImage:
     )
 
 
-def _points(cloud: PointCloud, voxel_m: float) -> rr.Points3D:
+def scene_view(name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
+    """The 3-D scene as a stakeholder first sees it: from the left camera looking forward (along
+    +z, y down), the ground-truth cloud hidden (its eye icon shows it)."""
+    z = float(np.median(frame.cloud.depth)) if len(frame.cloud) else 10.0
+    return rrb.Spatial3DView(
+        origin=E.world,
+        name=name,
+        eye_controls=rrb.EyeControls3D(position=(0.0, 0.0, 0.0), look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)),
+        overrides={E.cloud_ground_truth: rrb.EntityBehavior(visible=False)},
+        line_grid=rrb.LineGrid3D(visible=False),
+    )
+
+
+def scene_legend(frame: FrameDiagnostics, voxel_m: float) -> str:
+    unit = "m" if frame.calib.is_metric else "units"
+    dropped = "".join(f"\n- {reason}: {n} points" for reason, n in frame.cloud_dropped.items() if n)
+    return (
+        "#### 3-D scene\n\n"
+        "- **prediction**: the left image's colours\n"
+        "- **ground truth**: image colours tinted cyan; hidden at first (eye icon in the view's entity list)\n"
+        "- **camera**: the left camera at the origin, x right, y down, z forward (RDF)\n"
+        f"- clouds voxel-down-sampled to {voxel_m:.3g} {unit} here (Viser and PLY keep every point)\n"
+        f"- depth limit {frame.max_depth_m:.3g} {unit}\n\n"
+        f"**left out of the prediction's cloud**:{dropped or ' nothing'}\n\n"
+        f"calibration: {frame.calib.source}"
+        + (f"\n\n**warning: {frame.calib_warning}**" if frame.calib_warning else "")
+    )
+
+
+def _points(cloud: PointCloud, voxel_m: float, rgb: np.ndarray | None = None) -> rr.Points3D:
+    if rgb is not None:
+        cloud = PointCloud(cloud.xyz, rgb, cloud.pixel_index, cloud.image_shape)
     c = voxel_downsample(cloud, voxel_m)
     return rr.Points3D(c.xyz, colors=c.rgb, radii=rr.Radius.ui_points(1.5))
 
@@ -331,7 +367,8 @@ class RerunSink:
     The blueprint is built from the first frame (its volumes, features and curve pixels). Compact
     encodings keep a KITTI pair under 60 MB: volumes uint8, inputs and diagnostic maps raw RGB (the
     .rrd compresses them about as well as PNG would, without the encoding time), PCA features JPEG,
-    disparities float16, clouds voxel-down-sampled to `cloud_voxel_m` (0: every point; the Viser
+    disparities float16, clouds voxel-down-sampled to `cloud_voxel_m` (None: the frame's fitted
+    `voxel_m`; 0: every point; the Viser
     scene and PLY export keep every point regardless).
     """
 
@@ -341,7 +378,7 @@ class RerunSink:
         grpc_url: str | None = None,
         recording_id: str | None = None,
         application_id: str = APPLICATION_ID,
-        cloud_voxel_m: float = 0.05,
+        cloud_voxel_m: float | None = None,
     ):
         if rrd_path is None and grpc_url is None:
             raise ValueError("RerunSink needs an .rrd path, a gRPC url or both")
@@ -397,11 +434,14 @@ class RerunSink:
             ),
         )
         rec.log(E.camera_image, rr.Image(frame.left).compress(jpeg_quality=90))
-        rec.log(E.cloud_prediction, _points(frame.cloud, self.cloud_voxel_m))
+        voxel = frame.voxel_m if self.cloud_voxel_m is None else self.cloud_voxel_m
+        rec.log(E.cloud_prediction, _points(frame.cloud, voxel))
+        rec.log(E.scene_legend, rr.TextDocument(scene_legend(frame, voxel), media_type=md))
         rec.log(E.prediction, _depth_image(frame.prediction, frame))
         if frame.ground_truth is not None:
             rec.log(E.ground_truth, _depth_image(frame.ground_truth, frame))
-            rec.log(E.cloud_ground_truth, _points(frame.cloud_ground_truth, self.cloud_voxel_m))
+            g = frame.cloud_ground_truth
+            rec.log(E.cloud_ground_truth, _points(g, voxel, tint(g.rgb)))
         else:
             for path in (E.ground_truth, E.cloud_ground_truth, E.error_map):
                 rec.log(path, rr.Clear(recursive=False))

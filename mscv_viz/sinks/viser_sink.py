@@ -20,7 +20,15 @@ import cv2
 import numpy as np
 import viser
 
-from mscv_viz.diagnostics.colors import colorize_disparity, kitti_error_map, scalar_to_rgb
+from mscv_viz.diagnostics.colors import (
+    color_bar,
+    colorize_disparity,
+    error_legend,
+    kitti_error_map,
+    nice_step,
+    scalar_to_rgb,
+    tint,
+)
 from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, dilate, mask_debug, row_profile
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
@@ -131,7 +139,8 @@ class ViewState:
     pick_text: str = ""  # "x,y" typed in the GUI
     pick_ray: tuple | None = None  # (origin, direction) of the last click in the 3D view
     save_requests: list = field(default_factory=list)  # clients (or None) that pressed "save PLY"
-    dirty: set = field(default_factory=set)  # "pair", "frame", "cloud", "style", "stage", "mask", "curves", "save"
+    # "pair", "frame", "cloud", "style", "frustum", "stage", "mask", "curves", "save"
+    dirty: set = field(default_factory=set)
 
 
 def _empty_plot(names: Sequence[str]) -> tuple[tuple[np.ndarray, ...], tuple]:
@@ -194,16 +203,17 @@ class ViserSink:
         pair_names: Sequence[str] = (),
         ply_path: Callable[[FrameDiagnostics], Path] | None = None,
         cleanup: CleanupOptions | None = None,
-        point_size: float = 0.04,
+        point_size: float | None = None,
     ):
         self.server = viser.ViserServer(host=host, port=port, label="mscv_viz", verbose=False)
         self.host, self.requested_port = host, port
         self.port = self.server.get_port()  # viser silently takes port + 1 when the port is busy
         self.pair_names = list(pair_names) or ["(single pair)"]
-        self.ply_path = ply_path or (lambda f: Path("outputs") / (f.name.replace("/", "-") + ".ply"))
+        self.ply_path = ply_path or (lambda f: Path("outputs") / (f.pair.replace("/", "-") + ".ply"))
         self.cleanup = cleanup or CleanupOptions()
         self.lock = threading.Lock()
-        self.state = ViewState(point_size=point_size)
+        self.fixed_point_size = point_size  # None: each frame's fitted size
+        self.state = ViewState(point_size=point_size or 0.04)
         self.frame: FrameDiagnostics | None = None
         self.pair_index: int | None = None
         self._stage_images: dict[str, np.ndarray] = {}
@@ -252,9 +262,18 @@ class ViserSink:
             self.gui_caption = gui.add_markdown("")
         with gui.add_folder("Point cloud"):
             self.gui_color = gui.add_dropdown("colour by", COLOR_MODES, initial_value="image")
-            self.gui_gt = gui.add_checkbox("ground-truth cloud", False, hint="show the reprojected ground truth")
-            self.gui_point_size = gui.add_slider("point size", 0.005, 0.3, 0.005, self.state.point_size)
-            self.gui_depth = gui.add_slider("max depth", 1.0, 80.0, 0.5, 80.0)
+            self.gui_gt = gui.add_checkbox(
+                "ground-truth cloud", False, hint="show the reprojected ground truth (tinted cyan)"
+            )
+            self.gui_frustum_image = gui.add_checkbox(
+                "camera image", False, hint="the left image on the camera's frustum (it hides the view from the camera)"
+            )
+            self.gui_point_size = gui.add_slider(
+                "point size", 0.001, 0.4, 0.001, self.state.point_size, hint="side of a point, scene units (m)"
+            )
+            self.gui_depth = gui.add_slider("max depth", 1.0, 80.0, 0.5, 80.0, hint="scene units (m)")
+            self.gui_legend_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="colour key")
+            self.gui_legend = gui.add_markdown("")
             self.gui_save = gui.add_button(
                 "save PLY", icon=viser.Icon.DOWNLOAD, hint="write the shown cloud as PLY and download it"
             )
@@ -296,6 +315,7 @@ class ViserSink:
 
         self.gui_point_size.on_update(lambda _: self._set("style", point_size=float(self.gui_point_size.value)))
         self.gui_depth.on_update(lambda _: self._set("cloud", max_depth=float(self.gui_depth.value)))
+        self.gui_frustum_image.on_update(lambda _: self._set("frustum"))
         self.gui_mask_view.on_update(lambda _: self._set("mask", mask_view=self.gui_mask_view.value))
         self.gui_eps.on_update(lambda _: self._set("mask", mask_eps=float(self.gui_eps.value)))
         self.gui_lambda.on_update(lambda _: self._set("mask", mask_lambda=float(self.gui_lambda.value)))
@@ -347,6 +367,8 @@ class ViserSink:
             if "frame" in dirty:
                 self._apply_frame()
                 state, _, _ = self._take()  # the frame may have reset some controls
+            if "frustum" in dirty and "frame" not in dirty:
+                self._apply_frustum()
             if dirty & {"frame", "cloud"}:
                 self._apply_cloud(state)
             if dirty & {"frame", "style"}:
@@ -377,25 +399,46 @@ class ViserSink:
         self.gui_stage.options = list(self.stage_paths)
         self.gui_stage.value = current if current in self.stage_paths else stage_title(stages[0])
         self.gui_metrics.content = f.metrics_markdown()
-        self.gui_depth.min, self.gui_depth.max = min(1.0, f.max_depth_m / 10), float(f.max_depth_m)
-        self.gui_depth.value = min(float(self.gui_depth.value), float(f.max_depth_m))
+        # Sliders fitted to the scene: depth 5 % .. 100 % of its limit, point size 1/10 .. 10x the fitted one.
+        far = float(f.max_depth_m)
+        step = nice_step(far / 200)
+        self.gui_depth.step, self.gui_depth.min, self.gui_depth.max = step, step, far
+        self.gui_depth.value = far
+        size = self.fixed_point_size or f.point_size_m
+        self.gui_point_size.step = nice_step(size / 10)
+        self.gui_point_size.min, self.gui_point_size.max = self.gui_point_size.step, 10 * size
+        self.gui_point_size.value = size
+        self._take()  # those assignments ran the callbacks
+        with self.lock:
+            self.state.max_depth, self.state.point_size = far, size
         self.gui_gt.disabled = f.cloud_ground_truth is None
+        self.gui_gt.label = (
+            "ground-truth cloud" if f.cloud_ground_truth is not None else "ground truth: none for this pair"
+        )
+        self.gui_legend.content = f"{f.scene_summary()}" + (f"\n\n*{f.calib_warning}*" if f.calib_warning else "")
         z = f.cloud.depth
         typical = float(np.median(z)) if len(z) else 10.0
+        centre = tuple(float(v) for v in np.median(f.cloud.xyz, axis=0)) if len(z) else (0.0, 0.0, typical)
+        self.frustum_scale = max(0.05 * typical, 0.05)
+        self._apply_frustum()
+        # The left camera looking forward, a step behind it so its frustum frames the view.
+        eye, target = (0.0, 0.0, -2.0 * self.frustum_scale), centre
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = eye, target, (0.0, -1.0, 0.0)
+        for client in self.server.get_clients().values():
+            client.camera.position, client.camera.look_at, client.camera.up_direction = eye, target, (0.0, -1.0, 0.0)
+
+    def _apply_frustum(self) -> None:
+        f = self.frame
+        H, W = f.shape
         self.frustum = self.server.scene.add_camera_frustum(
             scene_name(E.camera),
             fov=2 * math.atan2(H / 2, f.calib.focal_px),
             aspect=W / H,
-            scale=max(0.05 * typical, 0.05),
-            image=_shrink(f.left),
+            scale=self.frustum_scale,
+            image=_shrink(f.left) if self.gui_frustum_image.value else None,
             format="jpeg",
             color=(255, 200, 0),
-        )
-        cam = self.server.initial_camera
-        cam.position, cam.look_at, cam.up = (
-            (0.0, -0.3 * typical, -0.6 * typical),
-            (0.0, 0.0, typical),
-            (0.0, -1.0, 0.0),
         )
 
     def _cloud_colors(self, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -417,12 +460,42 @@ class ViserSink:
             pred, gt = np.full_like(f.cloud.rgb, NO_GT_GREY), None
         else:
             pred, gt = f.cloud.rgb, gt_cloud.rgb if gt_cloud is not None else None
+        if gt is not None:
+            gt = tint(gt, amount=0.6 if mode == "image" else 0.3)
         self._colors[mode] = (pred, gt)
         return pred, gt
+
+    def _legend_image(self, mode: str) -> np.ndarray:
+        f = self.frame
+        if mode == "disparity":
+            return color_bar(PANEL_WIDTH_PX, *f.disparity_range, "turbo", "disparity (px)")
+        if mode == "error":
+            bar = error_legend(PANEL_WIDTH_PX)
+            bar[-6:, :] = 24
+            return bar
+        key = np.full((28, PANEL_WIDTH_PX, 3), 24, np.uint8)
+        key[8:20, 8:40] = tint(np.full((12, 32, 3), 200, np.uint8))
+        cv2.putText(
+            key,
+            "image colours; ground truth tinted cyan",
+            (48, 19),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (230, 230, 230),
+            1,
+            cv2.LINE_AA,
+        )
+        return key
 
     def _apply_cloud(self, state: ViewState) -> None:
         f = self.frame
         pred_rgb, gt_rgb = self._cloud_colors(state.color_by)
+        self.gui_legend_image.image = self._legend_image(state.color_by)
+        self.gui_legend_image.label = {
+            "image": "colour key",
+            "disparity": "disparity colours (px)",
+            "error": "KITTI error colours (grey: no ground truth near)",
+        }[state.color_by]
         keep = f.cloud.depth <= state.max_depth
         self.shown_index = np.flatnonzero(keep)
         self.cloud_handle = self.server.scene.add_point_cloud(

@@ -123,3 +123,15 @@ def test_fuzz_random_bytes(content):
 def test_fuzz_mutated_valid_files(text, position, patch):
     position = min(position, len(text))
     _check((text[:position] + patch + text[position + len(patch) :]).encode("utf-8", "surrogatepass"))
+
+
+def test_default_calibration_fits_the_dataset():
+    from mscv_viz.datasets.calibration import default_calibration
+
+    kitti = default_calibration("pairs", 1242, 375)  # a KITTI-sized pair without calib file
+    assert kitti.focal_px == pytest.approx(721.5377) and kitti.is_metric and "KITTI" in kitti.source
+    assert default_calibration("sceneflow", 960, 540).focal_px == pytest.approx(1050.0)
+    mb = default_calibration("middlebury2014", 1400, 1000)
+    assert mb.focal_px == pytest.approx(1960.0) and mb.doffs_px > 0 and "approximate" in mb.source
+    other = default_calibration("pairs", 640, 480)
+    assert other.focal_px == 640 and not other.is_metric and other.source.startswith("default")

@@ -71,3 +71,28 @@ def test_voxel_downsample_matches_a_loop_over_points(voxel_m):
     down = voxel_downsample(cloud, voxel_m)
     assert down.pixel_index.tolist() == cloud.pixel_index[sorted(first.values())].tolist()
     assert 0 < len(down) <= len(cloud)
+
+
+def test_scene_cloud_drops_sky_low_confidence_and_far_points_and_counts_them():
+    from mscv_viz.datasets.sample import Calibration
+    from mscv_viz.diagnostics.pointcloud import scene_cloud, sky_mask
+
+    H, W = 40, 60
+    image = np.zeros((H, W, 3), np.uint8)
+    image[:10] = (170, 200, 240)  # a flat bright sky at the top
+    rng = np.random.default_rng(0)
+    image[10:] = rng.integers(0, 255, (H - 10, W, 3), dtype=np.uint8)  # texture below
+    sky = sky_mask(image)
+    assert sky[:5].all() and not sky[14:].any()  # within half a texture window of the horizon
+    d = np.full((H, W), 40.0, np.float32)
+    d[30:, :5] = 2.0  # far: below 8 px
+    d[20, 20] = np.nan
+    low = np.zeros((H, W), bool)
+    low[15, 30:40] = True
+    calib = Calibration(100.0, W / 2, H / 2, 0.5)
+    scene = scene_cloud(d, calib, image, low)
+    assert scene.dropped == {"no disparity": 1, "low confidence": 10, "sky": int(sky.sum()), "far": 50}
+    assert len(scene.cloud) == H * W - 1 - 10 - int(sky.sum()) - 50
+    assert scene.max_depth_m == pytest.approx(6.3)  # the depth of 8 px, 6.25 m, rounded up to 0.1
+    assert scene.point_size_m == pytest.approx(0.02) and scene.voxel_m == pytest.approx(0.01)  # 1.25 m / 100 px
+    assert len(scene_cloud(d, calib, image, None, drop_sky=False).cloud) > len(scene.cloud)

@@ -141,7 +141,7 @@ def test_values_come_back(frame, tmp_path):
         assert hi > lo
     assert cols[("/" + E.metrics, "epe")][0].as_py() == [pytest.approx(frame.metrics["epe"])]
     points = cols[("/" + E.cloud_prediction, "Points3D:positions")][0].as_py()
-    assert len(points) == len(voxel_downsample(frame.cloud, 0.05)) > 0
+    assert len(points) == len(voxel_downsample(frame.cloud, frame.voxel_m)) > 0  # the fitted voxel
     mask = cols[("/" + E.mask, "SegmentationImage:buffer")][0].as_py()[0]
     assert len(mask) == frame.mask.size and sum(mask) == int(frame.mask.sum())
     markers = cols[("/" + E.mask_markers, "Points2D:positions")][0].as_py()
