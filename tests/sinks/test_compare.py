@@ -1,7 +1,10 @@
 """The comparison of two methods in Rerun (read back from the .rrd) and in Viser (the sink's state)."""
 
+import time
 from dataclasses import replace
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import rerun.blueprint as rrb
@@ -138,3 +141,53 @@ def test_without_ground_truth_the_difference_is_of_disparities(frames, sample):
     rgb, _, label = difference_colours(c, b)
     np.testing.assert_array_equal(rgb, c.difference_rgb()[: sample.shape[0]])
     assert label.startswith("B - A disparity")
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(not CHROMIUM.is_file(), reason="needs Debian's chromium at /usr/bin/chromium")
+def test_in_a_browser_the_method_switch_redraws_the_cloud(comparison, frames):
+    """The dropdown picked in headless Chromium reaches Python, and the canvas shows B's cloud."""
+    sync_api = pytest.importorskip("playwright.sync_api", reason="needs the playwright Python package")
+    sink = ComparisonViserSink(port=0, labels=("untrained", "sgbm"), point_size=0.05)
+    sink.show_comparison(comparison, 0)
+    args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--enable-unsafe-swiftshader"]
+
+    def canvas(page) -> np.ndarray:
+        png = page.locator("canvas").first.screenshot()
+        return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(np.float32)
+
+    def wait_until(condition, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return condition()
+
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=args)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page.route("**/*", lambda r: r.continue_() if "127.0.0.1" in r.request.url else r.abort())
+                page.goto(sink.url)
+                page.wait_for_selector("canvas", timeout=60_000)
+                assert wait_until(lambda: len(sink.server.get_clients()) > 0, 30)
+                time.sleep(4)  # first frame of the cloud
+                before = canvas(page)
+                assert before.std() > 10, "the canvas is blank"
+                page.get_by_role("combobox", name="method").click()
+                page.get_by_role("option", name="B: sgbm").click()
+                assert wait_until(lambda: "method" in sink.state.dirty, 10)
+                assert sink.apply()
+                b = frames[1]
+                np.testing.assert_array_equal(
+                    sink.cloud_handle.points, b.cloud.xyz[b.cloud.depth <= sink.state.max_depth]
+                )
+                time.sleep(3)
+                assert np.abs(canvas(page) - before).mean() > 1.0, "the canvas still shows A's cloud"
+            finally:
+                browser.close()
+    finally:
+        sink.stop()
