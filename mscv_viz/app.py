@@ -17,7 +17,7 @@ from mscv_viz.datasets.sample import StereoSample
 from mscv_viz.diagnostics.frame import FrameDiagnostics
 from mscv_viz.errors import InputError
 from mscv_viz.methods import VIEWER_METHODS
-from mscv_viz.pipeline import Pipeline, ViewerOptions
+from mscv_viz.pipeline import Pipeline, ViewerOptions, check_pixels
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,13 @@ def _pixel(text: str) -> tuple[int, int]:
         return parse_pixel(text)
     except InputError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _indices(text: str) -> frozenset[int]:
+    try:
+        return frozenset(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected pair indices such as 0,3,7") from None
 
 
 def file_stem(name: str) -> str:
@@ -71,6 +78,19 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
     g.add_argument("--index", type=int, default=0, help="pair to show (default 0)")
     g.add_argument("--all", action="store_true", help="every pair of the dataset, on the 'frame' timeline")
     g.add_argument(
+        "--volumes-for",
+        type=_indices,
+        default=None,
+        metavar="I,J,...",
+        help="with --all: log the cost volumes (~45 MB a KITTI pair) only for these pair indices; every pair "
+        "keeps its metrics, images and curves on the timeline",
+    )
+    g.add_argument(
+        "--rrd-per-pair",
+        action="store_true",
+        help="with --all: one recording per pair, DIR/<dataset>/<pair>.rrd, instead of one file for all",
+    )
+    g.add_argument(
         "--crop",
         type=flags.size,
         default=None,
@@ -96,9 +116,7 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         metavar="X,Y",
         help="full-resolution pixel whose cost curves to show (repeatable); default: the worst errors",
     )
-    g.add_argument(
-        "--worst", type=int, default=3, help="how many worst-error pixels when no --pixel (default 3)"
-    )
+    g.add_argument("--worst", type=int, default=3, help="how many worst-error pixels when no --pixel (default 3)")
     g.add_argument(
         "--mask-row",
         type=int,
@@ -181,9 +199,7 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         default="127.0.0.1",
         help="address the servers bind (default 127.0.0.1; 0.0.0.0 exposes them to the network)",
     )
-    g.add_argument(
-        "--viser-port", type=int, default=8080, help="Viser port (default 8080; a busy one: the next)"
-    )
+    g.add_argument("--viser-port", type=int, default=8080, help="Viser port (default 8080; a busy one: the next)")
     g.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC server port (default 9876)")
     g.add_argument("--web-port", type=int, default=9090, help="Rerun web viewer port (default 9090)")
     p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -280,11 +296,33 @@ class Inputs:
         return crop_sample(s, *self.crop) if self.crop else s
 
 
+def ensure_writable(folder: Path) -> None:
+    """Make `folder` (and its parents) and prove a file can be written there; InputError if not."""
+    import tempfile
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        raise InputError(
+            f"{folder}: cannot write outputs here ({e.strerror or e}); choose another with --outputs"
+        ) from None
+
+
+def projected_rrd_bytes(height: int, width: int, method: str, volumes: bool) -> int:
+    """About how many bytes one pair adds to an .rrd: the uint8 volumes (MSCVNet: four of 96
+    disparities at 1/2 and one of 48 at 1/4; SGBM: two at 1/2) plus ~18 bytes a pixel for the
+    images, maps and clouds (measured on KITTI: 54.5 MB a pair, 46.2 MB of it volumes)."""
+    h2, w2, h4, w4 = -(-height // 2), -(-width // 2), -(-height // 4), -(-width // 4)
+    volume = (4 * 96 * h2 * w2 + 48 * h4 * w4) if method == "mscvnet" else 2 * 96 * h2 * w2
+    return 18 * height * width + (volume if volumes else 0)
+
+
 def _ssh_hint(host: str, ports: Sequence[int]) -> str:
     forwards = " ".join(f"-L {p}:127.0.0.1:{p}" for p in ports)
     return (
-        "remote box? tunnel the ports, then open the URLs on your laptop:\n"
-        f"  ssh -N {forwards} <user>@<this machine>"
+        f"remote box? tunnel the ports, then open the URLs on your laptop:\n  ssh -N {forwards} <user>@<this machine>"
     )
 
 
@@ -301,9 +339,7 @@ def run_app(args) -> int:
     cleanup = CleanupOptions(voxel_m=args.voxel_size, outlier_neighbors=20 if args.remove_outliers else 0)
     multi = len(inputs.selected) > 1
     first_name = inputs.names[inputs.selected[0]]
-    rrd = args.rrd or args.outputs / (
-        f"{file_stem(inputs.dataset)}.rrd" if multi else f"{file_stem(first_name)}.rrd"
-    )
+    rrd = args.rrd or args.outputs / (f"{file_stem(inputs.dataset)}.rrd" if multi else f"{file_stem(first_name)}.rrd")
     if rrd.suffix != ".rrd":
         raise InputError(f"--rrd {rrd}: a Rerun recording must end in .rrd")
     if args.ply is not None and not multi and args.ply.suffix.lower() != ".ply":
@@ -314,6 +350,35 @@ def run_app(args) -> int:
             return args.outputs / f"{file_stem(frame.pair)}.ply"
         return args.ply / f"{file_stem(frame.pair)}.ply" if multi else args.ply
 
+    def rrd_of(i: int) -> Path:
+        return rrd if not args.rrd_per_pair else rrd.with_suffix("") / f"{file_stem(inputs.names[i])}.rrd"
+
+    # Everything that can be refused is refused before the model loads or a pair is computed.
+    H, W = inputs.sample(inputs.selected[0]).shape
+    check_pixels(options.pixels, (H, W))
+    if options.mask_row is not None and not 0 <= options.mask_row < H:
+        raise InputError(f"--mask-row {options.mask_row}: outside the image's rows 0..{H - 1}")
+    folders = {rrd_of(inputs.selected[0]).parent, args.outputs if args.ply is None else None}
+    if args.ply is not None:
+        folders.add(args.ply if multi else args.ply.parent)
+    for folder in folders - {None}:
+        ensure_writable(folder)
+    if multi:
+        per_pair = projected_rrd_bytes(H, W, args.method, not args.no_volumes)
+        bare = projected_rrd_bytes(H, W, args.method, False)
+        with_volumes = len(inputs.selected) if args.volumes_for is None else len(args.volumes_for)
+        total = with_volumes * per_pair + (len(inputs.selected) - with_volumes) * bare
+        print(
+            f"app: projected size: {len(inputs.selected)} pairs x ~{per_pair / 1e6:.0f} MB "
+            f"(~{bare / 1e6:.0f} MB without volumes) = ~{total / 1e9:.2f} GB"
+            + (" in one file per pair" if args.rrd_per_pair else f" in {rrd}")
+        )
+        if total > 2e9:
+            print(
+                "app: warning: that is a large recording: --volumes-for I,J logs the volumes of chosen pairs only, "
+                "--no-volumes none, --rrd-per-pair writes one file a pair"
+            )
+
     pipeline = Pipeline(options)
     rerun_server = viser_sink = sink = None
     try:
@@ -321,26 +386,30 @@ def run_app(args) -> int:
             from mscv_viz.sinks.viser_sink import ViserSink
 
             rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
-            viser_sink = ViserSink(
-                args.host, args.viser_port, inputs.names, ply_path=ply_path, cleanup=cleanup
-            )
+            viser_sink = ViserSink(args.host, args.viser_port, inputs.names, ply_path=ply_path, cleanup=cleanup)
             if viser_sink.port != args.viser_port:
                 print(f"app: port {args.viser_port} is in use: Viser uses port {viser_sink.port} instead")
             print(f"Rerun web viewer: {rerun_server.web_url}")
             print(f"Viser 3D scene:   {viser_sink.url}")
             print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))
             if args.host not in ("127.0.0.1", "localhost", "::1"):
-                print(
-                    f"app: warning: the servers listen on {args.host}: anyone who can reach it sees the data"
-                )
-        sink = RerunSink(rrd, rerun_server.grpc_url if rerun_server else None, cloud_voxel_m=args.rerun_voxel)
+                print(f"app: warning: the servers listen on {args.host}: anyone who can reach it sees the data")
+        grpc = rerun_server.grpc_url if rerun_server else None
+        sink = RerunSink(rrd_of(inputs.selected[0]), grpc, cloud_voxel_m=args.rerun_voxel)
         logged: set[int] = set()
+        written: list[Path] = []
 
         def compute(i: int, log_it: bool = True) -> FrameDiagnostics:
-            frame = pipeline.run(inputs.sample(i), inputs.dataset)
+            nonlocal sink
+            volumes = args.volumes_for is None or i in args.volumes_for
+            frame = pipeline.run(inputs.sample(i), inputs.dataset, log_volumes=volumes and not args.no_volumes)
             frame.pair = inputs.names[i]
             t = time.perf_counter()
             if log_it:
+                if args.rrd_per_pair and logged:
+                    written.append(sink.finish_file())
+                    sink.abort()
+                    sink = RerunSink(rrd_of(i), grpc, cloud_voxel_m=args.rerun_voxel)
                 sink.log_frame(i, frame)
                 logged.add(i)
             frame.timings["log"] = time.perf_counter() - t
@@ -368,11 +437,12 @@ def run_app(args) -> int:
                 from mscv_viz.sinks.share import write_share
 
                 print(write_share(args.share, frame).summary())
-        path = sink.finish_file()
+        written.append(sink.finish_file())
         elapsed = time.perf_counter() - t0
-        size_mb = path.stat().st_size / 1e6
+        size_mb = sum(p.stat().st_size for p in written) / 1e6
         steps = ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())
-        print(f"wrote {path} ({size_mb:.1f} MB): {len(inputs.selected)} pair(s) in {elapsed:.1f} s ({steps})")
+        where = written[0] if len(written) == 1 else f"{len(written)} recordings in {written[0].parent}"
+        print(f"wrote {where} ({size_mb:.1f} MB): {len(inputs.selected)} pair(s) in {elapsed:.1f} s ({steps})")
         if viser_sink is None:
             return 0
 
@@ -445,7 +515,13 @@ def run_compare(args) -> int:
             from mscv_viz.sinks.compare import ComparisonViserSink
 
             rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
-            viser_sink = ComparisonViserSink(args.host, args.viser_port, inputs.names, labels=labels)
+            names = method_names(*labels)
+
+            def ply_path(f) -> Path:  # "save PLY" of A's or B's cloud: one file each
+                side = names[1] if viser_sink.comparison is not None and f is viser_sink.comparison.b else names[0]
+                return args.outputs / f"{file_stem(f.pair)}-{side}.ply"
+
+            viser_sink = ComparisonViserSink(args.host, args.viser_port, inputs.names, ply_path=ply_path, labels=labels)
             print(f"Rerun web viewer: {rerun_server.web_url}")
             print(f"Viser 3D scene:   {viser_sink.url}")
             print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))

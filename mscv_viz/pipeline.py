@@ -13,7 +13,7 @@ import time
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -123,6 +123,14 @@ def _timed(timings: dict[str, float], key: str) -> Iterator[None]:
     timings[key] = time.perf_counter() - t
 
 
+def check_pixels(pixels, shape: tuple[int, int]) -> None:
+    """InputError for a cost-curve pixel (x, y) outside an image of `shape` (H, W)."""
+    H, W = shape
+    for x, y in pixels:
+        if not (0 <= x < W and 0 <= y < H):
+            raise InputError(f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})")
+
+
 class Pipeline:
     """Runs one method on samples and computes their diagnostics. The model is loaded once."""
 
@@ -140,8 +148,9 @@ class Pipeline:
                 self.model = load_model(opt.weights, opt.device)
             self.weights = str(getattr(self.model, "provenance", {}).get("weights", opt.weights or UNTRAINED))
 
-    def run(self, sample: StereoSample, dataset: str = "pairs") -> FrameDiagnostics:
-        opt = self.options
+    def run(self, sample: StereoSample, dataset: str = "pairs", log_volumes: bool | None = None) -> FrameDiagnostics:
+        """The record of one pair; `log_volumes` overrides the option for this pair (app.py --volumes-for)."""
+        opt = self.options if log_volumes is None else replace(self.options, log_volumes=log_volumes)
         timings: dict[str, float] = {}
         family = dataset if dataset in METRIC_FAMILIES or dataset.startswith("middlebury") else "pairs"
         with _timed(timings, "method"):
@@ -153,7 +162,7 @@ class Pipeline:
         with _timed(timings, "metrics"):
             truth = self.ground_truth_fields(sample, method.prediction, family)
         with _timed(timings, "volumes"):
-            views = self.volume_fields(method, truth.ground_truth, truth.mask)
+            views = self.volume_fields(method, truth.ground_truth, truth.mask, opt.log_volumes)
         with _timed(timings, "clouds"):
             clouds = self.cloud_fields(sample, calib, method, truth.ground_truth)
         return FrameDiagnostics(
@@ -179,10 +188,7 @@ class Pipeline:
 
     def check_pixels(self, shape: tuple[int, int]) -> None:
         """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""
-        H, W = shape
-        for x, y in self.options.pixels:
-            if not (0 <= x < W and 0 <= y < H):
-                raise InputError(f"--pixel {x},{y}: outside the {W}x{H} image (x in 0..{W - 1}, y in 0..{H - 1})")
+        check_pixels(self.options.pixels, shape)
 
     def calibration(self, sample: StereoSample, dataset: str = "pairs") -> tuple[Calibration, str | None]:
         """calib, calib_warning: the sample's camera, else the dataset's typical one and why."""
@@ -254,7 +260,7 @@ class Pipeline:
         return pick_pixels(prediction, gt, mask, opt.num_pixels)
 
     def volume_fields(
-        self, method: MethodResult, gt: np.ndarray | None, mask: np.ndarray | None = None
+        self, method: MethodResult, gt: np.ndarray | None, mask: np.ndarray | None = None, log_volumes: bool = True
     ) -> VolumeFields:
         """disparity_range, volumes (uint8 copies), wta, wta_metrics, epipolar_row, epipolar, curves."""
         prediction = method.prediction
@@ -270,7 +276,7 @@ class Pipeline:
             epipolar[v.name] = epipolar_figure(epipolar_rgb(v, row // v.stride, gt, prediction), v.stride)
         logged = (
             [LoggedVolume(v.name, v.label, v.stride, v.polarity, quantize(v)) for v in method.volumes]
-            if self.options.log_volumes
+            if log_volumes
             else []
         )
         return VolumeFields(

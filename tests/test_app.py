@@ -80,6 +80,23 @@ def test_all_pairs_of_a_dataset_on_the_frame_timeline(tmp_path, capsys):
             rb = chunk.to_record_batch()
             frames.update(rb.column(rb.schema.get_field_index("frame")).to_pylist())
     assert frames == {0, 1}
+    assert "projected size: 2 pairs" in capsys.readouterr().out
+
+
+def test_a_recording_per_pair_and_volumes_for_chosen_pairs(tmp_path, capsys):
+    root = tmp_path / "kitti" / "training"
+    for folder in ("image_2", "image_3", "disp_occ_0"):
+        (root / folder).mkdir(parents=True)
+        for name in ("000000_10.png", "000001_10.png"):
+            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    args = ["--dataset", "kitti2015", "--root", str(tmp_path / "kitti"), "--all", "--method", "sgbm"]
+    args += ["--crop", "64x256", "--no-serve", "--outputs", str(tmp_path / "out"), "--rrd-per-pair"]
+    assert app.main([*args, "--volumes-for", "1"]) == 0
+    files = sorted((tmp_path / "out" / "kitti2015").glob("*.rrd"))
+    assert [p.name for p in files] == ["000000_10.rrd", "000001_10.rrd"]
+    entities = [set(RrdReader(str(p)).store().schema().entity_paths()) for p in files]
+    assert "/volumes/sgm_s2" not in entities[0] and "/volumes/sgm_s2" in entities[1]  # volumes for pair 1 only
+    assert all("/metrics" in e for e in entities)
 
 
 def test_compare_over_a_dataset(tmp_path, capsys):
@@ -123,6 +140,8 @@ def write_png(path: Path, h: int, w: int) -> Path:
             ["--method", "sgbm", "--crop", "64x128", "--pixel", "5000,1"],
             "--pixel 5000,1: outside the 128x64 image",
         ),
+        (["--crop", "64x128", "--mask-row", "64"], "--mask-row 64: outside the image's rows 0..63"),
+        (["--crop", "64x128", "--outputs", "/proc/nope"], "/proc/nope: cannot write outputs here"),
         (["--dataset", "kitti2015", "--root", "no/such/folder"], "no/such/folder"),
         (["--left", "L.png", "--right", "L.png", "--gt", "R.png"], "R.png"),
         (["--compare", "mscvnet,nope"], "'nope' is neither a method"),
