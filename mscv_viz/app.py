@@ -484,6 +484,9 @@ def run_compare(args) -> int:
     for flag, value in (("--share", args.share), ("--ply", args.ply)):
         if value is not None:
             raise InputError(f"{flag} writes one method's scene: drop it or --compare")
+    for flag, value in (("--volumes-for", args.volumes_for), ("--rrd-per-pair", args.rrd_per_pair or None)):
+        if value is not None:
+            raise InputError(f"{flag} is not supported with --compare (use --no-volumes, one recording)")
     labels = (specs[0].label, specs[1].label)
     options = viewer_options(args)
     inputs = Inputs(args)

@@ -149,6 +149,7 @@ def write_png(path: Path, h: int, w: int) -> Path:
         (["--compare", "sgbm,sgbm"], "A and B are the same"),
         (["--compare", "mscvnet-onnx,sgbm"], "app.py shows the stages of"),
         (["--compare", "mscvnet,sgbm", "--weights", "untrained"], "drop --weights"),
+        (["--compare", "mscvnet,sgbm", "--rrd-per-pair"], "--rrd-per-pair is not supported with --compare"),
     ],
 )
 def test_user_errors_exit_2_with_one_line(args, message, tmp_path, monkeypatch, capsys):
