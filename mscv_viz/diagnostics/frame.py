@@ -122,6 +122,7 @@ class FrameDiagnostics:
         if self.calib_warning:
             lines.append(f"- **warning: {self.calib_warning}**")
         lines.append(f"- point clouds clipped at {self.max_depth_m:g} {'m' if c.is_metric else 'units'} depth")
+        lines.append(f"- 3-D scene: {self.scene_summary()}")
         return "\n".join(lines)
 
     def scene_summary(self) -> str:

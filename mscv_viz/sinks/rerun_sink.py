@@ -212,8 +212,10 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         column_shares=[4, 1],
         name="3D",
     )
+    # No empty Features tab for a method without features (SGBM).
+    tabs = [overview, volume_tab, curves_tab, *([features_tab] if frame.features else []), mask_tab, errors_tab, world]
     return rrb.Blueprint(
-        rrb.Tabs(overview, volume_tab, curves_tab, features_tab, mask_tab, errors_tab, world, active_tab=active_tab),
+        rrb.Tabs(*tabs, active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
@@ -243,7 +245,11 @@ def scene_view(name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
         origin=E.world,
         name=name,
         eye_controls=rrb.EyeControls3D(position=(0.0, 0.0, 0.0), look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)),
-        overrides={E.cloud_ground_truth: rrb.EntityBehavior(visible=False)},
+        # From the camera its image plane would hide the scene: both start hidden (eye icons show them).
+        overrides={
+            E.cloud_ground_truth: rrb.EntityBehavior(visible=False),
+            E.camera_image: rrb.EntityBehavior(visible=False),
+        },
         line_grid=rrb.LineGrid3D(visible=False),
     )
 
