@@ -10,7 +10,7 @@ PIP := $(PY) -m pip
 # (Re)made when it has no working pip: never made, made before python3-venv was there, or its Python is gone.
 MAKE_VENV = $(PIP) --version >/dev/null 2>&1 || $(PYTHON) -m venv --clear $(VENV)
 APT_PACKAGES := libusb-1.0-0 g++ python3-venv
-# mesa-vulkan-drivers: Mesa's lavapipe, so Rerun's native viewer runs headless in tests/sinks/test_native_viewer.py
+# mesa-vulkan-drivers: Mesa's lavapipe, so Rerun's native viewer runs headless in tests/sinks/test_rerun_screenshots.py
 TEST_APT_PACKAGES := chromium mesa-vulkan-drivers
 ARGS ?=
 
