@@ -22,6 +22,7 @@ is ground truth, else the disparity difference, with its key in the Compare fold
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -192,7 +193,14 @@ class ComparisonRerunSink(RerunSink):
     """A RerunSink for FrameComparisons: both frames under `methods/<name>/`, the comparison under
     `compare/`, and `comparison_blueprint` as the default blueprint."""
 
-    def __init__(self, rrd_path=None, grpc_url=None, labels: tuple[str, str] = ("A", "B"), dataset: bool = False, **kw):
+    def __init__(
+        self,
+        rrd_path: str | os.PathLike | None = None,
+        grpc_url: str | None = None,
+        labels: tuple[str, str] = ("A", "B"),
+        dataset: bool = False,
+        **kw,
+    ):
         super().__init__(rrd_path, grpc_url, **kw)
         self.labels, self.names, self.dataset = labels, method_names(*labels), dataset
 
@@ -213,7 +221,7 @@ class ComparisonRerunSink(RerunSink):
         static.log(E.mask_classes, rr.AnnotationContext(rerun_sink.ERROR_CLASSES), static=True)
         static.log(E.camera, rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True)
         rec.log(C.who_classes, who_annotations(*self.labels), static=True)
-        rec.log(C.scores, rr.SeriesLines(names=[f"A {self.labels[0]}"]), static=True)
+        rec.log(f"{C.scores}/a", rr.SeriesLines(names=[f"A {self.labels[0]}"]), static=True)
         rec.log(f"{C.scores}/b", rr.SeriesLines(names=[f"B {self.labels[1]}"], colors=[(255, 150, 20)]), static=True)
         rec.log(f"{C.scores}/b_minus_a", rr.SeriesLines(names=["B - A"], colors=[(220, 30, 30)]), static=True)
 
