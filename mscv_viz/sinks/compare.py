@@ -94,14 +94,16 @@ def who_annotations(label_a: str, label_b: str) -> rr.AnnotationContext:
     )
 
 
-def _scene(origin: str, name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
-    """One method's 3-D scene from its left camera, the ground-truth cloud hidden (as rerun_sink.scene_view)."""
+def _scene(method: str, name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
+    """One method's 3-D scene from its left camera, the ground-truth cloud and the camera's image
+    plane (it would hide the scene) hidden at first, as in rerun_sink.scene_view."""
     z = float(np.median(frame.cloud.depth)) if len(frame.cloud) else 10.0
+    hidden = (E.cloud_ground_truth, E.camera_image)
     return rrb.Spatial3DView(
-        origin=origin,
+        origin=C.method(method, E.world),
         name=name,
         eye_controls=rrb.EyeControls3D(position=(0.0, 0.0, 0.0), look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)),
-        overrides={f"{origin}/points/ground_truth": rrb.EntityBehavior(visible=False)},
+        overrides={C.method(method, p): rrb.EntityBehavior(visible=False) for p in hidden},
         line_grid=rrb.LineGrid3D(visible=False),
     )
 
@@ -125,7 +127,7 @@ def comparison_blueprint(
         name="Compare",
     )
     world = rrb.Horizontal(
-        *(_scene(m[i](E.world), f"{title[i]}: point cloud", f) for i, f in enumerate((c.a, c.b))), name="3D"
+        *(_scene(names[i], f"{title[i]}: point cloud", f) for i, f in enumerate((c.a, c.b))), name="3D"
     )
     tabs = [compare, world]
     common = [n for n in c.a.wta if n in c.b.wta]
