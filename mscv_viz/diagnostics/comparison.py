@@ -163,8 +163,8 @@ def who_key(width: int, label_a: str, label_b: str, height: int = 44) -> np.ndar
     img = np.full((height, width, 3), 24, np.uint8)
     names = {
         BOTH_RIGHT: "both right",
-        ONLY_A_RIGHT: f"only A ({label_a}) right",
-        ONLY_B_RIGHT: f"only B ({label_b}) right",
+        ONLY_A_RIGHT: f"only A right: {_short(label_a)}",
+        ONLY_B_RIGHT: f"only B right: {_short(label_b)}",
         NEITHER_RIGHT: "neither",
         NO_GROUND_TRUTH: "no ground truth",
     }
@@ -176,11 +176,24 @@ def who_key(width: int, label_a: str, label_b: str, height: int = 44) -> np.ndar
     return img
 
 
+DIFFERENCE_LIMIT_PX = (1.0, 16.0)  # the colour range of the difference maps, clipped beyond
+
+
+def _short(label: str, length: int = 14) -> str:
+    """A method label for a key: a checkpoint path by its file name, cut to `length` characters."""
+    name = label.replace("\\", "/").rsplit("/", 1)[-1]
+    return name if len(name) <= length else name[: length - 1] + "~"
+
+
 def _symmetric_limit(x: np.ndarray) -> float:
-    """The 99th percentile of |x| (finite values), rounded up to a nice step; at least 1 px."""
+    """The 95th percentile of |x| over its nonzero finite values, rounded up to a nice step and
+    kept within DIFFERENCE_LIMIT_PX: a few gross outliers (SGBM's) saturate instead of washing
+    the rest out to white."""
     finite = np.abs(x[np.isfinite(x)])
-    raw = float(np.percentile(finite, 99)) if finite.size else 1.0
-    return float(max(1.0, _nice_step(max(raw, 1e-6))))
+    finite = finite[finite > 0]
+    raw = float(np.percentile(finite, 95)) if finite.size else 1.0
+    low, high = DIFFERENCE_LIMIT_PX
+    return float(min(high, max(low, _nice_step(max(raw, 1e-6)))))
 
 
 def _nice_step(raw: float) -> float:
