@@ -179,7 +179,8 @@ def scene_html(frame: FrameDiagnostics) -> tuple[str, int]:
     from mscv_viz.sinks.viser_sink import ViserSink
 
     with _quiet_server():
-        sink = ViserSink("127.0.0.1", 0)  # a private server on a free port: it exists to be recorded
+        # A private server on a free port: it exists to be recorded (the camera in sight, with its image).
+        sink = ViserSink("127.0.0.1", 0, camera_image=True, view="overview")
     try:
         sink.show(frame)
         scene = sink.server.scene

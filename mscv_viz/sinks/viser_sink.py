@@ -204,6 +204,8 @@ class ViserSink:
         ply_path: Callable[[FrameDiagnostics], Path] | None = None,
         cleanup: CleanupOptions | None = None,
         point_size: float | None = None,
+        camera_image: bool = False,
+        view: str = "camera",
     ):
         self.server = viser.ViserServer(host=host, port=port, label="mscv_viz", verbose=False)
         self.host, self.requested_port = host, port
@@ -213,6 +215,8 @@ class ViserSink:
         self.cleanup = cleanup or CleanupOptions()
         self.lock = threading.Lock()
         self.fixed_point_size = point_size  # None: each frame's fitted size
+        self.camera_image = camera_image  # the left image in the frustum at first (it hides the camera's view)
+        self.view = view  # initial view: "camera" (from the left camera) or "overview" (above and behind)
         self.state = ViewState(point_size=point_size or 0.04)
         self.frame: FrameDiagnostics | None = None
         self.pair_index: int | None = None
@@ -266,7 +270,9 @@ class ViserSink:
                 "ground-truth cloud", False, hint="show the reprojected ground truth (tinted cyan)"
             )
             self.gui_frustum_image = gui.add_checkbox(
-                "camera image", False, hint="the left image on the camera's frustum (it hides the view from the camera)"
+                "camera image",
+                self.camera_image,
+                hint="the left image on the camera's frustum (it hides the view from the camera)",
             )
             self.gui_point_size = gui.add_slider(
                 "point size", 0.001, 0.4, 0.001, self.state.point_size, hint="side of a point, scene units (m)"
@@ -421,8 +427,10 @@ class ViserSink:
         centre = tuple(float(v) for v in np.median(f.cloud.xyz, axis=0)) if len(z) else (0.0, 0.0, typical)
         self.frustum_scale = max(0.05 * typical, 0.05)
         self._apply_frustum()
-        # The left camera looking forward, a step behind it so its frustum frames the view.
-        eye, target = (0.0, 0.0, -2.0 * self.frustum_scale), centre
+        if self.view == "camera":  # a step behind the left camera, looking forward at the scene's middle
+            eye, target = (0.0, 0.0, -2.0 * self.frustum_scale), centre
+        else:  # "overview": above and behind, the camera and its image in sight (share.py's page)
+            eye, target = (0.0, -0.3 * typical, -0.6 * typical), (0.0, 0.0, typical)
         cam = self.server.initial_camera
         cam.position, cam.look_at, cam.up = eye, target, (0.0, -1.0, 0.0)
         for client in self.server.get_clients().values():
