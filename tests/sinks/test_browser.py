@@ -5,7 +5,6 @@ request that is not to 127.0.0.1 is blocked (the test fails if the page tried on
 """
 
 import os
-import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,26 +21,11 @@ from mscv_viz.diagnostics.pointcloud import disparity_to_points
 from mscv_viz.metrics.interpolation import fill_prediction
 from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.viser_sink import ViserSink
-
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-dev-shm-usage",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+from tests.sinks.chromium import ARGS, CHROMIUM, needs_chromium
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(
-        not CHROMIUM.is_file() or shutil.which(str(CHROMIUM)) is None,
-        reason="needs Debian's chromium at /usr/bin/chromium (apt-get install chromium)",
-    ),
+    needs_chromium,
 ]
 sync_api = pytest.importorskip(
     "playwright.sync_api", reason="needs the playwright Python package (pip install playwright)"

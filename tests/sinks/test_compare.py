@@ -2,7 +2,6 @@
 
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -24,6 +23,7 @@ from mscv_viz.sinks.compare import (
     method_names,
 )
 from mscv_viz.sinks.entities import ENTITIES as E
+from tests.sinks.chromium import ARGS, CHROMIUM, needs_chromium
 from tests.sinks.test_rerun_sink import data_columns
 
 
@@ -143,17 +143,13 @@ def test_without_ground_truth_the_difference_is_of_disparities(frames, sample):
     assert label.startswith("B - A disparity")
 
 
-CHROMIUM = Path("/usr/bin/chromium")
-
-
 @pytest.mark.browser
-@pytest.mark.skipif(not CHROMIUM.is_file(), reason="needs Debian's chromium at /usr/bin/chromium")
+@needs_chromium
 def test_in_a_browser_the_method_switch_redraws_the_cloud(comparison, frames):
     """The dropdown picked in headless Chromium reaches Python, and the canvas shows B's cloud."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="needs the playwright Python package")
     sink = ComparisonViserSink(port=0, labels=("untrained", "sgbm"), point_size=0.05)
     sink.show_comparison(comparison, 0)
-    args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--enable-unsafe-swiftshader"]
 
     def canvas(page) -> np.ndarray:
         png = page.locator("canvas").first.screenshot()
@@ -167,7 +163,7 @@ def test_in_a_browser_the_method_switch_redraws_the_cloud(comparison, frames):
 
     try:
         with sync_api.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=args)
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
             try:
                 page = browser.new_page(viewport={"width": 1280, "height": 800})
                 page.route("**/*", lambda r: r.continue_() if "127.0.0.1" in r.request.url else r.abort())

@@ -5,14 +5,12 @@ back, and the page opened from a plain static server in headless Chromium with t
 import base64
 import collections
 import re
-import shutil
 import socket
 import subprocess
 import sys
 import time
 import urllib.request
 from dataclasses import replace
-from pathlib import Path
 from urllib.parse import urlparse
 
 import cv2
@@ -28,19 +26,8 @@ from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.share import ERROR_CLOUD, RRD_FILE, SCENE_FILE, ShareOptions, write_share
 from mscv_viz.sinks.turntable import TurntableOptions
+from tests.sinks.chromium import ARGS, CHROMIUM, needs_chromium
 
-CHROMIUM = Path("/usr/bin/chromium")
-BROWSER_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-dev-shm-usage",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 QUICK = ShareOptions(turntable=TurntableOptions(frames=6, width=320, gif_width=160, stills=2))
 
 
@@ -190,7 +177,7 @@ def toggle(page, node: str, currently: str) -> None:
 
 
 @pytest.mark.browser
-@pytest.mark.skipif(not CHROMIUM.is_file() or shutil.which(str(CHROMIUM)) is None, reason="needs /usr/bin/chromium")
+@needs_chromium
 def test_page_opens_from_a_static_server_and_renders_the_cloud(static_server, tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api", reason="needs playwright (pip install playwright)")
     url, folder = static_server
@@ -206,7 +193,7 @@ def test_page_opens_from_a_static_server_and_renders_the_cloud(static_server, tm
 
     shots = {}
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=BROWSER_ARGS)
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.route("**/*", route)
