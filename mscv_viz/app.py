@@ -455,12 +455,7 @@ def run_app(args) -> int:
         print("app: stopped")
         return 0
     finally:
-        if sink is not None:
-            sink.abort()  # disconnects; removes the temporary .rrd if it was not finished
-        if viser_sink is not None:
-            viser_sink.stop()
-        if rerun_server is not None:
-            rerun_server.stop()
+        _shut_down(sink, viser_sink, rerun_server)
     return 0
 
 
@@ -568,10 +563,16 @@ def run_compare(args) -> int:
         print("app: stopped")
         return 0
     finally:
-        if sink is not None:
-            sink.abort()
-        if viser_sink is not None:
-            viser_sink.stop()
-        if rerun_server is not None:
-            rerun_server.stop()
+        _shut_down(sink, viser_sink, rerun_server)
     return 0
+
+
+def _shut_down(sink, viser_sink, rerun_server) -> None:
+    """Stop whatever of the three a run started: the Rerun sink (disconnects; removes a temporary
+    .rrd that was not finished), the Viser server and the Rerun server."""
+    if sink is not None:
+        sink.abort()
+    if viser_sink is not None:
+        viser_sink.stop()
+    if rerun_server is not None:
+        rerun_server.stop()
