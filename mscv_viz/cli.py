@@ -220,6 +220,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(repeatable; e.g. features. to restart the U-Net, head.mix for the head's cost-mix weights)",
     )
     p.add_argument(
+        "--no-reinit",
+        action="store_true",
+        help="keep every weight of --init-from (the recipe's --reinit prefixes are dropped): to continue a "
+        "run whose U-Net already learned, e.g. --init-from checkpoints/real-mix/last.pt",
+    )
+    p.add_argument(
         "--lr-scale",
         action="append",
         default=None,
@@ -526,7 +532,7 @@ def cmd_train(args) -> int:
         frozen_norm=args.frozen_norm,
         seed=args.seed,
         unlabeled=tuple(args.unlabeled) if args.unlabeled else None,
-        reinit=tuple(args.reinit) if args.reinit else None,
+        reinit=() if args.no_reinit else tuple(args.reinit) if args.reinit else None,
         lr_scales=dict(args.lr_scale) if args.lr_scale else None,
         **{name: getattr(args, name) for name in TRAIN_CONFIG_FLAGS},
     )

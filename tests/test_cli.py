@@ -286,3 +286,15 @@ def test_train_reinit_and_lr_scale_flags(monkeypatch, tmp_path):
     cfg = seen["cfg"]
     assert cfg.reinit == ("head.mix", "features.") and cfg.lr_scales == {"features.": 5.0}
     assert cfg.unlabeled == ("pairs.csv",)
+
+
+def test_train_no_reinit_keeps_every_weight_of_init_from(monkeypatch, tmp_path):
+    import mscv_viz.train.trainer as trainer
+
+    seen = {}
+    monkeypatch.setattr(trainer, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and out)
+    assert main(["train", "--recipe", "real-mix-cpu", "--out", str(tmp_path), "--no-reinit"]) == 0
+    assert seen["cfg"].reinit == ()  # the recipe's ("features.",) is dropped
+    seen.clear()
+    assert main(["train", "--recipe", "real-mix-cpu", "--out", str(tmp_path)]) == 0
+    assert seen["cfg"].reinit == ("features.",)
