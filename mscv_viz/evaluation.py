@@ -31,24 +31,13 @@ def default_validation_root() -> Path | None:
 
 
 def discover_datasets(root: str | Path) -> list[tuple[str, str, object]]:
-    """(label, dataset name, dataset) for every known layout directly under `root`, a folder of
-    validation pairs (kitti2015/, kitti2012/, middlebury2003/, middlebury2006-opencv/,
-    middlebury2014/, sceneflow/)."""
-    from mscv_viz.datasets import open_dataset
+    """(folder, dataset name, dataset) for every folder of `datasets.FOLDER_LAYOUTS` directly
+    under `root`, a folder of validation pairs, in that registry's order."""
+    from mscv_viz.datasets import FOLDER_LAYOUTS, open_dataset
 
     root = Path(root)
-    found = []
-    for name, sub in (
-        ("kitti2015", "kitti2015"),
-        ("kitti2012", "kitti2012"),
-        ("middlebury2014", "middlebury2003"),
-        ("middlebury2014", "middlebury2006-opencv"),
-        ("middlebury2014", "middlebury2014"),
-        ("sceneflow", "sceneflow"),
-    ):
-        if (root / sub).is_dir():
-            found.append((sub, name, open_dataset(name, root / sub)))
-    return found
+    found = [(sub, name) for sub, name in FOLDER_LAYOUTS.items() if (root / sub).is_dir()]
+    return [(sub, name, open_dataset(name, root / sub)) for sub, name in found]
 
 
 def evaluate_dataset(

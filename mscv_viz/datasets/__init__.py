@@ -20,10 +20,20 @@ from mscv_viz.datasets.sceneflow import SceneFlowDataset
 from mscv_viz.errors import InputError
 
 DATASET_NAMES = ("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs")  # the registry: open_dataset's names
+# A folder of datasets (the validation set, `--validation-root`): sub-folder name -> its layout.
+FOLDER_LAYOUTS = {
+    "kitti2015": "kitti2015",
+    "kitti2012": "kitti2012",
+    "middlebury2003": "middlebury2014",
+    "middlebury2006-opencv": "middlebury2014",
+    "middlebury2014": "middlebury2014",
+    "sceneflow": "sceneflow",
+}
 SAMPLE_ROOT = Path(__file__).resolve().parents[1] / "samples" / "kitti2015" / "training"  # the bundled KITTI pair
 
 __all__ = [
     "DATASET_NAMES",
+    "FOLDER_LAYOUTS",
     "Calibration",
     "KittiDataset",
     "MiddleburyDataset",

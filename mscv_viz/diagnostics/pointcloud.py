@@ -122,12 +122,21 @@ def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
 
 
 def sky_mask(
-    image: np.ndarray, max_std: float = 3.0, window: int = 9, max_row_share: float = 0.6, min_grey: float = 140.0
+    image: np.ndarray,
+    disparity: np.ndarray | None = None,
+    max_std: float = 3.0,
+    window: int = 9,
+    max_row_share: float = 0.6,
+    min_grey: float = 140.0,
 ) -> np.ndarray:
     """(H, W) bool guess at the sky: bright (grey above `min_grey`, or blue above red) textureless
     pixels (grey standard deviation below `max_std` over a `window` square) connected to the top
     row, within the top `max_row_share` of the image. Stereo has nothing to match there, so its
-    disparities are guesses that make streaks; a grey road is darker and not connected to the top."""
+    disparities are guesses that make streaks; a grey road is darker and not connected to the top.
+
+    With `disparity`, a region counts as sky only if it is far: its median disparity at most the
+    median of the pixels outside every candidate region. A bright flat wall or box at the top of an
+    indoor or synthetic scene (FlyingThings3D, Middlebury) is near, and stays."""
     grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
     mean = cv2.boxFilter(grey, -1, (window, window))
     var = cv2.boxFilter(grey * grey, -1, (window, window)) - mean * mean
@@ -138,6 +147,15 @@ def sky_mask(
     smooth[int(np.ceil(max_row_share * H)) :] = 0
     _, labels = cv2.connectedComponents(smooth, connectivity=4)
     top = np.unique(labels[0][smooth[0] > 0])
+    if disparity is not None and top.size:
+        known = np.isfinite(disparity)
+        rest = disparity[known & ~np.isin(labels, top)]
+        if rest.size:
+            limit = float(np.median(rest))
+            top = np.array(
+                [t for t in top if np.median(np.nan_to_num(disparity[labels == t], nan=0.0)) <= limit],
+                dtype=labels.dtype,
+            )
     return np.isin(labels, top) & (smooth > 0)
 
 
@@ -188,7 +206,7 @@ def scene_cloud(
         dropped["low confidence"] = int((keep & low_confidence).sum())
         keep &= ~low_confidence
     if drop_sky:
-        sky = sky_mask(image)
+        sky = sky_mask(image, disparity)
         dropped["sky"] = int((keep & sky).sum())
         keep &= ~sky
     if max_depth_m is None:

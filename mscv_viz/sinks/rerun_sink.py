@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import math
 import os
 import socket
 import subprocess
@@ -291,10 +292,23 @@ def log_curves(rec: rr.RecordingStream, path: str, pixel: PixelCurves) -> None:
     best = ", ".join(f"{c.name} {c.best_disparity_px:g}" for c in pixel.curves)
     key = "**green** true" if np.isfinite(pixel.true_disparity) else "(no green: no ground truth here)"
     text = f"**{pixel.summary()}**\n\n{key}, **red** predicted, **white** each volume's best match: {best} px"
+    top = max(float(c.disparity_px[-1]) for c in pixel.curves) if pixel.curves else math.inf
+    if np.isfinite(pixel.true_disparity) and pixel.true_disparity > top:
+        text += f"; the true disparity lies beyond the volumes' range (0-{top:g} px): no match can find it"
+    if any(c.disparity_px[-1] > pixel.x for c in pixel.curves):
+        text += f"; **grey**: d > x = {pixel.x}, outside the right image (padding)"
     rec.log(f"{path}/about", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
     for c in pixel.curves:
         base = f"{path}/{c.name}"
-        rec.log(base, rr.BarChart(c.values, abscissa=c.disparity_px, color=CURVE_COLORS.get(c.name, (220, 220, 220))))
+        outside = c.disparity_px > pixel.x
+        inside_values = np.where(outside, 0.0, c.values).astype(np.float32)
+        colour = CURVE_COLORS.get(c.name, (220, 220, 220))
+        rec.log(base, rr.BarChart(inside_values, abscissa=c.disparity_px, color=colour))
+        if outside.any():
+            outside_values = np.where(outside, c.values, 0.0).astype(np.float32)
+            rec.log(f"{base}/out_of_view", rr.BarChart(outside_values, abscissa=c.disparity_px, color=(90, 90, 90)))
+        else:
+            rec.log(f"{base}/out_of_view", rr.Clear(recursive=False))
         hi, lo = float(np.nanmax(c.values)), float(np.nanmin(c.values))
         height = hi if hi > 0 else lo
         step = float(c.disparity_px[1] - c.disparity_px[0]) if len(c.disparity_px) > 1 else 1.0
@@ -501,7 +515,8 @@ class RerunSink:
                 E.pixels,
                 rr.Points2D(
                     [(c.x, c.y) for c in frame.curves],
-                    labels=[f"{i}: {c.label} {c.kind}" for i, c in enumerate(frame.curves)],
+                    # short, so neighbours do not collide; the Cost curves tab says why each was picked
+                    labels=[f"pixel {i}" for i in range(len(frame.curves))],
                     colors=[(255, 255, 0)],
                     radii=rr.Radius.ui_points(5.0),
                     show_labels=True,

@@ -427,8 +427,9 @@ class ViserSink:
         centre = tuple(float(v) for v in np.median(f.cloud.xyz, axis=0)) if len(z) else (0.0, 0.0, typical)
         self.frustum_scale = max(0.05 * typical, 0.05)
         self._apply_frustum()
-        if self.view == "camera":  # a step behind the left camera, looking forward at the scene's middle
-            eye, target = (0.0, 0.0, -2.0 * self.frustum_scale), centre
+        if self.view == "camera":  # behind the left camera and a little above, looking at the scene's middle;
+            # far enough back that the camera's frustum is a small marker, not a frame across the view
+            eye, target = (0.0, -1.0 * self.frustum_scale, -6.0 * self.frustum_scale), centre
         else:  # "overview": above and behind, the camera and its image in sight (share.py's page)
             eye, target = (0.0, -0.3 * typical, -0.6 * typical), (0.0, 0.0, typical)
         cam = self.server.initial_camera
@@ -447,6 +448,8 @@ class ViserSink:
             image=_shrink(f.left) if self.gui_frustum_image.value else None,
             format="jpeg",
             color=(255, 200, 0),
+            thickness=2.0,  # pixels: viser's default, 0.02 world units, is a thick bar on a 2 m scene
+            thickness_units="screen",
         )
 
     def _cloud_colors(self, mode: str) -> tuple[np.ndarray, np.ndarray | None]:

@@ -96,3 +96,20 @@ def test_scene_cloud_drops_sky_low_confidence_and_far_points_and_counts_them():
     assert scene.max_depth_m == pytest.approx(6.3)  # the depth of 8 px, 6.25 m, rounded up to 0.1
     assert scene.point_size_m == pytest.approx(0.02) and scene.voxel_m == pytest.approx(0.01)  # 1.25 m / 100 px
     assert len(scene_cloud(d, calib, image, None, drop_sky=False).cloud) > len(scene.cloud)
+
+
+def test_a_bright_flat_region_at_the_top_is_sky_only_when_it_is_far():
+    from mscv_viz.diagnostics.pointcloud import sky_mask
+
+    H, W = 40, 60
+    rng = np.random.default_rng(1)
+    image = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+    image[:10, :25] = (170, 200, 240)  # flat, bright, at the top, left
+    image[:10, 35:] = (200, 200, 200)  # flat, bright, at the top, right
+    d = np.full((H, W), 30.0, np.float32)
+    d[:10, :25] = 3.0  # far: a sky
+    d[:10, 35:] = 80.0  # near: a grey box (FlyingThings3D's kind)
+    without = sky_mask(image)
+    assert without[:5, :20].all() and without[:5, 40:].all()  # the image alone cannot tell them apart
+    sky = sky_mask(image, d)
+    assert sky[:5, :20].all() and not sky[:, 30:].any()

@@ -158,7 +158,13 @@ def test_values_come_back(frame, tmp_path):
     c = frame.curves[0]
     census = next(k for k in c.curves if k.name == "census")
     bars = cols[("/" + E.curves(0) + "/census", "BarChart:values")].flatten()
-    np.testing.assert_array_equal(np.asarray(bars.field("buffer")[0].value.values), census.values)
+    inside = np.asarray(bars.field("buffer")[0].value.values)
+    outside = census.disparity_px > c.x  # the match would lie left of the right image: grey bars of their own
+    assert outside.any(), "the test's pixel should be near the left border"
+    np.testing.assert_array_equal(inside, np.where(outside, 0.0, census.values))
+    grey = cols[("/" + E.curves(0) + "/census/out_of_view", "BarChart:values")].flatten()
+    grey = np.asarray(grey.field("buffer")[0].value.values)
+    np.testing.assert_array_equal(grey, np.where(outside, census.values, 0.0))
     x = cols[("/" + E.curves(0) + "/census", "BarChart:abscissa")].flatten()
     np.testing.assert_array_equal(np.asarray(x.field("buffer")[0].value.values), census.disparity_px)
     about = cols[("/" + E.curves(0) + "/about", "TextDocument:text")][0].as_py()[0]
@@ -239,3 +245,24 @@ def test_cloud_leaves_out_the_filled_pixels_unless_asked(sample, frame):
     kept = set(frame.cloud.pixel_index.tolist())
     assert kept and not kept & set(np.flatnonzero(frame.inconsistent.ravel()).tolist())
     assert len(filled.cloud) > len(frame.cloud)
+
+
+def test_curve_text_says_when_the_truth_is_beyond_the_volumes_and_which_bars_are_padding():
+    from mscv_viz.diagnostics.cost_curves import CostCurve, PixelCurves
+    from mscv_viz.sinks.rerun_sink import log_curves
+
+    logged = {}
+
+    class Recording:
+        def log(self, path, archetype):
+            logged[path] = archetype
+
+    d = np.arange(0, 192, 2, dtype=np.float32)
+    curve = CostCurve("census", "census", "cost", d, np.ones(len(d), np.float32))
+    log_curves(Recording(), "c", PixelCurves(50, 10, (curve,), true_disparity=209.0, predicted_disparity=1.0))
+    text = str(logged["c/about"].text.as_arrow_array()[0])
+    assert "beyond the volumes' range (0-190 px)" in text and "d > x = 50" in text
+    logged.clear()
+    log_curves(Recording(), "c", PixelCurves(300, 10, (curve,), true_disparity=20.0, predicted_disparity=21.0))
+    text = str(logged["c/about"].text.as_arrow_array()[0])
+    assert "beyond" not in text and "d > x" not in text
