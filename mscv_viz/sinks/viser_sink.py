@@ -598,6 +598,11 @@ class ViserSink:
             f"**{shown.summary()}**\n\n"
             + (f"*{message}*\n\n" if message else "")
             + "spikes: green true, red predicted, white the volume's best match"
+            + (
+                f"; past d = x = {shown.x} px the match would lie outside the right image (padding)"
+                if any(c.disparity_px[-1] > shown.x for c in shown.curves)
+                else ""
+            )
         )
         for handle in self.curve_plots:
             handle.remove()

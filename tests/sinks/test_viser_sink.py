@@ -152,6 +152,7 @@ def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
     sink.gui_pick.value = "100,50"
     sink.apply()
     assert sink.gui_curve_pixel.value == "picked: (100, 50)" and sink.shown_curves.kind == "clicked"
+    assert "past d = x = 100 px" in sink.gui_curve_summary.content  # the volumes reach 190 px
     v = f.volumes[0]
     exact = v.quantized.dequantize()[:, 25, 50]
     np.testing.assert_allclose(sink.shown_curves.curves[0].values, exact, rtol=1e-6)
