@@ -36,7 +36,5 @@ frame = Pipeline(
 if frame.calib_warning:
     print(f"warning: {frame.calib_warning}")
 args.out.parent.mkdir(parents=True, exist_ok=True)
-path, n = export_cloud(
-    args.out, frame.cloud, CleanupOptions(voxel_m=args.voxel, outlier_neighbors=20, outlier_std=2.0)
-)
+path, n = export_cloud(args.out, frame.cloud, CleanupOptions(voxel_m=args.voxel, outlier_neighbors=20, outlier_std=2.0))
 print(f"wrote {path}: {n} of {len(frame.cloud)} points after voxel {args.voxel} m and outlier removal")

@@ -44,9 +44,7 @@ def main() -> None:
 
     rec = rr.RecordingStream("mscv_viz_procedural")
     rec.save(args.out)
-    rec.send_blueprint(
-        rrb.Blueprint(rrb.Grid(*(rrb.Spatial2DView(origin=f"{ROOT}/{v}", name=v) for v in VIEWS)))
-    )
+    rec.send_blueprint(rrb.Blueprint(rrb.Grid(*(rrb.Spatial2DView(origin=f"{ROOT}/{v}", name=v) for v in VIEWS))))
     rec.log(
         "description",
         rr.TextDocument(f"mscv_viz procedural stereo, seed {args.seed}, {cfg}"),

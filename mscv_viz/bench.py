@@ -34,9 +34,7 @@ def load_bench_pair(size: tuple[int, int] | None = None) -> tuple[np.ndarray, np
 
     left, right = read_pair(SAMPLE_ROOT / "image_2" / "000000_10.png", SAMPLE_ROOT / "image_3" / "000000_10.png")
     if size is not None and size != left.shape[:2]:
-        left, right = (
-            cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in (left, right)
-        )
+        left, right = (cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in (left, right))
     return left, right
 
 
@@ -150,9 +148,7 @@ def bench(
         # Every method timed in turns, repeat by repeat, so that the machine's drift (10-20 % over
         # minutes here) moves all of them alike and the ratios stay honest. MSCVNet is timed as
         # a user waits for it: predict() (the network, the left-right check and the fill).
-        timed = {
-            mode: (lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m)) for mode in ("sgbm", "sgbm3way")
-        }
+        timed = {mode: (lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m)) for mode in ("sgbm", "sgbm3way")}
         for precision in precisions:
             timed[f"mscvnet_{precision}"] = lambda p=precision, a=left, b=right: predict(a, b, model=model, precision=p)
         # The speed knob: the network on the pair resized by HALF_SCALE (predict(scale=...)).
@@ -238,8 +234,10 @@ def _format_row(row: dict, precisions: list[str]) -> str:
             f"{row['mscvnet_group_norm_mean_abs_diff_px']:.3f} px, see the README)"
         )
     if "mscvnet_onnx_s" in row:
-        lines.append(f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
-                     f"{row['ratio_onnx_vs_sgbm']:.2f}; |d - d_fp32| {row['mscvnet_onnx_mean_abs_diff_px']:.4f} px)")
+        lines.append(
+            f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
+            f"{row['ratio_onnx_vs_sgbm']:.2f}; |d - d_fp32| {row['mscvnet_onnx_mean_abs_diff_px']:.4f} px)"
+        )
     lines.append(
         f"  one prediction {row['gflop']:.1f} GFLOP (convolutions and matrix products); fp32 ran at "
         f"{row['achieved_gflops_fp32']:.0f} GFLOP/s"

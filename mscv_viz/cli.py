@@ -103,9 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
         precision_help="fp32 (default: the exact path, what an independent check expects) or bf16",
     )
 
-    p = sub.add_parser(
-        "eval", help="score a method (or predictions on disk) on a dataset with devkit metrics"
-    )
+    p = sub.add_parser("eval", help="score a method (or predictions on disk) on a dataset with devkit metrics")
     flags.add_dataset_flags(p, required=True)
     p.add_argument(
         "--pred-dir",
@@ -190,8 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
         "loss, or train on them (the network then learns to extrapolate there)",
     )
     p.add_argument(
-        "--precision", choices=flags.PRECISIONS, default=None,
-        help="bf16 autocast, fp32, or auto (default: bf16 on CUDA and on CPUs with AVX512-BF16 / AMX, else fp32)"
+        "--precision",
+        choices=flags.PRECISIONS,
+        default=None,
+        help="bf16 autocast, fp32, or auto (default: bf16 on CUDA and on CPUs with AVX512-BF16 / AMX, else fp32)",
     )
     p.add_argument("--workers", type=int, default=None, help="data-loader worker processes")
     p.add_argument(
@@ -320,9 +320,7 @@ def cmd_predict(args) -> int:
         from mscv_viz.inference import validate_pair
 
         validate_pair(left, right, what=str(args.left))
-    method = get_method(
-        args.method, args.weights, args.device, args.precision, fill=not args.holes, scale=args.scale
-    )
+    method = get_method(args.method, args.weights, args.device, args.precision, fill=not args.holes, scale=args.scale)
     disparity = method(left, right)
     write_disparity(args.output, disparity)
     log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)

@@ -22,6 +22,8 @@ from mscv_viz.errors import InputError, MissingDependencyError
 from mscv_viz.model.mscvnet import MSCVNet
 
 log = logging.getLogger(__name__)
+
+
 def cache_dir() -> Path:
     """Where exports of checkpoints are cached: $MSCV_VIZ_CACHE, else ~/.cache/mscv_viz."""
     return Path(os.environ.get("MSCV_VIZ_CACHE", Path.home() / ".cache" / "mscv_viz"))
@@ -107,9 +109,7 @@ class OnnxPredictor:
         try:
             import onnxruntime as ort
         except ImportError as e:
-            raise MissingDependencyError(
-                "--method mscvnet-onnx needs onnxruntime: pip install 'mscv-viz[onnx]'"
-            ) from e
+            raise MissingDependencyError("--method mscvnet-onnx needs onnxruntime: pip install 'mscv-viz[onnx]'") from e
         options = ort.SessionOptions()
         options.log_severity_level = 3  # errors only: its constant-folding notices are harmless
         if threads:

@@ -84,7 +84,5 @@ def add_dataset_flags(p, *, required: bool = False) -> None:
         required=required,
         help="dataset layout of --root (pairs: --root is a CSV manifest)",
     )
-    p.add_argument(
-        "--root", type=Path, required=required, help="dataset folder (or the manifest CSV for 'pairs')"
-    )
+    p.add_argument("--root", type=Path, required=required, help="dataset folder (or the manifest CSV for 'pairs')")
     p.add_argument("--split", default=None, help="training/testing (KITTI), TRAIN/TEST (Scene Flow)")

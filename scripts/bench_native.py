@@ -120,8 +120,10 @@ def main() -> None:
         both = np.isfinite(by_path["0"]) & np.isfinite(by_path["1"])
         diff = np.abs(by_path["0"] - by_path["1"])[both]
         holes = (np.isnan(by_path["0"]) != np.isnan(by_path["1"])).mean()
-        print(f"bundled KITTI pair, {name} weights, predict() native vs PyTorch: mean |delta d| "
-              f"{diff.mean():.4f} px, max {diff.max():.2f} px, left-right verdicts differing {100 * holes:.2f} %")
+        print(
+            f"bundled KITTI pair, {name} weights, predict() native vs PyTorch: mean |delta d| "
+            f"{diff.mean():.4f} px, max {diff.max():.2f} px, left-right verdicts differing {100 * holes:.2f} %"
+        )
 
 
 if __name__ == "__main__":

@@ -105,8 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--crop", type=lambda t: tuple(int(v) for v in t.split("x")), default=(256, 512),
                    help="HxW")  # fmt: skip
-    p.add_argument("--no-reinit", action="store_true",
-                   help="keep the starting U-Net (the recipe restarts it), e.g. for checkpoints/real-mix/last.pt")
+    p.add_argument(
+        "--no-reinit",
+        action="store_true",
+        help="keep the starting U-Net (the recipe restarts it), e.g. for checkpoints/real-mix/last.pt",
+    )
     p.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
     p.add_argument("--tiny", action="store_true", help="a toy model and size: checks the script on a CPU")
     args = p.parse_args(argv)

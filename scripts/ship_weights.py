@@ -49,8 +49,10 @@ def main() -> None:
     if args.note:
         provenance["note"] = args.note
     save_checkpoint(args.out, model, provenance=provenance, half=True)
-    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): step {provenance.get('steps')}, "
-          f"{provenance.get('wall_s', 0) / 3600:.2f} h")
+    print(
+        f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): step {provenance.get('steps')}, "
+        f"{provenance.get('wall_s', 0) / 3600:.2f} h"
+    )
 
 
 if __name__ == "__main__":

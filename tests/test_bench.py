@@ -7,18 +7,13 @@ from mscv_viz.cli import main
 
 def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert (
-        main(["bench", "--size", "64x256", "--repeats", "1", "--weights", "untrained", "--json", str(out)])
-        == 0
-    )
+    assert main(["bench", "--size", "64x256", "--repeats", "1", "--weights", "untrained", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "MSCVNet / SGBM" in text and "SGBM_3WAY" in text and "stages ms" in text and ".rrd" in text
     r = json.loads(out.read_text())
     row = r["sizes"][0]
     assert row["size"] == "64x256" and row["sgbm_s"] > 0 and row["ratio_fp32_vs_sgbm"] > 0
-    assert {"census_ad_volume", "unet_features", "correlation", "aggregation"} <= set(
-        row["mscvnet_fp32_stages_s"]
-    )
+    assert {"census_ad_volume", "unet_features", "correlation", "aggregation"} <= set(row["mscvnet_fp32_stages_s"])
     assert row["mscvnet_fp32_mean_abs_diff_px"] == 0.0
     assert row["mscvnet_half_scale_s"] > 0 and "input scale 0.5" in text
     assert [d["max_disp"] for d in r["disparities"]] == [96, 192]
@@ -42,8 +37,25 @@ def test_bench_onnx_rows(tmp_path, capsys, monkeypatch):
 
     ckpt = save_checkpoint(tmp_path / "w.pt", MSCVNet(PRESETS["mscvnet-fast"]))  # one set of weights for both
     out = tmp_path / "bench.json"
-    assert main(["bench", "--size", "64x256", "--repeats", "1", "--weights", str(ckpt), "--no-rerun",
-                 "--method", "mscvnet-onnx", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "--size",
+                "64x256",
+                "--repeats",
+                "1",
+                "--weights",
+                str(ckpt),
+                "--no-rerun",
+                "--method",
+                "mscvnet-onnx",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "ONNX Runtime" in capsys.readouterr().out
     row = json.loads(out.read_text())["sizes"][0]
     assert row["mscvnet_onnx_s"] > 0 and row["mscvnet_onnx_mean_abs_diff_px"] < 0.05

@@ -250,8 +250,10 @@ def test_predict_on_cuda_matches_the_cpu(small_pair, tmp_path):
     outs = {}
     for device in ("cpu", "cuda"):
         out = tmp_path / f"{device}.pfm"
-        assert main(["predict", *_pair_args(small_pair), "--output", str(out), "--device", device,
-                     "--precision", "fp32"]) == 0
+        assert (
+            main(["predict", *_pair_args(small_pair), "--output", str(out), "--device", device, "--precision", "fp32"])
+            == 0
+        )
         outs[device] = read_disparity(out)
     assert np.nanmean(np.abs(outs["cpu"] - outs["cuda"])) < 0.05
 

@@ -116,9 +116,7 @@ def test_bad_ground_truth_files(pair, tmp_path, capsys):
 def test_checkpoints_corrupt_or_for_another_config(pair, tmp_path, capsys):
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"\x80\x04garbage")
-    assert_refused(
-        predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", str(corrupt))), capsys, "corrupt.pt"
-    )
+    assert_refused(predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", str(corrupt))), capsys, "corrupt.pt")
     ckpt = save_checkpoint(tmp_path / "other.pt", MSCVNet(PRESETS["mscvnet"]))
     payload = torch.load(ckpt, weights_only=False)
     payload["config"]["num_hourglass"] = 1  # weights of a two-hourglass net under a one-hourglass config
@@ -140,9 +138,7 @@ def test_dataset_layout_and_manifest(tmp_path, capsys):
     )
     manifest = tmp_path / "pairs.csv"
     manifest.write_text("left,disparity\na.png,b.png\n")
-    assert_refused(
-        ["eval", "--dataset", "pairs", "--root", str(manifest), "--method", "sgbm"], capsys, "right"
-    )
+    assert_refused(["eval", "--dataset", "pairs", "--root", str(manifest), "--method", "sgbm"], capsys, "right")
 
 
 def test_debug_shows_the_traceback(tmp_path):
@@ -181,7 +177,5 @@ def test_odd_inputs_work(pair, tmp_path, capsys):
         cv2.imwrite(str(lp), lft)
         cv2.imwrite(str(rp), rgt)
         out = tmp_path / f"{name}.npy"
-        assert main(predict_args(None, left=lp, right=rp, out=out, extra=("--weights", "untrained"))) == 0, (
-            name
-        )
+        assert main(predict_args(None, left=lp, right=rp, out=out, extra=("--weights", "untrained"))) == 0, name
         assert np.load(out).shape == lft.shape[:2]

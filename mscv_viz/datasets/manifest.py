@@ -51,9 +51,7 @@ class PairsManifest:
             else r.left.stem
             for r in self.rows
         ]
-        self.names = [
-            n if names.count(n) == 1 else f"{n}@line{r.line}" for n, r in zip(names, self.rows, strict=True)
-        ]
+        self.names = [n if names.count(n) == 1 else f"{n}@line{r.line}" for n, r in zip(names, self.rows, strict=True)]
 
     def _parse(self) -> list[ManifestRow]:
         path = self.csv_path
@@ -62,9 +60,7 @@ class PairsManifest:
         except FileNotFoundError:
             raise InputError(f"{path}: file not found") from None
         except (OSError, ValueError) as e:  # UnicodeDecodeError is a ValueError
-            raise InputError(
-                f"{path}: cannot read as UTF-8 text ({getattr(e, 'strerror', None) or e})"
-            ) from None
+            raise InputError(f"{path}: cannot read as UTF-8 text ({getattr(e, 'strerror', None) or e})") from None
         reader = csv.DictReader(io.StringIO(text))
         try:
             header = [h.strip().lower() for h in reader.fieldnames or []]
@@ -112,12 +108,9 @@ class PairsManifest:
                 scale = math.nan
             if not (math.isfinite(scale) and scale > 0):
                 raise InputError(
-                    f"{self.csv_path}: line {line}: scale must be a positive number, "
-                    f"got {cell('scale')[:40]!r}"
+                    f"{self.csv_path}: line {line}: scale must be a positive number, got {cell('scale')[:40]!r}"
                 )
-        return ManifestRow(
-            line, existing("left"), existing("right"), existing("disparity"), scale, existing("calib")
-        )
+        return ManifestRow(line, existing("left"), existing("right"), existing("disparity"), scale, existing("calib"))
 
     def __len__(self) -> int:
         return len(self.rows)

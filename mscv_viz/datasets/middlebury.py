@@ -118,9 +118,7 @@ class MiddleburyDataset:
         left, right = read_pair(scene.left, scene.right)
         shape = left.shape[:2]
         if scene.layout == "middlebury2003" and shape[1] != MIDDLEBURY2003_WIDTH:
-            logger.warning(
-                "%s: not quarter-size (%d px wide); disparity scale 4 assumed", scene.left, shape[1]
-            )
+            logger.warning("%s: not quarter-size (%d px wide); disparity scale 4 assumed", scene.left, shape[1])
 
         def optional(path: Path | None, scale: float | None = None) -> np.ndarray | None:
             return check_shape(read_disparity(path, scale), shape, path) if path is not None else None
@@ -133,11 +131,7 @@ class MiddleburyDataset:
         meta = {"dataset": scene.layout, "layout": scene.layout}
         if scene.calib is not None:
             meta.update(
-                {
-                    k: v
-                    for k, v in middlebury_calib_fields(scene.calib).items()
-                    if not isinstance(v, np.ndarray)
-                }
+                {k: v for k, v in middlebury_calib_fields(scene.calib).items() if not isinstance(v, np.ndarray)}
             )
         return StereoSample(
             name=f"{scene.layout}/{scene.name}",

@@ -30,9 +30,7 @@ class Calibration:
     @property
     def K(self) -> np.ndarray:  # noqa: N802 (the usual name)
         """3x3 intrinsic matrix of the left camera."""
-        return np.array(
-            [[self.focal_px, 0.0, self.cx_px], [0.0, self.focal_px, self.cy_px], [0.0, 0.0, 1.0]]
-        )
+        return np.array([[self.focal_px, 0.0, self.cx_px], [0.0, self.focal_px, self.cy_px], [0.0, 0.0, 1.0]])
 
     @staticmethod
     def default(width: int, height: int, focal_px: float | None = None) -> Calibration:

@@ -59,9 +59,7 @@ class SceneFlowDataset:
 
     name = "sceneflow"
 
-    def __init__(
-        self, root: str | os.PathLike, split: str | None = None, passes: tuple[str, ...] = ("clean",)
-    ):
+    def __init__(self, root: str | os.PathLike, split: str | None = None, passes: tuple[str, ...] = ("clean",)):
         root = Path(root)
         if split is not None and split.upper() not in SPLITS:
             raise InputError(f"Scene Flow split must be 'TRAIN', 'TEST' or None, not {split!r}")

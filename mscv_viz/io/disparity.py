@@ -33,9 +33,7 @@ def _read_npy(path: Path) -> np.ndarray:
     except (OSError, ValueError, EOFError, MemoryError) as e:
         raise InputError(f"{path}: not a readable .npy array ({str(e).splitlines()[0][:80]})") from None
     if not isinstance(array, np.ndarray) or array.dtype.kind not in "fiu":
-        raise InputError(
-            f"{path}: .npy disparity must hold numbers, found {getattr(array, 'dtype', type(array))}"
-        )
+        raise InputError(f"{path}: .npy disparity must hold numbers, found {getattr(array, 'dtype', type(array))}")
     squeezed = array.squeeze()
     if squeezed.ndim != 2 or array.ndim > 3:
         raise InputError(f"{path}: .npy disparity must be (H, W), found shape {array.shape}")
@@ -57,9 +55,7 @@ def read_disparity(path: str | os.PathLike, scale: float | None = None) -> np.nd
     if suffix == ".png":
         raw = read_gray_png(path, depths=(8, 16))
         if raw.dtype == np.uint8 and scale is None:
-            raise InputError(
-                f"{path}: 8-bit disparity PNG needs a scale (Middlebury 2003: 4, OpenCV Aloe: 1)"
-            )
+            raise InputError(f"{path}: 8-bit disparity PNG needs a scale (Middlebury 2003: 4, OpenCV Aloe: 1)")
         disp = raw.astype(np.float32) / np.float32(scale or KITTI_DISPARITY_SCALE)
         disp[raw == 0] = np.nan
         return disp
@@ -84,9 +80,7 @@ def write_disparity(path: str | os.PathLike, disp: np.ndarray) -> None:
     suffix = _suffix(path)
     disp = np.asarray(disp)
     if disp.ndim != 2 or disp.size == 0 or disp.dtype.kind not in "fiu":
-        raise InputError(
-            f"{path}: disparity must be a non-empty numeric (H, W) array, got {disp.dtype} {disp.shape}"
-        )
+        raise InputError(f"{path}: disparity must be a non-empty numeric (H, W) array, got {disp.dtype} {disp.shape}")
     if suffix == ".png":
         write_kitti_disparity(path, disp)
     elif suffix == ".pfm":

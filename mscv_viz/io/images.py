@@ -128,7 +128,5 @@ def write_png(path: str | os.PathLike, array: np.ndarray) -> None:
     """Write an (H, W, 3) uint8 RGB (or (H, W) uint8 gray) image as PNG, atomically."""
     array = np.asarray(array)
     if array.dtype != np.uint8 or not (array.ndim == 2 or (array.ndim == 3 and array.shape[2] == 3)):
-        raise InputError(
-            f"{path}: write_png needs (H, W, 3) or (H, W) uint8, got {array.dtype} {array.shape}"
-        )
+        raise InputError(f"{path}: write_png needs (H, W, 3) or (H, W) uint8, got {array.dtype} {array.shape}")
     write_encoded_png(path, cv2.cvtColor(array, cv2.COLOR_RGB2BGR) if array.ndim == 3 else array)

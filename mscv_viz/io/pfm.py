@@ -68,9 +68,7 @@ def read_pfm(path: str | os.PathLike, allow_nonfinite: bool = False) -> np.ndarr
     array = np.frombuffer(data, dtype=dtype, offset=pos).reshape(shape)[::-1].astype(np.float32)
     if not allow_nonfinite and not np.isfinite(array).all():
         bad = int((~np.isfinite(array)).sum())
-        raise InputError(
-            f"{path}: {bad} non-finite values (NaN or inf); pass allow_nonfinite=True to keep them"
-        )
+        raise InputError(f"{path}: {bad} non-finite values (NaN or inf); pass allow_nonfinite=True to keep them")
     return array
 
 

@@ -83,15 +83,16 @@ def evaluate_pair(dataset_name: str, pred: np.ndarray, sample: StereoSample) -> 
     family = metric_family(dataset_name)
     pred = np.asarray(pred, dtype=np.float32)
     if pred.shape != tuple(sample.shape):
-        raise InputError(
-            f"{sample.name}: prediction shape {pred.shape} differs from the image's {tuple(sample.shape)}"
-        )
+        raise InputError(f"{sample.name}: prediction shape {pred.shape} differs from the image's {tuple(sample.shape)}")
     gt = sample.disparity
     if gt is None:
         return {"density": density(pred)}
     if family in ("kitti2015", "kitti2012"):
-        out = (kitti2015_metrics(pred, gt, sample.disparity_noc, sample.obj_map) if family == "kitti2015"
-               else kitti2012_outliers(pred, sample.disparity_noc, gt))
+        out = (
+            kitti2015_metrics(pred, gt, sample.disparity_noc, sample.obj_map)
+            if family == "kitti2015"
+            else kitti2012_outliers(pred, sample.disparity_noc, gt)
+        )
         has_gt = np.isfinite(gt) & (gt > 0)
         out["epe"] = float(np.abs(fill_prediction(pred) - gt)[has_gt].mean()) if has_gt.any() else None
         return out

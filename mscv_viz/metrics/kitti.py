@@ -93,9 +93,7 @@ class KittiD1:
     acc.result()  # {'d1_all': ..., 'd1_all_noc': ..., 'd1_bg': ..., 'density': ..., 'pairs': n}
     """
 
-    COUNT_KEYS = tuple(
-        f"d1_{r}{s}_{k}" for s in ("", "_noc") for r in D1_REGIONS for k in ("outliers", "valid")
-    )
+    COUNT_KEYS = tuple(f"d1_{r}{s}_{k}" for s in ("", "_noc") for r in D1_REGIONS for k in ("outliers", "valid"))
 
     def __init__(self) -> None:
         self.totals: dict[str, int | None] = dict.fromkeys(self.COUNT_KEYS + ("density_valid",))

@@ -19,9 +19,7 @@ def _key(t: float) -> str:
     return f"bad_{t:g}".replace(".", "_")
 
 
-def middlebury_metrics(
-    pred: np.ndarray, gt: np.ndarray, gt_nocc: np.ndarray | None = None
-) -> dict[str, float | None]:
+def middlebury_metrics(pred: np.ndarray, gt: np.ndarray, gt_nocc: np.ndarray | None = None) -> dict[str, float | None]:
     """All Middlebury keys for one pair; `pred` holes are filled by the devkit interpolation first."""
     filled = fill_prediction(pred)
     out: dict[str, float | None] = {}

@@ -30,8 +30,7 @@ def save_checkpoint(
 ) -> Path:
     """Write `model` (and optional training state) to `path` atomically. half=True stores fp16 weights."""
     state = {
-        k: (v.half() if half and v.is_floating_point() else v).detach().cpu()
-        for k, v in model.state_dict().items()
+        k: (v.half() if half and v.is_floating_point() else v).detach().cpu() for k, v in model.state_dict().items()
     }
     payload = {
         "format": FORMAT,
@@ -96,14 +95,8 @@ def model_from_checkpoint(
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad config in checkpoint: {e}") from e
     if config is not None and config != ckpt_config:
-        diff = {
-            k: (v, getattr(ckpt_config, k))
-            for k, v in config.to_dict().items()
-            if ckpt_config.to_dict()[k] != v
-        }
-        raise CheckpointError(
-            f"{path}: made for another configuration; differing keys (wanted, checkpoint): {diff}"
-        )
+        diff = {k: (v, getattr(ckpt_config, k)) for k, v in config.to_dict().items() if ckpt_config.to_dict()[k] != v}
+        raise CheckpointError(f"{path}: made for another configuration; differing keys (wanted, checkpoint): {diff}")
     model = MSCVNet(ckpt_config, normalisation)
     state = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
     expected = model.state_dict()

@@ -64,9 +64,7 @@ class ProceduralStereoConfig:
 
     def __post_init__(self) -> None:
         if self.height < 8 or self.width < 8 or self.max_disparity < 2:
-            raise ValueError(
-                f"{self.height}x{self.width} image, max_disparity {self.max_disparity}: too small"
-            )
+            raise ValueError(f"{self.height}x{self.width} image, max_disparity {self.max_disparity}: too small")
         if len(self.texture_weights) != len(TEXTURES) or sum(self.texture_weights) <= 0:
             raise ValueError(f"texture_weights needs {len(TEXTURES)} weights ({', '.join(TEXTURES)})")
         if len(self.shape_weights) != len(SHAPES) or sum(self.shape_weights) <= 0:
@@ -321,11 +319,7 @@ class _Scene:
             s, amp = finest * 2**k, float(rough) ** k
             size = (h, w) if s <= 1 else (math.ceil(h / s) + 1, math.ceil(w / s) + 1)
             n = self._noise(*size)[None, None] * amp
-            acc = (
-                n
-                if acc is None
-                else F.interpolate(acc, size=size, mode="bilinear", align_corners=True).add_(n)
-            )
+            acc = n if acc is None else F.interpolate(acc, size=size, mode="bilinear", align_corners=True).add_(n)
             total += amp * amp
         if acc.shape[2:] != (h, w):
             acc = F.interpolate(acc, size=(h, w), mode="bilinear", align_corners=True)
@@ -359,9 +353,7 @@ def _photo_pool(device: str) -> list[Tensor]:
         import cv2
         import skimage.data
     except ImportError:
-        warnings.warn(
-            "photo textures need scikit-image (pip install scikit-image): noise instead", stacklevel=2
-        )
+        warnings.warn("photo textures need scikit-image (pip install scikit-image): noise instead", stacklevel=2)
         return []
     pool = []
     for name in PHOTO_NAMES:
@@ -448,9 +440,7 @@ def _composite(scene: _Scene, view: str, query: Tensor | None = None) -> tuple[T
     return rgb.view(3, H, W), z
 
 
-def _photometric(
-    img: Tensor, cfg: ProceduralStereoConfig, rng: np.random.Generator, bank: Tensor, rows: int
-) -> Tensor:
+def _photometric(img: Tensor, cfg: ProceduralStereoConfig, rng: np.random.Generator, bank: Tensor, rows: int) -> Tensor:
     """Per-sample blur, colour gain, gamma and noise on (B, 3, H, W) in [0, 1], in place.
 
     Noise is cropped from `bank` starting at rows [rows, rows + 32): give each view its own range so
@@ -546,4 +536,3 @@ class ProceduralStereoDataset(torch.utils.data.Dataset):
         if not 0 <= index < self.length:
             raise IndexError(f"index {index} outside 0..{self.length - 1}")
         return {k: v[0] for k, v in generate_batch(1, self.base_seed + index, self.config).items()}
-

@@ -144,9 +144,7 @@ def _labelled_data(cfg: TrainConfig):
             f"--data {cfg.data} needs {len(names)} root folder(s) ({', '.join(names)}), got {len(cfg.data_roots)}"
         )
     split = {"sceneflow": "TRAIN"}.get(cfg.data, "training")
-    return RealStereoCrops(
-        [open_dataset(n, r, split) for n, r in zip(names, cfg.data_roots)], cfg.crop, cfg.seed
-    ), True
+    return RealStereoCrops([open_dataset(n, r, split) for n, r in zip(names, cfg.data_roots)], cfg.crop, cfg.seed), True
 
 
 def _setup_distributed() -> tuple[int, int, torch.device]:
@@ -179,9 +177,7 @@ def out_of_view_as_invalid(gt: torch.Tensor) -> torch.Tensor:
     return gt.masked_fill(x - gt < 0, float("nan"))
 
 
-def compute_loss(
-    cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tensor
-) -> tuple[torch.Tensor, str]:
+def compute_loss(cfg: TrainConfig, step: int, pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, str]:
     """Smooth-L1 warm-up, then the configured loss (the paper's, with the discontinuity mask)."""
     if step < cfg.loss_warmup_steps or cfg.loss == "smooth_l1":
         return smooth_l1_loss(pred, gt), "smooth_l1"
@@ -303,8 +299,9 @@ def train(
                     state[k] = fresh[k]
             model.load_state_dict(state)
         except RuntimeError as e:
-            raise CheckpointError(f"{cfg.init_from}: weights do not fit --model-preset {cfg.model_preset}: "
-                                  f"{str(e).splitlines()[0]}") from e
+            raise CheckpointError(
+                f"{cfg.init_from}: weights do not fit --model-preset {cfg.model_preset}: {str(e).splitlines()[0]}"
+            ) from e
     if payload is not None:
         model.load_state_dict(payload["state_dict"])
         optimizer.load_state_dict(payload["training"]["optimizer"])
@@ -401,11 +398,7 @@ def train(
                 valid = valid_disparity(gt)
                 err = (pred.detach().float() - gt).abs()[valid]
                 epe = float(err.mean()) if err.numel() else float("nan")
-                d1 = (
-                    float(((err > 3) & (err > 0.05 * gt[valid])).float().mean() * 100)
-                    if err.numel()
-                    else float("nan")
-                )
+                d1 = float(((err > 3) & (err > 0.05 * gt[valid])).float().mean() * 100) if err.numel() else float("nan")
             sps = cfg.batch_size * world / dt
             if bar is not None:
                 bar.set_postfix(
@@ -534,8 +527,8 @@ def _provenance(cfg: TrainConfig, step: int, wall: float) -> dict:
 
 
 def _validate(model: MSCVNet, cfg: TrainConfig, step: int, recorder, out_dir: Path) -> float:
-    """Score the model on real pairs; returns the mean of KITTI 2015 D1-all and KITTI 2012 Out-All-3 (lower is better).
-    """
+    """Score the model on real pairs; returns the mean of KITTI 2015 D1-all and KITTI 2012
+    Out-All-3 (lower is better)."""
     from mscv_viz.evaluation import default_validation_root, discover_datasets, evaluate_dataset
 
     root = Path(cfg.validation_root) if cfg.validation_root else default_validation_root()

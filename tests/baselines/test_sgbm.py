@@ -27,7 +27,10 @@ def test_filtered_mode_sets_the_filters_and_scores_better_on_kitti():
 
     m = make_sgbm("sgbm-filtered")
     assert (m.getMode(), m.getUniquenessRatio(), m.getSpeckleWindowSize(), m.getSpeckleRange()) == (
-        make_sgbm("sgbm").getMode(), 10, 100, 2
+        make_sgbm("sgbm").getMode(),
+        10,
+        100,
+        2,
     )
     sample = open_dataset("kitti2015", SAMPLE_ROOT)[0]
     d1 = {

@@ -56,7 +56,5 @@ def test_driving_and_monkaa_layouts(tmp_path):
 
 def test_not_a_sceneflow_root(tmp_path):
     (tmp_path / "images").mkdir()
-    with pytest.raises(
-        DatasetLayoutError, match="expected frames_cleanpass/ or frames_finalpass/.*found images/"
-    ):
+    with pytest.raises(DatasetLayoutError, match="expected frames_cleanpass/ or frames_finalpass/.*found images/"):
         SceneFlowDataset(tmp_path)

@@ -86,9 +86,7 @@ def test_error_map_interpolates_prediction_holes():
 
 def test_pca_recovers_mixed_sources():
     yy, xx = np.mgrid[0:40, 0:50].astype(np.float64)
-    sources = np.stack(
-        [3 * (xx / 50 - 0.5), 2 * (yy / 40 - 0.5), 0.5 * np.sign(np.sin(xx / 3) * np.sin(yy / 3))]
-    )
+    sources = np.stack([3 * (xx / 50 - 0.5), 2 * (yy / 40 - 0.5), 0.5 * np.sign(np.sin(xx / 3) * np.sin(yy / 3))])
     sources -= sources.reshape(3, -1).mean(axis=1)[:, None, None]
     mixing = np.linalg.qr(np.random.default_rng(0).normal(size=(8, 3)))[0]  # orthonormal columns
     features = np.einsum("cs,shw->chw", mixing, sources) + 5.0

@@ -85,7 +85,12 @@ def test_ddp_two_cpu_processes_end_identical(tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script)]
     proc = subprocess.Popen(
-        [*cmd, str(tmp_path / "ddp")], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [*cmd, str(tmp_path / "ddp")],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         start_new_session=True,
     )
     try:
@@ -179,8 +184,11 @@ def test_out_of_view_pixels_leave_the_loss():
 def _norm_tensors(path: Path) -> tuple[dict, dict]:
     state = read_checkpoint(path)["state_dict"]
     stats = {k: v for k, v in state.items() if k.endswith(("running_mean", "running_var"))}
-    affine = {k[: -len("running_mean")] + "weight": state[k[: -len("running_mean")] + "weight"]
-              for k in stats if k.endswith("running_mean")}
+    affine = {
+        k[: -len("running_mean")] + "weight": state[k[: -len("running_mean")] + "weight"]
+        for k in stats
+        if k.endswith("running_mean")
+    }
     return stats, affine
 
 
