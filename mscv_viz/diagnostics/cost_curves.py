@@ -47,6 +47,16 @@ class PixelCurves:
     def label(self) -> str:
         return f"({self.x}, {self.y})"
 
+    def out_of_view(self, curve: CostCurve) -> np.ndarray:
+        """(D,) bool: the disparities of `curve` whose match x - d lies left of the right image
+        (the volume's padding there, not a match)."""
+        return curve.disparity_px > self.x
+
+    @property
+    def reaches_out_of_view(self) -> bool:
+        """Whether any curve of this pixel runs into the padding (d > x)."""
+        return any(self.out_of_view(c).any() for c in self.curves)
+
     def summary(self) -> str:
         """One line: where, why, true and predicted disparity (or that there is no ground truth)."""
         pred = (

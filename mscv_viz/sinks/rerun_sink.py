@@ -295,12 +295,12 @@ def log_curves(rec: rr.RecordingStream, path: str, pixel: PixelCurves) -> None:
     top = max(float(c.disparity_px[-1]) for c in pixel.curves) if pixel.curves else math.inf
     if np.isfinite(pixel.true_disparity) and pixel.true_disparity > top:
         text += f"; the true disparity lies beyond the volumes' range (0-{top:g} px): no match can find it"
-    if any(c.disparity_px[-1] > pixel.x for c in pixel.curves):
+    if pixel.reaches_out_of_view:
         text += f"; **grey**: d > x = {pixel.x}, outside the right image (padding)"
     rec.log(f"{path}/about", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
     for c in pixel.curves:
         base = f"{path}/{c.name}"
-        outside = c.disparity_px > pixel.x
+        outside = pixel.out_of_view(c)
         inside_values = np.where(outside, 0.0, c.values).astype(np.float32)
         colour = CURVE_COLORS.get(c.name, (220, 220, 220))
         rec.log(base, rr.BarChart(inside_values, abscissa=c.disparity_px, color=colour))

@@ -600,7 +600,7 @@ class ViserSink:
             + "spikes: green true, red predicted, white the volume's best match"
             + (
                 f"; past d = x = {shown.x} px the match would lie outside the right image (padding)"
-                if any(c.disparity_px[-1] > shown.x for c in shown.curves)
+                if shown.reaches_out_of_view
                 else ""
             )
         )
