@@ -387,13 +387,7 @@ def run_app(args) -> int:
 
             rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
             viser_sink = ViserSink(args.host, args.viser_port, inputs.names, ply_path=ply_path, cleanup=cleanup)
-            if viser_sink.port != args.viser_port:
-                print(f"app: port {args.viser_port} is in use: Viser uses port {viser_sink.port} instead")
-            print(f"Rerun web viewer: {rerun_server.web_url}")
-            print(f"Viser 3D scene:   {viser_sink.url}")
-            print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))
-            if args.host not in ("127.0.0.1", "localhost", "::1"):
-                print(f"app: warning: the servers listen on {args.host}: anyone who can reach it sees the data")
+            _announce_servers(args, rerun_server, viser_sink)
         grpc = rerun_server.grpc_url if rerun_server else None
         sink = RerunSink(rrd_of(inputs.selected[0]), grpc, cloud_voxel_m=args.rerun_voxel)
         logged: set[int] = set()
@@ -520,9 +514,7 @@ def run_compare(args) -> int:
                 return args.outputs / f"{file_stem(f.pair)}-{side}.ply"
 
             viser_sink = ComparisonViserSink(args.host, args.viser_port, inputs.names, ply_path=ply_path, labels=labels)
-            print(f"Rerun web viewer: {rerun_server.web_url}")
-            print(f"Viser 3D scene:   {viser_sink.url}")
-            print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))
+            _announce_servers(args, rerun_server, viser_sink)
         grpc = rerun_server.grpc_url if rerun_server else None
         sink = ComparisonRerunSink(rrd, grpc, labels=labels, dataset=multi, cloud_voxel_m=args.rerun_voxel)
         logged: set[int] = set()
@@ -565,6 +557,18 @@ def run_compare(args) -> int:
     finally:
         _shut_down(sink, viser_sink, rerun_server)
     return 0
+
+
+def _announce_servers(args, rerun_server, viser_sink) -> None:
+    """The URLs to open and an ssh hint; a note when Viser took another port than --viser-port, a
+    warning when the servers listen beyond this machine."""
+    if viser_sink.port != args.viser_port:
+        print(f"app: port {args.viser_port} is in use: Viser uses port {viser_sink.port} instead")
+    print(f"Rerun web viewer: {rerun_server.web_url}")
+    print(f"Viser 3D scene:   {viser_sink.url}")
+    print(_ssh_hint(args.host, (viser_sink.port, rerun_server.web_port, rerun_server.grpc_port)))
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"app: warning: the servers listen on {args.host}: anyone who can reach it sees the data")
 
 
 def _shut_down(sink, viser_sink, rerun_server) -> None:

@@ -188,3 +188,19 @@ def test_ply_is_y_up(tmp_path):
     path, n = export_cloud(tmp_path / "c.ply", cloud)
     xyz = np.asarray(_open3d().io.read_point_cloud(str(path)).points)
     np.testing.assert_allclose(xyz, [[1.0, -2.0, -10.0]])  # camera RDF -> x right, y up, z towards the viewer
+
+
+def test_both_serving_modes_announce_servers_alike(capsys):
+    from types import SimpleNamespace
+
+    from mscv_viz.app import _announce_servers
+
+    rerun = SimpleNamespace(web_url="http://h:9090", web_port=9090, grpc_port=9876)
+    viser = SimpleNamespace(port=8081, url="http://h:8081")
+    _announce_servers(SimpleNamespace(viser_port=8080, host="0.0.0.0"), rerun, viser)
+    out = capsys.readouterr().out
+    assert "port 8080 is in use: Viser uses port 8081" in out and "Viser 3D scene:   http://h:8081" in out
+    assert "Rerun web viewer: http://h:9090" in out and "listen on 0.0.0.0" in out
+    _announce_servers(SimpleNamespace(viser_port=8081, host="127.0.0.1"), rerun, viser)
+    out = capsys.readouterr().out
+    assert "in use" not in out and "listen on" not in out and "Viser 3D scene" in out
