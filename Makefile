@@ -20,12 +20,19 @@ run: install
 	$(PY) app.py $(ARGS)
 
 # The model-level tests run twice: with the native CPU kernels, then without them
-# (MSCV_VIZ_NATIVE=0), the plain PyTorch path that GPUs and other CPUs take.
+# (MSCV_VIZ_NATIVE=0), the plain PyTorch path that GPUs and other CPUs take. On an AVX-512 CPU
+# a third time with PyTorch, oneDNN, MKL and the native kernels held at AVX2 (the code an
+# AVX2-only CPU runs; the same variables as mscv_viz.ops.hardware.AVX2_EMULATION_ENV).
 MODEL_TESTS := tests/model tests/ops tests/accel tests/test_inference.py
+AVX2_ENV := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
 
 test: install-test
 	$(PY) -m pytest tests $(ARGS)
 	MSCV_VIZ_NATIVE=0 $(PY) -m pytest $(MODEL_TESTS) $(ARGS)
+	@if grep -qw avx512f /proc/cpuinfo 2>/dev/null; then \
+		echo "model tests again with AVX2 code only: $(AVX2_ENV)"; \
+		$(AVX2_ENV) $(PY) -m pytest $(MODEL_TESTS) $(ARGS); \
+	fi
 
 install:
 	@bash scripts/install.sh $(APT_PACKAGES)

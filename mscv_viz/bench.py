@@ -135,6 +135,8 @@ def bench(
         "sizes": [],
     }
     features = ", ".join(k[4:] for k, v in path.items() if k.startswith("has_") and v) or "none of AVX2 / AVX-512"
+    if path["avx512_held_at_avx2"]:
+        features += f" (AVX-512 present, held at {path['cpu_capability']} by ATEN_CPU_CAPABILITY)"
     progress(
         f"{device}: {torch.get_num_threads()} threads, vector features {features}; path: "
         f"{path['default_precision']}, native kernels {'on' if path['native_kernels'] else 'off'}, "

@@ -11,10 +11,8 @@ def bf16_supported() -> bool:
     Plain AVX-512 is not enough: on a Skylake-class Xeon (AVX-512, no BF16) a training step of
     the shipped preset took 5.9 s under bf16 autocast and 3.0 s in fp32 (batch 6, 128 x 320).
     """
-    cpu = torch.cpu
-    return bool(getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()) or bool(
-        getattr(cpu, "_is_amx_tile_supported", lambda: False)()
-    )
+    features = cpu_vector_features()
+    return features["avx512_bf16"] or features["amx"]
 
 
 def onednn_fused_conv_supported(dtype: torch.dtype) -> bool:
@@ -26,14 +24,32 @@ def onednn_fused_conv_supported(dtype: torch.dtype) -> bool:
     if not (torch.backends.mkldnn.is_available() and all(hasattr(ops, n) for n in names)):
         return False
     if dtype == torch.bfloat16:
-        return bool(ops._is_mkldnn_bf16_supported())
+        return not avx512_capped() and bool(ops._is_mkldnn_bf16_supported())
     if dtype == torch.float16:
-        return bool(ops._is_mkldnn_fp16_supported())
+        return not avx512_capped() and bool(ops._is_mkldnn_fp16_supported())
     return dtype == torch.float32
 
 
+# What PyTorch's CPU dispatch may use; ATEN_CPU_CAPABILITY=avx2 lowers it on an AVX-512 CPU.
+AVX2_EMULATION_ENV = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
+
+
+def avx512_capped() -> bool:
+    """Whether this CPU has AVX-512 but PyTorch's dispatch level
+    (`torch.backends.cpu.get_cpu_capability()`) was lowered below it.
+
+    With AVX2_EMULATION_ENV set (ATEN_CPU_CAPABILITY=avx2, oneDNN and MKL capped likewise) an
+    AVX-512 machine runs the code an AVX2-only CPU runs: every decision here follows the lowered
+    level and the native kernels build without AVX-512 (`accel.native`). `make test` runs the
+    model-level tests that way on AVX-512 machines, so an AVX-512-only path fails CI there, not
+    on the first AVX2 machine."""
+    has_avx512 = bool(getattr(torch.cpu, "_is_avx512_supported", lambda: False)())
+    return has_avx512 and torch.backends.cpu.get_cpu_capability() != "AVX512"
+
+
 def cpu_vector_features() -> dict[str, bool]:
-    """The x86 vector extensions PyTorch sees on this CPU (all False elsewhere)."""
+    """The x86 vector extensions that may run here (all False elsewhere): the CPU's, less the
+    AVX-512 family (and AMX) where `avx512_capped()`."""
     cpu = torch.cpu
     probe = {
         "avx2": "_is_avx2_supported",
@@ -42,7 +58,10 @@ def cpu_vector_features() -> dict[str, bool]:
         "avx512_bf16": "_is_avx512_bf16_supported",
         "amx": "_is_amx_tile_supported",
     }
-    return {name: bool(getattr(cpu, fn, lambda: False)()) for name, fn in probe.items()}
+    features = {name: bool(getattr(cpu, fn, lambda: False)()) for name, fn in probe.items()}
+    if avx512_capped():
+        features.update(avx512=False, avx512_vnni=False, avx512_bf16=False, amx=False)
+    return features
 
 
 def fast_path_summary(device: torch.device | str = "cpu", native_kernels: bool = False) -> dict[str, object]:
@@ -57,6 +76,7 @@ def fast_path_summary(device: torch.device | str = "cpu", native_kernels: bool =
         "device": str(dev),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         **{f"has_{k}": v for k, v in cpu_vector_features().items()},
+        "avx512_held_at_avx2": avx512_capped(),
         "default_precision": "bf16" if bf16 else "fp32",
         "native_kernels": cpu and native_kernels,
         "onednn_conv_relu_fusion": cpu and onednn_fused_conv_supported(dtype),

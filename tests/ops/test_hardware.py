@@ -57,6 +57,7 @@ def test_fast_path_summary_follows_the_capabilities(monkeypatch):
 
     from mscv_viz.ops import hardware
 
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
     assert not hardware.bf16_supported() and hardware.fast_path_summary()["default_precision"] == "fp32"
@@ -65,3 +66,49 @@ def test_fast_path_summary_follows_the_capabilities(monkeypatch):
     assert hardware.bf16_supported() and summary["default_precision"] == "bf16" and summary["has_amx"]
     assert hardware.fast_path_summary(native_kernels=False)["native_kernels"] is False
     assert hardware.fast_path_summary("cuda", native_kernels=True)["native_kernels"] is False
+
+
+def test_a_dispatch_level_held_at_avx2_hides_avx512_everywhere(monkeypatch):
+    # An AVX-512 CPU with ATEN_CPU_CAPABILITY=avx2 (ops.hardware.AVX2_EMULATION_ENV) decides as
+    # an AVX2-only one: fp32 by default, no bf16 fused convolution, native kernels without AVX-512.
+    import torch
+
+    from mscv_viz.accel import native
+    from mscv_viz.ops import hardware
+
+    for name in ("_is_avx512_supported", "_is_avx512_bf16_supported", "_is_amx_tile_supported"):
+        monkeypatch.setattr(torch.cpu, name, lambda: True, raising=False)
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+    assert not hardware.avx512_capped() and hardware.bf16_supported()
+    assert native.NO_AVX512[0] not in native.compiler_flags()
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
+    assert hardware.avx512_capped() and not hardware.bf16_supported()
+    summary = hardware.fast_path_summary()
+    assert summary["default_precision"] == "fp32" and not summary["has_avx512"] and not summary["has_amx"]
+    assert summary["avx512_held_at_avx2"]
+    assert not hardware.onednn_fused_conv_supported(torch.bfloat16)
+    assert set(native.NO_AVX512) <= set(native.compiler_flags())
+    monkeypatch.setattr(torch.cpu, "_is_avx512_supported", lambda: False, raising=False)
+    assert not hardware.avx512_capped()  # a real AVX2-only CPU: nothing to hide
+
+
+def test_the_avx2_emulation_environment_reaches_pytorch():
+    # The variables in AVX2_EMULATION_ENV are the ones PyTorch reads (a renamed one would leave the
+    # Makefile's AVX2 leg running AVX-512 code without a word).
+    from mscv_viz.ops.hardware import AVX2_EMULATION_ENV
+
+    check = "import torch; print(torch.backends.cpu.get_cpu_capability())"
+    out = subprocess.run(
+        [sys.executable, "-c", check], env={**os.environ, **AVX2_EMULATION_ENV}, capture_output=True, text=True
+    )
+    assert out.returncode == 0 and out.stdout.split()[-1] in ("AVX2", "DEFAULT"), out
+
+
+def test_the_makefile_avx2_leg_sets_the_same_variables():
+    from pathlib import Path
+
+    from mscv_viz.ops.hardware import AVX2_EMULATION_ENV
+
+    makefile = (Path(__file__).parents[2] / "Makefile").read_text()
+    line = next(ln for ln in makefile.splitlines() if ln.startswith("AVX2_ENV :="))
+    assert dict(kv.split("=", 1) for kv in line.split(":=", 1)[1].split()) == AVX2_EMULATION_ENV

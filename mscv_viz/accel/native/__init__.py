@@ -6,7 +6,8 @@ layout) before a pointer reaches C, so the ctypes signatures below are an implem
 of one module, not an API.
 
 Why not a `torch.utils.cpp_extension` build: the kernels include no torch headers, so the
-library builds in a few seconds (g++ -O3, `-march=native` for the machine it runs on), where a
+library builds in a few seconds (g++ -O3, `-march=native` for the machine it runs on, without
+AVX-512 where PyTorch's dispatch is held at AVX2), where a
 one-function extension that includes `torch/extension.h` took much longer here (figures in
 `accel.operators`). It is cached under `~/.cache/mscv_viz/native` (or $MSCV_VIZ_CACHE/native)
 keyed by the source, the flags and the CPU's feature flags. OpenMP threads come from the
@@ -35,6 +36,9 @@ log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("kernels.cpp")
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
+# Where PyTorch's dispatch is held below AVX-512 on an AVX-512 CPU (ops.hardware.AVX2_EMULATION_ENV),
+# the kernels build as an AVX2-only CPU gets them: -march=native less the whole AVX-512 family.
+NO_AVX512 = ("-mno-avx512f",)
 ABI_VERSION = 1
 SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
 _i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
@@ -96,15 +100,22 @@ def _cache_dir() -> Path:
     return path
 
 
+def compiler_flags() -> tuple[str, ...]:
+    """The g++ flags for this machine: FLAGS, plus NO_AVX512 where ops.hardware.avx512_capped()."""
+    from mscv_viz.ops.hardware import avx512_capped
+
+    return FLAGS + NO_AVX512 if avx512_capped() else FLAGS
+
+
 def _build_key(compiler: str) -> str:
     """Hash of the source, compiler, flags and CPU features: -march=native code is per machine."""
     h = hashlib.sha256(SOURCE.read_bytes())
-    h.update(" ".join((compiler, *FLAGS)).encode())
+    h.update(" ".join((compiler, *compiler_flags())).encode())
     try:
-        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+        cpu = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
     except (OSError, StopIteration):
-        flags = torch.backends.cpu.get_cpu_capability()
-    h.update(flags.encode())
+        cpu = torch.backends.cpu.get_cpu_capability()
+    h.update(cpu.encode())
     return h.hexdigest()[:16]
 
 
@@ -112,6 +123,6 @@ def _compile(compiler: str, path: Path) -> None:
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
         staged = Path(tmp) / path.name
-        subprocess.run([compiler, *FLAGS, "-o", str(staged), str(SOURCE)], check=True, capture_output=True, text=True)
+        subprocess.run([compiler, *compiler_flags(), "-o", str(staged), str(SOURCE)], check=True, capture_output=True, text=True)
         staged.replace(path)  # atomic: a concurrent build never loads a half-written file
     log.info("built native kernels in %.1f s: %s", time.perf_counter() - start, path)
