@@ -123,6 +123,8 @@ def _compile(compiler: str, path: Path) -> None:
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
         staged = Path(tmp) / path.name
-        subprocess.run([compiler, *compiler_flags(), "-o", str(staged), str(SOURCE)], check=True, capture_output=True, text=True)
+        subprocess.run(
+            [compiler, *compiler_flags(), "-o", str(staged), str(SOURCE)], check=True, capture_output=True, text=True
+        )
         staged.replace(path)  # atomic: a concurrent build never loads a half-written file
     log.info("built native kernels in %.1f s: %s", time.perf_counter() - start, path)
