@@ -192,12 +192,14 @@ class PooledContext(nn.Module):
     """Beyond the paper (config.hourglass_context): x + proj(mean of x over a `window` x `window`
     box), the mean over the pixels inside the map only. Gives the 1/16 bottleneck a reach of
     `window` cells where its 3x3 convolutions see a few; `proj`'s last layer starts at zero, so
-    the block starts as the identity and a checkpoint without it loads unchanged."""
+    the block starts as the identity and a checkpoint without it loads unchanged. No norm in
+    `proj`: on a map narrower than the window the means are one constant, which a GroupNorm
+    would zero (and with it every gradient of the block)."""
 
-    def __init__(self, channels: int, window: int, norm: str):
+    def __init__(self, channels: int, window: int):
         super().__init__()
         self.window = window
-        self.proj = nn.Sequential(ConvNormAct(channels, channels, 1, 1, norm), nn.Conv2d(channels, channels, 1))
+        self.proj = nn.Sequential(ConvNormAct(channels, channels, 1, 1, "none"), nn.Conv2d(channels, channels, 1))
         nn.init.zeros_(self.proj[1].weight)
         nn.init.zeros_(self.proj[1].bias)
 
@@ -233,7 +235,7 @@ class Hourglass(nn.Module):
         self.fuse = nn.ModuleList([FuseBlock(w[-1], w[-1], 0, g[-1], upsample=False, norm=norm)])
         for i in range(len(w) - 2, -1, -1):
             self.fuse.append(FuseBlock(w[i + 1], w[i], w[i], g[i], upsample=True, norm=norm))
-        self.context = PooledContext(w[-1], context, norm) if context else None
+        self.context = PooledContext(w[-1], context) if context else None
 
     def forward(self, x: torch.Tensor, guidance: list[torch.Tensor] | None) -> torch.Tensor:
         skips = [self.stem(x)]
