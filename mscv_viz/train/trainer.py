@@ -297,10 +297,6 @@ def train(
             for k in state:  # cfg.reinit: these keep their fresh initialisation
                 if k.startswith(cfg.reinit) and cfg.reinit:
                     state[k] = fresh[k]
-            added = [k for k in fresh if k not in state and ".context." in k]  # blocks that start as identity
-            state.update({k: fresh[k] for k in added})
-            if added:
-                log.info("--init-from %s: %d tensors of the pooled-context blocks start fresh", cfg.init_from, len(added))
             model.load_state_dict(state)
         except RuntimeError as e:
             raise CheckpointError(

@@ -62,10 +62,9 @@ def test_the_accelerated_model_gives_the_plain_outputs(name, native_on, monkeypa
         monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")  # every operator's PyTorch reference
     torch.manual_seed(2)
     plain = _trained_statistics(MSCVNet(small(name)))
-    with torch.no_grad():  # a correction (and context blocks) not zero, so that every term counts
-        for key, p in plain.named_parameters():
-            if key.startswith("head.") or ".context." in key:
-                p.add_(0.05 * torch.randn_like(p))
+    with torch.no_grad():  # a correction that is not zero, so that the head's every term counts
+        for p in plain.head.parameters():
+            p.add_(0.05 * torch.randn_like(p))
     fast = accelerate(copy.deepcopy(plain))
     left, right = torch.rand(1, 3, 45, 83), torch.rand(1, 3, 45, 83)
     with torch.no_grad():

@@ -330,14 +330,3 @@ def test_every_table2_row_trains_with_the_real_pair_objectives(row, tmp_path):
                   batch_size=2)  # fmt: skip
     last = train(cfg, tmp_path / "run", progress=False, steps=2)
     assert read_checkpoint(last)["training"]["step"] == 2
-
-
-def test_init_from_a_checkpoint_without_context_blocks_starts_them_fresh(tmp_path, caplog):
-    first = train(TINY, tmp_path / "a", progress=False, steps=1)
-    cfg = replace(TINY, init_from=str(first), model_preset="mscvnet-fast-context", lr=0.0)
-    with caplog.at_level("INFO"):
-        second = train(cfg, tmp_path / "b", progress=False, steps=1)
-    assert "tensors of the pooled-context blocks start fresh" in caplog.text
-    a, b = read_checkpoint(first)["state_dict"], read_checkpoint(second)["state_dict"]
-    assert all(torch.equal(a[k].float(), b[k].float()) for k in a)  # lr 0: every loaded weight kept
-    assert any(".context." in k for k in b)
