@@ -30,7 +30,7 @@ def onednn_fused_conv_supported(dtype: torch.dtype) -> bool:
     return dtype == torch.float32
 
 
-# What PyTorch's CPU dispatch may use; ATEN_CPU_CAPABILITY=avx2 lowers it on an AVX-512 CPU.
+# The environment under which an AVX-512 machine runs the code an AVX2-only CPU runs.
 AVX2_EMULATION_ENV = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
 
 

@@ -3,6 +3,7 @@ import torch
 
 from mscv_viz.accel.fusion import fold_batchnorm
 from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.ops.hardware import cpu_vector_features
 
 from ..model.test_mscvnet import small
 
@@ -62,7 +63,7 @@ def test_relu_inside_the_convolution_is_the_same_function(bf16):
     # implementation for some strided convolutions once a post-op is attached: last-bit
     # differences (1.5e-8 at most on this model, measured under ops.hardware.AVX2_EMULATION_ENV;
     # its disparities and verdicts came out identical there).
-    exact = torch.backends.cpu.get_cpu_capability() == "AVX512"
+    exact = cpu_vector_features()["avx512"]  # False on AVX2-only CPUs and where AVX-512 is held
     for (name, a), (_, b) in zip(after.items(), before.items()):  # every stage, e.g. traditional_s2
         if exact or name == "consistent":
             assert torch.equal(a, b), name

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import torch
 
+from mscv_viz.ops.hardware import avx512_capped
+
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("kernels.cpp")
@@ -102,8 +104,6 @@ def _cache_dir() -> Path:
 
 def compiler_flags() -> tuple[str, ...]:
     """The g++ flags for this machine: FLAGS, plus NO_AVX512 where ops.hardware.avx512_capped()."""
-    from mscv_viz.ops.hardware import avx512_capped
-
     return FLAGS + NO_AVX512 if avx512_capped() else FLAGS
 
 
