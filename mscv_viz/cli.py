@@ -178,7 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         type=_key_value,
         metavar="FIELD=VALUE",
-        help="procedural data: set a ProceduralStereoConfig field (repeatable), e.g. low_texture_prob=0.3",
+        help="procedural data: set a ProceduralStereoConfig field (repeatable), e.g. low_texture_prob=0.3 "
+        "or object_radius=0.04,1.2 (a range)",
     )
     p.add_argument(
         "--out-of-view",
@@ -503,15 +504,17 @@ def _fmt(v) -> str:
     return "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)
 
 
-def _key_value(text: str) -> tuple[str, float]:
-    """FIELD=VALUE with a numeric value (the procedural generator's knobs are numbers)."""
+def _key_value(text: str) -> tuple[str, float | tuple[float, ...]]:
+    """FIELD=VALUE with a numeric value, or FIELD=LOW,HIGH for a range (the procedural generator's
+    knobs are numbers and ranges of numbers)."""
     key, sep, value = text.partition("=")
     try:
         if not sep or not key:
             raise ValueError
-        return key, float(value)
+        numbers = tuple(float(v) for v in value.split(","))
+        return key, numbers[0] if len(numbers) == 1 else numbers
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected FIELD=NUMBER, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected FIELD=NUMBER or FIELD=LOW,HIGH, got {text!r}") from None
 
 
 def cmd_train(args) -> int:

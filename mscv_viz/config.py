@@ -23,6 +23,7 @@ class MSCVConfig:
     head_gains: str = "per_pixel"  # with head_radii: window gains "per_pixel" (learned) or "fixed" (constants)
     regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
     lr_check_px: float = 0.0  # soft-argmin head: left-right check threshold, full-res px (0 = off)
+    hourglass_context: int = 0  # beyond the paper: box-pooled context window at 1/16, in cells (0 = off)
     exportable: bool = False  # volumes by index gathers instead of strided views: exports to ONNX
 
     @property
@@ -46,6 +47,8 @@ class MSCVConfig:
             raise ValueError(f"head_radii must be distinct and >= 1, got {self.head_radii}")
         if self.head_gains not in ("per_pixel", "fixed"):
             raise ValueError(f"head_gains must be 'per_pixel' or 'fixed', got {self.head_gains!r}")
+        if self.hourglass_context < 0 or (self.hourglass_context and self.hourglass_context % 2 == 0):
+            raise ValueError(f"hourglass_context must be 0 or an odd window, got {self.hourglass_context}")
         if self.head_radii and self.head != "soft_argmin":
             raise ValueError("head_radii applies to the soft_argmin head only")
         if self.lr_check_px < 0 or (self.lr_check_px > 0 and self.head != "soft_argmin"):
@@ -88,6 +91,10 @@ PRESETS: dict[str, MSCVConfig] = {
 # the shipped weights are the trained mscvnet-fast ones frozen into it (model.frozen_norm);
 # `mscv train --frozen-norm` trains it further with those statistics held.
 PRESETS["mscvnet-fast-bn"] = replace(PRESETS["mscvnet-fast"], norm="batch")
+# Beyond the paper: each hourglass's bottleneck adds the mean of its features over a 25 x 25
+# window at 1/16 (400 px at full resolution), so a flat face wider than the hourglass's reach
+# (docs/weights.md, the FlyingThings3D grey box) sees its edges. Starts as mscvnet-fast exactly.
+PRESETS["mscvnet-fast-context"] = replace(PRESETS["mscvnet-fast"], hourglass_context=25)
 PRESETS["mscvnet"] = PRESETS["table2-row6-mscvnet"]
 
 

@@ -71,6 +71,8 @@ class ProceduralStereoConfig:
             raise ValueError(f"shape_weights needs {len(SHAPES)} weights ({', '.join(SHAPES)})")
         if not 0 <= self.num_objects[0] <= self.num_objects[1]:
             raise ValueError(f"num_objects {self.num_objects} is not a (low, high) range")
+        if not 0 < self.object_radius[0] <= self.object_radius[1]:
+            raise ValueError(f"object_radius {self.object_radius} is not a (low, high) range above 0")
 
 
 @dataclass

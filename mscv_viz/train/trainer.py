@@ -110,6 +110,18 @@ def open_unlabeled(spec: str):
     return open_dataset("pairs", path)
 
 
+def _procedural_value(name: str, default, value):
+    """A procedural field's value with its default's type: numbers from the command line (and
+    ranges from a checkpoint's JSON, as lists) arrive as floats."""
+    if isinstance(default, tuple):
+        if not isinstance(value, (tuple, list)) or len(value) != len(default):
+            raise ValueError(f"procedural data: {name} takes {len(default)} numbers ({name}={','.join(map(str, default))})")
+        return tuple(type(d)(v) for d, v in zip(default, value))
+    if isinstance(value, (tuple, list)):
+        raise ValueError(f"procedural data: {name} takes one number, got {value}")
+    return type(default)(value)
+
+
 def _labelled_data(cfg: TrainConfig):
     from mscv_viz.train.data import ProceduralCrops, RealStereoCrops
 
@@ -120,11 +132,7 @@ def _labelled_data(cfg: TrainConfig):
         unknown = sorted(set(cfg.procedural) - set(known))
         if unknown:
             raise ValueError(f"procedural data has no field {', '.join(unknown)}; fields: {', '.join(known)}")
-        ranges = sorted(k for k in cfg.procedural if isinstance(known[k].default, tuple))
-        if ranges:
-            raise ValueError(f"procedural data: {', '.join(ranges)} take a range; set them in Python")
-        # Numbers from the command line arrive as floats: give int and bool fields their type.
-        fields = {k: type(known[k].default)(v) for k, v in cfg.procedural.items()}
+        fields = {k: _procedural_value(k, known[k].default, v) for k, v in cfg.procedural.items()}
         config = ProceduralStereoConfig(**{"height": cfg.crop[0], "width": cfg.crop[1], "occlusion": False, **fields})
         if cfg.procedural_device != "cpu" and cfg.num_workers:
             raise InputError(f"procedural_device {cfg.procedural_device!r} draws in the main process: num_workers 0")
@@ -297,6 +305,10 @@ def train(
             for k in state:  # cfg.reinit: these keep their fresh initialisation
                 if k.startswith(cfg.reinit) and cfg.reinit:
                     state[k] = fresh[k]
+            added = [k for k in fresh if k not in state and ".context." in k]  # blocks that start as identity
+            state.update({k: fresh[k] for k in added})
+            if added:
+                log.info("--init-from %s: %d tensors of the pooled-context blocks start fresh", cfg.init_from, len(added))
             model.load_state_dict(state)
         except RuntimeError as e:
             raise CheckpointError(

@@ -187,3 +187,33 @@ def test_left_right_check_only_at_inference_and_only_where_configured():
     assert MSCVNet(small("mscvnet-fast", lr_check_px=0.0)).eval()(left, right).consistent is None
     with pytest.raises(ValueError, match="lr_check_px"):
         MSCVConfig(lr_check_px=2.0)  # the regression head has no logits to check
+
+
+def test_pooled_context_starts_as_the_identity_and_learns():
+    # mscvnet-fast-context: a checkpoint of mscvnet-fast loads into it (the context blocks added
+    # fresh) and computes the same disparities until the blocks have learned something.
+    torch.manual_seed(0)
+    plain = MSCVNet(small("mscvnet-fast")).eval()
+    wider = MSCVNet(small("mscvnet-fast-context")).eval()
+    added = [k for k in wider.state_dict() if k not in plain.state_dict()]
+    assert added and all(".context." in k for k in added)
+    wider.load_state_dict({**wider.state_dict(), **plain.state_dict()})
+    left, right = torch.rand(1, 3, 40, 72), torch.rand(1, 3, 40, 72)
+    with torch.no_grad():
+        assert torch.equal(wider(left, right).disparity, plain(left, right).disparity)
+    wider.train()  # (the untrained head's correction is zero: the gradient is taken at the refined volume)
+    wider(left, right, return_stages=True).stages.refined_s2.square().mean().backward()
+    last = wider.hourglass1.context.proj[1]
+    assert last.weight.grad is not None and last.weight.grad.abs().sum() > 0  # the zero layer gets a gradient
+
+
+def test_pooled_context_means_over_the_pixels_inside_the_map_only():
+    from mscv_viz.model.mscvnet import PooledContext
+
+    block = PooledContext(1, 3)
+    x = torch.arange(4.0).view(1, 1, 1, 4)  # one row 0 1 2 3: window means 0.5 1 2 2.5
+    mean = torch.nn.functional.avg_pool2d(x, 3, stride=1, padding=1, count_include_pad=False)
+    assert torch.allclose(mean, torch.tensor([0.5, 1.0, 2.0, 2.5]).view(1, 1, 1, 4))
+    assert torch.equal(block(x), x)  # zero projection: the identity
+    with pytest.raises(ValueError, match="odd window"):
+        small("mscvnet-fast", hourglass_context=4)

@@ -153,8 +153,17 @@ def test_procedural_overrides_reach_the_generator():
     assert RECIPES["synthetic-cpu"].procedural == {"low_texture_prob": 0.3, "wide_prob": 0.1}
     with pytest.raises(ValueError, match="no field nope"):
         build_training_data(replace(TINY, procedural={"nope": 1.0}))
-    with pytest.raises(ValueError, match="take a range"):
+    with pytest.raises(ValueError, match="gain takes 2 numbers"):
         build_training_data(replace(TINY, procedural={"gain": 1.0}))
+    with pytest.raises(ValueError, match="blur_prob takes one number"):
+        build_training_data(replace(TINY, procedural={"blur_prob": (0.1, 0.2)}))
+    with pytest.raises(ValueError, match="not a .low, high. range"):
+        build_training_data(replace(TINY, procedural={"object_radius": (0.5, 0.1)}))
+    # A range, as the command line gives it (floats) and as a checkpoint's JSON gives it back (a list).
+    for radius in ((0.3, 1.2), [0.3, 1.2]):
+        data, _ = build_training_data(replace(TINY, procedural={"object_radius": radius, "num_objects": (2.0, 3.0)}))
+        assert data.config.object_radius == (0.3, 1.2) and data.config.num_objects == (2, 3)
+        assert isinstance(data.config.num_objects[0], int)
 
 
 def test_procedural_flag_parses_and_merges_with_the_recipe(monkeypatch, tmp_path):
@@ -165,12 +174,16 @@ def test_procedural_flag_parses_and_merges_with_the_recipe(monkeypatch, tmp_path
     monkeypatch.setattr(trainer, "train", lambda cfg, out, **kw: seen.setdefault("cfg", cfg) and out)
     assert main(["train", "--out", str(tmp_path), "--procedural", "blur_prob=0.5"]) == 0
     assert seen["cfg"].procedural == {"low_texture_prob": 0.3, "wide_prob": 0.1, "blur_prob": 0.5}
+    seen.clear()
+    assert main(["train", "--out", str(tmp_path), "--procedural", "object_radius=0.04,1.2"]) == 0
+    assert seen["cfg"].procedural["object_radius"] == (0.04, 1.2)
     assert seen["cfg"].ignore_out_of_view
     seen.clear()
     assert main(["train", "--out", str(tmp_path), "--out-of-view", "include"]) == 0
     assert not seen["cfg"].ignore_out_of_view
-    with pytest.raises(SystemExit):
-        main(["train", "--out", str(tmp_path), "--procedural", "blur_prob"])
+    for bad in ("blur_prob", "object_radius=0.1,x"):
+        with pytest.raises(SystemExit):
+            main(["train", "--out", str(tmp_path), "--procedural", bad])
 
 
 def test_out_of_view_pixels_leave_the_loss():
@@ -330,3 +343,14 @@ def test_every_table2_row_trains_with_the_real_pair_objectives(row, tmp_path):
                   batch_size=2)  # fmt: skip
     last = train(cfg, tmp_path / "run", progress=False, steps=2)
     assert read_checkpoint(last)["training"]["step"] == 2
+
+
+def test_init_from_a_checkpoint_without_context_blocks_starts_them_fresh(tmp_path, caplog):
+    first = train(TINY, tmp_path / "a", progress=False, steps=1)
+    cfg = replace(TINY, init_from=str(first), model_preset="mscvnet-fast-context", lr=0.0)
+    with caplog.at_level("INFO"):
+        second = train(cfg, tmp_path / "b", progress=False, steps=1)
+    assert "tensors of the pooled-context blocks start fresh" in caplog.text
+    a, b = read_checkpoint(first)["state_dict"], read_checkpoint(second)["state_dict"]
+    assert all(torch.equal(a[k].float(), b[k].float()) for k in a)  # lr 0: every loaded weight kept
+    assert any(".context." in k for k in b)
