@@ -115,7 +115,7 @@ def bench(
 
     onnx: also time the exported graph in ONNX Runtime (`--method mscvnet-onnx`)."""
     model = load_model(weights, device)
-    # With the shipped weights, the GroupNorm network they were frozen from too (--weights mscvnet-gn).
+    # With the shipped weights, the procedural-only GroupNorm network too (--weights mscvnet-gn).
     group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
     onnx_predictor = None
     if onnx:
@@ -230,7 +230,7 @@ def _format_row(row: dict, precisions: list[str]) -> str:
     )
     if "mscvnet_group_norm_s" in row:
         lines.append(
-            f"  MSCVNet {precisions[-1]}, the GroupNorm network the shipped weights were frozen from "
+            f"  MSCVNet {precisions[-1]}, the procedural-only GroupNorm network without pooled context "
             f"(--weights mscvnet-gn): {row['mscvnet_group_norm_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
             f"{row['ratio_group_norm_vs_sgbm']:.2f}; a different model: |d - d_fp32| "
             f"{row['mscvnet_group_norm_mean_abs_diff_px']:.3f} px, see the README)"

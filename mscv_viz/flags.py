@@ -11,9 +11,9 @@ import argparse
 from pathlib import Path
 
 WEIGHTS_HELP = (
-    "MSCVNet checkpoint (.pt); default: the shipped weights (BatchNorm); 'mscvnet-gn' for the GroupNorm "
-    "network they were frozen from (~20 %% slower on a CPU, as accurate); 'mscvnet-real' for the GroupNorm "
-    "network trained on real pairs too (learned correlation volumes; docs/weights.md); 'untrained' for random weights"
+    "MSCVNet checkpoint (.pt); default: the shipped weights (trained on procedural scenes and real pairs; "
+    "docs/weights.md); 'mscvnet-gn' for the procedural-only network; 'mscvnet-real' for the one the shipped "
+    "weights continued from; 'untrained' for random weights"
 )
 PRECISIONS = ("auto", "bf16", "fp32")
 PRECISION_HELP = "MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32"

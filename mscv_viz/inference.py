@@ -21,16 +21,15 @@ from mscv_viz.ops.hole_filling import apply_consistency
 
 log = logging.getLogger(__name__)
 
-# The shipped weights: the GroupNorm network trained here (GROUP_NORM_WEIGHTS) frozen into
-# BatchNorm (model.frozen_norm, scripts/freeze_group_norm.py), whose fixed statistics fold into
-# the convolutions: ~20 % faster on the CPU, as accurate on the real pairs (README).
+# The shipped weights: the mscvnet-fast-context network (GroupNorm) trained here on procedural
+# scenes and real pairs without ground truth, chosen by a rule written before its run: better
+# than its untrained network and SGBM on every validation group (docs/weights.md).
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
 GROUP_NORM = "mscvnet-gn"
 GROUP_NORM_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-gn.pt")
-# The GroupNorm network trained further on real pairs without ground truth (recipe real-mix-cpu,
-# docs/weights.md): its correlation volumes match (winner-take-all 40-58 % D1 on the validation
-# pairs, chance before); better than the default on every validation group, not yet better than
-# the untrained network on FlyingThings3D EPE, so an option.
+# mscvnet-gn: the procedural-only GroupNorm network. mscvnet-real: it trained further on real pairs
+# without ground truth (recipe real-mix-cpu), the starting point of the shipped weights; not
+# better than the untrained network on FlyingThings3D EPE, so an option.
 REAL_MIX = "mscvnet-real"
 NAMED_WEIGHTS = {GROUP_NORM: GROUP_NORM_WEIGHTS, REAL_MIX: SHIPPED_WEIGHTS.with_name("mscvnet-real.pt")}
 UNTRAINED = "untrained"
@@ -45,8 +44,8 @@ def load_model(
     touched: `mscv` and app.py opt into `ops.hardware.keep_freed_memory` themselves (predict
     705 -> 487 ms on the KITTI pair). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
-    None = the shipped weights; "mscvnet-gn" = the GroupNorm network they were frozen from
-    (GROUP_NORM_WEIGHTS); "untrained" = random weights, the same every time (seed
+    None = the shipped weights; "mscvnet-gn" / "mscvnet-real" = the earlier networks
+    (NAMED_WEIGHTS, docs/weights.md); "untrained" = random weights, the same every time (seed
     UNTRAINED_SEED; with a loud warning: its disparities are meaningless). Until shipped weights
     exist, None also falls back to an untrained model with that warning.
     """

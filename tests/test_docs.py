@@ -58,7 +58,7 @@ def test_summary_table_matches_the_committed_weights_table():
     """A row built from the committed figures comes out exactly as docs/weights.md has it: the
     generator and the page agree on format, bold (lowest per figure) and labels."""
     columns = ["mscvnet", "mscvnet@mscvnet-gn", "mscvnet@untrained", "sgbm", "sgbm-filtered"]
-    figures = [(8.37, 1.61), (8.58, 1.59), (8.75, 1.55), (20.67, 3.25), (17.26, 2.21)]
+    figures = [(7.92, 1.52), (8.61, 1.60), (8.76, 1.55), (20.67, 3.25), (17.26, 2.21)]
     summaries = {compare_methods.method_label(m): {"d1_all": a, "epe": b} for m, (a, b) in zip(columns, figures)}
     label = compare_methods.row_label("kitti2015", ["kitti2015/training/000000_10", "kitti2015/training/000001_10"])
     table = compare_methods.summary_table([(label, "kitti2015", summaries)])

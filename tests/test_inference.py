@@ -20,10 +20,13 @@ from mscv_viz.inference import (
 from mscv_viz.ops.hardware import bf16_supported
 
 
-def test_shipped_weights_are_batchnorm_folded_and_the_alias_loads_group_norm():
+def test_shipped_weights_are_the_pooled_context_preset_and_the_alias_loads_group_norm():
+    from mscv_viz.config import PRESETS
+
     shipped, group_norm = load_model(), load_model(GROUP_NORM)
-    assert shipped.config.norm == "batch" and group_norm.config.norm == "group"
-    assert not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in shipped.modules())  # folded
+    assert shipped.config == PRESETS["mscvnet-fast-context"] and group_norm.config.norm == "group"
+    assert group_norm.config.hourglass_context == 0
+    assert tuple(shipped.provenance["train_config"]["procedural"]["object_radius"]) == (0.04, 1.35)
 
 
 def test_weights_names_resolve_to_their_files():

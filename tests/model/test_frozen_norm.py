@@ -35,22 +35,3 @@ def test_freeze_refuses_other_norms_and_no_pairs():
         freeze_group_norm(MSCVNet(small("mscvnet")), [])
     with pytest.raises(ValueError, match="at least one"):
         freeze_group_norm(MSCVNet(small("mscvnet-fast")), [])
-
-
-def test_shipped_weights_are_the_group_norm_network_frozen():
-    import numpy as np
-
-    from mscv_viz.accel.fusion import ConvReLU
-    from mscv_viz.bench import load_bench_pair
-    from mscv_viz.inference import GROUP_NORM, load_model, predict
-
-    left, right = (image[:192, :640] for image in load_bench_pair())  # the bundled KITTI pair
-    shipped, group_norm = load_model(), load_model(GROUP_NORM)
-    assert shipped.config.norm == "batch" and any(isinstance(m, ConvReLU) for m in shipped.modules())
-    assert group_norm.config.norm == "group"
-    assert shipped.provenance["frozen_from"] == "mscvnet-gn.pt"
-    frozen = predict(left, right, shipped, fill=False)
-    reference = predict(left, right, group_norm, fill=False)
-    both = np.isfinite(frozen) & np.isfinite(reference)
-    diff = np.abs(frozen - reference)[both]
-    assert both.mean() > 0.8 and np.median(diff) < 0.05 and diff.mean() < 0.3, (np.median(diff), diff.mean())

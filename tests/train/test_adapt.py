@@ -26,7 +26,8 @@ def test_adapt_writes_weights_that_load_and_a_before_after_report(tmp_path, caps
     assert "photometric before" in capsys.readouterr().out
     payload = read_checkpoint(out / "last.pt")
     assert payload["training"]["step"] == 2 and payload["training"]["train_config"]["data"] == "none"
-    assert payload["training"]["train_config"]["frozen_norm"]  # the shipped BatchNorm statistics are kept
+    # BatchNorm statistics are held (frozen_norm) only for a BatchNorm checkpoint; the shipped one is GroupNorm.
+    assert payload["training"]["train_config"]["frozen_norm"] == (payload["config"]["norm"] == "batch")
     model, _ = model_from_checkpoint(out / "last.pt")  # loads like any checkpoint (the viewer's --weights)
     shipped, _ = model_from_checkpoint(SHIPPED)
     assert list(model.state_dict()) == list(shipped.state_dict())
