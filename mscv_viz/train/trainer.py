@@ -115,7 +115,8 @@ def _procedural_value(name: str, default, value):
     ranges from a checkpoint's JSON, as lists) arrive as floats."""
     if isinstance(default, tuple):
         if not isinstance(value, (tuple, list)) or len(value) != len(default):
-            raise ValueError(f"procedural data: {name} takes {len(default)} numbers ({name}={','.join(map(str, default))})")
+            example = ",".join(map(str, default))
+            raise ValueError(f"procedural data: {name} takes {len(default)} numbers ({name}={example})")
         return tuple(type(d)(v) for d, v in zip(default, value))
     if isinstance(value, (tuple, list)):
         raise ValueError(f"procedural data: {name} takes one number, got {value}")
@@ -308,7 +309,8 @@ def train(
             added = [k for k in fresh if k not in state and ".context." in k]  # blocks that start as identity
             state.update({k: fresh[k] for k in added})
             if added:
-                log.info("--init-from %s: %d tensors of the pooled-context blocks start fresh", cfg.init_from, len(added))
+                msg = "--init-from %s: %d tensors of the pooled-context blocks start fresh"
+                log.info(msg, cfg.init_from, len(added))
             model.load_state_dict(state)
         except RuntimeError as e:
             raise CheckpointError(
