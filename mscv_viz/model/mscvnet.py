@@ -192,9 +192,9 @@ class PooledContext(nn.Module):
     """Beyond the paper (config.hourglass_context): x + proj(mean of x over a `window` x `window`
     box), the mean over the pixels inside the map only. Gives the 1/16 bottleneck a reach of
     `window` cells where its 3x3 convolutions see a few; `proj`'s last layer starts at zero, so
-    the block starts as the identity and a checkpoint without it loads unchanged. No norm in
-    `proj`: on a map narrower than the window the means are one constant, which a GroupNorm
-    would zero (and with it every gradient of the block)."""
+    the block starts as the identity (`mscv train --init-from` a checkpoint without it starts as
+    that network exactly). No norm in `proj`: on a map narrower than the window the means are
+    one constant, which a GroupNorm would zero (and with it every gradient of the block)."""
 
     def __init__(self, channels: int, window: int):
         super().__init__()
