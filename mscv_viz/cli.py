@@ -36,6 +36,8 @@ TRAIN_CONFIG_FLAGS = (
     "threads",
     "real_fraction",
     "proxy_weight",
+    "proxy_teacher",
+    "real_sampling",
     "photometric_weight",
     "smoothness_weight",
     "volume_loss_weight",

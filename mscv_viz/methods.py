@@ -16,7 +16,7 @@ class MethodInfo:
     """One entry of the method registry."""
 
     name: str
-    kind: str  # "network": MSCVNet (--weights, --device, --precision apply); "sgbm": OpenCV SGBM
+    kind: str  # "network": MSCVNet (--weights, --device, --precision apply); "sgbm": OpenCV SGBM; "classical": ours
     viewer: bool  # app.py can show its stages (the network's, or SGBM's own SAD / SGM volumes)
     summary: str  # what --help says about it
 
@@ -29,6 +29,7 @@ METHODS = {
         MethodInfo("sgbm", "sgbm", True, "OpenCV SGBM, MODE_SGBM"),
         MethodInfo("sgbm3way", "sgbm", True, "OpenCV SGBM, MODE_SGBM_3WAY"),
         MethodInfo("sgbm-filtered", "sgbm", True, "OpenCV MODE_SGBM with uniqueness and speckle filters"),
+        MethodInfo("census-sgm", "classical", True, "census 9x7 + 8-path SGM (adaptive P2) + left-right check"),
     )
 }
 METHOD_NAMES = tuple(METHODS)
@@ -52,7 +53,7 @@ def get_method(
 ) -> MethodFn:
     """A method by name: 'mscvnet' (PyTorch), 'mscvnet-onnx' (ONNX Runtime; `weights` may be an
     .onnx file, else the checkpoint is exported once and cached), 'sgbm' / 'sgbm3way' / 'sgbm-filtered'
-    (OpenCV; the last with uniqueness and speckle filters).
+    (OpenCV; the last with uniqueness and speckle filters), 'census-sgm' (`baselines.census_sgm`).
 
     fill: MSCVNet's pixels that fail its left-right check are filled from their neighbours
     (True) or left NaN (False), the holes SGBM leaves where its own check fails.
@@ -81,4 +82,8 @@ def get_method(
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
         return lambda left, right: sgbm_disparity(left, right, mode=name)
+    if name == "census-sgm":
+        from mscv_viz.baselines.census_sgm import census_sgm_disparity
+
+        return census_sgm_disparity
     raise ValueError(f"unknown method {name!r}; choose one of {', '.join(METHOD_NAMES)}")

@@ -32,6 +32,7 @@ from mscv_viz.diagnostics.mask import MaskDebug, mask_debug
 from mscv_viz.diagnostics.pointcloud import PointCloud, disparity_to_points, scene_cloud
 from mscv_viz.diagnostics.volumes import (
     Volume,
+    census_sgm_volumes,
     epipolar_figure,
     epipolar_rgb,
     quantize,
@@ -221,6 +222,11 @@ class Pipeline:
                     result.features[name] = pca_rgb(t[0].float().cpu().numpy())
             result.views_s = time.perf_counter() - t0
             return result
+        if opt.method == "census-sgm":
+            from mscv_viz.baselines.census_sgm import census_sgm
+
+            run = census_sgm(sample.left, sample.right)  # its left-right failures stay NaN, as SGBM's do
+            return MethodResult(run.disparity, census_sgm_volumes(run.census_cost, run.aggregated))
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
         prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)

@@ -44,6 +44,7 @@ METHOD_LABELS = {
     "sgbm": "SGBM",
     "sgbm3way": "SGBM 3-way",
     "sgbm-filtered": "SGBM filtered",
+    "census-sgm": "census + SGM",
 }
 DOCS_BLOCK = "compare_methods"
 

@@ -8,9 +8,9 @@ from mscv_viz.methods import METHOD_NAMES, METHODS, NETWORK_METHODS, SGBM_METHOD
 
 def test_the_registry_names_each_method_once_in_one_kind():
     assert METHOD_NAMES == tuple(METHODS) and len(set(METHOD_NAMES)) == len(METHOD_NAMES)
-    assert set(NETWORK_METHODS) | set(SGBM_METHODS) == set(METHOD_NAMES)
+    assert set(NETWORK_METHODS) | set(SGBM_METHODS) | {"census-sgm"} == set(METHOD_NAMES)
     assert SGBM_METHODS == tuple(SGBM_MODES)  # a new SGBM mode joins the registry
-    assert VIEWER_METHODS == ("mscvnet", "sgbm", "sgbm3way", "sgbm-filtered")  # ONNX gives no stages
+    assert VIEWER_METHODS == ("mscvnet", "sgbm", "sgbm3way", "sgbm-filtered", "census-sgm")  # ONNX gives no stages
 
 
 @pytest.mark.parametrize("name", SGBM_METHODS)

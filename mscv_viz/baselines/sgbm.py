@@ -59,6 +59,14 @@ def sgbm_disparity(
     return disparity
 
 
+def sgbm_padded(left: np.ndarray, right: np.ndarray, mode: str, num_disp: int = SGBM_NUM_DISP) -> np.ndarray:
+    """`sgbm_disparity` with both views padded on the left by `num_disp` replicated columns
+    first, so the leftmost columns are searched too (their out-of-view guesses are kept)."""
+    pad = num_disp + SGBM_BLOCK
+    grow = lambda image: cv2.copyMakeBorder(image, 0, 0, pad, 0, cv2.BORDER_REPLICATE)  # noqa: E731
+    return sgbm_disparity(grow(left), grow(right), mode, num_disp)[:, pad:]
+
+
 def sgbm_confident_disparity(
     left: np.ndarray, right: np.ndarray, num_disp: int = SGBM_NUM_DISP, max_diff: float = 1.0
 ) -> np.ndarray:
@@ -66,22 +74,14 @@ def sgbm_confident_disparity(
 
     left, right: (H, W, 3) uint8 RGB. Returns (H, W) float32 pixels, NaN where SGBM found no
     match, where the right view's own SGBM disparity at x - d disagrees by more than `max_diff`
-    px, or where x - d falls off the right image. Both views are padded on the left by
-    `num_disp` replicated columns first, so the leftmost columns are searched too (their
-    out-of-view guesses then fail the check). Uses "sgbm-filtered" (uniqueness and speckle
-    filters): fewer, surer labels.
+    px, or where x - d falls off the right image. Both views are padded (`sgbm_padded`), so the
+    leftmost columns are searched too (their out-of-view guesses then fail the check). Uses
+    "sgbm-filtered" (uniqueness and speckle filters): fewer, surer labels.
     """
-    H, W = left.shape[:2]
-    pad = num_disp + SGBM_BLOCK
-    grow = lambda image: cv2.copyMakeBorder(image, 0, 0, pad, 0, cv2.BORDER_REPLICATE)  # noqa: E731
-    d_left = sgbm_disparity(grow(left), grow(right), "sgbm-filtered", num_disp)[:, pad:]
+    from mscv_viz.baselines.census_sgm import left_right_consistent
+
+    d_left = sgbm_padded(left, right, "sgbm-filtered", num_disp)
     # The right view's disparity: SGBM on the mirrored pair, mirrored back.
-    mirrored = sgbm_disparity(grow(right[:, ::-1].copy()), grow(left[:, ::-1].copy()), "sgbm-filtered", num_disp)
-    d_right = mirrored[:, pad:][:, ::-1]
-    x = np.arange(W, dtype=np.float32)[None]
-    partner = np.round(x - d_left)
-    inside = np.isfinite(d_left) & (partner >= 0)
-    cols = np.clip(np.nan_to_num(partner, nan=0.0), 0, W - 1).astype(np.int64)
-    back = np.take_along_axis(d_right, cols, axis=1)
-    keep = inside & (np.abs(d_left - back) <= max_diff)
+    d_right = sgbm_padded(right[:, ::-1].copy(), left[:, ::-1].copy(), "sgbm-filtered", num_disp)[:, ::-1]
+    keep = left_right_consistent(d_left, d_right, max_diff)
     return np.where(keep, d_left, np.nan).astype(np.float32)

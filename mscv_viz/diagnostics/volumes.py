@@ -324,6 +324,20 @@ def sgbm_volumes(left: np.ndarray, right: np.ndarray, max_disp: int = 192, block
     ]
 
 
+def census_sgm_volumes(census_cost: np.ndarray, aggregated: np.ndarray) -> list[Volume]:
+    """census-SGM's two volumes for display at stride 2 (every 2nd pixel and disparity): its
+    census 9 x 7 Hamming cost and the 8-path aggregation of it, both (H, W, D) as
+    `baselines.census_sgm.census_sgm` returns them."""
+
+    def display(volume: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(volume[::2, ::2, ::2].transpose(2, 0, 1), dtype=np.float32)
+
+    return [
+        Volume("census9x7_s2", display(census_cost), 2, "cost", "census 9x7 Hamming distance on grey (cost)", (0, 62)),
+        Volume("sgm8_s2", display(aggregated), 2, "cost", "8-path SGM of the census cost (cost)", (0, None)),
+    ]
+
+
 def find_volume(volumes: Sequence[Volume], name: str) -> Volume:
     for v in volumes:
         if v.name == name:

@@ -43,7 +43,7 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `curves/pixel_<i>/<name>` | BarChart (abscissa: full-res disparity px) | one volume's values at pixel i |
 | `curves/pixel_<i>/<name>/<marker>` | BarChart (one bar) | true_disparity, predicted_disparity, best_match |
 
-Volume names: census, ad_u, ad_v, corr_s2, corr_s4 (MSCVNet); sad_s2, sgm_s2 (SGBM).
+Volume names: census, ad_u, ad_v, corr_s2, corr_s4 (MSCVNet); sad_s2, sgm_s2 (SGBM); census9x7_s2, sgm8_s2 (census-sgm).
 """
 
 from __future__ import annotations

@@ -49,7 +49,9 @@ class TrainConfig:
     # with LAYOUT a dataset of mscv_viz.datasets, or a pairs.csv manifest path alone.
     unlabeled: tuple[str, ...] = ()
     real_fraction: float = 0.5  # share of training items drawn from `unlabeled` (when given)
-    proxy_weight: float = 1.0  # real items: smooth-L1 to the left-right consistent SGBM proxy label
+    proxy_weight: float = 1.0  # real items: smooth-L1 to the proxy label
+    proxy_teacher: str = "census-sgm"  # proxy labels: "census-sgm" (agreeing with SGBM 3-way) or "sgbm"
+    real_sampling: str = "domain"  # real pairs: "domain" (domains weighted by sqrt(pairs)) or "pairs" (uniform)
     photometric_weight: float = 1.0  # real items: SSIM + L1 of the right view warped by the prediction
     smoothness_weight: float = 0.05  # real items: edge-aware smoothness of the prediction
     volume_loss_weight: float = 0.0  # cross-entropy of corr_s2 (+ half of corr_s4) alone against the target
@@ -60,10 +62,14 @@ class TrainConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    # What a saved config without these keys was made with (they came later): its run resumes on
+    # the same data.
+    LEGACY_DEFAULTS = {"proxy_teacher": "sgbm", "real_sampling": "pairs"}
+
     @staticmethod
     def from_dict(d: dict) -> TrainConfig:
         names = {f.name for f in fields(TrainConfig)}
-        kw = {}
+        kw = {k: v for k, v in TrainConfig.LEGACY_DEFAULTS.items() if k not in d}
         for k, v in d.items():
             if k not in names:
                 raise ValueError(f"unknown training config key {k!r}")

@@ -88,7 +88,14 @@ def build_training_data(cfg: TrainConfig, cache_dir: Path | None = None):
         raise InputError("data 'none' trains on real pairs without ground truth only: give unlabeled pairs")
     unlabeled = None
     if cfg.unlabeled:
-        unlabeled = UnlabeledCrops([open_unlabeled(spec) for spec in cfg.unlabeled], cfg.crop, cfg.seed, cache_dir)
+        unlabeled = UnlabeledCrops(
+            [open_unlabeled(spec) for spec in cfg.unlabeled],
+            cfg.crop,
+            cfg.seed,
+            cache_dir,
+            teacher=cfg.proxy_teacher,
+            sampling=cfg.real_sampling,
+        )
     if cfg.data == "none":  # adaptation: the real pairs alone, shuffled per epoch
         return unlabeled, True
     labelled, finite = _labelled_data(cfg)
@@ -330,6 +337,11 @@ def train(
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
     dataset, shuffle = build_training_data(cfg, out_dir / "proxy-cache")
+    real_pairs = getattr(dataset, "unlabeled", dataset if cfg.data == "none" else None)
+    if real_pairs is not None and rank == 0:  # every pair's label once, before the first step
+        shares = real_pairs.precompute(workers=min(2, os.cpu_count() or 1))
+        log.info("%s proxy labels, labelled share of the pixels per domain: %s", cfg.proxy_teacher,
+                 ", ".join(f"{d} {v:.0%}" for d, v in shares.items()))  # fmt: skip
     sampler = StepSampler(len(dataset), rank, world, start * cfg.batch_size, cfg.seed, shuffle)
     loader = DataLoader(
         dataset,
@@ -526,7 +538,8 @@ def _provenance(cfg: TrainConfig, step: int, wall: float) -> dict:
     data = labelled + ", no real pairs"
     if cfg.unlabeled:
         data = (f"{1 - cfg.real_fraction:.0%} {labelled} with ground truth, {cfg.real_fraction:.0%} real pairs "
-                f"without it ({', '.join(cfg.unlabeled)}): SGBM proxy labels, photometric, smoothness")  # fmt: skip
+                f"without it ({', '.join(cfg.unlabeled)}, sampled by {cfg.real_sampling}): {cfg.proxy_teacher} proxy "
+                f"labels, photometric, smoothness")  # fmt: skip
     return {
         "data": data,
         "command": " ".join(sys.argv),

@@ -1,0 +1,42 @@
+"""Proxy labels for real pairs without ground truth: classical disparities kept where they are sure.
+
+Confidence-filtered classical matches are how stereo networks are adapted without ground truth
+(Tonioni et al., ICCV 2017): a label is kept only where a matcher passes its own checks, so a
+network learns from the surest pixels and fills the rest itself.
+
+- "census-sgm" (the teacher of new runs): census 9 x 7 + 8-path SGM where it is left-right
+  consistent (1 px) **and** agrees within 1 px with a second, differently built matcher, OpenCV
+  SGBM 3-way (block SAD on colour, 5 paths). Disagreement marks the ambiguous pixels.
+- "sgbm" (runs made before the census teacher): OpenCV SGBM with its filters where left-right
+  consistent (`baselines.sgbm.sgbm_confident_disparity`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PROXY_TEACHERS = ("census-sgm", "sgbm")
+AGREEMENT_PX = 1.0  # census-SGM and SGBM 3-way must agree this closely
+
+
+def proxy_labels(left: np.ndarray, right: np.ndarray, teacher: str = "census-sgm") -> np.ndarray:
+    """(H, W) float32 px of a rectified RGB pair, NaN where the teacher is not sure."""
+    if teacher == "sgbm":
+        from mscv_viz.baselines.sgbm import sgbm_confident_disparity
+
+        return sgbm_confident_disparity(left, right)
+    if teacher != "census-sgm":
+        raise ValueError(f"unknown proxy teacher {teacher!r}; choose one of {', '.join(PROXY_TEACHERS)}")
+    from mscv_viz.baselines.census_sgm import census_sgm_disparity
+    from mscv_viz.baselines.sgbm import sgbm_padded
+
+    census = census_sgm_disparity(left, right)
+    second = sgbm_padded(left, right, "sgbm3way")
+    with np.errstate(invalid="ignore"):
+        agree = np.abs(census - second) <= AGREEMENT_PX  # NaN on either side: False
+    return np.where(agree, census, np.nan).astype(np.float32)
+
+
+def labelled_share(label: np.ndarray) -> float:
+    """Share of a proxy label's pixels that carry a disparity."""
+    return float(np.isfinite(label).mean())

@@ -1,0 +1,28 @@
+import numpy as np
+import pytest
+
+from mscv_viz.baselines import proxy
+
+
+def test_census_teacher_keeps_only_pixels_both_matchers_agree_on(monkeypatch):
+    census = np.array([[10.0, 10.0, np.nan, 20.0]], np.float32)
+    second = np.array([[10.9, 11.2, 5.0, np.nan]], np.float32)
+    monkeypatch.setattr("mscv_viz.baselines.census_sgm.census_sgm_disparity", lambda left, right: census)
+    monkeypatch.setattr("mscv_viz.baselines.sgbm.sgbm_padded", lambda left, right, mode: second)
+    label = proxy.proxy_labels(None, None, "census-sgm")
+    np.testing.assert_array_equal(label, [[10.0, np.nan, np.nan, np.nan]])  # within 1 px; NaN on either side drops
+    assert proxy.labelled_share(label) == 0.25
+
+
+def test_unknown_teacher_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown proxy teacher 'x'; choose one of census-sgm, sgbm"):
+        proxy.proxy_labels(None, None, "x")
+
+
+def test_labels_of_a_known_shift_are_right_where_kept():
+    rng = np.random.default_rng(1)
+    left = (rng.random((48, 400, 3)) * 255).astype(np.uint8)
+    right = np.roll(left, -7, axis=1)
+    label = proxy.proxy_labels(left, right)
+    kept = label[np.isfinite(label)]
+    assert proxy.labelled_share(label) > 0.5 and np.abs(kept - 7).max() <= 1.0
