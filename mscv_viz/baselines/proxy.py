@@ -27,10 +27,10 @@ def proxy_labels(left: np.ndarray, right: np.ndarray, teacher: str = "census-sgm
         return sgbm_confident_disparity(left, right)
     if teacher != "census-sgm":
         raise ValueError(f"unknown proxy teacher {teacher!r}; choose one of {', '.join(PROXY_TEACHERS)}")
-    from mscv_viz.baselines.census_sgm import census_sgm_disparity
+    from mscv_viz.baselines.census_sgm import NUM_DISP, census_sgm_disparity
     from mscv_viz.baselines.sgbm import sgbm_padded
 
-    census = census_sgm_disparity(left, right)
+    census = census_sgm_disparity(left, right, min(NUM_DISP, left.shape[1] - 1))  # narrow images too
     second = sgbm_padded(left, right, "sgbm3way")
     with np.errstate(invalid="ignore"):
         agree = np.abs(census - second) <= AGREEMENT_PX  # NaN on either side: False

@@ -2,7 +2,8 @@
 
 The same loop as `mscv train` (`train.trainer.train`: progress bar, `OUT/last.pt` written
 atomically, `--resume` continues exactly) on the user's pairs alone, with the real-pair
-objectives of the `real-mix-cpu` recipe: SGBM proxy labels where left-right consistent,
+objectives of the `real-mix-cpu` recipe: census-SGM proxy labels where it is sure
+(`baselines.proxy`: left-right consistent and agreeing with SGBM 3-way),
 photometric SSIM + L1 through the model's left-right check, edge-aware smoothness, and the
 correlation volumes' own cross-entropy. Before and after, every pair's photometric error is
 measured (`photometric_report`), and the devkit metrics where a pair has ground truth (which is
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -78,25 +80,62 @@ def photometric_report(weights: str | Path, unlabeled: tuple[str, ...], limit: i
             disparity = torch.from_numpy(d)[None, None]
             visible = visible_in_right(disparity)
             error = photometric_error(left, warp_right_to_left(right, disparity))
-            row = {"name": sample.name, "photometric": float(error[visible].mean())}
+            layout = getattr(dataset, "name", "pairs")
+            row = {"name": sample.name, "dataset": layout, "photometric": float(error[visible].mean())}
             row["visible"] = float(visible.float().mean())
             if sample.disparity is not None:
-                layout = getattr(dataset, "name", "pairs")
                 row.update({k: v for k, v in evaluate_pair(layout, d, sample).items() if v is not None})
             rows.append(row)
     return rows
 
 
-def compare_reports(before: list[dict], after: list[dict]) -> str:
-    """A markdown table of every number in both reports, pair by pair, with the change."""
-    keys = [k for k in before[0] if k not in ("name", "visible")] if before else []
-    lines = ["| pair | " + " | ".join(f"{k} before | after" for k in keys) + " |"]
-    lines.append("|---" * (1 + 2 * len(keys)) + "|")
-    for b, a in zip(before, after):
-        cells = [f"{b.get(k, float('nan')):.4g} | {a.get(k, float('nan')):.4g}" for k in keys]
-        lines.append(f"| {b['name']} | " + " | ".join(cells) + " |")
-    mean = lambda rows, k: float(np.nanmean([r.get(k, np.nan) for r in rows]))  # noqa: E731
-    lines.append("| **mean** | " + " | ".join(f"{mean(before, k):.4g} | {mean(after, k):.4g}" for k in keys) + " |")
+def _headline(row: dict) -> tuple[str, str] | None:
+    """(metric key, label) of the devkit's primary metric of a report row, None without ground truth."""
+    from mscv_viz.comparison import PRIMARY_METRIC
+    from mscv_viz.metrics import metric_family
+
+    key = PRIMARY_METRIC[metric_family(row.get("dataset", "pairs"))]
+    return (key, HEADLINE_LABELS.get(key, key)) if key in row else None
+
+
+HEADLINE_LABELS = {"d1_all": "D1-all %", "out_all_3": "Out-All-3 %", "bad_2": "bad-2 %", "epe": "EPE px"}
+
+
+def compare_reports(before: list[dict], after: list[dict], seconds: float | None = None) -> str:
+    """Markdown a person reads: per pair the devkit's primary metric before / after (where the
+    pair has ground truth) and the photometric error; per dataset the mean of each; the time."""
+
+    def num(v) -> str:
+        return "-" if v is None or not np.isfinite(v) else f"{v:.2f}"
+
+    def change(b, a) -> str:
+        return "-" if b is None or a is None else f"{a - b:+.2f}"
+
+    lines = [
+        "| pair | metric | before | after | change | photometric before | after |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    per_dataset: dict[str, dict[str, list]] = {}
+    for b, a in zip(before, after, strict=True):
+        head = _headline(b)
+        key, label = head if head else (None, "no ground truth")
+        mb, ma = (b.get(key), a.get(key)) if key else (None, None)
+        pb, pa = b["photometric"], a["photometric"]
+        lines.append(f"| {b['name']} | {label} | {num(mb)} | {num(ma)} | {change(mb, ma)} | {pb:.4f} | {pa:.4f} |")
+        group = per_dataset.setdefault(b.get("dataset", "pairs"), {"label": label, "m": [], "p": []})
+        group["p"].append((pb, pa))
+        if key:
+            group["m"].append((mb, ma))
+            group["label"] = label
+    lines += ["", "| dataset | pairs | metric | before | after | change | photometric before | after |"]
+    lines.append("|---|---|---|---|---|---|---|---|")
+    for name, g in per_dataset.items():
+        mb, ma = (float(np.mean([m[i] for m in g["m"]])) for i in (0, 1)) if g["m"] else (None, None)
+        pb, pa = (float(np.mean([p[i] for p in g["p"]])) for i in (0, 1))
+        cells = f"{num(mb)} | {num(ma)} | {change(mb, ma)} | {pb:.4f} | {pa:.4f}"
+        lines.append(f"| {name} | {len(g['p'])} | {g['label']} | {cells} |")
+    if seconds is not None:
+        lines += ["", f"Adaptation took {seconds / 60:.1f} min (proxy labels and training)."]
     return "\n".join(lines)
 
 
@@ -128,10 +167,13 @@ def adapt(
         before = photometric_report(cfg.init_from, cfg.unlabeled, report_limit)
         out_dir.mkdir(parents=True, exist_ok=True)
         before_path.write_text(json.dumps(before, indent=1))
+    t0 = time.perf_counter()
     path = train(cfg, out_dir, resume=resume, progress=progress, steps=overrides.get("steps"))
+    seconds = time.perf_counter() - t0
     after = photometric_report(path, cfg.unlabeled, report_limit)
-    (out_dir / "report.json").write_text(json.dumps({"before": before, "after": after}, indent=1))
-    table = compare_reports(before, after)
+    report = {"before": before, "after": after, "seconds": seconds}
+    (out_dir / "report.json").write_text(json.dumps(report, indent=1))
+    table = compare_reports(before, after, seconds)
     (out_dir / "report.md").write_text(f"# Adaptation of {cfg.init_from}\n\n{table}\n")
     print(table)
     return path

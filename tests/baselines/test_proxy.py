@@ -7,9 +7,10 @@ from mscv_viz.baselines import proxy
 def test_census_teacher_keeps_only_pixels_both_matchers_agree_on(monkeypatch):
     census = np.array([[10.0, 10.0, np.nan, 20.0]], np.float32)
     second = np.array([[10.9, 11.2, 5.0, np.nan]], np.float32)
-    monkeypatch.setattr("mscv_viz.baselines.census_sgm.census_sgm_disparity", lambda left, right: census)
+    monkeypatch.setattr("mscv_viz.baselines.census_sgm.census_sgm_disparity", lambda left, right, num_disp: census)
     monkeypatch.setattr("mscv_viz.baselines.sgbm.sgbm_padded", lambda left, right, mode: second)
-    label = proxy.proxy_labels(None, None, "census-sgm")
+    image = np.zeros((1, 4, 3), np.uint8)
+    label = proxy.proxy_labels(image, image, "census-sgm")
     np.testing.assert_array_equal(label, [[10.0, np.nan, np.nan, np.nan]])  # within 1 px; NaN on either side drops
     assert proxy.labelled_share(label) == 0.25
 

@@ -42,3 +42,20 @@ def test_adapt_refuses_untrained_weights(tmp_path, capsys):
     manifest = _unlabeled_manifest(tmp_path)
     assert main(["adapt", str(manifest), "--out", str(tmp_path / "o"), "--weights", "untrained"]) == 2
     assert "trained checkpoint" in capsys.readouterr().err
+
+
+def test_the_report_reads_as_a_person_would():
+    from mscv_viz.train.adapt import compare_reports
+
+    before = [
+        {"name": "k/000", "dataset": "kitti2015", "photometric": 0.1234, "d1_all": 12.0, "epe": 2.0},
+        {"name": "k/001", "dataset": "kitti2015", "photometric": 0.2, "d1_all": 8.0, "epe": 1.0},
+        {"name": "mine/0", "dataset": "pairs", "photometric": 0.3},
+    ]
+    after = [dict(r, photometric=r["photometric"] - 0.01) for r in before]
+    after[0]["d1_all"], after[1]["d1_all"] = 10.5, 8.5
+    text = compare_reports(before, after, seconds=462)
+    assert "| k/000 | D1-all % | 12.00 | 10.50 | -1.50 | 0.1234 | 0.1134 |" in text
+    assert "| mine/0 | no ground truth | - | - | - | 0.3000 | 0.2900 |" in text
+    assert "| kitti2015 | 2 | D1-all % | 10.00 | 9.50 | -0.50 |" in text  # the dataset's mean
+    assert "Adaptation took 7.7 min" in text and "e+" not in text
