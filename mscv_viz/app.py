@@ -189,8 +189,9 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         type=Path,
         default=None,
         metavar="DIR",
-        help="also write the first pair as a folder that opens with only a browser: the Viser scene as one "
-        "HTML page, a small .rrd, a turntable GIF and a README (docs/share.md)",
+        help="also write the pair as a folder that opens with only a browser: the Viser scene as one "
+        "HTML page, a small .rrd, a turntable GIF and a README (docs/share.md); several pairs: one sub-folder "
+        "each. DIR must be new, empty or an earlier share: files --share did not write are never replaced",
     )
     g = p.add_argument_group("serving")
     g.add_argument("--no-serve", action="store_true", help="log, write the files and exit (no servers)")
@@ -342,6 +343,12 @@ def run_app(args) -> int:
     rrd = args.rrd or args.outputs / (f"{file_stem(inputs.dataset)}.rrd" if multi else f"{file_stem(first_name)}.rrd")
     if rrd.suffix != ".rrd":
         raise InputError(f"--rrd {rrd}: a Rerun recording must end in .rrd")
+    share_of = (lambda i: args.share / file_stem(inputs.names[i])) if multi else (lambda i: args.share)  # noqa: E731
+    if args.share is not None:  # refused before any work, not after it
+        from mscv_viz.sinks.share import check_share_folder
+
+        for i in inputs.selected:
+            check_share_folder(share_of(i))
     if args.ply is not None and not multi and args.ply.suffix.lower() != ".ply":
         raise InputError(f"--ply {args.ply}: must end in .ply")
 
@@ -427,10 +434,10 @@ def run_app(args) -> int:
                 log.info("wrote %s (%d points)", path, n)
             if viser_sink is not None and i == inputs.selected[0]:
                 viser_sink.show(frame, i)
-            if args.share is not None and i == inputs.selected[0]:
+            if args.share is not None:  # every selected pair, each in its own folder when there are several
                 from mscv_viz.sinks.share import write_share
 
-                print(write_share(args.share, frame).summary())
+                print(write_share(share_of(i), frame).summary())
         written.append(sink.finish_file())
         elapsed = time.perf_counter() - t0
         size_mb = sum(p.stat().st_size for p in written) / 1e6

@@ -37,6 +37,7 @@ if TYPE_CHECKING:
 
 SCENE_FILE = "scene.html"
 RRD_FILE = "recording.rrd"
+MARKER_FILE = ".mscv-share"  # lists what a share wrote: only those files are ever replaced
 ERROR_CLOUD = scene_name(E.cloud_prediction) + "_error"  # a sibling: hiding one leaves the other
 NO_GT_GREY = (110, 110, 110)
 
@@ -269,13 +270,34 @@ orbit, right-drag to pan, wheel to zoom. The panel at the bottom left is the leg
 """
 
 
+def check_share_folder(folder: str | Path) -> None:
+    """InputError unless `folder` is new, empty, or an earlier share (its MARKER_FILE lists every
+    file in it that the share would replace): a share never replaces a file it did not write."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"--share {folder}: a file of that name exists; give a folder")
+    if not folder.is_dir():
+        return
+    ours = set((folder / MARKER_FILE).read_text().split()) if (folder / MARKER_FILE).is_file() else set()
+    foreign = sorted(p.name for p in folder.iterdir() if p.name != MARKER_FILE and p.name not in ours)
+    clash = [n for n in foreign if n in (SCENE_FILE, RRD_FILE, "README.md") or n.startswith("turntable")]
+    if clash or (foreign and not ours):
+        shown = ", ".join((clash or foreign)[:4]) + (" ..." if len(clash or foreign) > 4 else "")
+        raise InputError(
+            f"--share {folder}: the folder holds files --share did not write ({shown}); "
+            "give a new or empty folder, or an earlier share"
+        )
+
+
 def write_share(folder: str | Path, frame: FrameDiagnostics, options: ShareOptions | None = None) -> ShareReport:
-    """Write the shared folder of one pair (see the module docstring); the folder may exist."""
+    """Write the shared folder of one pair (see the module docstring) into a new or empty folder
+    or an earlier share (`check_share_folder`)."""
     from mscv_viz.sinks.rerun_sink import RerunSink
 
     options = options or ShareOptions()
     folder = Path(folder)
     t0 = time.perf_counter()
+    check_share_folder(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -295,4 +317,5 @@ def write_share(folder: str | Path, frame: FrameDiagnostics, options: ShareOptio
     written = write_turntable(folder, frames, options.turntable)
     (folder / "README.md").write_text(_readme(frame, options, points), encoding="utf-8")
     names = [SCENE_FILE, RRD_FILE, *(p.name for p in written), "README.md"]
+    (folder / MARKER_FILE).write_text("\n".join(names) + "\n")
     return ShareReport(folder, {n: (folder / n).stat().st_size for n in names}, points, time.perf_counter() - t0)

@@ -22,6 +22,7 @@ from rerun.chunk import RrdReader
 
 from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
 from mscv_viz.datasets.crop import crop_sample
+from mscv_viz.errors import InputError
 from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.share import ERROR_CLOUD, RRD_FILE, SCENE_FILE, ShareOptions, write_share
@@ -56,7 +57,7 @@ def embedded_scene(page: str) -> tuple[list[dict], list[int]]:
 def test_folder_contents_and_sizes(shared):
     frame, report = shared
     folder = report.folder
-    assert sorted(p.name for p in folder.iterdir()) == sorted(report.sizes)
+    assert sorted(p.name for p in folder.iterdir()) == sorted([*report.sizes, ".mscv-share"])
     assert set(report.sizes) == {
         SCENE_FILE,
         RRD_FILE,
@@ -235,3 +236,41 @@ def test_page_opens_from_a_static_server_and_renders_the_cloud(static_server, tm
     assert blue.mean() > 0.001, blue.mean()
     changed = (np.abs(shots["dragged"].astype(int) - shots["error colours"].astype(int)).sum(axis=2) > 30).mean()
     assert changed > 0.01, changed  # the drag orbited the camera
+
+
+def test_a_folder_with_someone_elses_files_is_refused_and_left_alone(tmp_path):
+    from mscv_viz.sinks.share import MARKER_FILE, check_share_folder
+
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "README.md").write_text("my notes")
+    with pytest.raises(InputError, match=r"holds files --share did not write \(README.md\); give a new or empty"):
+        check_share_folder(theirs)
+    assert (theirs / "README.md").read_text() == "my notes"
+    (theirs / "README.md").unlink()
+    (theirs / "notes.txt").write_text("x")
+    with pytest.raises(InputError, match="notes.txt"):  # any file of theirs: not a folder to write into
+        check_share_folder(theirs)
+    check_share_folder(tmp_path / "new")  # new and empty folders are fine
+    (tmp_path / "empty").mkdir()
+    check_share_folder(tmp_path / "empty")
+    earlier = tmp_path / "earlier"  # an earlier share is rewritten; a file added to it is kept, unless it clashes
+    earlier.mkdir()
+    (earlier / MARKER_FILE).write_text("scene.html\nREADME.md\n")
+    (earlier / "scene.html").write_text("old")
+    (earlier / "my-slide.pdf").write_text("kept")
+    check_share_folder(earlier)
+    (earlier / "recording.rrd").write_text("theirs")  # not in the marker: someone else's
+    with pytest.raises(InputError, match="recording.rrd"):
+        check_share_folder(earlier)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError, match="a file of that name exists"):
+        check_share_folder(tmp_path / "file")
+
+
+def test_the_share_lists_what_it_wrote(shared):
+    from mscv_viz.sinks.share import MARKER_FILE
+
+    _, report = shared
+    listed = set((report.folder / MARKER_FILE).read_text().split())
+    assert listed == set(report.sizes) and {SCENE_FILE, RRD_FILE, "README.md"} <= listed
