@@ -29,6 +29,7 @@ ERROR_RULES = {
     "kitti2015": "D1: |e| > 3 px and > 5 % of the true disparity",
     "kitti2012": "Out-3: |e| > 3 px",
     "middlebury": "bad-2: |e| > 2 px",
+    "eth3d": "bad-1: |e| > 1 px",
     "sceneflow": "|e| > 3 px, true disparity < 192 px",
     "pairs": "D1: |e| > 3 px and > 5 % of the true disparity",
 }
@@ -37,6 +38,7 @@ PRIMARY_METRIC = {
     "kitti2015": "d1_all",
     "kitti2012": "out_all_3",
     "middlebury": "bad_2",
+    "eth3d": "bad_1",
     "sceneflow": "epe",
     "pairs": "d1_all",
 }
@@ -113,7 +115,7 @@ def pixel_errors(dataset_name: str, pred: np.ndarray, sample) -> tuple[np.ndarra
     filled = fill_prediction(np.asarray(pred, np.float32))
     if family == "sceneflow":
         has_gt = sceneflow_valid(gt)
-    elif family == "middlebury":
+    elif family in ("middlebury", "eth3d"):
         has_gt = np.isfinite(gt)
     else:
         has_gt = np.isfinite(gt) & (gt > 0)
@@ -121,7 +123,7 @@ def pixel_errors(dataset_name: str, pred: np.ndarray, sample) -> tuple[np.ndarra
     if family in ("kitti2015", "pairs"):
         wrong = d1_outliers(filled, np.where(has_gt, gt, np.nan))
     else:
-        wrong = has_gt & (err > (2.0 if family == "middlebury" else 3.0))
+        wrong = has_gt & (err > {"middlebury": 2.0, "eth3d": 1.0}.get(family, 3.0))
     return has_gt, wrong
 
 

@@ -19,6 +19,7 @@ KEYS = {
     "kitti2015": ("d1_all", "d1_all_noc", "epe"),
     "kitti2012": ("out_noc_3", "out_all_3", "avg_all"),
     "middlebury2014": ("bad_2", "bad_1", "avgerr"),
+    "eth3d": ("bad_1", "bad_1_nocc", "avgerr"),
     "sceneflow": ("epe", "bad_1", "bad_3"),
 }
 # The two figures of each dataset family in the summary table, with their labels.
@@ -26,6 +27,7 @@ HEADLINE = {
     "kitti2015": (("d1_all", "D1-all %"), ("epe", "EPE px")),
     "kitti2012": (("out_all_3", "Out-All-3 %"), ("avg_all", "Avg-All px")),
     "middlebury2014": (("bad_2", "bad-2 %"), ("avgerr", "avgerr px")),
+    "eth3d": (("bad_1", "bad-1 %"), ("avgerr", "avgerr px")),
     "sceneflow": (("epe", "EPE px"), ("bad_3", ">3 px %")),
 }
 FOLDER_LABELS = {
@@ -34,6 +36,7 @@ FOLDER_LABELS = {
     "middlebury2003": "Middlebury 2003",
     "middlebury2006-opencv": "Middlebury 2006",
     "middlebury2014": "Middlebury 2014",
+    "eth3d": "ETH3D two-view",
     "sceneflow": "Scene Flow",
 }
 METHOD_LABELS = {

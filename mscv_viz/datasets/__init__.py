@@ -3,7 +3,8 @@
 open_dataset('kitti2015', 'data/kitti2015')          # root or root/training
 open_dataset('kitti2012', 'data/kitti2012', 'training')
 open_dataset('sceneflow', 'data/sceneflow/FlyingThings3D', 'TEST')
-open_dataset('middlebury2014', 'data/middlebury2003')  # older layouts are detected too
+open_dataset('middlebury2014', 'data/middlebury2003')  # older layouts (and MiddEval3's) are detected too
+open_dataset('eth3d', 'data/ETH3D')                   # two_view_training/<scene>/
 open_dataset('pairs', 'my_pairs.csv')
 """
 
@@ -14,12 +15,19 @@ from pathlib import Path
 
 from mscv_viz.datasets.kitti import KittiDataset
 from mscv_viz.datasets.manifest import PairsManifest
-from mscv_viz.datasets.middlebury import MiddleburyDataset
+from mscv_viz.datasets.middlebury import ETH3DDataset, MiddleburyDataset
 from mscv_viz.datasets.sample import Calibration, StereoSample
 from mscv_viz.datasets.sceneflow import SceneFlowDataset
 from mscv_viz.errors import InputError
 
-DATASET_NAMES = ("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs")  # the registry: open_dataset's names
+DATASET_NAMES = (
+    "kitti2015",
+    "kitti2012",
+    "sceneflow",
+    "middlebury2014",
+    "eth3d",
+    "pairs",
+)  # the registry: open_dataset's names
 # A folder of datasets (the validation set, `--validation-root`): sub-folder name -> its layout.
 FOLDER_LAYOUTS = {
     "kitti2015": "kitti2015",
@@ -27,6 +35,7 @@ FOLDER_LAYOUTS = {
     "middlebury2003": "middlebury2014",
     "middlebury2006-opencv": "middlebury2014",
     "middlebury2014": "middlebury2014",
+    "eth3d": "eth3d",
     "sceneflow": "sceneflow",
 }
 SAMPLE_ROOT = Path(__file__).resolve().parents[1] / "samples" / "kitti2015" / "training"  # the bundled KITTI pair
@@ -35,6 +44,7 @@ __all__ = [
     "DATASET_NAMES",
     "FOLDER_LAYOUTS",
     "Calibration",
+    "ETH3DDataset",
     "KittiDataset",
     "MiddleburyDataset",
     "PairsManifest",
@@ -55,10 +65,12 @@ def open_dataset(name: str, root: str | os.PathLike, split: str | None = None):
         return KittiDataset(root, version=int(name[-4:]), split=split or "training")
     if name == "sceneflow":
         return SceneFlowDataset(root, split=split)
-    if split is not None and name in ("middlebury2014", "pairs"):
+    if split is not None and name in ("middlebury2014", "eth3d", "pairs"):
         raise InputError(f"dataset {name!r} has no splits (got split={split!r})")
     if name == "middlebury2014":
         return MiddleburyDataset(root)
+    if name == "eth3d":
+        return ETH3DDataset(root)
     if name == "pairs":
         return PairsManifest(root)
     raise InputError(f"unknown dataset {name!r} (expected one of {', '.join(DATASET_NAMES)})")

@@ -7,7 +7,10 @@
 - middlebury2006 as OpenCV ships Aloe: `<stem>L.jpg`, `<stem>R.jpg`, `<stem>GT.png` (uint8,
   disparity = value in pixels at the images' own size, 0 = unknown).
 
-`root` may be one scene folder or a folder of scenes; each scene's layout is detected.
+`root` may be one scene folder, a folder of scenes, or MiddEval3's own layout (`MiddEval3/`
+holding `trainingQ/<scene>/`, `testQ/<scene>/`, ...: scenes named `trainingQ/<scene>`); each
+scene's layout is detected. ETH3D two-view (`two_view_training/<scene>/` with the 2014 file
+names) reads the same way as `ETH3DDataset`, scored by ETH3D's own headline, bad-1.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +34,7 @@ from mscv_viz.io.kitti_png import read_gray_png
 logger = logging.getLogger(__name__)
 
 OPENCV_LEFT = re.compile(r"^(.+)L\.(jpg|jpeg|png)$", re.IGNORECASE)
+MIDDEVAL3_SPLIT = re.compile(r"^(training|test|additional)[QHF]$")  # MiddEval3's resolution folders
 MIDDLEBURY2003_SCALE = 4.0  # quarter-size images
 MIDDLEBURY2003_WIDTH = 450
 
@@ -94,21 +98,39 @@ class MiddleburyDataset:
     or 'middlebury' when a folder mixes layouts.
     """
 
+    dataset_label = "Middlebury"
+
     def __init__(self, root: str | os.PathLike):
         root = Path(root)
         if not root.is_dir():
-            raise DatasetLayoutError(f"{root}: Middlebury root does not exist or is not a folder")
-        scene = detect_scene(root)
-        candidates = [scene] if scene else [detect_scene(p) for p in sorted(root.iterdir()) if p.is_dir()]
-        self.root, self.scenes = root, [s for s in candidates if s is not None]
+            raise DatasetLayoutError(f"{root}: {self.dataset_label} root does not exist or is not a folder")
+        self.root, self.scenes = root, self._find_scenes(root)
         if not self.scenes:
             raise DatasetLayoutError(
-                f"{root}: not a Middlebury scene or folder of scenes: expected im0.png + im1.png (2014), "
-                f"im2.png + im6.png (2003) or <name>L.jpg + <name>R.jpg; found {listing(root)}"
+                f"{root}: not a {self.dataset_label} scene or folder of scenes: expected im0.png + im1.png (2014, "
+                f"ETH3D; MiddEval3's trainingQ/<scene>/ too), im2.png + im6.png (2003) or <name>L.jpg + "
+                f"<name>R.jpg; found {listing(root)}"
             )
         layouts = {s.layout for s in self.scenes}
         self.name = layouts.pop() if len(layouts) == 1 else "middlebury"
         self.names = [s.name for s in self.scenes]
+
+    @staticmethod
+    def _find_scenes(root: Path) -> list[MiddleburyScene]:
+        scene = detect_scene(root)
+        if scene is not None:
+            return [scene]
+        folders = sorted(p for p in root.iterdir() if p.is_dir())
+        scenes = [s for s in map(detect_scene, folders) if s is not None]
+        if scenes:
+            return scenes
+        splits = [p for p in folders if MIDDEVAL3_SPLIT.match(p.name)]  # MiddEval3/trainingQ/<scene>/
+        return [
+            replace(s, name=f"{split.name}/{s.name}")
+            for split in splits
+            for s in map(detect_scene, sorted(p for p in split.iterdir() if p.is_dir()))
+            if s is not None
+        ]
 
     def __len__(self) -> int:
         return len(self.scenes)
@@ -145,3 +167,22 @@ class MiddleburyDataset:
             right_path=scene.right,
             meta=meta,
         )
+
+
+class ETH3DDataset(MiddleburyDataset):
+    """ETH3D two-view: `<scene>/im0.png`, `im1.png`, `disp0GT.pfm` (inf = unknown),
+    `mask0nocc.png` (255 = non-occluded), `calib.txt`, under `two_view_training/` (or a folder
+    of such scenes, or one scene). Read like Middlebury 2014; named 'eth3d', so that it is scored
+    by ETH3D's headline (bad-1, on all and on non-occluded pixels)."""
+
+    dataset_label = "ETH3D two-view"
+
+    def __init__(self, root: str | os.PathLike):
+        root = Path(root)
+        if (root / "two_view_training").is_dir() and detect_scene(root) is None:
+            root = root / "two_view_training"
+        super().__init__(root)
+        self.scenes = [replace(s, layout="eth3d") for s in self.scenes if s.layout == "middlebury2014"]
+        if not self.scenes:
+            raise DatasetLayoutError(f"{root}: no ETH3D two-view scene (im0.png + im1.png); found {listing(root)}")
+        self.name = "eth3d"

@@ -43,7 +43,7 @@ from mscv_viz.metrics.sceneflow import sceneflow_metrics
 if TYPE_CHECKING:
     from mscv_viz.datasets.sample import StereoSample
 
-METRIC_FAMILIES = ("kitti2015", "kitti2012", "sceneflow", "middlebury", "pairs")
+METRIC_FAMILIES = ("kitti2015", "kitti2012", "sceneflow", "middlebury", "eth3d", "pairs")
 
 
 def metric_family(dataset_name: str) -> str:
@@ -53,7 +53,7 @@ def metric_family(dataset_name: str) -> str:
     if dataset_name not in METRIC_FAMILIES:
         raise InputError(
             f"no metrics for dataset {dataset_name!r} (expected kitti2015, kitti2012, "
-            "sceneflow, middlebury2014 or pairs)"
+            "sceneflow, middlebury2014, eth3d or pairs)"
         )
     return dataset_name
 
@@ -98,7 +98,7 @@ def evaluate_pair(dataset_name: str, pred: np.ndarray, sample: StereoSample) -> 
         return out
     if family == "sceneflow":
         return sceneflow_metrics(pred, gt)
-    if family == "middlebury":
+    if family in ("middlebury", "eth3d"):  # ETH3D's keys are Middlebury's; its headline is bad_1
         return middlebury_metrics(pred, gt, sample.disparity_noc)
     return pairs_metrics(pred, gt)
 

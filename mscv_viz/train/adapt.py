@@ -98,7 +98,13 @@ def _headline(row: dict) -> tuple[str, str] | None:
     return (key, HEADLINE_LABELS.get(key, key)) if key in row else None
 
 
-HEADLINE_LABELS = {"d1_all": "D1-all %", "out_all_3": "Out-All-3 %", "bad_2": "bad-2 %", "epe": "EPE px"}
+HEADLINE_LABELS = {
+    "d1_all": "D1-all %",
+    "out_all_3": "Out-All-3 %",
+    "bad_2": "bad-2 %",
+    "bad_1": "bad-1 %",
+    "epe": "EPE px",
+}
 
 
 def compare_reports(before: list[dict], after: list[dict], seconds: float | None = None) -> str:

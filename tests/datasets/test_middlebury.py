@@ -59,5 +59,42 @@ def test_mixed_layouts_and_bad_root(sample_data, tmp_path):
     _scene_2014(tmp_path / "Piano")
     (tmp_path / "kitti").symlink_to(sample_data / "middlebury2003" / "kitti")
     assert MiddleburyDataset(tmp_path).name == "middlebury"
-    with pytest.raises(DatasetLayoutError, match=r"expected im0\.png \+ im1\.png \(2014\)"):
+    with pytest.raises(DatasetLayoutError, match=r"expected im0\.png \+ im1\.png \(2014, ETH3D"):
         MiddleburyDataset(sample_data / "kitti2015")
+
+
+def test_middeval3_own_layout(tmp_path):
+    """MiddEval3/trainingQ/<scene>/ and testQ/<scene>/ (no ground truth there) as `--root MiddEval3`."""
+    _scene_2014(tmp_path / "MiddEval3" / "trainingQ" / "Adirondack")
+    _scene_2014(tmp_path / "MiddEval3" / "trainingQ" / "Piano")
+    write_rgb(tmp_path / "MiddEval3" / "testQ" / "Australia" / "im0.png")
+    write_rgb(tmp_path / "MiddEval3" / "testQ" / "Australia" / "im1.png", seed=1)
+    ds = MiddleburyDataset(tmp_path / "MiddEval3")
+    assert ds.names == ["testQ/Australia", "trainingQ/Adirondack", "trainingQ/Piano"]
+    assert ds[0].disparity is None and ds[1].disparity is not None
+    assert ds[1].name == "middlebury2014/trainingQ/Adirondack"
+    assert MiddleburyDataset(tmp_path / "MiddEval3" / "trainingQ").names == ["Adirondack", "Piano"]
+
+
+def test_eth3d_two_view_is_its_own_dataset_scored_by_bad_1(tmp_path):
+    from mscv_viz.comparison import PRIMARY_METRIC
+    from mscv_viz.datasets import open_dataset
+    from mscv_viz.metrics import evaluate_pair, metric_family
+
+    _scene_2014(tmp_path / "ETH3D" / "two_view_training" / "delivery_area_1l")
+    ds = open_dataset("eth3d", tmp_path / "ETH3D")  # the download's root, or two_view_training itself
+    assert ds.name == "eth3d" and ds.names == ["delivery_area_1l"]
+    assert open_dataset("eth3d", tmp_path / "ETH3D" / "two_view_training").names == ["delivery_area_1l"]
+    sample = ds[0]
+    assert sample.name == "eth3d/delivery_area_1l" and sample.disparity_noc is not None
+    assert metric_family("eth3d") == "eth3d" and PRIMARY_METRIC["eth3d"] == "bad_1"
+    pred = np.full((6, 8), 4.7, np.float32)  # 1.2 px off the 3.5 px truth: bad-1, not bad-2
+    scores = evaluate_pair("eth3d", pred, sample)
+    assert scores["bad_1"] == 100.0 and scores["bad_2"] == 0.0 and scores["bad_1_nocc"] == 100.0
+    with pytest.raises(DatasetLayoutError, match="ETH3D two-view root does not exist"):
+        open_dataset("eth3d", tmp_path / "ETH3D" / "nothing_here")
+    (tmp_path / "old").mkdir()  # a Middlebury 2003 scene is not ETH3D
+    write_rgb(tmp_path / "old" / "im2.png")
+    write_rgb(tmp_path / "old" / "im6.png", seed=1)
+    with pytest.raises(DatasetLayoutError, match="no ETH3D two-view scene"):
+        open_dataset("eth3d", tmp_path / "old")

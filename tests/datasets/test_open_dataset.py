@@ -27,7 +27,7 @@ def test_pairs_and_errors(sample_data, tmp_path):
     cones = sample_data / "middlebury2003" / "kitti"
     (tmp_path / "p.csv").write_text(f"left,right\n{cones / 'im2.png'},{cones / 'im6.png'}\n")
     assert open_dataset("pairs", tmp_path / "p.csv").names == ["im2"]
-    assert DATASET_NAMES == ("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "pairs")
+    assert DATASET_NAMES == ("kitti2015", "kitti2012", "sceneflow", "middlebury2014", "eth3d", "pairs")
     assert len(open_dataset("sceneflow", sample_data / "sceneflow", split="TEST")) == 2
     with pytest.raises(InputError, match="unknown dataset 'kitti'"):
         open_dataset("kitti", sample_data)

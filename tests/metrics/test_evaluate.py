@@ -42,8 +42,8 @@ def test_no_ground_truth_and_errors():
     assert evaluate_pair("kitti2015", np.array([[1, np.nan, 2, 3]]), sample) == {"density": 0.75}
     with pytest.raises(InputError, match=r"prediction shape \(2, 2\) differs"):
         evaluate_pair("pairs", np.zeros((2, 2)), sample)
-    with pytest.raises(InputError, match="no metrics for dataset 'eth3d'"):
-        evaluate_pair("eth3d", np.zeros((1, 4)), sample)
+    with pytest.raises(InputError, match="no metrics for dataset 'tartanair'"):
+        evaluate_pair("tartanair", np.zeros((1, 4)), sample)
 
 
 def test_summarize_averages_other_families():
