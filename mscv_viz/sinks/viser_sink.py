@@ -143,6 +143,28 @@ class ViewState:
     dirty: set = field(default_factory=set)
 
 
+def _scales(data: tuple[np.ndarray, ...]) -> dict:
+    """uPlot scales for `data`: a numeric x axis (uPlot's default is time: 0-190 px read
+    '12:00am-12:03am') and both ranges explicit. With viser 1.1's client under this page's theme
+    uPlot's automatic range stayed at its first data's (x from 0 to 1: two points drawn), so
+    every data update sets the ranges again (`_set_plot`)."""
+    x = data[0][np.isfinite(data[0])]
+    ys = np.concatenate([d[np.isfinite(d)] for d in data[1:]] or [np.zeros(0)])
+    x0, x1 = (float(x.min()), float(x.max())) if x.size else (0.0, 1.0)
+    y0, y1 = (float(ys.min()), float(ys.max())) if ys.size else (0.0, 1.0)
+    pad = 0.05 * (y1 - y0) if y1 > y0 else 1.0
+    return {
+        "x": viser.uplot.Scale(time=False, auto=False, range=(x0, x1 if x1 > x0 else x0 + 1.0)),
+        "y": viser.uplot.Scale(auto=False, range=(y0 - pad, y1 + pad)),
+    }
+
+
+def _set_plot(handle, data: tuple[np.ndarray, ...]) -> None:
+    """New data for a uPlot handle, with its scales' ranges (`_scales`)."""
+    handle.data = data
+    handle.scales = _scales(data)
+
+
 def _empty_plot(names: Sequence[str]) -> tuple[tuple[np.ndarray, ...], tuple]:
     """uPlot data and series for an x axis in pixels and the named lines (no data yet)."""
     colours = ("#5aa0ff", "#c8c8c8", "#ff00ff", "#ffa028", "#40e040", "#ff4040")
@@ -295,8 +317,9 @@ class ViserSink:
             self.gui_mask_image = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="mask")
             self.gui_mask_caption = gui.add_markdown("")
             self.gui_mask_stats = gui.add_markdown("(no ground truth)")
-            self.gui_profile_y = gui.add_uplot(*_empty_plot(("Y = x - D", "Ymax")), title="profile", aspect=2.0)
-            self.gui_profile_m = gui.add_uplot(*_empty_plot(("M = Ymax - Y", "eps", "marked")), title="M", aspect=2.0)
+            empty_y, empty_m = _empty_plot(("Y = x - D", "Ymax")), _empty_plot(("M = Ymax - Y", "eps", "marked"))
+            self.gui_profile_y = gui.add_uplot(*empty_y, title="profile", aspect=2.0, scales=_scales(empty_y[0]))
+            self.gui_profile_m = gui.add_uplot(*empty_m, title="M", aspect=2.0, scales=_scales(empty_m[0]))
         with gui.add_folder("Cost curves") as self.gui_curves_folder:
             self.gui_curve_pixel = gui.add_dropdown("pixel", ["(none)"], hint="the default pixels and the picked ones")
             self.gui_pick = gui.add_text(
@@ -558,14 +581,14 @@ class ViserSink:
         if new_frame:
             self.picked = {}
         message = ""
-        picked = None
+        picked, how = None, "clicked"
         if state.pick_ray is not None:
             picked = self._pick_from_ray(*state.pick_ray)
             message = "" if picked else "no cloud point near that click"
         elif state.pick_text.strip():
             try:
                 x, y = (int(v) for v in state.pick_text.split(","))
-                picked = (x, y) if 0 <= x < W and 0 <= y < H else None
+                picked, how = ((x, y) if 0 <= x < W and 0 <= y < H else None), "typed"
                 message = "" if picked else f"({x}, {y}) is outside the {W}x{H} image"
             except ValueError:
                 message = f"{state.pick_text!r}: type x,y such as 600,300"
@@ -573,11 +596,11 @@ class ViserSink:
             self.state.pick_ray, self.state.pick_text = None, ""
         choices = {f"{i}: {c.label} {c.kind}": c for i, c in enumerate(f.curves)}
         if picked is not None:
-            curves = f.curves_at(*picked)
+            curves = f.curves_at(*picked, kind=how)
             if curves is None:
                 message = "volumes not logged (--no-volumes): only the default pixels have curves"
             else:
-                self.picked[f"picked: {curves.label}"] = curves
+                self.picked[f"{how}: {curves.label}"] = curves
         choices.update(self.picked)
         labels = list(choices) or ["(none)"]
         choice = state.curve_choice
@@ -609,7 +632,8 @@ class ViserSink:
         self.curve_plots = []
         with self.gui_curves_folder:
             for c in shown.curves:
-                self.curve_plots.append(self.server.gui.add_uplot(*_curve_plot(shown, c), aspect=2.2))
+                data, series = _curve_plot(shown, c)
+                self.curve_plots.append(self.server.gui.add_uplot(data, series, aspect=2.2, scales=_scales(data)))
 
     def _apply_mask(self, state: ViewState, recompute: bool) -> None:
         """The mask debugger: recompute mask, loss and statistics when eps or lambda changed (the
@@ -655,9 +679,9 @@ class ViserSink:
         x = p.x[valid].astype(np.float64)
         diff = p.difference[valid].astype(np.float64)
         top = max(float(diff.max(initial=0.0)), 2.0 * p.eps)
-        self.gui_profile_y.data = (x, p.y[valid].astype(np.float64), p.y_max[valid].astype(np.float64))
+        _set_plot(self.gui_profile_y, (x, p.y[valid].astype(np.float64), p.y_max[valid].astype(np.float64)))
         self.gui_profile_y.title = f"row {p.row}: Y = x - D and its running maximum Ymax (px)"
-        self.gui_profile_m.data = (x, diff, np.full_like(x, p.eps), np.where(p.marked[valid], top, 0.0))
+        _set_plot(self.gui_profile_m, (x, diff, np.full_like(x, p.eps), np.where(p.marked[valid], top, 0.0)))
         self.gui_profile_m.title = f"row {p.row}: M = Ymax - Y; hidden where M > eps; marked pixels (spikes)"
 
     def _volume(self, path: str) -> LoggedVolume | None:

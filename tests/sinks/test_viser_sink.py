@@ -141,6 +141,18 @@ def test_mask_debugger_recomputes_live(sink, frames):
         assert sink.gui_mask_image.label == view and sink.gui_mask_image.image.std() > 0
 
 
+def test_plots_have_a_numeric_x_axis_ranged_on_their_data(sink):
+    """uPlot's default x axis is time, and its automatic range stayed at the first data's: every
+    plot of the page is numeric, with ranges that cover its current data."""
+    for plot in [sink.gui_profile_y, sink.gui_profile_m, *sink.curve_plots]:
+        x = plot.data[0]
+        assert plot.scales["x"]["time"] is False and len(x) > 2
+        assert tuple(plot.scales["x"]["range"]) == (x.min(), x.max())
+        lo, hi = plot.scales["y"]["range"]
+        assert all(lo <= np.nanmin(d) and np.nanmax(d) <= hi for d in plot.data[1:])
+        assert plot.series[0]["label"].endswith("(px)")
+
+
 def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
     f = frames[0]
     assert sink.gui_curve_pixel.options[0].startswith("0: ") and len(sink.curve_plots) == len(f.volumes)
@@ -151,7 +163,7 @@ def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
     assert "outside the 320x96 image" in sink.gui_curve_summary.content
     sink.gui_pick.value = "100,50"
     sink.apply()
-    assert sink.gui_curve_pixel.value == "picked: (100, 50)" and sink.shown_curves.kind == "clicked"
+    assert sink.gui_curve_pixel.value == "typed: (100, 50)" and sink.shown_curves.kind == "typed"
     assert "past d = x = 100 px" in sink.gui_curve_summary.content  # the volumes reach 190 px
     v = f.volumes[0]
     exact = v.quantized.dequantize()[:, 25, 50]
@@ -162,4 +174,5 @@ def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
     sink.state.pick_ray = ((0.0, 0.0, 0.0), tuple(point / np.linalg.norm(point)))
     sink.state.dirty.add("curves")
     sink.apply()
-    assert sink.shown_curves.label == "(200, 60)" and "picked: (200, 60)" in sink.gui_curve_pixel.options
+    assert sink.shown_curves.label == "(200, 60)" and "clicked: (200, 60)" in sink.gui_curve_pixel.options
+    assert sink.shown_curves.kind == "clicked"
