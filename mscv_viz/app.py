@@ -443,7 +443,8 @@ def run_app(args) -> int:
         size_mb = sum(p.stat().st_size for p in written) / 1e6
         steps = ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())
         where = written[0] if len(written) == 1 else f"{len(written)} recordings in {written[0].parent}"
-        print(f"wrote {where} ({size_mb:.1f} MB): {len(inputs.selected)} pair(s) in {elapsed:.1f} s ({steps})")
+        pairs = first_name if not multi else f"{len(inputs.selected)} pairs ({first_name}, ...)"
+        print(f"wrote {where} ({size_mb:.1f} MB): {pairs} in {elapsed:.1f} s ({steps})")
         if viser_sink is None:
             return 0
 

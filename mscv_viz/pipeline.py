@@ -68,6 +68,9 @@ class ViewerOptions:
     mask_row: int | None = None  # row of the mask's profile (figure 3); None = the row with most mask pixels
 
 
+_WARNED: set[str] = set()
+
+
 @dataclass
 class MethodResult:
     """What one method gives the pipeline for a pair."""
@@ -198,7 +201,9 @@ class Pipeline:
         H, W = sample.shape
         calib = default_calibration(dataset, W, H)
         warning = f"{sample.name} has no calibration: using the {calib.source} (give --calib for exact depth)"
-        log.warning(warning)
+        if warning not in _WARNED:  # once a process: --compare runs each pair through two pipelines
+            _WARNED.add(warning)
+            log.warning(warning)
         return calib, warning
 
     def run_method(self, sample: StereoSample) -> MethodResult:

@@ -37,6 +37,7 @@ def test_no_serve_end_to_end(tmp_path):
     run = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert "wrote out.rrd" in run.stdout and "UNTRAINED" in run.stderr
+    assert "): 000000_10 in " in run.stdout  # the console names the pair it wrote
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.ply", "out.rrd"]  # no temporary files left
     schema = RrdReader(str(tmp_path / "out.rrd")).store().schema()
     entities = set(schema.entity_paths())
@@ -99,7 +100,7 @@ def test_a_recording_per_pair_and_volumes_for_chosen_pairs(tmp_path, capsys):
     assert all("/metrics" in e for e in entities)
 
 
-def test_compare_over_a_dataset(tmp_path, capsys):
+def test_compare_over_a_dataset(tmp_path, capsys, caplog):
     """--compare A,B --all: both methods under methods/<name>/, the comparison of each pair on the
     timeline, and the per-pair table logged and printed."""
     root = tmp_path / "kitti" / "training"
@@ -112,6 +113,8 @@ def test_compare_over_a_dataset(tmp_path, capsys):
     assert app.main([*args, "--crop", "64x256", "--no-volumes", "--no-serve", "--rrd", str(rrd)]) == 0
     out = capsys.readouterr().out
     assert "A = untrained, B = sgbm" in out and "000000_10 |" in out and "000001_10 |" in out
+    warned = [r.getMessage() for r in caplog.records if "has no calibration" in r.getMessage()]
+    assert len(warned) == len(set(warned)) == 2  # once a pair, not once a method
     frames: dict[str, set] = {}
     for chunk in RrdReader(str(rrd)).stream():
         path = str(chunk.entity_path)

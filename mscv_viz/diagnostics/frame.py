@@ -108,7 +108,7 @@ class FrameDiagnostics:
         lines = [f"# {self.name}", "", f"- method: **{self.method}**"]
         if self.method == "mscvnet":
             lines.append(
-                f"- weights: `{self.weights}`"
+                f"- weights: `{weights_label(self.weights)}`"
                 + (" — **UNTRAINED: disparities are meaningless**" if self.untrained else "")
             )
         c = self.calib
@@ -154,6 +154,15 @@ class FrameDiagnostics:
             for name, m in self.wta_metrics.items():
                 out.append(f"| {name} | {m['epe']:.2f} | {m['bad_3']:.1f} |")
         return "\n".join(out)
+
+
+def weights_label(weights: str) -> str:
+    """How pages and shared files name weights: a name as given ('mscvnet-real', 'untrained'), a
+    file by its folder and name ('site/last.pt'), never by this machine's absolute path."""
+    if "/" not in weights and "\\" not in weights:
+        return weights
+    parts = weights.replace("\\", "/").rstrip("/").split("/")
+    return "/".join(parts[-2:])
 
 
 def usable_ground_truth(disparity: np.ndarray | None) -> np.ndarray | None:

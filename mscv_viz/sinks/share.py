@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mscv_viz.diagnostics.colors import KITTI_ERROR_BINS, KITTI_ERROR_COLORS, kitti_error_map
+from mscv_viz.diagnostics.colors import KITTI_ERROR_BINS, KITTI_ERROR_COLORS, kitti_error_map, tint
+from mscv_viz.diagnostics.frame import weights_label
 from mscv_viz.diagnostics.pointcloud import voxel_downsample
 from mscv_viz.errors import InputError
 from mscv_viz.sinks.entities import ENTITIES as E
@@ -207,7 +208,7 @@ def scene_html(frame: FrameDiagnostics) -> tuple[str, int]:
             scene.add_point_cloud(
                 scene_name(E.cloud_ground_truth),
                 points=gt.xyz,
-                colors=gt.rgb,
+                colors=tint(gt.rgb),  # tinted as in the live app: shown over the prediction, it reads apart
                 point_size=sink.state.point_size,
                 precision="float16",
                 visible=False,
@@ -227,7 +228,7 @@ def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int) -> str:
         if options.volumes
         else "the cost volumes left out: about 11 MB each, `python app.py` on the pair shows them"
     )
-    weights = f" (`{Path(frame.weights).name}`)" if frame.method == "mscvnet" else ""
+    weights = f" (`{weights_label(frame.weights)}`)" if frame.method == "mscvnet" else ""
     version = rerun.__version__
     rows = [
         ("file", "what", "how to open"),

@@ -27,3 +27,11 @@ def test_loss_weight_is_one_minus_lambda_on_the_mask_and_nan_without_truth():
     mask = np.array([[True, True, False]])
     np.testing.assert_array_equal(loss_weight_map(gt, mask, 0.5), [[0.5, N, 1.0]])
     assert loss_weight_map(gt, mask, 0.5).dtype == np.float32
+
+
+def test_weights_are_named_without_this_machines_paths():
+    from mscv_viz.diagnostics.frame import weights_label
+
+    assert weights_label("/home/me/mscv_viz/weights/mscvnet.pt") == "weights/mscvnet.pt"
+    assert weights_label("runs/site/last.pt") == "site/last.pt"
+    assert weights_label("mscvnet-real") == "mscvnet-real" and weights_label("C:\\w\\x.pt") == "w/x.pt"
