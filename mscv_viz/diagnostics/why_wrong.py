@@ -1,0 +1,216 @@
+"""Why is this pixel wrong: each wrong pixel's cause, found by walking the stages in order.
+
+A pixel is *wrong* where it has ground truth and its final disparity fails the dataset's error
+rule (`comparison.ERROR_RULES`: D1 on KITTI 2015, 3 px on KITTI 2012, bad-2 on Middlebury,
+bad-1 on ETH3D, 3 px on Scene Flow). Its cause is the first rule that holds, in this order:
+
+1. `beyond range`: the true disparity is at or past the volumes' range (no volume can hold it);
+2. `out of view`: x - d < 0, the match lies left of the right image;
+3. `occluded`: the dataset's non-occluded mask leaves the pixel out, or (without one, where the
+   right view's truth exists) the truth fails its own left-right test by more than 1 px;
+4. `post-processing`: the network's own disparity (before the left-right check and fill) passes
+   the error rule; the check or the fill broke it;
+5. `no volume had it`: no matching volume (census, corr_s2, corr_s4) has a local best within one
+   step of its stride of the truth among its CANDIDATES best local optima: ambiguous or
+   textureless matching;
+6. `the cascade lost it`: some volume had it (among its best candidates; `volume_best` says
+   where it was a volume's very best), the head's matching logits do not have their best there:
+   aggregation and the hourglasses moved it away;
+7. `regression`: the logits' best bin is the truth's, the head's sub-pixel regression or the
+   up-sampling is not (also every wrong pixel of a head without logits that rules 1-6 leave).
+
+`at discontinuity` is a flag beside the class: the pixel lies on the discontinuity mask.
+Every rule reads the stages the viewer already has; "within one step" is |k s - d| <= s for
+index k of a volume at stride s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mscv_viz.diagnostics.volumes import Volume
+
+CANDIDATES = 3  # a volume "has" the truth when it is among this many of its best local optima
+OCCLUSION_LR_PX = 1.0  # the truth's own left-right test
+NOT_WRONG = -1
+CAUSES = (
+    "beyond range",
+    "out of view",
+    "occluded",
+    "post-processing",
+    "no volume had it",
+    "the cascade lost it",
+    "regression",
+)
+BEYOND_RANGE, OUT_OF_VIEW, OCCLUDED, POST_PROCESSING, NO_VOLUME, CASCADE, REGRESSION = range(len(CAUSES))
+CAUSE_COLORS = (  # one colour per cause, for the class map and the Viser cloud
+    (120, 120, 120),
+    (170, 110, 60),
+    (70, 70, 200),
+    (0, 210, 210),
+    (240, 200, 0),
+    (230, 40, 40),
+    (200, 60, 220),
+)
+VOLUME_NAMES = ("census", "corr_s2", "corr_s4")  # the volumes rule 5 reads (the ones a net has)
+
+
+@dataclass(frozen=True)
+class WhyWrong:
+    """Causes of one pair's wrong pixels."""
+
+    causes: np.ndarray  # (H, W) int8: an index of CAUSES, NOT_WRONG where right or without truth
+    at_discontinuity: np.ndarray  # (H, W) bool: wrong and on the discontinuity mask
+    volume_best: np.ndarray  # (H, W) bool: some volume's very best was the truth (rule 6's strong case)
+
+    def counts(self) -> dict[str, int]:
+        """Wrong pixels per cause (every cause, zeros included)."""
+        found = np.bincount(self.causes[self.causes >= 0].astype(np.int64), minlength=len(CAUSES))
+        return {c: int(n) for c, n in zip(CAUSES, found, strict=True)}
+
+    def shares(self) -> dict[str, float]:
+        """Share (0..1) of the wrong pixels per cause."""
+        counts = self.counts()
+        total = sum(counts.values())
+        return {c: (n / total if total else 0.0) for c, n in counts.items()}
+
+    def discontinuity_shares(self) -> dict[str, float]:
+        """Per cause, the share of its pixels that lie on the discontinuity mask."""
+        out = {}
+        for i, c in enumerate(CAUSES):
+            mine = self.causes == i
+            out[c] = float(self.at_discontinuity[mine].mean()) if mine.any() else 0.0
+        return out
+
+    def class_rgb(self, background: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 3) uint8: each wrong pixel in its cause's colour over a dimmed `background`."""
+        H, W = self.causes.shape
+        out = (background // 3 if background is not None else np.zeros((H, W, 3), np.uint8)).copy()
+        for i, colour in enumerate(CAUSE_COLORS):
+            out[self.causes == i] = colour
+        return out
+
+
+def _column(volume: Volume, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(n, D) values of `volume` at full-resolution pixels (x, y), turned so that higher is better."""
+    D, h, w = volume.data.shape
+    cols = volume.data[:, np.minimum(y // volume.stride, h - 1), np.minimum(x // volume.stride, w - 1)].T
+    return -cols if volume.polarity == "cost" else cols
+
+
+def candidates(volume: Volume, x: np.ndarray, y: np.ndarray, count: int = CANDIDATES) -> np.ndarray:
+    """(n, count) full-resolution disparities (px) of the `count` best local optima of `volume`
+    along disparity at pixels (x, y), best first; NaN where a pixel has fewer optima."""
+    v = _column(volume, x, y).astype(np.float32)
+    n, D = v.shape
+    left = np.concatenate([np.full((n, 1), -np.inf, np.float32), v[:, :-1]], axis=1)
+    right = np.concatenate([v[:, 1:], np.full((n, 1), -np.inf, np.float32)], axis=1)
+    score = np.where((v >= left) & (v >= right) & np.isfinite(v), v, -np.inf)
+    order = np.argsort(-score, axis=1, kind="stable")[:, :count]
+    best = np.take_along_axis(score, order, axis=1)
+    return np.where(np.isfinite(best), order * float(volume.stride), np.nan).astype(np.float32)
+
+
+def best_disparity(volume: Volume, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(n,) full-resolution disparity (px) of `volume`'s best index at pixels (x, y)."""
+    return (np.argmax(_column(volume, x, y), axis=1) * float(volume.stride)).astype(np.float32)
+
+
+def why_wrong(
+    wrong: np.ndarray,
+    ground_truth: np.ndarray,
+    volumes: Sequence[Volume],
+    network_wrong: np.ndarray | None = None,
+    logits: Volume | None = None,
+    max_disp: float = 192.0,
+    ground_truth_noc: np.ndarray | None = None,
+    ground_truth_right: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    volume_names: Sequence[str] = VOLUME_NAMES,
+) -> WhyWrong:
+    """The cause of every wrong pixel (see the module docstring for the rules, in order).
+
+    wrong: (H, W) bool, the final disparity fails the dataset's rule (and the pixel has truth);
+    ground_truth: (H, W) float32 px, NaN unknown; volumes: the matching volumes (those named in
+    VOLUME_NAMES are read); network_wrong: (H, W) bool, the same rule on the network's own
+    disparity before its left-right check and fill (None: rule 4 is skipped); logits: the head's
+    matching logits as a similarity Volume (None: rule 6 has nothing to compare, rule 7 takes the
+    rest); ground_truth_noc / ground_truth_right: the non-occluded truth and the right view's
+    truth, where the dataset has them; mask: (H, W) bool discontinuity mask; volume_names: the
+    volumes rule 5 reads (SGBM: its SAD, with its SGM aggregation as `logits`).
+    """
+    H, W = wrong.shape
+    causes = np.full((H, W), NOT_WRONG, np.int8)
+    volume_best = np.zeros((H, W), bool)
+    y, x = np.nonzero(wrong)
+    d = ground_truth[y, x].astype(np.float32)
+    todo = np.ones(len(x), bool)
+
+    def assign(cause: int, where: np.ndarray) -> None:
+        hit = todo & where
+        causes[y[hit], x[hit]] = cause
+        todo[hit] = False
+
+    assign(BEYOND_RANGE, d >= max_disp)
+    assign(OUT_OF_VIEW, x - d < 0)
+    if ground_truth_noc is not None:
+        assign(OCCLUDED, ~np.isfinite(ground_truth_noc[y, x]))
+    elif ground_truth_right is not None:
+        partner = np.clip(np.round(x - d).astype(np.int64), 0, W - 1)
+        back = ground_truth_right[y, partner]
+        with np.errstate(invalid="ignore"):
+            assign(OCCLUDED, np.isfinite(back) & (np.abs(back - d) > OCCLUSION_LR_PX))
+    if network_wrong is not None:
+        assign(POST_PROCESSING, ~network_wrong[y, x])
+    matching = [v for v in volumes if v.name in volume_names]
+    had_it = np.zeros(len(x), bool)
+    for v in matching:
+        near = np.abs(candidates(v, x, y) - d[:, None]) <= v.stride
+        had_it |= near.any(axis=1)
+        best = np.abs(best_disparity(v, x, y) - d) <= v.stride
+        volume_best[y[best & todo], x[best & todo]] = True
+    if matching:
+        assign(NO_VOLUME, ~had_it)
+    if logits is not None:
+        assign(CASCADE, np.abs(best_disparity(logits, x, y) - d) > logits.stride)
+    assign(REGRESSION, np.ones(len(x), bool))
+    at_mask = (causes >= 0) & (mask if mask is not None else np.zeros((H, W), bool))
+    return WhyWrong(causes, at_mask, volume_best & (causes >= 0))
+
+
+def pixel_story(
+    x: int,
+    y: int,
+    why: WhyWrong,
+    ground_truth: np.ndarray,
+    prediction: np.ndarray,
+    volumes: Sequence[Volume],
+    network: np.ndarray | None = None,
+    logits: Volume | None = None,
+    volume_names: Sequence[str] = VOLUME_NAMES,
+) -> str:
+    """One short text for pixel (x, y): its truth and prediction and, stage by stage, what each
+    preferred and how far that was from the truth; then the cause."""
+    true = float(ground_truth[y, x])
+    pred = float(prediction[y, x])
+    if not np.isfinite(true):
+        return f"({x}, {y}): predicted {pred:.1f} px; no ground truth here"
+    px, py = np.array([x]), np.array([y])
+    lines = [f"({x}, {y}): true {true:.1f} px, predicted {pred:.1f} px (error {abs(pred - true):.1f} px)"]
+    for v in [*(v for v in volumes if v.name in volume_names), *([logits] if logits is not None else [])]:
+        best = float(best_disparity(v, px, py)[0])
+        runners = [c for c in candidates(v, px, py)[0][1:] if np.isfinite(c)]
+        others = f" (then {', '.join(f'{c:g}' for c in runners)})" if runners else ""
+        lines.append(f"- {v.name}: best {best:g} px, {best - true:+.1f} from the truth{others}")
+    if network is not None:
+        lines.append(f"- network before its left-right check: {float(network[y, x]):.1f} px")
+    cause = int(why.causes[y, x])
+    if cause == NOT_WRONG:
+        lines.append("right by the dataset's rule")
+    else:
+        flag = ", on the discontinuity mask" if why.at_discontinuity[y, x] else ""
+        lines.append(f"wrong: **{CAUSES[cause]}**{flag}")
+    return "\n".join(lines)
