@@ -122,6 +122,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="score two methods on the same pairs instead of --method: each a method name, weights "
         "(untrained, mscvnet-real, a checkpoint path) or METHOD@WEIGHTS; pairs where B is worse first",
     )
+    p.add_argument(
+        "--why",
+        action="store_true",
+        help="--method mscvnet: also the cause of every wrong pixel (beyond range, out of view, occluded, "
+        "post-processing, no volume had it, the cascade lost it, regression) as shares, printed and in --json "
+        "(docs/why.md)",
+    )
     _method_args(p)
 
     p = sub.add_parser("bench", help="time MSCVNet per stage against OpenCV SGBM on the bundled KITTI pair")
@@ -400,6 +407,8 @@ def cmd_eval(args) -> int:
     dataset = open_dataset(args.dataset, args.root, args.split)
     if args.limit is not None:
         dataset = _Limited(dataset, args.limit)
+    if args.why and (args.method != "mscvnet" or args.pred_dir is not None or args.compare is not None):
+        raise InputError("--why walks the network's stages: it takes --method mscvnet, not --pred-dir or --compare")
     if args.compare is not None:
         return _eval_compare(args, dataset)
     if args.pred_dir is not None:
@@ -415,6 +424,13 @@ def cmd_eval(args) -> int:
         )
         method = args.method
     _print_table(rows, summary, f"{args.dataset} ({method})")
+    why = None
+    if args.why:
+        from mscv_viz.attribution import dataset_why, why_table
+        from mscv_viz.inference import load_model
+
+        why = dataset_why(load_model(args.weights, args.device), args.dataset, dataset, args.precision)
+        print(why_table(why))
     if args.json:
         with atomic_write(args.json, "w") as f:
             json.dump(
@@ -424,6 +440,7 @@ def cmd_eval(args) -> int:
                     "method": method,
                     "pairs": rows,
                     "summary": summary,
+                    **({"why": why} if why is not None else {}),
                 },
                 f,
                 indent=2,

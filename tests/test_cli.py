@@ -300,3 +300,17 @@ def test_train_no_reinit_keeps_every_weight_of_init_from(monkeypatch, tmp_path):
     seen.clear()
     assert main(["train", "--recipe", "real-mix-cpu", "--out", str(tmp_path)]) == 0
     assert seen["cfg"].reinit == ("features.",)
+
+
+def test_eval_why_prints_and_writes_the_causes(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "why.json"
+    assert main(["eval", "--dataset", "kitti2015", "--root", str(SAMPLE), "--why", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "# why wrong: kitti2015" in printed and "| the cascade lost it |" in printed
+    why = json.loads(out.read_text())["why"]
+    assert why["wrong_pixels"] == sum(why["pairs"][0]["counts"].values()) > 0
+    assert sum(why["share_percent"].values()) == pytest.approx(100.0)
+    assert main(["eval", "--dataset", "kitti2015", "--root", str(SAMPLE), "--why", "--method", "sgbm"]) == 2
+    assert "--why walks the network's stages" in capsys.readouterr().err

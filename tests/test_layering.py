@@ -47,7 +47,7 @@ LAYERS = [
     ("", "inference", "export", "methods", "evaluation", "comparison"),  # numpy pairs in, disparities out
     ("diagnostics",),  # numpy views of one pair's stages
     ("sinks",),  # Rerun, Viser, Open3D, files
-    ("pipeline",),  # a sample -> its FrameDiagnostics
+    ("pipeline", "attribution"),  # a sample -> its FrameDiagnostics; a pair's or dataset's causes of errors
     ("train", "bench"),
     ("flags",),  # the flags and registries' choices both command lines share
     ("app", "cli", "__main__"),  # the command lines: app.py and mscv

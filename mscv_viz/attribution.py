@@ -1,0 +1,104 @@
+"""Why the network got a pair's pixels wrong: one forward pass with its stages, scored by the
+dataset's error rule, each wrong pixel given its cause (`diagnostics.why_wrong`), and the shares
+summed over a dataset (`mscv eval --why`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mscv_viz.comparison import ERROR_RULES, pixel_errors
+from mscv_viz.diagnostics.frame import usable_ground_truth
+from mscv_viz.diagnostics.mask import mask_debug
+from mscv_viz.diagnostics.volumes import Volume, volumes_from_stages
+from mscv_viz.diagnostics.why_wrong import CAUSES, WhyWrong, why_wrong
+from mscv_viz.metrics import metric_family
+
+
+@dataclass
+class PairWhy:
+    """One pair's final disparity and the causes of its wrong pixels (None without ground truth)."""
+
+    name: str
+    prediction: np.ndarray  # (H, W) float32 px, after the left-right check and fill
+    network: np.ndarray  # (H, W) float32 px, the network's own disparity before them
+    why: WhyWrong | None
+    volumes: list[Volume]
+    logits: Volume | None
+
+
+def logits_volume(stages) -> Volume | None:
+    """The soft-argmin head's matching logits as a similarity Volume at stride 2 (None for the
+    regression head, which has none)."""
+    if stages.logits_s2 is None:
+        return None
+    data = stages.logits_s2[0].float().contiguous().cpu().numpy()
+    return Volume("logits_s2", data, 2, "similarity", "the head's matching logits (similarity)")
+
+
+def network_why(model, sample, dataset_name: str, precision: str = "auto", mask_eps: float = 1.0) -> PairWhy:
+    """Run `model` on `sample` with its stages and find why each wrong pixel is wrong."""
+    from mscv_viz.inference import disparity_to_numpy, run_model
+
+    out = run_model(model, sample.left, sample.right, return_stages=True, precision=precision)
+    prediction = disparity_to_numpy(out, fill=True)
+    network = out.disparity[0, 0].float().cpu().numpy()
+    volumes, logits = volumes_from_stages(out.stages), logits_volume(out.stages)
+    gt = usable_ground_truth(sample.disparity)
+    if gt is None:
+        return PairWhy(sample.name, prediction, network, None, volumes, logits)
+    _, wrong = pixel_errors(dataset_name, prediction, sample)
+    _, network_wrong = pixel_errors(dataset_name, network, sample)
+    why = why_wrong(
+        wrong,
+        gt,
+        volumes,
+        network_wrong=network_wrong,
+        logits=logits,
+        max_disp=float(model.config.max_disp),
+        ground_truth_noc=sample.disparity_noc,
+        ground_truth_right=sample.disparity_right,
+        mask=mask_debug(prediction, gt, mask_eps).mask,
+    )
+    return PairWhy(sample.name, prediction, network, why, volumes, logits)
+
+
+def dataset_why(model, dataset_name: str, dataset, precision: str = "auto", progress: bool = True) -> dict:
+    """Per pair and over the dataset: wrong pixels per cause, their shares (%), and the share (%)
+    of each cause's pixels on the discontinuity mask. JSON-ready."""
+    from tqdm import tqdm
+
+    pairs, counts, on_mask = [], dict.fromkeys(CAUSES, 0), dict.fromkeys(CAUSES, 0.0)
+    for i in tqdm(range(len(dataset)), desc=f"why {dataset_name}", unit="pair", disable=not progress):
+        result = network_why(model, dataset[i], dataset_name, precision)
+        if result.why is None:
+            continue
+        pair_counts = result.why.counts()
+        mask_shares = result.why.discontinuity_shares()
+        pairs.append({"name": result.name, "wrong": sum(pair_counts.values()), "counts": pair_counts})
+        for c in CAUSES:
+            counts[c] += pair_counts[c]
+            on_mask[c] += mask_shares[c] * pair_counts[c]
+    total = sum(counts.values())
+    return {
+        "dataset": dataset_name,
+        "rule": ERROR_RULES[metric_family(dataset_name)],
+        "wrong_pixels": total,
+        "share_percent": {c: (100.0 * n / total if total else 0.0) for c, n in counts.items()},
+        "on_mask_percent": {c: (100.0 * on_mask[c] / counts[c] if counts[c] else 0.0) for c in CAUSES},
+        "pairs": pairs,
+    }
+
+
+def why_table(report: dict) -> str:
+    """Markdown: per cause the share of the dataset's wrong pixels and the share on the mask."""
+    lines = [
+        f"# why wrong: {report['dataset']} ({report['wrong_pixels']} wrong pixels; wrong = {report['rule']})",
+        "",
+        "| cause | share of wrong pixels | of which on the discontinuity mask |",
+        "|---|---|---|",
+    ]
+    for c in CAUSES:
+        lines.append(f"| {c} | {report['share_percent'][c]:.1f} % | {report['on_mask_percent'][c]:.1f} % |")
+    return "\n".join(lines)
