@@ -11,7 +11,7 @@ import numpy as np
 from mscv_viz.comparison import ERROR_RULES, pixel_errors
 from mscv_viz.diagnostics.frame import usable_ground_truth
 from mscv_viz.diagnostics.mask import mask_debug
-from mscv_viz.diagnostics.volumes import Volume, volumes_from_stages
+from mscv_viz.diagnostics.volumes import Volume, logits_volume, volumes_from_stages
 from mscv_viz.diagnostics.why_wrong import CAUSES, WhyWrong, why_wrong
 from mscv_viz.metrics import metric_family
 
@@ -26,15 +26,6 @@ class PairWhy:
     why: WhyWrong | None
     volumes: list[Volume]
     logits: Volume | None
-
-
-def logits_volume(stages) -> Volume | None:
-    """The soft-argmin head's matching logits as a similarity Volume at stride 2 (None for the
-    regression head, which has none)."""
-    if stages.logits_s2 is None:
-        return None
-    data = stages.logits_s2[0].float().contiguous().cpu().numpy()
-    return Volume("logits_s2", data, 2, "similarity", "the head's matching logits (similarity)")
 
 
 def network_why(model, sample, dataset_name: str, precision: str = "auto", mask_eps: float = 1.0) -> PairWhy:

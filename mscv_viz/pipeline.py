@@ -35,12 +35,14 @@ from mscv_viz.diagnostics.volumes import (
     census_sgm_volumes,
     epipolar_figure,
     epipolar_rgb,
+    logits_volume,
     quantize,
     sgbm_volumes,
     upsample_nearest,
     volumes_from_stages,
     wta_disparity,
 )
+from mscv_viz.diagnostics.why_wrong import why_wrong
 from mscv_viz.errors import InputError
 from mscv_viz.methods import VIEWER_METHODS
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
@@ -80,6 +82,8 @@ class MethodResult:
     features: dict[str, np.ndarray] = field(default_factory=dict)  # stage name -> (h, w, 3) PCA RGB
     inconsistent: np.ndarray | None = None  # (H, W) bool: failed MSCVNet's left-right check, filled
     right_view: np.ndarray | None = None  # (H, W) right view's disparity that check compared with
+    network: np.ndarray | None = None  # (H, W) MSCVNet's own disparity before its check and fill
+    logits: Volume | None = None  # the soft-argmin head's matching logits (similarity)
     views_s: float = 0.0  # seconds spent turning the stages into volume slices and feature images
 
 
@@ -165,6 +169,8 @@ class Pipeline:
         timings["views"] = method.views_s
         with _timed(timings, "metrics"):
             truth = self.ground_truth_fields(sample, method.prediction, family)
+        with _timed(timings, "why"):
+            why = self.why_fields(sample, method, truth, family)
         with _timed(timings, "volumes"):
             views = self.volume_fields(method, truth.ground_truth, truth.mask, opt.log_volumes)
         with _timed(timings, "clouds"):
@@ -188,6 +194,7 @@ class Pipeline:
             loss_lambda=opt.loss_lambda,
             mask_eps=opt.mask_eps,
             timings=timings,
+            **why,
         )
 
     def check_pixels(self, shape: tuple[int, int]) -> None:
@@ -216,6 +223,8 @@ class Pipeline:
             stages = out.stages
             t0 = time.perf_counter()
             result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
+            result.network = out.disparity[0, 0].float().cpu().numpy()
+            result.logits = logits_volume(stages)
             if out.consistent is not None:
                 H, W = result.prediction.shape
                 right = stages.disparity_right_s2[0, 0].float().cpu().numpy()
@@ -236,6 +245,29 @@ class Pipeline:
 
         prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)
         return MethodResult(prediction, sgbm_volumes(sample.left, sample.right))
+
+    def why_fields(self, sample: StereoSample, method: MethodResult, truth: GroundTruthFields, family: str) -> dict:
+        """why, why_logits_wta, network_disparity: the cause of each wrong pixel (MSCVNet with
+        ground truth only; `diagnostics.why_wrong`), the logits' winner and the network's own disparity."""
+        if method.network is None or truth.ground_truth is None:
+            return {}
+        from mscv_viz.comparison import pixel_errors
+
+        _, wrong = pixel_errors(family, method.prediction, sample)
+        _, network_wrong = pixel_errors(family, method.network, sample)
+        why = why_wrong(
+            wrong,
+            truth.ground_truth,
+            method.volumes,
+            network_wrong=network_wrong,
+            logits=method.logits,
+            max_disp=float(self.model.config.max_disp),
+            ground_truth_noc=sample.disparity_noc,
+            ground_truth_right=sample.disparity_right,
+            mask=truth.mask,
+        )
+        logits_wta = wta_disparity(method.logits, sample.shape) if method.logits is not None else None
+        return {"why": why, "why_logits_wta": logits_wta, "network_disparity": method.network}
 
     def ground_truth_fields(self, sample: StereoSample, prediction: np.ndarray, family: str) -> GroundTruthFields:
         """ground_truth, metrics, mask, loss_weight, error_map (None or empty without ground truth)."""

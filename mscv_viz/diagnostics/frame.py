@@ -15,6 +15,7 @@ from mscv_viz.diagnostics.cost_curves import CostCurve, PixelCurves
 from mscv_viz.diagnostics.mask import MaskDebug
 from mscv_viz.diagnostics.pointcloud import PointCloud
 from mscv_viz.diagnostics.volumes import QuantizedVolume
+from mscv_viz.diagnostics.why_wrong import WhyWrong
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,9 @@ class FrameDiagnostics:
     cloud_dropped: dict[str, int] = field(default_factory=dict)  # reason -> points left out of `cloud`
     point_size_m: float = 0.04  # Viser point size fitted to the scene (the median depth's pixel footprint x 2)
     voxel_m: float = 0.05  # down-sampling cube fitted the same way (the .rrd's clouds)
+    why: WhyWrong | None = None  # the cause of each wrong pixel (MSCVNet with ground truth)
+    why_logits_wta: np.ndarray | None = None  # (H, W) px: the head's logits' winner, full resolution
+    network_disparity: np.ndarray | None = None  # (H, W) px: MSCVNet's own disparity before check and fill
 
     def __post_init__(self) -> None:
         self.pair = self.pair or self.name

@@ -73,6 +73,15 @@ def volumes_from_stages(stages: Stages) -> list[Volume]:
     return out
 
 
+def logits_volume(stages: Stages) -> Volume | None:
+    """The soft-argmin head's matching logits as a similarity Volume at stride 2 (None for the
+    regression head, which has none)."""
+    if stages.logits_s2 is None:
+        return None
+    data = stages.logits_s2[0].detach().float().contiguous().cpu().numpy()
+    return Volume("logits_s2", data, 2, "similarity", "the head's matching logits (similarity)")
+
+
 def best_index(data: np.ndarray, polarity: str, axis: int = 0) -> np.ndarray:
     """Index of the best match along `axis`: argmin for a cost, argmax for a similarity (first on ties)."""
     if polarity == "cost":

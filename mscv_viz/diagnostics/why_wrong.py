@@ -26,11 +26,13 @@ index k of a volume at stride s.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from mscv_viz.diagnostics.cost_curves import PixelCurves
 from mscv_viz.diagnostics.volumes import Volume
 
 CANDIDATES = 3  # a volume "has" the truth when it is among this many of its best local optima
@@ -181,36 +183,57 @@ def why_wrong(
     return WhyWrong(causes, at_mask, volume_best & (causes >= 0))
 
 
-def pixel_story(
-    x: int,
-    y: int,
-    why: WhyWrong,
-    ground_truth: np.ndarray,
-    prediction: np.ndarray,
-    volumes: Sequence[Volume],
-    network: np.ndarray | None = None,
-    logits: Volume | None = None,
-    volume_names: Sequence[str] = VOLUME_NAMES,
-) -> str:
-    """One short text for pixel (x, y): its truth and prediction and, stage by stage, what each
-    preferred and how far that was from the truth; then the cause."""
-    true = float(ground_truth[y, x])
-    pred = float(prediction[y, x])
-    if not np.isfinite(true):
+def pixel_story(why: WhyWrong, curves: PixelCurves, logits_best_px: float = math.nan, network_px: float = math.nan,
+                volume_names: Sequence[str] = VOLUME_NAMES) -> str:  # fmt: skip
+    """One short text for a pixel from its cost curves (`FrameDiagnostics.curves_at`): its truth
+    and prediction and, stage by stage, what each preferred and how far that was from the truth
+    (with its runner-up optima), then the cause."""
+    x, y, true, pred = curves.x, curves.y, curves.true_disparity, curves.predicted_disparity
+    if not math.isfinite(true):
         return f"({x}, {y}): predicted {pred:.1f} px; no ground truth here"
-    px, py = np.array([x]), np.array([y])
     lines = [f"({x}, {y}): true {true:.1f} px, predicted {pred:.1f} px (error {abs(pred - true):.1f} px)"]
-    for v in [*(v for v in volumes if v.name in volume_names), *([logits] if logits is not None else [])]:
-        best = float(best_disparity(v, px, py)[0])
-        runners = [c for c in candidates(v, px, py)[0][1:] if np.isfinite(c)]
-        others = f" (then {', '.join(f'{c:g}' for c in runners)})" if runners else ""
-        lines.append(f"- {v.name}: best {best:g} px, {best - true:+.1f} from the truth{others}")
-    if network is not None:
-        lines.append(f"- network before its left-right check: {float(network[y, x]):.1f} px")
+    for c in curves.curves:
+        if c.name not in volume_names or len(c.disparity_px) < 2:
+            continue
+        stride = int(round(float(c.disparity_px[1] - c.disparity_px[0])))
+        volume = Volume(c.name, c.values.astype(np.float32)[:, None, None], stride, c.polarity, c.label)
+        found = [float(v) for v in candidates(volume, np.zeros(1, int), np.zeros(1, int))[0] if np.isfinite(v)]
+        others = f" (then {', '.join(f'{v:g}' for v in found[1:])})" if len(found) > 1 else ""
+        best = c.best_disparity_px
+        lines.append(f"- {c.name}: best {best:g} px, {best - true:+.1f} from the truth{others}")
+    if math.isfinite(logits_best_px):
+        lines.append(f"- head's logits: best {logits_best_px:g} px, {logits_best_px - true:+.1f} from the truth")
+    if math.isfinite(network_px):
+        lines.append(f"- network before its left-right check: {network_px:.1f} px")
     cause = int(why.causes[y, x])
     if cause == NOT_WRONG:
         lines.append("right by the dataset's rule")
     else:
         flag = ", on the discontinuity mask" if why.at_discontinuity[y, x] else ""
         lines.append(f"wrong: **{CAUSES[cause]}**{flag}")
+    return "\n".join(lines)
+
+
+RULE_SUMMARY = (
+    "Each wrong pixel takes the first cause that holds, in this order: beyond the volumes' range; "
+    "out of view (x - d < 0); occluded (the noc mask, or the truth's own left-right test); "
+    "post-processing (the network's own disparity was right); no volume had it (not among the "
+    f"{CANDIDATES} best local optima of census, corr_s2, corr_s4 within one stride step); the cascade "
+    "lost it (a volume had it, the head's logits did not); regression (the logits' best bin was right)."
+)
+
+
+def why_markdown(why: WhyWrong, dataset: str) -> str:
+    """The causes of one pair as markdown: shares of the wrong pixels, shares on the mask, the rules."""
+    counts, shares, on_mask = why.counts(), why.shares(), why.discontinuity_shares()
+    total = sum(counts.values())
+    lines = [
+        f"**{total} wrong pixels** (by {dataset}'s rule)",
+        "",
+        "| cause | pixels | share | on the mask |",
+        "|---|---|---|---|",
+    ]
+    for c in CAUSES:
+        lines.append(f"| {c} | {counts[c]} | {100 * shares[c]:.1f} % | {100 * on_mask[c]:.0f} % |")
+    lines += ["", RULE_SUMMARY, "", "Click a pixel in Viser (or type x,y) for its story: each stage's choice."]
     return "\n".join(lines)

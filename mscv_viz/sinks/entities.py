@@ -36,6 +36,8 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `mask/profile/<series>` | BarChart (abscissa x) | figure 3 for one row: y, y_max, difference (continuous |
 |  |  | / hidden), marked (drawn below the axis) |
 | `errors/kitti` | Image (raw RGB) | KITTI devkit error map |
+| `input/left/why` | SegmentationImage + AnnotationContext | each wrong pixel's cause (diagnostics.why_wrong), 0 clear |
+| `why/summary` | TextDocument (markdown) | the share of wrong pixels per cause and on the mask, the rules |
 | `metrics` | AnyValues | epe, d1_all, bad_1/2/3, the dataset's own metrics, mask_pixels |
 | `metrics/table` | TextDocument (markdown) | the same, with each volume's WTA scores |
 | `curves/pixel_<i>/about` | TextDocument (markdown) | where, why (largest error, on the mask, correct, no |
@@ -94,6 +96,8 @@ class EntityPaths:
     error_map: str = "errors/kitti"
     metrics: str = "metrics"
     metrics_table: str = "metrics/table"
+    why_classes: str = "input/left/why"
+    why_summary: str = "why/summary"
 
     @staticmethod
     def volume(name: str) -> str:

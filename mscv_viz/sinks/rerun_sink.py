@@ -29,6 +29,7 @@ import rerun.blueprint as rrb
 from mscv_viz.diagnostics.colors import scalar_to_rgb, tint
 from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug
 from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
+from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, why_markdown
 from mscv_viz.errors import InputError, MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 
@@ -70,6 +71,10 @@ PROFILE_COLORS = {
     "difference_hidden": (255, 160, 40),
     "marked": MASK_RGB,
 }
+WHY_UNAVAILABLE = "No causes here: they need MSCVNet's stages and ground truth (docs/why.md)."
+WHY_CLASSES = [(0, "right, or no ground truth", (0, 0, 0, 0))] + [
+    (i + 1, cause, (*colour, 255)) for i, (cause, colour) in enumerate(zip(CAUSES, CAUSE_COLORS, strict=True))
+]
 INCONSISTENT_CLASSES = [(0, "consistent", (0, 0, 0, 0)), (1, "filled: failed the left-right check", (0, 255, 255, 255))]
 CURVE_COLORS = {
     "census": (255, 150, 30),
@@ -209,6 +214,16 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         grid_columns=2,
         name="Errors",
     )
+    why_tab = rrb.Horizontal(
+        image(
+            origin=E.left,
+            contents=["+ $origin", f"+ {E.why_classes}"],
+            name="why wrong: each wrong pixel's cause (hover for its name)",
+        ),
+        rrb.TextDocumentView(origin=E.why_summary, name="causes: shares and rules"),
+        column_shares=[3, 1],
+        name="Why wrong",
+    )
     world = rrb.Horizontal(
         scene_view("3D: prediction (image colours); ground truth (cyan tint) off: eye icon", frame),
         rrb.TextDocumentView(origin=E.scene_legend, name="legend"),
@@ -216,7 +231,8 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         name="3D",
     )
     # No empty Features tab for a method without features (SGBM).
-    tabs = [overview, volume_tab, curves_tab, *([features_tab] if frame.features else []), mask_tab, errors_tab, world]
+    tabs = [overview, volume_tab, curves_tab, *([features_tab] if frame.features else []), mask_tab, errors_tab]
+    tabs += [why_tab, world]
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
@@ -431,6 +447,7 @@ class RerunSink:
         self.rec.log(E.mask, rr.AnnotationContext(MASK_CLASSES), static=True)
         self.rec.log(E.inconsistent, rr.AnnotationContext(INCONSISTENT_CLASSES), static=True)
         self.rec.log(E.mask_classes, rr.AnnotationContext(ERROR_CLASSES), static=True)
+        self.rec.log(E.why_classes, rr.AnnotationContext(WHY_CLASSES), static=True)
         self.rec.log(
             E.camera, rr.Transform3D(translation=[0.0, 0.0, 0.0]), static=True
         )  # the cloud lives in the camera's frame
@@ -508,6 +525,12 @@ class RerunSink:
         else:
             for path in (E.inconsistent, E.right_view):
                 rec.log(path, rr.Clear(recursive=False))
+        if frame.why is not None:
+            rec.log(E.why_classes, rr.SegmentationImage((frame.why.causes + 1).astype(np.uint8), opacity=0.8))
+            rec.log(E.why_summary, rr.TextDocument(why_markdown(frame.why, frame.dataset), media_type=md))
+        else:
+            rec.log(E.why_classes, rr.Clear(recursive=False))
+            rec.log(E.why_summary, rr.TextDocument(WHY_UNAVAILABLE, media_type=md))
         extra = {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
         rec.log(E.metrics, rr.AnyValues(**frame.metrics, **extra))
         rec.log(E.metrics_table, rr.TextDocument(frame.metrics_markdown(), media_type=md))

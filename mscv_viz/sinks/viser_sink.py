@@ -30,6 +30,7 @@ from mscv_viz.diagnostics.colors import (
     tint,
 )
 from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, dilate, mask_debug, row_profile
+from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, pixel_story
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import scene_name, stage_title
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-COLOR_MODES = ("image", "disparity", "error")
+COLOR_MODES = ("image", "disparity", "error", "why wrong")
 NO_GT_GREY = (110, 110, 110)
 PANEL_WIDTH_PX = 640  # stage images are shrunk to this width for the panel
 INCONSISTENT_RGB = (0, 255, 255)  # cyan: pixels the left-right check filled
@@ -202,6 +203,17 @@ def _curve_plot(pixel, curve) -> tuple[tuple[np.ndarray, ...], tuple]:
     )
     data = (d, v, spike(true), spike(pixel.predicted_disparity), spike(curve.best_disparity_px))
     return data, series
+
+
+def why_legend(width: int) -> np.ndarray:
+    """A key of the why-wrong colours: one swatch and name per cause, two columns."""
+    rows = (len(CAUSES) + 1) // 2
+    key = np.full((10 + 22 * rows, width, 3), 24, np.uint8)
+    for i, (cause, colour) in enumerate(zip(CAUSES, CAUSE_COLORS, strict=True)):
+        x, y = 8 + (i // rows) * (width // 2), 8 + (i % rows) * 22
+        key[y : y + 14, x : x + 22] = colour
+        cv2.putText(key, cause, (x + 28, y + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (230, 230, 230), 1, cv2.LINE_AA)
+    return key
 
 
 def _shrink(rgb: np.ndarray, width: int = PANEL_WIDTH_PX) -> np.ndarray:
@@ -492,6 +504,10 @@ class ViserSink:
             gt = gt_cloud.colored_by(err) if gt_cloud is not None else None
         elif mode == "error":
             pred, gt = np.full_like(f.cloud.rgb, NO_GT_GREY), None
+        elif mode == "why wrong":  # each wrong pixel in its cause's colour, the rest dimmed
+            classes = f.why.class_rgb(f.left) if f.why is not None else f.left // 3
+            pred = f.cloud.colored_by(classes)
+            gt = gt_cloud.colored_by(classes) if gt_cloud is not None else None
         else:
             pred, gt = f.cloud.rgb, gt_cloud.rgb if gt_cloud is not None else None
         if gt is not None:
@@ -507,6 +523,8 @@ class ViserSink:
             bar = error_legend(PANEL_WIDTH_PX)
             bar[-6:, :] = 24
             return bar
+        if mode == "why wrong":
+            return why_legend(PANEL_WIDTH_PX)
         key = np.full((28, PANEL_WIDTH_PX, 3), 24, np.uint8)
         key[8:20, 8:40] = tint(np.full((12, 32, 3), 200, np.uint8))
         cv2.putText(
@@ -529,6 +547,7 @@ class ViserSink:
             "image": "colour key",
             "disparity": "disparity colours (px)",
             "error": "KITTI error colours (grey: no ground truth near)",
+            "why wrong": "why wrong: each wrong pixel's cause (dimmed: right or no ground truth)",
         }[state.color_by]
         keep = f.cloud.depth <= state.max_depth
         self.shown_index = np.flatnonzero(keep)
@@ -620,6 +639,7 @@ class ViserSink:
         self.gui_curve_summary.content = (
             f"**{shown.summary()}**\n\n"
             + (f"*{message}*\n\n" if message else "")
+            + (f"{self._story(shown)}\n\n" if f.why is not None else "")
             + "spikes: green true, red predicted, white the volume's best match"
             + (
                 f"; past d = x = {shown.x} px the match would lie outside the right image (padding)"
@@ -634,6 +654,12 @@ class ViserSink:
             for c in shown.curves:
                 data, series = _curve_plot(shown, c)
                 self.curve_plots.append(self.server.gui.add_uplot(data, series, aspect=2.2, scales=_scales(data)))
+
+    def _story(self, shown) -> str:
+        """Why the pixel of `shown` (PixelCurves) is wrong, stage by stage (`why_wrong.pixel_story`)."""
+        f = self.frame
+        at = lambda a: float(a[shown.y, shown.x]) if a is not None else math.nan  # noqa: E731
+        return pixel_story(f.why, shown, at(f.why_logits_wta), at(f.network_disparity)).replace("\n", "  \n")
 
     def _apply_mask(self, state: ViewState, recompute: bool) -> None:
         """The mask debugger: recompute mask, loss and statistics when eps or lambda changed (the

@@ -93,8 +93,17 @@ def test_shares_flags_and_story():
     assert why.shares()["the cascade lost it"] == 1.0 and why.counts()["regression"] == 0
     assert why.discontinuity_shares()["the cascade lost it"] == pytest.approx(0.25)
     assert why.volume_best[wrong].all() and not why.volume_best[~wrong].any()
-    story = ww.pixel_story(30, 1, why, gt, np.full((H, W), 20.0), volumes, logits=logits)
+    from mscv_viz.diagnostics.cost_curves import CostCurve, PixelCurves
+
+    curves = PixelCurves(
+        30, 1, tuple(CostCurve(v.name, v.label, v.polarity, np.arange(D) * 2.0, v.data[:, 1, 15]) for v in volumes),
+        true_disparity=10.0, predicted_disparity=20.0,
+    )  # fmt: skip
+    story = ww.pixel_story(why, curves, logits_best_px=20.0, network_px=19.5)
     assert "true 10.0 px, predicted 20.0 px" in story and "- census: best 10 px, +0.0 from the truth" in story
-    assert "- logits_s2: best 20 px, +10.0" in story and "**the cascade lost it**, on the discontinuity mask" in story
+    assert (
+        "- head's logits: best 20 px, +10.0" in story and "**the cascade lost it**, on the discontinuity mask" in story
+    )
+    assert "before its left-right check: 19.5 px" in story
     rgb = why.class_rgb()
     assert tuple(rgb[1, 31]) == ww.CAUSE_COLORS[ww.CASCADE] and tuple(rgb[1, 0]) == (0, 0, 0)

@@ -183,8 +183,24 @@ def test_blueprint_tabs(frame):
         "Features",
         "Mask",
         "Errors",
+        "Why wrong",
         "3D",
     ]
+
+
+def test_why_wrong_tab_has_the_class_map_and_its_legend(frame, tmp_path):
+    """The causes as a segmentation over the left image, named by an annotation context, and the shares."""
+    from mscv_viz.diagnostics.why_wrong import CAUSES
+
+    assert frame.why is not None and frame.why.counts() and sum(frame.why.counts().values()) > 0
+    path = log_to(tmp_path / "why.rrd", frame)
+    schema = RrdReader(str(path)).store().schema()
+    assert schema.column_for("/" + E.why_classes, "SegmentationImage:buffer") is not None
+    assert schema.column_for("/" + E.why_classes, "AnnotationContext:context") is not None
+    assert schema.column_for("/" + E.why_summary, "TextDocument:text") is not None
+    from mscv_viz.sinks.rerun_sink import WHY_CLASSES
+
+    assert [name for _, name, _ in WHY_CLASSES[1:]] == list(CAUSES)
 
 
 def test_sgbm_frame_without_ground_truth(sample, tmp_path):

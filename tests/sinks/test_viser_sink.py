@@ -176,3 +176,29 @@ def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
     sink.apply()
     assert sink.shown_curves.label == "(200, 60)" and "clicked: (200, 60)" in sink.gui_curve_pixel.options
     assert sink.shown_curves.kind == "clicked"
+
+
+def test_why_wrong_colours_the_cloud_and_a_typed_pixel_tells_its_story(tmp_path):
+    from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES
+
+    sample = open_dataset("kitti2015", SAMPLE_ROOT)[0]
+    frame = Pipeline(ViewerOptions(weights="untrained")).run(crop_sample(sample, 96, 320), "kitti2015")
+    s = ViserSink(port=0, ply_path=lambda f: tmp_path / "cloud.ply")
+    try:
+        s.show(frame, 0)
+        s.gui_color.value = "why wrong"
+        s.apply()
+        assert s.gui_legend_image.label.startswith("why wrong")
+        wrong = np.argwhere(frame.why.causes >= 0)
+        y, x = (int(v) for v in wrong[len(wrong) // 2])
+        colour = tuple(CAUSE_COLORS[frame.why.causes[y, x]])
+        i = np.flatnonzero(frame.cloud.pixel_index == y * frame.shape[1] + x)
+        if len(i):  # a wrong pixel that made it into the cloud wears its cause's colour
+            assert tuple(s._cloud_colors("why wrong")[0][i[0]]) == colour
+        s.gui_pick.value = f"{x},{y}"
+        s.apply()
+        story = s.gui_curve_summary.content
+        assert f"({x}, {y}): true " in story and f"**{CAUSES[frame.why.causes[y, x]]}**" in story
+        assert "- census: best" in story and "- head's logits: best" in story
+    finally:
+        s.stop()
