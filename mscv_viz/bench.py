@@ -109,11 +109,13 @@ def bench(
     disparities: tuple[int, ...] = (96, 192),
     log_rerun: bool = True,
     onnx: bool = False,
+    census_sgm: bool = False,
     progress=print,
 ) -> dict:
     """Run every measurement; returns a JSON-able dict and prints a table as it goes.
 
-    onnx: also time the exported graph in ONNX Runtime (`--method mscvnet-onnx`)."""
+    onnx: also time the exported graph in ONNX Runtime (`--method mscvnet-onnx`). census_sgm: also
+    time `--method census-sgm` (once per size, outside the interleaved repeats: it takes seconds)."""
     model = load_model(weights, device)
     # With the shipped weights, the procedural-only GroupNorm network too (--weights mscvnet-gn).
     group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
@@ -177,6 +179,13 @@ def bench(
             row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
             d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
             row["mscvnet_onnx_mean_abs_diff_px"] = float(np.abs(d - ref[0, 0].float().cpu().numpy()).mean())
+        if census_sgm:
+            from mscv_viz.baselines.census_sgm import census_sgm_disparity
+
+            t0 = time.perf_counter()
+            census_sgm_disparity(left, right)
+            row["census_sgm_s"] = time.perf_counter() - t0
+            row["ratio_census_sgm_vs_sgbm"] = row["census_sgm_s"] / row["sgbm_s"]
         if batch > 1:
             lt = torch.from_numpy(left).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
             rt = torch.from_numpy(right).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
@@ -239,6 +248,11 @@ def _format_row(row: dict, precisions: list[str]) -> str:
         lines.append(
             f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
             f"{row['ratio_onnx_vs_sgbm']:.2f}; |d - d_fp32| {row['mscvnet_onnx_mean_abs_diff_px']:.4f} px)"
+        )
+    if "census_sgm_s" in row:
+        lines.append(
+            f"  census + 8-path SGM (--method census-sgm, one run): {row['census_sgm_s'] * 1e3:.0f} ms  "
+            f"(/ SGBM = {row['ratio_census_sgm_vs_sgbm']:.1f})"
         )
     lines.append(
         f"  one prediction {row['gflop']:.1f} GFLOP (convolutions and matrix products); fp32 ran at "

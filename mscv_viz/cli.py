@@ -143,7 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=5, help="timed runs per figure (the median is reported)")
     flags.add_model_flags(p, precision=None)
     p.add_argument("--no-rerun", action="store_true", help="skip timing the Rerun logging of every stage")
-    flags.add_method_flag(p, NETWORK_METHODS, "mscvnet-onnx also times the exported graph (PyTorch: the baseline): ")
+    flags.add_method_flag(
+        p,
+        (*NETWORK_METHODS, "census-sgm"),
+        "mscvnet-onnx also times the exported graph, census-sgm census + SGM (beside PyTorch MSCVNet and SGBM): ",
+    )
     p.add_argument("--json", type=Path, default=None, help="write every figure here")
 
     p = sub.add_parser("export", help="export MSCVNet to ONNX (dynamic height and width)")
@@ -589,6 +593,7 @@ def cmd_bench(args) -> int:
         device=args.device,
         log_rerun=not args.no_rerun,
         onnx=args.method == "mscvnet-onnx",
+        census_sgm=args.method == "census-sgm",
     )
     if args.json:
         with atomic_write(args.json, "w") as f:

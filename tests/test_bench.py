@@ -60,3 +60,12 @@ def test_bench_onnx_rows(tmp_path, capsys, monkeypatch):
     row = json.loads(out.read_text())["sizes"][0]
     assert row["mscvnet_onnx_s"] > 0 and row["mscvnet_onnx_mean_abs_diff_px"] < 0.05
     assert len(list((tmp_path / "cache").glob("mscvnet-*.onnx"))) == 1
+
+
+def test_bench_times_census_sgm_against_sgbm(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    args = ["bench", "--size", "64x256", "--repeats", "1", "--weights", "untrained", "--no-rerun"]
+    assert main([*args, "--method", "census-sgm", "--json", str(out)]) == 0
+    assert "census + 8-path SGM (--method census-sgm, one run)" in capsys.readouterr().out
+    row = json.loads(out.read_text())["sizes"][0]
+    assert row["census_sgm_s"] > 0 and row["ratio_census_sgm_vs_sgbm"] == row["census_sgm_s"] / row["sgbm_s"]
