@@ -133,3 +133,12 @@ def test_core_imports_no_viewer_package():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_model_files_name_figure_1s_parts():
+    """model/ draws the figure: a file per part, and MSCVNet composing them."""
+    parts = {"traditional", "features", "guidance", "hourglass", "heads", "mscvnet"}
+    assert parts <= {p.stem for p in (PACKAGE / "model").glob("*.py")}
+    source = (PACKAGE / "model" / "mscvnet.py").read_text()
+    for name in ("TraditionalVolume", "UNetFeatures", "GuidanceEncoder", "Hourglass", "SoftArgminHead"):
+        assert f"class {name}(" not in source and name in source  # defined in its own file, composed here

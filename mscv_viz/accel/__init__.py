@@ -22,7 +22,9 @@ from mscv_viz.accel import network
 from mscv_viz.accel.fusion import GroupNormAct, fold_batchnorm, fuse_conv_relu, fuse_group_norm_act
 from mscv_viz.accel.operators import native_enabled
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
-from mscv_viz.model.mscvnet import MSCVNet, SoftArgminHead, TraditionalVolume
+from mscv_viz.model.heads import SoftArgminHead
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.traditional import TraditionalVolume
 from mscv_viz.ops.correlation import Correlation
 
 __all__ = ["accelerate", "native_enabled"]

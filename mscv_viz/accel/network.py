@@ -14,16 +14,10 @@ import torch.nn.functional as F
 from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
-from mscv_viz.model.mscvnet import (
-    HeadOutput,
-    Inputs,
-    MSCVNet,
-    Normalisation,
-    SoftArgminHead,
-    TraditionalVolume,
-    padded_size,
-)
+from mscv_viz.model.heads import HeadOutput, SoftArgminHead
+from mscv_viz.model.mscvnet import Inputs, MSCVNet, padded_size
 from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.model.traditional import Normalisation, TraditionalVolume
 from mscv_viz.ops.correlation import Correlation
 
 

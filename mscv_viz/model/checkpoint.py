@@ -16,7 +16,8 @@ import torch
 
 from mscv_viz.config import MSCVConfig
 from mscv_viz.errors import CheckpointError
-from mscv_viz.model.mscvnet import MSCVNet, Normalisation
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.traditional import Normalisation
 
 FORMAT = "mscv_viz-checkpoint-v1"
 

@@ -31,7 +31,6 @@ which computes the same function.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
 import torch
@@ -39,16 +38,16 @@ import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.config import MSCVConfig
-from mscv_viz.model.blocks import ConvNormAct, FuseBlock, ResBlock, UNetUp, UpConvNormAct
+from mscv_viz.model.blocks import ConvNormAct, UpConvNormAct
+from mscv_viz.model.features import UNetFeatures
+from mscv_viz.model.guidance import GuidanceEncoder
+from mscv_viz.model.heads import RegressionHead, SoftArgminHead
+from mscv_viz.model.hourglass import Hourglass
 from mscv_viz.model.stages import MSCVOutput, Stages
-from mscv_viz.ops.absdiff import ad_cost_volume
-from mscv_viz.ops.aggregate import box_filter
-from mscv_viz.ops.census import census_cost_volume
+from mscv_viz.model.traditional import Normalisation, TraditionalVolume
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.consistency import (
     left_right_consistent,
-    right_view_logits,
-    soft_argmin_rows,
     verdicts_to_full_resolution,
 )
 from mscv_viz.ops.correlation import Correlation
@@ -74,26 +73,6 @@ def stage(name: str):
 MIN_INPUT_SIZE = 16  # pixels, height and width: the smallest image the network accepts
 
 
-@dataclass(frozen=True)
-class Normalisation:
-    """Fixed input and cost-volume normalisation, stored with the weights.
-
-    Cost defaults are Fast DS-CS's published constants for inputs in [0, 1] (MSCVNET.md).
-    """
-
-    image_mean: float = 0.45
-    image_std: float = 0.225
-    census_mean: float = 11.08
-    census_std: float = 1 / 0.195
-    u_mean: float = 0.0218
-    u_std: float = 1 / 35.9
-    v_mean: float = 0.0268
-    v_std: float = 1 / 26.8
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
 class Inputs(NamedTuple):
     """The network's prepared pair (MSCVNet._prepare_inputs); Hp x Wp the padded size."""
 
@@ -103,289 +82,6 @@ class Inputs(NamedTuple):
     yuv_left_s2: torch.Tensor  # (B, 3, Hp/2, Wp/2) fp32 YUV of left_s2
     yuv_right_s2: torch.Tensor
     left_s2_normalised: torch.Tensor  # (B, 3, Hp/2, Wp/2) (left_s2 - mean) / std
-
-
-class TraditionalVolume(nn.Module):
-    """Census + AD-U + AD-V volumes at 1/2 -> 288 channels -> 1x1 convs to 32 -> + left image -> 3x3 convs."""
-
-    def __init__(self, num_disp: int, norm: str, exportable: bool):
-        super().__init__()
-        self.num_disp, self.exportable = num_disp, exportable
-        widths = [3 * num_disp, 144, 72, 36, 32]
-        self.reduce = nn.Sequential(*[ConvNormAct(a, b, 1, 1, norm) for a, b in zip(widths[:-1], widths[1:])])
-        self.harvest = nn.Sequential(
-            ConvNormAct(35, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm)
-        )
-
-    def volumes(
-        self, yuv_l: torch.Tensor, yuv_r: torch.Tensor, extent: tuple[int, int]
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(census, ad_u, ad_v), each (B, D, H, W) fp32, of the (B, 3, H, W) fp32 YUV pair (the
-        padded 1/2-resolution views), computed on the un-padded extent (h2, w2) and then
-        replicate-padded to the network size, so their borders follow the census border rule."""
-        h, w = extent
-        yl, yr = yuv_l[..., :h, :w], yuv_r[..., :h, :w]
-        census = census_cost_volume(yl[:, :1], yr[:, :1], self.num_disp, self.exportable)
-        ad_u = ad_cost_volume(yl[:, 1:2], yr[:, 1:2], self.num_disp)
-        ad_v = ad_cost_volume(yl[:, 2:3], yr[:, 2:3], self.num_disp)
-        pad = (0, yuv_l.shape[-1] - w, 0, yuv_l.shape[-2] - h)
-        return tuple(F.pad(v, pad, mode="replicate") for v in (census, ad_u, ad_v))
-
-    def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
-        reduced = self.reduce(self.stack_normalised(census, ad_u, ad_v, n))
-        return self.harvest(torch.cat([reduced, left_s2_normalised.to(reduced.dtype)], dim=1))
-
-    @staticmethod
-    def stack_normalised(census, ad_u, ad_v, n: Normalisation) -> torch.Tensor:
-        """(B, 3D, H, W): channel 3 d + k interleaves census, U, V per disparity as the paper's C(x, y)."""
-        stacked = torch.stack(
-            ((census - n.census_mean) / n.census_std, (ad_u - n.u_mean) / n.u_std, (ad_v - n.v_mean) / n.v_std),
-            dim=2,
-        )  # (B, D, 3, H, W)
-        return stacked.flatten(1, 2)
-
-
-class UNetFeatures(nn.Module):
-    """U-Net feature extractor shared by both views: features at 1/2 and 1/4 for correlation."""
-
-    def __init__(self, widths: tuple[int, int, int, int], norm: str):
-        super().__init__()
-        c2, c4, c8, c16 = widths
-        self.stem = ConvNormAct(3, 16, 3, 1, norm)  # the 3x3 of the first down-sampling block
-        self.down2 = ConvNormAct(16, c2, 2, 2, norm)
-        self.conv2 = ConvNormAct(c2, c2, 3, 1, norm)
-        self.down4 = ConvNormAct(c2, c4, 2, 2, norm)
-        self.conv4 = ConvNormAct(c4, c4, 3, 1, norm)
-        self.down8 = ConvNormAct(c4, c8, 2, 2, norm)
-        self.conv8 = ConvNormAct(c8, c8, 3, 1, norm)
-        self.down16 = ConvNormAct(c8, c16, 2, 2, norm)
-        self.conv16 = ConvNormAct(c16, c16, 3, 1, norm)
-        self.up8, self.up4, self.up2 = UNetUp(c16, c8, norm), UNetUp(c8, c4, norm), UNetUp(c4, c2, norm)
-
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        e2 = self.conv2(self.down2(self.stem(image)))
-        e4 = self.conv4(self.down4(e2))
-        e8 = self.conv8(self.down8(e4))
-        e16 = self.conv16(self.down16(e8))
-        f4 = self.up4(self.up8(e16, e8), e4)
-        return self.up2(f4, e2), f4
-
-
-class GuidanceEncoder(nn.Module):
-    """Three down-sampling blocks (3x3 stride 2, 3x3 stride 1) over the traditional volume."""
-
-    def __init__(self, widths: tuple[int, int, int, int], norm: str):
-        super().__init__()
-        self.blocks = nn.ModuleList(
-            nn.Sequential(ConvNormAct(a, b, 3, 2, norm), ConvNormAct(b, b, 3, 1, norm))
-            for a, b in zip((32,) + widths[1:3], widths[1:])
-        )
-
-    def forward(self, traditional_s2: torch.Tensor) -> list[torch.Tensor]:
-        guidance = [traditional_s2]
-        for block in self.blocks:
-            guidance.append(block(guidance[-1]))
-        return guidance  # strides 2, 4, 8, 16
-
-
-class PooledContext(nn.Module):
-    """Beyond the paper (config.hourglass_context): x + proj(mean of x over a `window` x `window`
-    box), the mean over the pixels inside the map only. Gives the 1/16 bottleneck a reach of
-    `window` cells where its 3x3 convolutions see a few; `proj`'s last layer starts at zero, so
-    the block starts as the identity (`mscv train --init-from` a checkpoint without it starts as
-    that network exactly). No norm in `proj`: on a map narrower than the window the means are
-    one constant, which a GroupNorm would zero (and with it every gradient of the block)."""
-
-    def __init__(self, channels: int, window: int):
-        super().__init__()
-        self.window = window
-        self.proj = nn.Sequential(ConvNormAct(channels, channels, 1, 1, "none"), nn.Conv2d(channels, channels, 1))
-        nn.init.zeros_(self.proj[1].weight)
-        nn.init.zeros_(self.proj[1].bias)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        k = self.window
-        mean = F.avg_pool2d(x, k, stride=1, padding=k // 2, count_include_pad=False)
-        return x + self.proj(mean)
-
-
-class Hourglass(nn.Module):
-    """Strided ResNet encoder from `levels[0]` down to 1/16, decoder fusing skips and guidance.
-
-    levels: indices into (1/2, 1/4, 1/8, 1/16) this hourglass spans, e.g. (1, 2, 3) for 1/4..1/16.
-    context: > 0 adds PooledContext over that window at the bottleneck (not in the paper).
-    """
-
-    def __init__(
-        self,
-        cin: int,
-        widths: tuple[int, ...],
-        guide_widths: tuple[int, ...] | None,
-        levels,
-        norm: str,
-        context: int = 0,
-    ):
-        super().__init__()
-        self.levels = tuple(levels)
-        w = [widths[i] for i in self.levels]
-        g = [guide_widths[i] if guide_widths else 0 for i in self.levels]
-        self.stem = ConvNormAct(cin, w[0], 3, 1, norm)
-        self.down = nn.ModuleList(ResBlock(a, b, 2, norm) for a, b in zip(w[:-1], w[1:]))
-        # Decoder, deepest first: fuse at the bottom (no up-sampling), then up-sample and fuse.
-        self.fuse = nn.ModuleList([FuseBlock(w[-1], w[-1], 0, g[-1], upsample=False, norm=norm)])
-        for i in range(len(w) - 2, -1, -1):
-            self.fuse.append(FuseBlock(w[i + 1], w[i], w[i], g[i], upsample=True, norm=norm))
-        self.context = PooledContext(w[-1], context) if context else None
-
-    def forward(self, x: torch.Tensor, guidance: list[torch.Tensor] | None) -> torch.Tensor:
-        skips = [self.stem(x)]
-        for block in self.down:
-            skips.append(block(skips[-1]))
-        guides = [guidance[i] for i in self.levels] if guidance else [None] * len(self.levels)
-        y = self.fuse[0](skips[-1], None, guides[-1])
-        if self.context is not None:
-            y = self.context(y)
-        for k, block in enumerate(self.fuse[1:]):
-            i = len(self.levels) - 2 - k
-            y = block(y, skips[i], guides[i])
-        return y
-
-
-class HeadOutput(NamedTuple):
-    """What SoftArgminHead returns."""
-
-    disparity_s2: torch.Tensor  # (B, 1, h, w) in 1/2-resolution pixels
-    logits: torch.Tensor | None  # (B, D/2, h, w) fp32; None where the accelerated head was told not to keep them
-    disparity_right_s2: torch.Tensor | None = None  # (B, h', w') the right view's, where right_extent was given
-
-
-class SoftArgminHead(nn.Module):
-    """Logits over D/2 disparities from the cost volumes, window-aggregated, plus a correction.
-
-    base = sum_k mix_k * (vol_k - mean_k) / std_k over (census, AD-U, AD-V, correlation); the
-    means are constant over d, so they cancel in the softmax and are dropped: each volume is read
-    once, scaled by mix_k / std_k.
-
-    Without `radii`: logits = correction(refined) + base (the first shipped head).
-    With `radii` (window half-widths at 1/4 resolution, e.g. (1, 2, 4)):
-
-        logits = correction(refined) + g_0 * base + up2(sum_r g_r * box_r(pool2(base)))
-
-    pool2 is a 2 x 2 mean, box_r the mean over (2r + 1)^2 windows at 1/4 resolution, up2 bilinear
-    up-sampling back to 1/2. The positive per-pixel gains g = exp(scale(refined)) (the 1/4 ones
-    2 x 2 mean-pooled in log space) choose the window per pixel (small at depth edges, large on
-    weak texture) and set the softmax temperature; with gains="fixed" (the shipped preset) they
-    stay at `initial_temperatures`: learned per-pixel gains fitted the procedural training scenes
-    and cost 3-6 points of KITTI D1 (resetting them to these constants after 250 steps took the
-    KITTI pairs from 15.4 / 14.3 % to 11.2 / 8.7 %). They start at `initial_temperatures`, with the
-    r = 2 window (10 x 10 at 1/2) dominant: its census-plus-AD soft-argmin alone has 9-14 % D1 on
-    the two KITTI validation pairs, where a one-pixel cost at temperature 1 gives a nearly
-    uniform softmax. The correction starts at zero, so an untrained network is exactly this
-    fixed-window aggregation. Aggregating at 1/4 costs a quarter of doing it at 1/2 and scored
-    the same there (r = 2 at 1/4: 14.0 / 9.5 % D1, r = 4 at 1/2: 15.3 / 9.8 %).
-    """
-
-    def __init__(
-        self, cin: int, num_disp: int, radii: tuple[int, ...] = (), gains: str = "per_pixel", exportable: bool = False
-    ):
-        super().__init__()
-        self.exportable = exportable  # the right view by an index gather (ONNX has no strided views)
-        self.correction = nn.Conv2d(cin, num_disp, 1)
-        nn.init.zeros_(self.correction.weight)
-        nn.init.zeros_(self.correction.bias)
-        # Weights of (normalised census, normalised AD-U, normalised AD-V, correlation): cost
-        # volumes enter with a negative sign (lower cost = more likely).
-        self.mix = nn.Parameter(torch.tensor([-1.0, -0.25, -0.25, 1.0]))
-        self.num_disp, self.radii = num_disp, tuple(radii)
-        self.gains = gains
-        if self.radii and gains == "fixed":
-            self.fixed_gains = tuple(initial_temperatures(self.radii))  # constants, not parameters
-        elif self.radii:
-            self.scale = nn.Conv2d(cin, 1 + len(self.radii), 1)  # log-gains: the 1/2 term, then each radius
-            nn.init.zeros_(self.scale.weight)
-            with torch.no_grad():
-                self.scale.bias.copy_(torch.log(torch.tensor(initial_temperatures(self.radii))))
-
-    def forward(
-        self,
-        refined: torch.Tensor,
-        volumes: list[tuple[torch.Tensor, float] | None],
-        right_extent: tuple[int, int] | None = None,
-    ) -> HeadOutput:
-        """Disparity at 1/2 resolution in 1/2-resolution pixels (B, 1, h, w) and the logits
-        (B, D/2, h, w); with right_extent = (h', w') also the right view's soft-argmin from the
-        same logits over their top-left h' x w' (the left-right check reads it).
-
-        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
-        with torch.autocast(device_type=refined.device.type, enabled=False):
-            refined = refined.float()
-            logits = self.correction(refined)
-            base = self.cost_mix(volumes)
-            if self.radii:
-                logits = self.aggregate(logits, base, refined)
-            elif base is not None:
-                logits = logits + base
-            # Softmax and expectation over the last memory dimension: contiguous for
-            # channels-last logits.
-            prob = torch.softmax(logits.permute(0, 2, 3, 1), dim=-1)
-            d = torch.arange(self.num_disp, dtype=prob.dtype, device=prob.device)
-            disparity_s2 = (prob @ d).unsqueeze(1)  # (B, 1, h, w)
-            right = None
-            if right_extent is not None:
-                h, w = right_extent
-                right = soft_argmin_rows(right_view_logits(logits[..., :h, :w], self.exportable))
-        return HeadOutput(disparity_s2, logits, right)
-
-    def cost_mix(self, volumes: list[tuple[torch.Tensor, float] | None]) -> torch.Tensor | None:
-        """sum_k mix_k * vol_k / std_k in fp32 over the volumes present."""
-        total = None
-        for weight, item in zip(self.mix, volumes):
-            if item is not None:
-                vol, std = item
-                term = (weight / std) * vol.float()
-                total = term if total is None else total + term
-        return total
-
-    def window_gains(self, refined: torch.Tensor) -> tuple:
-        """(g_0, [g_r]): the fixed constants, or per pixel from the refined volume."""
-        if self.gains == "fixed":
-            return self.fixed_gains[0], self.fixed_gains[1:]
-        log_gains = self.scale(refined).clamp(max=MAX_LOG_GAIN)
-        quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))
-        return torch.exp(log_gains[:, :1]), [quarter_gains[:, k : k + 1] for k in range(len(self.radii))]
-
-    def aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
-        """logits + g_0 * base + up2(sum_r g_r * box_r(pool2(base))), gains fixed or per pixel."""
-        fine_gain, coarse_gains = self.window_gains(refined)
-        quarter = F.avg_pool2d(base, 2, 2)  # even sizes: padded to 16
-        coarse = sum(g * box_filter(quarter, r) for g, r in zip(coarse_gains, self.radii))
-        coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
-        return logits + fine_gain * base + coarse
-
-
-MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite
-
-
-def initial_temperatures(radii: tuple[int, ...]) -> list[float]:
-    """Starting gains: 1 for the 1/2-resolution term, 32 for the window closest to r = 2 at 1/4,
-    1 for the other windows."""
-    main = min(range(len(radii)), key=lambda k: abs(radii[k] - 2))
-    return [1.0] + [32.0 if k == main else 1.0 for k in range(len(radii))]
-
-
-class RegressionHead(nn.Module):
-    """The paper's head: a 1x1 conv regresses full-resolution disparity; relu(x + bias); bilinear x2."""
-
-    def __init__(self, cin: int, bias: float):
-        super().__init__()
-        self.conv = nn.Conv2d(cin, 1, 1)
-        nn.init.normal_(self.conv.weight, std=1e-3)
-        nn.init.constant_(self.conv.bias, bias)
-
-    def forward(self, refined: torch.Tensor) -> torch.Tensor:
-        with torch.autocast(device_type=refined.device.type, enabled=False):  # bf16 rounds d to ~0.5 px
-            d = F.relu(self.conv(refined.float()))
-            return F.interpolate(d, scale_factor=2, mode="bilinear", align_corners=False)
 
 
 class MSCVNet(nn.Module):

@@ -7,7 +7,8 @@ import torch
 from mscv_viz.config import PRESETS, MSCVConfig
 from mscv_viz.errors import CheckpointError
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
-from mscv_viz.model.mscvnet import MSCVNet, Normalisation
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.traditional import Normalisation
 
 from .test_mscvnet import small
 

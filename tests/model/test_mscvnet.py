@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from mscv_viz.config import PRESETS, MSCVConfig
-from mscv_viz.model.mscvnet import MSCVNet, count_parameters, initial_temperatures
+from mscv_viz.model.heads import initial_temperatures
+from mscv_viz.model.mscvnet import MSCVNet, count_parameters
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.ops.aggregate import box_filter
 
@@ -208,7 +209,7 @@ def test_pooled_context_starts_as_the_identity_and_learns():
 
 
 def test_pooled_context_means_over_the_pixels_inside_the_map_only():
-    from mscv_viz.model.mscvnet import PooledContext
+    from mscv_viz.model.hourglass import PooledContext
 
     block = PooledContext(1, 3)
     x = torch.arange(4.0).view(1, 1, 1, 4)  # one row 0 1 2 3: window means 0.5 1 2 2.5

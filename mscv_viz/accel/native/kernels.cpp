@@ -298,7 +298,7 @@ void census_ad_planar(const float* yl, const float* ul, const float* vl, const f
 }
 
 // ---------------------------------------------------------------------------------------------
-// Soft-argmin head (model.mscvnet.SoftArgminHead with fixed gains) in three passes.
+// Soft-argmin head (model.heads.SoftArgminHead with fixed gains) in three passes.
 //
 // base = sum_k a_k vol_k over census, AD-U, AD-V, correlation (bf16 or fp32 views with unit
 // stride along d). head_pool: quarter = 2 x 2 mean of base. box_mix: coarse = the gains' sum of
