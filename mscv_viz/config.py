@@ -88,7 +88,7 @@ PRESETS: dict[str, MSCVConfig] = {
     ),
 }
 # The same network with BatchNorm, whose fixed statistics fold into the convolutions at inference:
-# until 2026-12-18 the shipped weights were trained mscvnet-fast ones frozen into it (model.frozen_norm);
+# mscvnet-fast weights frozen into it (model.frozen_norm) run about 20 % faster on a CPU;
 # `mscv train --frozen-norm` trains it further with those statistics held.
 PRESETS["mscvnet-fast-bn"] = replace(PRESETS["mscvnet-fast"], norm="batch")
 # Beyond the paper: each hourglass's bottleneck adds the mean of its features over a 25 x 25

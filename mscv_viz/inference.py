@@ -41,8 +41,8 @@ def load_model(
 ) -> MSCVNet:
     """MSCVNet in eval mode on `device`, prepared for inference by `accel.accelerate` (BatchNorm
     folded into the convolutions, fused kernels swapped in: the same function). No process-wide setting is
-    touched: `mscv` and app.py opt into `ops.hardware.keep_freed_memory` themselves (predict
-    705 -> 487 ms on the KITTI pair). `device` must exist here (else InputError, one line).
+    touched: `mscv` and app.py opt into `ops.hardware.keep_freed_memory` themselves (faster
+    predictions, docs/speed.md). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
     None = the shipped weights; "mscvnet-gn" / "mscvnet-real" = the earlier networks
     (NAMED_WEIGHTS, docs/weights.md); "untrained" = random weights, the same every time (seed

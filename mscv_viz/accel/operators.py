@@ -10,12 +10,10 @@ wrong argument is an error, not memory corruption. The operators are for inferen
 a backward.
 
 Why a `torch.library` registration over a library built without torch headers, rather than a
-`torch.utils.cpp_extension` build: on the 2-core machine this was written on (training running
-beside it), `load_inline` of a one-function operator that includes `torch/extension.h` took
-87 s, the whole of kernels.cpp with g++ alone 22 s (14 s of CPU time). Dispatch costs
-about 40-60 us a call through `torch.library.Library` (about 500 us through
-`torch.library.custom_op` in the same run); a prediction makes about 20 calls (the shipped
-BatchNorm network) or 90 (the GroupNorm one, a GroupNorm each), 1-5 ms of 0.7-4 s.
+`torch.utils.cpp_extension` build: building against `torch/extension.h` takes several times as
+long as g++ on kernels.cpp alone, and `torch.library.Library` dispatch costs a fraction of
+`torch.library.custom_op`'s per call (a prediction makes 20-90 calls); docs/speed.md has the
+figures.
 
 The public functions below are the operators' Python faces, with the arguments as the
 modules of `accel.network` hold them.
@@ -685,7 +683,7 @@ fill_inconsistent_op = _operator(
 
 def fill_inconsistent(disparity: np.ndarray, consistent: np.ndarray) -> np.ndarray:
     """ops.hole_filling.fill_inconsistent of (H, W) float32 / bool arrays, bit-identical (values
-    are copied or min-ed only), in one pass per row where the kernel runs (15 -> ~1 ms at KITTI size)."""
+    are copied or min-ed only), in one pass per row where the kernel runs."""
     d = torch.from_numpy(np.ascontiguousarray(disparity, dtype=np.float32))
     ok = torch.from_numpy(np.ascontiguousarray(consistent, dtype=np.bool_))
     return fill_inconsistent_op(d, ok).numpy()

@@ -2,7 +2,7 @@
 
 `MSCVNet.forward` reads like the paper's figure 1: traditional volume -> U-Net features ->
 correlation -> guidance -> hourglass 1 -> hourglass 2 -> disparity head. Where the paper is
-silent, MSCVNET.md decides; the remaining choices made here:
+silent, docs/design.md decides; the remaining choices made here:
 
 - Input is padded (replicate, bottom and right) to a multiple of 16 and the output cropped back.
   The census and AD volumes are computed on the un-padded pooled image and then padded, so their

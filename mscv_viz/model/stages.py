@@ -9,7 +9,7 @@ import torch
 
 @dataclass
 class Stages:
-    """Every tensor of MSCVNET.md's shapes table, cropped to the input's extent at each stride.
+    """Every tensor of docs/design.md's shapes table, cropped to the input's extent at each stride.
 
     Shapes for an input of H x W, with h_s = ceil(H / s), w_s = ceil(W / s). A stage an ablated
     configuration does not compute is None. Polarity: `*_cost_*` lower is better, `corr_*` higher

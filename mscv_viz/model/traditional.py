@@ -19,7 +19,7 @@ from mscv_viz.ops.census import census_cost_volume
 class Normalisation:
     """Fixed input and cost-volume normalisation, stored with the weights.
 
-    Cost defaults are Fast DS-CS's published constants for inputs in [0, 1] (MSCVNET.md).
+    Cost defaults are Fast DS-CS's published constants for inputs in [0, 1] (docs/design.md).
     """
 
     image_mean: float = 0.45

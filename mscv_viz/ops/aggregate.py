@@ -5,9 +5,8 @@ KITTI validation pairs, census costs at 1/2 resolution go from 55-61 % D1 (winne
 pixel) to 10-15 % with r = 4, better than OpenCV SGBM there. Windows are clipped at the image
 border and average only the pixels inside (like `avg_pool2d(count_include_pad=False)`).
 
-`avg_pool2d` with stride 1 is slow on the CPU (about 200 ms for one 9 x 9 filter of a
-96 x 192 x 624 volume here); the same mean as two products with banded (W, W) and (H, H)
-matrices runs on the matrix units and exports to ONNX as plain MatMuls.
+`avg_pool2d` with stride 1 is slow on the CPU (docs/speed.md); the same mean as two products with
+banded (W, W) and (H, H) matrices runs on the matrix units and exports to ONNX as plain MatMuls.
 """
 
 from __future__ import annotations

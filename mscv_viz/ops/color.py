@@ -1,4 +1,4 @@
-"""RGB -> YUV (BT.601 analogue weights, as MSCVNET.md fixes them)."""
+"""RGB -> YUV (BT.601 analogue weights, as docs/design.md fixes them)."""
 
 from __future__ import annotations
 

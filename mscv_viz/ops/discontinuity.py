@@ -1,7 +1,7 @@
 """Discontinuity mask of a ground-truth disparity map (paper III, "Training Loss").
 
 The paper's text and its output formula disagree about which case marks both edges; this
-follows the text, as MSCVNET.md fixes it. For each image row, over valid pixels only (invalid
+follows the text, as docs/design.md fixes it. For each image row, over valid pixels only (invalid
 pixels neither update the running maximum nor get marked, and neighbours are the previous and
 next *valid* pixels):
 

@@ -123,11 +123,10 @@ def keep_freed_memory() -> bool:
     """Make glibc's malloc keep freed blocks for reuse instead of returning them to the system.
 
     By default glibc serves every block over 32 MB (each cost volume here is 22-45 MB) with a
-    fresh mmap and unmaps it when freed, so every forward pass page-faults its volumes in again:
-    on the KITTI pair on this machine's 2 cores, predict() took 705 ms (median of 20) that way and
-    487 ms with mmap off and trimming at 1 GiB. The price: resident memory stays at the largest
-    pair's peak between pairs instead of falling back (KITTI alone: 1.03 vs 0.61 GB; a folder of
-    five validation pairs in rotation, Aloe 1282 x 1110 the largest: 2.44 vs 1.11 GB), and
+    fresh mmap and unmaps it when freed, so every forward pass page-faults its volumes in again
+    (docs/speed.md measures the difference). The price: resident memory stays at the largest
+    pair's peak between pairs instead of falling back (about 1.7x on KITTI, 2.2x over a folder of
+    mixed sizes), and
     does not grow past it (four rounds measured).
     Process-wide and permanent, so it is done once, on Linux with glibc only;
     MSCV_VIZ_MALLOC_TUNING=0 turns it off. Returns whether it is in effect.

@@ -5,7 +5,7 @@ which is also what the KITTI PNG writer keeps by storing it as 1/256). The devki
 invalid pixels of a prediction before scoring it (`metrics.interpolation.fill_prediction`);
 the network's pixels that fail its left-right check (`ops.consistency`) are filled by the same
 rule (`fill_inconsistent`), as SGM's holes are. Pure NumPy: inference runs the native twin of
-`fill_inconsistent` (accel.operators, the same values, 15 -> ~1 ms at KITTI size).
+`fill_inconsistent` (accel.operators: the same values, one pass per row in native code).
 """
 
 from __future__ import annotations

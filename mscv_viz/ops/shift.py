@@ -2,7 +2,7 @@
 
 Border rule, the same for every volume (census, AD, correlation): a left column x < d has no
 partner inside the right image, so it is compared with the right image's first column
-(x - d clamped to 0, i.e. the right image replicated to the left). MSCVNET.md lets each project
+(x - d clamped to 0, i.e. the right image replicated to the left). docs/design.md lets each project
 pick this rule; Fast DS-CS copies column d's cost instead. Clamping keeps every volume defined
 for any image width, including widths below the disparity range.
 """
@@ -110,8 +110,8 @@ def windowed_volume(
     With the right row padded (the border rule) and reversed, the D partners of left column x
     are one contiguous window of it, starting at W - 1 - x: `unfold` reads them all in place, so
     the volume comes out in reversed column order and `index_copy_` writes it back in order.
-    Faster than indexing in (B, H, W, D) order (27 vs 40 ms alone for 96 x 188 x 621): the
-    inference path's AD volumes (accel.operators). pair_fn gets the reversed left (B, H, W, 1)
+    Faster than indexing in (B, H, W, D) order (docs/speed.md): the inference path's AD volumes
+    (accel.operators). pair_fn gets the reversed left (B, H, W, 1)
     and the windows (B, H, W, D), a view that must not be written.
     """
     W, D = left.shape[-1], num_disp
