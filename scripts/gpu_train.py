@@ -1,7 +1,7 @@
 """Train the shipped preset on an NVIDIA GPU for a fixed number of minutes, then score it.
 
     python scripts/gpu_train.py --minutes 10 --unlabeled DIR/pairs.csv --validation-root DIR --out runs/gpu
-    python scripts/gpu_train.py ... --init-from checkpoints/real-mix-bigfaces/last.pt --no-reinit   # continue the CPU run
+    python scripts/gpu_train.py ... --init-from checkpoints/real-mix-bigfaces/last.pt --no-reinit  # continue CPU run
     python scripts/gpu_train.py --tiny --minutes 0.5 ...      # the same on the CPU at a toy size (tests)
 
 The recipe is `real-mix-cpu` (procedural scenes with ground truth, half the items; the real pairs

@@ -136,8 +136,8 @@ def fuse_conv_relu(model: nn.Module) -> int:
     becomes an Identity. Returns the number replaced.
 
     After fold_batchnorm a BatchNorm model's ConvNormAct is [conv, Identity, ReLU]: this makes it
-    one oneDNN call (faster, docs/speed.md; every stage bit-identical). GroupNorm models keep their ReLU in GroupNormAct. For
-    inference only (eval mode)."""
+    one oneDNN call (faster, docs/speed.md; every stage bit-identical). GroupNorm models keep their
+    ReLU in GroupNormAct. For inference only (eval mode)."""
     fused = 0
     for module in _sequentials(model, "fuse_conv_relu"):
         for i, conv in enumerate(module):
