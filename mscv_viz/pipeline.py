@@ -46,7 +46,7 @@ from mscv_viz.diagnostics.why_wrong import why_wrong
 from mscv_viz.errors import InputError
 from mscv_viz.methods import VIEWER_METHODS
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
-from mscv_viz.sinks.entities import FEATURE_STAGES
+from mscv_viz.model.stages import FEATURE_STAGES
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,6 @@ is better: correlation). Nothing here flips a sign; `best_index` picks argmin or
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -345,10 +344,3 @@ def census_sgm_volumes(census_cost: np.ndarray, aggregated: np.ndarray) -> list[
         Volume("census9x7_s2", display(census_cost), 2, "cost", "census 9x7 Hamming distance on grey (cost)", (0, 62)),
         Volume("sgm8_s2", display(aggregated), 2, "cost", "8-path SGM of the census cost (cost)", (0, None)),
     ]
-
-
-def find_volume(volumes: Sequence[Volume], name: str) -> Volume:
-    for v in volumes:
-        if v.name == name:
-            return v
-    raise KeyError(f"no volume {name!r} (have {', '.join(v.name for v in volumes)})")

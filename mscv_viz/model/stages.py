@@ -6,6 +6,19 @@ from dataclasses import dataclass, fields
 
 import torch
 
+# The stages the viewer shows as feature images (PCA to RGB). guidance_s2 is not listed: it is
+# traditional_s2 itself (the guidance pyramid starts there).
+FEATURE_STAGES = (
+    "traditional_s2",
+    "features_s2_left",
+    "features_s4_left",
+    "guidance_s4",
+    "guidance_s8",
+    "guidance_s16",
+    "hourglass1_s4",
+    "hourglass2_s2",
+)
+
 
 @dataclass
 class Stages:

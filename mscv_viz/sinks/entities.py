@@ -24,7 +24,7 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `wta/<name>` | DepthImage | winner-take-all disparity of one volume alone, full-res pixels |
 | `epipolar/<name>` | Image (raw RGB) | one row, disparity down x width, with a disparity axis and a |
 |  |  | legend: WTA white, truth green, prediction red |
-| `features/<name>` | EncodedImage (JPEG) | PCA-to-RGB of FEATURE_STAGES |
+| `features/<name>` | EncodedImage (JPEG) | PCA-to-RGB of model.stages.FEATURE_STAGES |
 | `input/left/discontinuity/markers` | Points2D | one dot per mask pixel, a fixed size on screen at any zoom |
 | `input/left/discontinuity/row` | LineStrips2D | the row of the mask's profile |
 | `mask/over_error` | Image (raw RGB) | the KITTI error map under the mask's classes |
@@ -51,18 +51,6 @@ Volume names: census, ad_u, ad_v, corr_s2, corr_s4 (MSCVNet); sad_s2, sgm_s2 (SG
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-# guidance_s2 is not listed: it is traditional_s2 itself (the guidance pyramid starts there).
-FEATURE_STAGES = (
-    "traditional_s2",
-    "features_s2_left",
-    "features_s4_left",
-    "guidance_s4",
-    "guidance_s8",
-    "guidance_s16",
-    "hourglass1_s4",
-    "hourglass2_s2",
-)
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ from mscv_viz.diagnostics.frame import LoggedVolume
 from mscv_viz.diagnostics.pointcloud import disparity_to_points, voxel_downsample
 from mscv_viz.diagnostics.volumes import QuantizedVolume
 from mscv_viz.metrics.interpolation import fill_prediction
+from mscv_viz.model.stages import FEATURE_STAGES
 from mscv_viz.pipeline import Pipeline, ViewerOptions
 from mscv_viz.sinks.entities import ENTITIES as E
-from mscv_viz.sinks.entities import FEATURE_STAGES
 from mscv_viz.sinks.rerun_sink import RerunSink, build_blueprint
 
 VOLUMES = ("census", "ad_u", "ad_v", "corr_s2", "corr_s4")
