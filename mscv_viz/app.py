@@ -465,6 +465,9 @@ def run_compare(args) -> int:
     """`python app.py --compare A,B`: both methods on each selected pair (B's cost curves at A's
     pixels), logged side by side with their comparison to the .rrd and, unless --no-serve, served
     (Viser with a method switch). Over several pairs, the per-pair table is logged and printed."""
+    from mscv_viz.pipeline import new_run
+
+    new_run()
     from dataclasses import replace
 
     from mscv_viz.comparison import ComparisonTable, parse_compare, score_pair

@@ -70,7 +70,12 @@ class ViewerOptions:
     mask_row: int | None = None  # row of the mask's profile (figure 3); None = the row with most mask pixels
 
 
-_WARNED: set[str] = set()
+_WARNED: set[str] = set()  # calibration warnings given in this run (see `new_run`)
+
+
+def new_run() -> None:
+    """Forget which pairs were warned about: each app run warns once a pair."""
+    _WARNED.clear()
 
 
 @dataclass
