@@ -39,20 +39,37 @@ def network_why(model, sample, dataset_name: str, precision: str = "auto", mask_
     gt = usable_ground_truth(sample.disparity)
     if gt is None:
         return PairWhy(sample.name, prediction, network, None, volumes, logits)
+    mask = mask_debug(prediction, gt, mask_eps).mask
+    why = pair_causes(sample, dataset_name, prediction, network, gt, volumes, logits, model.config.max_disp, mask)
+    return PairWhy(sample.name, prediction, network, why, volumes, logits)
+
+
+def pair_causes(
+    sample,
+    dataset_name: str,
+    prediction: np.ndarray,
+    network: np.ndarray,
+    ground_truth: np.ndarray,
+    volumes: list[Volume],
+    logits: Volume | None,
+    max_disp: float,
+    mask: np.ndarray,
+) -> WhyWrong:
+    """`why_wrong` of one pair's final and network disparities, each scored by the dataset's rule
+    (`comparison.pixel_errors`): what the viewer's pipeline and `network_why` share."""
     _, wrong = pixel_errors(dataset_name, prediction, sample)
     _, network_wrong = pixel_errors(dataset_name, network, sample)
-    why = why_wrong(
+    return why_wrong(
         wrong,
-        gt,
+        ground_truth,
         volumes,
         network_wrong=network_wrong,
         logits=logits,
-        max_disp=float(model.config.max_disp),
+        max_disp=float(max_disp),
         ground_truth_noc=sample.disparity_noc,
         ground_truth_right=sample.disparity_right,
-        mask=mask_debug(prediction, gt, mask_eps).mask,
+        mask=mask,
     )
-    return PairWhy(sample.name, prediction, network, why, volumes, logits)
 
 
 def dataset_why(model, dataset_name: str, dataset, precision: str = "auto", progress: bool = True) -> dict:

@@ -42,7 +42,6 @@ from mscv_viz.diagnostics.volumes import (
     volumes_from_stages,
     wta_disparity,
 )
-from mscv_viz.diagnostics.why_wrong import why_wrong
 from mscv_viz.errors import InputError
 from mscv_viz.methods import VIEWER_METHODS
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
@@ -256,20 +255,18 @@ class Pipeline:
         ground truth only; `diagnostics.why_wrong`), the logits' winner and the network's own disparity."""
         if method.network is None or truth.ground_truth is None:
             return {}
-        from mscv_viz.comparison import pixel_errors
+        from mscv_viz.attribution import pair_causes
 
-        _, wrong = pixel_errors(family, method.prediction, sample)
-        _, network_wrong = pixel_errors(family, method.network, sample)
-        why = why_wrong(
-            wrong,
+        why = pair_causes(
+            sample,
+            family,
+            method.prediction,
+            method.network,
             truth.ground_truth,
             method.volumes,
-            network_wrong=network_wrong,
-            logits=method.logits,
-            max_disp=float(self.model.config.max_disp),
-            ground_truth_noc=sample.disparity_noc,
-            ground_truth_right=sample.disparity_right,
-            mask=truth.mask,
+            method.logits,
+            self.model.config.max_disp,
+            truth.mask,
         )
         logits_wta = wta_disparity(method.logits, sample.shape) if method.logits is not None else None
         return {"why": why, "why_logits_wta": logits_wta, "network_disparity": method.network}

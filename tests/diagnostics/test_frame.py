@@ -29,9 +29,9 @@ def test_loss_weight_is_one_minus_lambda_on_the_mask_and_nan_without_truth():
     assert loss_weight_map(gt, mask, 0.5).dtype == np.float32
 
 
-def test_weights_are_named_without_this_machines_paths():
+def test_weights_are_named_without_this_machines_paths(tmp_path):
     from mscv_viz.diagnostics.frame import weights_label
 
-    assert weights_label("/home/me/mscv_viz/weights/mscvnet.pt") == "weights/mscvnet.pt"
+    assert weights_label(str(tmp_path / "weights" / "mscvnet.pt")) == "weights/mscvnet.pt"
     assert weights_label("runs/site/last.pt") == "site/last.pt"
     assert weights_label("mscvnet-real") == "mscvnet-real" and weights_label("C:\\w\\x.pt") == "w/x.pt"
