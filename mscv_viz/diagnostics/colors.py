@@ -154,21 +154,23 @@ def _text(img: np.ndarray, text: str, x: int, y: int, scale: float = 0.4) -> Non
 def color_bar(
     width: int, vmin: float, vmax: float, colormap: str = "turbo", label: str = "disparity (px)", height: int = 44
 ) -> np.ndarray:
-    """(height, width, 3) uint8 key of a colour map: the ramp over [vmin, vmax] with about six
-    labelled ticks and `label` on the left, on a dark background."""
+    """(height, width, 3) uint8 key of a colour map: the ramp from the map's first colour (vmin,
+    left) to its last (vmax, right) with about six labelled ticks and `label` on the left, on a
+    dark background. vmin > vmax is a reversed axis (a flipped cost: high values dark)."""
     img = np.full((height, width, 3), 24, np.uint8)
     text_w = 8 * len(label) + 12
     x0, x1 = min(text_w, width // 3), width - 24
-    ramp = np.linspace(vmin, vmax, max(x1 - x0, 2))[None, :].repeat(14, 0)
-    img[6:20, x0 : x0 + ramp.shape[1]] = scalar_to_rgb(ramp, vmin, vmax, colormap)
+    n = max(x1 - x0, 2)
+    img[6:20, x0 : x0 + n] = scalar_to_rgb(np.linspace(0.0, 1.0, n)[None, :].repeat(14, 0), 0.0, 1.0, colormap)
     _text(img, label, 4, 18)
-    span = vmax - vmin
+    lo, hi = min(vmin, vmax), max(vmin, vmax)
+    span = hi - lo
     step = nice_step(span / 6) if span > 0 else 1.0
-    t = math.ceil(vmin / step) * step
-    while t <= vmax + 1e-9:
-        x = x0 + int(round((t - vmin) / span * (ramp.shape[1] - 1))) if span > 0 else x0
+    t = math.ceil(lo / step) * step
+    while t <= hi + 1e-9:
+        x = x0 + int(round((t - vmin) / (vmax - vmin) * (n - 1))) if span > 0 else x0
         img[20:25, x] = 230
-        _text(img, f"{t:g}", max(0, x - 8), 38)
+        _text(img, f"{t:g}", min(max(0, x - 8), width - 8 * len(f"{t:g}")), 38)
         t += step
     return img
 

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import torch
 
+from mscv_viz.diagnostics.colors import scalar_to_rgb
 from mscv_viz.ops.discontinuity import discontinuity_mask
 
 LOSS_MAX_DISP = 192.0  # the paper's loss uses pixels with 0 < d_gt < 192
@@ -158,12 +159,47 @@ def densest_row(mask: np.ndarray) -> int:
     return int(np.argmax(counts)) if counts.any() else mask.shape[0] // 2
 
 
+def marker_radius(width: int, shown_px: int = 640) -> int:
+    """Dilation that keeps one marked pixel at least ~2 screen pixels wide when an image `width`
+    pixels wide is shown `shown_px` wide (the Viser panel; a Rerun view at its usual size)."""
+    return max(1, math.ceil(width / shown_px))
+
+
 def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
     """(H, W) bool mask grown by `radius` pixels (a square), so one pixel survives down-scaling."""
     if radius <= 0:
         return mask
     k = 2 * radius + 1
     return cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+
+
+NO_LOSS_RGB = (48, 48, 64)  # pixels the loss skips (no ground truth): slate, not inferno's black
+
+
+def loss_range(loss: np.ndarray) -> tuple[float, float]:
+    """Colour range of a per-pixel loss: tau^(1/8) = 1 up to the 99th percentile of the labelled
+    pixels (a fixed 1..1.93 leaves a good prediction nearly black)."""
+    finite = loss[np.isfinite(loss)]
+    lo = float(finite.min()) if finite.size else 1.0
+    hi = float(np.percentile(finite, 99)) if finite.size else lo + 1.0
+    return min(lo, 1.0), max(hi, min(lo, 1.0) + 0.05)
+
+
+def loss_image(loss: np.ndarray, radius: int = 0) -> tuple[np.ndarray, tuple[float, float]]:
+    """(H, W, 3) uint8 inferno image of a per-pixel loss over `loss_range`, and that range.
+    Sparse ground truth (KITTI) stays readable: each labelled pixel's value is spread over its
+    unlabelled neighbours up to `radius` pixels away (largest value wins, as the mask is dilated);
+    the rest, where the loss skips the pixel, is NO_LOSS_RGB."""
+    lo, hi = loss_range(loss)
+    finite = np.isfinite(loss)
+    shown = np.where(finite, loss, -1.0).astype(np.float32)
+    if radius > 0:
+        k = 2 * radius + 1
+        spread = cv2.dilate(shown, np.ones((k, k), np.uint8))
+        shown = np.where(finite, shown, spread)
+    rgb = scalar_to_rgb(np.where(shown >= 0, shown, np.nan), lo, hi, "inferno")
+    rgb[shown < 0] = NO_LOSS_RGB
+    return rgb, (lo, hi)
 
 
 def mask_classes(prediction: np.ndarray, ground_truth: np.ndarray, mask: np.ndarray) -> np.ndarray:

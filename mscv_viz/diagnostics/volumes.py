@@ -165,12 +165,16 @@ def _integer_range(data: np.ndarray) -> tuple[float, float] | None:
     return (lo, hi) if lo <= hi else None
 
 
-def quantize_volume(data: np.ndarray, lo: float | None = None, hi: float | None = None) -> QuantizedVolume:
+def quantize_volume(
+    data: np.ndarray, lo: float | None = None, hi: float | None = None, flip: bool = False
+) -> QuantizedVolume:
     """Compact uint8 copy of a (D, h, w) volume (4x smaller than float32).
 
     Integer-valued volumes inside 0..255 (census Hamming distances) are stored exactly. Others
     are mapped linearly from [lo, hi] (default: the 0.5 / 99.5 percentiles) to 0..255 and
     clipped, a step of (hi - lo) / 255. NaN becomes 0. Slab by slab (a few MB each, in cache).
+    `flip` stores q the other way up (high q = low value: offset the top, scale negative), so a
+    cost volume's good matches are bright in a viewer's colour map, as a similarity volume's are.
     """
     data = np.asarray(data, dtype=np.float32)
     q = np.empty(data.shape, np.uint8)
@@ -179,7 +183,12 @@ def quantize_volume(data: np.ndarray, lo: float | None = None, hi: float | None 
         for sl in _slabs(data):
             q[sl] = np.nan_to_num(data[sl], nan=0.0)
         vr = (exact[0] if lo is None else lo, exact[1] if hi is None else hi)
-        return QuantizedVolume(q, 0.0, 1.0, (vr[0], vr[1] if vr[1] > vr[0] else vr[0] + 1.0))
+        vr = (vr[0], vr[1] if vr[1] > vr[0] else vr[0] + 1.0)
+        if not flip:
+            return QuantizedVolume(q, 0.0, 1.0, vr)
+        top = max(vr[1], exact[1])  # q = top - value stays in 0..255
+        np.subtract(np.uint8(top), q, out=q)
+        return QuantizedVolume(q, float(top), -1.0, (top - vr[1], top - vr[0]))
     rlo, rhi = robust_range(data)
     lo = rlo if lo is None else lo
     hi = rhi if hi is None else hi
@@ -192,12 +201,16 @@ def quantize_volume(data: np.ndarray, lo: float | None = None, hi: float | None 
         np.rint(t, out=t)
         np.clip(t, 0, 255, out=t)
         q[sl] = np.nan_to_num(t, copy=False, nan=0.0)
-    return QuantizedVolume(q, lo, scale, (0.0, 255.0))
+    if not flip:
+        return QuantizedVolume(q, lo, scale, (0.0, 255.0))
+    np.subtract(np.uint8(255), q, out=q)
+    return QuantizedVolume(q, hi, -scale, (0.0, 255.0))
 
 
 def quantize(volume: Volume) -> QuantizedVolume:
-    """`quantize_volume` with the volume's known bounds (census: exactly 0..24)."""
-    return quantize_volume(volume.data, *volume.known_range)
+    """`quantize_volume` with the volume's known bounds (census: exactly 0..24), good matches high
+    (costs flipped): every volume reads bright = good match in the viewers."""
+    return quantize_volume(volume.data, *volume.known_range, flip=volume.polarity == "cost")
 
 
 def epipolar_slice(volume: Volume, row: int) -> np.ndarray:

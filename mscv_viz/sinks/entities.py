@@ -34,16 +34,21 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `mask/loss_weight` | Image (raw RGB) (+ `/markers` Points2D) | 1 - lambda * mask over pixels with ground truth |
 | `mask/statistics` | TextDocument (markdown) | pixels, share, errors, mean error and loss per class |
 | `mask/profile/<series>` | BarChart (abscissa x) | figure 3 for one row: y, y_max, difference (continuous |
-|  |  | / hidden), marked (drawn below the axis) |
+|  |  | / hidden), marked (drawn below the axis), eps (the threshold, a band) |
 | `errors/kitti` | Image (raw RGB) | KITTI devkit error map |
 | `input/left/why` | SegmentationImage + AnnotationContext | each wrong pixel's cause (diagnostics.why_wrong), 0 clear |
 | `why/summary` | TextDocument (markdown) | the share of wrong pixels per cause and on the mask, the rules |
+| `<image>/key` | Transform3D + Image (raw RGB) | the colour key of a colour-mapped image, drawn under |
+|  |  | it at its width: disparities, WTA maps, error maps, loss, loss weight |
+| `keys/volumes/<name>` | Image (raw RGB) | colour key of a volume's slices (viridis, real values; bright = good) |
 | `metrics` | AnyValues | epe, d1_all, bad_1/2/3, the dataset's own metrics, mask_pixels |
 | `metrics/table` | TextDocument (markdown) | the same, with each volume's WTA scores |
 | `curves/pixel_<i>/about` | TextDocument (markdown) | where, why (largest error, on the mask, correct, no |
 |  |  | ground truth here), true and predicted disparity |
 | `curves/pixel_<i>/<name>` | BarChart (abscissa: full-res disparity px) | one volume's values at pixel i |
 | `curves/pixel_<i>/<name>/<marker>` | BarChart (one bar) | true_disparity, predicted_disparity, best_match |
+|  |  | (heights 1, 0.85, 0.7 of the curve's, so coinciding ones stay visible); `axis_end`: |
+|  |  | an empty bar past the end that keeps the last tick label inside the plot |
 
 Volume names: census, ad_u, ad_v, corr_s2, corr_s4 (MSCVNet); sad_s2, sgm_s2 (SGBM); census9x7_s2, sgm8_s2 (census-sgm).
 """
@@ -98,6 +103,15 @@ class EntityPaths:
     @staticmethod
     def epipolar(name: str) -> str:
         return f"epipolar/{name}"
+
+    @staticmethod
+    def key(image: str) -> str:
+        """The colour key drawn under the colour-mapped image at entity `image`."""
+        return f"{image}/key"
+
+    @staticmethod
+    def key_volume(name: str) -> str:
+        return f"keys/volumes/{name}"
 
     @staticmethod
     def feature(name: str) -> str:

@@ -26,8 +26,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from mscv_viz.diagnostics.colors import scalar_to_rgb, tint
-from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug
+from mscv_viz.diagnostics.colors import color_bar, error_legend, scalar_to_rgb, tint
+from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, loss_image, marker_radius
 from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
 from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, why_markdown
 from mscv_viz.errors import InputError, MscvError
@@ -55,19 +55,24 @@ MASK_LEGEND = f"""#### How to read this tab
 - **mask over the error map**: KITTI devkit error colours (blue small .. red large); marked pixels
   white where the prediction is within {ERROR_PX:g} px, magenta where it is off by more.
 - **per-pixel loss**: max(tau, abs(d_gt - d) (1 - lambda M))^(1/8), inferno from 1 (black) to
-  1.93 (yellow); black too where the loss skips a pixel (no truth, or d_gt >= 192).
+  the labelled pixels' 99th percentile (yellow; the key under it); sparse ground truth spread over
+  its unlabelled neighbours; slate where the loss skips a pixel (no truth, or d_gt >= 192).
 - **loss weight**: 1 - lambda M, viridis from 1 - lambda (purple; dots on the mask) to 1 (yellow).
 - **profile** (paper, figure 3): Y = x - D is where the pixel lands in the right image; its
   running maximum Ymax (grey, drawn only where above Y) is the nearest surface seen so far.
-  M = Ymax - Y: a pixel is hidden (orange) where M > eps; the marked pixels (magenta, below the
+  M = Ymax - Y: a pixel is hidden (orange) where M > eps (the dark grey band is eps, so a
+  bar that leaves it is hidden); the marked pixels (magenta, below the
   axis) are the edges of each hidden run: Ym and y1 always, yn and Yk where Y jumps up again
   by more than eps (a thin object such as a pole).
 """
+KEY_WIDTH_PX = 440  # colour keys are drawn this wide, then scaled to their image's width
+KEY_SHARE = 0.1  # of the cost-volume page's height: the volume's key
 MARKER_RADIUS = rr.Radius.ui_points(1.5)  # a marked pixel stays visible however far the view is zoomed out
 PROFILE_COLORS = {
     "y": (90, 160, 255),
     "y_max": (200, 200, 200),
     "difference_continuous": (120, 120, 120),
+    "eps": (70, 70, 70),
     "difference_hidden": (255, 160, 40),
     "marked": MASK_RGB,
 }
@@ -97,6 +102,20 @@ def _slider_index(frame: FrameDiagnostics, stride: int) -> int:
     return int(round(d / stride)) if np.isfinite(d) else 0
 
 
+def keyed(view: rrb.View, key: str) -> rrb.Vertical:
+    """`view` with the colour key logged at entity `key` in a strip under it (a tensor view cannot
+    hold an image; 2-D images carry their key as a child entity, `log_key`)."""
+    return rrb.Vertical(view, rrb.Spatial2DView(origin=key, name="colour key", titlebar=False), row_shares=[1 - KEY_SHARE, KEY_SHARE])
+
+
+def log_key(rec: rr.RecordingStream, image: str, shape: tuple[int, int], key: np.ndarray) -> None:
+    """Draw colour key `key` under the (H, W) image at entity `image`, scaled to its width, so it
+    zooms and pans with the image in any view that shows the image."""
+    H, W = shape
+    rec.log(E.key(image), rr.Transform3D(translation=[0.0, H + max(2.0, 0.02 * H), 0.0], scale=W / key.shape[1]))
+    rec.log(E.key(image), rr.Image(key))
+
+
 def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Blueprint:
     """Tabs: Overview, Cost volumes, Features, Mask and errors, 3D (built from the first frame)."""
     image = rrb.Spatial2DView
@@ -114,19 +133,24 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
     )
     volume_pages = []
     for v in frame.volumes:
-        better = "low" if v.polarity == "cost" else "high"
+        stored = "costs stored flipped, " if v.polarity == "cost" else ""
         volume_pages.append(
             rrb.Vertical(
-                rrb.TensorView(
-                    origin=E.volume(v.name),
-                    name=f"{v.label}: slider index k is disparity {v.stride} k px; {better} = good match",
-                    slice_selection=rrb.TensorSliceSelection(
-                        width=2,
-                        height=1,
-                        indices=[rr.TensorDimensionIndexSelection(dimension=0, index=_slider_index(frame, v.stride))],
-                        slider=[0],
+                keyed(
+                    rrb.TensorView(
+                        origin=E.volume(v.name),
+                        name=f"{v.label}: slider index k is disparity {v.stride} k px; {stored}bright = good match",
+                        slice_selection=rrb.TensorSliceSelection(
+                            width=2,
+                            height=1,
+                            indices=[
+                                rr.TensorDimensionIndexSelection(dimension=0, index=_slider_index(frame, v.stride))
+                            ],
+                            slider=[0],
+                        ),
+                        scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"),
                     ),
-                    scalar_mapping=rrb.TensorScalarMapping(colormap="viridis"),
+                    E.key_volume(v.name),
                 ),
                 rrb.Horizontal(
                     image(origin=E.epipolar(v.name), name="epipolar slice at the first curve pixel's row"),
@@ -152,7 +176,7 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
             *(
                 rrb.BarChartView(
                     origin=f"{E.curves(i)}/{c.name}",
-                    name=f"{c.name} ({'lower' if c.polarity == 'cost' else 'higher'} is better)",
+                    name=f"{c.name} ({'lower' if c.polarity == 'cost' else 'higher'} is better); x: disparity (px)",
                     plot_legend=rrb.PlotLegend(visible=False),
                 )
                 for c in curves.curves
@@ -182,12 +206,16 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
             rrb.BarChartView(
                 origin=E.profile,
                 contents=[f"+ {E.profile}/y", f"+ {E.profile}/y_max"],
-                name="profile row: Y = x - D, Ymax",
+                name="profile row over x (px): Y = x - D blue; Ymax grey where above Y (hidden)",
+                plot_legend=rrb.PlotLegend(visible=False),
             ),
             rrb.BarChartView(
                 origin=E.profile,
-                contents=[f"+ {E.profile}/{n}" for n in ("difference_continuous", "difference_hidden", "marked")],
-                name="profile row: M = Ymax - Y, marked",
+                contents=[
+                    f"+ {E.profile}/{n}" for n in ("eps", "difference_continuous", "difference_hidden", "marked")
+                ],
+                name="M = Ymax - Y: orange > eps (grey band), hidden; magenta below 0: marked",
+                plot_legend=rrb.PlotLegend(visible=False),
             ),
             rrb.TextDocumentView(origin=E.mask_statistics, name="statistics and how to read this tab"),
             row_shares=[1, 1, 1.2],
@@ -296,10 +324,10 @@ def _points(cloud: PointCloud, voxel_m: float, rgb: np.ndarray | None = None) ->
     return rr.Points3D(c.xyz, colors=c.rgb, radii=rr.Radius.ui_points(1.5))
 
 
-CURVE_MARKERS = (
-    ("true_disparity", (40, 230, 40)),
-    ("predicted_disparity", (255, 50, 50)),
-    ("best_match", (255, 255, 255)),
+CURVE_MARKERS = (  # (name, colour, height as a share of the curve's): shorter ones stay visible where they coincide
+    ("true_disparity", (40, 230, 40), 1.0),
+    ("predicted_disparity", (255, 50, 50), 0.85),
+    ("best_match", (255, 255, 255), 0.7),
 )
 
 
@@ -330,12 +358,16 @@ def log_curves(rec: rr.RecordingStream, path: str, pixel: PixelCurves) -> None:
         hi, lo = float(np.nanmax(c.values)), float(np.nanmin(c.values))
         height = hi if hi > 0 else lo
         step = float(c.disparity_px[1] - c.disparity_px[0]) if len(c.disparity_px) > 1 else 1.0
+        # An empty bar past the end widens the plot's x range, so its last tick label is not cut off.
+        end = float(c.disparity_px[-1]) * 1.08 + 2 * step if len(c.disparity_px) else 1.0
+        rec.log(f"{base}/axis_end", rr.BarChart([0.0], abscissa=[end]))
         where = {"true_disparity": pixel.true_disparity, "predicted_disparity": pixel.predicted_disparity}
         where["best_match"] = c.best_disparity_px
-        for key, colour in CURVE_MARKERS:
+        for key, colour, share in CURVE_MARKERS:
             d = where[key]
             if np.isfinite(d):
-                rec.log(f"{base}/{key}", rr.BarChart([height], abscissa=[d], widths=[0.6 * step], color=colour))
+                bar = rr.BarChart([share * height], abscissa=[d], widths=[0.6 * step], color=colour)
+                rec.log(f"{base}/{key}", bar)
             else:
                 rec.log(f"{base}/{key}", rr.Clear(recursive=False))
 
@@ -369,11 +401,14 @@ def log_mask_debug(rec: rr.RecordingStream, debug: MaskDebug, error_map: np.ndar
     )
     if error_map is not None:
         rec.log(E.mask_over_error, rr.Image(error_map))
+        log_key(rec, E.mask_over_error, error_map.shape[:2], error_legend(KEY_WIDTH_PX))
     rec.log(E.mask_classes, rr.SegmentationImage(debug.classes, opacity=1.0))
     palette = np.array([c for _, _, c in ERROR_CLASSES], np.uint8)[:, :3]
     rec.log(E.mask_class_markers, _markers(debug.classes > 0, palette[debug.classes[debug.classes > 0]]))
     rec.log(E.loss_weight_markers, _markers(debug.mask, [scalar_to_rgb(np.zeros((1, 1)), 0, 1, "viridis")[0, 0]]))
-    rec.log(E.loss, rr.Image(scalar_to_rgb(debug.loss, 1.0, 192.0**0.125, "inferno")))
+    loss_rgb, loss_span = loss_image(debug.loss, marker_radius(debug.loss.shape[1]))
+    rec.log(E.loss, rr.Image(loss_rgb))
+    log_key(rec, E.loss, debug.loss.shape, color_bar(KEY_WIDTH_PX, *loss_span, "inferno", "loss"))
     rec.log(
         E.mask_statistics,
         rr.TextDocument(
@@ -387,7 +422,8 @@ def log_mask_debug(rec: rr.RecordingStream, debug: MaskDebug, error_map: np.ndar
     marked_height = -max(2.0 * p.eps, 0.1 * float(diff.max(initial=0.0)))
     series = {
         "y": (y, None),
-        "y_max": (np.where(p.hidden, np.nan_to_num(p.y_max), 0.0), np.full(W, 0.4, np.float32)),
+        "y_max": (np.where(p.hidden, np.nan_to_num(p.y_max), 0.0), None),  # full width: Y's bar blends over it
+        "eps": (np.full(W, p.eps, np.float32), None),
         "difference_continuous": (np.where(p.hidden, 0.0, diff), None),
         "difference_hidden": (np.where(p.hidden, diff, 0.0), None),
         "marked": (np.where(p.marked, marked_height, 0.0), None),
@@ -477,8 +513,11 @@ class RerunSink:
         rec.log(E.cloud_prediction, _points(frame.cloud, voxel))
         rec.log(E.scene_legend, rr.TextDocument(scene_legend(frame, voxel), media_type=md))
         rec.log(E.prediction, _depth_image(frame.prediction, frame))
+        disparity_key = color_bar(KEY_WIDTH_PX, *frame.disparity_range, "turbo", "disparity (px)")
+        log_key(rec, E.prediction, frame.shape, disparity_key)
         if frame.ground_truth is not None:
             rec.log(E.ground_truth, _depth_image(frame.ground_truth, frame))
+            log_key(rec, E.ground_truth, frame.shape, disparity_key)
             g = frame.cloud_ground_truth
             rec.log(E.cloud_ground_truth, _points(g, voxel, tint(g.rgb)))
         else:
@@ -494,6 +533,10 @@ class RerunSink:
                 rr.Tensor(q.data, dim_names=volume_dim_names(v.stride), value_range=list(q.value_range)),
             )
             lo, hi = q.real_range
+            what = "cost, flipped" if v.polarity == "cost" else "similarity"
+            rec.log(
+                E.key_volume(v.name), rr.Image(color_bar(KEY_WIDTH_PX, lo, hi, "viridis", f"{what}: bright = good"))
+            )
             rec.log(
                 E.volume(v.name),
                 rr.AnyValues(
@@ -507,6 +550,7 @@ class RerunSink:
             )
         for name, d in frame.wta.items():
             rec.log(E.wta(name), _depth_image(d, frame))
+            log_key(rec, E.wta(name), d.shape, disparity_key)
         for name, rgb in frame.epipolar.items():
             rec.log(E.epipolar(name), rr.Image(rgb))  # raw: the .rrd compresses flat maps (+0.1 MB a pair vs PNG)
         for name, rgb in frame.features.items():
@@ -515,13 +559,17 @@ class RerunSink:
         if frame.mask is not None:
             rec.log(E.mask, rr.SegmentationImage(frame.mask.astype(np.uint8), opacity=0.7))
             rec.log(E.loss_weight, rr.Image(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")))
+            weight_key = color_bar(KEY_WIDTH_PX, 1 - frame.loss_lambda, 1.0, "viridis", "1 - lambda M")
+            log_key(rec, E.loss_weight, frame.shape, weight_key)
         if frame.mask_debug is not None:
             log_mask_debug(rec, frame.mask_debug, frame.error_map)
         if frame.error_map is not None:
             rec.log(E.error_map, rr.Image(frame.error_map))
+            log_key(rec, E.error_map, frame.shape, error_legend(KEY_WIDTH_PX))
         if frame.inconsistent is not None:
             rec.log(E.inconsistent, rr.SegmentationImage(frame.inconsistent.astype(np.uint8), opacity=0.6))
             rec.log(E.right_view, _depth_image(frame.right_view, frame))
+            log_key(rec, E.right_view, frame.shape, disparity_key)
         else:
             for path in (E.inconsistent, E.right_view):
                 rec.log(path, rr.Clear(recursive=False))

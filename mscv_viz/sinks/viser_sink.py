@@ -28,8 +28,18 @@ from mscv_viz.diagnostics.colors import (
     nice_step,
     scalar_to_rgb,
     tint,
+    with_color_bar,
 )
-from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, dilate, mask_debug, row_profile
+from mscv_viz.diagnostics.mask import (
+    ERROR_PX,
+    MaskDebug,
+    dilate,
+    loss_image,
+    loss_range,
+    marker_radius,
+    mask_debug,
+    row_profile,
+)
 from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, pixel_story
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
@@ -49,17 +59,12 @@ MASK_RGB = (255, 0, 255)
 MASK_VIEWS = ("mask on the left image", "mask only", "mask over the error map", "per-pixel loss", "loss weight")
 
 
-def _marker_radius(width: int) -> int:
-    """Dilation that keeps one marked pixel at least ~2 panel pixels wide after `_shrink`."""
-    return max(1, math.ceil(width / PANEL_WIDTH_PX))
-
-
 def mask_image(frame: FrameDiagnostics, debug: MaskDebug, view: str) -> np.ndarray:
     """(H, W, 3) uint8 image of one of MASK_VIEWS, the mask dilated so one pixel stays visible."""
     H, W = frame.shape
-    r = _marker_radius(W)
+    r = marker_radius(W)
     if view == "per-pixel loss":
-        return scalar_to_rgb(debug.loss, 1.0, 192.0**0.125, "inferno")
+        return loss_image(debug.loss, r)[0]
     if view == "loss weight":
         weight = np.where(np.isfinite(frame.ground_truth), 1.0 - debug.loss_lambda * debug.mask, np.nan)
         rgb = scalar_to_rgb(weight, 1.0 - debug.loss_lambda, 1.0, "viridis")
@@ -77,13 +82,25 @@ def mask_image(frame: FrameDiagnostics, debug: MaskDebug, view: str) -> np.ndarr
     return rgb
 
 
+def mask_key(debug: MaskDebug, view: str, width: int) -> np.ndarray | None:
+    """The colour key drawn under a mask view (None: the view has no colour scale)."""
+    if view == "per-pixel loss":
+        return color_bar(width, *loss_range(debug.loss), "inferno", "loss")
+    if view == "loss weight":
+        return color_bar(width, 1.0 - debug.loss_lambda, 1.0, "viridis", "1 - lambda M")
+    if view == "mask over the error map":
+        return error_legend(width)
+    return None
+
+
 MASK_CAPTIONS = {
     "mask on the left image": "marked pixels magenta (dilated to stay visible); the profile row dotted yellow",
     "mask only": "marked pixels magenta on black; the profile row dotted yellow",
     "mask over the error map": f"KITTI error colours; marked and correct white, marked and an error > {ERROR_PX:g} px "
     "magenta",
-    "per-pixel loss": "max(tau, |d_gt - d| (1 - lambda M))^(1/8): inferno, black 1 .. yellow 1.93; black also where "
-    "the loss skips the pixel (no ground truth)",
+    "per-pixel loss": "max(tau, |d_gt - d| (1 - lambda M))^(1/8): inferno, black 1 .. yellow at the labelled pixels' "
+    "99th percentile (the key below); each labelled pixel spread over its unlabelled neighbours; slate where the "
+    "loss skips the pixel (no ground truth)",
     "loss weight": "1 - lambda M: viridis, purple 1 - lambda (the mask, dilated) .. yellow 1",
 }
 
@@ -100,7 +117,7 @@ def stage_images(frame: FrameDiagnostics) -> dict[str, np.ndarray]:
         out[E.ground_truth] = colorize_disparity(frame.ground_truth, lo, hi)
     if frame.mask is not None:  # dilated so that one-pixel edges survive the panel's down-scaling
         overlay = frame.left.copy()
-        overlay[dilate(frame.mask, _marker_radius(frame.shape[1]))] = MASK_RGB
+        overlay[dilate(frame.mask, marker_radius(frame.shape[1]))] = MASK_RGB
         out[E.mask] = overlay
     if frame.right_view is not None:
         out[E.right_view] = colorize_disparity(frame.right_view, lo, hi)
@@ -693,7 +710,9 @@ class ViserSink:
         elif state.mask_row is not None and state.mask_row != debug.profile.row:
             debug = replace(debug, profile=row_profile(f.ground_truth, state.mask_row, debug.eps, debug.mask))
         self.mask_debug = debug
-        self.gui_mask_image.image = _shrink(mask_image(f, debug, state.mask_view))
+        image = _shrink(mask_image(f, debug, state.mask_view))
+        key = mask_key(debug, state.mask_view, image.shape[1])
+        self.gui_mask_image.image = image if key is None else with_color_bar(image, key)
         self.gui_mask_image.label = state.mask_view
         self.gui_mask_caption.content = MASK_CAPTIONS[state.mask_view]
         p = debug.profile
@@ -731,7 +750,7 @@ class ViserSink:
             lo, hi = volume.quantized.real_range
             caption = (
                 f"{stage_title(state.stage)} at d = {k * s} px (index {k} of {D}); {volume.label}; "
-                f"viridis over {lo:.3g}..{hi:.3g}"
+                f"viridis, dark {lo:.3g} .. bright {hi:.3g}: bright = good match"
             )
         self.gui_image.image = image
         self.gui_image.label = stage_title(state.stage)

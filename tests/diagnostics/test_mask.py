@@ -7,10 +7,13 @@ import pytest
 import torch
 
 from mscv_viz.diagnostics.mask import (
+    NO_LOSS_RGB,
     class_statistics,
     compute_mask,
     densest_row,
     dilate,
+    loss_image,
+    loss_range,
     mask_classes,
     mask_debug,
     pixel_loss,
@@ -89,3 +92,17 @@ def test_densest_row_dilation_and_the_whole_debugger():
     assert debug.profile.row == 0 and debug.mask[0].any() and not debug.mask[2].any()
     assert "| discontinuity |" in debug.markdown() and "eps = 1 px" in debug.markdown()
     assert mask_debug(gt, gt, eps=5.0).mask.sum() < debug.mask.sum()  # a larger eps marks less
+
+
+def test_loss_image_ranges_on_the_labelled_pixels_and_spreads_sparse_truth():
+    loss = np.full((9, 9), np.nan, np.float32)
+    loss[4, 4] = 1.2  # one labelled pixel, as on KITTI's sparse ground truth
+    loss[0, 0] = 1.0
+    lo, hi = loss_range(loss)
+    assert lo == 1.0 and 1.19 < hi <= 1.2  # not the fixed 1 .. 1.93: the largest value is bright
+    rgb, span = loss_image(loss, radius=1)
+    assert span == (lo, hi)
+    assert (rgb[3:6, 3:6] == rgb[4, 4]).all() and tuple(rgb[4, 4]) != NO_LOSS_RGB  # spread to its neighbours
+    assert tuple(rgb[8, 8]) == NO_LOSS_RGB and tuple(rgb[2, 6]) == NO_LOSS_RGB  # no truth near
+    assert tuple(loss_image(loss)[0][3, 3]) == NO_LOSS_RGB  # radius 0: only the labelled pixels
+    assert loss_range(np.full((2, 2), np.nan)) == (1.0, 2.0)  # no labelled pixel at all

@@ -47,11 +47,24 @@ def test_known_shift_recovered_by_census_wta():
     assert np.mean(wta[2:-2, 2 * shift + 2 : -2] == 2 * shift) > 0.98  # 2 x the half-resolution shift
 
 
-def test_quantize_census_is_exact():
+def test_quantize_census_is_exact_and_stored_good_high():
     data = np.random.default_rng(0).integers(0, 25, (4, 3, 5)).astype(np.float32)
     q = quantize(Volume("census", data, 2, "cost", "census", (0.0, 24.0)))
-    assert q.data.dtype == np.uint8 and q.value_range == (0.0, 24.0) and q.real_range == (0.0, 24.0)
+    # A cost: stored flipped, so the best match (distance 0) is the brightest code 24.
+    assert q.data.dtype == np.uint8 and q.value_range == (0.0, 24.0) and q.real_range == (24.0, 0.0)
+    np.testing.assert_array_equal(q.data, 24 - data)
     np.testing.assert_array_equal(q.dequantize(), data)
+    similarity = quantize(Volume("corr", data, 2, "similarity", "corr", (0.0, 24.0)))
+    np.testing.assert_array_equal(similarity.data, data)  # already good = high
+    assert similarity.real_range == (0.0, 24.0)
+
+
+def test_quantize_flip_keeps_values_and_puts_low_values_high():
+    data = np.linspace(-1.0, 1.0, 2 * 3 * 100, dtype=np.float32).reshape(2, 3, 100)
+    plain, flipped = quantize_volume(data, -1.0, 1.0), quantize_volume(data, -1.0, 1.0, flip=True)
+    np.testing.assert_array_equal(flipped.data, 255 - plain.data)
+    np.testing.assert_allclose(flipped.dequantize(), plain.dequantize(), atol=1e-6)
+    assert flipped.real_range == pytest.approx((1.0, -1.0))  # dark = high cost .. bright = low
 
 
 def test_quantize_floats_within_half_a_step_and_clipped():

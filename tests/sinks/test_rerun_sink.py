@@ -84,6 +84,12 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
         *((f"{E.profile}/{n}", "BarChart:values", "BarChart") for n in ("y", "y_max", "marked")),
         (f"{E.profile}/difference_hidden", "BarChart:abscissa", "BarChart"),
         (E.error_map, "Image:buffer", "Image"),
+        *(
+            (E.key(image), component, archetype)
+            for image in (E.prediction, E.ground_truth, E.right_view, E.error_map, E.mask_over_error, E.loss)
+            for component, archetype in (("Image:buffer", "Image"), ("Transform3D:scale", "Transform3D"))
+        ),
+        (E.key(E.loss_weight), "Image:buffer", "Image"),
         (E.metrics, "epe", None),
         (E.metrics, "d1_all", None),
         (E.metrics, "bad_3", None),
@@ -95,6 +101,8 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
             (E.volume(name), "Tensor:value_range", "Tensor"),
             (E.wta(name), "DepthImage:buffer", "DepthImage"),
             (E.epipolar(name), "Image:buffer", "Image"),
+            (E.key(E.wta(name)), "Image:buffer", "Image"),
+            (E.key_volume(name), "Image:buffer", "Image"),
         ]
     rows += [(E.feature(name), "EncodedImage:blob", "EncodedImage") for name in FEATURE_STAGES]
     for i in range(len(frame.curves)):
@@ -125,6 +133,17 @@ def test_every_stage_has_its_entity_and_archetype(frame, tmp_path):
             component,
         )
     assert not missing
+
+
+def test_colour_keys_sit_under_their_images_at_their_width(frame, tmp_path):
+    columns = data_columns(log_to(tmp_path / "pair.rrd", frame))
+    H, W = frame.shape
+    key = "/" + E.key(E.prediction)
+    key_shape = columns[(key, "Image:format")][0].as_py()[0]
+    translation = columns[(key, "Transform3D:translation")][0].as_py()[0]
+    scale = columns[(key, "Transform3D:scale")][0].as_py()[0]
+    assert translation[0] == 0 and H < translation[1] < 1.1 * H + 3  # just below the image
+    assert key_shape["width"] * scale[0] == pytest.approx(W)  # as wide as the image
 
 
 def test_values_come_back(frame, tmp_path):
