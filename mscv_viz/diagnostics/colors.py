@@ -196,7 +196,10 @@ def error_legend(width: int, height: int = 44) -> np.ndarray:
 
 
 def with_color_bar(image: np.ndarray, bar: np.ndarray) -> np.ndarray:
-    """`image` with `bar` (same width, or resized to it) stacked below."""
+    """`image` with `bar` stacked below, scaled to the image's width with its aspect kept, so its
+    text stays as legible as the image when both are shown smaller."""
     if bar.shape[1] != image.shape[1]:
-        bar = cv2.resize(bar, (image.shape[1], bar.shape[0]), interpolation=cv2.INTER_AREA)
+        height = max(1, round(bar.shape[0] * image.shape[1] / bar.shape[1]))
+        shrink = bar.shape[1] > image.shape[1]
+        bar = cv2.resize(bar, (image.shape[1], height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
     return np.concatenate([image, bar], axis=0)

@@ -27,6 +27,7 @@ from mscv_viz.comparison import (
     pixel_errors,
     who_is_right,
 )
+from mscv_viz.diagnostics.colors import with_color_bar
 from mscv_viz.diagnostics.frame import FrameDiagnostics
 from mscv_viz.metrics import fill_prediction, metric_family
 
@@ -53,18 +54,27 @@ class FrameComparison:
     shares: dict[str, float]  # WHO_CLASSES label -> percent of ground-truth pixels
     rule: str  # the per-pixel error rule of the who-is-right map
 
+    def difference_key(self) -> np.ndarray:
+        """The key of `difference_rgb` (640 px wide)."""
+        return diverging_key(_symmetric_limit(self.difference), "B - A disparity (px)")
+
     def difference_rgb(self) -> np.ndarray:
         """The disparity difference B - A in blue (B lower) - white - red (B higher), with its key."""
         limit = _symmetric_limit(self.difference)
-        return with_key(diverging_rgb(self.difference, limit), diverging_key(limit, "B - A disparity (px)"))
+        return with_key(diverging_rgb(self.difference, limit), self.difference_key())
+
+    def error_difference_key(self) -> np.ndarray | None:
+        """The key of `error_difference_rgb` (640 px wide)."""
+        if self.error_difference is None:
+            return None
+        return diverging_key(_symmetric_limit(self.error_difference), "|e_B| - |e_A| (px): blue B better, red A")
 
     def error_difference_rgb(self) -> np.ndarray | None:
         """|e_B| - |e_A|: blue where B is closer to the truth, red where A is; with its key."""
         if self.error_difference is None:
             return None
         limit = _symmetric_limit(self.error_difference)
-        key = diverging_key(limit, "|e_B| - |e_A| (px): blue B better, red A better")
-        return with_key(diverging_rgb(self.error_difference, limit), key)
+        return with_key(diverging_rgb(self.error_difference, limit), self.error_difference_key())
 
     def who_rgb(self) -> np.ndarray | None:
         """The who-is-right map in WHO_COLORS with a key naming A and B."""
@@ -203,10 +213,9 @@ def _nice_step(raw: float) -> float:
 
 
 def with_key(image: np.ndarray, key: np.ndarray) -> np.ndarray:
-    """`image` with `key` (resized to its width) stacked below."""
-    if key.shape[1] != image.shape[1]:
-        key = cv2.resize(key, (image.shape[1], key.shape[0]), interpolation=cv2.INTER_AREA)
-    return np.concatenate([image, key], axis=0)
+    """`image` with `key` stacked below, scaled to the image's width with its aspect kept (its
+    text grows with the image: legible wherever the image is)."""
+    return with_color_bar(image, key)
 
 
 def _text(img: np.ndarray, text: str, x: int, y: int, scale: float = 0.4) -> None:

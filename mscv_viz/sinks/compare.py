@@ -263,16 +263,23 @@ class ComparisonRerunSink(RerunSink):
 
 
 def difference_colours(c: FrameComparison, frame: FrameDiagnostics) -> tuple[np.ndarray, np.ndarray, str]:
-    """(H, W, 3) colours of the cloud's "difference" mode, their key, and what they show: the
-    error difference where there is ground truth (grey without), else the disparity difference."""
+    """(H, W, 3) colours of the cloud's "difference" mode, their key (640 px wide) and what they
+    show: the error difference where there is ground truth (grey without), else the disparity
+    difference."""
     H = frame.shape[0]
     if c.error_difference is not None:
-        keyed = c.error_difference_rgb()
-        rgb = keyed[:H].copy()
+        rgb = c.error_difference_rgb()[:H].copy()
         rgb[~np.isfinite(c.error_difference)] = NO_GT_GREY
-        return rgb, keyed[H:], "|e_B| - |e_A| (px): blue B closer to the truth, red A; grey no ground truth"
-    keyed = c.difference_rgb()
-    return keyed[:H], keyed[H:], "B - A disparity (px): blue B lower, red B higher (no ground truth)"
+        return (
+            rgb,
+            c.error_difference_key(),
+            "|e_B| - |e_A| (px): blue B closer to the truth, red A; grey no ground truth",
+        )
+    return (
+        c.difference_rgb()[:H],
+        c.difference_key(),
+        "B - A disparity (px): blue B lower, red B higher (no ground truth)",
+    )
 
 
 class ComparisonViserSink(ViserSink):
@@ -373,3 +380,5 @@ class ComparisonViserSink(ViserSink):
         _, key, label = difference_colours(self.comparison, self.frame)
         self.gui_difference_key.image = key
         self.gui_difference_key.label = label
+        self.gui_legend_image.image = key  # the Scene folder's key names the colours shown, not image colours
+        self.gui_legend_image.label = label

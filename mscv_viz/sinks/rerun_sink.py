@@ -105,7 +105,9 @@ def _slider_index(frame: FrameDiagnostics, stride: int) -> int:
 def keyed(view: rrb.View, key: str) -> rrb.Vertical:
     """`view` with the colour key logged at entity `key` in a strip under it (a tensor view cannot
     hold an image; 2-D images carry their key as a child entity, `log_key`)."""
-    return rrb.Vertical(view, rrb.Spatial2DView(origin=key, name="colour key", titlebar=False), row_shares=[1 - KEY_SHARE, KEY_SHARE])
+    return rrb.Vertical(
+        view, rrb.Spatial2DView(origin=key, name="colour key", titlebar=False), row_shares=[1 - KEY_SHARE, KEY_SHARE]
+    )
 
 
 def log_key(rec: rr.RecordingStream, image: str, shape: tuple[int, int], key: np.ndarray) -> None:

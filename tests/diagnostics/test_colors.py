@@ -5,10 +5,12 @@ import pytest
 from mscv_viz.diagnostics.colors import (
     KITTI_ERROR_BINS,
     KITTI_ERROR_COLORS,
+    color_bar,
     colorize_disparity,
     kitti_error_map,
     pca_rgb,
     scalar_to_rgb,
+    with_color_bar,
 )
 
 N = np.nan
@@ -133,3 +135,18 @@ def test_error_map_matches_devkit_loops():
     gt[rng.random(gt.shape) < 0.6] = N
     noc = np.where(rng.random(gt.shape) < 0.7, gt, N).astype(np.float32)
     np.testing.assert_array_equal(kitti_error_map(pred, gt, noc), devkit_error_image(pred, gt, noc))
+
+
+def test_a_key_under_an_image_keeps_its_aspect():
+    image = np.zeros((375, 1242, 3), np.uint8)
+    bar = color_bar(640, 0, 90)
+    stacked = with_color_bar(image, bar)
+    assert stacked.shape[1] == 1242 and stacked.shape[0] == 375 + round(44 * 1242 / 640)  # text grows with it
+    small = with_color_bar(np.zeros((100, 320, 3), np.uint8), bar)
+    assert small.shape[0] == 100 + 22
+
+
+def test_color_bar_reads_a_reversed_range():
+    bar = color_bar(400, 24, 0, "viridis", "cost")  # a flipped cost: dark = 24, bright = 0
+    ramp = bar[12, 100:376].astype(int).sum(axis=1)
+    assert ramp[-1] > ramp[0]  # the ramp still runs dark to bright

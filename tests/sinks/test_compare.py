@@ -126,6 +126,8 @@ def test_the_method_switch_changes_the_drawn_cloud(comparison, frames):
         np.testing.assert_array_equal(sink.cloud_handle.colors, b.cloud.colored_by(rgb)[keep])
         assert sink.gui_difference_key.visible and sink.gui_difference_key.label == label
         assert "|e_B| - |e_A|" in label
+        assert sink.gui_legend_image.label == label  # the scene's own key says so too, not "image colours"
+        assert key.shape[:2] == (44, 640)  # the key at its own size, not squeezed into the image's width
         sink.gui_method.value = "A: untrained"  # the colouring stays: A's cloud in the same difference colours
         assert sink.apply()
         keep = a.cloud.depth <= sink.state.max_depth
