@@ -10,6 +10,7 @@ with (u, v) the pixel centre's column and row.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -121,6 +122,10 @@ def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
 # --- The stakeholder scene: what is dropped, and sizes fitted to the scene ---------------------
 
 
+SKY_MIN_DEPTH_M = 30.0  # with a metric camera, a sky region lies at least this far away
+SKY_RELATIVE_DISPARITY = 0.35  # without one: its median disparity at most this share of the rest's
+
+
 def sky_mask(
     image: np.ndarray,
     disparity: np.ndarray | None = None,
@@ -128,15 +133,22 @@ def sky_mask(
     window: int = 9,
     max_row_share: float = 0.6,
     min_grey: float = 140.0,
+    far_disparity_px: float | None = None,
 ) -> np.ndarray:
     """(H, W) bool guess at the sky: bright (grey above `min_grey`, or blue above red) textureless
     pixels (grey standard deviation below `max_std` over a `window` square) connected to the top
-    row, within the top `max_row_share` of the image. Stereo has nothing to match there, so its
-    disparities are guesses that make streaks; a grey road is darker and not connected to the top.
+    row, within the top `max_row_share` of the image, grown by half a window into the sky-coloured
+    pixels beside it (the window straddles a pole's or a branch's edge there: left in, they take
+    the foreground's disparity and float as light-blue fringes). Stereo has nothing to match in
+    the sky, so its disparities are guesses that make streaks; a grey road is darker and not
+    connected to the top.
 
-    With `disparity`, a region counts as sky only if it is far: its median disparity at most the
-    median of the pixels outside every candidate region. A bright flat wall or box at the top of an
-    indoor or synthetic scene (FlyingThings3D, Middlebury) is near, and stays."""
+    With `disparity`, a region counts as sky only if it is far: its median disparity at most
+    `far_disparity_px` (the disparity of SKY_MIN_DEPTH_M with a metric camera, `scene_cloud`), or
+    without that, at most SKY_RELATIVE_DISPARITY of the median of the pixels outside every
+    candidate region. A bright flat wall at the top of an indoor or synthetic scene (Middlebury,
+    FlyingThings3D) is near, and stays: on KITTI the sky's median is 0.16-0.29 of the rest's, on
+    Middlebury 2014 walls 0.44-0.78 with the shipped network."""
     grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
     mean = cv2.boxFilter(grey, -1, (window, window))
     var = cv2.boxFilter(grey * grey, -1, (window, window)) - mean * mean
@@ -149,14 +161,17 @@ def sky_mask(
     top = np.unique(labels[0][smooth[0] > 0])
     if disparity is not None and top.size:
         known = np.isfinite(disparity)
-        rest = disparity[known & ~np.isin(labels, top)]
-        if rest.size:
-            limit = float(np.median(rest))
-            top = np.array(
-                [t for t in top if np.median(np.nan_to_num(disparity[labels == t], nan=0.0)) <= limit],
-                dtype=labels.dtype,
-            )
-    return np.isin(labels, top) & (smooth > 0)
+        limit = far_disparity_px
+        if limit is None:
+            rest = disparity[known & ~np.isin(labels, top)]
+            limit = SKY_RELATIVE_DISPARITY * float(np.median(rest)) if rest.size else math.inf
+        top = np.array(
+            [t for t in top if np.median(np.nan_to_num(disparity[labels == t], nan=0.0)) <= limit],
+            dtype=labels.dtype,
+        )
+    sky = np.isin(labels, top) & (smooth > 0)
+    k = 2 * (window // 2) + 1
+    return sky | (cv2.dilate(sky.astype(np.uint8), np.ones((k, k), np.uint8)) > 0) & skyish
 
 
 @dataclass(frozen=True)
@@ -206,7 +221,8 @@ def scene_cloud(
         dropped["low confidence"] = int((keep & low_confidence).sum())
         keep &= ~low_confidence
     if drop_sky:
-        sky = sky_mask(image, disparity)
+        far = calib.focal_px * calib.baseline_m / SKY_MIN_DEPTH_M - calib.doffs_px if calib.is_metric else None
+        sky = sky_mask(image, disparity, far_disparity_px=far)
         dropped["sky"] = int((keep & sky).sum())
         keep &= ~sky
     if max_depth_m is None:

@@ -286,15 +286,21 @@ def _depth_image(d: np.ndarray, frame: FrameDiagnostics) -> rr.DepthImage:
     )
 
 
+SCENE_EYE = (-0.2, -0.3, -0.4)  # the first 3-D view's eye, in units of the median depth: left, up, back
+
+
 def scene_view(name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
-    """The 3-D scene as a stakeholder first sees it: from the left camera looking forward (along
-    +z, y down), the ground-truth cloud hidden (its eye icon shows it)."""
+    """The 3-D scene as a stakeholder first sees it: from above, behind and left of the left
+    camera, looking at the scene's median depth straight ahead (y down), so the cloud reads as
+    3-D at once (from the camera itself it is a flat photo) and the camera's frustum is in sight;
+    the ground-truth cloud hidden (its eye icon shows it)."""
     z = float(np.median(frame.cloud.depth)) if len(frame.cloud) else 10.0
+    eye = tuple(float(v * z) for v in SCENE_EYE)
     return rrb.Spatial3DView(
         origin=E.world,
         name=name,
-        eye_controls=rrb.EyeControls3D(position=(0.0, 0.0, 0.0), look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)),
-        # From the camera its image plane would hide the scene: both start hidden (eye icons show them).
+        eye_controls=rrb.EyeControls3D(position=eye, look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)),
+        # The camera's image plane would cover the cloud in front of it: both start hidden (eye icons show them).
         overrides={
             E.cloud_ground_truth: rrb.EntityBehavior(visible=False),
             E.camera_image: rrb.EntityBehavior(visible=False),

@@ -479,9 +479,10 @@ class ViserSink:
         centre = tuple(float(v) for v in np.median(f.cloud.xyz, axis=0)) if len(z) else (0.0, 0.0, typical)
         self.frustum_scale = max(0.05 * typical, 0.05)
         self._apply_frustum()
-        if self.view == "camera":  # behind the left camera and a little above, looking at the scene's middle;
-            # far enough back that the camera's frustum is a small marker, not a frame across the view
-            eye, target = (0.0, -1.0 * self.frustum_scale, -6.0 * self.frustum_scale), centre
+        if self.view == "camera":  # behind the left camera and above, looking at the scene's middle; far
+            # enough back and high enough that the camera's frustum is a small marker low in the view,
+            # not a frame across the scene (at 1 x its size above, it lay across KITTI's near cars)
+            eye, target = (0.0, -2.5 * self.frustum_scale, -6.0 * self.frustum_scale), centre
         else:  # "overview": above and behind, the camera and its image in sight (share.py's page)
             eye, target = (0.0, -0.3 * typical, -0.6 * typical), (0.0, 0.0, typical)
         cam = self.server.initial_camera

@@ -83,8 +83,9 @@ def test_scene_cloud_drops_sky_low_confidence_and_far_points_and_counts_them():
     rng = np.random.default_rng(0)
     image[10:] = rng.integers(0, 255, (H - 10, W, 3), dtype=np.uint8)  # texture below
     sky = sky_mask(image)
-    assert sky[:5].all() and not sky[14:].any()  # within half a texture window of the horizon
+    assert sky[:10].all() and not sky[14:].any()  # to the horizon: grown over the texture window's edge
     d = np.full((H, W), 40.0, np.float32)
+    d[:10] = 1.0  # the sky is far (25 m with this camera)
     d[30:, :5] = 2.0  # far: below 8 px
     d[20, 20] = np.nan
     low = np.zeros((H, W), bool)
@@ -113,3 +114,18 @@ def test_a_bright_flat_region_at_the_top_is_sky_only_when_it_is_far():
     assert without[:5, :20].all() and without[:5, 40:].all()  # the image alone cannot tell them apart
     sky = sky_mask(image, d)
     assert sky[:5, :20].all() and not sky[:, 30:].any()
+    d[:10, 35:] = 20.0  # farther than the rest, but not far: a wall at the back of a room
+    assert not sky_mask(image, d)[:, 30:].any()
+    assert sky_mask(image, d, far_disparity_px=25.0)[:5, 40:].all()  # a metric camera says 25 px is far
+
+
+def test_the_sky_takes_the_fringe_its_texture_window_leaves_beside_a_pole():
+    from mscv_viz.diagnostics.pointcloud import sky_mask
+
+    H, W = 40, 60
+    image = np.full((H, W, 3), (170, 200, 240), np.uint8)  # sky everywhere at the top
+    image[:, 28:32] = (40, 30, 20)  # a dark pole through it
+    image[24:] = np.random.default_rng(2).integers(0, 90, (H - 24, W, 3), dtype=np.uint8)  # dark ground
+    sky = sky_mask(image)
+    assert sky[:20, 27].all() and sky[:20, 32].all()  # the sky-coloured pixels touching the pole
+    assert not sky[:, 28:32].any()  # the pole stays
