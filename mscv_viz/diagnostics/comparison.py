@@ -29,6 +29,7 @@ from mscv_viz.comparison import (
 )
 from mscv_viz.diagnostics.colors import with_color_bar
 from mscv_viz.diagnostics.frame import FrameDiagnostics
+from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, NOT_WRONG
 from mscv_viz.metrics import fill_prediction, metric_family
 
 WHO_COLORS = {
@@ -53,6 +54,12 @@ class FrameComparison:
     who: np.ndarray | None  # (H, W) uint8 of comparison.WHO_CLASSES; None without ground truth
     shares: dict[str, float]  # WHO_CLASSES label -> percent of ground-truth pixels
     rule: str  # the per-pixel error rule of the who-is-right map
+    # Why-wrong causes B removed (A wrong there, B right: A's cause) and added (B wrong, A right:
+    # B's cause); UNKNOWN_CAUSE where that method has no causes (SGBM): (H, W) int8 of CAUSES,
+    # NOT_WRONG elsewhere.
+    # None without ground truth or when neither has causes.
+    removed: np.ndarray | None = None
+    added: np.ndarray | None = None
 
     def difference_key(self) -> np.ndarray:
         """The key of `difference_rgb` (640 px wide)."""
@@ -82,8 +89,46 @@ class FrameComparison:
             return None
         return with_key(who_colours(self.who), who_key(self.who.shape[1], self.label_a, self.label_b))
 
-    def metrics_markdown(self) -> str:
-        """Both methods' metrics and B - A, one row per metric either has; then the who-is-right shares."""
+    def cause_changes(self) -> list[tuple[str, int, int]]:
+        """(cause, pixels B removed, pixels B added) per cause with any, in CAUSES order; an
+        "unknown" row counts B's new errors where B has no causes."""
+        if self.removed is None or self.added is None:
+            return []
+        rows = []
+        for i, cause in [*enumerate(CAUSES), (UNKNOWN_CAUSE, "unknown (no stages)")]:
+            removed, added = int((self.removed == i).sum()), int((self.added == i).sum())
+            if removed or added:
+                rows.append((cause, removed, added))
+        return rows
+
+    def cause_changes_markdown(self) -> str | None:
+        rows = self.cause_changes()
+        if self.removed is None:
+            return None
+        lines = [
+            "Why-wrong causes (docs/why.md) B removed (A wrong, B right: A's cause) and added "
+            "(B wrong, A right: B's cause), pixels:",
+            "",
+            "| cause | removed by B | added by B | net |",
+            "|---|---|---|---|",
+        ]
+        lines += [f"| {c} | {r} | {a} | {a - r:+d} |" for c, r, a in rows] or ["| (no change) | 0 | 0 | 0 |"]
+        return "\n".join(lines)
+
+    def cause_changes_rgb(self, which: str) -> np.ndarray | None:
+        """(H, W, 3) uint8 of the `which` ("removed" or "added") pixels in their cause's colour
+        over the dimmed left image (unknown causes white), with nothing else coloured."""
+        causes = self.removed if which == "removed" else self.added
+        if causes is None:
+            return None
+        out = self.a.left // 3
+        for i, colour in [*enumerate(CAUSE_COLORS), (UNKNOWN_CAUSE, (255, 255, 255))]:
+            out[causes == i] = colour
+        return out
+
+    def metrics_markdown(self, causes: bool = True) -> str:
+        """Both methods' metrics and B - A, one row per metric either has; then the who-is-right
+        shares and (`causes`) the causes B removed and added."""
         a, b = self.a.metrics, self.b.metrics
         lines = [f"| metric | A: {self.label_a} | B: {self.label_b} | B - A |", "|---|---|---|---|"]
         for key in [k for k in a if k in b] + [k for k in b if k not in a]:
@@ -95,6 +140,9 @@ class FrameComparison:
         if self.shares:
             lines += ["", f"Who is right ({self.rule}), % of ground-truth pixels:", ""]
             lines += ["| class | % |", "|---|---|"] + [f"| {k} | {v:.2f} |" for k, v in self.shares.items()]
+        changes = self.cause_changes_markdown() if causes else None
+        if changes:
+            lines += ["", changes]
         return "\n".join(lines)
 
     def wta_markdown(self) -> str | None:
@@ -128,9 +176,33 @@ def compare_frames(
         filled_a, filled_b = fill_prediction(a.prediction), fill_prediction(b.prediction)  # holes as scored
         error = np.abs(filled_b - gt) - np.abs(filled_a - gt)
         error_difference = np.where(has_gt, error, np.nan).astype(np.float32)
-    return FrameComparison(
-        label_a, label_b, a, b, difference, error_difference, who, shares, ERROR_RULES[metric_family(dataset)]
-    )
+        removed, added = cause_changes(a, b, wrong_a, wrong_b)
+    else:
+        removed = added = None
+    rule = ERROR_RULES[metric_family(dataset)]
+    return FrameComparison(label_a, label_b, a, b, difference, error_difference, who, shares, rule, removed, added)
+
+
+UNKNOWN_CAUSE = -2  # in FrameComparison.added: B is wrong there but has no causes (no stages)
+
+
+def cause_changes(
+    a: FrameDiagnostics, b: FrameDiagnostics, wrong_a: np.ndarray, wrong_b: np.ndarray
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(removed, added) cause maps of a comparison (FrameComparison.removed / .added): where B
+    fixed A's errors, A's cause; where B broke A's right pixels, B's cause (UNKNOWN_CAUSE where
+    the method has none). Wrong is the dataset's error rule, as in the who-is-right map. (None, None) when
+    neither method has causes."""
+    if a.why is None and b.why is None:
+        return None, None
+    shape = wrong_a.shape
+    removed = np.full(shape, NOT_WRONG, np.int8)
+    fixed = wrong_a & ~wrong_b
+    removed[fixed] = a.why.causes[fixed] if a.why is not None else UNKNOWN_CAUSE
+    added = np.full(shape, NOT_WRONG, np.int8)
+    broke = wrong_b & ~wrong_a
+    added[broke] = b.why.causes[broke] if b.why is not None else UNKNOWN_CAUSE
+    return removed, added
 
 
 def diverging_rgb(x: np.ndarray, limit: float) -> np.ndarray:

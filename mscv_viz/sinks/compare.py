@@ -11,7 +11,9 @@ under `methods/<name>/`; what compares them goes under `compare/`:
 | `compare/error_difference` | Image (raw RGB, key below) | abs(e_B) - abs(e_A): blue where B is closer |
 | `compare/who_is_right` | Image (raw RGB, key below) | the who-is-right map in its five colours |
 | `compare/who_is_right/classes` | SegmentationImage + AnnotationContext | its classes (WHO_CLASSES), named on hover |
-| `compare/metrics` | TextDocument (markdown) | both methods' metrics and B - A, the shares, WTA scores |
+| `compare/why_removed`, `compare/why_added` | Image (raw RGB) | wrong pixels B fixed (in A's cause's colour) |
+|  |  | and broke (in B's), over the dimmed left image; white: a method without causes |
+| `compare/metrics` | TextDocument (markdown) | both methods' metrics and B - A, the shares, cause changes, WTA |
 | `compare/scores` | AnyValues; `/a`, `/b`, `/b_minus_a` Scalars | each pair's metrics on the `frame` timeline |
 | `compare/pairs` | TextDocument (markdown) | over a dataset: the per-pair table, B's losses first |
 
@@ -51,6 +53,8 @@ class ComparePaths:
     who: str = "compare/who_is_right"
     who_classes: str = "compare/who_is_right/classes"
     metrics: str = "compare/metrics"
+    why_removed: str = "compare/why_removed"
+    why_added: str = "compare/why_added"
     scores: str = "compare/scores"
     pairs: str = "compare/pairs"
 
@@ -130,6 +134,18 @@ def comparison_blueprint(
         *(_scene(names[i], f"{title[i]}: point cloud", f) for i, f in enumerate((c.a, c.b))), name="3D"
     )
     tabs = [compare, world]
+    if c.removed is not None:
+        tabs.append(
+            rrb.Horizontal(
+                rrb.Vertical(
+                    image(origin=C.why_removed, name="errors B removed, in A's cause colours (Why wrong tab's)"),
+                    image(origin=C.why_added, name="errors B added, in B's cause colours; white: no causes"),
+                ),
+                rrb.TextDocumentView(origin=C.metrics, name="metrics and cause changes"),
+                column_shares=[3, 2],
+                name="Causes",
+            )
+        )
     common = [n for n in c.a.wta if n in c.b.wta]
     if common:
         tabs.append(
@@ -244,6 +260,9 @@ class ComparisonRerunSink(RerunSink):
             rec.log(path, rr.Image(rgb) if rgb is not None else rr.Clear(recursive=True))
         if c.who is not None:
             rec.log(C.who_classes, rr.SegmentationImage(c.who, opacity=1.0))
+        for path, which in ((C.why_removed, "removed"), (C.why_added, "added")):
+            rgb = c.cause_changes_rgb(which)
+            rec.log(path, rr.Image(rgb) if rgb is not None else rr.Clear(recursive=False))
         wta = c.wta_markdown()
         text = c.metrics_markdown() + (f"\n\n#### Winner-take-all of each volume alone\n\n{wta}" if wta else "")
         rec.log(C.metrics, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
@@ -302,9 +321,17 @@ class ComparisonViserSink(ViserSink):
                 np.zeros((8, 8, 3), np.uint8), label="difference colours", visible=False
             )
             self.gui_compare = gui.add_markdown("")
+        with gui.add_folder("Causes B removed and added", order=-0.9, expand_by_default=False):
+            self.gui_causes = gui.add_markdown("")
         self.gui_color.options = (*COLOR_MODES, "difference")
         self.method_choice = self.gui_method.value
         self.gui_method.on_update(lambda _: self._choose(self.gui_method.value))
+
+    def _show_metrics(self, c: FrameComparison) -> None:
+        self.gui_compare.content = c.metrics_markdown(causes=False)
+        self.gui_causes.content = (
+            c.cause_changes_markdown() or "(no causes: neither method has MSCVNet's stages, or no ground truth)"
+        )
 
     def _choose(self, choice: str) -> None:
         with self.lock:
@@ -317,7 +344,7 @@ class ComparisonViserSink(ViserSink):
 
     def show_comparison(self, c: FrameComparison, pair_index: int = 0) -> None:
         self.comparison = c
-        self.gui_compare.content = c.metrics_markdown()
+        self._show_metrics(c)
         self.show(self.shown_frame(), pair_index)
 
     def apply(self, provider: Callable[[int], FrameComparison] | None = None) -> bool:
@@ -337,7 +364,7 @@ class ComparisonViserSink(ViserSink):
 
         def frame_of(i: int) -> FrameDiagnostics:  # the pair selector asks for a new comparison
             self.comparison = provider(i)
-            self.gui_compare.content = self.comparison.metrics_markdown()
+            self._show_metrics(self.comparison)
             return self.shown_frame()
 
         return super().apply(frame_of if provider is not None else None) or switch

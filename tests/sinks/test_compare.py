@@ -98,10 +98,43 @@ def test_difference_maps_metrics_and_curves_come_back(rrd, comparison, frames):
 def test_blueprint_tabs(comparison, frames, sample):
     tabs = comparison_blueprint(comparison, ("untrained", "sgbm"), dataset=True).root_container
     assert isinstance(tabs, rrb.Tabs)
-    assert [t.name for t in tabs.contents] == ["Compare", "3D", "Cost curves", "Pairs", "A (untrained)", "B (sgbm)"]
+    names = ["Compare", "3D", "Causes", "Cost curves", "Pairs", "A (untrained)", "B (sgbm)"]
+    assert [t.name for t in tabs.contents] == names
     both_networks = compare_frames(frames[0], frames[0], sample, "x", "y")
     names = [t.name for t in comparison_blueprint(both_networks, ("x", "y")).root_container.contents]
-    assert names[:3] == ["Compare", "3D", "Winner-take-all"]
+    assert names[:4] == ["Compare", "3D", "Causes", "Winner-take-all"]
+
+
+def test_the_causes_b_removed_and_added(frames, sample):
+    from mscv_viz.diagnostics.comparison import UNKNOWN_CAUSE
+    from mscv_viz.diagnostics.why_wrong import CAUSES, NOT_WRONG, WhyWrong
+
+    a, b = frames
+    H, W = sample.shape
+    _, wrong_a = pixel_errors("kitti2015", a.prediction, sample)
+    _, wrong_b = pixel_errors("kitti2015", b.prediction, sample)
+    fixed, broke = wrong_a & ~wrong_b, wrong_b & ~wrong_a
+    assert fixed.any() and broke.any()
+    causes = np.full((H, W), NOT_WRONG, np.int8)
+    causes[wrong_a] = 2  # every error of A has cause 2 ...
+    causes[wrong_a & (np.arange(W) < W // 2)] = 4  # ... but those in the left half cause 4
+    why = WhyWrong(causes, np.zeros((H, W), bool), np.zeros((H, W), bool))
+    c = compare_frames(replace(a, why=why), b, sample, "A", "B")
+    left = np.arange(W)[None, :] < W // 2
+    rows = {cause: (r, n) for cause, r, n in c.cause_changes()}
+    assert rows[CAUSES[4]][0] == int((fixed & left).sum()) and rows[CAUSES[2]][0] == int((fixed & ~left).sum())
+    assert rows[UNKNOWN_CAUSE_NAME := "unknown (no stages)"] == (0, int(broke.sum()))  # SGBM has no causes
+    assert (c.added == UNKNOWN_CAUSE).sum() == broke.sum() and UNKNOWN_CAUSE_NAME in c.metrics_markdown()
+    assert "removed by B" in c.metrics_markdown()
+    rgb = c.cause_changes_rgb("added")
+    assert (rgb[broke] == 255).all() and rgb.shape == (H, W, 3)
+    # Swapped: B's errors that A (now SGBM) did not make are in B's causes; A's fixed ones unknown.
+    swapped = compare_frames(b, replace(a, why=why), sample, "sgbm", "mscvnet")
+    rows = {cause: (r, n) for cause, r, n in swapped.cause_changes()}
+    assert rows[CAUSES[4]][1] == int((fixed & left).sum()) and rows["unknown (no stages)"][0] == int(broke.sum())
+    bare = replace(a, why=None)
+    assert compare_frames(bare, b, sample).removed is None  # neither has causes: no table
+    assert "removed by B" not in compare_frames(bare, b, sample).metrics_markdown()
 
 
 def test_the_method_switch_changes_the_drawn_cloud(comparison, frames):
@@ -112,6 +145,7 @@ def test_the_method_switch_changes_the_drawn_cloud(comparison, frames):
         keep = a.cloud.depth <= a.max_depth_m
         np.testing.assert_array_equal(sink.cloud_handle.points, a.cloud.xyz[keep])
         assert "d1_all" in sink.gui_compare.content and "A: untrained" in sink.gui_status.content
+        assert "removed by B" in sink.gui_causes.content and "removed by B" not in sink.gui_compare.content
         sink.gui_method.value = "B: sgbm"  # the callback only records the choice
         np.testing.assert_array_equal(sink.cloud_handle.points, a.cloud.xyz[keep])
         assert sink.apply()
