@@ -72,31 +72,61 @@ def pair_causes(
     )
 
 
-def dataset_why(model, dataset_name: str, dataset, precision: str = "auto", progress: bool = True) -> dict:
-    """Per pair and over the dataset: wrong pixels per cause, their shares (%), and the share (%)
-    of each cause's pixels on the discontinuity mask. JSON-ready."""
-    from tqdm import tqdm
+class WhyTally:
+    """The causes of a dataset's wrong pixels summed pair by pair (`add`), as `report` gives them."""
 
-    pairs, counts, on_mask = [], dict.fromkeys(CAUSES, 0), dict.fromkeys(CAUSES, 0.0)
-    for i in tqdm(range(len(dataset)), desc=f"why {dataset_name}", unit="pair", disable=not progress):
-        result = network_why(model, dataset[i], dataset_name, precision)
+    def __init__(self, dataset_name: str):
+        self.dataset_name = dataset_name
+        self.pairs: list[dict] = []
+        self.counts = dict.fromkeys(CAUSES, 0)
+        self.on_mask = dict.fromkeys(CAUSES, 0.0)
+
+    def add(self, result: PairWhy) -> None:
         if result.why is None:
-            continue
+            return
         pair_counts = result.why.counts()
         mask_shares = result.why.discontinuity_shares()
-        pairs.append({"name": result.name, "wrong": sum(pair_counts.values()), "counts": pair_counts})
+        self.pairs.append({"name": result.name, "wrong": sum(pair_counts.values()), "counts": pair_counts})
         for c in CAUSES:
-            counts[c] += pair_counts[c]
-            on_mask[c] += mask_shares[c] * pair_counts[c]
-    total = sum(counts.values())
-    return {
-        "dataset": dataset_name,
-        "rule": ERROR_RULES[metric_family(dataset_name)],
-        "wrong_pixels": total,
-        "share_percent": {c: (100.0 * n / total if total else 0.0) for c, n in counts.items()},
-        "on_mask_percent": {c: (100.0 * on_mask[c] / counts[c] if counts[c] else 0.0) for c in CAUSES},
-        "pairs": pairs,
-    }
+            self.counts[c] += pair_counts[c]
+            self.on_mask[c] += mask_shares[c] * pair_counts[c]
+
+    def report(self) -> dict:
+        """Per pair and over the dataset: wrong pixels per cause, their shares (%), and the share (%)
+        of each cause's pixels on the discontinuity mask. JSON-ready."""
+        total = sum(self.counts.values())
+        return {
+            "dataset": self.dataset_name,
+            "rule": ERROR_RULES[metric_family(self.dataset_name)],
+            "wrong_pixels": total,
+            "share_percent": {c: (100.0 * n / total if total else 0.0) for c, n in self.counts.items()},
+            "on_mask_percent": {
+                c: (100.0 * self.on_mask[c] / self.counts[c] if self.counts[c] else 0.0) for c in CAUSES
+            },
+            "pairs": self.pairs,
+        }
+
+
+def explaining_predictor(model, dataset_name: str, tally: WhyTally, precision: str = "auto"):
+    """sample -> the network's final disparity (as `mscv eval` scores it), adding the pair's causes
+    to `tally` on the way: evaluation and attribution from one forward pass per pair."""
+
+    def predict(sample) -> np.ndarray:
+        result = network_why(model, sample, dataset_name, precision)
+        tally.add(result)
+        return result.prediction
+
+    return predict
+
+
+def dataset_why(model, dataset_name: str, dataset, precision: str = "auto", progress: bool = True) -> dict:
+    """`WhyTally.report` of every pair of `dataset`."""
+    from tqdm import tqdm
+
+    tally = WhyTally(dataset_name)
+    for i in tqdm(range(len(dataset)), desc=f"why {dataset_name}", unit="pair", disable=not progress):
+        tally.add(network_why(model, dataset[i], dataset_name, precision))
+    return tally.report()
 
 
 def why_table(report: dict) -> str:

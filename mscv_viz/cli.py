@@ -413,11 +413,23 @@ def cmd_eval(args) -> int:
         dataset = _Limited(dataset, args.limit)
     if args.why and (args.method != "mscvnet" or args.pred_dir is not None or args.compare is not None):
         raise InputError("--why walks the network's stages: it takes --method mscvnet, not --pred-dir or --compare")
+    if args.why and args.scale != 1:
+        raise InputError("--why explains the full-resolution network: leave out --scale")
     if args.compare is not None:
         return _eval_compare(args, dataset)
+    tally = None
     if args.pred_dir is not None:
         rows, summary = evaluate_dataset(args.dataset, dataset, predictions=_prediction_reader(args.pred_dir))
         method = f"predictions in {args.pred_dir}"
+    elif args.why:  # one forward pass a pair: its stages explain what it scores
+        from mscv_viz.attribution import WhyTally, explaining_predictor
+        from mscv_viz.inference import load_model
+
+        tally = WhyTally(args.dataset)
+        model = load_model(args.weights, args.device)
+        predict = explaining_predictor(model, args.dataset, tally, args.precision)
+        rows, summary = evaluate_dataset(args.dataset, dataset, predictions=predict)
+        method = args.method
     else:
         from mscv_viz.methods import get_method
 
@@ -429,11 +441,10 @@ def cmd_eval(args) -> int:
         method = args.method
     _print_table(rows, summary, f"{args.dataset} ({method})")
     why = None
-    if args.why:
-        from mscv_viz.attribution import dataset_why, why_table
-        from mscv_viz.inference import load_model
+    if tally is not None:
+        from mscv_viz.attribution import why_table
 
-        why = dataset_why(load_model(args.weights, args.device), args.dataset, dataset, args.precision)
+        why = tally.report()
         print(why_table(why))
     if args.json:
         with atomic_write(args.json, "w") as f:

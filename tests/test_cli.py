@@ -305,11 +305,26 @@ def test_train_no_reinit_keeps_every_weight_of_init_from(monkeypatch, tmp_path):
 def test_eval_why_prints_and_writes_the_causes(tmp_path, capsys):
     import json
 
+    from mscv_viz import attribution
+
     out = tmp_path / "why.json"
-    assert main(["eval", "--dataset", "kitti2015", "--root", str(SAMPLE), "--why", "--json", str(out)]) == 0
+    passes = []
+    real = attribution.network_why
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(attribution, "network_why", lambda *a, **k: passes.append(1) or real(*a, **k))
+        assert main(["eval", "--dataset", "kitti2015", "--root", str(SAMPLE), "--why", "--json", str(out)]) == 0
+    assert len(passes) == 1  # one forward pass for the pair: scored and explained
     printed = capsys.readouterr().out
     assert "# why wrong: kitti2015" in printed and "| the cascade lost it |" in printed
-    why = json.loads(out.read_text())["why"]
+    report = json.loads(out.read_text())
+    why = report["why"]
+    plain = tmp_path / "plain.json"
+    assert main(["eval", "--dataset", "kitti2015", "--root", str(SAMPLE), "--json", str(plain)]) == 0
+    scores = [
+        {k: v for k, v in r["summary"].items() if k != "seconds_per_pair"}
+        for r in (json.loads(plain.read_text()), report)
+    ]
+    assert scores[0] == pytest.approx(scores[1])  # the same figures as without --why
     assert why["wrong_pixels"] == sum(why["pairs"][0]["counts"].values()) > 0
     assert sum(why["share_percent"].values()) == pytest.approx(100.0)
     assert main(["eval", "--dataset", "kitti2015", "--root", str(SAMPLE), "--why", "--method", "sgbm"]) == 2
