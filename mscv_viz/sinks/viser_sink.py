@@ -52,6 +52,16 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 COLOR_MODES = ("image", "disparity", "error", "why wrong")
+# Viser's client moves the 3-D camera on arrow and WASD keys wherever they are pressed, so a key on
+# a focused slider moved the camera too. This stops a key whose target is a GUI control at <body>,
+# after the control (React listens at its root, inside <body>) and before the camera's listener
+# on the document: an image that fails to load runs it once (a data: URL, no request).
+KEY_GUARD_HTML = (
+    '<img alt="" src="data:," style="display:none" onerror="if(!window.mscvKeyGuard){window.mscvKeyGuard=1;'
+    "document.body.addEventListener('keydown',function(e){var t=e.target;"
+    "if(t&&t.closest&&t.closest('input,textarea,select,button,[role=slider],[role=combobox],[role=option]'))"
+    'e.stopPropagation();});}">'
+)
 NO_GT_GREY = (110, 110, 110)
 PANEL_WIDTH_PX = 640  # stage images are shrunk to this width for the panel
 INCONSISTENT_RGB = (0, 255, 255)  # cyan: pixels the left-right check filled
@@ -282,6 +292,7 @@ class ViserSink:
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
         self.server.scene.set_up_direction("-y")  # camera (RDF) coordinates: y points down
         self._build_gui()
+        self.server.gui.add_html(KEY_GUARD_HTML)
 
     # --- GUI: callbacks only change state ---------------------------------------------------
 

@@ -109,14 +109,25 @@ def test_page_renders_and_controls_reach_python(sink):
             with_gt = shot(page, "1-ground-truth", canvas)
             assert changed(image, with_gt) > 0.01, "the ground-truth toggle changed nothing on the canvas"
 
-            # Keyboard on the point-size slider: the browser's change reaches the Python callback.
+            # Keyboard on the point-size slider: the browser's change reaches the Python callback,
+            # and the key moves the slider only, not the 3-D camera (viser's client would).
             before = sink.state.point_size
+            client = next(iter(sink.server.get_clients().values()))
+            camera = np.array(client.camera.position)
             slider = page.locator('[role="slider"]').nth(_slider_index(page, "point size"))
             slider.focus()
-            page.keyboard.press("ArrowRight")
+            for key in ("ArrowRight", "ArrowUp", "ArrowLeft", "ArrowRight"):
+                page.keyboard.press(key)
             assert wait_until(lambda: sink.state.point_size != before, 10)
             sink.apply()
             assert sink.cloud_handle.point_size == pytest.approx(sink.state.point_size)
+            time.sleep(1)
+            np.testing.assert_allclose(client.camera.position, camera, atol=1e-6)
+            page.evaluate("document.activeElement.blur()")  # ... while elsewhere they still move it
+            page.keyboard.down("ArrowUp")
+            time.sleep(0.5)
+            page.keyboard.up("ArrowUp")
+            assert wait_until(lambda: np.abs(np.array(client.camera.position) - camera).max() > 1e-4, 5)
 
             # The mask debugger: a larger eps marks fewer pixels, and the panel's image shows it.
             eps = page.locator('[role="slider"]').nth(_slider_index(page, "eps (px)"))
@@ -131,11 +142,11 @@ def test_page_renders_and_controls_reach_python(sink):
             time.sleep(1)
             after_mask = shot(page, "3-mask-eps")
             assert sink.mask_debug.eps == sink.state.mask_eps
-            gui = slice(int(0.72 * before_mask.shape[1]), None)  # the GUI panel (arrow keys also move the 3D camera)
+            gui = slice(int(0.72 * before_mask.shape[1]), None)  # the GUI panel
             assert changed(before_mask[:, gui], after_mask[:, gui]) > 0.002, "eps changed nothing in the GUI panel"
 
             # A click on the cloud picks that pixel: its curves replace the default ones. The camera
-            # goes back to its first view (the arrow keys above moved it), aimed at the cloud's middle.
+            # goes back to its first view (the arrow key on the scene moved it), aimed at the cloud's middle.
             cam = sink.server.initial_camera
             for client in sink.server.get_clients().values():
                 client.camera.position, client.camera.look_at = cam.position, cam.look_at
