@@ -277,30 +277,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_flags(p: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
-    """One --flag per TrainConfig field, typed and documented from the field itself (default: the recipe's)."""
+    """One --flag per TrainConfig field, typed and documented from the field itself (its
+    metadata's "help"; default: the recipe's)."""
     import dataclasses
 
     from mscv_viz.train.recipe import TrainConfig
 
-    docs = _field_comments(TrainConfig)
     kinds = {f.name: f for f in dataclasses.fields(TrainConfig)}
     for name in names:
-        kind = type(kinds[name].default)
-        flag, doc = f"--{name.replace('_', '-')}", docs.get(name, "")
-        p.add_argument(flag, type=kind, default=None, help=f"{doc} (default: the recipe's)")
-
-
-def _field_comments(cls) -> dict[str, str]:
-    """{field: its trailing '# comment'} from a dataclass's source: the one-line doc of each field."""
-    import inspect
-    import re
-
-    out = {}
-    for line in inspect.getsource(cls).splitlines():
-        m = re.match(r"\s+(\w+): [^=]+=.*#\s*(.+)$", line)
-        if m:
-            out[m.group(1)] = m.group(2).replace("%", "%%")
-    return out
+        f = kinds[name]
+        doc = f.metadata.get("help", "").replace("%", "%%")
+        p.add_argument(
+            f"--{name.replace('_', '-')}", type=type(f.default), default=None, help=f"{doc} (default: the recipe's)"
+        )
 
 
 def _color_range(text: str) -> tuple[float, float]:

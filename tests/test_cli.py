@@ -329,3 +329,13 @@ def test_eval_why_prints_and_writes_the_causes(tmp_path, capsys):
     assert sum(why["share_percent"].values()) == pytest.approx(100.0)
     assert main(["eval", "--dataset", "kitti2015", "--root", str(SAMPLE), "--why", "--method", "sgbm"]) == 2
     assert "--why walks the network's stages" in capsys.readouterr().err
+
+
+def test_every_train_flag_has_its_fields_help():
+    import dataclasses
+
+    from mscv_viz.cli import TRAIN_CONFIG_FLAGS
+    from mscv_viz.train.recipe import TrainConfig
+
+    helps = {f.name: f.metadata.get("help", "") for f in dataclasses.fields(TrainConfig)}
+    assert all(helps[name] for name in TRAIN_CONFIG_FLAGS), [n for n in TRAIN_CONFIG_FLAGS if not helps[n]]

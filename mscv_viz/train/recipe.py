@@ -5,6 +5,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 
 
+def doc(default, help: str):
+    """A dataclass field's default with its one-line help (`mscv train --help` reads it)."""
+    return field(default=default, metadata={"help": help})
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run. `mscv train` maps its flags onto these fields."""
@@ -13,50 +18,52 @@ class TrainConfig:
     # "procedural", "sceneflow", "kitti" (2012 + 2015 combined), "kitti2015", "kitti2012", or "none"
     # (only the `unlabeled` real pairs: self-supervised adaptation)
     data: str = "procedural"
-    data_roots: tuple[str, ...] = ()  # dataset root folders (one per dataset for "kitti")
-    model_preset: str = "mscvnet-fast"  # a name from mscv_viz.config.PRESETS
+    data_roots: tuple[str, ...] = doc((), 'dataset root folders (one per dataset for "kitti")')
+    model_preset: str = doc("mscvnet-fast", "a name from mscv_viz.config.PRESETS")
     model_overrides: dict = field(default_factory=dict)  # MSCVConfig fields replaced on the preset (tests shrink it)
     procedural: dict = field(
         default_factory=dict
     )  # ProceduralStereoConfig fields replaced for data="procedural" (e.g. low_texture_prob)
-    steps: int = 100_000  # total optimizer steps
-    batch_size: int = 4  # per process
-    crop: tuple[int, int] = (128, 256)  # training crop (height, width), multiples of 16
-    lr: float = 4e-4  # peak learning rate (Adam, betas 0.9 / 0.999)
-    lr_schedule: str = "cosine"  # "constant", "cosine" (to lr_min over `steps`) or "piecewise"
+    steps: int = doc(100_000, "total optimizer steps")
+    batch_size: int = doc(4, "per process")
+    crop: tuple[int, int] = doc((128, 256), "training crop (height, width), multiples of 16")
+    lr: float = doc(4e-4, "peak learning rate (Adam, betas 0.9 / 0.999)")
+    lr_schedule: str = doc("cosine", '"constant", "cosine" (to lr_min over `steps`) or "piecewise"')
     lr_min: float = 1e-5
-    lr_milestones: tuple[tuple[int, float], ...] = ()  # for "piecewise": (step, lr) pairs, in order
-    lr_warmup_steps: int = 100  # linear warm-up from 0
-    loss: str = "paper"  # the loss after warm-up: "paper" (max(tau, |e| (1 - lambda M))^(1/8)) or "smooth_l1"
-    loss_warmup_steps: int = 20_000  # smooth-L1 before this step: the paper's loss gives tiny gradients early
-    loss_lambda: float = 0.5  # discontinuity-mask weight (0 = the paper's baseline row)
+    lr_milestones: tuple[tuple[int, float], ...] = doc((), 'for "piecewise": (step, lr) pairs, in order')
+    lr_warmup_steps: int = doc(100, "linear warm-up from 0")
+    loss: str = doc("paper", 'the loss after warm-up: "paper" (max(tau, |e| (1 - lambda M))^(1/8)) or "smooth_l1"')
+    loss_warmup_steps: int = doc(20_000, "smooth-L1 before this step: the paper's loss gives tiny gradients early")
+    loss_lambda: float = doc(0.5, "discontinuity-mask weight (0 = the paper's baseline row)")
     loss_tau: float = 1.0
-    ignore_out_of_view: bool = False  # no loss where x - d_gt < 0 (unmatchable: beyond the right image)
-    precision: str = "auto"  # "bf16" autocast, "fp32", or "auto": bf16 where the CPU has fast bf16 (or on CUDA)
-    num_workers: int = 1  # data-loader worker processes (procedural data is generated there)
-    procedural_device: str = "cpu"  # where procedural scenes are drawn; "cuda" needs num_workers = 0
-    init_from: str = ""  # checkpoint whose weights start the run (e.g. Scene Flow weights for KITTI fine-tuning)
+    ignore_out_of_view: bool = doc(False, "no loss where x - d_gt < 0 (unmatchable: beyond the right image)")
+    precision: str = doc("auto", '"bf16" autocast, "fp32", or "auto": bf16 where the CPU has fast bf16 (or on CUDA)')
+    num_workers: int = doc(1, "data-loader worker processes (procedural data is generated there)")
+    procedural_device: str = doc("cpu", 'where procedural scenes are drawn; "cuda" needs num_workers = 0')
+    init_from: str = doc("", "checkpoint whose weights start the run (e.g. Scene Flow weights for KITTI fine-tuning)")
     seed: int = 0
-    checkpoint_every: int = 200  # steps
-    validate_every: int = 1000  # steps; 0 = never
-    validation_root: str = ""  # a folder of real pairs in dataset layouts; "" = $MSCV_VIZ_VALIDATION_ROOT if set
-    log_every: int = 10  # steps between Rerun scalar logs
+    checkpoint_every: int = doc(200, "steps")
+    validate_every: int = doc(1000, "steps; 0 = never")
+    validation_root: str = doc("", 'a folder of real pairs in dataset layouts; "" = $MSCV_VIZ_VALIDATION_ROOT if set')
+    log_every: int = doc(10, "steps between Rerun scalar logs")
     max_grad_norm: float = 10.0
-    teacher: str = ""  # checkpoint whose disparity is the target instead of the ground truth (distillation)
-    frozen_norm: bool = False  # BatchNorm keeps its running statistics (eval mode); its scale and shift still train
-    threads: int = 0  # torch threads per process; 0 = all cores / processes
+    teacher: str = doc("", "checkpoint whose disparity is the target instead of the ground truth (distillation)")
+    frozen_norm: bool = doc(
+        False, "BatchNorm keeps its running statistics (eval mode); its scale and shift still train"
+    )
+    threads: int = doc(0, "torch threads per process; 0 = all cores / processes")
     # Real pairs without ground truth (self-supervision), mixed into `data`: each "LAYOUT:ROOT"
     # with LAYOUT a dataset of mscv_viz.datasets, or a pairs.csv manifest path alone.
     unlabeled: tuple[str, ...] = ()
-    real_fraction: float = 0.5  # share of training items drawn from `unlabeled` (when given)
-    proxy_weight: float = 1.0  # real items: smooth-L1 to the proxy label
-    proxy_teacher: str = "census-sgm"  # proxy labels: "census-sgm" (agreeing with SGBM 3-way) or "sgbm"
-    real_sampling: str = "domain"  # real pairs: "domain" (domains weighted by sqrt(pairs)) or "pairs" (uniform)
-    photometric_weight: float = 1.0  # real items: SSIM + L1 of the right view warped by the prediction
-    smoothness_weight: float = 0.05  # real items: edge-aware smoothness of the prediction
-    volume_loss_weight: float = 0.0  # cross-entropy of corr_s2 (+ half of corr_s4) alone against the target
-    volume_temperature: float = 10.0  # that cross-entropy's softmax is over temperature * corr
-    reinit: tuple[str, ...] = ()  # parameter-name prefixes that keep their fresh initialisation over init_from
+    real_fraction: float = doc(0.5, "share of training items drawn from `unlabeled` (when given)")
+    proxy_weight: float = doc(1.0, "real items: smooth-L1 to the proxy label")
+    proxy_teacher: str = doc("census-sgm", 'proxy labels: "census-sgm" (agreeing with SGBM 3-way) or "sgbm"')
+    real_sampling: str = doc("domain", 'real pairs: "domain" (domains weighted by sqrt(pairs)) or "pairs" (uniform)')
+    photometric_weight: float = doc(1.0, "real items: SSIM + L1 of the right view warped by the prediction")
+    smoothness_weight: float = doc(0.05, "real items: edge-aware smoothness of the prediction")
+    volume_loss_weight: float = doc(0.0, "cross-entropy of corr_s2 (+ half of corr_s4) alone against the target")
+    volume_temperature: float = doc(10.0, "that cross-entropy's softmax is over temperature * corr")
+    reinit: tuple[str, ...] = doc((), "parameter-name prefixes that keep their fresh initialisation over init_from")
     lr_scales: dict = field(default_factory=dict)  # {parameter-name prefix: learning-rate multiplier}
 
     def to_dict(self) -> dict:
