@@ -110,12 +110,15 @@ def bench(
     log_rerun: bool = True,
     onnx: bool = False,
     census_sgm: bool = False,
+    profile: bool = False,
     progress=print,
 ) -> dict:
     """Run every measurement; returns a JSON-able dict and prints a table as it goes.
 
     onnx: also time the exported graph in ONNX Runtime (`--method mscvnet-onnx`). census_sgm: also
-    time `--method census-sgm` (once per size, outside the interleaved repeats: it takes seconds)."""
+    time `--method census-sgm` (once per size, outside the interleaved repeats: it takes seconds).
+    profile: also where the first size's time, FLOPs and bytes go, per stage and per layer
+    (`mscv_viz.profile`, fp32)."""
     model = load_model(weights, device)
     # With the shipped weights, the procedural-only GroupNorm network too (--weights mscvnet-gn).
     group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
@@ -200,6 +203,16 @@ def bench(
         row["peak_rss_mb"] = peak_rss_mb()
         results["sizes"].append(row)
         progress(_format_row(row, precisions))
+    if profile:
+        from mscv_viz.profile import profile_json, profile_parts, profile_table
+
+        left, right = load_bench_pair(sizes[0])
+        results["profile"] = {}
+        for depth, what in ((1, "stages"), (2, "layers")):
+            rows = profile_parts(model, left, right, "fp32", depth=depth, repeats=max(1, repeats // 2))
+            results["profile"][what] = profile_json(rows)
+            progress(f"\nwhere the time goes at {sizes[0][0]}x{sizes[0][1]}, fp32, by {what}:\n")
+            progress(profile_table(rows, path["matmul_gflops_fp32"] if depth == 1 else None))
     # Growth with the number of disparities, at the first size, on a fresh (untrained) model
     # prepared for inference as load_model prepares the shipped one, timed as predict().
     left, right = load_bench_pair(sizes[0])

@@ -143,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=5, help="timed runs per figure (the median is reported)")
     flags.add_model_flags(p, precision=None)
     p.add_argument("--no-rerun", action="store_true", help="skip timing the Rerun logging of every stage")
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="also print where the first size's time, FLOPs and bytes go, per stage and per layer (docs/speed.md)",
+    )
     flags.add_method_flag(
         p,
         (*NETWORK_METHODS, "census-sgm"),
@@ -594,6 +599,7 @@ def cmd_bench(args) -> int:
         log_rerun=not args.no_rerun,
         onnx=args.method == "mscvnet-onnx",
         census_sgm=args.method == "census-sgm",
+        profile=args.profile,
     )
     if args.json:
         with atomic_write(args.json, "w") as f:

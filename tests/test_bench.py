@@ -69,3 +69,22 @@ def test_bench_times_census_sgm_against_sgbm(tmp_path, capsys):
     assert "census + 8-path SGM (--method census-sgm, one run)" in capsys.readouterr().out
     row = json.loads(out.read_text())["sizes"][0]
     assert row["census_sgm_s"] > 0 and row["ratio_census_sgm_vs_sgbm"] == row["census_sgm_s"] / row["sgbm_s"]
+
+
+def test_bench_profile_accounts_for_the_whole_prediction(tmp_path, capsys):
+    import pytest
+
+    out = tmp_path / "bench.json"
+    args = ["bench", "--size", "64x256", "--repeats", "2", "--weights", "untrained", "--no-rerun", "--profile"]
+    assert main([*args, "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "by stages" in text and "by layers" in text and "| part | ms | share | GFLOP | MB moved |" in text
+    r = json.loads(out.read_text())
+    stages = {row["name"]: row for row in r["profile"]["stages"]}
+    assert {"traditional", "features", "guidance", "hourglass1", "hourglass2", "head", "(rest)"} <= set(stages)
+    gflop = r["sizes"][0]["gflop"]
+    for what in ("stages", "layers"):  # every FLOP of the pass is in exactly one row
+        assert sum(row["gflop"] for row in r["profile"][what]) == pytest.approx(gflop, rel=1e-6)
+    assert all(row["seconds"] >= 0 for row in r["profile"]["layers"])
+    assert stages["features"]["mbytes"] > 0 and stages["features"]["gflops"] > 0
+    assert any(row["name"].startswith("features.") for row in r["profile"]["layers"])  # finer than stages

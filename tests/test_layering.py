@@ -48,7 +48,7 @@ LAYERS = [
     ("diagnostics",),  # numpy views of one pair's stages
     ("sinks",),  # Rerun, Viser, Open3D, files
     ("pipeline", "attribution"),  # a sample -> its FrameDiagnostics; a pair's or dataset's causes of errors
-    ("train", "bench"),
+    ("train", "bench", "profile"),
     ("flags",),  # the flags and registries' choices both command lines share
     ("app", "cli", "__main__"),  # the command lines: app.py and mscv
 ]
