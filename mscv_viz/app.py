@@ -390,10 +390,12 @@ def run_app(args) -> int:
     rerun_server = viser_sink = sink = None
     try:
         if not args.no_serve:
-            from mscv_viz.sinks.viser_sink import ViserSink
+            from mscv_viz.sinks.viser_sink import ViserSessions
 
             rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
-            viser_sink = ViserSink(args.host, args.viser_port, inputs.names, ply_path=ply_path, cleanup=cleanup)
+            viser_sink = ViserSessions(
+                args.host, args.viser_port, pair_names=inputs.names, ply_path=ply_path, cleanup=cleanup
+            )
             _announce_servers(args, rerun_server, viser_sink)
         grpc = rerun_server.grpc_url if rerun_server else None
         sink = RerunSink(rrd_of(inputs.selected[0]), grpc, cloud_voxel_m=args.rerun_voxel)
@@ -516,15 +518,23 @@ def run_compare(args) -> int:
     try:
         if not args.no_serve:
             from mscv_viz.sinks.compare import ComparisonViserSink
+            from mscv_viz.sinks.viser_sink import ViserSessions
 
             rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)
             names = method_names(*labels)
 
-            def ply_path(f) -> Path:  # "save PLY" of A's or B's cloud: one file each
-                side = names[1] if viser_sink.comparison is not None and f is viser_sink.comparison.b else names[0]
-                return args.outputs / f"{file_stem(f.pair)}-{side}.ply"
+            def ply_path(f) -> Path:  # "save PLY" of A's or B's cloud (whichever tab shows it): one file each
+                shown_b = any(v.comparison is not None and f is v.comparison.b for v in viser_sink.views.values())
+                return args.outputs / f"{file_stem(f.pair)}-{names[1] if shown_b else names[0]}.ply"
 
-            viser_sink = ComparisonViserSink(args.host, args.viser_port, inputs.names, ply_path=ply_path, labels=labels)
+            viser_sink = ViserSessions(
+                args.host,
+                args.viser_port,
+                ComparisonViserSink,
+                pair_names=inputs.names,
+                ply_path=ply_path,
+                labels=labels,
+            )
             _announce_servers(args, rerun_server, viser_sink)
         grpc = rerun_server.grpc_url if rerun_server else None
         sink = ComparisonRerunSink(rrd, grpc, labels=labels, dataset=multi, cloud_voxel_m=args.rerun_voxel)

@@ -312,7 +312,7 @@ class ComparisonViserSink(ViserSink):
         self.comparison: FrameComparison | None = None
         self.method_index = 0
         self._keep_camera = False
-        gui = self.server.gui
+        gui = self.api.gui
         with gui.add_folder("Compare", order=-1.0):
             self.gui_method = gui.add_dropdown(
                 "method", [f"A: {labels[0]}", f"B: {labels[1]}"], hint="whose frame the scene and the panels show"
@@ -373,14 +373,13 @@ class ComparisonViserSink(ViserSink):
         cameras = {}
         if self._keep_camera:  # flipping A / B compares them from the same viewpoint
             cameras = {
-                cid: (cl.camera.position, cl.camera.look_at, cl.camera.up_direction)
-                for cid, cl in self.server.get_clients().items()
+                cl.client_id: (cl.camera.position, cl.camera.look_at, cl.camera.up_direction) for cl in self.clients()
             }
         super()._apply_frame()
         self.gui_status.content = f"showing **{self.gui_method.value}**: {self.gui_status.content}"
-        for cid, client in self.server.get_clients().items():
-            if cid in cameras:
-                client.camera.position, client.camera.look_at, client.camera.up_direction = cameras[cid]
+        for client in self.clients():
+            if client.client_id in cameras:
+                client.camera.position, client.camera.look_at, client.camera.up_direction = cameras[client.client_id]
 
     def _cloud_colors(self, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
         if mode != "difference" or self.comparison is None:

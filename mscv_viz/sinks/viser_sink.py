@@ -255,6 +255,9 @@ class ViserSink:
 
     pair_names: the dataset's pairs for the pair selector (one entry in single-pair mode).
     ply_path: where "save PLY" writes, given the shown frame (the file is also sent to the browser).
+    client, server: build the GUI and scene for this one browser tab of `server` (`ViserSessions`:
+    every tab its own state); without them the sink starts its own server, whose GUI and scene
+    every tab shares (tests, `share.py`'s page).
     """
 
     def __init__(
@@ -267,8 +270,15 @@ class ViserSink:
         point_size: float | None = None,
         camera_image: bool = False,
         view: str = "camera",
+        client: viser.ClientHandle | None = None,
+        server: viser.ViserServer | None = None,
     ):
-        self.server = viser.ViserServer(host=host, port=port, label="mscv_viz", verbose=False)
+        if (client is None) != (server is None):
+            raise ValueError("ViserSink: give both client and server, or neither")
+        self.owns_server = server is None
+        self.server = server or viser.ViserServer(host=host, port=port, label="mscv_viz", verbose=False)
+        self.api = client or self.server  # where the GUI and the scene live: one tab, or every tab
+        self.client = client
         self.host, self.requested_port = host, port
         self.port = self.server.get_port()  # viser silently takes port + 1 when the port is busy
         self.pair_names = list(pair_names) or ["(single pair)"]
@@ -289,10 +299,10 @@ class ViserSink:
         self.shown_curves = None
         self.stage_paths = {stage_title(E.left): E.left}  # selector title -> entity path
         self.shown_index = np.zeros(0, np.int64)  # cloud points the scene shows (indices into frame.cloud)
-        self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
-        self.server.scene.set_up_direction("-y")  # camera (RDF) coordinates: y points down
+        self.api.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
+        self.api.scene.set_up_direction("-y")  # camera (RDF) coordinates: y points down
         self._build_gui()
-        self.server.gui.add_html(KEY_GUARD_HTML)
+        self.api.gui.add_html(KEY_GUARD_HTML)
 
     # --- GUI: callbacks only change state ---------------------------------------------------
 
@@ -303,7 +313,7 @@ class ViserSink:
             self.state.dirty.add(dirty)
 
     def _build_gui(self) -> None:
-        gui = self.server.gui
+        gui = self.api.gui
         with gui.add_folder("Pair"):
             self.gui_pair = gui.add_dropdown(
                 "pair",
@@ -378,7 +388,7 @@ class ViserSink:
         self.gui_curve_pixel.on_update(lambda _: self._set("curves", curve_choice=self.gui_curve_pixel.value))
         self.gui_pick.on_update(lambda _: self._set("curves", pick_text=self.gui_pick.value))
 
-        @self.server.scene.on_click()
+        @self.api.scene.on_click()
         def _(event) -> None:
             self._set("curves", pick_ray=(tuple(event.ray_origin), tuple(event.ray_direction)))
 
@@ -432,7 +442,7 @@ class ViserSink:
             return True
         if self.frame is None:
             return True
-        with self.server.atomic():
+        with self.api.atomic():
             if "frame" in dirty:
                 self._apply_frame()
                 state, _, _ = self._take()  # the frame may have reset some controls
@@ -496,15 +506,16 @@ class ViserSink:
             eye, target = (0.0, -2.5 * self.frustum_scale, -6.0 * self.frustum_scale), centre
         else:  # "overview": above and behind, the camera and its image in sight (share.py's page)
             eye, target = (0.0, -0.3 * typical, -0.6 * typical), (0.0, 0.0, typical)
-        cam = self.server.initial_camera
-        cam.position, cam.look_at, cam.up = eye, target, (0.0, -1.0, 0.0)
-        for client in self.server.get_clients().values():
+        if self.client is None:  # a tab that connects later starts there too
+            cam = self.server.initial_camera
+            cam.position, cam.look_at, cam.up = eye, target, (0.0, -1.0, 0.0)
+        for client in self.clients():
             client.camera.position, client.camera.look_at, client.camera.up_direction = eye, target, (0.0, -1.0, 0.0)
 
     def _apply_frustum(self) -> None:
         f = self.frame
         H, W = f.shape
-        self.frustum = self.server.scene.add_camera_frustum(
+        self.frustum = self.api.scene.add_camera_frustum(
             scene_name(E.camera),
             fov=2 * math.atan2(H / 2, f.calib.focal_px),
             aspect=W / H,
@@ -580,7 +591,7 @@ class ViserSink:
         }[state.color_by]
         keep = f.cloud.depth <= state.max_depth
         self.shown_index = np.flatnonzero(keep)
-        self.cloud_handle = self.server.scene.add_point_cloud(
+        self.cloud_handle = self.api.scene.add_point_cloud(
             scene_name(E.cloud_prediction),
             points=f.cloud.xyz[keep],
             colors=pred_rgb[keep],
@@ -590,7 +601,7 @@ class ViserSink:
         g = f.cloud_ground_truth
         if g is not None:
             keep_gt = g.depth <= state.max_depth
-            self.gt_handle = self.server.scene.add_point_cloud(
+            self.gt_handle = self.api.scene.add_point_cloud(
                 scene_name(E.cloud_ground_truth),
                 points=g.xyz[keep_gt],
                 colors=gt_rgb[keep_gt],
@@ -682,7 +693,7 @@ class ViserSink:
         with self.gui_curves_folder:
             for c in shown.curves:
                 data, series = _curve_plot(shown, c)
-                self.curve_plots.append(self.server.gui.add_uplot(data, series, aspect=2.2, scales=_scales(data)))
+                self.curve_plots.append(self.api.gui.add_uplot(data, series, aspect=2.2, scales=_scales(data)))
 
     def _story(self, shown) -> str:
         """Why the pixel of `shown` (PixelCurves) is wrong, stage by stage (`why_wrong.pixel_story`)."""
@@ -794,8 +805,84 @@ class ViserSink:
         host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
         return f"http://{host}:{self.port}"
 
+    def clients(self) -> list:
+        """The browser tabs this sink draws for: its own, or every tab of its server."""
+        return [self.client] if self.client is not None else list(self.server.get_clients().values())
+
     def serve_forever(self, provider: Callable[[int], FrameDiagnostics] | None = None, poll_s: float = 0.05) -> None:
         """Apply state changes until interrupted (Ctrl-C raises KeyboardInterrupt)."""
+        while True:
+            if not self.apply(provider):
+                time.sleep(poll_s)
+
+    def stop(self) -> None:
+        if self.owns_server:
+            self.server.stop()
+
+
+class ViserSessions:
+    """One Viser server and one view (`view_type`: ViserSink or a subclass) per browser tab, so
+    that each person looking has their own pair, stage, eps, colouring and camera: a tab that
+    connects gets a view of its own showing what was shown last (`show`, `show_comparison`)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, view_type: type = ViserSink, **view_kwargs):
+        self.server = viser.ViserServer(host=host, port=port, label="mscv_viz", verbose=False)
+        self.host, self.port = host, self.server.get_port()  # viser takes port + 1 when the port is busy
+        self.view_type, self.view_kwargs = view_type, view_kwargs
+        self.lock = threading.Lock()
+        self.views: dict[int, ViserSink] = {}
+        self.pending: list[ViserSink] = []  # connected, not yet shown anything (shown by `apply`)
+        self.last: tuple[str, object, int] | None = None  # ("show" or "show_comparison", what, pair index)
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+
+    def _connect(self, client) -> None:
+        view = self.view_type(host=self.host, port=self.port, client=client, server=self.server, **self.view_kwargs)
+        with self.lock:
+            self.views[client.client_id] = view
+            self.pending.append(view)
+
+    def _disconnect(self, client) -> None:
+        with self.lock:
+            view = self.views.pop(client.client_id, None)
+            if view in self.pending:
+                self.pending.remove(view)
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
+        return f"http://{host}:{self.port}"
+
+    def _each(self, verb: str, what, pair_index: int) -> None:
+        self.last = (verb, what, pair_index)
+        with self.lock:
+            views, self.pending = list(self.views.values()), []
+        for view in views:
+            getattr(view, verb)(what, pair_index)
+
+    def show(self, frame: FrameDiagnostics, pair_index: int = 0) -> None:
+        """Show `frame` in every tab now open and in each that opens later."""
+        self._each("show", frame, pair_index)
+
+    def show_comparison(self, comparison, pair_index: int = 0) -> None:
+        self._each("show_comparison", comparison, pair_index)
+
+    def apply(self, provider: Callable | None = None) -> bool:
+        """Each tab's own changes (`ViserSink.apply`); new tabs first shown the last thing shown."""
+        with self.lock:
+            new, self.pending = self.pending, []
+            views = list(self.views.values())
+        if self.last is not None:
+            verb, what, index = self.last
+            for view in new:
+                getattr(view, verb)(what, index)
+        changed = bool(new)
+        for view in views:
+            changed |= view.apply(provider)
+        return changed
+
+    def serve_forever(self, provider: Callable | None = None, poll_s: float = 0.05) -> None:
+        """Apply every tab's changes until interrupted (Ctrl-C raises KeyboardInterrupt)."""
         while True:
             if not self.apply(provider):
                 time.sleep(poll_s)

@@ -20,7 +20,7 @@ from mscv_viz.diagnostics.mask import mask_debug
 from mscv_viz.diagnostics.pointcloud import disparity_to_points
 from mscv_viz.metrics.interpolation import fill_prediction
 from mscv_viz.pipeline import Pipeline, ViewerOptions
-from mscv_viz.sinks.viser_sink import ViserSink
+from mscv_viz.sinks.viser_sink import ViserSessions, ViserSink
 from tests.sinks.chromium import ARGS, CHROMIUM, needs_chromium
 
 pytestmark = [
@@ -54,7 +54,7 @@ def shot(page, name: str, locator=None) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def sink(tmp_path_factory):
+def frame():
     sample = open_dataset("kitti2015", SAMPLE_ROOT)[0]
     frame = Pipeline(ViewerOptions(method="sgbm")).run(crop_sample(sample, 160, 480), "kitti2015")
     # KITTI's sparse truth marks few pixels in a crop: the filled SGBM disparity as a dense truth
@@ -63,6 +63,11 @@ def sink(tmp_path_factory):
     frame = replace(frame, ground_truth=gt, mask_debug=mask_debug(frame.prediction, gt, 1.0, 0.5))
     frame.cloud_ground_truth = disparity_to_points(gt, frame.calib, frame.left, frame.max_depth_m)
     assert len(frame.cloud) < 200_000  # first render in SwiftShader grows with the point count
+    return frame
+
+
+@pytest.fixture(scope="module")
+def sink(frame, tmp_path_factory):
     s = ViserSink(port=0, ply_path=lambda f: tmp_path_factory.mktemp("ply") / "cloud.ply", point_size=0.05)
     s.show(frame)
     yield s
@@ -178,3 +183,42 @@ def _slider_index(page, label: str) -> int:
             return ''; })"""
     )
     return labels.index(label)
+
+
+def test_two_tabs_each_have_their_own_view(frame):
+    """Two people on one server: the second tab starts where the first did, and changing eps in
+    it leaves the first tab's eps, mask and GUI as they were."""
+    sessions = ViserSessions(port=0, point_size=0.05)
+    sessions.show(frame)
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            try:
+                pages = []
+                for n in (1, 2):
+                    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+                    page.route("**/*", lambda r: r.continue_() if "127.0.0.1" in r.request.url else r.abort())
+                    page.goto(sessions.url)
+                    page.wait_for_selector("canvas", timeout=60_000)
+                    assert wait_until(lambda n=n: len(sessions.views) == n, 30)
+                    pages.append(page)
+                sessions.apply()  # the new tabs are shown the frame
+                first, second = sessions.views.values()
+                assert first.frame is frame and second.frame is frame and first.gui_eps is not second.gui_eps
+                time.sleep(3)
+                eps = pages[1].locator('[role="slider"]').nth(_slider_index(pages[1], "eps (px)"))
+                eps.evaluate("e => e.scrollIntoView()")
+                eps.focus()
+                for _ in range(4):
+                    pages[1].keyboard.press("ArrowRight")
+                assert wait_until(lambda: second.state.mask_eps == 2.0, 10)  # four steps of 0.25
+                sessions.apply()
+                assert second.mask_debug.eps == second.state.mask_eps > 1.0
+                assert first.state.mask_eps == 1.0 and first.gui_eps.value == 1.0  # the first tab is untouched
+                assert first.mask_debug.eps == 1.0
+                pages[0].close()
+                assert wait_until(lambda: len(sessions.views) == 1, 10)  # a closed tab's view goes
+            finally:
+                browser.close()
+    finally:
+        sessions.stop()
