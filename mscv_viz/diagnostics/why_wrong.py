@@ -237,3 +237,16 @@ def why_markdown(why: WhyWrong, dataset: str) -> str:
         lines.append(f"| {c} | {counts[c]} | {100 * shares[c]:.1f} % | {100 * on_mask[c]:.0f} % |")
     lines += ["", RULE_SUMMARY, "", "Click a pixel in Viser (or type x,y) for its story: each stage's choice."]
     return "\n".join(lines)
+
+
+def why_key(width: int) -> np.ndarray:
+    """(h, width, 3) uint8 key of the cause colours: one swatch and name per cause, two columns."""
+    import cv2
+
+    rows = (len(CAUSES) + 1) // 2
+    key = np.full((10 + 22 * rows, width, 3), 24, np.uint8)
+    for i, (cause, colour) in enumerate(zip(CAUSES, CAUSE_COLORS, strict=True)):
+        x, y = 8 + (i // rows) * (width // 2), 8 + (i % rows) * 22
+        key[y : y + 14, x : x + 22] = colour
+        cv2.putText(key, cause, (x + 28, y + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (230, 230, 230), 1, cv2.LINE_AA)
+    return key

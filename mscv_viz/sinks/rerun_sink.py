@@ -29,7 +29,7 @@ import rerun.blueprint as rrb
 from mscv_viz.diagnostics.colors import color_bar, error_legend, scalar_to_rgb, tint
 from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, loss_image, marker_radius
 from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
-from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, why_markdown
+from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, why_key, why_markdown
 from mscv_viz.errors import InputError, MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 
@@ -121,7 +121,7 @@ def log_key(rec: rr.RecordingStream, image: str, shape: tuple[int, int], key: np
 def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Blueprint:
     """Tabs: Overview, Cost volumes, Features, Mask and errors, 3D (built from the first frame)."""
     image = rrb.Spatial2DView
-    left_only = ["+ $origin/**", f"- {E.mask}/**", f"- {E.inconsistent}/**"]
+    left_only = ["+ $origin/**", f"- {E.mask}/**", f"- {E.inconsistent}/**", f"- {E.why_classes}/**"]
     overview = rrb.Grid(
         image(origin=E.left, contents=left_only, name="left (+ curve pixels)"),
         image(origin=E.right, name="right"),
@@ -247,8 +247,8 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
     why_tab = rrb.Horizontal(
         image(
             origin=E.left,
-            contents=["+ $origin", f"+ {E.why_classes}"],
-            name="why wrong: each wrong pixel's cause (hover for its name)",
+            contents=["+ $origin", f"+ {E.why_classes}", f"+ {E.key(E.why_classes)}"],
+            name="why wrong: each wrong pixel's cause (hover for its name; key below)",
         ),
         rrb.TextDocumentView(origin=E.why_summary, name="causes: shares and rules"),
         column_shares=[3, 1],
@@ -583,9 +583,10 @@ class RerunSink:
                 rec.log(path, rr.Clear(recursive=False))
         if frame.why is not None:
             rec.log(E.why_classes, rr.SegmentationImage((frame.why.causes + 1).astype(np.uint8), opacity=0.8))
+            log_key(rec, E.why_classes, frame.shape, why_key(KEY_WIDTH_PX))
             rec.log(E.why_summary, rr.TextDocument(why_markdown(frame.why, frame.dataset), media_type=md))
         else:
-            rec.log(E.why_classes, rr.Clear(recursive=False))
+            rec.log(E.why_classes, rr.Clear(recursive=True))
             rec.log(E.why_summary, rr.TextDocument(WHY_UNAVAILABLE, media_type=md))
         extra = {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
         rec.log(E.metrics, rr.AnyValues(**frame.metrics, **extra))

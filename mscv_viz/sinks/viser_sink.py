@@ -40,7 +40,7 @@ from mscv_viz.diagnostics.mask import (
     mask_debug,
     row_profile,
 )
-from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, pixel_story
+from mscv_viz.diagnostics.why_wrong import pixel_story, why_key
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import scene_name, stage_title
@@ -230,17 +230,6 @@ def _curve_plot(pixel, curve) -> tuple[tuple[np.ndarray, ...], tuple]:
     )
     data = (d, v, spike(true), spike(pixel.predicted_disparity), spike(curve.best_disparity_px))
     return data, series
-
-
-def why_legend(width: int) -> np.ndarray:
-    """A key of the why-wrong colours: one swatch and name per cause, two columns."""
-    rows = (len(CAUSES) + 1) // 2
-    key = np.full((10 + 22 * rows, width, 3), 24, np.uint8)
-    for i, (cause, colour) in enumerate(zip(CAUSES, CAUSE_COLORS, strict=True)):
-        x, y = 8 + (i // rows) * (width // 2), 8 + (i % rows) * 22
-        key[y : y + 14, x : x + 22] = colour
-        cv2.putText(key, cause, (x + 28, y + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (230, 230, 230), 1, cv2.LINE_AA)
-    return key
 
 
 def _shrink(rgb: np.ndarray, width: int = PANEL_WIDTH_PX) -> np.ndarray:
@@ -564,7 +553,7 @@ class ViserSink:
             bar[-6:, :] = 24
             return bar
         if mode == "why wrong":
-            return why_legend(PANEL_WIDTH_PX)
+            return why_key(PANEL_WIDTH_PX)
         key = np.full((28, PANEL_WIDTH_PX, 3), 24, np.uint8)
         key[8:20, 8:40] = tint(np.full((12, 32, 3), 200, np.uint8))
         cv2.putText(

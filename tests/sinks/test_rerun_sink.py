@@ -90,6 +90,7 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
             for component, archetype in (("Image:buffer", "Image"), ("Transform3D:scale", "Transform3D"))
         ),
         (E.key(E.loss_weight), "Image:buffer", "Image"),
+        (E.key(E.why_classes), "Image:buffer", "Image"),
         (E.metrics, "epe", None),
         (E.metrics, "d1_all", None),
         (E.metrics, "bad_3", None),
@@ -301,3 +302,12 @@ def test_curve_text_says_when_the_truth_is_beyond_the_volumes_and_which_bars_are
     log_curves(Recording(), "c", PixelCurves(300, 10, (curve,), true_disparity=20.0, predicted_disparity=21.0))
     text = str(logged["c/about"].text.as_arrow_array()[0])
     assert "beyond" not in text and "d > x" not in text
+
+
+def test_the_overviews_left_image_shows_no_overlays(frame):
+    view = build_blueprint(frame).root_container.contents[0].contents[0]
+    assert view.name.startswith("left")
+    excluded = {line[2:] for line in view.contents if line.startswith("- ")}
+    assert {
+        f"{p}/**" for p in (E.mask, E.inconsistent, E.why_classes)
+    } <= excluded  # the tabs that explain them show them
