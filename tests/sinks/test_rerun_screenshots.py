@@ -11,8 +11,8 @@ import pytest
 from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
 from mscv_viz.datasets.crop import crop_sample
 from mscv_viz.pipeline import Pipeline, ViewerOptions
-from mscv_viz.sinks.rerun_screenshots import HeadlessViewer, screenshot_tabs, vulkan_driver
 from mscv_viz.sinks.rerun_sink import build_blueprint
+from tests.sinks.rerun_screenshots import HeadlessViewer, screenshot_tabs, vulkan_driver
 
 pytestmark = [
     pytest.mark.slow,
