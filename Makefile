@@ -22,8 +22,8 @@ run: install
 # The model-level tests run twice: with the native CPU kernels, then without them
 # (MSCV_VIZ_NATIVE=0), the plain PyTorch path that GPUs and other CPUs take. On an AVX-512 CPU
 # a third time with PyTorch, oneDNN, MKL and the native kernels held at AVX2 (the code an
-# AVX2-only CPU runs; the same variables as mscv_viz.ops.hardware.AVX2_EMULATION_ENV).
-MODEL_TESTS := tests/model tests/ops tests/accel tests/test_inference.py
+# AVX2-only CPU runs; the same variables as mscv_viz.hardware.AVX2_EMULATION_ENV).
+MODEL_TESTS := tests/model tests/ops tests/accel tests/test_inference.py tests/test_hardware.py
 AVX2_ENV := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
 
 test: install-test

@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, terminate)
     from mscv_viz.app import run_app
     from mscv_viz.errors import MscvError
-    from mscv_viz.ops.hardware import keep_freed_memory
+    from mscv_viz.hardware import keep_freed_memory
 
     keep_freed_memory()  # the viewer runs the network pair after pair: keep its volumes' memory mapped
 

@@ -642,7 +642,7 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="mscv: %(message)s")
-    from mscv_viz.ops.hardware import keep_freed_memory
+    from mscv_viz.hardware import keep_freed_memory
 
     keep_freed_memory()  # this process only runs the network: keep its volumes' memory mapped
     try:

@@ -13,10 +13,10 @@ from mscv_viz.accel import accelerate
 from mscv_viz.accel.operators import fill_inconsistent
 from mscv_viz.config import MSCVConfig, preset
 from mscv_viz.errors import InputError
+from mscv_viz.hardware import bf16_supported, check_device
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
 from mscv_viz.model.stages import MSCVOutput
-from mscv_viz.ops.hardware import bf16_supported, check_device
 from mscv_viz.ops.hole_filling import apply_consistency
 
 log = logging.getLogger(__name__)
@@ -41,7 +41,7 @@ def load_model(
 ) -> MSCVNet:
     """MSCVNet in eval mode on `device`, prepared for inference by `accel.accelerate` (BatchNorm
     folded into the convolutions, fused kernels swapped in: the same function). No process-wide setting is
-    touched: `mscv` and app.py opt into `ops.hardware.keep_freed_memory` themselves (faster
+    touched: `mscv` and app.py opt into `hardware.keep_freed_memory` themselves (faster
     predictions, docs/speed.md). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
     None = the shipped weights; "mscvnet-gn" / "mscvnet-real" = the earlier networks

@@ -22,10 +22,10 @@ import torch
 from mscv_viz.accel import native, operators
 from mscv_viz.accel.fusion import ConvReLU
 from mscv_viz.bench import load_bench_pair
+from mscv_viz.hardware import keep_freed_memory
 from mscv_viz.inference import GROUP_NORM, load_model, predict
 from mscv_viz.model.stages import Stages
 from mscv_viz.ops.color import rgb_to_yuv
-from mscv_viz.ops.hardware import keep_freed_memory
 
 CL = torch.channels_last
 

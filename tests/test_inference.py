@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from mscv_viz.bench import load_bench_pair
+from mscv_viz.hardware import bf16_supported
 from mscv_viz.inference import (
     GROUP_NORM,
     GROUP_NORM_WEIGHTS,
@@ -17,7 +18,6 @@ from mscv_viz.inference import (
     run_model,
     weights_path,
 )
-from mscv_viz.ops.hardware import bf16_supported
 
 
 def test_shipped_weights_are_the_pooled_context_preset_and_the_alias_loads_group_norm():

@@ -38,7 +38,7 @@ VIEWER_PACKAGES = ["rerun", "viser", "open3d"]
 # Lowest first. A module may import from its own layer and the layers below it. Names are the
 # first part under mscv_viz ("" is the package's own __init__); scripts and tests are outside.
 LAYERS = [
-    ("errors", "config", "resources"),
+    ("errors", "config", "resources", "hardware"),  # hardware: what this CPU and device can do
     ("io",),
     ("ops",),
     ("model",),

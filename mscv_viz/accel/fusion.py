@@ -11,7 +11,7 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from mscv_viz.accel import operators
-from mscv_viz.ops.hardware import onednn_fused_conv_supported
+from mscv_viz.hardware import onednn_fused_conv_supported
 
 
 class GroupNormAct(nn.GroupNorm):

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mscv_viz.ops.hardware import fast_exact_dtype
+from mscv_viz.hardware import fast_exact_dtype
 from mscv_viz.ops.shift import banded_dot_volume
 
 CENSUS_OFFSETS: tuple[tuple[int, int], ...] = tuple(

@@ -488,7 +488,7 @@ def train(
 
 def training_uses_bf16(cfg: TrainConfig, device: torch.device) -> bool:
     """bf16 autocast for cfg.precision "bf16", and for "auto" on CUDA or a CPU with fast bf16."""
-    from mscv_viz.ops.hardware import bf16_supported
+    from mscv_viz.hardware import bf16_supported
 
     if cfg.precision == "auto":
         return device.type == "cuda" or (device.type == "cpu" and bf16_supported())

@@ -2,8 +2,8 @@ import pytest
 import torch
 
 from mscv_viz.accel.fusion import fold_batchnorm
+from mscv_viz.hardware import cpu_vector_features
 from mscv_viz.model.mscvnet import MSCVNet
-from mscv_viz.ops.hardware import cpu_vector_features
 
 from ..model.test_mscvnet import small
 
@@ -61,7 +61,7 @@ def test_relu_inside_the_convolution_is_the_same_function(bf16):
     assert any(isinstance(m, ConvReLU) for m in model.modules())
     # Bit-identical where oneDNN runs its AVX-512 kernels. Its AVX2 kernels pick another
     # implementation for some strided convolutions once a post-op is attached: last-bit
-    # differences (1.5e-8 at most on this model, measured under ops.hardware.AVX2_EMULATION_ENV;
+    # differences (1.5e-8 at most on this model, measured under hardware.AVX2_EMULATION_ENV;
     # its disparities and verdicts came out identical there).
     exact = cpu_vector_features()["avx512"]  # False on AVX2-only CPUs and where AVX-512 is held
     for (name, a), (_, b) in zip(after.items(), before.items()):  # every stage, e.g. traditional_s2
@@ -109,7 +109,7 @@ def test_conv_relu_takes_the_plain_path_where_onednn_lacks_bf16(monkeypatch):
 
 
 def test_fused_conv_capability_by_dtype(monkeypatch):
-    from mscv_viz.ops.hardware import onednn_fused_conv_supported
+    from mscv_viz.hardware import onednn_fused_conv_supported
 
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
     assert not onednn_fused_conv_supported(torch.bfloat16)

@@ -32,13 +32,13 @@ from pathlib import Path
 
 import torch
 
-from mscv_viz.ops.hardware import avx512_capped
+from mscv_viz.hardware import avx512_capped
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("kernels.cpp")
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
-# Where PyTorch's dispatch is held below AVX-512 on an AVX-512 CPU (ops.hardware.AVX2_EMULATION_ENV),
+# Where PyTorch's dispatch is held below AVX-512 on an AVX-512 CPU (hardware.AVX2_EMULATION_ENV),
 # the kernels build as an AVX2-only CPU gets them: -march=native less the whole AVX-512 family.
 NO_AVX512 = ("-mno-avx512f",)
 ABI_VERSION = 1
@@ -103,7 +103,7 @@ def _cache_dir() -> Path:
 
 
 def compiler_flags() -> tuple[str, ...]:
-    """The g++ flags for this machine: FLAGS, plus NO_AVX512 where ops.hardware.avx512_capped()."""
+    """The g++ flags for this machine: FLAGS, plus NO_AVX512 where hardware.avx512_capped()."""
     return FLAGS + NO_AVX512 if avx512_capped() else FLAGS
 
 

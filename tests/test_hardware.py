@@ -6,7 +6,7 @@ import sys
 
 CHECK = """
 import ctypes, platform
-from mscv_viz.ops import hardware
+from mscv_viz import hardware
 print(hardware.keep_freed_memory(), platform.libc_ver()[0])
 """
 
@@ -26,7 +26,7 @@ def test_on_by_default_with_glibc_and_off_by_environment():
 
 FAULTS = """
 import resource, torch
-from mscv_viz.ops import hardware
+from mscv_viz import hardware
 hardware.keep_freed_memory()
 a = torch.ones(16 << 20); del a  # 64 MB, allocated, touched and freed once
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -55,7 +55,7 @@ def test_a_freed_volume_is_reused_without_page_faults():
 def test_fast_path_summary_follows_the_capabilities(monkeypatch):
     import torch
 
-    from mscv_viz.ops import hardware
+    from mscv_viz import hardware
 
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
@@ -69,12 +69,12 @@ def test_fast_path_summary_follows_the_capabilities(monkeypatch):
 
 
 def test_a_dispatch_level_held_at_avx2_hides_avx512_everywhere(monkeypatch):
-    # An AVX-512 CPU with ATEN_CPU_CAPABILITY=avx2 (ops.hardware.AVX2_EMULATION_ENV) decides as
+    # An AVX-512 CPU with ATEN_CPU_CAPABILITY=avx2 (hardware.AVX2_EMULATION_ENV) decides as
     # an AVX2-only one: fp32 by default, no bf16 fused convolution, native kernels without AVX-512.
     import torch
 
+    from mscv_viz import hardware
     from mscv_viz.accel import native
-    from mscv_viz.ops import hardware
 
     for name in ("_is_avx512_supported", "_is_avx512_bf16_supported", "_is_amx_tile_supported"):
         monkeypatch.setattr(torch.cpu, name, lambda: True, raising=False)
@@ -95,7 +95,7 @@ def test_a_dispatch_level_held_at_avx2_hides_avx512_everywhere(monkeypatch):
 def test_the_avx2_emulation_environment_reaches_pytorch():
     # The variables in AVX2_EMULATION_ENV are the ones PyTorch reads (a renamed one would leave the
     # Makefile's AVX2 leg running AVX-512 code without a word).
-    from mscv_viz.ops.hardware import AVX2_EMULATION_ENV
+    from mscv_viz.hardware import AVX2_EMULATION_ENV
 
     check = "import torch; print(torch.backends.cpu.get_cpu_capability())"
     out = subprocess.run(
@@ -107,8 +107,8 @@ def test_the_avx2_emulation_environment_reaches_pytorch():
 def test_the_makefile_avx2_leg_sets_the_same_variables():
     from pathlib import Path
 
-    from mscv_viz.ops.hardware import AVX2_EMULATION_ENV
+    from mscv_viz.hardware import AVX2_EMULATION_ENV
 
-    makefile = (Path(__file__).parents[2] / "Makefile").read_text()
+    makefile = (Path(__file__).parents[1] / "Makefile").read_text()
     line = next(ln for ln in makefile.splitlines() if ln.startswith("AVX2_ENV :="))
     assert dict(kv.split("=", 1) for kv in line.split(":=", 1)[1].split()) == AVX2_EMULATION_ENV
