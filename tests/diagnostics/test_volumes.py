@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+from mscv_viz.baselines.sad_sgm import sgm_volume
 from mscv_viz.diagnostics.volumes import (
     Volume,
     epipolar_rgb,
@@ -9,7 +10,6 @@ from mscv_viz.diagnostics.volumes import (
     quantize,
     quantize_volume,
     sgbm_volumes,
-    sgm_volume,
     upsample_nearest,
     volumes_from_stages,
     wta_disparity,
