@@ -260,7 +260,7 @@ def _one_pair(args) -> StereoSample:
     )
 
 
-class Inputs:
+class SelectedPairs:
     """The pairs the app shows: `names`, `len()`, `sample(i)`, and the metric family `dataset`."""
 
     def __init__(self, args):
@@ -336,7 +336,7 @@ def run_app(args) -> int:
     if args.compare is not None:
         return run_compare(args)
     options = viewer_options(args)
-    inputs = Inputs(args)
+    inputs = SelectedPairs(args)
     cleanup = CleanupOptions(voxel_m=args.voxel_size, outlier_neighbors=20 if args.remove_outliers else 0)
     multi = len(inputs.selected) > 1
     first_name = inputs.names[inputs.selected[0]]
@@ -473,8 +473,8 @@ def run_compare(args) -> int:
     from dataclasses import replace
 
     from mscv_viz.comparison import ComparisonTable, parse_compare, score_pair
-    from mscv_viz.diagnostics.comparison import compare_frames
-    from mscv_viz.sinks.compare import ComparisonRerunSink, method_names
+    from mscv_viz.diagnostics.frame_comparison import compare_frames
+    from mscv_viz.sinks.comparison_views import ComparisonRerunSink, method_names
     from mscv_viz.sinks.rerun_sink import RerunServer
 
     specs = parse_compare(args.compare)
@@ -491,7 +491,7 @@ def run_compare(args) -> int:
             raise InputError(f"{flag} is not supported with --compare (use --no-volumes, one recording)")
     labels = (specs[0].label, specs[1].label)
     options = viewer_options(args)
-    inputs = Inputs(args)
+    inputs = SelectedPairs(args)
     multi = len(inputs.selected) > 1
     stem = file_stem(inputs.dataset if multi else inputs.names[inputs.selected[0]])
     rrd = args.rrd or args.outputs / f"{stem}-{'-vs-'.join(method_names(*labels))}.rrd"
@@ -517,7 +517,7 @@ def run_compare(args) -> int:
     rerun_server = viser_sink = sink = None
     try:
         if not args.no_serve:
-            from mscv_viz.sinks.compare import ComparisonViserSink
+            from mscv_viz.sinks.comparison_views import ComparisonViserSink
             from mscv_viz.sinks.viser_sink import ViserSessions
 
             rerun_server = RerunServer(args.host, args.grpc_port, args.web_port)

@@ -15,7 +15,7 @@ from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
 from mscv_viz.model.heads import HeadOutput, SoftArgminHead
-from mscv_viz.model.mscvnet import Inputs, MSCVNet, padded_size
+from mscv_viz.model.mscvnet import MSCVNet, PreparedPair, padded_size
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
 from mscv_viz.ops.correlation import Correlation
@@ -158,14 +158,14 @@ class FastMSCVNet(MSCVNet):
         with torch.no_grad():
             return super().forward(left, right, return_stages)
 
-    def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> Inputs:
-        """The same Inputs as MSCVNet's (bit-identical), the normalised images already in the compute dtype."""
+    def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> PreparedPair:
+        """The same PreparedPair as MSCVNet's (bit-identical), the normalised images already in the compute dtype."""
         n, B = self.normalisation, left.shape[0]
         padded = padded_size(*left.shape[-2:])
         full, half, yuv, left_half_normalised = operators.prepare_pair(
             left, right, padded, n.image_mean, n.image_std, compute_dtype(left)
         )
-        return Inputs(full, half[:B], half[B:], yuv[:B], yuv[B:], left_half_normalised)
+        return PreparedPair(full, half[:B], half[B:], yuv[:B], yuv[B:], left_half_normalised)
 
     def _left_right_check(self, s: Stages, extent_s2: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:
         left, right = s.disparity_s2.float(), s.disparity_right_s2[:, 0].float()

@@ -73,7 +73,7 @@ def stage(name: str):
 MIN_INPUT_SIZE = 16  # pixels, height and width: the smallest image the network accepts
 
 
-class Inputs(NamedTuple):
+class PreparedPair(NamedTuple):
     """The network's prepared pair (MSCVNet._prepare_inputs); Hp x Wp the padded size."""
 
     both_normalised: torch.Tensor  # (2B, 3, Hp, Wp): left views, then right, (x - mean) / std
@@ -168,7 +168,7 @@ class MSCVNet(nn.Module):
         s.disparity, s.consistent = disparity, consistent
         return MSCVOutput(disparity=disparity, consistent=consistent, stages=_crop_stages(s, H, W))
 
-    def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> Inputs:
+    def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> PreparedPair:
         """The pair replicate-padded to a multiple of PAD_MULTIPLE, normalised for the U-Net, and
         its 2 x 2 means (RGB, YUV, normalised left) for the traditional volume."""
         H, W = left.shape[-2:]
@@ -179,7 +179,7 @@ class MSCVNet(nn.Module):
         pad = (0, Wp - W, 0, Hp - H)
         left_p, right_p = F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate")
         left_s2, right_s2 = mean_pool2x2(left_p), mean_pool2x2(right_p)
-        return Inputs(
+        return PreparedPair(
             both_normalised=(torch.cat([left_p, right_p], dim=0) - n.image_mean) / n.image_std,
             left_s2=left_s2,
             right_s2=right_s2,

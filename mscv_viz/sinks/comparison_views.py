@@ -35,7 +35,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from mscv_viz.comparison import PRIMARY_METRIC, WHO_CLASSES
-from mscv_viz.diagnostics.comparison import WHO_COLORS, FrameComparison
+from mscv_viz.diagnostics.frame_comparison import WHO_COLORS, FrameComparison
 from mscv_viz.metrics import metric_family
 from mscv_viz.sinks import rerun_sink
 from mscv_viz.sinks.entities import ENTITIES as E

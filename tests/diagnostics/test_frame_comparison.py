@@ -5,7 +5,7 @@ import pytest
 
 from mscv_viz.comparison import NO_GROUND_TRUTH, ONLY_A_RIGHT, ONLY_B_RIGHT, pixel_errors, who_is_right
 from mscv_viz.datasets import open_dataset
-from mscv_viz.diagnostics.comparison import WHO_COLORS, compare_frames, diverging_rgb, who_colours
+from mscv_viz.diagnostics.frame_comparison import WHO_COLORS, compare_frames, diverging_rgb, who_colours
 from mscv_viz.pipeline import Pipeline, ViewerOptions
 
 

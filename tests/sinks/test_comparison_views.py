@@ -12,9 +12,9 @@ from rerun.chunk import RrdReader
 from mscv_viz.comparison import pixel_errors, who_is_right
 from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
 from mscv_viz.datasets.crop import crop_sample
-from mscv_viz.diagnostics.comparison import compare_frames
+from mscv_viz.diagnostics.frame_comparison import compare_frames
 from mscv_viz.pipeline import Pipeline, ViewerOptions
-from mscv_viz.sinks.compare import (
+from mscv_viz.sinks.comparison_views import (
     C,
     ComparisonRerunSink,
     ComparisonViserSink,
@@ -106,7 +106,7 @@ def test_blueprint_tabs(comparison, frames, sample):
 
 
 def test_the_causes_b_removed_and_added(frames, sample):
-    from mscv_viz.diagnostics.comparison import UNKNOWN_CAUSE
+    from mscv_viz.diagnostics.frame_comparison import UNKNOWN_CAUSE
     from mscv_viz.diagnostics.why_wrong import CAUSES, NOT_WRONG, WhyWrong
 
     a, b = frames
