@@ -23,7 +23,8 @@ from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.datasets import SAMPLE_ROOT
 from mscv_viz.hardware import bf16_supported, fast_path_summary, keep_freed_memory
 from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, image_to_tensor, load_model, predict, run_model
-from mscv_viz.model.mscvnet import STAGE_NAMES, MSCVNet
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.stages import STAGE_NAMES
 
 HALF_SCALE = 0.5  # the input scale bench also times (`mscv predict --scale`)
 

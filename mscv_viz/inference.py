@@ -15,7 +15,8 @@ from mscv_viz.config import MSCVConfig, preset
 from mscv_viz.errors import InputError
 from mscv_viz.hardware import bf16_supported, check_device
 from mscv_viz.model.checkpoint import model_from_checkpoint
-from mscv_viz.model.mscvnet import MIN_INPUT_SIZE, MSCVNet
+from mscv_viz.model.inputs import MIN_INPUT_SIZE
+from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import MSCVOutput
 from mscv_viz.ops.hole_filling import apply_consistency
 

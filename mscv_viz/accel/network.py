@@ -15,7 +15,8 @@ from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
 from mscv_viz.model.heads import HeadOutput, SoftArgminHead
-from mscv_viz.model.mscvnet import MSCVNet, PreparedPair, padded_size
+from mscv_viz.model.inputs import PreparedPair, padded_size
+from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
 from mscv_viz.ops.correlation import Correlation

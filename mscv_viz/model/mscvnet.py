@@ -30,9 +30,6 @@ which computes the same function.
 
 from __future__ import annotations
 
-import math
-from typing import NamedTuple
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -43,45 +40,14 @@ from mscv_viz.model.features import UNetFeatures
 from mscv_viz.model.guidance import GuidanceEncoder
 from mscv_viz.model.heads import RegressionHead, SoftArgminHead
 from mscv_viz.model.hourglass import Hourglass
-from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.model.inputs import MIN_INPUT_SIZE, PreparedPair, prepare_pair
+from mscv_viz.model.stages import MSCVOutput, Stages, crop_stages, stage
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
-from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.consistency import (
     left_right_consistent,
     verdicts_to_full_resolution,
 )
 from mscv_viz.ops.correlation import Correlation
-from mscv_viz.ops.pooling import mean_pool2x2
-
-PAD_MULTIPLE = 16
-STAGE_NAMES = (
-    "census_ad_volume",
-    "traditional_net",
-    "unet_features",
-    "correlation",
-    "aggregation",
-    "head",
-    "left_right_check",
-)
-
-
-def stage(name: str):
-    """Label a forward stage for the profiler (`mscv bench` times stages by these labels)."""
-    return torch.profiler.record_function(f"mscv::{name}")
-
-
-MIN_INPUT_SIZE = 16  # pixels, height and width: the smallest image the network accepts
-
-
-class PreparedPair(NamedTuple):
-    """The network's prepared pair (MSCVNet._prepare_inputs); Hp x Wp the padded size."""
-
-    both_normalised: torch.Tensor  # (2B, 3, Hp, Wp): left views, then right, (x - mean) / std
-    left_s2: torch.Tensor  # (B, 3, Hp/2, Wp/2) RGB in [0, 1], 2 x 2 means of the padded image
-    right_s2: torch.Tensor
-    yuv_left_s2: torch.Tensor  # (B, 3, Hp/2, Wp/2) fp32 YUV of left_s2
-    yuv_right_s2: torch.Tensor
-    left_s2_normalised: torch.Tensor  # (B, 3, Hp/2, Wp/2) (left_s2 - mean) / std
 
 
 class MSCVNet(nn.Module):
@@ -166,27 +132,10 @@ class MSCVNet(nn.Module):
         if not return_stages:
             return MSCVOutput(disparity=disparity, consistent=consistent)
         s.disparity, s.consistent = disparity, consistent
-        return MSCVOutput(disparity=disparity, consistent=consistent, stages=_crop_stages(s, H, W))
+        return MSCVOutput(disparity=disparity, consistent=consistent, stages=crop_stages(s, H, W))
 
     def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> PreparedPair:
-        """The pair replicate-padded to a multiple of PAD_MULTIPLE, normalised for the U-Net, and
-        its 2 x 2 means (RGB, YUV, normalised left) for the traditional volume."""
-        H, W = left.shape[-2:]
-        # Non-negative integer arithmetic (ONNX integer division truncates) and unconditional pads
-        # keep the exported graph valid for any size.
-        Hp, Wp = padded_size(H, W)
-        n = self.normalisation
-        pad = (0, Wp - W, 0, Hp - H)
-        left_p, right_p = F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate")
-        left_s2, right_s2 = mean_pool2x2(left_p), mean_pool2x2(right_p)
-        return PreparedPair(
-            both_normalised=(torch.cat([left_p, right_p], dim=0) - n.image_mean) / n.image_std,
-            left_s2=left_s2,
-            right_s2=right_s2,
-            yuv_left_s2=rgb_to_yuv(left_s2.float()),
-            yuv_right_s2=rgb_to_yuv(right_s2.float()),
-            left_s2_normalised=(left_s2 - n.image_mean) / n.image_std,
-        )
+        return prepare_pair(left, right, self.normalisation)
 
     @property
     def checks_consistency(self) -> bool:
@@ -225,27 +174,6 @@ class MSCVNet(nn.Module):
         h, w = extent_s2
         left, right = s.disparity_s2.float(), s.disparity_right_s2[:, 0].float()
         return verdicts_to_full_resolution(left_right_consistent(left[:, 0, :h, :w], right, threshold), size)
-
-
-def padded_size(H: int, W: int) -> tuple[int, int]:
-    """(Hp, Wp): H and W rounded up to a multiple of PAD_MULTIPLE."""
-    return tuple((x + PAD_MULTIPLE - 1) // PAD_MULTIPLE * PAD_MULTIPLE for x in (H, W))
-
-
-def _crop_stages(s: Stages, H: int, W: int) -> Stages:
-    """Crop every padded stage to ceil(H / stride) x ceil(W / stride)."""
-    for name, t in s.items():
-        stride = stage_stride(name)
-        setattr(s, name, t[..., : math.ceil(H / stride), : math.ceil(W / stride)])
-    return s
-
-
-def stage_stride(name: str) -> int:
-    """Stride of a stage from its field name (`_s4` -> 4; `disparity` -> 1)."""
-    for token in ("_s16", "_s8", "_s4", "_s2"):
-        if token in name:
-            return int(token[2:])
-    return 1
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import torch
@@ -70,3 +71,35 @@ class MSCVOutput:
     # the API's predict() fills the others (ops.hole_filling.fill_inconsistent)
     consistent: torch.Tensor | None = None
     stages: Stages | None = None
+
+
+STAGE_NAMES = (
+    "census_ad_volume",
+    "traditional_net",
+    "unet_features",
+    "correlation",
+    "aggregation",
+    "head",
+    "left_right_check",
+)
+
+
+def stage(name: str):
+    """Label a forward stage for the profiler (`mscv bench` times stages by these labels)."""
+    return torch.profiler.record_function(f"mscv::{name}")
+
+
+def crop_stages(s: Stages, H: int, W: int) -> Stages:
+    """Crop every padded stage to ceil(H / stride) x ceil(W / stride)."""
+    for name, t in s.items():
+        stride = stage_stride(name)
+        setattr(s, name, t[..., : math.ceil(H / stride), : math.ceil(W / stride)])
+    return s
+
+
+def stage_stride(name: str) -> int:
+    """Stride of a stage from its field name (`_s4` -> 4; `disparity` -> 1)."""
+    for token in ("_s16", "_s8", "_s4", "_s2"):
+        if token in name:
+            return int(token[2:])
+    return 1
