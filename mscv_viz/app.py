@@ -330,8 +330,9 @@ def _ssh_hint(host: str, ports: Sequence[int]) -> str:
 def run_app(args) -> int:
     """What `python app.py` does with parsed arguments: log the selected pairs to the .rrd (and
     the PLY files), then, unless --no-serve, serve them until Ctrl-C."""
-    from mscv_viz.sinks.open3d_sink import CleanupOptions, export_cloud
-    from mscv_viz.sinks.rerun_sink import RerunServer, RerunSink
+    from mscv_viz.sinks import Sink
+    from mscv_viz.sinks.open3d_sink import CleanupOptions, PlyFiles
+    from mscv_viz.sinks.rerun_sink import RerunFiles, RerunServer
 
     if args.compare is not None:
         return run_compare(args)
@@ -387,7 +388,7 @@ def run_app(args) -> int:
             )
 
     pipeline = Pipeline(options)
-    rerun_server = viser_sink = sink = None
+    rerun_server = viser_sink = rerun = None
     try:
         if not args.no_serve:
             from mscv_viz.sinks.viser_sink import ViserSessions
@@ -398,68 +399,70 @@ def run_app(args) -> int:
             )
             _announce_servers(args, rerun_server, viser_sink)
         grpc = rerun_server.grpc_url if rerun_server else None
-        sink = RerunSink(rrd_of(inputs.selected[0]), grpc, cloud_voxel_m=args.rerun_voxel)
-        logged: set[int] = set()
-        written: list[Path] = []
+        rerun = RerunFiles(rrd_of, grpc, per_pair=args.rrd_per_pair, cloud_voxel_m=args.rerun_voxel)
+        sinks: list[Sink] = [rerun]
+        if args.ply is not None:
+            sinks.append(PlyFiles(ply_path, cleanup))
+        if args.share is not None:  # every selected pair, each in its own folder when there are several
+            from mscv_viz.sinks.share import ShareFolders
 
-        def compute(i: int, log_it: bool = True) -> FrameDiagnostics:
-            nonlocal sink
+            sinks.append(ShareFolders(share_of))
+        if viser_sink is not None:
+            sinks.append(viser_sink)
+
+        def compute(i: int) -> FrameDiagnostics:
             volumes = args.volumes_for is None or i in args.volumes_for
             frame = pipeline.run(inputs.sample(i), inputs.dataset, log_volumes=volumes and not args.no_volumes)
             frame.pair = inputs.names[i]
-            t = time.perf_counter()
-            if log_it:
-                if args.rrd_per_pair and logged:
-                    written.append(sink.finish_file())
-                    sink.abort()
-                    sink = RerunSink(rrd_of(i), grpc, cloud_voxel_m=args.rerun_voxel)
-                sink.log_frame(i, frame)
-                logged.add(i)
-            frame.timings["log"] = time.perf_counter() - t
             return frame
 
         t0 = time.perf_counter()
-        iterator = inputs.selected
-        if multi:
-            from tqdm import tqdm
-
-            iterator = tqdm(inputs.selected, desc=f"{inputs.dataset} pairs", unit="pair")
         timings: dict[str, float] = {}
-        for i in iterator:
+        for i in _progress(inputs, multi, inputs.dataset):
             frame = compute(i)
+            for sink in sinks:  # each output's time in the summary line: "rerun 2.9 s, share 20 s"
+                t = time.perf_counter()
+                sink.log(i, frame)
+                name = type(sink).__name__.removesuffix("Files").removesuffix("Folders").removesuffix("Sessions")
+                frame.timings[name.lower()] = time.perf_counter() - t
             for k, v in frame.timings.items():
                 timings[k] = timings.get(k, 0.0) + v
-            if args.ply is not None:
-                path = ply_path(frame)
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path, n = export_cloud(path, frame.cloud, cleanup)
-                log.info("wrote %s (%d points)", path, n)
-            if viser_sink is not None and i == inputs.selected[0]:
-                viser_sink.show(frame, i)
-            if args.share is not None:  # every selected pair, each in its own folder when there are several
-                from mscv_viz.sinks.share import write_share
-
-                print(write_share(share_of(i), frame).summary())
-        written.append(sink.finish_file())
+        written = rerun.close()
         elapsed = time.perf_counter() - t0
         size_mb = sum(p.stat().st_size for p in written) / 1e6
         steps = ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())
         where = written[0] if len(written) == 1 else f"{len(written)} recordings in {written[0].parent}"
         pairs = first_name if not multi else f"{len(inputs.selected)} pairs ({first_name}, ...)"
         print(f"wrote {where} ({size_mb:.1f} MB): {pairs} in {elapsed:.1f} s ({steps})")
-        if viser_sink is None:
-            return 0
 
-        def provider(i: int) -> FrameDiagnostics:  # the pair chosen in Viser's GUI, logged to Rerun once
-            return compute(i, log_it=i not in logged)
+        def provider(i: int) -> FrameDiagnostics:  # the pair chosen in a Viser tab, logged to Rerun once
+            frame = compute(i)
+            rerun.log(i, frame)
+            return frame
 
-        print("serving: Ctrl-C to stop")
-        viser_sink.serve_forever(provider)
+        return _serve(viser_sink, provider)
     except KeyboardInterrupt:
         print("app: stopped")
         return 0
     finally:
-        _shut_down(sink, viser_sink, rerun_server)
+        _shut_down(rerun, viser_sink, rerun_server)
+
+
+def _progress(inputs, multi: bool, what: str):
+    """The selected pair indices, with a progress bar over several."""
+    if not multi:
+        return inputs.selected
+    from tqdm import tqdm
+
+    return tqdm(inputs.selected, desc=f"{what} pairs", unit="pair")
+
+
+def _serve(viser_sink, provider) -> int:
+    """Serve the Viser tabs until Ctrl-C (nothing to serve with --no-serve)."""
+    if viser_sink is None:
+        return 0
+    print("serving: Ctrl-C to stop")
+    viser_sink.serve_forever(provider)
     return 0
 
 
@@ -538,46 +541,37 @@ def run_compare(args) -> int:
             _announce_servers(args, rerun_server, viser_sink)
         grpc = rerun_server.grpc_url if rerun_server else None
         sink = ComparisonRerunSink(rrd, grpc, labels=labels, dataset=multi, cloud_voxel_m=args.rerun_voxel)
+        sinks = [sink] + ([viser_sink] if viser_sink is not None else [])
         logged: set[int] = set()
         t0 = time.perf_counter()
-        iterator = inputs.selected
-        if multi:
-            from tqdm import tqdm
-
-            iterator = tqdm(inputs.selected, desc=f"{inputs.dataset} pairs, {' vs '.join(labels)}", unit="pair")
-        for i in iterator:
+        for i in _progress(inputs, multi, f"{inputs.dataset}, {' vs '.join(labels)}"):
             c = compare(i)
-            sink.log_comparison(i, c)
+            for s in sinks:
+                s.log(i, c)
             logged.add(i)
-            if viser_sink is not None and i == inputs.selected[0]:
-                viser_sink.show_comparison(c, i)
             if not multi:
                 print(f"{c.a.pair}: A = {labels[0]}, B = {labels[1]}\n{c.metrics_markdown()}")
         if multi:
             table = next(iter(tables.values()))
             sink.log_pairs(table.markdown(*labels))
             print(table.markdown(*labels))
-        path = sink.finish_file()
+        path = sink.close()
         size_mb = path.stat().st_size / 1e6
         print(f"wrote {path} ({size_mb:.1f} MB): {len(inputs.selected)} pair(s) in {time.perf_counter() - t0:.1f} s")
-        if viser_sink is None:
-            return 0
 
-        def provider(i: int):  # the pair chosen in Viser's GUI, logged to Rerun once
+        def provider(i: int):  # the pair chosen in a Viser tab, logged to Rerun once
             c = compare(i)
             if i not in logged:
-                sink.log_comparison(i, c)
+                sink.log(i, c)
                 logged.add(i)
             return c
 
-        print("serving: Ctrl-C to stop")
-        viser_sink.serve_forever(provider)
+        return _serve(viser_sink, provider)
     except KeyboardInterrupt:
         print("app: stopped")
         return 0
     finally:
         _shut_down(sink, viser_sink, rerun_server)
-    return 0
 
 
 def _announce_servers(args, rerun_server, viser_sink) -> None:

@@ -276,6 +276,10 @@ class ComparisonRerunSink(RerunSink):
             rec.log(f"{C.scores}/b", rr.Scalars(b[key]))
             rec.log(f"{C.scores}/b_minus_a", rr.Scalars(b[key] - a[key]))
 
+    def log(self, index: int, c: FrameComparison) -> None:
+        """`Sink`: `log_comparison`."""
+        self.log_comparison(index, c)
+
     def log_pairs(self, markdown: str) -> None:
         """The per-pair table over a dataset (static: it covers every frame)."""
         self.rec.log(C.pairs, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
@@ -305,6 +309,8 @@ class ComparisonViserSink(ViserSink):
     """ViserSink showing one FrameComparison: a method switch (A's or B's frame, the camera kept)
     and a "difference" colour mode of the cloud. `show_comparison` makes a comparison the shown
     one; `serve_forever(provider)` takes a provider of FrameComparisons."""
+
+    SHOW = "show_comparison"
 
     def __init__(self, *args, labels: tuple[str, str] = ("A", "B"), **kwargs):
         super().__init__(*args, **kwargs)

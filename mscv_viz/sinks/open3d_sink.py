@@ -3,6 +3,7 @@ pulls in dash and plotly, so nothing imports it until a cloud is cleaned or writ
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,6 +13,8 @@ import numpy as np
 from mscv_viz.diagnostics.pointcloud import PointCloud
 from mscv_viz.errors import InputError, MissingDependencyError
 from mscv_viz.io.atomic import atomic_path
+
+log = logging.getLogger(__name__)
 
 
 def _open3d():
@@ -84,3 +87,21 @@ def export_cloud(
     the Y-up frame of RDF_TO_PLY. Returns the path and the number of points written."""
     xyz, colors = clean(cloud.xyz, cloud.rgb if rgb is None else rgb, options or CleanupOptions())
     return write_ply(path, xyz @ RDF_TO_PLY.T, colors), len(xyz)
+
+
+class PlyFiles:
+    """The `Sink` of `--ply`: each pair's cleaned cloud as a Y-up PLY at `path_of(frame)`."""
+
+    def __init__(self, path_of, options: CleanupOptions | None = None):
+        self.path_of, self.options = path_of, options or CleanupOptions()
+        self.written: list[Path] = []
+
+    def log(self, index: int, frame) -> None:
+        path = Path(self.path_of(frame))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path, n = export_cloud(path, frame.cloud, self.options)
+        log.info("wrote %s (%d points)", path, n)
+        self.written.append(path)
+
+    def close(self) -> list[Path]:
+        return self.written

@@ -607,6 +607,14 @@ class RerunSink:
         for i, c in enumerate(frame.curves):
             log_curves(rec, E.curves(i), c)
 
+    def log(self, index: int, frame: FrameDiagnostics) -> None:
+        """`Sink`: `log_frame`."""
+        self.log_frame(index, frame)
+
+    def close(self) -> Path | None:
+        """`Sink`: `finish_file`."""
+        return self.finish_file()
+
     def finish_file(self) -> Path | None:
         """Finalise the .rrd and rename it into place; a gRPC sink keeps streaming."""
         if self.tmp is None or self.rrd_path is None:
@@ -631,6 +639,39 @@ class RerunSink:
             if self.tmp is not None:
                 self.tmp.unlink(missing_ok=True)
                 self.tmp = None
+
+
+class RerunFiles:
+    """The app's Rerun `Sink`: pairs logged to one recording, or one recording per pair
+    (`path_of(index)` gives each file; a new file starts with each pair), all teed to `grpc_url`.
+    Each pair is logged once (`logged`): a pair picked again in Viser is not logged twice."""
+
+    def __init__(self, path_of, grpc_url: str | None, per_pair: bool = False, cloud_voxel_m: float | None = None):
+        self.path_of, self.grpc_url, self.per_pair, self.cloud_voxel_m = path_of, grpc_url, per_pair, cloud_voxel_m
+        self.sink: RerunSink | None = None
+        self.logged: set[int] = set()
+        self.written: list[Path] = []
+
+    def log(self, index: int, frame: FrameDiagnostics) -> None:
+        if index in self.logged:
+            return
+        if self.sink is None or (self.per_pair and self.logged):
+            if self.sink is not None:
+                self.written.append(self.sink.finish_file())
+                self.sink.abort()  # (its file is done; this ends its gRPC stream)
+            self.sink = RerunSink(self.path_of(index), self.grpc_url, cloud_voxel_m=self.cloud_voxel_m)
+        self.sink.log_frame(index, frame)
+        self.logged.add(index)
+
+    def close(self) -> list[Path]:
+        """Finalise the current file (a gRPC stream goes on); every file written so far."""
+        if self.sink is not None and self.sink.tmp is not None:
+            self.written.append(self.sink.finish_file())
+        return list(self.written)
+
+    def abort(self) -> None:
+        if self.sink is not None:
+            self.sink.abort()
 
 
 # --- Serving ---------------------------------------------------------------------------------

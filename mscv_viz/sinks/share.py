@@ -320,3 +320,19 @@ def write_share(folder: str | Path, frame: FrameDiagnostics, options: ShareOptio
     names = [SCENE_FILE, RRD_FILE, *(p.name for p in written), "README.md"]
     (folder / MARKER_FILE).write_text("\n".join(names) + "\n")
     return ShareReport(folder, {n: (folder / n).stat().st_size for n in names}, points, time.perf_counter() - t0)
+
+
+class ShareFolders:
+    """The `Sink` of `--share`: each pair's shared folder at `folder_of(index)`, its summary printed."""
+
+    def __init__(self, folder_of, options: ShareOptions | None = None):
+        self.folder_of, self.options = folder_of, options
+        self.reports: list[ShareReport] = []
+
+    def log(self, index: int, frame: FrameDiagnostics) -> None:
+        report = write_share(self.folder_of(index), frame, self.options)
+        print(report.summary())
+        self.reports.append(report)
+
+    def close(self) -> list[ShareReport]:
+        return self.reports

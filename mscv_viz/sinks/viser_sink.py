@@ -249,6 +249,8 @@ class ViserSink:
     every tab shares (tests, `share.py`'s page).
     """
 
+    SHOW = "show"  # how ViserSessions shows a logged item in this view
+
     def __init__(
         self,
         host: str = "127.0.0.1",
@@ -855,6 +857,14 @@ class ViserSessions:
 
     def show_comparison(self, comparison, pair_index: int = 0) -> None:
         self._each("show_comparison", comparison, pair_index)
+
+    def log(self, index: int, item) -> None:
+        """`Sink`: the first item logged is what every tab shows first (`view_type.SHOW`)."""
+        if self.last is None:
+            self._each(self.view_type.SHOW, item, index)
+
+    def close(self) -> None:
+        """`Sink`: nothing to finish; serving goes on until `stop`."""
 
     def apply(self, provider: Callable | None = None) -> bool:
         """Each tab's own changes (`ViserSink.apply`); new tabs first shown the last thing shown."""
