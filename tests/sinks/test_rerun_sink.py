@@ -81,7 +81,7 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
         (E.mask_classes, "AnnotationContext:context", "AnnotationContext"),
         (E.loss, "Image:buffer", "Image"),
         (E.mask_statistics, "TextDocument:text", "TextDocument"),
-        *((f"{E.profile}/{n}", "BarChart:values", "BarChart") for n in ("y", "y_max", "marked")),
+        *((f"{E.profile}/{n}", "BarChart:values", "BarChart") for n in ("y", "y_max", "marked", "eps")),
         (f"{E.profile}/difference_hidden", "BarChart:abscissa", "BarChart"),
         (E.error_map, "Image:buffer", "Image"),
         *(
@@ -113,6 +113,7 @@ def expected(frame) -> list[tuple[str, str, str | None]]:
                 (f"{E.curves(i)}/{name}", "BarChart:abscissa", "BarChart"),
                 (f"{E.curves(i)}/{name}/predicted_disparity", "BarChart:values", "BarChart"),
                 (f"{E.curves(i)}/{name}/best_match", "BarChart:values", "BarChart"),
+                (f"{E.curves(i)}/{name}/axis_end", "BarChart:abscissa", "BarChart"),
             ]
     return rows
 
@@ -311,3 +312,20 @@ def test_the_overviews_left_image_shows_no_overlays(frame):
     assert {
         f"{p}/**" for p in (E.mask, E.inconsistent, E.why_classes)
     } <= excluded  # the tabs that explain them show them
+
+
+def test_the_first_3d_view_looks_at_the_scene_from_above_and_behind_the_camera(frame):
+    from mscv_viz.sinks.rerun_sink import scene_view
+
+    eye = scene_view("3D", frame).properties["EyeControls3D"]
+    x, y, z = np.asarray(eye.position.as_arrow_array().to_pylist()[0])
+    target = np.asarray(eye.look_target.as_arrow_array().to_pylist()[0])
+    assert y < 0 and z < 0 and x != 0  # above (y down), behind and beside: the cloud reads as 3-D
+    assert target[2] > 0 and target[0] == target[1] == 0  # the scene straight ahead
+
+
+def test_plots_carry_their_key_in_the_title_not_a_legend_over_the_data(frame):
+    mask_tab = build_blueprint(frame).root_container.contents[4]
+    profiles = [v for v in mask_tab.contents[1].contents if isinstance(v, rrb.BarChartView)]
+    assert len(profiles) == 2 and all("PlotLegend" in v.properties for v in profiles)
+    assert "blue" in profiles[0].name and "eps" in profiles[1].name
