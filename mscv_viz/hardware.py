@@ -8,8 +8,8 @@ import torch
 def bf16_supported() -> bool:
     """True where bf16 arithmetic is fast on this CPU: AVX512-BF16 or AMX instructions.
 
-    Plain AVX-512 is not enough: on a Skylake-class Xeon (AVX-512, no BF16) a training step of
-    the shipped preset took 5.9 s under bf16 autocast and 3.0 s in fp32 (batch 6, 128 x 320).
+    Plain AVX-512 is not enough: without AVX512-BF16 bf16 autocast emulates the arithmetic and a
+    training step takes about twice as long as in fp32 (docs/training.md has the figures).
     """
     features = cpu_vector_features()
     return features["avx512_bf16"] or features["amx"]

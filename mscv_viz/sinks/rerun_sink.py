@@ -505,7 +505,7 @@ class RerunSink:
         H, W = frame.shape
         md = rr.MediaType.MARKDOWN
         rec.log(E.description, rr.TextDocument(frame.description_markdown(), media_type=md))
-        rec.log(E.left, rr.Image(frame.left))  # raw: lossless, and PNG of a photo costs ~40 ms each
+        rec.log(E.left, rr.Image(frame.left))  # raw: lossless, and encoding a photo as PNG is slow
         rec.log(E.right, rr.Image(frame.right))
         rec.log(
             E.pinhole,
