@@ -489,12 +489,12 @@ class ViserSink:
         z = f.cloud.depth
         typical = float(np.median(z)) if len(z) else 10.0
         centre = tuple(float(v) for v in np.median(f.cloud.xyz, axis=0)) if len(z) else (0.0, 0.0, typical)
-        self.frustum_scale = max(0.05 * typical, 0.05)
+        self.frustum_scale = max(0.03 * typical, 0.03)  # a marker of the camera, not a frame across the view
         self._apply_frustum()
         if self.view == "camera":  # behind the left camera and above, looking at the scene's middle; far
             # enough back and high enough that the camera's frustum is a small marker low in the view,
-            # not a frame across the scene (at 1 x its size above, it lay across KITTI's near cars)
-            eye, target = (0.0, -2.5 * self.frustum_scale, -6.0 * self.frustum_scale), centre
+            # not a frame across the scene (from 6 x its size behind and 1 x above, it lay across KITTI's near cars)
+            eye, target = (0.0, -4.0 * self.frustum_scale, -10.0 * self.frustum_scale), centre
         else:  # "overview": above and behind, the camera and its image in sight (share.py's page)
             eye, target = (0.0, -0.3 * typical, -0.6 * typical), (0.0, 0.0, typical)
         if self.client is None:  # a tab that connects later starts there too

@@ -142,7 +142,7 @@ def test_page_renders_and_controls_reach_python(sink):
             eps.focus()
             for _ in range(8):
                 page.keyboard.press("ArrowRight")
-            assert wait_until(lambda: sink.state.mask_eps >= 2.0, 10)
+            assert wait_until(lambda: sink.state.mask_eps == 3.0, 10)  # all eight steps of 0.25 arrived
             sink.apply()
             time.sleep(1)
             after_mask = shot(page, "3-mask-eps")
