@@ -94,8 +94,21 @@ def to_rgb8(image: np.ndarray, path: str | os.PathLike) -> np.ndarray:
     else:
         raise InputError(f"{path}: unsupported number of channels {image.shape[2]}")
     if done:
-        logger.info("%s: %s", path, ", ".join(done))
+        _say_once(path, ", ".join(done))
     return image
+
+
+_SAID: set[tuple[str, str]] = set()
+
+
+def _say_once(path: str | os.PathLike, what: str) -> None:
+    """Log a conversion once for the images under one folder two levels up (a dataset's pairs sit
+    one folder each under it): a training run reads thousands of them."""
+    where = str(Path(path).resolve().parent.parent)
+    if (where, what) in _SAID:
+        return
+    _SAID.add((where, what))
+    logger.info("%s: %s (further images under %s alike: not repeated)", path, what, where)
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:

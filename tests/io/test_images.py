@@ -26,6 +26,11 @@ def test_grayscale_is_replicated_and_logged(tmp_path, caplog):
     assert out.shape == (1, 3, 3)
     np.testing.assert_array_equal(out[0, :, 1], [0, 128, 255])
     assert "grayscale replicated" in caplog.text
+    caplog.clear()
+    (tmp_path / "h.png").write_bytes((tmp_path / "g.png").read_bytes())
+    with caplog.at_level(logging.INFO, logger="mscv_viz.io.images"):
+        read_image(tmp_path / "h.png")  # a second grey image of the same folder: said once
+    assert "grayscale replicated" not in caplog.text
 
 
 def test_rgba_drops_alpha(tmp_path, caplog):
