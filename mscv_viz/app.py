@@ -400,15 +400,15 @@ def run_app(args) -> int:
             _announce_servers(args, rerun_server, viser_sink)
         grpc = rerun_server.grpc_url if rerun_server else None
         rerun = RerunFiles(rrd_of, grpc, per_pair=args.rrd_per_pair, cloud_voxel_m=args.rerun_voxel)
-        sinks: list[Sink] = [rerun]
+        sinks: dict[str, Sink] = {"rerun": rerun}  # name -> output; the names time them in the summary line
         if args.ply is not None:
-            sinks.append(PlyFiles(ply_path, cleanup))
+            sinks["ply"] = PlyFiles(ply_path, cleanup)
         if args.share is not None:  # every selected pair, each in its own folder when there are several
             from mscv_viz.sinks.share import ShareFolders
 
-            sinks.append(ShareFolders(share_of))
+            sinks["share"] = ShareFolders(share_of)
         if viser_sink is not None:
-            sinks.append(viser_sink)
+            sinks["viser"] = viser_sink
 
         def compute(i: int) -> FrameDiagnostics:
             volumes = args.volumes_for is None or i in args.volumes_for
@@ -420,11 +420,10 @@ def run_app(args) -> int:
         timings: dict[str, float] = {}
         for i in _progress(inputs, multi, inputs.dataset):
             frame = compute(i)
-            for sink in sinks:  # each output's time in the summary line: "rerun 2.9 s, share 20 s"
+            for name, sink in sinks.items():
                 t = time.perf_counter()
                 sink.log(i, frame)
-                name = type(sink).__name__.removesuffix("Files").removesuffix("Folders").removesuffix("Sessions")
-                frame.timings[name.lower()] = time.perf_counter() - t
+                frame.timings[name] = time.perf_counter() - t
             for k, v in frame.timings.items():
                 timings[k] = timings.get(k, 0.0) + v
         written = rerun.close()

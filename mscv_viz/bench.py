@@ -22,7 +22,7 @@ from mscv_viz.accel import accelerate, native_enabled
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.datasets import SAMPLE_ROOT
 from mscv_viz.hardware import bf16_supported, fast_path_summary, keep_freed_memory
-from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, image_to_tensor, load_model, predict, run_model
+from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, load_model, predict, run_model
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import STAGE_NAMES
 
@@ -278,17 +278,10 @@ def _format_row(row: dict, precisions: list[str]) -> str:
 
 def prediction_gflop(model: MSCVNet, left, right) -> float:
     """GFLOP of one forward pass: every convolution and matrix product of the plain network
-    (model/, as written; the accelerated one runs the same arithmetic inside its operators,
-    which a FLOP counter cannot see into). The banded products of the census, correlation and
-    box-filter volumes count their zero bands too: an upper bound on the arithmetic the network
-    needs."""
-    from torch.utils.flop_counter import FlopCounterMode
+    (`profile.part_flops`, whose total it is: an upper bound on the arithmetic the network needs)."""
+    from mscv_viz.profile import part_flops
 
-    plain = MSCVNet(model.config, model.normalisation).eval()  # FLOPs do not depend on the weights
-    counter = FlopCounterMode(display=False)
-    with counter, torch.no_grad():
-        plain(image_to_tensor(left), image_to_tensor(right))
-    return counter.get_total_flops() / 1e9
+    return part_flops(model, left, right, depth=0)[""]
 
 
 def matmul_gflops(device: str = "cpu", n: int = 2048, repeats: int = 5) -> float:

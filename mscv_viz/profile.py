@@ -69,13 +69,13 @@ def _tensor_bytes(x) -> int:
         return sum(_tensor_bytes(v) for v in x)
     if isinstance(x, dict):
         return sum(_tensor_bytes(v) for v in x.values())
-    if hasattr(x, "_asdict"):
-        return _tensor_bytes(tuple(x))
     return 0
 
 
 def part_flops(model: MSCVNet, left: np.ndarray, right: np.ndarray, depth: int) -> dict[str, float]:
-    """GFLOP per part (module path as in `_parts`) of one forward pass of the plain network."""
+    """GFLOP per part (module path as in `_parts`; "" the whole pass) of one forward pass of the
+    plain network (model/, as written: the accelerated one runs the same arithmetic inside
+    operators a FLOP counter cannot see into; FLOPs do not depend on the weights)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     plain = MSCVNet(model.config, model.normalisation).eval()

@@ -102,9 +102,9 @@ class FrameComparison:
         return rows
 
     def cause_changes_markdown(self) -> str | None:
-        rows = self.cause_changes()
         if self.removed is None:
             return None
+        rows = self.cause_changes()
         lines = [
             "Why-wrong causes (docs/why.md) B removed (A wrong, B right: A's cause) and added "
             "(B wrong, A right: B's cause), pixels:",

@@ -701,6 +701,17 @@ def pick_port(host: str, port: int, what: str, tries: int = 50) -> int:
     raise MscvError(f"ports {port}..{port + tries - 1} on {host} are all in use: pass another port for {what}")
 
 
+def stop_process(process: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """Terminate a child process, killing it if it has not ended after `timeout_s`."""
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
 def connect_host(host: str) -> str:
     """The address a local client uses to reach a server bound to `host`."""
     return "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
@@ -772,11 +783,5 @@ class RerunServer:
             )
 
     def stop(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        stop_process(self.process)
         self.log_file.close()

@@ -45,6 +45,7 @@ from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import scene_name, stage_title
 from mscv_viz.sinks.open3d_sink import CleanupOptions
+from mscv_viz.sinks.rerun_sink import connect_host
 
 if TYPE_CHECKING:
     from mscv_viz.diagnostics.frame import FrameDiagnostics, LoggedVolume
@@ -793,8 +794,7 @@ class ViserSink:
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
-        return f"http://{host}:{self.port}"
+        return f"http://{connect_host(self.host)}:{self.port}"
 
     def clients(self) -> list:
         """The browser tabs this sink draws for: its own, or every tab of its server."""
@@ -839,10 +839,7 @@ class ViserSessions:
             if view in self.pending:
                 self.pending.remove(view)
 
-    @property
-    def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
-        return f"http://{host}:{self.port}"
+    url = ViserSink.url
 
     def _each(self, verb: str, what, pair_index: int) -> None:
         self.last = (verb, what, pair_index)
@@ -880,11 +877,7 @@ class ViserSessions:
             changed |= view.apply(provider)
         return changed
 
-    def serve_forever(self, provider: Callable | None = None, poll_s: float = 0.05) -> None:
-        """Apply every tab's changes until interrupted (Ctrl-C raises KeyboardInterrupt)."""
-        while True:
-            if not self.apply(provider):
-                time.sleep(poll_s)
+    serve_forever = ViserSink.serve_forever  # the same loop over this `apply`: every tab's changes
 
     def stop(self) -> None:
         self.server.stop()

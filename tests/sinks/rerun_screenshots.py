@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from mscv_viz.errors import MscvError
-from mscv_viz.sinks.rerun_sink import RerunSink, build_blueprint, pick_port, rerun_cli
+from mscv_viz.sinks.rerun_sink import RerunSink, build_blueprint, pick_port, rerun_cli, stop_process
 
 ICD_FOLDERS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d")
 
@@ -69,13 +69,7 @@ class HeadlessViewer:
         return path
 
     def close(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        stop_process(self.process, timeout_s=10.0)
 
     def __enter__(self) -> HeadlessViewer:
         return self
