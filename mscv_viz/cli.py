@@ -41,6 +41,7 @@ TRAIN_CONFIG_FLAGS = (
     "photometric_weight",
     "smoothness_weight",
     "volume_loss_weight",
+    "head_ce_weight",
 )
 
 

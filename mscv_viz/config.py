@@ -23,6 +23,9 @@ class MSCVConfig:
     head_gains: str = "per_pixel"  # with head_radii: window gains "per_pixel" (learned) or "fixed" (constants)
     regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
     lr_check_px: float = 0.0  # soft-argmin head: left-right check threshold, full-res px (0 = off)
+    # Soft-argmin head at inference (training always takes the full expectation, bilinear x2):
+    readout: str = "soft_argmin"  # "soft_argmin" (expectation over all D/2) or "mode" (over +-2 bins of the most likely)
+    upsample: str = "bilinear"  # 1/2 -> full resolution: "bilinear" or "edge_aware" (nearest at edges and checked-out pixels)
     hourglass_context: int = 0  # beyond the paper: box-pooled context window at 1/16, in cells (0 = off)
     exportable: bool = False  # volumes by index gathers instead of strided views: exports to ONNX
 
@@ -53,6 +56,10 @@ class MSCVConfig:
             raise ValueError("head_radii applies to the soft_argmin head only")
         if self.lr_check_px < 0 or (self.lr_check_px > 0 and self.head != "soft_argmin"):
             raise ValueError(f"lr_check_px needs the soft_argmin head and must be >= 0, got {self.lr_check_px}")
+        if self.readout not in ("soft_argmin", "mode") or self.upsample not in ("bilinear", "edge_aware"):
+            raise ValueError(f"readout {self.readout!r} / upsample {self.upsample!r}: 'soft_argmin' or 'mode' / 'bilinear' or 'edge_aware'")
+        if (self.readout, self.upsample) != ("soft_argmin", "bilinear") and self.head != "soft_argmin":
+            raise ValueError("readout and upsample apply to the soft_argmin head only")
         if self.max_disp % 4 or self.max_disp < 8:
             raise ValueError(f"max_disp must be a multiple of 4 and >= 8, got {self.max_disp}")
 
@@ -82,9 +89,18 @@ PRESETS: dict[str, MSCVConfig] = {
     # What this project ships (see README): row 6 with a soft-argmin head over window-aggregated
     # costs and GroupNorm, which train far faster from nothing on 2 CPU cores than direct
     # regression with BatchNorm.
-    # Its left-right check (2 px) marks occluded, out-of-view and mismatched pixels for filling.
+    # Its left-right check (2 px) marks occluded, out-of-view and mismatched pixels for filling;
+    # at inference the mode read-out and edge-aware up-sampling keep depth edges on one surface
+    # (ops.readout; docs/runs.md has the rule and the figures that made them the default).
     "mscvnet-fast": replace(
-        _PAPER, head="soft_argmin", norm="group", head_radii=(1, 2, 4), head_gains="fixed", lr_check_px=2.0
+        _PAPER,
+        head="soft_argmin",
+        norm="group",
+        head_radii=(1, 2, 4),
+        head_gains="fixed",
+        lr_check_px=2.0,
+        readout="mode",
+        upsample="edge_aware",
     ),
 }
 # The same network with BatchNorm, whose fixed statistics fold into the convolutions at inference:

@@ -4,7 +4,9 @@
 
 A GroupNorm checkpoint (what `mscv train` makes here) goes to mscvnet-gn.pt, and
 scripts/freeze_group_norm.py then writes the shipped mscvnet.pt from it; a BatchNorm checkpoint
-(e.g. from a GPU run) can be shipped as mscvnet.pt directly with --out.
+(e.g. from a GPU run) can be shipped as mscvnet.pt directly with --out. A shipped file given
+again keeps its provenance: `--readout` / `--upsample` change only how its disparity is read out
+(inference-only config fields; the weights and state-dict keys stay).
 """
 
 from __future__ import annotations
@@ -33,19 +35,19 @@ def main() -> None:
         help="left-right check threshold stored in the shipped config (full-res px; 0 = off; default: "
         "the mscvnet-fast preset's)",
     )
+    p.add_argument("--readout", choices=("soft_argmin", "mode"), help="MSCVConfig.readout to store (default: kept)")
+    p.add_argument("--upsample", choices=("bilinear", "edge_aware"), help="MSCVConfig.upsample to store (default: kept)")
     p.add_argument("--note", default="", help="a line of provenance to add (e.g. where the run stopped and why)")
     args = p.parse_args()
     payload = read_checkpoint(args.checkpoint)
     model, _ = model_from_checkpoint(args.checkpoint)
-    model.config = replace(model.config, lr_check_px=args.lr_check_px)  # inference-only: same weights
-    training = payload.get("training", {})
+    readout = {k: v for k, v in (("readout", args.readout), ("upsample", args.upsample)) if v}
+    # inference-only fields: the same weights
+    model.config = replace(model.config, lr_check_px=args.lr_check_px, **readout)
     provenance = dict(payload.get("provenance", {}))
-    provenance.update(
-        source_checkpoint=str(args.checkpoint),
-        train_config=training.get("train_config"),
-        machine=provenance.get("machine", f"{platform.machine()} CPU"),
-        stored_as="float16",
-    )
+    if "training" in payload:  # a training checkpoint; a shipped file keeps where it came from
+        provenance.update(source_checkpoint=str(args.checkpoint), train_config=payload["training"].get("train_config"))
+    provenance.update(machine=provenance.get("machine", f"{platform.machine()} CPU"), stored_as="float16")
     if args.note:
         provenance["note"] = args.note
     save_checkpoint(args.out, model, provenance=provenance, half=True)

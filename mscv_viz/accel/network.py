@@ -151,11 +151,12 @@ class FastSoftArgminHead(SoftArgminHead):
 
 class FastMSCVNet(MSCVNet):
     """MSCVNet for inference only (no autograd): the input preparation and the left-right check
-    in one pass each, the logits kept only where the stages are returned."""
+    in one pass each, the logits kept only where the stages are returned or the mode read-out
+    reads them."""
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
         if isinstance(self.head, FastSoftArgminHead):
-            self.head.keep_logits = return_stages
+            self.head.keep_logits = return_stages or self.config.readout == "mode"
         with torch.no_grad():
             return super().forward(left, right, return_stages)
 

@@ -48,6 +48,7 @@ from mscv_viz.ops.consistency import (
     verdicts_to_full_resolution,
 )
 from mscv_viz.ops.correlation import Correlation
+from mscv_viz.ops.readout import edge_aware_upsample, mode_disparity
 
 
 class MSCVNet(nn.Module):
@@ -128,6 +129,9 @@ class MSCVNet(nn.Module):
         if self.checks_consistency:
             with stage("left_right_check"):
                 consistent = self._left_right_check(s, extent_s2, (H, W))
+        if self.reads_out_edges:
+            with stage("readout"):
+                disparity = self._edge_readout(s, consistent)
         disparity = disparity[..., :H, :W]
         if not return_stages:
             return MSCVOutput(disparity=disparity, consistent=consistent)
@@ -141,6 +145,26 @@ class MSCVNet(nn.Module):
     def checks_consistency(self) -> bool:
         """Whether forward returns `consistent`: lr_check_px > 0, at inference (not in training mode)."""
         return self.config.lr_check_px > 0 and not self.training
+
+    @property
+    def reads_out_edges(self) -> bool:
+        """Whether the full-resolution disparity comes from `_edge_readout` (config.readout /
+        upsample other than the training path's), at inference only."""
+        return (self.config.readout, self.config.upsample) != ("soft_argmin", "bilinear") and not self.training
+
+    def _edge_readout(self, s: Stages, consistent: torch.Tensor | None) -> torch.Tensor:
+        """Full-resolution disparity (B, 1, H', W') of the padded input from the head's logits:
+        ops.readout.mode_disparity and / or edge_aware_upsample, as the config says. The
+        left-right verdicts stay the soft-argmin's."""
+        d2 = mode_disparity(s.logits_s2) if self.config.readout == "mode" else s.disparity_s2
+        if self.config.upsample == "bilinear":
+            return 2.0 * F.interpolate(d2, scale_factor=2, mode="bilinear", align_corners=False)
+        half = None
+        if consistent is not None:  # nearest-up-sampled verdicts: every other one is the 1/2-resolution one
+            h, w = d2.shape[-2:]
+            half = consistent[..., ::2, ::2]
+            half = F.pad(half, (0, w - half.shape[-1], 0, h - half.shape[-2]), value=False)
+        return edge_aware_upsample(d2, half)
 
     def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int]) -> torch.Tensor:
         """Full-resolution disparity (B, 1, H', W') of the padded input. The soft-argmin head also

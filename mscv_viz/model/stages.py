@@ -81,6 +81,7 @@ STAGE_NAMES = (
     "aggregation",
     "head",
     "left_right_check",
+    "readout",
 )
 
 

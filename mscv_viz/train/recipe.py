@@ -63,6 +63,7 @@ class TrainConfig:
     smoothness_weight: float = doc(0.05, "real items: edge-aware smoothness of the prediction")
     volume_loss_weight: float = doc(0.0, "cross-entropy of corr_s2 (+ half of corr_s4) alone against the target")
     volume_temperature: float = doc(10.0, "that cross-entropy's softmax is over temperature * corr")
+    head_ce_weight: float = doc(0.0, "cross-entropy of the soft-argmin head's logits against the target")
     reinit: tuple[str, ...] = doc((), "parameter-name prefixes that keep their fresh initialisation over init_from")
     lr_scales: dict = field(default_factory=dict)  # {parameter-name prefix: learning-rate multiplier}
 

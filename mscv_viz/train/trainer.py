@@ -211,7 +211,9 @@ def training_loss(
     SSIM + L1 of the right view warped by the prediction, over the pixels that pass the
     left-right check (`self_supervised_valid`) + smoothness_weight * edge-aware smoothness. Each
     part is weighted by its share of the batch. With volume_loss_weight, every item with a
-    target also trains corr_s2 (and corr_s4 at half weight) by itself (`volume_matching_loss`).
+    target also trains corr_s2 (and corr_s4 at half weight) by itself (`volume_matching_loss`);
+    with head_ce_weight, the head's logits too (the same cross-entropy at temperature 1: a peak
+    at the target is what the mode read-out, `ops.readout.mode_disparity`, returns).
     """
     from mscv_viz.ops.loss import volume_matching_loss
     from mscv_viz.ops.photometric import edge_aware_smoothness, photometric_loss
@@ -242,6 +244,10 @@ def training_loss(
         volume = volume + 0.5 * volume_matching_loss(stages.corr_s4, target, 4, t)
         total = total + cfg.volume_loss_weight * volume
         terms["loss/volume"] = float(volume.detach())
+    if cfg.head_ce_weight and stages is not None and stages.logits_s2 is not None:
+        head_ce = volume_matching_loss(stages.logits_s2, target, 2)
+        total = total + cfg.head_ce_weight * head_ce
+        terms["loss/head_ce"] = float(head_ce.detach())
     return total, terms
 
 
@@ -406,7 +412,7 @@ def train(
                 gt = batch["disparity"].to(device)
                 if cfg.ignore_out_of_view:
                     gt = out_of_view_as_invalid(gt)
-            needs_stages = bool(cfg.volume_loss_weight) or bool(real.any())
+            needs_stages = bool(cfg.volume_loss_weight or cfg.head_ce_weight) or bool(real.any())
             out = net(left, right, return_stages=needs_stages)
             pred = out.disparity
         loss, terms = training_loss(cfg, step, out, left, right, gt, real)

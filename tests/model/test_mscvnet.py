@@ -218,3 +218,29 @@ def test_pooled_context_means_over_the_pixels_inside_the_map_only():
     assert torch.equal(block(x), x)  # zero projection: the identity
     with pytest.raises(ValueError, match="odd window"):
         small("mscvnet-fast", hourglass_context=4)
+
+
+def test_edge_readout_at_inference_only_and_from_the_same_logits():
+    # readout / upsample change how eval mode reads the head's logits, never training's target,
+    # and never the weights (a shipped checkpoint takes them as config fields).
+    torch.manual_seed(0)
+    assert (PRESETS["mscvnet-fast"].readout, PRESETS["mscvnet-fast"].upsample) == ("mode", "edge_aware")
+    plain = MSCVNet(small("mscvnet-fast", readout="soft_argmin", upsample="bilinear"))
+    edges = MSCVNet(small("mscvnet-fast"))
+    edges.load_state_dict(plain.state_dict(), strict=True)
+    with torch.no_grad():
+        for p in plain.head.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        edges.load_state_dict(plain.state_dict())
+    left, right = torch.rand(1, 3, 40, 72), torch.rand(1, 3, 40, 72)
+    with torch.no_grad():
+        torch.testing.assert_close(edges.train()(left, right).disparity, plain.train()(left, right).disparity)
+        a, b = plain.eval()(left, right, return_stages=True), edges.eval()(left, right, return_stages=True)
+    torch.testing.assert_close(b.consistent, a.consistent)  # the verdicts stay the soft-argmin's
+    torch.testing.assert_close(b.stages.logits_s2, a.stages.logits_s2)
+    assert b.disparity.shape == a.disparity.shape == (1, 1, 40, 72)
+    assert not torch.allclose(b.disparity, a.disparity)
+    with pytest.raises(ValueError, match="soft_argmin head only"):
+        MSCVConfig(readout="mode")
+    with pytest.raises(ValueError, match="upsample"):
+        small("mscvnet-fast", upsample="bicubic")

@@ -294,6 +294,27 @@ def test_training_loss_has_every_term_and_trains_the_features():
     assert all(g is not None for g in unet) and sum(float(g.abs().sum()) for g in unet) > 0
 
 
+def test_the_head_cross_entropy_peaks_the_logits_at_the_target():
+    from mscv_viz.model.mscvnet import MSCVNet
+    from mscv_viz.ops.loss import volume_matching_loss
+    from mscv_viz.train.trainer import training_loss
+
+    model = MSCVNet(replace(RECIPE_MODEL, max_disp=32)).train()
+    torch.manual_seed(0)
+    left, right = torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64)
+    target = torch.full((2, 1, 32, 64), 6.0)
+    real = torch.zeros(2)
+    out = model(left, right, return_stages=True)
+    without, terms = training_loss(replace(TINY, head_ce_weight=0.0), 10, out, left, right, target, real)
+    assert "loss/head_ce" not in terms
+    loss, terms = training_loss(replace(TINY, head_ce_weight=0.2), 10, out, left, right, target, real)
+    expect = volume_matching_loss(out.stages.logits_s2, target, 2)
+    torch.testing.assert_close(loss - without, 0.2 * expect)
+    assert terms["loss/head_ce"] == pytest.approx(float(expect))
+    loss.backward()
+    assert float(model.head.correction.weight.grad.abs().sum()) > 0
+
+
 RECIPE_MODEL = replace(
     preset("mscvnet-fast"),
     feature_channels=(8, 8, 8, 8), guidance_channels=(32, 8, 8, 8), hourglass_channels=(8, 8, 8, 8),
