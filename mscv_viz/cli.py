@@ -325,12 +325,11 @@ def cmd_predict(args) -> int:
     from mscv_viz.methods import get_method
 
     left, right = read_pair(args.left, args.right)
-    if args.method == "mscvnet":
-        from mscv_viz.inference import validate_pair
-
-        validate_pair(left, right, what=str(args.left))
     method = get_method(args.method, args.weights, args.device, args.precision, fill=not args.holes, scale=args.scale)
-    disparity = method(left, right)
+    try:
+        disparity = method(left, right)  # the network checks the pair's size and memory first
+    except InputError as e:
+        raise InputError(f"{args.left}: {e}") from e
     write_disparity(args.output, disparity)
     log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)
     if args.color:
@@ -349,11 +348,11 @@ def cmd_stages(args) -> int:
     from mscv_viz.ops.discontinuity import discontinuity_mask
 
     left, right = read_pair(args.left, args.right)
-    from mscv_viz.inference import validate_pair
-
-    validate_pair(left, right, what=str(args.left), stages=True)
     model = load_model(args.weights)
-    out = run_model(model, left, right, return_stages=True, precision=args.precision)
+    try:
+        out = run_model(model, left, right, return_stages=True, precision=args.precision)
+    except InputError as e:
+        raise InputError(f"{args.left}: {e}") from e
     arrays = {name: t[0].float().cpu().numpy() for name, t in out.stages.items()}
     if args.gt is not None:
         gt = read_disparity(args.gt, scale=args.gt_scale)

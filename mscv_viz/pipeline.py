@@ -43,7 +43,7 @@ from mscv_viz.diagnostics.volumes import (
     wta_disparity,
 )
 from mscv_viz.errors import InputError
-from mscv_viz.methods import VIEWER_METHODS
+from mscv_viz.methods import METHODS, VIEWER_METHODS
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
 from mscv_viz.model.stages import FEATURE_STAGES
 
@@ -152,7 +152,7 @@ class Pipeline:
             raise InputError(f"unknown method {opt.method!r}; choose one of {', '.join(VIEWER_METHODS)}")
         self.model = None
         self.weights = "-"
-        if opt.method == "mscvnet":
+        if METHODS[opt.method].kind == "network":
             from mscv_viz.inference import UNTRAINED, load_model
 
             with warnings.catch_warnings():
@@ -218,36 +218,43 @@ class Pipeline:
         return calib, warning
 
     def run_method(self, sample: StereoSample) -> MethodResult:
-        """prediction, features, inconsistent, right_view, and the float32 volumes."""
-        opt = self.options
-        if opt.method == "mscvnet":
-            from mscv_viz.inference import disparity_to_numpy, run_model
+        """prediction, features, inconsistent, right_view, and the float32 volumes, by the
+        method's kind in the registry (`methods.METHODS`): the network's stages, census + SGM's
+        own volumes, or SGBM's (with the SAD + SGM volumes that stand in for its hidden ones)."""
+        runner = {"network": self._run_network, "classical": self._run_census_sgm, "sgbm": self._run_sgbm}
+        return runner[METHODS[self.options.method].kind](sample)
 
-            out = run_model(self.model, sample.left, sample.right, return_stages=True, precision=opt.precision)
-            stages = out.stages
-            t0 = time.perf_counter()
-            result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
-            result.network = out.disparity[0, 0].float().cpu().numpy()
-            result.logits = logits_volume(stages)
-            if out.consistent is not None:
-                H, W = result.prediction.shape
-                right = stages.disparity_right_s2[0, 0].float().cpu().numpy()
-                result.inconsistent = ~out.consistent[0, 0].cpu().numpy()
-                result.right_view = 2.0 * np.repeat(np.repeat(right, 2, 0), 2, 1)[:H, :W]
-            for name in FEATURE_STAGES:
-                t = getattr(stages, name)
-                if t is not None:
-                    result.features[name] = pca_rgb(t[0].float().cpu().numpy())
-            result.views_s = time.perf_counter() - t0
-            return result
-        if opt.method == "census-sgm":
-            from mscv_viz.baselines.census_sgm import census_sgm
+    def _run_network(self, sample: StereoSample) -> MethodResult:
+        from mscv_viz.inference import disparity_to_numpy, run_model
 
-            run = census_sgm(sample.left, sample.right)  # its left-right failures stay NaN, as SGBM's do
-            return MethodResult(run.disparity, census_sgm_volumes(run.census_cost, run.aggregated))
+        out = run_model(self.model, sample.left, sample.right, return_stages=True, precision=self.options.precision)
+        stages = out.stages
+        t0 = time.perf_counter()
+        result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
+        result.network = out.disparity[0, 0].float().cpu().numpy()
+        result.logits = logits_volume(stages)
+        if out.consistent is not None:
+            H, W = result.prediction.shape
+            right = stages.disparity_right_s2[0, 0].float().cpu().numpy()
+            result.inconsistent = ~out.consistent[0, 0].cpu().numpy()
+            result.right_view = 2.0 * np.repeat(np.repeat(right, 2, 0), 2, 1)[:H, :W]
+        for name in FEATURE_STAGES:
+            t = getattr(stages, name)
+            if t is not None:
+                result.features[name] = pca_rgb(t[0].float().cpu().numpy())
+        result.views_s = time.perf_counter() - t0
+        return result
+
+    def _run_census_sgm(self, sample: StereoSample) -> MethodResult:
+        from mscv_viz.baselines.census_sgm import census_sgm
+
+        run = census_sgm(sample.left, sample.right)  # its left-right failures stay NaN, as SGBM's do
+        return MethodResult(run.disparity, census_sgm_volumes(run.census_cost, run.aggregated))
+
+    def _run_sgbm(self, sample: StereoSample) -> MethodResult:
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
-        prediction = sgbm_disparity(sample.left, sample.right, mode=opt.method)
+        prediction = sgbm_disparity(sample.left, sample.right, mode=self.options.method)
         return MethodResult(prediction, sgbm_volumes(sample.left, sample.right))
 
     def why_fields(self, sample: StereoSample, method: MethodResult, truth: GroundTruthFields, family: str) -> dict:
