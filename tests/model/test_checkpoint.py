@@ -84,3 +84,19 @@ def test_every_shipped_weight_file_loads_strictly_into_the_plain_model(path):
 
 def test_the_shipped_weights_are_all_there():
     assert {p.name for p in SHIPPED} >= {"mscvnet.pt", "mscvnet-gn.pt", "mscvnet-real.pt"}
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_every_shipped_weight_file_reads_out_edges(path):
+    # The mode read-out and edge-aware up-sampling are the shipped default (docs/runs.md); a file
+    # re-shipped without them would quietly score worse.
+    config = MSCVConfig.from_dict(read_checkpoint(path)["config"])
+    assert (config.readout, config.upsample) == ("mode", "edge_aware")
+
+
+def test_checkpoints_saved_before_the_readout_fields_load_with_the_training_path():
+    payload = read_checkpoint(SHIPPED[0])
+    for key in ("readout", "upsample"):
+        del payload["config"][key]
+    config = MSCVConfig.from_dict(payload["config"])
+    assert (config.readout, config.upsample) == ("soft_argmin", "bilinear")
