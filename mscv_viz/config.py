@@ -24,8 +24,8 @@ class MSCVConfig:
     regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
     lr_check_px: float = 0.0  # soft-argmin head: left-right check threshold, full-res px (0 = off)
     # Soft-argmin head at inference (training always takes the full expectation, bilinear x2):
-    readout: str = "soft_argmin"  # "soft_argmin" (expectation over all D/2) or "mode" (over +-2 bins of the most likely)
-    upsample: str = "bilinear"  # 1/2 -> full resolution: "bilinear" or "edge_aware" (nearest at edges and checked-out pixels)
+    readout: str = "soft_argmin"  # "soft_argmin" (over all D/2 bins) or "mode" (+-2 bins of the likeliest)
+    upsample: str = "bilinear"  # to full resolution: "bilinear" or "edge_aware" (nearest at edges, failed checks)
     hourglass_context: int = 0  # beyond the paper: box-pooled context window at 1/16, in cells (0 = off)
     exportable: bool = False  # volumes by index gathers instead of strided views: exports to ONNX
 
@@ -57,7 +57,10 @@ class MSCVConfig:
         if self.lr_check_px < 0 or (self.lr_check_px > 0 and self.head != "soft_argmin"):
             raise ValueError(f"lr_check_px needs the soft_argmin head and must be >= 0, got {self.lr_check_px}")
         if self.readout not in ("soft_argmin", "mode") or self.upsample not in ("bilinear", "edge_aware"):
-            raise ValueError(f"readout {self.readout!r} / upsample {self.upsample!r}: 'soft_argmin' or 'mode' / 'bilinear' or 'edge_aware'")
+            raise ValueError(
+                f"readout {self.readout!r} / upsample {self.upsample!r}: "
+                "'soft_argmin' or 'mode' / 'bilinear' or 'edge_aware'"
+            )
         if (self.readout, self.upsample) != ("soft_argmin", "bilinear") and self.head != "soft_argmin":
             raise ValueError("readout and upsample apply to the soft_argmin head only")
         if self.max_disp % 4 or self.max_disp < 8:

@@ -36,7 +36,9 @@ def main() -> None:
         "the mscvnet-fast preset's)",
     )
     p.add_argument("--readout", choices=("soft_argmin", "mode"), help="MSCVConfig.readout to store (default: kept)")
-    p.add_argument("--upsample", choices=("bilinear", "edge_aware"), help="MSCVConfig.upsample to store (default: kept)")
+    p.add_argument(
+        "--upsample", choices=("bilinear", "edge_aware"), help="MSCVConfig.upsample to store (default: kept)"
+    )
     p.add_argument("--note", default="", help="a line of provenance to add (e.g. where the run stopped and why)")
     args = p.parse_args()
     payload = read_checkpoint(args.checkpoint)
