@@ -16,7 +16,7 @@ bad-1 on ETH3D, 3 px on Scene Flow). Its cause is the first rule that holds, in 
 6. `the cascade lost it`: some volume had it (among its best candidates; `volume_best` says
    where it was a volume's very best), the head's matching logits do not have their best there:
    aggregation and the hourglasses moved it away;
-7. `regression`: the logits' best bin is the truth's, the head's sub-pixel regression or the
+7. `regression`: the logits' best bin is the truth's, the head's sub-pixel read-out or the
    up-sampling is not (also every wrong pixel of a head without logits that rules 1-6 leave).
 
 `at discontinuity` is a flag beside the class: the pixel lies on the discontinuity mask.
