@@ -21,6 +21,7 @@ class MSCVConfig:
     hourglass_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # hourglass widths at 1/2 .. 1/16
     head_radii: tuple[int, ...] = ()  # soft-argmin head: window half-widths at 1/4 res aggregating the costs
     head_gains: str = "per_pixel"  # with head_radii: window gains "per_pixel" (learned) or "fixed" (constants)
+    head_window: str = "box"  # with head_radii: "box" means or "guided" (guided filter, the left image as guide)
     regression_bias: float = 30.0  # initial output of the regression head, pixels (KITTI-like mean)
     lr_check_px: float = 0.0  # soft-argmin head: left-right check threshold, full-res px (0 = off)
     # Soft-argmin head at inference (training always takes the full expectation, bilinear x2):
@@ -52,6 +53,8 @@ class MSCVConfig:
             raise ValueError(f"head_gains must be 'per_pixel' or 'fixed', got {self.head_gains!r}")
         if self.hourglass_context < 0 or (self.hourglass_context and self.hourglass_context % 2 == 0):
             raise ValueError(f"hourglass_context must be 0 or an odd window, got {self.hourglass_context}")
+        if self.head_window not in ("box", "guided") or (self.head_window == "guided" and not self.head_radii):
+            raise ValueError(f"head_window must be 'box' or 'guided' (with head_radii), got {self.head_window!r}")
         if self.head_radii and self.head != "soft_argmin":
             raise ValueError("head_radii applies to the soft_argmin head only")
         if self.lr_check_px < 0 or (self.lr_check_px > 0 and self.head != "soft_argmin"):

@@ -5,8 +5,9 @@
 A GroupNorm checkpoint (what `mscv train` makes here) goes to mscvnet-gn.pt, and
 scripts/freeze_group_norm.py then writes the shipped mscvnet.pt from it; a BatchNorm checkpoint
 (e.g. from a GPU run) can be shipped as mscvnet.pt directly with --out. A shipped file given
-again keeps its provenance: `--readout` / `--upsample` change only how its disparity is read out
-(inference-only config fields; the weights and state-dict keys stay).
+again keeps its provenance: `--readout` / `--upsample` / `--head-window` change only how its
+disparity is computed from the same weights (config fields without parameters; the state-dict
+keys stay).
 """
 
 from __future__ import annotations
@@ -39,11 +40,13 @@ def main() -> None:
     p.add_argument(
         "--upsample", choices=("bilinear", "edge_aware"), help="MSCVConfig.upsample to store (default: kept)"
     )
+    p.add_argument("--head-window", choices=("box", "guided"), help="MSCVConfig.head_window to store (default: kept)")
     p.add_argument("--note", default="", help="a line of provenance to add (e.g. where the run stopped and why)")
     args = p.parse_args()
     payload = read_checkpoint(args.checkpoint)
     model, _ = model_from_checkpoint(args.checkpoint)
-    readout = {k: v for k, v in (("readout", args.readout), ("upsample", args.upsample)) if v}
+    chosen = (("readout", args.readout), ("upsample", args.upsample), ("head_window", args.head_window))
+    readout = {k: v for k, v in chosen if v}
     # inference-only fields: the same weights
     model.config = replace(model.config, lr_check_px=args.lr_check_px, **readout)
     provenance = dict(payload.get("provenance", {}))

@@ -14,11 +14,12 @@ import torch.nn.functional as F
 from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
-from mscv_viz.model.heads import HeadOutput, SoftArgminHead
+from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
 from mscv_viz.model.inputs import PreparedPair, padded_size
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
+from mscv_viz.ops.aggregate import guided_filter
 from mscv_viz.ops.correlation import Correlation
 
 
@@ -133,20 +134,32 @@ class FastSoftArgminHead(SoftArgminHead):
 
     keep_logits = True
 
-    def forward(self, refined, volumes, right_extent=None) -> HeadOutput:
+    def forward(self, refined, volumes, right_extent=None, left_s2=None) -> HeadOutput:
         if not self.radii or self.gains != "fixed" or any(v is None for v in volumes):
-            return super().forward(refined, volumes, right_extent)
+            return super().forward(refined, volumes, right_extent, left_s2)
         weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
         tensors = [v for v, _ in volumes]
         with torch.autocast(device_type=refined.device.type, enabled=False):
             quarter = operators.head_pool(tensors, refined, weights)
-            coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
+            if self.window == "guided":  # the guided filter's window means by the box kernel
+                guide = quarter_guide(left_s2).contiguous(memory_format=torch.channels_last)
+                coarse = sum(
+                    g * guided_filter(quarter, guide, r, box=_box_mean)
+                    for g, r in zip(self.fixed_gains[1:], self.radii)
+                ).contiguous(memory_format=torch.channels_last)
+            else:
+                coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
             return HeadOutput(
                 *operators.head_finish(
                     tensors, refined, weights, self.correction, self.fixed_gains[0], coarse, self.keep_logits,
                     right_extent,
                 )
             )  # fmt: skip
+
+
+def _box_mean(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """ops.aggregate.box_filter of an fp32 (B, C, h, w) tensor by the box_mix kernel."""
+    return operators.box_mix(x.contiguous(memory_format=torch.channels_last), [radius], [1.0])
 
 
 class FastMSCVNet(MSCVNet):

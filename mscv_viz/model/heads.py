@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mscv_viz.ops.aggregate import box_filter
+from mscv_viz.ops.aggregate import box_filter, guided_filter
 from mscv_viz.ops.consistency import (
     right_view_logits,
     soft_argmin_rows,
@@ -52,9 +52,16 @@ class SoftArgminHead(nn.Module):
     """
 
     def __init__(
-        self, cin: int, num_disp: int, radii: tuple[int, ...] = (), gains: str = "per_pixel", exportable: bool = False
+        self,
+        cin: int,
+        num_disp: int,
+        radii: tuple[int, ...] = (),
+        gains: str = "per_pixel",
+        exportable: bool = False,
+        window: str = "box",
     ):
         super().__init__()
+        self.window = window  # "box" means, or "guided": guided_filter with the left image as guide
         self.exportable = exportable  # the right view by an index gather (ONNX has no strided views)
         self.correction = nn.Conv2d(cin, num_disp, 1)
         nn.init.zeros_(self.correction.weight)
@@ -77,18 +84,20 @@ class SoftArgminHead(nn.Module):
         refined: torch.Tensor,
         volumes: list[tuple[torch.Tensor, float] | None],
         right_extent: tuple[int, int] | None = None,
+        left_s2: torch.Tensor | None = None,
     ) -> HeadOutput:
         """Disparity at 1/2 resolution in 1/2-resolution pixels (B, 1, h, w) and the logits
         (B, D/2, h, w); with right_extent = (h', w') also the right view's soft-argmin from the
         same logits over their top-left h' x w' (the left-right check reads it).
 
-        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1)."""
+        volumes: (volume, std) or None for census, AD-U, AD-V and correlation (std 1).
+        left_s2: (B, 3, h, w) RGB in [0, 1], the guided windows' guide (window="guided" only)."""
         with torch.autocast(device_type=refined.device.type, enabled=False):
             refined = refined.float()
             logits = self.correction(refined)
             base = self.cost_mix(volumes)
             if self.radii:
-                logits = self.aggregate(logits, base, refined)
+                logits = self.aggregate(logits, base, refined, left_s2)
             elif base is not None:
                 logits = logits + base
             # Softmax and expectation over the last memory dimension: contiguous for
@@ -120,13 +129,28 @@ class SoftArgminHead(nn.Module):
         quarter_gains = torch.exp(F.avg_pool2d(log_gains[:, 1:], 2, 2))
         return torch.exp(log_gains[:, :1]), [quarter_gains[:, k : k + 1] for k in range(len(self.radii))]
 
-    def aggregate(self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor) -> torch.Tensor:
-        """logits + g_0 * base + up2(sum_r g_r * box_r(pool2(base))), gains fixed or per pixel."""
+    def aggregate(
+        self, logits: torch.Tensor, base: torch.Tensor, refined: torch.Tensor, left_s2: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """logits + g_0 * base + up2(sum_r g_r * box_r(pool2(base))), gains fixed or per pixel;
+        window="guided": guided_filter_r with the grey left image at 1/4 in place of box_r."""
         fine_gain, coarse_gains = self.window_gains(refined)
         quarter = F.avg_pool2d(base, 2, 2)  # even sizes: padded to 16
-        coarse = sum(g * box_filter(quarter, r) for g, r in zip(coarse_gains, self.radii))
+        if self.window == "guided":
+            guide = quarter_guide(left_s2)
+            windows = [guided_filter(quarter, guide, r) for r in self.radii]
+        else:
+            windows = [box_filter(quarter, r) for r in self.radii]
+        coarse = sum(g * w for g, w in zip(coarse_gains, windows))
         coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
         return logits + fine_gain * base + coarse
+
+
+def quarter_guide(left_s2: torch.Tensor | None) -> torch.Tensor:
+    """The guided windows' guide: the left image's grey (mean of RGB) at 1/4 resolution, (B, 1, h/2, w/2)."""
+    if left_s2 is None:
+        raise ValueError('window="guided" needs the left image at 1/2 resolution (left_s2)')
+    return F.avg_pool2d(left_s2.float().mean(dim=1, keepdim=True), 2, 2)
 
 
 MAX_LOG_GAIN = 6.0  # per-pixel window gains are at most e^6 ~ 400: keeps early steps finite

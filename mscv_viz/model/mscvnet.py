@@ -76,7 +76,9 @@ class MSCVNet(nn.Module):
         else:
             self.merge = ConvNormAct(64, hc[0], 3, 1, cfg.norm)
         if cfg.head == "soft_argmin":
-            self.head = SoftArgminHead(hc[0], cfg.num_disp_s2, cfg.head_radii, cfg.head_gains, cfg.exportable)
+            self.head = SoftArgminHead(
+                hc[0], cfg.num_disp_s2, cfg.head_radii, cfg.head_gains, cfg.exportable, cfg.head_window
+            )
         else:
             self.head = RegressionHead(hc[0], cfg.regression_bias)
 
@@ -180,7 +182,7 @@ class MSCVNet(nn.Module):
                     (s.ad_v_cost_s2, n.v_std),
                 ]
             right_extent = extent_s2 if self.checks_consistency else None
-            out = self.head(s.refined_s2, volumes, right_extent)
+            out = self.head(s.refined_s2, volumes, right_extent, s.left_s2)
             s.disparity_s2, s.logits_s2 = out.disparity_s2, out.logits
             if out.disparity_right_s2 is not None:
                 s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)

@@ -44,3 +44,28 @@ def box_filter(volume: torch.Tensor, radius: int) -> torch.Tensor:
         out = band_h.transpose(0, 1) @ along_w.view(B, H, W * D)
         return out.view(B, H, W, D).permute(0, 3, 1, 2)
     return band_h.transpose(0, 1) @ (volume @ band_w)
+
+
+GUIDED_EPS = 1e-4  # the guided filter's regulariser, for a guide in [0, 1] (docs/runs.md: chosen on training data)
+
+
+def guided_filter(
+    volume: torch.Tensor, guide: torch.Tensor, radius: int, eps: float = GUIDED_EPS, box=box_filter
+) -> torch.Tensor:
+    """He et al.'s guided filter of every disparity slice of `volume` (B, D, H, W) with the grey
+    `guide` (B, 1, H, W), over (2 radius + 1)^2 windows clipped to the image (`box`, by default
+    `box_filter`; any function (tensor, radius) -> its window mean). Same shape, fp32.
+
+    Each slice p becomes a * I + b locally, a = cov(I, p) / (var(I) + eps), b = mean(p) - a
+    mean(I), the coefficients averaged over the windows that hold the pixel: a mean that does not
+    cross an edge of the guide (Hosni et al.'s cost-volume filtering). Where the guide is flat
+    it is the box mean of the box means (a tent-weighted window of twice the reach).
+    """
+    volume, guide = volume.float(), guide.float()
+    mean_i = box(guide, radius)
+    var_i = box(guide * guide, radius) - mean_i * mean_i
+    mean_p = box(volume, radius)
+    cov = box(volume * guide, radius) - mean_i * mean_p
+    a = cov / (var_i + eps)
+    b = mean_p - a * mean_i
+    return box(a, radius) * guide + box(b, radius)

@@ -55,13 +55,18 @@ def test_the_planar_volumes_are_the_plain_volumes(size):
         torch.testing.assert_close(getattr(fast, name), getattr(plain, name), rtol=1e-4, atol=1e-4)
 
 
+VARIANTS = [(name, {}) for name in sorted(PRESETS)] + [("mscvnet-fast", {"head_window": "guided"})]
+
+
 @pytest.mark.parametrize("native_on", [True, False])
-@pytest.mark.parametrize("name", sorted(PRESETS))
-def test_the_accelerated_model_gives_the_plain_outputs(name, native_on, monkeypatch):
+@pytest.mark.parametrize(
+    "name, overrides", VARIANTS, ids=[n + "".join(f"-{v}" for v in o.values()) for n, o in VARIANTS]
+)
+def test_the_accelerated_model_gives_the_plain_outputs(name, overrides, native_on, monkeypatch):
     if not native_on:
         monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")  # every operator's PyTorch reference
     torch.manual_seed(2)
-    plain = _trained_statistics(MSCVNet(small(name)))
+    plain = _trained_statistics(MSCVNet(small(name, **overrides)))
     with torch.no_grad():  # a correction that is not zero, so that the head's every term counts
         for p in plain.head.parameters():
             p.add_(0.05 * torch.randn_like(p))

@@ -244,3 +244,20 @@ def test_edge_readout_at_inference_only_and_from_the_same_logits():
         MSCVConfig(readout="mode")
     with pytest.raises(ValueError, match="upsample"):
         small("mscvnet-fast", upsample="bicubic")
+
+
+def test_guided_windows_follow_the_left_image_and_need_it():
+    # head_window="guided": the same parameters (a checkpoint loads strict), other windows.
+    torch.manual_seed(0)
+    box = MSCVNet(small("mscvnet-fast")).eval()
+    guided = MSCVNet(small("mscvnet-fast", head_window="guided")).eval()
+    guided.load_state_dict(box.state_dict(), strict=True)
+    left, right = torch.rand(1, 3, 40, 72), torch.rand(1, 3, 40, 72)
+    with torch.no_grad():
+        a, b = box(left, right, return_stages=True), guided(left, right, return_stages=True)
+    assert b.disparity.shape == a.disparity.shape
+    assert not torch.allclose(b.stages.logits_s2, a.stages.logits_s2)
+    with pytest.raises(ValueError, match="left_s2"):
+        guided.head(b.stages.refined_s2, [(b.stages.census_cost_s2, 1.0), None, None, None])
+    with pytest.raises(ValueError, match="head_window"):
+        MSCVConfig(head="soft_argmin", head_window="guided")  # no windows to guide

@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from mscv_viz.ops.aggregate import box_band, box_filter
+from mscv_viz.ops.aggregate import box_band, box_filter, guided_filter
 
 
 @pytest.mark.parametrize("radius", [1, 2, 4, 8])
@@ -60,3 +60,37 @@ def test_channels_last_volume_gives_the_same_mean_and_keeps_its_layout():
     out = box_filter(cl, 2)
     torch.testing.assert_close(out, box_filter(x, 2))
     assert out.is_contiguous(memory_format=torch.channels_last)
+
+
+def test_guided_filter_keeps_a_cost_edge_that_follows_the_image():
+    # A left half dark and a right half bright; one disparity slice's cost steps where the image
+    # does. The box mean smears the step over the window, the guided filter keeps it.
+    guide = torch.zeros(1, 1, 12, 24)
+    guide[..., 12:] = 1.0
+    volume = torch.cat([guide, 1 - guide], dim=1) * 5.0  # two slices, the step both ways
+    guided = guided_filter(volume, guide, radius=2)
+    boxed = box_filter(volume, 2)
+    assert guided.shape == volume.shape and guided.dtype == torch.float32
+    torch.testing.assert_close(guided, volume, atol=0.05, rtol=0)
+    assert (boxed - volume).abs().max() > 1.0
+
+
+def test_guided_filter_on_a_flat_guide_is_the_mean_of_box_means():
+    torch.manual_seed(0)
+    volume = torch.randn(1, 3, 9, 14, dtype=torch.float64)
+    guide = torch.full((1, 1, 9, 14), 0.4, dtype=torch.float64)
+    expect = box_filter(box_filter(volume, 1), 1).float()
+    torch.testing.assert_close(guided_filter(volume, guide, radius=1), expect, atol=1e-5, rtol=0)
+
+
+def test_guided_filter_takes_another_box_mean():
+    torch.manual_seed(1)
+    volume, guide = torch.randn(1, 4, 10, 16), torch.rand(1, 1, 10, 16)
+    calls = []
+
+    def box(x, r):
+        calls.append(r)
+        return box_filter(x, r)
+
+    torch.testing.assert_close(guided_filter(volume, guide, 2, box=box), guided_filter(volume, guide, 2))
+    assert calls == [2] * 6
