@@ -42,8 +42,8 @@ class _Wrapped(nn.Module):
 
 def conv_inputs(weights: str | None, size: tuple[int, int]) -> list[tuple[str, nn.Conv2d, torch.Tensor]]:
     """(name, conv, its input) for every Conv2d call of one plain-model prediction."""
-    from mscv_viz.model.checkpoint import model_from_checkpoint
     from mscv_viz.inference import weights_path
+    from mscv_viz.model.checkpoint import model_from_checkpoint
 
     model, _ = model_from_checkpoint(weights_path(weights))
     model.eval()
@@ -76,7 +76,7 @@ def main() -> None:
     with torch.no_grad():
         for name, conv, x in conv_inputs(args.weights, (H, W)):
             x = x.contiguous(memory_format=torch.channels_last)
-            fp32 = _median_ms(lambda: conv(x), args.repeats)
+            fp32 = _median_ms(lambda conv=conv, x=x: conv(x), args.repeats)
             wrapped = _Wrapped(nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
                                          conv.padding, conv.dilation, bias=conv.bias is not None))  # fmt: skip
             wrapped.conv.load_state_dict(conv.state_dict())
@@ -84,9 +84,9 @@ def main() -> None:
             prepare(wrapped, inplace=True)
             wrapped(x)  # calibration on this very input: the best int8 can do here
             convert(wrapped, inplace=True)
-            with_qdq = _median_ms(lambda: wrapped(x), args.repeats)
+            with_qdq = _median_ms(lambda wrapped=wrapped, x=x: wrapped(x), args.repeats)
             qx = wrapped.quant(x)
-            alone = _median_ms(lambda: wrapped.conv(qx), args.repeats)
+            alone = _median_ms(lambda wrapped=wrapped, qx=qx: wrapped.conv(qx), args.repeats)
             ref = conv(x)
             err = float((wrapped(x) - ref).abs().max() / ref.abs().max().clamp(min=1e-12))
             rows.append((name, tuple(x.shape[1:]), conv.out_channels, fp32, with_qdq, alone, err))
