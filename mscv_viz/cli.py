@@ -243,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-reinit",
         action="store_true",
         help="keep every weight of --init-from (the recipe's --reinit prefixes are dropped): to continue a "
-        "run whose U-Net already learned, e.g. --init-from checkpoints/real-mix-bigfaces/last.pt",
+        "run whose U-Net already learned, e.g. --init-from checkpoints/census-ce/last.pt",
     )
     p.add_argument(
         "--lr-scale",

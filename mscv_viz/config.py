@@ -97,7 +97,9 @@ PRESETS: dict[str, MSCVConfig] = {
     # regression with BatchNorm.
     # Its left-right check (2 px) marks occluded, out-of-view and mismatched pixels for filling;
     # at inference the mode read-out and edge-aware up-sampling keep depth edges on one surface
-    # (ops.readout; docs/runs.md has the rule and the figures that made them the default).
+    # (ops.readout), and the head's windows are guided filters of the costs that stop at the
+    # image's edges (ops.aggregate.guided_filter); docs/runs.md has the rules and the figures
+    # that made them the default.
     "mscvnet-fast": replace(
         _PAPER,
         head="soft_argmin",
@@ -107,6 +109,7 @@ PRESETS: dict[str, MSCVConfig] = {
         lr_check_px=2.0,
         readout="mode",
         upsample="edge_aware",
+        head_window="guided",
     ),
 }
 # The same network with BatchNorm, whose fixed statistics fold into the convolutions at inference:

@@ -209,9 +209,10 @@ def test_right_softargmin_and_verdicts_are_the_torch_check(D, w):
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("keep_logits", [True, False])
-def test_fused_head_gives_the_plain_head(dtype, keep_logits):
+@pytest.mark.parametrize("window", ["box", "guided"])
+def test_fused_head_gives_the_plain_head(dtype, keep_logits, window):
     torch.manual_seed(7)
-    model = MSCVNet(small("mscvnet-fast")).eval()
+    model = MSCVNet(small("mscvnet-fast", head_window=window)).eval()
     head, D = model.head, model.config.num_disp_s2
     with torch.no_grad():
         head.correction.weight.normal_(std=0.3)
@@ -224,11 +225,12 @@ def test_fused_head_gives_the_plain_head(dtype, keep_logits):
     refined = _cl(torch.randn(B, head.correction.in_channels, H, W)).to(dtype)
     volumes = [(planes[0], 5.1), (planes[1], 0.03), (planes[2], 0.04), (corr, 1.0)]
     extent = (H - 3, W - 5)
+    left_s2 = torch.rand(B, 3, H, W)  # the guided windows' guide
     with torch.inference_mode():
-        expect = head(refined, volumes, extent)
+        expect = head(refined, volumes, extent, left_s2)
         accelerate(model)
         head.keep_logits = keep_logits
-        got = head(refined, volumes, extent)
+        got = head(refined, volumes, extent, left_s2)
     assert (got.logits is None) == (not keep_logits)
     if keep_logits:
         torch.testing.assert_close(got.logits, expect.logits, atol=1e-3, rtol=1e-4)

@@ -92,6 +92,8 @@ def test_every_shipped_weight_file_reads_out_edges(path):
     # re-shipped without them would quietly score worse.
     config = MSCVConfig.from_dict(read_checkpoint(path)["config"])
     assert (config.readout, config.upsample) == ("mode", "edge_aware")
+    # the default aggregates with guided windows; the older options as they were measured
+    assert config.head_window == ("guided" if path.name == "mscvnet.pt" else "box")
 
 
 def test_checkpoints_saved_before_the_readout_fields_load_with_the_training_path():

@@ -119,7 +119,7 @@ def test_config_validation():
 def test_windowed_head_starts_as_fixed_window_aggregation():
     # Correction and gain weights start at zero, so the untrained logits are the temperatures
     # times the cost at 1/2 plus up-sampled box-filtered costs at 1/4: recompute them by hand.
-    cfg = small("mscvnet-fast")
+    cfg = small("mscvnet-fast", head_window="box")
     assert cfg.head_radii == (1, 2, 4)
     model = MSCVNet(cfg).eval()
     torch.manual_seed(3)
@@ -143,7 +143,8 @@ def test_windowed_head_starts_as_fixed_window_aggregation():
 
 def test_configs_saved_before_head_radii_build_the_first_head():
     old = PRESETS["mscvnet-fast"].to_dict()
-    del old["head_radii"]
+    for key in ("head_radii", "head_window", "readout", "upsample"):  # none of them was there yet
+        del old[key]
     model = MSCVNet(MSCVConfig.from_dict(old))
     assert model.config.head_radii == () and not hasattr(model.head, "scale")
     assert count_parameters(model) == 1_609_676
@@ -249,8 +250,9 @@ def test_edge_readout_at_inference_only_and_from_the_same_logits():
 def test_guided_windows_follow_the_left_image_and_need_it():
     # head_window="guided": the same parameters (a checkpoint loads strict), other windows.
     torch.manual_seed(0)
-    box = MSCVNet(small("mscvnet-fast")).eval()
-    guided = MSCVNet(small("mscvnet-fast", head_window="guided")).eval()
+    assert PRESETS["mscvnet-fast"].head_window == "guided"
+    box = MSCVNet(small("mscvnet-fast", head_window="box")).eval()
+    guided = MSCVNet(small("mscvnet-fast")).eval()
     guided.load_state_dict(box.state_dict(), strict=True)
     left, right = torch.rand(1, 3, 40, 72), torch.rand(1, 3, 40, 72)
     with torch.no_grad():
