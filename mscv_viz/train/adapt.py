@@ -1,8 +1,8 @@
 """`mscv adapt`: self-supervised adaptation of a checkpoint to a user's own pairs, no ground truth.
 
 The same loop as `mscv train` (`train.trainer.train`: progress bar, `OUT/last.pt` written
-atomically, `--resume` continues exactly) on the user's pairs alone, with the real-pair
-objectives of the `real-mix-cpu` recipe: census-SGM proxy labels where it is sure
+atomically, `--resume` continues exactly) on the user's pairs mixed with procedural scenes (the
+shipped weights' own recipe), with the real-pair objectives of the `real-mix-cpu` recipe: census-SGM proxy labels where it is sure
 (`baselines.proxy`: left-right consistent and agreeing with SGBM 3-way),
 photometric SSIM + L1 through the model's left-right check, edge-aware smoothness, and the
 correlation volumes' own cross-entropy. Before and after, every pair's photometric error is
@@ -26,14 +26,20 @@ from mscv_viz.train.recipe import RECIPES, TrainConfig
 
 log = logging.getLogger(__name__)
 
-# The real-pair half of real-mix-cpu, on the user's pairs only; short, gentle, resumable.
+# The shipped weights' own last recipe with the user's pairs as its real half: 40 % procedural
+# scenes with exact ground truth anchor what the proxy labels' errors would pull away (on the
+# user's pairs alone, adaptation lost on three of four validation groups; docs/runs.md).
+# Short, gentle, resumable.
 ADAPT_RECIPE = replace(
     RECIPES["real-mix-cpu"],
     name="adapt",
-    data="none",
-    real_fraction=1.0,
+    data="procedural",
+    procedural={"low_texture_prob": 0.25, "wide_prob": 0.1, "object_radius": (0.04, 1.35)},
+    real_fraction=0.6,
+    head_ce_weight=0.2,
     steps=300,
-    batch_size=4,
+    batch_size=2,
+    crop=(128, 640),
     lr=5e-5,
     lr_warmup_steps=20,
     validate_every=0,

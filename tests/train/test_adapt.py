@@ -25,7 +25,11 @@ def test_adapt_writes_weights_that_load_and_a_before_after_report(tmp_path, caps
     assert all(0 < r["photometric"] < 1 for r in report["before"] + report["after"])
     assert "photometric before" in capsys.readouterr().out
     payload = read_checkpoint(out / "last.pt")
-    assert payload["training"]["step"] == 2 and payload["training"]["train_config"]["data"] == "none"
+    train_config = payload["training"]["train_config"]
+    assert payload["training"]["step"] == 2
+    # the user's pairs are the real 60 % beside procedural scenes with ground truth (the anchor)
+    assert train_config["data"] == "procedural" and train_config["real_fraction"] == 0.6
+    assert train_config["head_ce_weight"] == 0.2
     # BatchNorm statistics are held (frozen_norm) only for a BatchNorm checkpoint; the shipped one is GroupNorm.
     assert payload["training"]["train_config"]["frozen_norm"] == (payload["config"]["norm"] == "batch")
     model, _ = model_from_checkpoint(out / "last.pt")  # loads like any checkpoint (the viewer's --weights)
