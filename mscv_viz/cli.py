@@ -274,7 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--resume", action="store_true", help="continue an interrupted adaptation from OUT/last.pt")
     p.add_argument("--steps", type=int, default=None, help="optimizer steps (default 300)")
-    p.add_argument("--batch-size", type=int, default=None, help="crops per step (default 2; 40 % of them procedural scenes)")
+    p.add_argument(
+        "--batch-size", type=int, default=None, help="crops per step (default 2; 40 % of them procedural scenes)"
+    )
     p.add_argument("--crop", type=flags.size, default=None, help="crop HxW, multiples of 16 (default 128x640)")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 5e-5)")
     p.add_argument("--report-limit", type=int, default=None, help="score only the first N pairs before/after")
