@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -310,6 +311,15 @@ def _color_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+@contextmanager
+def _naming(path: Path):
+    """An InputError raised inside (a pair too small or too large) names the file it came from."""
+    try:
+        yield
+    except InputError as e:
+        raise InputError(f"{path}: {e}") from e
+
+
 def _write_color(path: Path, disparity: np.ndarray, value_range: tuple[float, float] | None = None) -> None:
     from mscv_viz.diagnostics.colors import color_bar, colorize_disparity, with_color_bar
     from mscv_viz.io.images import write_png
@@ -328,10 +338,8 @@ def cmd_predict(args) -> int:
 
     left, right = read_pair(args.left, args.right)
     method = get_method(args.method, args.weights, args.device, args.precision, fill=not args.holes, scale=args.scale)
-    try:
-        disparity = method(left, right)  # the network checks the pair's size and memory first
-    except InputError as e:
-        raise InputError(f"{args.left}: {e}") from e
+    with _naming(args.left):  # the network checks the pair's size and memory first
+        disparity = method(left, right)
     write_disparity(args.output, disparity)
     log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)
     if args.color:
@@ -351,10 +359,8 @@ def cmd_stages(args) -> int:
 
     left, right = read_pair(args.left, args.right)
     model = load_model(args.weights)
-    try:
+    with _naming(args.left):
         out = run_model(model, left, right, return_stages=True, precision=args.precision)
-    except InputError as e:
-        raise InputError(f"{args.left}: {e}") from e
     arrays = {name: t[0].float().cpu().numpy() for name, t in out.stages.items()}
     if args.gt is not None:
         gt = read_disparity(args.gt, scale=args.gt_scale)

@@ -69,6 +69,9 @@ class MSCVConfig:
         if self.max_disp % 4 or self.max_disp < 8:
             raise ValueError(f"max_disp must be a multiple of 4 and >= 8, got {self.max_disp}")
 
+    # Fields with no parameters behind them: weights made under one value load and run under another.
+    PARAMETER_FREE = ("lr_check_px", "readout", "upsample", "head_window")
+
     def to_dict(self) -> dict:
         return asdict(self)
 

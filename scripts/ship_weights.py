@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import argparse
 import platform
-from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from mscv_viz.config import PRESETS
-from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
+from mscv_viz.model.checkpoint import model_from_checkpoint, save_checkpoint
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mscv_viz" / "weights" / "mscvnet-gn.pt"
 
@@ -43,12 +42,9 @@ def main() -> None:
     p.add_argument("--head-window", choices=("box", "guided"), help="MSCVConfig.head_window to store (default: kept)")
     p.add_argument("--note", default="", help="a line of provenance to add (e.g. where the run stopped and why)")
     args = p.parse_args()
-    payload = read_checkpoint(args.checkpoint)
-    model, _ = model_from_checkpoint(args.checkpoint)
     chosen = (("readout", args.readout), ("upsample", args.upsample), ("head_window", args.head_window))
-    readout = {k: v for k, v in chosen if v}
-    # inference-only fields: the same weights
-    model.config = replace(model.config, lr_check_px=args.lr_check_px, **readout)
+    overrides = {"lr_check_px": args.lr_check_px, **{k: v for k, v in chosen if v}}
+    model, payload = model_from_checkpoint(args.checkpoint, overrides=overrides)  # the same weights
     provenance = dict(payload.get("provenance", {}))
     if "training" in payload:  # a training checkpoint; a shipped file keeps where it came from
         provenance.update(source_checkpoint=str(args.checkpoint), train_config=payload["training"].get("train_config"))

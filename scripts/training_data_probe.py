@@ -22,10 +22,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mscv_viz.accel import accelerate
 from mscv_viz.baselines.proxy import proxy_labels
 from mscv_viz.config import MSCVConfig
-from mscv_viz.inference import load_model, predict
+from mscv_viz.inference import predict, weights_path
 from mscv_viz.io.images import read_image
+from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.train.procedural import ProceduralStereoConfig, generate_batch
 
 SEED0 = 7_000_000
@@ -35,11 +37,9 @@ def _variant(text: str) -> dict:
     fields = {}
     for item in filter(None, text.split(",")):
         key, _, value = item.partition("=")
-        if key not in ("readout", "upsample", "head_window"):
-            raise SystemExit(
-                f"--variant {text!r}: {key!r} is not an inference-only field (readout, upsample, head_window)"
-            )
-        fields[key] = value
+        if key not in MSCVConfig.PARAMETER_FREE:
+            raise SystemExit(f"--variant {text!r}: {key!r} is not one of {', '.join(MSCVConfig.PARAMETER_FREE)}")
+        fields[key] = float(value) if key == "lr_check_px" else value
     return fields
 
 
@@ -60,12 +60,8 @@ def main() -> None:
     p.add_argument("--per-domain", type=int, default=1)
     args = p.parse_args()
     variants = [_variant(v) for v in args.variant]
-    models = []
-    for fields in variants:
-        model = load_model(args.weights)
-        model.config = MSCVConfig.from_dict({**model.config.to_dict(), **fields})  # validated
-        model.head.window = model.config.head_window
-        models.append(model)
+    path = weights_path(args.weights)
+    models = [accelerate(model_from_checkpoint(path, overrides=fields)[0]) for fields in variants]
     names = [",".join(f"{k}={v}" for k, v in f.items()) or "as saved" for f in variants]
 
     scene_cfg = ProceduralStereoConfig(height=384, width=768, low_texture_prob=0.3, wide_prob=0.1)

@@ -14,12 +14,11 @@ import torch.nn.functional as F
 from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
-from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
+from mscv_viz.model.heads import HeadOutput, SoftArgminHead
 from mscv_viz.model.inputs import PreparedPair, padded_size
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
-from mscv_viz.ops.aggregate import guided_filter
 from mscv_viz.ops.correlation import Correlation
 
 
@@ -142,11 +141,9 @@ class FastSoftArgminHead(SoftArgminHead):
         with torch.autocast(device_type=refined.device.type, enabled=False):
             quarter = operators.head_pool(tensors, refined, weights)
             if self.window == "guided":  # the guided filter's window means by the box kernel
-                guide = quarter_guide(left_s2).contiguous(memory_format=torch.channels_last)
-                coarse = sum(
-                    g * guided_filter(quarter, guide, r, box=_box_mean)
-                    for g, r in zip(self.fixed_gains[1:], self.radii)
-                ).contiguous(memory_format=torch.channels_last)
+                means = self.window_means(quarter, left_s2, box=_box_mean)
+                coarse = sum(g * m for g, m in zip(self.fixed_gains[1:], means))
+                coarse = coarse.contiguous(memory_format=torch.channels_last)
             else:
                 coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
             return HeadOutput(

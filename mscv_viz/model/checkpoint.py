@@ -83,15 +83,26 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 def model_from_checkpoint(
-    path: str | Path, device: str | torch.device = "cpu", config: MSCVConfig | None = None
+    path: str | Path,
+    device: str | torch.device = "cpu",
+    config: MSCVConfig | None = None,
+    overrides: dict | None = None,
 ) -> tuple[MSCVNet, dict]:
     """Build the model a checkpoint describes and load its weights (fp16 weights become fp32).
 
     `config`, when given, must match the checkpoint's; otherwise the differing keys are named.
+    `overrides` replaces fields of MSCVConfig.PARAMETER_FREE (e.g. {"head_window": "guided"}):
+    the same weights computed another way.
     """
     payload = read_checkpoint(path)
+    overrides = dict(overrides or {})
+    if set(overrides) - set(MSCVConfig.PARAMETER_FREE):
+        raise ValueError(
+            f"overrides {sorted(set(overrides) - set(MSCVConfig.PARAMETER_FREE))} are not parameter-free "
+            f"config fields ({', '.join(MSCVConfig.PARAMETER_FREE)})"
+        )
     try:
-        ckpt_config = MSCVConfig.from_dict(payload["config"])
+        ckpt_config = MSCVConfig.from_dict({**payload["config"], **overrides})
         normalisation = Normalisation(**payload["normalisation"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad config in checkpoint: {e}") from e

@@ -136,14 +136,17 @@ class SoftArgminHead(nn.Module):
         window="guided": guided_filter_r with the grey left image at 1/4 in place of box_r."""
         fine_gain, coarse_gains = self.window_gains(refined)
         quarter = F.avg_pool2d(base, 2, 2)  # even sizes: padded to 16
-        if self.window == "guided":
-            guide = quarter_guide(left_s2)
-            windows = [guided_filter(quarter, guide, r) for r in self.radii]
-        else:
-            windows = [box_filter(quarter, r) for r in self.radii]
-        coarse = sum(g * w for g, w in zip(coarse_gains, windows))
+        coarse = sum(g * w for g, w in zip(coarse_gains, self.window_means(quarter, left_s2)))
         coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
         return logits + fine_gain * base + coarse
+
+    def window_means(self, quarter: torch.Tensor, left_s2: torch.Tensor | None, box=box_filter) -> list[torch.Tensor]:
+        """Per radius, the window mean of the 1/4-resolution cost mix `quarter`: `box`, or with
+        window="guided" the guided filter over `box` means, the grey left image as its guide."""
+        if self.window != "guided":
+            return [box(quarter, r) for r in self.radii]
+        guide = quarter_guide(left_s2)
+        return [guided_filter(quarter, guide, r, box=box) for r in self.radii]
 
 
 def quarter_guide(left_s2: torch.Tensor | None) -> torch.Tensor:

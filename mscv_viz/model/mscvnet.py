@@ -131,9 +131,9 @@ class MSCVNet(nn.Module):
         if self.checks_consistency:
             with stage("left_right_check"):
                 consistent = self._left_right_check(s, extent_s2, (H, W))
-        if self.reads_out_edges:
+        if disparity is None:  # the soft-argmin head: its 1/2-resolution result read out to full
             with stage("readout"):
-                disparity = self._edge_readout(s, consistent)
+                disparity = self._read_out(s, consistent)
         disparity = disparity[..., :H, :W]
         if not return_stages:
             return MSCVOutput(disparity=disparity, consistent=consistent)
@@ -148,18 +148,14 @@ class MSCVNet(nn.Module):
         """Whether forward returns `consistent`: lr_check_px > 0, at inference (not in training mode)."""
         return self.config.lr_check_px > 0 and not self.training
 
-    @property
-    def reads_out_edges(self) -> bool:
-        """Whether the full-resolution disparity comes from `_edge_readout` (config.readout /
-        upsample other than the training path's), at inference only."""
-        return (self.config.readout, self.config.upsample) != ("soft_argmin", "bilinear") and not self.training
-
-    def _edge_readout(self, s: Stages, consistent: torch.Tensor | None) -> torch.Tensor:
-        """Full-resolution disparity (B, 1, H', W') of the padded input from the head's logits:
-        ops.readout.mode_disparity and / or edge_aware_upsample, as the config says. The
-        left-right verdicts stay the soft-argmin's."""
-        d2 = mode_disparity(s.logits_s2) if self.config.readout == "mode" else s.disparity_s2
-        if self.config.upsample == "bilinear":
+    def _read_out(self, s: Stages, consistent: torch.Tensor | None) -> torch.Tensor:
+        """Full-resolution disparity (B, 1, H', W') of the padded input from the soft-argmin head:
+        in training its soft-argmin up-sampled bilinearly (differentiable everywhere); at
+        inference as config.readout and config.upsample say (ops.readout). The left-right
+        verdicts stay the soft-argmin's."""
+        mode = self.config.readout == "mode" and not self.training
+        d2 = mode_disparity(s.logits_s2) if mode else s.disparity_s2
+        if self.config.upsample == "bilinear" or self.training:
             return 2.0 * F.interpolate(d2, scale_factor=2, mode="bilinear", align_corners=False)
         half = None
         if consistent is not None:  # nearest-up-sampled verdicts: every other one is the 1/2-resolution one
@@ -168,10 +164,10 @@ class MSCVNet(nn.Module):
             half = F.pad(half, (0, w - half.shape[-1], 0, h - half.shape[-2]), value=False)
         return edge_aware_upsample(d2, half)
 
-    def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int]) -> torch.Tensor:
-        """Full-resolution disparity (B, 1, H', W') of the padded input. The soft-argmin head also
-        fills s.disparity_s2, s.logits_s2 and, where the left-right check runs,
-        s.disparity_right_s2 over extent_s2."""
+    def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int]) -> torch.Tensor | None:
+        """The regression head's full-resolution disparity (B, 1, H', W') of the padded input, or
+        None: the soft-argmin head fills s.disparity_s2, s.logits_s2 and, where the left-right
+        check runs, s.disparity_right_s2 over extent_s2, and `_read_out` takes it from there."""
         cfg = self.config
         if cfg.head == "soft_argmin":
             volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
@@ -186,7 +182,7 @@ class MSCVNet(nn.Module):
             s.disparity_s2, s.logits_s2 = out.disparity_s2, out.logits
             if out.disparity_right_s2 is not None:
                 s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)
-            return 2.0 * F.interpolate(s.disparity_s2, scale_factor=2, mode="bilinear", align_corners=False)
+            return None
         return self.head(s.refined_s2)
 
     def _left_right_check(self, s: Stages, extent_s2: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:

@@ -102,3 +102,11 @@ def test_checkpoints_saved_before_the_readout_fields_load_with_the_training_path
         del payload["config"][key]
     config = MSCVConfig.from_dict(payload["config"])
     assert (config.readout, config.upsample) == ("soft_argmin", "bilinear")
+
+
+def test_parameter_free_fields_are_replaced_at_load_and_nothing_else():
+    default = next(p for p in SHIPPED if p.name == "mscvnet.pt")  # guided windows, mode read-out
+    model, _ = model_from_checkpoint(default, overrides={"head_window": "box", "readout": "soft_argmin"})
+    assert (model.config.head_window, model.config.readout, model.head.window) == ("box", "soft_argmin", "box")
+    with pytest.raises(ValueError, match="not parameter-free"):
+        model_from_checkpoint(default, overrides={"max_disp": 96})
