@@ -19,6 +19,10 @@ class MSCVConfig:
     feature_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # U-Net widths at 1/2, 1/4, 1/8, 1/16
     guidance_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # guidance widths at 1/2 .. 1/16
     hourglass_channels: tuple[int, int, int, int] = (32, 48, 64, 96)  # hourglass widths at 1/2 .. 1/16
+    # The 1/2-resolution volumes' width: the ADCensus volume (= guidance_channels[0]), the
+    # correlation volume's projection and hourglass 1's lifted output (hourglass 2 reads two).
+    volume_channels: int = 32
+    traditional_widths: tuple[int, ...] = (144, 72, 36)  # the 1x1 convs between the 3 D/2 stack and it
     head_radii: tuple[int, ...] = ()  # soft-argmin head: window half-widths at 1/4 res aggregating the costs
     head_gains: str = "per_pixel"  # with head_radii: window gains "per_pixel" (learned) or "fixed" (constants)
     head_window: str = "box"  # with head_radii: "box" means or "guided" (guided filter, the left image as guide)
@@ -66,6 +70,13 @@ class MSCVConfig:
             )
         if (self.readout, self.upsample) != ("soft_argmin", "bilinear") and self.head != "soft_argmin":
             raise ValueError("readout and upsample apply to the soft_argmin head only")
+        if self.guidance_channels[0] != self.volume_channels:
+            raise ValueError(
+                f"guidance_channels[0] ({self.guidance_channels[0]}) is the ADCensus volume's width: "
+                f"it must equal volume_channels ({self.volume_channels})"
+            )
+        if min(self.traditional_widths, default=1) < 1 or self.volume_channels < 1:
+            raise ValueError(f"traditional_widths {self.traditional_widths} and volume_channels must be >= 1")
         if self.max_disp % 4 or self.max_disp < 8:
             raise ValueError(f"max_disp must be a multiple of 4 and >= 8, got {self.max_disp}")
 
@@ -124,6 +135,18 @@ PRESETS["mscvnet-fast-bn"] = replace(PRESETS["mscvnet-fast"], norm="batch")
 # (docs/weights.md, the FlyingThings3D grey box) sees its edges. Starts as mscvnet-fast exactly.
 PRESETS["mscvnet-fast-context"] = replace(PRESETS["mscvnet-fast"], hourglass_context=25)
 PRESETS["mscvnet"] = PRESETS["table2-row6-mscvnet"]
+# For CPUs (docs/speed.md): every stage of figure 1 at about a third of the arithmetic. Half the
+# U-Net, guidance and hourglass widths, 16-channel volumes at 1/2 (ADCensus, the correlation's
+# projection, the lift), and one 1x1 convolution (64 wide) between the census / AD stack and the
+# ADCensus volume; the head is the default's.
+PRESETS["mscvnet-lite"] = replace(
+    PRESETS["mscvnet-fast-context"],
+    feature_channels=(16, 24, 32, 48),
+    guidance_channels=(16, 32, 48, 64),
+    hourglass_channels=(16, 24, 32, 48),
+    volume_channels=16,
+    traditional_widths=(64,),
+)
 
 
 def preset(name: str) -> MSCVConfig:

@@ -10,13 +10,14 @@ from mscv_viz.model.blocks import ConvNormAct
 
 
 class GuidanceEncoder(nn.Module):
-    """Three down-sampling blocks (3x3 stride 2, 3x3 stride 1) over the traditional volume."""
+    """Three down-sampling blocks (3x3 stride 2, 3x3 stride 1) over the traditional volume
+    (widths[0] channels: config.volume_channels)."""
 
     def __init__(self, widths: tuple[int, int, int, int], norm: str):
         super().__init__()
         self.blocks = nn.ModuleList(
             nn.Sequential(ConvNormAct(a, b, 3, 2, norm), ConvNormAct(b, b, 3, 1, norm))
-            for a, b in zip((32,) + widths[1:3], widths[1:])
+            for a, b in zip(widths[:3], widths[1:])
         )
 
     def forward(self, traditional_s2: torch.Tensor) -> list[torch.Tensor]:

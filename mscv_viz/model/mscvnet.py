@@ -58,23 +58,23 @@ class MSCVNet(nn.Module):
         super().__init__()
         self.config = cfg = config or MSCVConfig()
         self.normalisation = normalisation or Normalisation()
-        hc, gc = cfg.hourglass_channels, cfg.guidance_channels
+        hc, gc, vc = cfg.hourglass_channels, cfg.guidance_channels, cfg.volume_channels
         guide = gc if cfg.use_traditional else None
         if cfg.use_traditional:
-            self.traditional = TraditionalVolume(cfg.num_disp_s2, cfg.norm, cfg.exportable)
+            self.traditional = TraditionalVolume(cfg.num_disp_s2, cfg.norm, cfg.exportable, cfg.traditional_widths, vc)
             self.guidance = GuidanceEncoder(gc, cfg.norm)
         if cfg.use_correlation:
             self.features = UNetFeatures(cfg.feature_channels, cfg.norm)
             self.correlation_s2 = Correlation(cfg.num_disp_s2, cfg.exportable)  # no parameters
             self.correlation_s4 = Correlation(cfg.num_disp_s4, cfg.exportable)
-            self.corr_s2_proj = ConvNormAct(cfg.num_disp_s2, 32, 1, 1, cfg.norm)
+            self.corr_s2_proj = ConvNormAct(cfg.num_disp_s2, vc, 1, 1, cfg.norm)
         hg1_in = cfg.num_disp_s4 if cfg.use_correlation else gc[1]
         self.hourglass1 = Hourglass(hg1_in, hc, guide, (1, 2, 3), cfg.norm, cfg.hourglass_context)
-        self.lift = UpConvNormAct(hc[1], 32, cfg.norm)
+        self.lift = UpConvNormAct(hc[1], vc, cfg.norm)
         if cfg.num_hourglass == 2:
-            self.hourglass2 = Hourglass(64, hc, guide, (0, 1, 2, 3), cfg.norm, cfg.hourglass_context)
+            self.hourglass2 = Hourglass(2 * vc, hc, guide, (0, 1, 2, 3), cfg.norm, cfg.hourglass_context)
         else:
-            self.merge = ConvNormAct(64, hc[0], 3, 1, cfg.norm)
+            self.merge = ConvNormAct(2 * vc, hc[0], 3, 1, cfg.norm)
         if cfg.head == "soft_argmin":
             self.head = SoftArgminHead(
                 hc[0], cfg.num_disp_s2, cfg.head_radii, cfg.head_gains, cfg.exportable, cfg.head_window

@@ -36,15 +36,18 @@ class Normalisation:
 
 
 class TraditionalVolume(nn.Module):
-    """Census + AD-U + AD-V volumes at 1/2 -> 288 channels -> 1x1 convs to 32 -> + left image -> 3x3 convs."""
+    """Census + AD-U + AD-V volumes at 1/2 -> 3 D channels -> 1x1 convs through `hidden` (144, 72,
+    36) to `out` (32) -> + left image -> three 3x3 convs at `out`."""
 
-    def __init__(self, num_disp: int, norm: str, exportable: bool):
+    def __init__(
+        self, num_disp: int, norm: str, exportable: bool, hidden: tuple[int, ...] = (144, 72, 36), out: int = 32
+    ):
         super().__init__()
         self.num_disp, self.exportable = num_disp, exportable
-        widths = [3 * num_disp, 144, 72, 36, 32]
+        widths = [3 * num_disp, *hidden, out]
         self.reduce = nn.Sequential(*[ConvNormAct(a, b, 1, 1, norm) for a, b in zip(widths[:-1], widths[1:])])
         self.harvest = nn.Sequential(
-            ConvNormAct(35, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm), ConvNormAct(32, 32, 3, 1, norm)
+            ConvNormAct(out + 3, out, 3, 1, norm), ConvNormAct(out, out, 3, 1, norm), ConvNormAct(out, out, 3, 1, norm)
         )
 
     def volumes(

@@ -137,8 +137,12 @@ class UnlabeledCrops(Dataset):
         teacher: str = "census-sgm",
         sampling: str = "domain",
     ):
+        from mscv_viz.baselines.proxy import NETWORK_TEACHER, PROXY_TEACHERS
+
         if sampling not in ("domain", "pairs"):
             raise ValueError(f"sampling must be 'domain' or 'pairs', got {sampling!r}")
+        if teacher not in PROXY_TEACHERS and not (teacher.startswith(NETWORK_TEACHER) and len(teacher) > 4):
+            raise ValueError(f"unknown proxy teacher {teacher!r}; choose one of {', '.join(PROXY_TEACHERS)}")
         self.datasets = [d for d in datasets if len(d)]
         if not self.datasets:
             raise ValueError("no unlabeled pairs found")
@@ -171,7 +175,9 @@ class UnlabeledCrops(Dataset):
         if self.cache_dir is None:
             return None
         key = hashlib.sha1(sample.left.tobytes() + sample.right.tobytes()).hexdigest()[:16]
-        prefix = "proxy" if self.teacher == "sgbm" else f"proxy-{self.teacher}"  # "sgbm": the older runs' names
+        from mscv_viz.baselines.proxy import teacher_key
+
+        prefix = "proxy" if self.teacher == "sgbm" else f"proxy-{teacher_key(self.teacher)}"  # "sgbm": older runs
         return self.cache_dir / f"{prefix}-{key}.npy"
 
     def _proxy(self, sample) -> np.ndarray:
@@ -186,9 +192,15 @@ class UnlabeledCrops(Dataset):
         return proxy
 
     def precompute(self, workers: int = 1) -> dict[str, float]:
-        """Compute and cache every pair's proxy label (`workers` processes, a progress bar) and
-        return the labelled share of each domain's pixels. Needs `cache_dir`."""
+        """Compute and cache every pair's proxy label (`workers` processes, a progress bar; a
+        network teacher in this process, on its threads) and return the labelled share of each
+        domain's pixels. Needs `cache_dir`."""
         from tqdm import tqdm
+
+        from mscv_viz.baselines.proxy import NETWORK_TEACHER
+
+        if self.teacher.startswith(NETWORK_TEACHER):
+            workers = 1
 
         if self.cache_dir is None:
             raise ValueError("precompute needs a cache_dir")

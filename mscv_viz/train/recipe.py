@@ -57,7 +57,11 @@ class TrainConfig:
     unlabeled: tuple[str, ...] = ()
     real_fraction: float = doc(0.5, "share of training items drawn from `unlabeled` (when given)")
     proxy_weight: float = doc(1.0, "real items: smooth-L1 to the proxy label")
-    proxy_teacher: str = doc("census-sgm", 'proxy labels: "census-sgm" (agreeing with SGBM 3-way) or "sgbm"')
+    proxy_teacher: str = doc(
+        "census-sgm",
+        'proxy labels: "census-sgm" (agreeing with SGBM 3-way), "sgbm", or "net:WEIGHTS" (a trained '
+        "MSCVNet's left-right-consistent disparity: distillation)",
+    )
     real_sampling: str = doc("domain", 'real pairs: "domain" (domains weighted by sqrt(pairs)) or "pairs" (uniform)')
     photometric_weight: float = doc(1.0, "real items: SSIM + L1 of the right view warped by the prediction")
     smoothness_weight: float = doc(0.05, "real items: edge-aware smoothness of the prediction")
