@@ -16,8 +16,27 @@ def test_census_teacher_keeps_only_pixels_both_matchers_agree_on(monkeypatch):
 
 
 def test_unknown_teacher_is_a_clear_error():
-    with pytest.raises(ValueError, match="unknown proxy teacher 'x'; choose one of census-sgm, sgbm"):
+    with pytest.raises(ValueError, match="unknown proxy teacher 'x'; choose one of census-sgm, sgbm, net:WEIGHTS"):
         proxy.proxy_labels(None, None, "x")
+
+
+@pytest.mark.filterwarnings("ignore:UNTRAINED MSCVNet")
+def test_a_network_teacher_labels_where_its_left_right_check_holds(tmp_path):
+    from mscv_viz.inference import load_model, predict
+
+    rng = np.random.default_rng(2)
+    left = (rng.random((64, 160, 3)) * 255).astype(np.uint8)
+    right = np.roll(left, -5, axis=1)
+    label = proxy.proxy_labels(left, right, "net:untrained")
+    expected = predict(left, right, model=load_model("untrained"), fill=False)
+    np.testing.assert_array_equal(label, expected)
+    assert 0 < proxy.labelled_share(label) < 1  # the check drops some pixels (the rolled-in columns)
+    assert proxy.teacher_key("net:untrained") == "net-untrained"
+    weights = tmp_path / "w.pt"
+    weights.write_bytes(b"one")
+    key = proxy.teacher_key(f"net:{weights}")
+    weights.write_bytes(b"two")
+    assert key.startswith("net-") and proxy.teacher_key(f"net:{weights}") != key  # new weights, new labels
 
 
 def test_labels_of_a_known_shift_are_right_where_kept():

@@ -11,16 +11,13 @@ from mscv_viz.ops.aggregate import box_filter
 
 from ..reference import census_transform, popcount24
 
-SMALL = dict(
-    max_disp=32,
-    feature_channels=(8, 8, 8, 8),
-    guidance_channels=(32, 8, 8, 8),
-    hourglass_channels=(8, 8, 8, 8),
-)
+SMALL = dict(max_disp=32, feature_channels=(8, 8, 8, 8), hourglass_channels=(8, 8, 8, 8))
 
 
 def small(name: str = "mscvnet", **kw) -> MSCVConfig:
-    return replace(PRESETS[name], **SMALL, **kw)
+    """The preset narrowed for tests; its volume width (guidance_channels[0]) kept."""
+    width = PRESETS[name].volume_channels
+    return replace(PRESETS[name], **SMALL, guidance_channels=(width, 8, 8, 8), **kw)
 
 
 @pytest.mark.parametrize("name", [n for n in PRESETS])
@@ -71,6 +68,19 @@ def test_full_model_parameter_count_is_stable():
     # README states the parameter count; this keeps it honest.
     assert count_parameters(MSCVNet(PRESETS["mscvnet"])) == 1_606_537
     assert count_parameters(MSCVNet(PRESETS["mscvnet-fast"])) == 1_609_676  # fixed window gains: no parameters
+    assert count_parameters(MSCVNet(PRESETS["mscvnet-lite"])) == 483_860  # docs/runs.md, the lite rule
+
+
+def test_the_lite_preset_narrows_the_volumes_it_says():
+    model = MSCVNet(PRESETS["mscvnet-lite"])
+    assert [m[0].out_channels for m in model.traditional.reduce] == [64, 16]
+    assert model.lift[0].out_channels == model.corr_s2_proj[0].out_channels == 16
+    assert model.hourglass2.stem[0].in_channels == 32  # lift + correlation projection
+
+
+def test_the_volume_width_and_the_guidance_it_feeds_must_agree():
+    with pytest.raises(ValueError, match=r"guidance_channels\[0\] \(32\) is the ADCensus volume's width"):
+        MSCVConfig(volume_channels=16)
 
 
 def test_gradients_reach_every_learned_stage():

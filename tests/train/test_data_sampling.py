@@ -59,3 +59,13 @@ def test_cache_names_keep_the_sgbm_runs_files():
     assert crops._cache_path(sample).name.startswith("proxy-census-sgm-")
     crops.teacher = "sgbm"
     assert crops._cache_path(sample).name.startswith("proxy-") and "census" not in crops._cache_path(sample).name
+
+
+def test_a_network_teacher_is_named_in_its_cache_and_unknown_teachers_are_refused():
+    crops = UnlabeledCrops([_Pairs(["x/0/left"])], (32, 64), teacher="net:untrained")
+    crops.cache_dir = __import__("pathlib").Path("/c")
+    sample = type("S", (), {"left": np.zeros((2, 2, 3), np.uint8), "right": np.ones((2, 2, 3), np.uint8)})()
+    assert crops._cache_path(sample).name.startswith("proxy-net-untrained-")
+    for bad in ("sgm", "net:"):
+        with pytest.raises(ValueError, match="unknown proxy teacher"):
+            UnlabeledCrops([_Pairs(["x/0/left"])], (32, 64), teacher=bad)
