@@ -14,11 +14,12 @@ import torch.nn.functional as F
 from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
-from mscv_viz.model.heads import HeadOutput, SoftArgminHead
+from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
 from mscv_viz.model.inputs import PreparedPair, padded_size
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
+from mscv_viz.ops.aggregate import GUIDED_EPS
 from mscv_viz.ops.correlation import Correlation
 
 
@@ -125,7 +126,7 @@ class FastCorrelation(Correlation):
 
 class FastSoftArgminHead(SoftArgminHead):
     """The fixed-gain windowed head in three operators: the 2 x 2 mean of the cost mix, the box
-    filters, then one pass per row for correction + cost mix + fine term + up-sampled coarse
+    or guided filters, then one pass per row for correction + cost mix + fine term + up-sampled coarse
     term, the soft-argmin and the right view's. Other heads run the plain forward.
 
     keep_logits: whether to return the logits (FastMSCVNet sets it per call: only the stages
@@ -140,10 +141,9 @@ class FastSoftArgminHead(SoftArgminHead):
         tensors = [v for v, _ in volumes]
         with torch.autocast(device_type=refined.device.type, enabled=False):
             quarter = operators.head_pool(tensors, refined, weights)
-            if self.window == "guided":  # the guided filter's window means by the box kernel
-                means = self.window_means(quarter, left_s2, box=_box_mean)
-                coarse = sum(g * m for g, m in zip(self.fixed_gains[1:], means))
-                coarse = coarse.contiguous(memory_format=torch.channels_last)
+            if self.window == "guided":
+                guide = quarter_guide(left_s2)
+                coarse = operators.guided_mix(quarter, guide, self.radii, self.fixed_gains[1:], GUIDED_EPS)
             else:
                 coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
             return HeadOutput(
@@ -152,11 +152,6 @@ class FastSoftArgminHead(SoftArgminHead):
                     right_extent,
                 )
             )  # fmt: skip
-
-
-def _box_mean(x: torch.Tensor, radius: int) -> torch.Tensor:
-    """ops.aggregate.box_filter of an fp32 (B, C, h, w) tensor by the box_mix kernel."""
-    return operators.box_mix(x.contiguous(memory_format=torch.channels_last), [radius], [1.0])
 
 
 class FastMSCVNet(MSCVNet):

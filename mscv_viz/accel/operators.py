@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from mscv_viz.accel import native
-from mscv_viz.ops.aggregate import box_filter
+from mscv_viz.ops.aggregate import box_filter, guided_filter
 from mscv_viz.ops.census import census_bits, hamming_cost_volume_matmul
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.consistency import (
@@ -391,6 +391,47 @@ def box_mix(quarter: torch.Tensor, radii: Sequence[int], gains: Sequence[float])
     """sum_r gains[r] * ops.aggregate.box_filter(quarter, radii[r]) of quarter (B, D, h, w) fp32:
     the same shape, channels-last (the kernel: a direct separable window sum)."""
     return box_mix_op(quarter, list(radii), [float(g) for g in gains])
+
+
+def _check_guided_mix(quarter, guide, radii, gains, eps):
+    _check_box_mix(quarter, radii, gains)
+    B, _, h, w = quarter.shape
+    if not (guide.shape == (B, 1, h, w) and guide.dtype == torch.float32):
+        raise ValueError(f"guided_mix: guide must be ({B}, 1, {h}, {w}) fp32, got {_shape(guide)} {guide.dtype}")
+    if not eps > 0:
+        raise ValueError(f"guided_mix: eps must be > 0, got {eps}")
+
+
+def _guided_mix_reference(quarter, guide, radii, gains, eps):
+    return sum(g * guided_filter(quarter, guide, r, eps) for g, r in zip(gains, radii)).contiguous(memory_format=CL)
+
+
+def _guided_mix_kernel(lib, quarter, guide, radii, gains, eps):
+    if not _channels_last(quarter):
+        return NotImplemented
+    B, D, h, w = quarter.shape
+    guide = guide.contiguous()
+    coarse = torch.empty_like(quarter, memory_format=CL)
+    r = (ctypes.c_int64 * len(radii))(*radii)
+    g = (ctypes.c_float * len(gains))(*gains)
+    lib.mscv_guided_mix(quarter.data_ptr(), guide.data_ptr(), B, h, w, D, r, g, len(radii), eps, coarse.data_ptr())
+    return coarse
+
+
+guided_mix_op = _operator(
+    "guided_mix(Tensor quarter, Tensor guide, int[] radii, float[] gains, float eps) -> Tensor",
+    _check_guided_mix, _guided_mix_reference, _guided_mix_kernel,
+    lambda quarter, guide, radii, gains, eps: torch.empty_like(quarter, memory_format=CL),
+)  # fmt: skip
+
+
+def guided_mix(
+    quarter: torch.Tensor, guide: torch.Tensor, radii: Sequence[int], gains: Sequence[float], eps: float
+) -> torch.Tensor:
+    """sum_r gains[r] * ops.aggregate.guided_filter(quarter, guide, radii[r], eps) of quarter
+    (B, D, h, w) fp32 with the grey guide (B, 1, h, w) fp32: the same shape, channels-last (the
+    kernel: two direct separable window passes per radius, no intermediate volumes but a and b)."""
+    return guided_mix_op(quarter, guide, list(radii), [float(g) for g in gains], float(eps))
 
 
 def _check_head_finish(volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent):

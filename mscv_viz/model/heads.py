@@ -140,13 +140,13 @@ class SoftArgminHead(nn.Module):
         coarse = F.interpolate(coarse, size=base.shape[-2:], mode="bilinear", align_corners=False)
         return logits + fine_gain * base + coarse
 
-    def window_means(self, quarter: torch.Tensor, left_s2: torch.Tensor | None, box=box_filter) -> list[torch.Tensor]:
-        """Per radius, the window mean of the 1/4-resolution cost mix `quarter`: `box`, or with
-        window="guided" the guided filter over `box` means, the grey left image as its guide."""
+    def window_means(self, quarter: torch.Tensor, left_s2: torch.Tensor | None) -> list[torch.Tensor]:
+        """Per radius, the window mean of the 1/4-resolution cost mix `quarter`: the box mean, or
+        with window="guided" the guided filter, the grey left image as its guide."""
         if self.window != "guided":
-            return [box(quarter, r) for r in self.radii]
+            return [box_filter(quarter, r) for r in self.radii]
         guide = quarter_guide(left_s2)
-        return [guided_filter(quarter, guide, r, box=box) for r in self.radii]
+        return [guided_filter(quarter, guide, r) for r in self.radii]
 
 
 def quarter_guide(left_s2: torch.Tensor | None) -> torch.Tensor:

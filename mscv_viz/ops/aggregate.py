@@ -49,12 +49,10 @@ def box_filter(volume: torch.Tensor, radius: int) -> torch.Tensor:
 GUIDED_EPS = 1e-4  # the guided filter's regulariser, for a guide in [0, 1] (docs/runs.md: chosen on training data)
 
 
-def guided_filter(
-    volume: torch.Tensor, guide: torch.Tensor, radius: int, eps: float = GUIDED_EPS, box=box_filter
-) -> torch.Tensor:
+def guided_filter(volume: torch.Tensor, guide: torch.Tensor, radius: int, eps: float = GUIDED_EPS) -> torch.Tensor:
     """He et al.'s guided filter of every disparity slice of `volume` (B, D, H, W) with the grey
-    `guide` (B, 1, H, W), over (2 radius + 1)^2 windows clipped to the image (`box`, by default
-    `box_filter`; any function (tensor, radius) -> its window mean). Same shape, fp32.
+    `guide` (B, 1, H, W), over (2 radius + 1)^2 windows clipped to the image (`box_filter`'s
+    means). Same shape, fp32. (accel.operators.guided_mix: the same in one kernel.)
 
     Each slice p becomes a * I + b locally, a = cov(I, p) / (var(I) + eps), b = mean(p) - a
     mean(I), the coefficients averaged over the windows that hold the pixel: a mean that does not
@@ -62,10 +60,10 @@ def guided_filter(
     it is the box mean of the box means (a tent-weighted window of twice the reach).
     """
     volume, guide = volume.float(), guide.float()
-    mean_i = box(guide, radius)
-    var_i = box(guide * guide, radius) - mean_i * mean_i
-    mean_p = box(volume, radius)
-    cov = box(volume * guide, radius) - mean_i * mean_p
+    mean_i = box_filter(guide, radius)
+    var_i = box_filter(guide * guide, radius) - mean_i * mean_i
+    mean_p = box_filter(volume, radius)
+    cov = box_filter(volume * guide, radius) - mean_i * mean_p
     a = cov / (var_i + eps)
     b = mean_p - a * mean_i
-    return box(a, radius) * guide + box(b, radius)
+    return box_filter(a, radius) * guide + box_filter(b, radius)

@@ -79,6 +79,9 @@ def test_the_accelerated_model_gives_the_plain_outputs(name, overrides, native_o
         lean = fast(left, right)
     assert [n for n, _ in got.stages.items()] == [n for n, _ in expect.stages.items()]  # logits_s2 kept for the viewer
     for stage, value in expect.stages.items():
+        if stage == "consistent":  # rounding flips a verdict only at a near-tie with the threshold
+            assert float((got.stages.consistent != value).float().mean()) <= 0.005
+            continue
         torch.testing.assert_close(getattr(got.stages, stage).float(), value.float(), rtol=1e-3, atol=2e-3)
     torch.testing.assert_close(lean.disparity, expect.disparity, rtol=1e-3, atol=2e-3)
     assert (lean.consistent is None) == (expect.consistent is None)

@@ -12,7 +12,7 @@ from mscv_viz.accel import accelerate, native, operators
 from mscv_viz.accel.fusion import GroupNormAct, fuse_group_norm_act
 from mscv_viz.inference import load_model, predict
 from mscv_viz.model.mscvnet import MSCVNet
-from mscv_viz.ops.aggregate import box_filter
+from mscv_viz.ops.aggregate import GUIDED_EPS, box_filter, guided_filter
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
 
@@ -174,6 +174,21 @@ def test_prepare_pair_is_bit_identical_to_the_model_inputs(dtype, layout, H, W):
     assert got.both_normalised.shape == ((4, 3, 48, 64) if W == 50 else (4, 3, 32, 48))
     for name, a, b in zip(got._fields, got, expect):
         assert a.shape == b.shape and torch.equal(a, b.to(a.dtype)), name
+
+
+def test_guided_mix_is_the_sum_of_guided_filters():
+    torch.manual_seed(5)
+    quarter = _cl(3 * torch.randn(2, 24, 17, 29))
+    guide = torch.rand(2, 1, 17, 29)
+    guide[..., :8] = 0.5  # a flat part, where var(I) + eps is eps alone
+    radii, gains = (1, 2, 4), (1.0, 32.0, 0.5)
+    expect = sum(g * guided_filter(quarter, guide, r, GUIDED_EPS) for g, r in zip(gains, radii))
+    with torch.inference_mode():
+        got = operators.guided_mix(quarter, guide, radii, gains, GUIDED_EPS)
+    assert got.is_contiguous(memory_format=CL)
+    torch.testing.assert_close(got, expect, atol=2e-4, rtol=1e-5)
+    with pytest.raises(ValueError, match="guide must be"):
+        operators.guided_mix(quarter, guide[:1], radii, gains, GUIDED_EPS)
 
 
 def test_box_mix_is_the_sum_of_box_filters():

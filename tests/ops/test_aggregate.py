@@ -81,16 +81,3 @@ def test_guided_filter_on_a_flat_guide_is_the_mean_of_box_means():
     guide = torch.full((1, 1, 9, 14), 0.4, dtype=torch.float64)
     expect = box_filter(box_filter(volume, 1), 1).float()
     torch.testing.assert_close(guided_filter(volume, guide, radius=1), expect, atol=1e-5, rtol=0)
-
-
-def test_guided_filter_takes_another_box_mean():
-    torch.manual_seed(1)
-    volume, guide = torch.randn(1, 4, 10, 16), torch.rand(1, 1, 10, 16)
-    calls = []
-
-    def box(x, r):
-        calls.append(r)
-        return box_filter(x, r)
-
-    torch.testing.assert_close(guided_filter(volume, guide, 2, box=box), guided_filter(volume, guide, 2))
-    assert calls == [2] * 6

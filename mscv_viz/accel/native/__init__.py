@@ -54,6 +54,7 @@ SIGNATURES = {
     "mscv_head_finish_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr],
     "mscv_head_finish_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr],
     "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],
+    "mscv_guided_mix": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _f32, _ptr],
     "mscv_cat_channels": [_ptr, _ptr, _i64, _i64, _i64, _ptr],
     "mscv_fill_inconsistent": [_ptr, _ptr, _i64, _i64, _ptr],
     "mscv_correlation_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr],

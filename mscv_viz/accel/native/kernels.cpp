@@ -513,6 +513,138 @@ void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, c
     }
 }
 
+// guided_mix: coarse = the gains' sum over radii of He et al.'s guided filter of every disparity
+// slice of quarter (B, h, w, D channels-last) with the grey guide (B, h, w), windows clipped to
+// the image (ops.aggregate.guided_filter with box_filter's means, the same arithmetic):
+//   a = (mean(I p) - mean(I) mean(p)) / (var(I) + eps), b = mean(p) - a mean(I),
+//   q = mean(a) I + mean(b).
+// Two passes per radius, each a direct separable window sum over rows in a thread's row buffers:
+// the first writes a and b, the second their means into q. Replaces 4 box means of the volume
+// and about ten element-wise passes per radius.
+
+// Window means of the guide and of its square over (2r + 1)^2, clipped: one channel, serial.
+void guide_moments(const float* guide, int64_t h, int64_t w, int64_t r, float* mean, float* var) {
+    std::vector<double> s(h * w), s2(h * w);
+    for (int64_t y = 0; y < h; ++y)
+        for (int64_t x = 0; x < w; ++x) {
+            double a = 0, a2 = 0;
+            for (int64_t i = std::max(x - r, int64_t{0}); i <= std::min(x + r, w - 1); ++i) {
+                const double v = guide[y * w + i];
+                a += v, a2 += v * v;
+            }
+            s[y * w + x] = a, s2[y * w + x] = a2;
+        }
+    for (int64_t y = 0; y < h; ++y) {
+        const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
+        for (int64_t x = 0; x < w; ++x) {
+            const int64_t count = (y1 - y0 + 1) * (std::min(x + r, w - 1) - std::max(x - r, int64_t{0}) + 1);
+            double a = 0, a2 = 0;
+            for (int64_t j = y0; j <= y1; ++j) a += s[j * w + x], a2 += s2[j * w + x];
+            const float m = static_cast<float>(a / count), m2 = static_cast<float>(a2 / count);
+            mean[y * w + x] = m, var[y * w + x] = m2 - m * m;
+        }
+    }
+}
+
+// The horizontal window sums of one row buffer (w x D) into out (w x D), clipped, times 1/count.
+inline void horizontal_means(const float* row, int64_t w, int64_t D, int64_t r, float vertical_inv, float* out) {
+    for (int64_t x = 0; x < w; ++x) {
+        const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
+        const float inv = vertical_inv / static_cast<float>(x1 - x0 + 1);
+        float* o = out + x * D;
+        std::copy(row + x0 * D, row + x0 * D + D, o);
+        for (int64_t i = x0 + 1; i <= x1; ++i) {
+            const float* src = row + i * D;
+#pragma omp simd
+            for (int64_t d = 0; d < D; ++d) o[d] += src[d];
+        }
+#pragma omp simd
+        for (int64_t d = 0; d < D; ++d) o[d] *= inv;
+    }
+}
+
+void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
+                const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
+    const int64_t plane = h * w * D;
+    std::vector<float> a(plane), b(plane), mean_i(h * w), var_i(h * w);
+    for (int64_t bb = 0; bb < B; ++bb) {
+        const float* p = quarter + bb * plane;
+        const float* I = guide + bb * h * w;
+        float* out = coarse + bb * plane;
+        for (int64_t k = 0; k < n; ++k) {
+            const int64_t r = radii[k];
+            const float g = gains[k];
+            guide_moments(I, h, w, r, mean_i.data(), var_i.data());
+#pragma omp parallel
+            {
+                std::vector<float> sum_a(w * D), sum_b(w * D), mean_a(w * D), mean_b(w * D);
+#pragma omp for schedule(static)
+                for (int64_t y = 0; y < h; ++y) {  // a and b of row y from mean(p), mean(I p)
+                    const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
+                    std::fill(sum_a.begin(), sum_a.end(), 0.0f);
+                    std::fill(sum_b.begin(), sum_b.end(), 0.0f);
+                    for (int64_t j = y0; j <= y1; ++j) {
+                        const float* pj = p + j * w * D;
+                        const float* Ij = I + j * w;
+                        for (int64_t x = 0; x < w; ++x) {
+                            const float iv = Ij[x];
+                            const float* src = pj + x * D;
+                            float* sp = sum_a.data() + x * D;
+                            float* sip = sum_b.data() + x * D;
+#pragma omp simd
+                            for (int64_t d = 0; d < D; ++d) sp[d] += src[d], sip[d] += iv * src[d];
+                        }
+                    }
+                    const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
+                    horizontal_means(sum_a.data(), w, D, r, vertical_inv, mean_a.data());  // mean(p)
+                    horizontal_means(sum_b.data(), w, D, r, vertical_inv, mean_b.data());  // mean(I p)
+                    for (int64_t x = 0; x < w; ++x) {
+                        const float mi = mean_i[y * w + x], denom = var_i[y * w + x] + eps;
+                        const float* mp = mean_a.data() + x * D;
+                        const float* mip = mean_b.data() + x * D;
+                        float* ao = a.data() + (y * w + x) * D;
+                        float* bo = b.data() + (y * w + x) * D;
+#pragma omp simd
+                        for (int64_t d = 0; d < D; ++d) {
+                            const float av = (mip[d] - mi * mp[d]) / denom;
+                            ao[d] = av, bo[d] = mp[d] - av * mi;
+                        }
+                    }
+                }
+#pragma omp for schedule(static)
+                for (int64_t y = 0; y < h; ++y) {  // q of row y from mean(a), mean(b)
+                    const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
+                    std::copy(a.data() + y0 * w * D, a.data() + (y0 + 1) * w * D, sum_a.begin());
+                    std::copy(b.data() + y0 * w * D, b.data() + (y0 + 1) * w * D, sum_b.begin());
+                    for (int64_t j = y0 + 1; j <= y1; ++j) {
+                        const float* aj = a.data() + j * w * D;
+                        const float* bj = b.data() + j * w * D;
+#pragma omp simd
+                        for (int64_t i = 0; i < w * D; ++i) sum_a[i] += aj[i], sum_b[i] += bj[i];
+                    }
+                    const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
+                    horizontal_means(sum_a.data(), w, D, r, vertical_inv, mean_a.data());
+                    horizontal_means(sum_b.data(), w, D, r, vertical_inv, mean_b.data());
+                    float* o = out + y * w * D;
+                    for (int64_t x = 0; x < w; ++x) {
+                        const float iv = I[y * w + x];
+                        const float* ma = mean_a.data() + x * D;
+                        const float* mb = mean_b.data() + x * D;
+                        float* ox = o + x * D;
+                        if (k == 0) {
+#pragma omp simd
+                            for (int64_t d = 0; d < D; ++d) ox[d] = g * (ma[d] * iv + mb[d]);
+                        } else {
+#pragma omp simd
+                            for (int64_t d = 0; d < D; ++d) ox[d] += g * (ma[d] * iv + mb[d]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 // Source taps of exact 2x bilinear up-sampling, align_corners=False (PyTorch's rule).
 inline void upsample_taps(int64_t i, int64_t n_in, int64_t& i0, int64_t& i1, float& w1) {
     const float src = std::max(0.5f * (static_cast<float>(i) + 0.5f) - 0.5f, 0.0f);
@@ -1020,6 +1152,11 @@ void mscv_head_finish_bf16(const void* const* ptrs, const int64_t* strides, int6
 void mscv_box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, const int64_t* radii,
                   const float* gains, int64_t n, float* coarse) {
     box_mix(quarter, B, h, w, D, radii, gains, n, coarse);
+}
+
+void mscv_guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
+                     const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
+    guided_mix(quarter, guide, B, h, w, D, radii, gains, n, eps, coarse);
 }
 
 void mscv_right_softargmin(const float* logits, int64_t B, int64_t H, int64_t W, int64_t h, int64_t w, int64_t D,
