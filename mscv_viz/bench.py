@@ -22,7 +22,7 @@ from mscv_viz.accel import accelerate, native_enabled
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.datasets import SAMPLE_ROOT
 from mscv_viz.hardware import bf16_supported, fast_path_summary, keep_freed_memory
-from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, load_model, predict, run_model
+from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, LITE, LITE_WEIGHTS, load_model, predict, run_model
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import STAGE_NAMES
 
@@ -123,6 +123,7 @@ def bench(
     model = load_model(weights, device)
     # With the shipped weights, the procedural-only GroupNorm network too (--weights mscvnet-gn).
     group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
+    lite = load_model(LITE, device) if weights is None and LITE_WEIGHTS.is_file() else None  # --weights mscvnet-lite
     onnx_predictor = None
     if onnx:
         from mscv_viz.export import OnnxPredictor, onnx_for_weights
@@ -165,6 +166,8 @@ def bench(
         )
         if group_norm is not None:
             timed["mscvnet_group_norm"] = lambda a=left, b=right, p=best: predict(a, b, model=group_norm, precision=p)
+        if lite is not None:
+            timed["mscvnet_lite"] = lambda a=left, b=right, p=best: predict(a, b, model=lite, precision=p)
         if onnx_predictor is not None:
             timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
         row.update({f"{name}_s": t for name, t in _interleaved_medians(timed, repeats).items()})
@@ -179,6 +182,10 @@ def bench(
             row["ratio_group_norm_vs_sgbm"] = row["mscvnet_group_norm_s"] / row["sgbm_s"]
             d = run_model(group_norm, left, right, precision=best).disparity  # against the shipped model's fp32
             row["mscvnet_group_norm_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
+        if lite is not None:
+            row["ratio_lite_vs_sgbm"] = row["mscvnet_lite_s"] / row["sgbm_s"]
+            row["mscvnet_lite_stages_s"] = stage_times(lite, left, right, best)
+            row["lite_gflop"] = prediction_gflop(lite, left, right)
         if onnx_predictor is not None:
             row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
             d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
@@ -257,6 +264,13 @@ def _format_row(row: dict, precisions: list[str]) -> str:
             f"(--weights mscvnet-gn): {row['mscvnet_group_norm_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
             f"{row['ratio_group_norm_vs_sgbm']:.2f}; a different model: |d - d_fp32| "
             f"{row['mscvnet_group_norm_mean_abs_diff_px']:.3f} px, see the README)"
+        )
+    if "mscvnet_lite_s" in row:
+        st = row["mscvnet_lite_stages_s"]
+        lines.append(
+            f"  MSCVNet {precisions[-1]}, the lighter network (--weights mscvnet-lite, {row['lite_gflop']:.1f} GFLOP): "
+            f"{row['mscvnet_lite_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = {row['ratio_lite_vs_sgbm']:.2f})"
+            f"\n    stages ms: {', '.join(f'{k} {st[k] * 1e3:.0f}' for k in STAGE_NAMES if k in st)}"
         )
     if "mscvnet_onnx_s" in row:
         lines.append(

@@ -32,7 +32,15 @@ GROUP_NORM_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-gn.pt")
 # without ground truth (recipe real-mix-cpu), the starting point of the shipped weights; not
 # better than the untrained network on FlyingThings3D EPE, so an option.
 REAL_MIX = "mscvnet-real"
-NAMED_WEIGHTS = {GROUP_NORM: GROUP_NORM_WEIGHTS, REAL_MIX: SHIPPED_WEIGHTS.with_name("mscvnet-real.pt")}
+# mscvnet-lite: the mscvnet-lite preset distilled from the shipped weights, for CPUs: within 0.5
+# points of them on every validation group, behind census + SGM on one, so an option.
+LITE = "mscvnet-lite"
+LITE_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-lite.pt")
+NAMED_WEIGHTS = {
+    GROUP_NORM: GROUP_NORM_WEIGHTS,
+    REAL_MIX: SHIPPED_WEIGHTS.with_name("mscvnet-real.pt"),
+    LITE: LITE_WEIGHTS,
+}
 UNTRAINED = "untrained"
 UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
 

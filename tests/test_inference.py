@@ -51,9 +51,12 @@ def test_default_path_stays_within_a_tenth_of_a_pixel_of_fp32(weights):
 
 
 def test_named_weights_resolve_to_shipped_files():
+    from mscv_viz.config import PRESETS
     from mscv_viz.inference import NAMED_WEIGHTS, weights_path
 
     for name, path in NAMED_WEIGHTS.items():
         assert weights_path(name) == path and path.is_file()
     model = load_model("mscvnet-real")
     assert model.config.norm == "group" and "real pairs" in model.provenance.get("data", "")
+    lite = load_model("mscvnet-lite")
+    assert lite.config == PRESETS["mscvnet-lite"]  # trained as the preset, shipped with its read-out
