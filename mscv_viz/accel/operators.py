@@ -179,10 +179,10 @@ def _prepare_outputs(left, padded_height, padded_width, dtype):
     h2, w2 = padded_height // 2, padded_width // 2
     dev = left.device
     return (
-        torch.empty((2 * B, 3, padded_height, padded_width), dtype=dtype, device=dev).contiguous(memory_format=CL),
-        torch.empty((2 * B, 3, h2, w2), device=dev).contiguous(memory_format=CL),
+        torch.empty((2 * B, 3, padded_height, padded_width), dtype=dtype, device=dev, memory_format=CL),
+        torch.empty((2 * B, 3, h2, w2), device=dev, memory_format=CL),
         torch.empty((2 * B, 3, h2, w2), device=dev),
-        torch.empty((B, 3, h2, w2), dtype=dtype, device=dev).contiguous(memory_format=CL),
+        torch.empty((B, 3, h2, w2), dtype=dtype, device=dev, memory_format=CL),
     )
 
 
@@ -327,7 +327,7 @@ def _check_head_pool(volumes, refined, weights):
 
 def _head_pool_empty(volumes):
     B, D, H, W = volumes[0].shape
-    return torch.empty((B, D, H // 2, W // 2), device=volumes[0].device).contiguous(memory_format=CL)
+    return torch.empty((B, D, H // 2, W // 2), device=volumes[0].device, memory_format=CL)
 
 
 def _head_pool_reference(volumes, refined, weights):
@@ -454,7 +454,7 @@ def _check_head_finish(volumes, refined, weights, weight, bias, fine_gain, coars
 def _head_finish_empty(volumes, refined, keep_logits, right_extent):
     B, D, H, W = volumes[0].shape
     dev = refined.device
-    logits = torch.empty((B, D, H, W), device=dev).contiguous(memory_format=CL) if keep_logits else None
+    logits = torch.empty((B, D, H, W), device=dev, memory_format=CL) if keep_logits else None
     right = torch.empty((B, *right_extent), device=dev) if right_extent is not None else None
     return torch.empty((B, 1, H, W), device=dev), logits, right
 
@@ -679,7 +679,7 @@ def _correlation_kernel(lib, features_left, features_right, num_disp):
 correlation_op = _operator(
     "correlation(Tensor features_left, Tensor features_right, int num_disp) -> Tensor",
     _check_correlation, _correlation_reference, _correlation_kernel,
-    lambda fl, fr, d: fl.new_empty((fl.shape[0], d, *fl.shape[2:])).contiguous(memory_format=CL),
+    lambda fl, fr, d: torch.empty((fl.shape[0], d, *fl.shape[2:]), dtype=fl.dtype, device=fl.device, memory_format=CL),
 )  # fmt: skip
 
 

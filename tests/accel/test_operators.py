@@ -301,10 +301,11 @@ def test_switch_off_by_environment(monkeypatch):
     assert not operators.native_enabled()
 
 
-@pytest.mark.parametrize("D", [96, 48, 20, 7])  # the register-blocked widths, 16-lane chunks, a tail
+# the register-blocked widths (AVX-512: 96, 48; AVX2: multiples of 32 and 16), 16-lane chunks, a tail
+@pytest.mark.parametrize("D", [96, 48, 32, 16, 20, 7])
 def test_correlation_matches_the_loop_reference(D):
     torch.manual_seed(D)
-    fl, fr = (_cl(torch.randn(2, 24, 5, 70)) for _ in range(2))
+    fl, fr = (_cl(torch.randn(2, 24, 5, 71)) for _ in range(2))  # odd width: a pixel after the blocks
     with torch.inference_mode():
         got = operators.correlation(fl, fr, D)
     assert got.is_contiguous(memory_format=CL)

@@ -174,6 +174,7 @@ template <typename T>
 void channel_moments_any(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
     switch (C) {
         case 16: return channel_moments<T, 16>(x, C, p0, p1, sums);
+        case 24: return channel_moments<T, 24>(x, C, p0, p1, sums);  // the lite preset's U-Net
         case 32: return channel_moments<T, 32>(x, C, p0, p1, sums);
         case 48: return channel_moments<T, 48>(x, C, p0, p1, sums);
         case 36: return channel_moments<T, 36>(x, C, p0, p1, sums);
@@ -951,6 +952,46 @@ inline void correlate_block(const T* lrow, int64_t x0, const float* rev, int64_t
     }
 }
 
+#if !defined(__AVX512F__)
+// The same outer product for CPUs with 16 vector registers of 8 floats (AVX2): a 96-disparity
+// band alone fills 12 of them, so correlate_block's accumulators would spill to the stack on
+// every channel. Here each pass covers kN disparities (d0 .. d0 + kN) of kP pixels from 32-byte
+// aligned windows: for kN = 32, 2 x 5 accumulators and 5 window vectors stay in registers.
+typedef float v8f __attribute__((vector_size(32)));
+
+template <typename T, int kP, int kV, int64_t kN>
+inline void correlate_chunk_block(const T* lrow, int64_t x0, int64_t d0, const float* rev, int64_t C, int64_t stride,
+                                  int64_t W, int64_t D, float inv_c, T* out) {
+    v8f acc[kP][kV];
+#pragma GCC unroll 8
+    for (int p = 0; p < kP; ++p)
+#pragma GCC unroll 8
+        for (int v = 0; v < kV; ++v) acc[p][v] = v8f{};
+    const int64_t jstart = (W - 1 - (x0 + kP - 1) + d0) & ~int64_t{7};
+    for (int64_t c = 0; c < C; ++c) {
+        const float* r = rev + c * stride + jstart;
+        v8f window[kV];
+#pragma GCC unroll 8
+        for (int v = 0; v < kV; ++v) window[v] = *reinterpret_cast<const v8f*>(r + 8 * v);
+#pragma GCC unroll 8
+        for (int p = 0; p < kP; ++p) {
+            const v8f f = v8f{} + load(lrow, (x0 + p) * C + c);
+#pragma GCC unroll 8
+            for (int v = 0; v < kV; ++v) acc[p][v] += f * window[v];
+        }
+    }
+    alignas(32) float buf[kV * 8];
+    for (int p = 0; p < kP; ++p) {
+#pragma GCC unroll 8
+        for (int v = 0; v < kV; ++v) *reinterpret_cast<v8f*>(buf + 8 * v) = acc[p][v] * inv_c;
+        const float* band = buf + (W - 1 - (x0 + p) + d0 - jstart);
+        T* o = out + (x0 + p) * D + d0;
+#pragma GCC unroll 8
+        for (int64_t d = 0; d < kN; ++d) store(o, d, band[d]);
+    }
+}
+#endif
+
 template <typename T>
 void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D, T* out) {
     // Rows of 64-byte multiples with room for a block's last aligned vector.
@@ -971,11 +1012,23 @@ void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W,
                     for (int64_t j = 0; j < stride; ++j)
                         rev[c * stride + j] = load(rrow, std::max(W - 1 - j, int64_t{0}) * C + c);
                 int64_t x = 0;
+#if defined(__AVX512F__)
                 // kV = ceil((D + kP - 1 + 15) / 16): the band plus the alignment slack
                 if (D == 96)
                     for (; x + kP <= W; x += kP) correlate_block<T, kP, 7>(lrow, x, rev, C, stride, W, D, inv_c, orow);
                 if (D == 48)
                     for (; x + kP <= W; x += kP) correlate_block<T, kP, 4>(lrow, x, rev, C, stride, W, D, inv_c, orow);
+#else
+                // kV = ceil((kN + kP - 1 + 7) / 8): a chunk's band plus the alignment slack
+                if (D % 32 == 0)
+                    for (; x + kP <= W; x += kP)
+                        for (int64_t d0 = 0; d0 < D; d0 += 32)
+                            correlate_chunk_block<T, kP, 5, 32>(lrow, x, d0, rev, C, stride, W, D, inv_c, orow);
+                if (D % 16 == 0)
+                    for (; x + kP <= W; x += kP)
+                        for (int64_t d0 = 0; d0 < D; d0 += 16)
+                            correlate_chunk_block<T, kP, 3, 16>(lrow, x, d0, rev, C, stride, W, D, inv_c, orow);
+#endif
                 for (; x < W; ++x) {
                     for (int64_t c = 0; c < C; ++c) fl[c] = load(lrow, x * C + c);
                     const int64_t j0 = W - 1 - x;
