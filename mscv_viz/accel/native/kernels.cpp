@@ -78,6 +78,52 @@ inline void store16(uint16_t* p, v16f v) {
 #endif
 }
 
+// One register's floats: 16 with AVX-512, else 8. Where a kernel keeps an array of accumulators,
+// GCC holds 16-lane vectors on an AVX2 CPU in memory (a load and store per operation), so those
+// loops use this width.
+#if defined(__AVX512F__)
+typedef v16f vreg;
+inline vreg load_reg(const float* p) { return load16(p); }
+inline vreg load_reg(const uint16_t* p) { return load16(p); }
+#else
+typedef float v8f __attribute__((vector_size(32)));
+typedef v8f vreg;
+typedef uint16_t v8u16 __attribute__((vector_size(16)));
+typedef uint32_t v8u32 __attribute__((vector_size(32)));
+inline vreg load_reg(const float* p) {
+    vreg v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+inline vreg load_reg(const uint16_t* p) {  // bf16 -> float, as load16
+    v8u16 h;
+    std::memcpy(&h, p, sizeof h);
+    const v8u32 bits = __builtin_convertvector(h, v8u32) << 16;
+    vreg v;
+    std::memcpy(&v, &bits, sizeof v);
+    return v;
+}
+#endif
+constexpr int64_t kRegLanes = sizeof(vreg) / sizeof(float);
+
+// a > b ? t : f, lane by lane (float or 16 lanes). Without AVX-512 GCC lowers a 16-lane compare
+// and select one lane at a time, through the stack (about 10x slower: the GroupNorm kernel's ReLU,
+// the soft-argmins' max and exp clamps on an AVX2-only CPU), so there it works on the two
+// 8-lane halves, which AVX2 compares and blends in two instructions each.
+inline float if_greater(float a, float b, float t, float f) { return a > b ? t : f; }
+inline v16f if_greater(v16f a, v16f b, v16f t, v16f f) {
+#if defined(__AVX512F__)
+    return a > b ? t : f;
+#else
+    v8f ah[2], bh[2], th[2], fh[2];
+    std::memcpy(ah, &a, sizeof a), std::memcpy(bh, &b, sizeof b);
+    std::memcpy(th, &t, sizeof t), std::memcpy(fh, &f, sizeof f);
+    for (int i = 0; i < 2; ++i) th[i] = ah[i] > bh[i] ? th[i] : fh[i];
+    std::memcpy(&t, th, sizeof t);
+    return t;
+#endif
+}
+
 // ---------------------------------------------------------------------------------------------
 // GroupNorm (+ residual) (+ ReLU), in place, channels-last (N, P, C) memory.
 //
@@ -105,7 +151,7 @@ void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a,
         for (int64_t i = 0; i < L; i += 16) {  // 16 values at a time, one conversion each way
             v16f v = load16(row + i) * load16(a_ext.data() + i) + load16(b_ext.data() + i);
             if (kResidual) v += load16(rrow + i);
-            if (kRelu) v = v > 0.0f ? v : v16f{};
+            if (kRelu) v = if_greater(v, v16f{}, v, v16f{});
             store16(row + i, v);
         }
     }
@@ -122,24 +168,24 @@ void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a,
 // (a runtime C keeps them in memory, a store-to-load chain per pixel: 2-3x slower).
 template <typename T, int kC>
 void channel_moments(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
-    if constexpr (kC > 0) {  // whole vectors over super-pixels: kL / 16 accumulators of each kind
-        constexpr int64_t kL = std::lcm(int64_t{kC}, int64_t{16}), kPer = kL / kC, kV = kL / 16;
-        v16f s[kV], q[kV];
+    if constexpr (kC > 0) {  // whole registers over super-pixels: kL / kRegLanes accumulators of each kind
+        constexpr int64_t kL = std::lcm(int64_t{kC}, kRegLanes), kPer = kL / kC, kV = kL / kRegLanes;
+        vreg s[kV], q[kV];
 #pragma GCC unroll 16
-        for (int v = 0; v < kV; ++v) s[v] = q[v] = v16f{};
+        for (int v = 0; v < kV; ++v) s[v] = q[v] = vreg{};
         const int64_t p_end = p0 + (p1 - p0) / kPer * kPer;
         for (int64_t p = p0; p < p_end; p += kPer) {
 #pragma GCC unroll 16
             for (int v = 0; v < kV; ++v) {
-                const v16f val = load16(x + p * kC + 16 * v);
+                const vreg val = load_reg(x + p * kC + kRegLanes * v);
                 s[v] += val;
                 q[v] += val * val;
             }
         }
         for (int v = 0; v < kV; ++v)
-            for (int i = 0; i < 16; ++i) {
-                sums[(16 * v + i) % kC] += s[v][i];
-                sums[kC + (16 * v + i) % kC] += q[v][i];
+            for (int i = 0; i < kRegLanes; ++i) {
+                sums[(kRegLanes * v + i) % kC] += s[v][i];
+                sums[kC + (kRegLanes * v + i) % kC] += q[v][i];
             }
         for (int64_t p = p_end; p < p1; ++p)  // pixels after the last whole super-pixel
             for (int64_t c = 0; c < kC; ++c) {
@@ -321,15 +367,25 @@ inline v16f from_bits(v16i32 b) {
     std::memcpy(&f, &b, sizeof f);
     return f;
 }
+#if !defined(__AVX512F__)
+typedef int32_t v8i32 __attribute__((vector_size(32)));
+inline v8i32 to_int32(v8f v) { return __builtin_convertvector(v, v8i32); }
+inline v8f from_bits(v8i32 b) {
+    v8f f;
+    std::memcpy(&f, &b, sizeof f);
+    return f;
+}
+inline v8f if_greater(v8f a, v8f b, v8f t, v8f f) { return a > b ? t : f; }
+#endif
 
-// Cephes expf on a float or 16 lanes (V = float or v16f): 2^n e^r with |r| <= ln2 / 2, degree-6
+// Cephes expf on a float or a vector (V = float, v16f or, without AVX-512, v8f): 2^n e^r with |r| <= ln2 / 2, degree-6
 // polynomial, ~1 ulp. n rounds to nearest even by the 1.5 * 2^23 trick, exact for
 // |x log2 e| < 2^22, which the clamp guarantees; the scalar form vectorises in `omp simd` loops.
 template <typename V>
 inline V exp_approx(V x) {
     const V lo = V{} - 87.3f, hi = V{} + 88.7f, magic = V{} + 12582912.0f;
-    x = x < lo ? lo : x;
-    x = x > hi ? hi : x;
+    x = if_greater(lo, x, lo, x);
+    x = if_greater(x, hi, hi, x);
     const V n = (x * 1.44269504088896341f + magic) - magic;
     const V r = x - n * 0.693359375f + n * 2.12194440e-4f;
     V p = V{} + 1.9875691500e-4f;
@@ -662,7 +718,7 @@ inline float softargmin(const float* lg, int64_t D) {
         v16f vm = load16(lg);
         for (d_vec = 16; d_vec + 16 <= D; d_vec += 16) {
             const v16f v = load16(lg + d_vec);
-            vm = vm > v ? vm : v;
+            vm = if_greater(vm, v, vm, v);
         }
         for (int i = 0; i < 16; ++i) m = std::max(m, vm[i]);
     }
@@ -677,6 +733,7 @@ inline float softargmin(const float* lg, int64_t D) {
     return moment / total;
 }
 
+#if defined(__AVX512F__)
 // In-register transpose of 16 rows of 16 floats: four rounds, each swapping the off-diagonal
 // k x k blocks of every 2k x 2k block (k = 8, 4, 2, 1), one two-source shuffle per row and round.
 inline void transpose16(v16f* r) {
@@ -697,33 +754,96 @@ inline void transpose16(v16f* r) {
     }
 }
 
+#endif
+
 // Soft-argmin of 16 pixels at once, one per lane: their logit for disparity d is the vector at
 // t + d * step (a block transposed to disparity-major, or its skewed diagonal for the right view),
-// so the max and the sums over d are vertical: no horizontal reductions.
-inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
-    v16f m = load16(t);
-    for (int64_t d = 1; d < D; ++d) {
-        const v16f v = load16(t + d * step);
-        m = m > v ? m : v;
+// so the max and the sums over d are vertical: no horizontal reductions. Without AVX-512, two
+// 8-lane halves side by side (16-lane vectors there live in memory between operations).
+template <typename V>
+inline void softargmin_halves(const float* t, int64_t D, int64_t step, V* out) {
+    constexpr int kH = 16 / (sizeof(V) / sizeof(float));
+    constexpr int64_t kStep = sizeof(V) / sizeof(float);
+    V m[kH], total[kH], moment[kH];
+    for (int h = 0; h < kH; ++h) {
+        std::memcpy(&m[h], t + h * kStep, sizeof(V));
+        total[h] = moment[h] = V{};
     }
-    v16f total{}, moment{}, dv{};
+    for (int64_t d = 1; d < D; ++d)
+#pragma GCC unroll 2
+        for (int h = 0; h < kH; ++h) {
+            V v;
+            std::memcpy(&v, t + d * step + h * kStep, sizeof v);
+            m[h] = if_greater(m[h], v, m[h], v);
+        }
+    V dv{};
     for (int64_t d = 0; d < D; ++d) {
-        const v16f e = exp_approx(load16(t + d * step) - m);
-        total += e;
-        moment += e * dv;
+#pragma GCC unroll 2
+        for (int h = 0; h < kH; ++h) {
+            V v;
+            std::memcpy(&v, t + d * step + h * kStep, sizeof v);
+            const V e = exp_approx(v - m[h]);
+            total[h] += e;
+            moment[h] += e * dv;
+        }
         dv += 1.0f;
     }
-    return moment / total;
+    for (int h = 0; h < kH; ++h) out[h] = moment[h] / total[h];
 }
 
-// Rows [0, 16) of pixel-major logits (pixel i at src + i * D) -> disparity-major t[d * t_stride + i].
+inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
+    v16f r;
+#if defined(__AVX512F__)
+    softargmin_halves<v16f>(t, D, step, &r);
+#else
+    v8f halves[2];
+    softargmin_halves<v8f>(t, D, step, halves);
+    std::memcpy(&r, halves, sizeof r);
+#endif
+    return r;
+}
+
+#if !defined(__AVX512F__)
+// transpose16's rounds k = 4, 2, 1 on 8 rows of 8 floats (the AVX2 register).
+inline void transpose8(v8f* r) {
+#pragma GCC unroll 3
+    for (int k = 4; k >= 1; k /= 2) {
+        v8i32 keep_a, keep_b;
+        for (int j = 0; j < 8; ++j) {
+            keep_a[j] = (j & k) ? 8 + j - k : j;
+            keep_b[j] = (j & k) ? 8 + j : j + k;
+        }
+#pragma GCC unroll 8
+        for (int i = 0; i < 8; ++i) {
+            if (i & k) continue;
+            const v8f a = r[i], b = r[i + k];
+            r[i] = __builtin_shuffle(a, b, keep_a);
+            r[i + k] = __builtin_shuffle(a, b, keep_b);
+        }
+    }
+}
+#endif
+
+// Rows [0, 16) of pixel-major logits (pixel i at src + i * D) -> disparity-major t[d * t_stride + i]:
+// 16 x 16 tiles in registers with AVX-512, else 8 x 8.
 inline void transpose_block(const float* src, int64_t D, float* t, int64_t t_stride) {
-    const int64_t d_vec = D / kLanes * kLanes;
-    for (int64_t d0 = 0; d0 < d_vec; d0 += kLanes) {
+    const int64_t d_vec = D / kRegLanes * kRegLanes;
+    for (int64_t d0 = 0; d0 < d_vec; d0 += kRegLanes) {
+#if defined(__AVX512F__)
         v16f r[16];
         for (int i = 0; i < 16; ++i) r[i] = load16(src + i * D + d0);
         transpose16(r);
         for (int j = 0; j < 16; ++j) store16(t + (d0 + j) * t_stride, r[j]);
+#else
+        for (int i0 = 0; i0 < 16; i0 += 8) {
+            v8f r[8];
+#pragma GCC unroll 8
+            for (int i = 0; i < 8; ++i) r[i] = load_reg(src + (i0 + i) * D + d0);
+            transpose8(r);
+#pragma GCC unroll 8
+            for (int j = 0; j < 8; ++j) std::memcpy(t + (d0 + j) * t_stride + i0, &r[j], sizeof r[j]);
+        }
+#endif
     }
     for (int64_t d = d_vec; d < D; ++d)
         for (int i = 0; i < 16; ++i) t[d * t_stride + i] = src[i * D + d];
@@ -957,8 +1077,6 @@ inline void correlate_block(const T* lrow, int64_t x0, const float* rev, int64_t
 // band alone fills 12 of them, so correlate_block's accumulators would spill to the stack on
 // every channel. Here each pass covers kN disparities (d0 .. d0 + kN) of kP pixels from 32-byte
 // aligned windows: for kN = 32, 2 x 5 accumulators and 5 window vectors stay in registers.
-typedef float v8f __attribute__((vector_size(32)));
-
 template <typename T, int kP, int kV, int64_t kN>
 inline void correlate_chunk_block(const T* lrow, int64_t x0, int64_t d0, const float* rev, int64_t C, int64_t stride,
                                   int64_t W, int64_t D, float inv_c, T* out) {
