@@ -174,6 +174,12 @@ class FastMSCVNet(MSCVNet):
         )
         return PreparedPair(full, half[:B], half[B:], yuv[:B], yuv[B:], left_half_normalised)
 
+    def _mode_disparity(self, logits: torch.Tensor) -> torch.Tensor:
+        return operators.mode_disparity(logits)
+
+    def _edge_aware_upsample(self, disparity_s2: torch.Tensor, consistent_s2: torch.Tensor | None) -> torch.Tensor:
+        return operators.edge_aware_upsample(disparity_s2, consistent_s2)
+
     def _left_right_check(self, s: Stages, extent_s2: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:
         left, right = s.disparity_s2.float(), s.disparity_right_s2[:, 0].float()
         return operators.lr_verdicts(left, right, self.config.lr_check_px / 2, size)

@@ -41,6 +41,9 @@ from mscv_viz.ops.consistency import (
 )
 from mscv_viz.ops.hole_filling import fill_inconsistent as fill_inconsistent_reference
 from mscv_viz.ops.pooling import mean_pool2x2
+from mscv_viz.ops.readout import EDGE_SPAN_PX, MODE_RADIUS
+from mscv_viz.ops.readout import edge_aware_upsample as edge_aware_upsample_reference
+from mscv_viz.ops.readout import mode_disparity as mode_disparity_reference
 from mscv_viz.ops.shift import banded_dot_volume, windowed_volume
 
 LIB = torch.library.Library("mscv", "DEF")
@@ -687,6 +690,81 @@ def correlation(features_left: torch.Tensor, features_right: torch.Tensor, num_d
     """ops.correlation.correlation_volume (B, D, H, W), channels-last in the features' dtype,
     in one pass where the kernel runs (accumulated in fp32, rounded once)."""
     return correlation_op(features_left, features_right, num_disp)
+
+
+# --- the read-out: mode_disparity, edge_aware_upsample ---------------------------------------
+
+
+def _check_mode(logits, radius):
+    if not (logits.dim() == 4 and logits.dtype == torch.float32):
+        raise ValueError(f"mode_disparity: logits must be (B, D, h, w) fp32, got {_shape(logits)} {logits.dtype}")
+    if radius < 0:
+        raise ValueError(f"mode_disparity: radius must be >= 0, got {radius}")
+
+
+def _mode_empty(logits):
+    B, _, h, w = logits.shape
+    return torch.empty((B, 1, h, w), device=logits.device)
+
+
+def _mode_kernel(lib, logits, radius):
+    if not _channels_last(logits):
+        return NotImplemented
+    B, D, h, w = logits.shape
+    out = _mode_empty(logits)
+    lib.mscv_mode_disparity(logits.data_ptr(), B * h * w, D, radius, out.data_ptr())
+    return out
+
+
+mode_disparity_op = _operator(
+    "mode_disparity(Tensor logits, int radius) -> Tensor",
+    _check_mode, mode_disparity_reference, _mode_kernel, lambda logits, radius: _mode_empty(logits),
+)  # fmt: skip
+
+
+def mode_disparity(logits: torch.Tensor, radius: int = MODE_RADIUS) -> torch.Tensor:
+    """ops.readout.mode_disparity of (B, D, h, w) fp32 logits: (B, 1, h, w), one pass over
+    channels-last logits where the kernel runs (its exp is the C library's, so it agrees with
+    torch.softmax's to float rounding, not bit for bit)."""
+    return mode_disparity_op(logits, radius)
+
+
+def _check_edge_aware(disparity, consistent, span_px):
+    if not (disparity.dim() == 4 and disparity.shape[1] == 1 and disparity.dtype == torch.float32):
+        raise ValueError(f"edge_aware_upsample: disparity must be (B, 1, h, w) fp32, got {_shape(disparity)}")
+    if consistent is not None and not (consistent.shape == disparity.shape and consistent.dtype == torch.bool):
+        raise ValueError(
+            f"edge_aware_upsample: consistent {_shape(consistent)} must be bool like the disparity {_shape(disparity)}"
+        )
+
+
+def _edge_aware_empty(disparity):
+    B, _, h, w = disparity.shape
+    return torch.empty((B, 1, 2 * h, 2 * w), device=disparity.device)
+
+
+def _edge_aware_kernel(lib, disparity, consistent, span_px):
+    d = disparity.contiguous()
+    ok = None if consistent is None else consistent.contiguous()
+    out = _edge_aware_empty(d)
+    B, _, h, w = d.shape
+    lib.mscv_edge_aware_upsample(d.data_ptr(), _ptr(ok), B, h, w, span_px, out.data_ptr())
+    return out
+
+
+edge_aware_upsample_op = _operator(
+    "edge_aware_upsample(Tensor disparity, Tensor? consistent, float span_px) -> Tensor",
+    _check_edge_aware, edge_aware_upsample_reference, _edge_aware_kernel,
+    lambda disparity, consistent, span_px: _edge_aware_empty(disparity),
+)  # fmt: skip
+
+
+def edge_aware_upsample(
+    disparity: torch.Tensor, consistent: torch.Tensor | None, span_px: float = EDGE_SPAN_PX
+) -> torch.Tensor:
+    """ops.readout.edge_aware_upsample of a (B, 1, h, w) fp32 disparity with (B, 1, h, w) bool
+    verdicts or None: (B, 1, 2h, 2w), one pass where the kernel runs (the same arithmetic)."""
+    return edge_aware_upsample_op(disparity, consistent, float(span_px))
 
 
 # --- fill_inconsistent ------------------------------------------------------------------------

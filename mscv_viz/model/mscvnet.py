@@ -154,7 +154,7 @@ class MSCVNet(nn.Module):
         inference as config.readout and config.upsample say (ops.readout). The left-right
         verdicts stay the soft-argmin's."""
         mode = self.config.readout == "mode" and not self.training
-        d2 = mode_disparity(s.logits_s2) if mode else s.disparity_s2
+        d2 = self._mode_disparity(s.logits_s2) if mode else s.disparity_s2
         if self.config.upsample == "bilinear" or self.training:
             return 2.0 * F.interpolate(d2, scale_factor=2, mode="bilinear", align_corners=False)
         half = None
@@ -162,7 +162,15 @@ class MSCVNet(nn.Module):
             h, w = d2.shape[-2:]
             half = consistent[..., ::2, ::2]
             half = F.pad(half, (0, w - half.shape[-1], 0, h - half.shape[-2]), value=False)
-        return edge_aware_upsample(d2, half)
+        return self._edge_aware_upsample(d2, half)
+
+    def _mode_disparity(self, logits: torch.Tensor) -> torch.Tensor:
+        """ops.readout.mode_disparity (accel.network runs it as one native pass)."""
+        return mode_disparity(logits)
+
+    def _edge_aware_upsample(self, disparity_s2: torch.Tensor, consistent_s2: torch.Tensor | None) -> torch.Tensor:
+        """ops.readout.edge_aware_upsample (accel.network runs it as one native pass)."""
+        return edge_aware_upsample(disparity_s2, consistent_s2)
 
     def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int]) -> torch.Tensor | None:
         """The regression head's full-resolution disparity (B, 1, H', W') of the padded input, or

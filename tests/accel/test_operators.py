@@ -15,6 +15,7 @@ from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.ops.aggregate import GUIDED_EPS, box_filter, guided_filter
 from mscv_viz.ops.color import rgb_to_yuv
 from mscv_viz.ops.consistency import left_right_consistent, right_view_logits, soft_argmin_rows
+from mscv_viz.ops.readout import edge_aware_upsample, mode_disparity
 
 from .. import reference
 from ..model.test_mscvnet import small
@@ -199,6 +200,37 @@ def test_box_mix_is_the_sum_of_box_filters():
     with torch.inference_mode():
         got = operators.box_mix(quarter, radii, gains)
     torch.testing.assert_close(got, expect, atol=1e-4, rtol=1e-5)
+
+
+def test_mode_disparity_is_the_reference_read_out():
+    torch.manual_seed(6)
+    logits = 4 * torch.randn(2, 40, 9, 13)
+    logits[0, :, 0, 0] = 0.0  # a tie over every bin: the first one, at the range's start
+    logits[0, 39, 0, 1] = 50.0  # a peak at the range's end: the window clipped
+    logits[1, 7, 2, 3] = logits[1, 30, 2, 3] = 60.0  # two equal modes: the first
+    with torch.inference_mode():
+        got = operators.mode_disparity(_cl(logits))
+    expect = mode_disparity(logits)
+    assert got.shape == (2, 1, 9, 13)
+    torch.testing.assert_close(got, expect, atol=1e-5, rtol=1e-6)
+    assert got[1, 0, 2, 3] == pytest.approx(7.0, abs=1e-4) and got[0, 0, 0, 0] == pytest.approx(1.0, abs=1e-5)
+    with pytest.raises(ValueError, match="logits must be"):
+        operators.mode_disparity(logits.double())
+
+
+@pytest.mark.parametrize("with_verdicts", [False, True])
+def test_edge_aware_upsample_is_the_reference(with_verdicts):
+    torch.manual_seed(7)
+    d = torch.full((2, 1, 11, 17), 20.0) + 0.1 * torch.rand(2, 1, 11, 17)
+    d[0, :, :, 9:] = 35.0  # a depth edge: nearest on both sides of it, bilinear away from it
+    d[1, :, 4:7, 2:6] += torch.rand(3, 4) * 3  # a rough patch
+    consistent = torch.rand(2, 1, 11, 17) > 0.1 if with_verdicts else None
+    with torch.inference_mode():
+        got = operators.edge_aware_upsample(d, consistent)
+    torch.testing.assert_close(got, edge_aware_upsample(d, consistent), atol=1e-5, rtol=0)
+    assert got.shape == (2, 1, 22, 34)
+    with pytest.raises(ValueError, match="must be bool"):
+        operators.edge_aware_upsample(d, torch.ones(2, 1, 11, 16, dtype=torch.bool))
 
 
 @pytest.mark.parametrize("D, w", [(32, 47), (48, 100), (20, 33)])  # 16-lane blocks and tails, D not a multiple of 16

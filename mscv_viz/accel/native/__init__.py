@@ -57,6 +57,8 @@ SIGNATURES = {
     "mscv_guided_mix": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _f32, _ptr],
     "mscv_cat_channels": [_ptr, _ptr, _i64, _i64, _i64, _ptr],
     "mscv_fill_inconsistent": [_ptr, _ptr, _i64, _i64, _ptr],
+    "mscv_mode_disparity": [_ptr, _i64, _i64, _i64, _ptr],
+    "mscv_edge_aware_upsample": [_ptr, _ptr, _i64, _i64, _i64, _f32, _ptr],
     "mscv_correlation_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_correlation_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr],
     "mscv_right_softargmin": [_ptr] + [_i64] * 6 + [_ptr],

@@ -1259,6 +1259,87 @@ __attribute__((optimize("fp-contract=off"))) void prepare_pair(const float* left
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// The read-out (ops.readout): from 1/2-resolution logits to a full-resolution disparity.
+//
+// mode_disparity: per pixel of (B, h, w, D) channels-last logits, the first largest logit's bin
+// (torch.argmax's rule), then the softmax over the bins within `radius` of it (clipped to [0, D))
+// and its expectation. The window's largest logit is that bin's, so it is the softmax's shift.
+
+void mode_disparity(const float* logits, int64_t pixels, int64_t D, int64_t radius, float* out) {
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < pixels; ++i) {
+        const float* lg = logits + i * D;
+        float m = lg[0];
+        int64_t best = 0;
+        for (int64_t d = 1; d < D; ++d)
+            if (lg[d] > m) m = lg[d], best = d;
+        const int64_t d0 = std::max(best - radius, int64_t{0}), d1 = std::min(best + radius, D - 1);
+        float total = 0.0f, moment = 0.0f;
+        for (int64_t d = d0; d <= d1; ++d) {
+            const float e = std::exp(lg[d] - m);
+            total += e;
+            moment += e * static_cast<float>(d);
+        }
+        out[i] = moment / total;
+    }
+}
+
+// edge_aware_upsample: (B, h, w) disparity in 1/2-resolution px -> (B, 2h, 2w) full-resolution px,
+// 2 x the bilinear x2 (align_corners=False) where the pixel's 3 x 3 half-resolution neighbourhood
+// (clipped to the image) spans at most span_px / 2 and, where verdicts are given, is all
+// consistent; 2 x the nearest half-resolution pixel elsewhere.
+void edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, int64_t h, int64_t w, float span_px,
+                         float* out) {
+    const int64_t H = 2 * h, W = 2 * w;
+    std::vector<uint8_t> smooth(B * h * w);
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int64_t b = 0; b < B; ++b)
+        for (int64_t y = 0; y < h; ++y) {
+            const float* db = d + b * h * w;
+            const uint8_t* cb = consistent ? consistent + b * h * w : nullptr;
+            const int64_t y0 = std::max(y - 1, int64_t{0}), y1 = std::min(y + 1, h - 1);
+            for (int64_t x = 0; x < w; ++x) {
+                const int64_t x0 = std::max(x - 1, int64_t{0}), x1 = std::min(x + 1, w - 1);
+                float lo = db[y * w + x], hi = lo;
+                bool ok = true;
+                for (int64_t j = y0; j <= y1; ++j)
+                    for (int64_t i = x0; i <= x1; ++i) {
+                        const float v = db[j * w + i];
+                        lo = std::min(lo, v), hi = std::max(hi, v);
+                        if (cb && !cb[j * w + i]) ok = false;
+                    }
+                smooth[(b * h + y) * w + x] = ok && 2.0f * (hi - lo) <= span_px;
+            }
+        }
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int64_t b = 0; b < B; ++b)
+        for (int64_t Y = 0; Y < H; ++Y) {
+            const float* db = d + b * h * w;
+            int64_t ya, yb;
+            float wy;
+            upsample_taps(Y, h, ya, yb, wy);
+            const float* ra = db + ya * w;
+            const float* rb = db + yb * w;
+            const uint8_t* srow = smooth.data() + (b * h + Y / 2) * w;
+            float* o = out + (b * H + Y) * W;
+            for (int64_t X = 0; X < W; ++X) {
+                float v;
+                if (srow[X / 2]) {
+                    int64_t xa, xb;
+                    float wx;
+                    upsample_taps(X, w, xa, xb, wx);
+                    const float top = (1.0f - wx) * ra[xa] + wx * ra[xb];
+                    const float bottom = (1.0f - wx) * rb[xa] + wx * rb[xb];
+                    v = (1.0f - wy) * top + wy * bottom;
+                } else {
+                    v = db[(Y / 2) * w + X / 2];
+                }
+                o[X] = 2.0f * v;
+            }
+        }
+}
+
 }  // namespace
 
 extern "C" {
@@ -1354,6 +1435,15 @@ void mscv_correlation_f32(const float* left, const float* right, int64_t B, int6
 void mscv_correlation_bf16(const uint16_t* left, const uint16_t* right, int64_t B, int64_t H, int64_t W, int64_t C,
                            int64_t D, uint16_t* out) {
     correlation(left, right, B, H, W, C, D, out);
+}
+
+void mscv_mode_disparity(const float* logits, int64_t pixels, int64_t D, int64_t radius, float* out) {
+    mode_disparity(logits, pixels, D, radius, out);
+}
+
+void mscv_edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, int64_t h, int64_t w,
+                              float span_px, float* out) {
+    edge_aware_upsample(d, consistent, B, h, w, span_px, out);
 }
 
 void mscv_fill_inconsistent(const float* disp, const uint8_t* consistent, int64_t H, int64_t W, float* out) {
