@@ -536,25 +536,25 @@ void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, c
                 }
                 for (int64_t y = 0; y < h; ++y) {
                     float* out = coarse + ((b * h + y) * w + xa) * D;
-                    constexpr int64_t kStep = 4 * kLanes;
+                    constexpr int64_t kStep = 4 * kRegLanes;
                     int64_t i = 0;
                     for (; i + kStep <= values; i += kStep) {
-                        v16f total[4] = {};
+                        vreg total[4] = {};
                         for (int64_t k = 0; k < n; ++k) {
                             const int64_t y0 = std::max(y - radii[k], int64_t{0}), y1 = std::min(y + radii[k], h - 1);
                             const float* src = horizontal.data() + (k * h + y0) * tile_row + i;
-                            v16f sum[4] = {};
+                            vreg sum[4] = {};
                             for (int64_t j = y0; j <= y1; ++j, src += tile_row)
 #pragma GCC unroll 4
-                                for (int v = 0; v < 4; ++v) sum[v] += load16(src + v * kLanes);
+                                for (int v = 0; v < 4; ++v) sum[v] += load_reg(src + v * kRegLanes);
                             const float scale = gains[k] / static_cast<float>(y1 - y0 + 1);
 #pragma GCC unroll 4
                             for (int v = 0; v < 4; ++v) total[v] += sum[v] * scale;
                         }
 #pragma GCC unroll 4
-                        for (int v = 0; v < 4; ++v) store16(out + i + v * kLanes, total[v]);
+                        for (int v = 0; v < 4; ++v) std::memcpy(out + i + v * kRegLanes, &total[v], sizeof total[v]);
                     }
-                    for (; i < values; ++i) {  // the tail when a tile's values are not a multiple of 64
+                    for (; i < values; ++i) {  // the tail when a tile's values are not a multiple of kStep
                         float total = 0.0f;
                         for (int64_t k = 0; k < n; ++k) {
                             const int64_t y0 = std::max(y - radii[k], int64_t{0}), y1 = std::min(y + radii[k], h - 1);
