@@ -638,8 +638,6 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
 #pragma omp for schedule(static)
                 for (int64_t y = 0; y < h; ++y) {  // a and b of row y from mean(p), mean(I p)
                     const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                    std::fill(sum_a.begin(), sum_a.end(), 0.0f);
-                    std::fill(sum_b.begin(), sum_b.end(), 0.0f);
                     for (int64_t j = y0; j <= y1; ++j) {
                         const float* pj = p + j * w * D;
                         const float* Ij = I + j * w;
@@ -648,8 +646,13 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
                             const float* src = pj + x * D;
                             float* sp = sum_a.data() + x * D;
                             float* sip = sum_b.data() + x * D;
+                            if (j == y0) {  // the window's first row starts the sums
 #pragma omp simd
-                            for (int64_t d = 0; d < D; ++d) sp[d] += src[d], sip[d] += iv * src[d];
+                                for (int64_t d = 0; d < D; ++d) sp[d] = src[d], sip[d] = iv * src[d];
+                            } else {
+#pragma omp simd
+                                for (int64_t d = 0; d < D; ++d) sp[d] += src[d], sip[d] += iv * src[d];
+                            }
                         }
                     }
                     const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
