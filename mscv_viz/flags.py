@@ -12,7 +12,7 @@ from pathlib import Path
 
 WEIGHTS_HELP = (
     "MSCVNet checkpoint (.pt); default: the shipped weights (trained on procedural scenes and real pairs; "
-    "docs/weights.md); 'mscvnet-lite' for the lighter network (about 0.6x the time, a few tenths of a point "
+    "docs/weights.md); 'mscvnet-lite' for the lighter network (about half the time on a CPU, a few tenths of a point "
     "less accurate); 'mscvnet-gn' for the procedural-only network; 'mscvnet-real' for the one the shipped "
     "weights continued from; 'untrained' for random weights"
 )
