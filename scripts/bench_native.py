@@ -80,7 +80,6 @@ def main() -> None:
     left_s2 = torch.rand(1, 3, 192, 624)  # the guided windows' guide, grey at 1/4
     parts = [torch.randn(1, 32, 192, 624).to(dtype).contiguous(memory_format=CL) for _ in range(3)]
     logits = torch.randn(1, D, 192, 624).contiguous(memory_format=CL)
-    d_s2 = torch.rand(1, 1, 192, 624) * 90
     verdicts_s2 = torch.rand(1, 1, 192, 624) > 0.1
     rng = np.random.default_rng(0)
     disparity = rng.uniform(0, 90, (375, 1242)).astype(np.float32)

@@ -9,7 +9,7 @@ How the read-out and the guided windows were chosen before any validation pair s
 each it prints bad-2 % and the mean error on `--scenes` procedural scenes (seeds from 7,000,000,
 the training generator's low-texture and wide settings) and, per domain of the manifest (its
 first folder), on `--per-domain` pairs drawn with seed 0 against the census-SGM labels that pass
-their checks (`baselines.proxy`), and the mean over domains. No validation pair is read.
+their checks (`train.proxy`), and the mean over domains. No validation pair is read.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from mscv_viz.accel import accelerate
-from mscv_viz.baselines.proxy import proxy_labels
+from mscv_viz.train.proxy import proxy_labels
 from mscv_viz.config import MSCVConfig
 from mscv_viz.inference import predict, weights_path
 from mscv_viz.io.images import read_image

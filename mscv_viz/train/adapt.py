@@ -3,7 +3,7 @@
 The same loop as `mscv train` (`train.trainer.train`: progress bar, `OUT/last.pt` written
 atomically, `--resume` continues exactly) on the user's pairs mixed with procedural scenes (the
 shipped weights' own recipe), with the real-pair objectives of the `real-mix-cpu` recipe:
-census-SGM proxy labels where it is sure (`baselines.proxy`: left-right consistent and agreeing
+census-SGM proxy labels where it is sure (`train.proxy`: left-right consistent and agreeing
 with SGBM 3-way),
 photometric SSIM + L1 through the model's left-right check, edge-aware smoothness, and the
 correlation volumes' own cross-entropy. Before and after, every pair's photometric error is

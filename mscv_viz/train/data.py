@@ -99,7 +99,7 @@ def _pair_domain(dataset, i: int) -> str:
 def _proxy_job(args) -> None:
     """Worker of `UnlabeledCrops.precompute`: one pair (two .npy images) to its proxy label's cache file."""
     left_path, right_path, teacher, path = args
-    from mscv_viz.baselines.proxy import proxy_labels
+    from mscv_viz.train.proxy import proxy_labels
 
     _save(Path(path), proxy_labels(np.load(left_path), np.load(right_path), teacher))
 
@@ -114,7 +114,7 @@ def _save(path: Path, array: np.ndarray) -> None:
 class UnlabeledCrops(Dataset):
     """Augmented crops of real pairs without ground truth, for self-supervision.
 
-    Each item's `disparity` is a proxy label (`baselines.proxy.proxy_labels` of `teacher`: NaN
+    Each item's `disparity` is a proxy label (`train.proxy.proxy_labels` of `teacher`: NaN
     where the classical teacher is unsure), computed once per pair on the whole image and cached
     (in memory, and as .npy under `cache_dir` when given, so a resumed run does not recompute it).
     `real` = 1 marks the item for the photometric losses. Any reader of `datasets.open_dataset`
@@ -137,7 +137,7 @@ class UnlabeledCrops(Dataset):
         teacher: str = "census-sgm",
         sampling: str = "domain",
     ):
-        from mscv_viz.baselines.proxy import NETWORK_TEACHER, PROXY_TEACHERS
+        from mscv_viz.train.proxy import NETWORK_TEACHER, PROXY_TEACHERS
 
         if sampling not in ("domain", "pairs"):
             raise ValueError(f"sampling must be 'domain' or 'pairs', got {sampling!r}")
@@ -175,13 +175,13 @@ class UnlabeledCrops(Dataset):
         if self.cache_dir is None:
             return None
         key = hashlib.sha1(sample.left.tobytes() + sample.right.tobytes()).hexdigest()[:16]
-        from mscv_viz.baselines.proxy import teacher_key
+        from mscv_viz.train.proxy import teacher_key
 
         prefix = "proxy" if self.teacher == "sgbm" else f"proxy-{teacher_key(self.teacher)}"  # "sgbm": older runs
         return self.cache_dir / f"{prefix}-{key}.npy"
 
     def _proxy(self, sample) -> np.ndarray:
-        from mscv_viz.baselines.proxy import proxy_labels
+        from mscv_viz.train.proxy import proxy_labels
 
         path = self._cache_path(sample)
         if path is not None and path.is_file():
@@ -197,7 +197,7 @@ class UnlabeledCrops(Dataset):
         domain's pixels. Needs `cache_dir`."""
         from tqdm import tqdm
 
-        from mscv_viz.baselines.proxy import NETWORK_TEACHER
+        from mscv_viz.train.proxy import NETWORK_TEACHER
 
         if self.teacher.startswith(NETWORK_TEACHER):
             workers = 1

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mscv_viz.baselines import proxy
+from mscv_viz.train import proxy
 
 
 def test_census_teacher_keeps_only_pixels_both_matchers_agree_on(monkeypatch):
