@@ -85,6 +85,8 @@ inline void store16(uint16_t* p, v16f v) {
 typedef v16f vreg;
 inline vreg load_reg(const float* p) { return load16(p); }
 inline vreg load_reg(const uint16_t* p) { return load16(p); }
+inline void store_reg(float* p, vreg v) { store16(p, v); }
+inline void store_reg(uint16_t* p, vreg v) { store16(p, v); }
 #else
 typedef float v8f __attribute__((vector_size(32)));
 typedef v8f vreg;
@@ -103,10 +105,14 @@ inline vreg load_reg(const uint16_t* p) {  // bf16 -> float, as load16
     std::memcpy(&v, &bits, sizeof v);
     return v;
 }
+inline void store_reg(float* p, vreg v) { std::memcpy(p, &v, sizeof v); }
+inline void store_reg(uint16_t* p, vreg v) {
+    for (int i = 0; i < 8; ++i) p[i] = float_to_bf16(v[i]);
+}
 #endif
 constexpr int64_t kRegLanes = sizeof(vreg) / sizeof(float);
 
-// a > b ? t : f, lane by lane (float or 16 lanes). Without AVX-512 GCC lowers a 16-lane compare
+// a > b ? t : f, lane by lane (float, 16 lanes, or 8 without AVX-512). Without AVX-512 GCC lowers a 16-lane compare
 // and select one lane at a time, through the stack (about 10x slower: the GroupNorm kernel's ReLU,
 // the soft-argmins' max and exp clamps on an AVX2-only CPU), so there it works on the two
 // 8-lane halves, which AVX2 compares and blends in two instructions each.
@@ -123,6 +129,9 @@ inline v16f if_greater(v16f a, v16f b, v16f t, v16f f) {
     return t;
 #endif
 }
+#if !defined(__AVX512F__)
+inline v8f if_greater(v8f a, v8f b, v8f t, v8f f) { return a > b ? t : f; }
+#endif
 
 // ---------------------------------------------------------------------------------------------
 // GroupNorm (+ residual) (+ ReLU), in place, channels-last (N, P, C) memory.
@@ -148,11 +157,11 @@ void apply_affine(T* x, const T* residual, int64_t P, int64_t C, const float* a,
     for (int64_t sp = 0; sp < supers; ++sp) {
         T* row = x + sp * L;
         const T* rrow = kResidual ? residual + sp * L : nullptr;
-        for (int64_t i = 0; i < L; i += 16) {  // 16 values at a time, one conversion each way
-            v16f v = load16(row + i) * load16(a_ext.data() + i) + load16(b_ext.data() + i);
-            if (kResidual) v += load16(rrow + i);
-            if (kRelu) v = if_greater(v, v16f{}, v, v16f{});
-            store16(row + i, v);
+        for (int64_t i = 0; i < L; i += kRegLanes) {  // a register at a time, one conversion each way
+            vreg v = load_reg(row + i) * load_reg(a_ext.data() + i) + load_reg(b_ext.data() + i);
+            if (kResidual) v += load_reg(rrow + i);
+            if (kRelu) v = if_greater(v, vreg{}, v, vreg{});
+            store_reg(row + i, v);
         }
     }
     for (int64_t i = supers * L; i < P * C; ++i) {  // the pixels after the last whole super-pixel
@@ -375,7 +384,6 @@ inline v8f from_bits(v8i32 b) {
     std::memcpy(&f, &b, sizeof f);
     return f;
 }
-inline v8f if_greater(v8f a, v8f b, v8f t, v8f f) { return a > b ? t : f; }
 #endif
 
 // Cephes expf on a float or a vector (V = float, v16f or, without AVX-512, v8f): 2^n e^r with |r| <= ln2 / 2, degree-6
