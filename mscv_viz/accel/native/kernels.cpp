@@ -1276,6 +1276,7 @@ __attribute__((optimize("fp-contract=off"))) void prepare_pair(const float* left
 // mode_disparity: per pixel of (B, h, w, D) channels-last logits, the first largest logit's bin
 // (torch.argmax's rule), then the softmax over the bins within `radius` of it (clipped to [0, D))
 // and its expectation. The window's largest logit is that bin's, so it is the softmax's shift.
+// Logits are finite here (torch.argmax would take a NaN as the largest).
 
 void mode_disparity(const float* logits, int64_t pixels, int64_t D, int64_t radius, float* out) {
 #pragma omp parallel for schedule(static)
