@@ -5,10 +5,10 @@ project's pooled-context block at the 1/16 bottleneck (beyond the paper, docs/de
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.model.blocks import ConvNormAct, FuseBlock, ResBlock
+from mscv_viz.ops.aggregate import box_filter
 
 
 class PooledContext(nn.Module):
@@ -27,9 +27,9 @@ class PooledContext(nn.Module):
         nn.init.zeros_(self.proj[1].bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        k = self.window
-        mean = F.avg_pool2d(x, k, stride=1, padding=k // 2, count_include_pad=False)
-        return x + self.proj(mean)
+        # the window means as two banded products (ops.aggregate), several times faster on a CPU
+        # than avg_pool2d(count_include_pad=False), the same function
+        return x + self.proj(box_filter(x, self.window // 2))
 
 
 class Hourglass(nn.Module):

@@ -224,9 +224,12 @@ def test_pooled_context_means_over_the_pixels_inside_the_map_only():
 
     block = PooledContext(1, 3)
     x = torch.arange(4.0).view(1, 1, 1, 4)  # one row 0 1 2 3: window means 0.5 1 2 2.5
-    mean = torch.nn.functional.avg_pool2d(x, 3, stride=1, padding=1, count_include_pad=False)
-    assert torch.allclose(mean, torch.tensor([0.5, 1.0, 2.0, 2.5]).view(1, 1, 1, 4))
     assert torch.equal(block(x), x)  # zero projection: the identity
+    block.proj = torch.nn.Identity()  # x + the window means themselves
+    assert torch.allclose(block(x) - x, torch.tensor([0.5, 1.0, 2.0, 2.5]).view(1, 1, 1, 4))
+    wide = PooledContext(1, 25)  # a window wider than the map: every cell gets the map's mean
+    wide.proj = torch.nn.Identity()
+    assert torch.allclose(wide(x) - x, torch.full((1, 1, 1, 4), 1.5))
     with pytest.raises(ValueError, match="odd window"):
         small("mscvnet-fast", hourglass_context=4)
 
