@@ -112,10 +112,9 @@ inline void store_reg(uint16_t* p, vreg v) {
 #endif
 constexpr int64_t kRegLanes = sizeof(vreg) / sizeof(float);
 
-// a > b ? t : f, lane by lane (float, 16 lanes, or 8 without AVX-512). Without AVX-512 GCC lowers a 16-lane compare
-// and select one lane at a time, through the stack (about 10x slower: the GroupNorm kernel's ReLU,
-// the soft-argmins' max and exp clamps on an AVX2-only CPU), so there it works on the two
-// 8-lane halves, which AVX2 compares and blends in two instructions each.
+// a > b ? t : f, lane by lane (float, 16 lanes, or 8 without AVX-512). Without AVX-512 GCC lowers
+// a 16-lane compare and select one lane at a time, through the stack (docs/speed.md measures it),
+// so there it works on the two 8-lane halves, which AVX2 compares and blends directly.
 inline float if_greater(float a, float b, float t, float f) { return a > b ? t : f; }
 inline v16f if_greater(v16f a, v16f b, v16f t, v16f f) {
 #if defined(__AVX512F__)
@@ -560,7 +559,7 @@ void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, c
                             for (int v = 0; v < 4; ++v) total[v] += sum[v] * scale;
                         }
 #pragma GCC unroll 4
-                        for (int v = 0; v < 4; ++v) std::memcpy(out + i + v * kRegLanes, &total[v], sizeof total[v]);
+                        for (int v = 0; v < 4; ++v) store_reg(out + i + v * kRegLanes, total[v]);
                     }
                     for (; i < values; ++i) {  // the tail when a tile's values are not a multiple of kStep
                         float total = 0.0f;
@@ -744,118 +743,75 @@ inline float softargmin(const float* lg, int64_t D) {
     return moment / total;
 }
 
-#if defined(__AVX512F__)
-// In-register transpose of 16 rows of 16 floats: four rounds, each swapping the off-diagonal
-// k x k blocks of every 2k x 2k block (k = 8, 4, 2, 1), one two-source shuffle per row and round.
-inline void transpose16(v16f* r) {
+// In-register transpose of N rows of N floats (V: one register, N its lanes): log2 N rounds, each
+// swapping the off-diagonal k x k blocks of every 2k x 2k block (k = N/2 .. 1), one two-source
+// shuffle per row and round.
+template <typename V>
+inline void transpose_tile(V* r) {
+    constexpr int kN = sizeof(V) / sizeof(float);
+    using Index = decltype(to_int32(V{}));
 #pragma GCC unroll 4
-    for (int k = 8; k >= 1; k /= 2) {
-        v16i32 keep_a, keep_b;
-        for (int j = 0; j < 16; ++j) {
-            keep_a[j] = (j & k) ? 16 + j - k : j;
-            keep_b[j] = (j & k) ? 16 + j : j + k;
+    for (int k = kN / 2; k >= 1; k /= 2) {
+        Index keep_a, keep_b;
+        for (int j = 0; j < kN; ++j) {
+            keep_a[j] = (j & k) ? kN + j - k : j;
+            keep_b[j] = (j & k) ? kN + j : j + k;
         }
 #pragma GCC unroll 16
-        for (int i = 0; i < 16; ++i) {
+        for (int i = 0; i < kN; ++i) {
             if (i & k) continue;
-            const v16f a = r[i], b = r[i + k];
+            const V a = r[i], b = r[i + k];
             r[i] = __builtin_shuffle(a, b, keep_a);
             r[i + k] = __builtin_shuffle(a, b, keep_b);
         }
     }
 }
 
-#endif
-
 // Soft-argmin of 16 pixels at once, one per lane: their logit for disparity d is the vector at
 // t + d * step (a block transposed to disparity-major, or its skewed diagonal for the right view),
-// so the max and the sums over d are vertical: no horizontal reductions. Without AVX-512, two
-// 8-lane halves side by side (16-lane vectors there live in memory between operations).
-template <typename V>
-inline void softargmin_halves(const float* t, int64_t D, int64_t step, V* out) {
-    constexpr int kH = 16 / (sizeof(V) / sizeof(float));
-    constexpr int64_t kStep = sizeof(V) / sizeof(float);
-    V m[kH], total[kH], moment[kH];
+// so the max and the sums over d are vertical: no horizontal reductions. The 16 lanes are
+// 16 / kRegLanes registers side by side (a 16-lane vector lives in memory without AVX-512).
+inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
+    constexpr int kH = 16 / kRegLanes;
+    vreg m[kH], total[kH], moment[kH];
     for (int h = 0; h < kH; ++h) {
-        std::memcpy(&m[h], t + h * kStep, sizeof(V));
-        total[h] = moment[h] = V{};
+        m[h] = load_reg(t + h * kRegLanes);
+        total[h] = moment[h] = vreg{};
     }
     for (int64_t d = 1; d < D; ++d)
 #pragma GCC unroll 2
         for (int h = 0; h < kH; ++h) {
-            V v;
-            std::memcpy(&v, t + d * step + h * kStep, sizeof v);
+            const vreg v = load_reg(t + d * step + h * kRegLanes);
             m[h] = if_greater(m[h], v, m[h], v);
         }
-    V dv{};
+    vreg dv{};
     for (int64_t d = 0; d < D; ++d) {
 #pragma GCC unroll 2
         for (int h = 0; h < kH; ++h) {
-            V v;
-            std::memcpy(&v, t + d * step + h * kStep, sizeof v);
-            const V e = exp_approx(v - m[h]);
+            const vreg e = exp_approx(load_reg(t + d * step + h * kRegLanes) - m[h]);
             total[h] += e;
             moment[h] += e * dv;
         }
         dv += 1.0f;
     }
-    for (int h = 0; h < kH; ++h) out[h] = moment[h] / total[h];
+    alignas(64) float r[16];
+    for (int h = 0; h < kH; ++h) store_reg(r + h * kRegLanes, moment[h] / total[h]);
+    return load16(r);
 }
 
-inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
-    v16f r;
-#if defined(__AVX512F__)
-    softargmin_halves<v16f>(t, D, step, &r);
-#else
-    v8f halves[2];
-    softargmin_halves<v8f>(t, D, step, halves);
-    std::memcpy(&r, halves, sizeof r);
-#endif
-    return r;
-}
-
-#if !defined(__AVX512F__)
-// transpose16's rounds k = 4, 2, 1 on 8 rows of 8 floats (the AVX2 register).
-inline void transpose8(v8f* r) {
-#pragma GCC unroll 3
-    for (int k = 4; k >= 1; k /= 2) {
-        v8i32 keep_a, keep_b;
-        for (int j = 0; j < 8; ++j) {
-            keep_a[j] = (j & k) ? 8 + j - k : j;
-            keep_b[j] = (j & k) ? 8 + j : j + k;
-        }
-#pragma GCC unroll 8
-        for (int i = 0; i < 8; ++i) {
-            if (i & k) continue;
-            const v8f a = r[i], b = r[i + k];
-            r[i] = __builtin_shuffle(a, b, keep_a);
-            r[i + k] = __builtin_shuffle(a, b, keep_b);
-        }
-    }
-}
-#endif
-
-// Rows [0, 16) of pixel-major logits (pixel i at src + i * D) -> disparity-major t[d * t_stride + i]:
-// 16 x 16 tiles in registers with AVX-512, else 8 x 8.
+// Rows [0, 16) of pixel-major logits (pixel i at src + i * D) -> disparity-major t[d * t_stride + i],
+// in register tiles (16 x 16 with AVX-512, else 8 x 8).
 inline void transpose_block(const float* src, int64_t D, float* t, int64_t t_stride) {
     const int64_t d_vec = D / kRegLanes * kRegLanes;
-    for (int64_t d0 = 0; d0 < d_vec; d0 += kRegLanes) {
-#if defined(__AVX512F__)
-        v16f r[16];
-        for (int i = 0; i < 16; ++i) r[i] = load16(src + i * D + d0);
-        transpose16(r);
-        for (int j = 0; j < 16; ++j) store16(t + (d0 + j) * t_stride, r[j]);
-#else
-        for (int i0 = 0; i0 < 16; i0 += 8) {
-            v8f r[8];
-#pragma GCC unroll 8
-            for (int i = 0; i < 8; ++i) r[i] = load_reg(src + (i0 + i) * D + d0);
-            transpose8(r);
-#pragma GCC unroll 8
-            for (int j = 0; j < 8; ++j) std::memcpy(t + (d0 + j) * t_stride + i0, &r[j], sizeof r[j]);
+    for (int64_t d0 = 0; d0 < d_vec; d0 += kRegLanes)
+        for (int i0 = 0; i0 < 16; i0 += kRegLanes) {
+            vreg r[kRegLanes];
+#pragma GCC unroll 16
+            for (int i = 0; i < kRegLanes; ++i) r[i] = load_reg(src + (i0 + i) * D + d0);
+            transpose_tile(r);
+#pragma GCC unroll 16
+            for (int j = 0; j < kRegLanes; ++j) store_reg(t + (d0 + j) * t_stride + i0, r[j]);
         }
-#endif
-    }
     for (int64_t d = d_vec; d < D; ++d)
         for (int i = 0; i < 16; ++i) t[d * t_stride + i] = src[i * D + d];
 }
