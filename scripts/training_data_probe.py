@@ -23,12 +23,12 @@ import numpy as np
 import torch
 
 from mscv_viz.accel import accelerate
-from mscv_viz.train.proxy import proxy_labels
 from mscv_viz.config import MSCVConfig
 from mscv_viz.inference import predict, weights_path
 from mscv_viz.io.images import read_image
 from mscv_viz.model.checkpoint import model_from_checkpoint
 from mscv_viz.train.procedural import ProceduralStereoConfig, generate_batch
+from mscv_viz.train.proxy import proxy_labels
 
 SEED0 = 7_000_000
 

@@ -21,6 +21,7 @@ from mscv_viz.model.stages import MSCVOutput, Stages
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
 from mscv_viz.ops.aggregate import GUIDED_EPS
 from mscv_viz.ops.correlation import Correlation
+from mscv_viz.ops.readout import MODE_RADIUS
 
 
 def compute_dtype(like: torch.Tensor) -> torch.dtype:
@@ -129,10 +130,13 @@ class FastSoftArgminHead(SoftArgminHead):
     or guided filters, then one pass per row for correction + cost mix + fine term + up-sampled coarse
     term, the soft-argmin and the right view's. Other heads run the plain forward.
 
-    keep_logits: whether to return the logits (FastMSCVNet sets it per call: only the stages
-    record reads them)."""
+    keep_logits: whether to return the logits; mode_radius: where not None, the last pass also
+    returns ops.readout.mode_disparity of its logits at this radius, read from each row while it
+    is in cache (FastMSCVNet sets both per call: only the stages record reads the logits, and
+    the mode read-out then needs none in memory)."""
 
     keep_logits = True
+    mode_radius: int | None = None
 
     def forward(self, refined, volumes, right_extent=None, left_s2=None) -> HeadOutput:
         if not self.radii or self.gains != "fixed" or any(v is None for v in volumes):
@@ -149,19 +153,20 @@ class FastSoftArgminHead(SoftArgminHead):
             return HeadOutput(
                 *operators.head_finish(
                     tensors, refined, weights, self.correction, self.fixed_gains[0], coarse, self.keep_logits,
-                    right_extent,
+                    right_extent, self.mode_radius,
                 )
             )  # fmt: skip
 
 
 class FastMSCVNet(MSCVNet):
     """MSCVNet for inference only (no autograd): the input preparation and the left-right check
-    in one pass each, the logits kept only where the stages are returned or the mode read-out
-    reads them."""
+    in one pass each, the logits kept only where the stages are returned (the mode read-out
+    comes from the head's last pass)."""
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
         if isinstance(self.head, FastSoftArgminHead):
-            self.head.keep_logits = return_stages or self.config.readout == "mode"
+            self.head.keep_logits = return_stages
+            self.head.mode_radius = MODE_RADIUS if self.config.readout == "mode" else None
         with torch.no_grad():
             return super().forward(left, right, return_stages)
 

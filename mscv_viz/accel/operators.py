@@ -437,7 +437,9 @@ def guided_mix(
     return guided_mix_op(quarter, guide, list(radii), [float(g) for g in gains], float(eps))
 
 
-def _check_head_finish(volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent):
+def _check_head_finish(
+    volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent, mode_radius
+):
     _check_head_inputs("head_finish", volumes, refined, weights)
     B, C, H, W = refined.shape
     D = volumes[0].shape[1]
@@ -452,17 +454,22 @@ def _check_head_finish(volumes, refined, weights, weight, bias, fine_gain, coars
     if right_extent is not None:
         if not (len(right_extent) == 2 and 0 < right_extent[0] <= H and 0 < right_extent[1] <= W):
             raise ValueError(f"head_finish: right extent {list(right_extent)} exceeds the logits' {H} x {W}")
+    if mode_radius is not None and mode_radius < 0:
+        raise ValueError(f"head_finish: mode radius must be >= 0, got {mode_radius}")
 
 
-def _head_finish_empty(volumes, refined, keep_logits, right_extent):
+def _head_finish_empty(volumes, refined, keep_logits, right_extent, mode_radius):
     B, D, H, W = volumes[0].shape
     dev = refined.device
     logits = torch.empty((B, D, H, W), device=dev, memory_format=CL) if keep_logits else None
     right = torch.empty((B, *right_extent), device=dev) if right_extent is not None else None
-    return torch.empty((B, 1, H, W), device=dev), logits, right
+    mode = torch.empty((B, 1, H, W), device=dev) if mode_radius is not None else None
+    return torch.empty((B, 1, H, W), device=dev), logits, right, mode
 
 
-def _head_finish_reference(volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent):
+def _head_finish_reference(
+    volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent, mode_radius
+):
     base = _cost_mix(volumes, weights)
     logits = F.conv2d(refined.float(), weight.float(), bias.float()).contiguous(memory_format=CL)
     logits = logits.add_(base, alpha=fine_gain).add_(
@@ -475,10 +482,13 @@ def _head_finish_reference(volumes, refined, weights, weight, bias, fine_gain, c
     if right_extent is not None:
         h, w = right_extent
         right = soft_argmin_rows(right_view_logits(logits[..., :h, :w])).contiguous()
-    return disparity, logits if keep_logits else None, right
+    mode = mode_disparity_reference(logits, mode_radius).contiguous() if mode_radius is not None else None
+    return disparity, logits if keep_logits else None, right, mode
 
 
-def _head_finish_kernel(lib, volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent):
+def _head_finish_kernel(
+    lib, volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent, mode_radius
+):
     inputs = _head_pointers(volumes, refined)
     if inputs is None or not _channels_last(coarse):
         return NotImplemented
@@ -486,22 +496,24 @@ def _head_finish_kernel(lib, volumes, refined, weights, weight, bias, fine_gain,
     D = volumes[0].shape[1]
     weight_t = weight.detach().float().view(D, C).t().contiguous()  # (C, D)
     bias = bias.detach().float().contiguous()
-    disparity, logits, right = _head_finish_empty(volumes, refined, keep_logits, right_extent)
+    disparity, logits, right, mode = _head_finish_empty(volumes, refined, keep_logits, right_extent, mode_radius)
     h, w = right_extent or (0, 0)
     a = (ctypes.c_float * 4)(*weights)
     _for_dtype(lib, "mscv_head_finish", refined.dtype)(
         *inputs, B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain, coarse.data_ptr(),
-        _ptr(logits), disparity.data_ptr(), h, w, _ptr(right),
+        _ptr(logits), disparity.data_ptr(), h, w, _ptr(right), mode_radius or 0, _ptr(mode),
     )  # fmt: skip
-    return disparity, logits, right
+    return disparity, logits, right, mode
 
 
 head_finish_op = _operator(
     "head_finish(Tensor[] volumes, Tensor refined, float[] weights, Tensor correction_weight, "
-    "Tensor correction_bias, float fine_gain, Tensor coarse, bool keep_logits, int[]? right_extent) "
-    "-> (Tensor, Tensor?, Tensor?)",
+    "Tensor correction_bias, float fine_gain, Tensor coarse, bool keep_logits, int[]? right_extent, "
+    "int? mode_radius) -> (Tensor, Tensor?, Tensor?, Tensor?)",
     _check_head_finish, _head_finish_reference, _head_finish_kernel,
-    lambda volumes, refined, w, wt, b, g, c, keep, extent: _head_finish_empty(volumes, refined, keep, extent),
+    lambda volumes, refined, w, wt, b, g, c, keep, extent, radius: _head_finish_empty(
+        volumes, refined, keep, extent, radius
+    ),
 )  # fmt: skip
 
 
@@ -514,18 +526,21 @@ def head_finish(
     coarse: torch.Tensor,
     keep_logits: bool,
     right_extent: tuple[int, int] | None,
-) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    mode_radius: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
     """The fixed-gain head's last pass: logits = correction(refined) + fine_gain * base +
     bilinear x2 (align_corners=False) of coarse (B, D, H/2, W/2) fp32, and their soft-argmin.
 
     Returns (disparity (B, 1, H, W) fp32; logits (B, D, H, W) fp32 channels-last where
     keep_logits, else None; where right_extent = (h, w), the right view's soft-argmin over the
-    logits' top-left h x w (B, h, w), else None). correction: the head's 1x1 convolution C -> D."""
+    logits' top-left h x w (B, h, w), else None; where mode_radius is given, the logits'
+    ops.readout.mode_disparity (B, 1, H, W), which the kernel takes from each row while it is in
+    cache, else None). correction: the head's 1x1 convolution C -> D."""
     if correction.bias is None:
         raise ValueError("head_finish: the correction convolution needs a bias")
     return head_finish_op(
         list(volumes), refined, [float(w) for w in weights], correction.weight, correction.bias,
-        float(fine_gain), coarse, keep_logits, None if right_extent is None else list(right_extent),
+        float(fine_gain), coarse, keep_logits, None if right_extent is None else list(right_extent), mode_radius,
     )  # fmt: skip
 
 

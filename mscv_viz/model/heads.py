@@ -23,6 +23,8 @@ class HeadOutput(NamedTuple):
     disparity_s2: torch.Tensor  # (B, 1, h, w) in 1/2-resolution pixels
     logits: torch.Tensor | None  # (B, D/2, h, w) fp32; None where the accelerated head was told not to keep them
     disparity_right_s2: torch.Tensor | None = None  # (B, h', w') the right view's, where right_extent was given
+    # (B, 1, h, w) ops.readout.mode_disparity of the logits, where the accelerated head computed it
+    mode_disparity_s2: torch.Tensor | None = None
 
 
 class SoftArgminHead(nn.Module):

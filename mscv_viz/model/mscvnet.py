@@ -154,7 +154,9 @@ class MSCVNet(nn.Module):
         inference as config.readout and config.upsample say (ops.readout). The left-right
         verdicts stay the soft-argmin's."""
         mode = self.config.readout == "mode" and not self.training
-        d2 = self._mode_disparity(s.logits_s2) if mode else s.disparity_s2
+        if mode and s.mode_disparity_s2 is None:
+            s.mode_disparity_s2 = self._mode_disparity(s.logits_s2)
+        d2 = s.mode_disparity_s2 if mode else s.disparity_s2
         if self.config.upsample == "bilinear" or self.training:
             return 2.0 * F.interpolate(d2, scale_factor=2, mode="bilinear", align_corners=False)
         half = None
@@ -175,7 +177,8 @@ class MSCVNet(nn.Module):
     def _head(self, s: Stages, n: Normalisation, extent_s2: tuple[int, int]) -> torch.Tensor | None:
         """The regression head's full-resolution disparity (B, 1, H', W') of the padded input, or
         None: the soft-argmin head fills s.disparity_s2, s.logits_s2 and, where the left-right
-        check runs, s.disparity_right_s2 over extent_s2, and `_read_out` takes it from there."""
+        check runs, s.disparity_right_s2 over extent_s2 (the accelerated head also
+        s.mode_disparity_s2, in place of the logits), and `_read_out` takes it from there."""
         cfg = self.config
         if cfg.head == "soft_argmin":
             volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
@@ -187,7 +190,7 @@ class MSCVNet(nn.Module):
                 ]
             right_extent = extent_s2 if self.checks_consistency else None
             out = self.head(s.refined_s2, volumes, right_extent, s.left_s2)
-            s.disparity_s2, s.logits_s2 = out.disparity_s2, out.logits
+            s.disparity_s2, s.logits_s2, s.mode_disparity_s2 = out.disparity_s2, out.logits, out.mode_disparity_s2
             if out.disparity_right_s2 is not None:
                 s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)
             return None

@@ -54,6 +54,7 @@ class Stages:
     logits_s2: torch.Tensor | None = None  # (B, D/2, h2, w2) soft-argmin head only: matching logits
     disparity_s2: torch.Tensor | None = None  # (B, 1, h2, w2) soft-argmin head only: 1/2-res pixels
     disparity_right_s2: torch.Tensor | None = None  # (B, 1, h2, w2) right view's, from logits_s2 (lr check)
+    mode_disparity_s2: torch.Tensor | None = None  # (B, 1, h2, w2) the mode read-out's 1/2-res pixels (readout "mode")
     disparity: torch.Tensor | None = None  # (B, 1, H, W) full-resolution disparity, pixels
     consistent: torch.Tensor | None = None  # (B, 1, H, W) bool left-right check (lr_check_px > 0)
 

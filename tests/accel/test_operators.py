@@ -255,9 +255,9 @@ def test_right_softargmin_and_verdicts_are_the_torch_check(D, w):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
-@pytest.mark.parametrize("keep_logits", [True, False])
+@pytest.mark.parametrize("keep_logits, mode_radius", [(True, None), (False, None), (True, 2), (False, 0)])
 @pytest.mark.parametrize("window", ["box", "guided"])
-def test_fused_head_gives_the_plain_head(dtype, keep_logits, window):
+def test_fused_head_gives_the_plain_head(dtype, keep_logits, mode_radius, window):
     torch.manual_seed(7)
     model = MSCVNet(small("mscvnet-fast", head_window=window)).eval()
     head, D = model.head, model.config.num_disp_s2
@@ -276,11 +276,16 @@ def test_fused_head_gives_the_plain_head(dtype, keep_logits, window):
     with torch.inference_mode():
         expect = head(refined, volumes, extent, left_s2)
         accelerate(model)
-        head.keep_logits = keep_logits
+        head.keep_logits, head.mode_radius = keep_logits, mode_radius
         got = head(refined, volumes, extent, left_s2)
+        head.keep_logits, head.mode_radius = True, None
+        kept = head(refined, volumes, extent, left_s2)  # the same pass's logits, kept
     assert (got.logits is None) == (not keep_logits)
     if keep_logits:
         torch.testing.assert_close(got.logits, expect.logits, atol=1e-3, rtol=1e-4)
+    assert (got.mode_disparity_s2 is None) == (mode_radius is None) and kept.mode_disparity_s2 is None
+    if mode_radius is not None:  # the mode of the row the kernel computed (near ties decided as they are)
+        torch.testing.assert_close(got.mode_disparity_s2, mode_disparity(kept.logits, mode_radius), atol=1e-5, rtol=0)
     torch.testing.assert_close(got.disparity_s2, expect.disparity_s2, atol=1e-3, rtol=1e-4)
     assert got.disparity_right_s2.shape == (B, *extent)
     torch.testing.assert_close(got.disparity_right_s2, expect.disparity_right_s2, atol=1e-3, rtol=1e-4)

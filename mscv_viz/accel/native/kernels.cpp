@@ -837,17 +837,37 @@ inline void right_row(float* t, int64_t D, int64_t t_stride, int64_t w, float* r
     }
 }
 
+// The mode read-out of one pixel's D logits (mode_disparity below): the first largest logit's bin
+// (torch.argmax's rule), then the softmax over the bins within `radius` of it (clipped to [0, D))
+// and its expectation. The window's largest logit is that bin's, so it is the softmax's shift.
+inline float mode_of(const float* lg, int64_t D, int64_t radius) {
+    float m = lg[0];
+    int64_t best = 0;
+    for (int64_t d = 1; d < D; ++d)
+        if (lg[d] > m) m = lg[d], best = d;
+    const int64_t d0 = std::max(best - radius, int64_t{0}), d1 = std::min(best + radius, D - 1);
+    float total = 0.0f, moment = 0.0f;
+    for (int64_t d = d0; d <= d1; ++d) {
+        const float e = std::exp(lg[d] - m);
+        total += e;
+        moment += e * static_cast<float>(d);
+    }
+    return moment / total;
+}
+
 // The head's last pass, one row at a time: logits = correction(refined) + g0 * base + bilinear x2
 // (align_corners=False) of coarse, stored only where `logits` is given (the row otherwise lives
 // in a per-thread buffer), then the row transposed to disparity-major T[d][x] for the left
 // view's soft-argmin (16 pixels per vector, vertical) and, for rows y < h when w > 0, the right
 // view's over the extent h x w: R[x'][d] = T[d][x' + d], NEG_LOGIT past w
-// (ops.consistency.right_view_logits). The volumes' bf16 reads are cheaper than fp32 logits.
+// (ops.consistency.right_view_logits); where `mode` is given, each pixel's mode_of read from the
+// row while it is in cache (so the read-out needs no logits in memory). The volumes' bf16 reads
+// are cheaper than fp32 logits.
 
 template <typename T>
 void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, int64_t Cr, const float* weight_t,
                  const float* bias, const float* a, float g0, const float* coarse, float* logits, float* disparity,
-                 int64_t h, int64_t w, float* right) {
+                 int64_t h, int64_t w, float* right, int64_t mode_radius, float* mode) {
     const int64_t H2 = H / 2, W2 = W / 2;
     const int64_t W16 = (W + kLanes - 1) / kLanes * kLanes, t_stride = W16 + D + kLanes;
 #pragma omp parallel
@@ -894,6 +914,10 @@ void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t 
                 for (int64_t xa = 0; xa < W_vec; xa += kLanes) store16(out + xa, softargmin_lanes(t.data() + xa, D, t_stride));
                 for (int64_t x = W_vec; x < W; ++x) out[x] = softargmin(row + x * D, D);
                 if (w > 0 && y < h) right_row(t.data(), D, t_stride, w, right + (b * h + y) * w);
+                if (mode) {
+                    float* mode_row = mode + (b * H + y) * W;
+                    for (int64_t x = 0; x < W; ++x) mode_row[x] = mode_of(row + x * D, D, mode_radius);
+                }
             }
         }
     }
@@ -1229,28 +1253,12 @@ __attribute__((optimize("fp-contract=off"))) void prepare_pair(const float* left
 // ---------------------------------------------------------------------------------------------
 // The read-out (ops.readout): from 1/2-resolution logits to a full-resolution disparity.
 //
-// mode_disparity: per pixel of (B, h, w, D) channels-last logits, the first largest logit's bin
-// (torch.argmax's rule), then the softmax over the bins within `radius` of it (clipped to [0, D))
-// and its expectation. The window's largest logit is that bin's, so it is the softmax's shift.
-// Logits are finite here (torch.argmax would take a NaN as the largest).
+// mode_disparity: mode_of every pixel of (B, h, w, D) channels-last logits. Logits are finite
+// here (torch.argmax would take a NaN as the largest).
 
 void mode_disparity(const float* logits, int64_t pixels, int64_t D, int64_t radius, float* out) {
 #pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < pixels; ++i) {
-        const float* lg = logits + i * D;
-        float m = lg[0];
-        int64_t best = 0;
-        for (int64_t d = 1; d < D; ++d)
-            if (lg[d] > m) m = lg[d], best = d;
-        const int64_t d0 = std::max(best - radius, int64_t{0}), d1 = std::min(best + radius, D - 1);
-        float total = 0.0f, moment = 0.0f;
-        for (int64_t d = d0; d <= d1; ++d) {
-            const float e = std::exp(lg[d] - m);
-            total += e;
-            moment += e * static_cast<float>(d);
-        }
-        out[i] = moment / total;
-    }
+    for (int64_t i = 0; i < pixels; ++i) out[i] = mode_of(logits + i * D, D, radius);
 }
 
 // edge_aware_upsample: (B, h, w) disparity in 1/2-resolution px -> (B, 2h, 2w) full-resolution px,
@@ -1312,7 +1320,7 @@ void edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, i
 
 extern "C" {
 
-int mscv_abi_version() { return 1; }
+int mscv_abi_version() { return 2; }
 
 void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
                              const float* gamma, const float* beta, float eps, int relu) {
@@ -1357,16 +1365,18 @@ void mscv_head_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_
 
 void mscv_head_finish_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
                           int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
-                          const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right) {
+                          const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right,
+                          int64_t mode_radius, float* mode) {
     head_finish<float>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity, h,
-                       w, right);
+                       w, right, mode_radius, mode);
 }
 
 void mscv_head_finish_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
                            int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
-                           const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right) {
+                           const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right,
+                           int64_t mode_radius, float* mode) {
     head_finish<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity,
-                          h, w, right);
+                          h, w, right, mode_radius, mode);
 }
 
 void mscv_box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, const int64_t* radii,
