@@ -192,6 +192,30 @@ def test_guided_mix_is_the_sum_of_guided_filters():
         operators.guided_mix(quarter, guide[:1], radii, gains, GUIDED_EPS)
 
 
+def test_guided_mix_running_sums_hold_their_precision_on_a_wide_map():
+    # Long rows, tall blocks and a cost offset, where running window sums drift the most; flat
+    # guide areas, where eps alone divides the covariance. Against float64 window means.
+    def means(x, r):
+        return F.avg_pool2d(x, 2 * r + 1, 1, r, count_include_pad=False)
+
+    def guided64(p, guide, r):
+        mean_i = means(guide, r)
+        mean_p = means(p, r)
+        a = (means(p * guide, r) - mean_i * mean_p) / (means(guide * guide, r) - mean_i**2 + GUIDED_EPS)
+        return means(a, r) * guide + means(mean_p - a * mean_i, r)
+
+    torch.manual_seed(6)
+    quarter = 3 * torch.randn(1, 16, 96, 312) + 20
+    guide = torch.rand(1, 1, 96, 312)
+    guide[..., :100] = 0.5
+    guide[..., 40:, 150:250] = 0.25 + 1e-3 * torch.rand(1, 1, 56, 100)
+    radii, gains = (1, 2, 4), (1.0, 32.0, 0.5)
+    expect = sum(g * guided64(quarter.double(), guide.double(), r) for g, r in zip(gains, radii))
+    with torch.inference_mode():
+        got = operators.guided_mix(_cl(quarter), guide, radii, gains, GUIDED_EPS)
+    assert (got.double() - expect).abs().max() < 1e-3  # |expect| up to ~800: fp32's own rounding
+
+
 def test_box_mix_is_the_sum_of_box_filters():
     torch.manual_seed(4)
     quarter = _cl(torch.randn(2, 24, 17, 29))
