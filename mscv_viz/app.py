@@ -61,8 +61,8 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
     p = _OneLineParser(
         prog=prog,
         description="Show every stage of MSCVNet (or SGBM) on a stereo pair in Rerun and Viser, with Open3D "
-        "point clouds. No arguments: the bundled KITTI 2015 sample with the shipped weights, served on "
-        "127.0.0.1 until Ctrl-C.",
+        "point clouds. No arguments: the bundled KITTI 2015 sample with the default weights (on a CPU the lighter "
+        "network), served on 127.0.0.1 until Ctrl-C.",
     )
     g = p.add_argument_group("input: one pair")
     flags.add_pair_flags(g)

@@ -22,7 +22,18 @@ from mscv_viz.accel import accelerate, native_enabled
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.datasets import SAMPLE_ROOT
 from mscv_viz.hardware import bf16_supported, fast_path_summary, keep_freed_memory
-from mscv_viz.inference import GROUP_NORM, GROUP_NORM_WEIGHTS, LITE, LITE_WEIGHTS, load_model, predict, run_model
+from mscv_viz.inference import (
+    FULL,
+    GROUP_NORM,
+    GROUP_NORM_WEIGHTS,
+    LITE,
+    LITE_WEIGHTS,
+    NAMED_WEIGHTS,
+    default_weights,
+    load_model,
+    predict,
+    run_model,
+)
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.stages import STAGE_NAMES
 
@@ -121,9 +132,13 @@ def bench(
     profile: also where the first size's time, FLOPs and bytes go, per stage and per layer
     (`mscv_viz.profile`, fp32)."""
     model = load_model(weights, device)
-    # With the shipped weights, the procedural-only GroupNorm network too (--weights mscvnet-gn).
+    # With the default weights, the procedural-only GroupNorm network too (--weights mscvnet-gn),
+    # and the other of the two shipped networks: the full one where the default is the lighter
+    # one (a CPU), else the lighter one.
     group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
-    lite = load_model(LITE, device) if weights is None and LITE_WEIGHTS.is_file() else None  # --weights mscvnet-lite
+    other_name = (FULL if default_weights(device) == LITE_WEIGHTS else LITE) if weights is None else None
+    other = load_model(other_name, device) if other_name and NAMED_WEIGHTS[other_name].is_file() else None
+    other_key = "full" if other_name == FULL else "lite"
     onnx_predictor = None
     if onnx:
         from mscv_viz.export import OnnxPredictor, onnx_for_weights
@@ -135,6 +150,7 @@ def bench(
     path = fast_path_summary(device, native_kernels=native_enabled())
     path["matmul_gflops_fp32"] = matmul_gflops(device)
     results: dict = {
+        "weights": model.provenance.get("weights"),
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
         **path,
@@ -148,7 +164,8 @@ def bench(
         f"{device}: {torch.get_num_threads()} threads, vector features {features}; path: "
         f"{path['default_precision']}, native kernels {'on' if path['native_kernels'] else 'off'}, "
         f"oneDNN conv+ReLU fusion {'on' if path['onednn_conv_relu_fusion'] else 'off'}; "
-        f"fp32 matrix product peak measured {path['matmul_gflops_fp32']:.0f} GFLOP/s"
+        f"fp32 matrix product peak measured {path['matmul_gflops_fp32']:.0f} GFLOP/s; "
+        f"MSCVNet below is {results['weights']}"
     )
     for size in sizes:
         left, right = load_bench_pair(size)
@@ -166,8 +183,8 @@ def bench(
         )
         if group_norm is not None:
             timed["mscvnet_group_norm"] = lambda a=left, b=right, p=best: predict(a, b, model=group_norm, precision=p)
-        if lite is not None:
-            timed["mscvnet_lite"] = lambda a=left, b=right, p=best: predict(a, b, model=lite, precision=p)
+        if other is not None:
+            timed[f"mscvnet_{other_key}"] = lambda a=left, b=right, p=best: predict(a, b, model=other, precision=p)
         if onnx_predictor is not None:
             timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
         row.update({f"{name}_s": t for name, t in _interleaved_medians(timed, repeats).items()})
@@ -180,12 +197,12 @@ def bench(
         row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
         if group_norm is not None:
             row["ratio_group_norm_vs_sgbm"] = row["mscvnet_group_norm_s"] / row["sgbm_s"]
-            d = run_model(group_norm, left, right, precision=best).disparity  # against the shipped model's fp32
+            d = run_model(group_norm, left, right, precision=best).disparity  # against the default's fp32
             row["mscvnet_group_norm_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
-        if lite is not None:
-            row["ratio_lite_vs_sgbm"] = row["mscvnet_lite_s"] / row["sgbm_s"]
-            row["mscvnet_lite_stages_s"] = stage_times(lite, left, right, best)
-            row["lite_gflop"] = prediction_gflop(lite, left, right)
+        if other is not None:
+            row[f"ratio_{other_key}_vs_sgbm"] = row[f"mscvnet_{other_key}_s"] / row["sgbm_s"]
+            row[f"mscvnet_{other_key}_stages_s"] = stage_times(other, left, right, best)
+            row[f"{other_key}_gflop"] = prediction_gflop(other, left, right)
         if onnx_predictor is not None:
             row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
             d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
@@ -265,13 +282,17 @@ def _format_row(row: dict, precisions: list[str]) -> str:
             f"{row['ratio_group_norm_vs_sgbm']:.2f}; a different model: |d - d_fp32| "
             f"{row['mscvnet_group_norm_mean_abs_diff_px']:.3f} px, see the README)"
         )
-    if "mscvnet_lite_s" in row:
-        st = row["mscvnet_lite_stages_s"]
-        lines.append(
-            f"  MSCVNet {precisions[-1]}, the lighter network (--weights mscvnet-lite, {row['lite_gflop']:.1f} GFLOP): "
-            f"{row['mscvnet_lite_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = {row['ratio_lite_vs_sgbm']:.2f})"
-            f"\n    stages ms: {', '.join(f'{k} {st[k] * 1e3:.0f}' for k in STAGE_NAMES if k in st)}"
-        )
+    for key, what in (
+        ("full", f"the full network (--weights {FULL}"),
+        ("lite", f"the lighter network (--weights {LITE}"),
+    ):
+        if f"mscvnet_{key}_s" in row:
+            st = row[f"mscvnet_{key}_stages_s"]
+            lines.append(
+                f"  MSCVNet {precisions[-1]}, {what}, {row[f'{key}_gflop']:.1f} GFLOP): "
+                f"{row[f'mscvnet_{key}_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = {row[f'ratio_{key}_vs_sgbm']:.2f})"
+                f"\n    stages ms: {', '.join(f'{k} {st[k] * 1e3:.0f}' for k in STAGE_NAMES if k in st)}"
+            )
     if "mscvnet_onnx_s" in row:
         lines.append(
             f"  MSCVNet ONNX Runtime: {row['mscvnet_onnx_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "

@@ -271,7 +271,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, type=Path, help="run folder: last.pt (the adapted weights), report.md")
     flags.add_model_flags(
-        p, device=False, precision=None, weights_help="checkpoint to adapt; default: the shipped weights"
+        p,
+        device=False,
+        precision=None,
+        weights_help="checkpoint to adapt; default: the full network ('mscvnet', the one its recipe was measured on)",
     )
     p.add_argument("--resume", action="store_true", help="continue an interrupted adaptation from OUT/last.pt")
     p.add_argument("--steps", type=int, default=None, help="optimizer steps (default 300)")
@@ -579,10 +582,10 @@ def cmd_train(args) -> int:
 
 
 def cmd_adapt(args) -> int:
-    from mscv_viz.inference import weights_path
+    from mscv_viz.inference import FULL, weights_path
     from mscv_viz.train.adapt import adapt
 
-    weights = weights_path(args.weights)
+    weights = weights_path(FULL if args.weights is None else args.weights)
     if weights == "untrained":
         raise InputError("adapt needs a trained checkpoint to start from (--weights PATH)")
     path = adapt(

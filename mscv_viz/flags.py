@@ -11,10 +11,11 @@ import argparse
 from pathlib import Path
 
 WEIGHTS_HELP = (
-    "MSCVNet checkpoint (.pt); default: the shipped weights (trained on procedural scenes and real pairs; "
-    "docs/weights.md); 'mscvnet-lite' for the lighter network (about half the time on a CPU, a few tenths of a point "
-    "less accurate); 'mscvnet-gn' for the procedural-only network; 'mscvnet-real' for the one the shipped "
-    "weights continued from; 'untrained' for random weights"
+    "MSCVNet checkpoint (.pt); default: on a CPU the lighter network ('mscvnet-lite': about half the full one's "
+    "time there, a few tenths of a point less accurate, better than census + SGM on every validation group), on a "
+    "GPU the full one; 'mscvnet' for the full network (trained on procedural scenes and real pairs; docs/weights.md); "
+    "'mscvnet-gn' for the procedural-only network; 'mscvnet-real' for the one the full network continued from; "
+    "'untrained' for random weights"
 )
 PRECISIONS = ("auto", "bf16", "fp32")
 PRECISION_HELP = "MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32"

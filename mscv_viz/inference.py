@@ -22,23 +22,27 @@ from mscv_viz.ops.hole_filling import apply_consistency
 
 log = logging.getLogger(__name__)
 
-# The shipped weights: the mscvnet-fast-context network (GroupNorm) trained here on procedural
-# scenes and real pairs without ground truth, chosen by a rule written before its run: better
-# than its untrained network and SGBM on every validation group (docs/weights.md).
-SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
+# The full network (`--weights mscvnet`, the default off a CPU): the mscvnet-fast-context network
+# (GroupNorm) trained here on procedural scenes and real pairs without ground truth, chosen by a
+# rule written before its run: better than its untrained network and SGBM on every validation
+# group (docs/weights.md).
+FULL = "mscvnet"
+FULL_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
 GROUP_NORM = "mscvnet-gn"
-GROUP_NORM_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-gn.pt")
+GROUP_NORM_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-gn.pt")
 # mscvnet-gn: the procedural-only GroupNorm network. mscvnet-real: it trained further on real pairs
-# without ground truth (recipe real-mix-cpu), the starting point of the shipped weights; not
+# without ground truth (recipe real-mix-cpu), the starting point of the full network; not
 # better than the untrained network on FlyingThings3D EPE, so an option.
 REAL_MIX = "mscvnet-real"
-# mscvnet-lite: the mscvnet-lite preset distilled from the shipped weights, for CPUs: within 0.5
-# points of them on every validation group, behind census + SGM on one, so an option.
+# mscvnet-lite: the mscvnet-lite preset distilled from the full network, the default on a CPU
+# (about half its time there): within 0.5 points of it and better than census + SGM on every
+# validation group, by its rule (docs/runs.md).
 LITE = "mscvnet-lite"
-LITE_WEIGHTS = SHIPPED_WEIGHTS.with_name("mscvnet-lite.pt")
+LITE_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite.pt")
 NAMED_WEIGHTS = {
+    FULL: FULL_WEIGHTS,
     GROUP_NORM: GROUP_NORM_WEIGHTS,
-    REAL_MIX: SHIPPED_WEIGHTS.with_name("mscvnet-real.pt"),
+    REAL_MIX: FULL_WEIGHTS.with_name("mscvnet-real.pt"),
     LITE: LITE_WEIGHTS,
 }
 UNTRAINED = "untrained"
@@ -53,13 +57,14 @@ def load_model(
     touched: `mscv` and app.py opt into `hardware.keep_freed_memory` themselves (faster
     predictions, docs/speed.md). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
-    None = the shipped weights; "mscvnet-gn" / "mscvnet-real" = the earlier networks
-    (NAMED_WEIGHTS, docs/weights.md); "untrained" = random weights, the same every time (seed
-    UNTRAINED_SEED; with a loud warning: its disparities are meaningless). Until shipped weights
-    exist, None also falls back to an untrained model with that warning.
+    None = the default for `device` (default_weights: the lighter network on a CPU, the full one
+    elsewhere); "mscvnet" / "mscvnet-lite" = either by name, "mscvnet-gn" / "mscvnet-real" = the
+    earlier networks (NAMED_WEIGHTS, docs/weights.md); "untrained" = random weights, the same
+    every time (seed UNTRAINED_SEED; with a loud warning: its disparities are meaningless).
+    Until shipped weights exist, None also falls back to an untrained model with that warning.
     """
     device = check_device(device)
-    weights = weights_path(weights)
+    weights = weights_path(weights, device)
     if weights == UNTRAINED:
         msg = "UNTRAINED MSCVNet: no weights given or shipped; its disparities are meaningless"
         warnings.warn(msg, stacklevel=2)
@@ -74,13 +79,20 @@ def load_model(
     return accelerate(model)
 
 
-def weights_path(weights: str | Path | None) -> Path | str:
-    """The checkpoint `weights` names (None = the shipped weights, a NAMED_WEIGHTS name = that
-    file), or UNTRAINED (asked for, or nothing shipped)."""
-    if str(weights) == UNTRAINED or (weights is None and not SHIPPED_WEIGHTS.is_file()):
+def default_weights(device: str | torch.device = "cpu") -> Path:
+    """What weights=None loads on `device`: on a CPU the lighter network, which takes about half
+    the full one's time there and matches better than census + SGM on every validation group;
+    elsewhere (a GPU) the full network."""
+    return LITE_WEIGHTS if torch.device(device).type == "cpu" else FULL_WEIGHTS
+
+
+def weights_path(weights: str | Path | None, device: str | torch.device = "cpu") -> Path | str:
+    """The checkpoint `weights` names (None = default_weights(device), a NAMED_WEIGHTS name =
+    that file), or UNTRAINED (asked for, or nothing shipped)."""
+    if str(weights) == UNTRAINED or (weights is None and not default_weights(device).is_file()):
         return UNTRAINED
     if weights is None:
-        return SHIPPED_WEIGHTS
+        return default_weights(device)
     return NAMED_WEIGHTS.get(str(weights), Path(weights))
 
 

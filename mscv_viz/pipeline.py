@@ -55,7 +55,7 @@ class ViewerOptions:
     """What the viewer computes for each pair. app.py maps its flags onto these fields."""
 
     method: str = "mscvnet"  # one of methods.VIEWER_METHODS
-    weights: str | None = None  # checkpoint; None = shipped weights; "untrained" = random
+    weights: str | None = None  # checkpoint; None = inference.default_weights(device); "untrained" = random
     device: str = "cpu"  # torch device for MSCVNet
     precision: str = "auto"  # MSCVNet arithmetic: auto, bf16 or fp32
     pixels: tuple[tuple[int, int], ...] = ()  # cost-curve pixels (x, y); empty = the worst errors

@@ -40,7 +40,9 @@ FOLDER_LABELS = {
     "sceneflow": "Scene Flow",
 }
 METHOD_LABELS = {
-    "mscvnet": "MSCVNet (shipped)",
+    "mscvnet": "MSCVNet (default)",
+    "mscvnet@mscvnet": "MSCVNet full",
+    "mscvnet@mscvnet-lite": "MSCVNet lite",
     "mscvnet@mscvnet-gn": "MSCVNet GroupNorm",
     "mscvnet@untrained": "MSCVNet untrained",
     "mscvnet-onnx": "MSCVNet ONNX",
@@ -114,7 +116,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     root = default_validation_root()
     p.add_argument("--root", type=Path, default=root, required=root is None, help="folder of dataset layouts")
-    p.add_argument("--weights", default=None, help="MSCVNet checkpoint (default: the shipped weights)")
+    p.add_argument("--weights", default=None, help="MSCVNet checkpoint (default: the device's default weights)")
     p.add_argument("--methods", nargs="+", default=["mscvnet", "sgbm"], help="METHOD or METHOD@WEIGHTS")
     p.add_argument("--scale", type=float, default=1.0, help="MSCVNet input scale (see mscv predict --scale)")
     p.add_argument("--json", type=Path, default=None)

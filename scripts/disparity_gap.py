@@ -23,7 +23,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     root = default_validation_root()
     p.add_argument("--root", type=Path, default=root, required=root is None, help="default: $MSCV_VIZ_VALIDATION_ROOT")
-    p.add_argument("--weights", default=None, help="MSCVNet checkpoint (default: the shipped weights)")
+    p.add_argument("--weights", default=None, help="MSCVNet checkpoint (default: the CPU's, the lighter network)")
     p.add_argument("--against", default="fp32", help="'fp32' (the same weights' exact path) or other weights")
     args = p.parse_args()
     model = load_model(args.weights)

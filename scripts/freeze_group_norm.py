@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from mscv_viz.inference import GROUP_NORM_WEIGHTS, SHIPPED_WEIGHTS, image_to_tensor
+from mscv_viz.inference import FULL_WEIGHTS, GROUP_NORM_WEIGHTS, image_to_tensor
 from mscv_viz.model.checkpoint import model_from_checkpoint, save_checkpoint
 from mscv_viz.model.frozen_norm import freeze_group_norm
 from mscv_viz.train.procedural import ProceduralStereoConfig, generate_batch
@@ -51,7 +51,7 @@ def main() -> None:
         help="real training pairs to calibrate on as well (repeatable)",
     )
     p.add_argument("--max-side", type=int, default=1242, help="longer side of the real pairs, resized down to it")
-    p.add_argument("--out", type=Path, default=SHIPPED_WEIGHTS)
+    p.add_argument("--out", type=Path, default=FULL_WEIGHTS)
     args = p.parse_args()
     H, W = (int(v) for v in args.size.split("x"))
     model, payload = model_from_checkpoint(args.weights)

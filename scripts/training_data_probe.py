@@ -53,7 +53,7 @@ def _scores(err: np.ndarray) -> tuple[float, float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--weights", default=None, help="checkpoint (default: the shipped weights)")
+    p.add_argument("--weights", default=None, help="checkpoint (default: the CPU's, the lighter network)")
     p.add_argument("--variant", action="append", required=True, help="FIELD=VALUE[,FIELD=VALUE] (repeatable)")
     p.add_argument("--unlabeled", type=Path, default=None, help="a pairs.csv manifest of real pairs without truth")
     p.add_argument("--scenes", type=int, default=12)

@@ -53,7 +53,7 @@ def volume_errors(model, sample) -> dict[str, tuple[int, int, float]]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--root", type=Path, required=True, help="folder of labelled pairs in dataset layouts")
-    p.add_argument("--weights", nargs="+", default=[None], help="checkpoints (default: the shipped weights)")
+    p.add_argument("--weights", nargs="+", default=[None], help="checkpoints (default: the CPU's, the lighter network)")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args()
     report = {}

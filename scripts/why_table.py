@@ -25,7 +25,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     root = default_validation_root()
     p.add_argument("--root", type=Path, default=root, required=root is None, help="folder of dataset layouts")
-    p.add_argument("--weights", default=None, help="MSCVNet weights (default: the shipped ones)")
+    p.add_argument("--weights", default=None, help="MSCVNet weights (default: the CPU's, the lighter network)")
     p.add_argument("--write-docs", type=Path, default=None, metavar="MD", help=f"replace the {DOCS_BLOCK} block")
     args = p.parse_args()
     model = load_model(args.weights)

@@ -90,11 +90,14 @@ def test_bench_profile_accounts_for_the_whole_prediction(tmp_path, capsys):
     assert any(row["name"].startswith("features.") for row in r["profile"]["layers"])  # finer than stages
 
 
-def test_bench_times_the_lighter_network_beside_the_shipped_one(tmp_path, capsys):
+def test_bench_times_the_full_network_beside_the_default_lighter_one_on_a_cpu(tmp_path, capsys):
     out = tmp_path / "bench.json"
     assert main(["bench", "--size", "64x256", "--repeats", "1", "--no-rerun", "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    row = json.loads(out.read_text())["sizes"][0]
-    assert "--weights mscvnet-lite" in text and row["ratio_lite_vs_sgbm"] == row["mscvnet_lite_s"] / row["sgbm_s"]
-    assert 0 < row["lite_gflop"] < 0.6 * row["gflop"]  # the point of it: well under the full network's arithmetic
-    assert {"unet_features", "correlation", "aggregation", "head"} <= set(row["mscvnet_lite_stages_s"])
+    result = json.loads(out.read_text())
+    row = result["sizes"][0]
+    assert result["weights"].endswith("mscvnet-lite.pt") and "MSCVNet below is" in text
+    assert "--weights mscvnet," in text and row["ratio_full_vs_sgbm"] == row["mscvnet_full_s"] / row["sgbm_s"]
+    assert 0 < row["gflop"] < 0.6 * row["full_gflop"]  # the point of it: well under the full network's arithmetic
+    assert {"unet_features", "correlation", "aggregation", "head"} <= set(row["mscvnet_full_stages_s"])
+    assert "mscvnet_lite_s" not in row
