@@ -582,8 +582,8 @@ void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, c
 // the image (ops.aggregate.guided_filter with box_filter's means, the same arithmetic):
 //   a = (mean(I p) - mean(I) mean(p)) / (var(I) + eps), b = mean(p) - a mean(I),
 //   q = mean(a) I + mean(b).
-// Two passes per radius, each a direct separable window sum over rows in a thread's row buffers:
-// the first writes a and b, the second their means into q. Replaces 4 box means of the volume
+// Two passes per radius, each a direct separable window sum in a thread's buffers: the first
+// writes a and b, the second their means into q. Replaces 4 box means of the volume
 // and about ten element-wise passes per radius.
 
 // Window means of the guide and of its square over (2r + 1)^2, clipped: one channel, serial.
@@ -610,26 +610,63 @@ void guide_moments(const float* guide, int64_t h, int64_t w, int64_t r, float* m
     }
 }
 
-// The horizontal window sums of one row buffer (w x D) into out (w x D), clipped, times 1/count.
-inline void horizontal_means(const float* row, int64_t w, int64_t D, int64_t r, float vertical_inv, float* out) {
-    for (int64_t x = 0; x < w; ++x) {
-        const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-        const float inv = vertical_inv / static_cast<float>(x1 - x0 + 1);
-        float* o = out + x * D;
-        std::copy(row + x0 * D, row + x0 * D + D, o);
-        for (int64_t i = x0 + 1; i <= x1; ++i) {
-            const float* src = row + i * D;
+// Each pass works on chunks of kGuidedChunk pixels of a row: the vertical window sums of the
+// chunk's columns and its r columns either side, then each pixel's horizontal window of them.
+// A whole row's sums (and their means) would not stay in L2 beside the rows being read.
+constexpr int64_t kGuidedChunk = 64;  // pixels
+
+// Vertical sums over rows [y0, y1] of columns [ca, cb) of planes of w x D rows, into sa and sb
+// ((cb - ca) x D): of src_a and src_b, or with `weight` (w-wide rows) of src_a and weight * src_a.
+inline void chunk_vertical(const float* src_a, const float* src_b, const float* weight, int64_t w, int64_t D,
+                           int64_t y0, int64_t y1, int64_t ca, int64_t cb, float* sa, float* sb) {
+    const int64_t n = (cb - ca) * D;
+    for (int64_t j = y0; j <= y1; ++j) {
+        const float* a = src_a + (j * w + ca) * D;
+        if (weight) {
+            for (int64_t x = 0; x < cb - ca; ++x) {
+                const float iv = weight[j * w + ca + x];
+                const float* ax = a + x * D;
+                float* sax = sa + x * D;
+                float* sbx = sb + x * D;
+                if (j == y0) {  // the window's first row starts the sums
 #pragma omp simd
-            for (int64_t d = 0; d < D; ++d) o[d] += src[d];
+                    for (int64_t d = 0; d < D; ++d) sax[d] = ax[d], sbx[d] = iv * ax[d];
+                } else {
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) sax[d] += ax[d], sbx[d] += iv * ax[d];
+                }
+            }
+        } else {
+            const float* b = src_b + (j * w + ca) * D;
+            if (j == y0) {
+                std::copy(a, a + n, sa);
+                std::copy(b, b + n, sb);
+            } else {
+#pragma omp simd
+                for (int64_t i = 0; i < n; ++i) sa[i] += a[i], sb[i] += b[i];
+            }
         }
-#pragma omp simd
-        for (int64_t d = 0; d < D; ++d) o[d] *= inv;
     }
+}
+
+// The means of columns [x0, x1] of sa and sb (chunk columns of D values), times `inv`: into ma, mb.
+inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_t x0, int64_t x1, float inv,
+                             float* ma, float* mb) {
+    std::copy(sa + x0 * D, sa + (x0 + 1) * D, ma);
+    std::copy(sb + x0 * D, sb + (x0 + 1) * D, mb);
+    for (int64_t i = x0 + 1; i <= x1; ++i) {
+        const float* a = sa + i * D;
+        const float* b = sb + i * D;
+#pragma omp simd
+        for (int64_t d = 0; d < D; ++d) ma[d] += a[d], mb[d] += b[d];
+    }
+#pragma omp simd
+    for (int64_t d = 0; d < D; ++d) ma[d] *= inv, mb[d] *= inv;
 }
 
 void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
                 const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
-    const int64_t plane = h * w * D;
+    const int64_t plane = h * w * D, chunks = (w + kGuidedChunk - 1) / kGuidedChunk;
     std::vector<float> a(plane), b(plane), mean_i(h * w), var_i(h * w);
     for (int64_t bb = 0; bb < B; ++bb) {
         const float* p = quarter + bb * plane;
@@ -641,69 +678,53 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
             guide_moments(I, h, w, r, mean_i.data(), var_i.data());
 #pragma omp parallel
             {
-                std::vector<float> sum_a(w * D), sum_b(w * D), mean_a(w * D), mean_b(w * D);
-#pragma omp for schedule(static)
-                for (int64_t y = 0; y < h; ++y) {  // a and b of row y from mean(p), mean(I p)
-                    const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                    for (int64_t j = y0; j <= y1; ++j) {
-                        const float* pj = p + j * w * D;
-                        const float* Ij = I + j * w;
-                        for (int64_t x = 0; x < w; ++x) {
-                            const float iv = Ij[x];
-                            const float* src = pj + x * D;
-                            float* sp = sum_a.data() + x * D;
-                            float* sip = sum_b.data() + x * D;
-                            if (j == y0) {  // the window's first row starts the sums
+                std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ma(D), mb(D);
+                // a and b from mean(p), mean(I p)
+#pragma omp for collapse(2) schedule(static)
+                for (int64_t y = 0; y < h; ++y) {
+                    for (int64_t c = 0; c < chunks; ++c) {
+                        const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
+                        const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
+                        const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
+                        chunk_vertical(p, nullptr, I, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                        const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
+                        for (int64_t x = xa; x < xb; ++x) {
+                            const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
+                            chunk_horizontal(sa.data(), sb.data(), D, x0 - ca, x1 - ca,
+                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ma.data(), mb.data());
+                            const float mi = mean_i[y * w + x], denom = var_i[y * w + x] + eps;
+                            float* ao = a.data() + (y * w + x) * D;
+                            float* bo = b.data() + (y * w + x) * D;
 #pragma omp simd
-                                for (int64_t d = 0; d < D; ++d) sp[d] = src[d], sip[d] = iv * src[d];
-                            } else {
-#pragma omp simd
-                                for (int64_t d = 0; d < D; ++d) sp[d] += src[d], sip[d] += iv * src[d];
+                            for (int64_t d = 0; d < D; ++d) {  // ma = mean(p), mb = mean(I p)
+                                const float av = (mb[d] - mi * ma[d]) / denom;
+                                ao[d] = av, bo[d] = ma[d] - av * mi;
                             }
                         }
                     }
-                    const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
-                    horizontal_means(sum_a.data(), w, D, r, vertical_inv, mean_a.data());  // mean(p)
-                    horizontal_means(sum_b.data(), w, D, r, vertical_inv, mean_b.data());  // mean(I p)
-                    for (int64_t x = 0; x < w; ++x) {
-                        const float mi = mean_i[y * w + x], denom = var_i[y * w + x] + eps;
-                        const float* mp = mean_a.data() + x * D;
-                        const float* mip = mean_b.data() + x * D;
-                        float* ao = a.data() + (y * w + x) * D;
-                        float* bo = b.data() + (y * w + x) * D;
-#pragma omp simd
-                        for (int64_t d = 0; d < D; ++d) {
-                            const float av = (mip[d] - mi * mp[d]) / denom;
-                            ao[d] = av, bo[d] = mp[d] - av * mi;
-                        }
-                    }
                 }
-#pragma omp for schedule(static)
-                for (int64_t y = 0; y < h; ++y) {  // q of row y from mean(a), mean(b)
-                    const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                    std::copy(a.data() + y0 * w * D, a.data() + (y0 + 1) * w * D, sum_a.begin());
-                    std::copy(b.data() + y0 * w * D, b.data() + (y0 + 1) * w * D, sum_b.begin());
-                    for (int64_t j = y0 + 1; j <= y1; ++j) {
-                        const float* aj = a.data() + j * w * D;
-                        const float* bj = b.data() + j * w * D;
+                // q from mean(a), mean(b)
+#pragma omp for collapse(2) schedule(static)
+                for (int64_t y = 0; y < h; ++y) {
+                    for (int64_t c = 0; c < chunks; ++c) {
+                        const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
+                        const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
+                        const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
+                        chunk_vertical(a.data(), b.data(), nullptr, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                        const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
+                        for (int64_t x = xa; x < xb; ++x) {
+                            const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
+                            chunk_horizontal(sa.data(), sb.data(), D, x0 - ca, x1 - ca,
+                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ma.data(), mb.data());
+                            const float iv = I[y * w + x];
+                            float* ox = out + (y * w + x) * D;
+                            if (k == 0) {
 #pragma omp simd
-                        for (int64_t i = 0; i < w * D; ++i) sum_a[i] += aj[i], sum_b[i] += bj[i];
-                    }
-                    const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
-                    horizontal_means(sum_a.data(), w, D, r, vertical_inv, mean_a.data());
-                    horizontal_means(sum_b.data(), w, D, r, vertical_inv, mean_b.data());
-                    float* o = out + y * w * D;
-                    for (int64_t x = 0; x < w; ++x) {
-                        const float iv = I[y * w + x];
-                        const float* ma = mean_a.data() + x * D;
-                        const float* mb = mean_b.data() + x * D;
-                        float* ox = o + x * D;
-                        if (k == 0) {
+                                for (int64_t d = 0; d < D; ++d) ox[d] = g * (ma[d] * iv + mb[d]);
+                            } else {
 #pragma omp simd
-                            for (int64_t d = 0; d < D; ++d) ox[d] = g * (ma[d] * iv + mb[d]);
-                        } else {
-#pragma omp simd
-                            for (int64_t d = 0; d < D; ++d) ox[d] += g * (ma[d] * iv + mb[d]);
+                                for (int64_t d = 0; d < D; ++d) ox[d] += g * (ma[d] * iv + mb[d]);
+                            }
                         }
                     }
                 }
@@ -855,6 +876,38 @@ inline float mode_of(const float* lg, int64_t D, int64_t radius) {
     return moment / total;
 }
 
+// mode_of for 16 pixels of disparity-major t (pixel i's bin d at t[d * step + i]): the largest
+// bin by lanes (a strict compare keeps the first, as mode_of does), then each lane's window
+// summed as mode_of sums it: the same floats in the same order.
+inline void mode_lanes(const float* t, int64_t D, int64_t step, int64_t radius, float* out) {
+    constexpr int kH = 16 / kRegLanes;
+    vreg m[kH], best[kH];
+    for (int h = 0; h < kH; ++h) m[h] = load_reg(t + h * kRegLanes), best[h] = vreg{};
+    vreg dv{};
+    for (int64_t d = 1; d < D; ++d) {
+        dv += 1.0f;
+#pragma GCC unroll 2
+        for (int h = 0; h < kH; ++h) {
+            const vreg v = load_reg(t + d * step + h * kRegLanes);
+            best[h] = if_greater(v, m[h], dv, best[h]);
+            m[h] = if_greater(v, m[h], v, m[h]);
+        }
+    }
+    alignas(64) float top[16], bin[16];
+    for (int h = 0; h < kH; ++h) store_reg(top + h * kRegLanes, m[h]), store_reg(bin + h * kRegLanes, best[h]);
+    for (int i = 0; i < 16; ++i) {
+        const int64_t b = static_cast<int64_t>(bin[i]);
+        const int64_t d0 = std::max(b - radius, int64_t{0}), d1 = std::min(b + radius, D - 1);
+        float total = 0.0f, moment = 0.0f;
+        for (int64_t d = d0; d <= d1; ++d) {
+            const float e = std::exp(t[d * step + i] - top[i]);
+            total += e;
+            moment += e * static_cast<float>(d);
+        }
+        out[i] = moment / total;
+    }
+}
+
 // The head's last pass, one row at a time: logits = correction(refined) + g0 * base + bilinear x2
 // (align_corners=False) of coarse, stored only where `logits` is given (the row otherwise lives
 // in a per-thread buffer), then the row transposed to disparity-major T[d][x] for the left
@@ -916,7 +969,9 @@ void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t 
                 if (w > 0 && y < h) right_row(t.data(), D, t_stride, w, right + (b * h + y) * w);
                 if (mode) {
                     float* mode_row = mode + (b * H + y) * W;
-                    for (int64_t x = 0; x < W; ++x) mode_row[x] = mode_of(row + x * D, D, mode_radius);
+                    for (int64_t xa = 0; xa < W_vec; xa += kLanes)
+                        mode_lanes(t.data() + xa, D, t_stride, mode_radius, mode_row + xa);
+                    for (int64_t x = W_vec; x < W; ++x) mode_row[x] = mode_of(row + x * D, D, mode_radius);
                 }
             }
         }
