@@ -35,8 +35,8 @@ GROUP_NORM_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-gn.pt")
 # better than the untrained network on FlyingThings3D EPE, so an option.
 REAL_MIX = "mscvnet-real"
 # mscvnet-lite: the mscvnet-lite preset distilled from the full network, the default on a CPU
-# (about half its time there): within 0.5 points of it and better than census + SGM on every
-# validation group, by its rule (docs/runs.md).
+# by its rule (docs/runs.md): within 0.5 points of it and better than census + SGM on every
+# validation group, in a fraction of its time there (docs/speed.md).
 LITE = "mscvnet-lite"
 LITE_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite.pt")
 NAMED_WEIGHTS = {
@@ -80,9 +80,8 @@ def load_model(
 
 
 def default_weights(device: str | torch.device = "cpu") -> Path:
-    """What weights=None loads on `device`: on a CPU the lighter network, which takes about half
-    the full one's time there and matches better than census + SGM on every validation group;
-    elsewhere (a GPU) the full network."""
+    """What weights=None loads on `device`: on a CPU the lighter network (LITE, chosen for CPUs by
+    the rule in docs/runs.md), elsewhere (a GPU) the full network (FULL)."""
     return LITE_WEIGHTS if torch.device(device).type == "cpu" else FULL_WEIGHTS
 
 
