@@ -88,10 +88,11 @@ def default_weights(device: str | torch.device = "cpu") -> Path:
 def weights_path(weights: str | Path | None, device: str | torch.device = "cpu") -> Path | str:
     """The checkpoint `weights` names (None = default_weights(device), a NAMED_WEIGHTS name =
     that file), or UNTRAINED (asked for, or nothing shipped)."""
-    if str(weights) == UNTRAINED or (weights is None and not default_weights(device).is_file()):
+    if str(weights) == UNTRAINED:
         return UNTRAINED
     if weights is None:
-        return default_weights(device)
+        default = default_weights(device)
+        return default if default.is_file() else UNTRAINED
     return NAMED_WEIGHTS.get(str(weights), Path(weights))
 
 

@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <memory>
 #include <numeric>
 #include <vector>
 
@@ -667,7 +668,10 @@ inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_
 void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
                 const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
     const int64_t plane = h * w * D, chunks = (w + kGuidedChunk - 1) / kGuidedChunk;
-    std::vector<float> a(plane), b(plane), mean_i(h * w), var_i(h * w);
+    // a and b are written in full before they are read: left uninitialised (zeroing 2 x 11.5 MB
+    // at KITTI size is a pass of its own)
+    std::unique_ptr<float[]> a(new float[plane]), b(new float[plane]);
+    std::vector<float> mean_i(h * w), var_i(h * w);
     for (int64_t bb = 0; bb < B; ++bb) {
         const float* p = quarter + bb * plane;
         const float* I = guide + bb * h * w;
@@ -693,8 +697,8 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
                             chunk_horizontal(sa.data(), sb.data(), D, x0 - ca, x1 - ca,
                                              vertical_inv / static_cast<float>(x1 - x0 + 1), ma.data(), mb.data());
                             const float mi = mean_i[y * w + x], denom = var_i[y * w + x] + eps;
-                            float* ao = a.data() + (y * w + x) * D;
-                            float* bo = b.data() + (y * w + x) * D;
+                            float* ao = a.get() + (y * w + x) * D;
+                            float* bo = b.get() + (y * w + x) * D;
 #pragma omp simd
                             for (int64_t d = 0; d < D; ++d) {  // ma = mean(p), mb = mean(I p)
                                 const float av = (mb[d] - mi * ma[d]) / denom;
@@ -710,7 +714,7 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
                         const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
                         const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
                         const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                        chunk_vertical(a.data(), b.data(), nullptr, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                        chunk_vertical(a.get(), b.get(), nullptr, w, D, y0, y1, ca, cb, sa.data(), sb.data());
                         const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
                         for (int64_t x = xa; x < xb; ++x) {
                             const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
@@ -861,24 +865,30 @@ inline void right_row(float* t, int64_t D, int64_t t_stride, int64_t w, float* r
 // The mode read-out of one pixel's D logits (mode_disparity below): the first largest logit's bin
 // (torch.argmax's rule), then the softmax over the bins within `radius` of it (clipped to [0, D))
 // and its expectation. The window's largest logit is that bin's, so it is the softmax's shift.
-inline float mode_of(const float* lg, int64_t D, int64_t radius) {
-    float m = lg[0];
-    int64_t best = 0;
-    for (int64_t d = 1; d < D; ++d)
-        if (lg[d] > m) m = lg[d], best = d;
+// The expectation of the softmax of lg[d * step] over the bins within `radius` of `best`
+// (clipped to [0, D)), shifted by m, the largest of them.
+inline float window_expectation(const float* lg, int64_t step, int64_t D, int64_t best, float m, int64_t radius) {
     const int64_t d0 = std::max(best - radius, int64_t{0}), d1 = std::min(best + radius, D - 1);
     float total = 0.0f, moment = 0.0f;
     for (int64_t d = d0; d <= d1; ++d) {
-        const float e = std::exp(lg[d] - m);
+        const float e = std::exp(lg[d * step] - m);
         total += e;
         moment += e * static_cast<float>(d);
     }
     return moment / total;
 }
 
+inline float mode_of(const float* lg, int64_t D, int64_t radius) {
+    float m = lg[0];
+    int64_t best = 0;
+    for (int64_t d = 1; d < D; ++d)
+        if (lg[d] > m) m = lg[d], best = d;
+    return window_expectation(lg, 1, D, best, m, radius);
+}
+
 // mode_of for 16 pixels of disparity-major t (pixel i's bin d at t[d * step + i]): the largest
 // bin by lanes (a strict compare keeps the first, as mode_of does), then each lane's window
-// summed as mode_of sums it: the same floats in the same order.
+// summed by the same window_expectation: the same floats in the same order.
 inline void mode_lanes(const float* t, int64_t D, int64_t step, int64_t radius, float* out) {
     constexpr int kH = 16 / kRegLanes;
     vreg m[kH], best[kH];
@@ -895,17 +905,7 @@ inline void mode_lanes(const float* t, int64_t D, int64_t step, int64_t radius, 
     }
     alignas(64) float top[16], bin[16];
     for (int h = 0; h < kH; ++h) store_reg(top + h * kRegLanes, m[h]), store_reg(bin + h * kRegLanes, best[h]);
-    for (int i = 0; i < 16; ++i) {
-        const int64_t b = static_cast<int64_t>(bin[i]);
-        const int64_t d0 = std::max(b - radius, int64_t{0}), d1 = std::min(b + radius, D - 1);
-        float total = 0.0f, moment = 0.0f;
-        for (int64_t d = d0; d <= d1; ++d) {
-            const float e = std::exp(t[d * step + i] - top[i]);
-            total += e;
-            moment += e * static_cast<float>(d);
-        }
-        out[i] = moment / total;
-    }
+    for (int i = 0; i < 16; ++i) out[i] = window_expectation(t + i, step, D, static_cast<int64_t>(bin[i]), top[i], radius);
 }
 
 // The head's last pass, one row at a time: logits = correction(refined) + g0 * base + bilinear x2
@@ -1079,82 +1079,47 @@ inline void correlate_chunk(const float* fl, const float* rev, int64_t C, int64_
     }
 }
 
-// kP neighbouring pixels at once, an outer product over channels: the D partners of each pixel
-// lie in one window of kV * 16 reversed-row floats, aligned to 64 bytes and shared by the kP
-// pixels (each offset by one), so a channel costs kV aligned loads and kP * kV multiply-adds.
-// (Unaligned windows split most loads across cache lines: 2x slower.) The band is copied out
-// from L1.
+// kP neighbouring pixels at once, an outer product over channels: disparities [d0, d0 + n) of
+// each pixel lie in one window of kV registers of reversed-row floats, aligned to the register
+// width and shared by the kP pixels (each offset by one), so a channel costs kV aligned loads
+// and kP * kV multiply-adds. (Unaligned windows split most loads across cache lines: 2x
+// slower.) The band is copied out from L1. With AVX-512 one block covers a whole 96- or
+// 48-disparity band; AVX2 has 16 registers of 8 floats, which a 96-disparity band alone would
+// fill 12 of (the accumulators spilling to the stack on every channel), so there each block
+// covers 32 or 16 disparities.
 template <typename T, int kP, int kV>
-inline void correlate_block(const T* lrow, int64_t x0, const float* rev, int64_t C, int64_t stride, int64_t W,
-                            int64_t D, float inv_c, T* out) {
-    v16f acc[kP][kV];
+inline void correlate_block(const T* lrow, int64_t x0, int64_t d0, int64_t n, const float* rev, int64_t C,
+                            int64_t stride, int64_t W, int64_t D, float inv_c, T* out) {
+    vreg acc[kP][kV];
 #pragma GCC unroll 8
     for (int p = 0; p < kP; ++p)
 #pragma GCC unroll 8
-        for (int v = 0; v < kV; ++v) acc[p][v] = v16f{};
-    const int64_t jfirst = W - 1 - (x0 + kP - 1);  // the block's smallest reversed index
-    const int64_t jstart = jfirst & ~int64_t{15};
+        for (int v = 0; v < kV; ++v) acc[p][v] = vreg{};
+    // the block's smallest reversed index, rounded down to a register
+    const int64_t jstart = (W - 1 - (x0 + kP - 1) + d0) & ~(kRegLanes - 1);
     for (int64_t c = 0; c < C; ++c) {
         const float* r = rev + c * stride + jstart;
-        v16f window[kV];
+        vreg window[kV];
 #pragma GCC unroll 8
-        for (int v = 0; v < kV; ++v) window[v] = *reinterpret_cast<const v16f*>(r + 16 * v);
+        for (int v = 0; v < kV; ++v) window[v] = *reinterpret_cast<const vreg*>(r + kRegLanes * v);
 #pragma GCC unroll 8
         for (int p = 0; p < kP; ++p) {
-            const v16f f = v16f{} + load(lrow, (x0 + p) * C + c);
+            const vreg f = vreg{} + load(lrow, (x0 + p) * C + c);
 #pragma GCC unroll 8
             for (int v = 0; v < kV; ++v) acc[p][v] += f * window[v];
         }
     }
-    alignas(64) float buf[kV * 16];
+    alignas(64) float buf[kV * kRegLanes];
     for (int p = 0; p < kP; ++p) {
 #pragma GCC unroll 8
-        for (int v = 0; v < kV; ++v) store16(buf + 16 * v, acc[p][v] * inv_c);
-        const float* band = buf + (W - 1 - (x0 + p) - jstart);
-        T* o = out + (x0 + p) * D;
-        int64_t d = 0;
-        for (; d + 16 <= D; d += 16) store16(o + d, load16(band + d));
-        for (; d < D; ++d) store(o, d, band[d]);
-    }
-}
-
-#if !defined(__AVX512F__)
-// The same outer product for CPUs with 16 vector registers of 8 floats (AVX2): a 96-disparity
-// band alone fills 12 of them, so correlate_block's accumulators would spill to the stack on
-// every channel. Here each pass covers kN disparities (d0 .. d0 + kN) of kP pixels from 32-byte
-// aligned windows: for kN = 32, 2 x 5 accumulators and 5 window vectors stay in registers.
-template <typename T, int kP, int kV, int64_t kN>
-inline void correlate_chunk_block(const T* lrow, int64_t x0, int64_t d0, const float* rev, int64_t C, int64_t stride,
-                                  int64_t W, int64_t D, float inv_c, T* out) {
-    v8f acc[kP][kV];
-#pragma GCC unroll 8
-    for (int p = 0; p < kP; ++p)
-#pragma GCC unroll 8
-        for (int v = 0; v < kV; ++v) acc[p][v] = v8f{};
-    const int64_t jstart = (W - 1 - (x0 + kP - 1) + d0) & ~int64_t{7};
-    for (int64_t c = 0; c < C; ++c) {
-        const float* r = rev + c * stride + jstart;
-        v8f window[kV];
-#pragma GCC unroll 8
-        for (int v = 0; v < kV; ++v) window[v] = *reinterpret_cast<const v8f*>(r + 8 * v);
-#pragma GCC unroll 8
-        for (int p = 0; p < kP; ++p) {
-            const v8f f = v8f{} + load(lrow, (x0 + p) * C + c);
-#pragma GCC unroll 8
-            for (int v = 0; v < kV; ++v) acc[p][v] += f * window[v];
-        }
-    }
-    alignas(32) float buf[kV * 8];
-    for (int p = 0; p < kP; ++p) {
-#pragma GCC unroll 8
-        for (int v = 0; v < kV; ++v) *reinterpret_cast<v8f*>(buf + 8 * v) = acc[p][v] * inv_c;
+        for (int v = 0; v < kV; ++v) store_reg(buf + kRegLanes * v, acc[p][v] * inv_c);
         const float* band = buf + (W - 1 - (x0 + p) + d0 - jstart);
         T* o = out + (x0 + p) * D + d0;
-#pragma GCC unroll 8
-        for (int64_t d = 0; d < kN; ++d) store(o, d, band[d]);
+        int64_t d = 0;
+        for (; d + kRegLanes <= n; d += kRegLanes) store_reg(o + d, load_reg(band + d));
+        for (; d < n; ++d) store(o, d, band[d]);
     }
 }
-#endif
 
 template <typename T>
 void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D, T* out) {
@@ -1176,22 +1141,21 @@ void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W,
                     for (int64_t j = 0; j < stride; ++j)
                         rev[c * stride + j] = load(rrow, std::max(W - 1 - j, int64_t{0}) * C + c);
                 int64_t x = 0;
+                // kV = ceil((n + kP - 1 + lanes - 1) / lanes): the band plus the alignment slack
 #if defined(__AVX512F__)
-                // kV = ceil((D + kP - 1 + 15) / 16): the band plus the alignment slack
                 if (D == 96)
-                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 7>(lrow, x, rev, C, stride, W, D, inv_c, orow);
+                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 7>(lrow, x, 0, D, rev, C, stride, W, D, inv_c, orow);
                 if (D == 48)
-                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 4>(lrow, x, rev, C, stride, W, D, inv_c, orow);
+                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 4>(lrow, x, 0, D, rev, C, stride, W, D, inv_c, orow);
 #else
-                // kV = ceil((kN + kP - 1 + 7) / 8): a chunk's band plus the alignment slack
                 if (D % 32 == 0)
                     for (; x + kP <= W; x += kP)
                         for (int64_t d0 = 0; d0 < D; d0 += 32)
-                            correlate_chunk_block<T, kP, 5, 32>(lrow, x, d0, rev, C, stride, W, D, inv_c, orow);
+                            correlate_block<T, kP, 5>(lrow, x, d0, 32, rev, C, stride, W, D, inv_c, orow);
                 if (D % 16 == 0)
                     for (; x + kP <= W; x += kP)
                         for (int64_t d0 = 0; d0 < D; d0 += 16)
-                            correlate_chunk_block<T, kP, 3, 16>(lrow, x, d0, rev, C, stride, W, D, inv_c, orow);
+                            correlate_block<T, kP, 3>(lrow, x, d0, 16, rev, C, stride, W, D, inv_c, orow);
 #endif
                 for (; x < W; ++x) {
                     for (int64_t c = 0; c < C; ++c) fl[c] = load(lrow, x * C + c);
