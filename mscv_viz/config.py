@@ -147,6 +147,11 @@ PRESETS["mscvnet-lite"] = replace(
     volume_channels=16,
     traditional_widths=(64,),
 )
+# For CPUs, faster still (docs/speed.md, docs/runs.md): the lighter network with its head's
+# guided windows at the one radius that carries its weight (r = 2 at 1/4; the fixed gains gave
+# r = 1 and r = 4 a 32nd of its weight) and a 32-wide 1x1 convolution after the census / AD
+# stack. Started from the lighter network's weights (scripts/slim_init.py).
+PRESETS["mscvnet-lite-fast"] = replace(PRESETS["mscvnet-lite"], head_radii=(2,), traditional_widths=(32,))
 
 
 def preset(name: str) -> MSCVConfig:
