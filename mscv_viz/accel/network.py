@@ -128,7 +128,9 @@ class FastCorrelation(Correlation):
 class FastSoftArgminHead(SoftArgminHead):
     """The fixed-gain windowed head in three operators: the 2 x 2 mean of the cost mix, the box
     or guided filters, then one pass per row for correction + cost mix + fine term + up-sampled coarse
-    term, the soft-argmin and the right view's. Other heads run the plain forward.
+    term, the soft-argmin and the right view's. In fp32 the first pass also keeps the cost mix,
+    which the last reads in place of the four volumes (half the bytes). Other heads run the plain
+    forward.
 
     keep_logits: whether to return the logits; mode_radius: where not None, the last pass also
     returns ops.readout.mode_disparity of its logits at this radius, read from each row while it
@@ -144,15 +146,18 @@ class FastSoftArgminHead(SoftArgminHead):
         weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
         tensors = [v for v, _ in volumes]
         with torch.autocast(device_type=refined.device.type, enabled=False):
-            quarter = operators.head_pool(tensors, refined, weights)
+            # fp32: the first pass keeps base, and the last reads it in place of the four volumes
+            keep_base = refined.dtype == torch.float32
+            quarter, base = operators.head_pool(tensors, refined, weights, keep_base)
             if self.window == "guided":
                 guide = quarter_guide(left_s2)
                 coarse = operators.guided_mix(quarter, guide, self.radii, self.fixed_gains[1:], GUIDED_EPS)
             else:
                 coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
+            read, read_weights = ([base], [1.0]) if keep_base else (tensors, weights)
             return HeadOutput(
                 *operators.head_finish(
-                    tensors, refined, weights, self.correction, self.fixed_gains[0], coarse, self.keep_logits,
+                    read, refined, read_weights, self.correction, self.fixed_gains[0], coarse, self.keep_logits,
                     right_extent, self.mode_radius,
                 )
             )  # fmt: skip

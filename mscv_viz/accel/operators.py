@@ -296,9 +296,9 @@ def census_ad_planar(
 # --- the soft-argmin head: head_pool, box_mix, head_finish ------------------------------------
 
 
-def _check_head_inputs(what, volumes, refined, weights):
-    if len(volumes) != 4 or len(weights) != 4:
-        raise ValueError(f"{what}: needs 4 volumes and 4 weights")
+def _check_head_inputs(what, volumes, refined, weights, counts=(4,)):
+    if len(volumes) not in counts or len(weights) != len(volumes):
+        raise ValueError(f"{what}: needs {' or '.join(map(str, counts))} volumes and as many weights")
     if refined.dim() != 4:
         raise ValueError(f"{what}: refined must be (B, C, H, W), got {_shape(refined)}")
     B, _, H, W = refined.shape
@@ -311,8 +311,8 @@ def _check_head_inputs(what, volumes, refined, weights):
 
 def _head_pointers(volumes, refined):
     """(pointers, strides) of the head's five inputs, or None where the kernels cannot read them
-    (one dtype, unit stride along D / C)."""
-    tensors = [*volumes, refined]
+    (one dtype, unit stride along D / C). One volume (base) fills the four volume slots."""
+    tensors = [*volumes, refined] if len(volumes) == 4 else [*volumes * 4, refined]
     if _kernel_dtype(*tensors) is None or any(t.stride(1) != 1 for t in tensors):
         return None
     ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
@@ -324,41 +324,48 @@ def _cost_mix(volumes, weights) -> torch.Tensor:
     return sum(w * v.float() for w, v in zip(weights, volumes))
 
 
-def _check_head_pool(volumes, refined, weights):
+def _check_head_pool(volumes, refined, weights, keep_base):
     _check_head_inputs("head_pool", volumes, refined, weights)
 
 
-def _head_pool_empty(volumes):
+def _head_pool_empty(volumes, keep_base):
     B, D, H, W = volumes[0].shape
-    return torch.empty((B, D, H // 2, W // 2), device=volumes[0].device, memory_format=CL)
+    dev = volumes[0].device
+    base = torch.empty((B, D, H, W), device=dev, memory_format=CL) if keep_base else None
+    return torch.empty((B, D, H // 2, W // 2), device=dev, memory_format=CL), base
 
 
-def _head_pool_reference(volumes, refined, weights):
-    return F.avg_pool2d(_cost_mix(volumes, weights), 2, 2).contiguous(memory_format=CL)
+def _head_pool_reference(volumes, refined, weights, keep_base):
+    base = _cost_mix(volumes, weights).contiguous(memory_format=CL)
+    return F.avg_pool2d(base, 2, 2).contiguous(memory_format=CL), base if keep_base else None
 
 
-def _head_pool_kernel(lib, volumes, refined, weights):
+def _head_pool_kernel(lib, volumes, refined, weights, keep_base):
     inputs = _head_pointers(volumes, refined)
     if inputs is None:
         return NotImplemented
     B, D, H, W = volumes[0].shape
-    quarter = _head_pool_empty(volumes)
+    quarter, base = _head_pool_empty(volumes, keep_base)
     a = (ctypes.c_float * 4)(*weights)
-    _for_dtype(lib, "mscv_head_pool", refined.dtype)(*inputs, B, H, W, D, a, quarter.data_ptr())
-    return quarter
+    _for_dtype(lib, "mscv_head_pool", refined.dtype)(*inputs, B, H, W, D, a, quarter.data_ptr(), _ptr(base))
+    return quarter, base
 
 
 head_pool_op = _operator(
-    "head_pool(Tensor[] volumes, Tensor refined, float[] weights) -> Tensor",
+    "head_pool(Tensor[] volumes, Tensor refined, float[] weights, bool keep_base) -> (Tensor, Tensor?)",
     _check_head_pool, _head_pool_reference, _head_pool_kernel,
-    lambda volumes, refined, weights: _head_pool_empty(volumes),
+    lambda volumes, refined, weights, keep_base: _head_pool_empty(volumes, keep_base),
 )  # fmt: skip
 
 
-def head_pool(volumes: Sequence[torch.Tensor], refined: torch.Tensor, weights: Sequence[float]) -> torch.Tensor:
+def head_pool(
+    volumes: Sequence[torch.Tensor], refined: torch.Tensor, weights: Sequence[float], keep_base: bool = False
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The 2 x 2 mean of base = sum_k weights[k] * volumes[k] (census, AD-U, AD-V, correlation,
-    each (B, D, H, W); refined (B, C, H, W), H and W even): (B, D, H/2, W/2) fp32 channels-last."""
-    return head_pool_op(list(volumes), refined, [float(w) for w in weights])
+    each (B, D, H, W); refined (B, C, H, W), H and W even): (B, D, H/2, W/2) fp32 channels-last;
+    and where keep_base, base itself (B, D, H, W) fp32 channels-last (head_finish can read it in
+    place of the four volumes), else None."""
+    return head_pool_op(list(volumes), refined, [float(w) for w in weights], keep_base)
 
 
 def _check_box_mix(quarter, radii, gains):
@@ -440,7 +447,7 @@ def guided_mix(
 def _check_head_finish(
     volumes, refined, weights, weight, bias, fine_gain, coarse, keep_logits, right_extent, mode_radius
 ):
-    _check_head_inputs("head_finish", volumes, refined, weights)
+    _check_head_inputs("head_finish", volumes, refined, weights, counts=(1, 4))
     B, C, H, W = refined.shape
     D = volumes[0].shape[1]
     if not (weight.shape == (D, C, 1, 1) and bias.shape == (D,)):
@@ -498,9 +505,11 @@ def _head_finish_kernel(
     bias = bias.detach().float().contiguous()
     disparity, logits, right, mode = _head_finish_empty(volumes, refined, keep_logits, right_extent, mode_radius)
     h, w = right_extent or (0, 0)
-    a = (ctypes.c_float * 4)(*weights)
+    if len(volumes) == 1 and refined.dtype != torch.float32:
+        return NotImplemented  # the bf16 kernel reads the four volumes
+    a = (ctypes.c_float * 4)(*weights, *[0.0] * (4 - len(weights)))
     _for_dtype(lib, "mscv_head_finish", refined.dtype)(
-        *inputs, B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain, coarse.data_ptr(),
+        *inputs, len(volumes), B, H, W, D, C, weight_t.data_ptr(), bias.data_ptr(), a, fine_gain, coarse.data_ptr(),
         _ptr(logits), disparity.data_ptr(), h, w, _ptr(right), mode_radius or 0, _ptr(mode),
     )  # fmt: skip
     return disparity, logits, right, mode
@@ -530,6 +539,8 @@ def head_finish(
 ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
     """The fixed-gain head's last pass: logits = correction(refined) + fine_gain * base +
     bilinear x2 (align_corners=False) of coarse (B, D, H/2, W/2) fp32, and their soft-argmin.
+    base = sum_k weights[k] * volumes[k] of the four volumes as in head_pool, or one volume,
+    head_pool's base, with weights [1].
 
     Returns (disparity (B, 1, H, W) fp32; logits (B, D, H, W) fp32 channels-last where
     keep_logits, else None; where right_extent = (h, w), the right view's soft-argmin over the

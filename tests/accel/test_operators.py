@@ -315,6 +315,29 @@ def test_fused_head_gives_the_plain_head(dtype, keep_logits, mode_radius, window
     torch.testing.assert_close(got.disparity_right_s2, expect.disparity_right_s2, atol=1e-3, rtol=1e-4)
 
 
+def test_head_finish_reads_the_first_pass_base_as_it_reads_the_four_volumes():
+    torch.manual_seed(5)
+    B, D, H, W, C = 1, 16, 8, 20, 4
+    volumes = [_cl(torch.randn(B, D, H, W)) for _ in range(4)]
+    refined = _cl(torch.randn(B, C, H, W))
+    weights = [-0.2, -3.0, -4.0, 1.0]
+    correction = torch.nn.Conv2d(C, D, 1)
+    with torch.inference_mode():
+        quarter, base = operators.head_pool(volumes, refined, weights, keep_base=True)
+        alone, none = operators.head_pool(volumes, refined, weights)
+        coarse = operators.box_mix(quarter, (2,), (32.0,))
+        four = operators.head_finish(volumes, refined, weights, correction, 1.0, coarse, True, (H, W - 3), 2)
+        one = operators.head_finish([base], refined, [1.0], correction, 1.0, coarse, True, (H, W - 3), 2)
+    mix = sum(w * v for w, v in zip(weights, volumes))
+    assert none is None and torch.equal(alone, quarter) and base.is_contiguous(memory_format=CL)
+    torch.testing.assert_close(base, mix, atol=1e-5, rtol=1e-6)
+    torch.testing.assert_close(quarter, F.avg_pool2d(mix, 2, 2), atol=1e-5, rtol=1e-6)
+    for a, b in zip(four, one):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-6)
+    with pytest.raises(ValueError, match="needs 1 or 4 volumes and as many weights"):
+        operators.head_finish([base], refined, weights, correction, 1.0, coarse, True, None)
+
+
 def test_cat_channels_is_torch_cat():
     parts = [_cl(torch.randn(2, c, 7, 9)).bfloat16() for c in (16, 3, 32)]
     with torch.inference_mode():

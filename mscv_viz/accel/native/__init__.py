@@ -41,18 +41,19 @@ FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shar
 # Where PyTorch's dispatch is held below AVX-512 on an AVX-512 CPU (hardware.AVX2_EMULATION_ENV),
 # the kernels build as an AVX2-only CPU gets them: -march=native less the whole AVX-512 family.
 NO_AVX512 = ("-mno-avx512f",)
-ABI_VERSION = 2
+ABI_VERSION = 3
 SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
 _i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
-# volumes, strides, B, H, W, D, Cr, weights, bias, a, g0, coarse, logits, disparity, h, w, right, mode radius, mode
-_HEAD_FINISH = [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr, _i64, _ptr]
+# volumes, strides, n_volumes, B, H, W, D, Cr, weights, bias, a, g0, coarse, logits, disparity, h, w, right,
+# mode radius, mode
+_HEAD_FINISH = [_ptr, _ptr] + [_i64] * 6 + [_ptr, _ptr, _ptr, _f32] + [_ptr] * 3 + [_i64, _i64, _ptr, _i64, _ptr]
 SIGNATURES = {
     "mscv_group_norm_act_f32": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
     "mscv_group_norm_act_bf16": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
     "mscv_census_ad_planar_f32": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
     "mscv_census_ad_planar_bf16": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
-    "mscv_head_pool_f32": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr],
-    "mscv_head_pool_bf16": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr],
+    "mscv_head_pool_f32": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr, _ptr],
+    "mscv_head_pool_bf16": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr, _ptr],
     "mscv_head_finish_f32": _HEAD_FINISH,
     "mscv_head_finish_bf16": _HEAD_FINISH,
     "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],

@@ -407,15 +407,16 @@ inline V exp_approx(V x) {
 }
 
 struct HeadInputs {
-    const void* ptr[5];     // census, AD-U, AD-V, correlation, refined features
+    const void* ptr[5];     // census, AD-U, AD-V, correlation (or base alone), refined features
     int64_t stride[5][3];   // b, y, x in elements; the channel / disparity stride is 1
 };
 
 constexpr int64_t kLanes = 16;  // fp32 lanes of an AVX-512 register
 
 // Disparities [d0, d0 + kW) of one pixel: logits = bias + W^T refined + g0 * base, base =
-// sum_k a_k vol_k. kW is a compile-time width, so the accumulators stay in registers.
-template <typename T, int64_t kW>
+// sum_k a_k vol_k over kV volumes (4, or 1 where the first pass wrote base itself). kW is a
+// compile-time width, so the accumulators stay in registers.
+template <typename T, int64_t kW, int kV>
 inline void mix_chunk(const T* const* src, const float* feat, int64_t Cr, const float* weight_t, const float* bias,
                       const float* a, float g0, int64_t D, int64_t d0, float* lg) {
     float acc[kW];
@@ -431,9 +432,11 @@ inline void mix_chunk(const T* const* src, const float* feat, int64_t Cr, const 
     for (int64_t j = 0; j < kW; ++j) {
         const int64_t d = d0 + j;
         float t = load(src[0], d) * a[0];
-        t += load(src[1], d) * a[1];
-        t += load(src[2], d) * a[2];
-        t += load(src[3], d) * a[3];
+        if constexpr (kV == 4) {
+            t += load(src[1], d) * a[1];
+            t += load(src[2], d) * a[2];
+            t += load(src[3], d) * a[3];
+        }
         lg[d] = acc[j] + t * g0;
     }
 }
@@ -458,11 +461,13 @@ inline void cost_mix(const T* const* src, const float* a, int64_t D, float* base
     }
 }
 
-// The head's first pass: quarter = 2 x 2 mean of base (the coarse windows' input). The logits
-// come in the last pass, which recomputes base: reading the volumes twice costs less than
-// writing and re-reading fp32 logits.
+// The head's first pass: quarter = 2 x 2 mean of base (the coarse windows' input), and with
+// `base_out` base itself, (B, H, W, D), for the last pass to read in place of the four volumes:
+// in fp32 one write and one read of base move half the bytes of reading four volumes again
+// (bf16 volumes are each half of base, so there the last pass recomputes it).
 template <typename T>
-void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, const float* a, float* quarter) {
+void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, const float* a, float* quarter,
+               float* base_out) {
     const int64_t H2 = H / 2, W2 = W / 2;
 #pragma omp parallel
     {
@@ -473,11 +478,16 @@ void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D,
                 for (int64_t qx = 0; qx < W2; ++qx) {
                     for (int k = 0; k < 4; ++k) {
                         const T* src[5];
-                        head_pixel(in, b, 2 * qy + k / 2, 2 * qx + k % 2, src);
-                        cost_mix(src, a, D, k == 0 ? acc.data() : base.data());
+                        const int64_t y = 2 * qy + k / 2, x = 2 * qx + k % 2;
+                        head_pixel(in, b, y, x, src);
+                        float* dst = base_out ? base_out + ((b * H + y) * W + x) * D : k == 0 ? acc.data() : base.data();
+                        cost_mix(src, a, D, dst);
+                        if (k == 0 && base_out)
+#pragma omp simd
+                            for (int64_t d = 0; d < D; ++d) acc[d] = dst[d];
                         if (k > 0)
 #pragma omp simd
-                            for (int64_t d = 0; d < D; ++d) acc[d] += base[d];
+                            for (int64_t d = 0; d < D; ++d) acc[d] += dst[d];
                     }
                     float* q = quarter + ((b * H2 + qy) * W2 + qx) * D;
 #pragma omp simd
@@ -917,7 +927,7 @@ inline void mode_lanes(const float* t, int64_t D, int64_t step, int64_t radius, 
 // row while it is in cache (so the read-out needs no logits in memory). The volumes' bf16 reads
 // are cheaper than fp32 logits.
 
-template <typename T>
+template <typename T, int kV>
 void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, int64_t Cr, const float* weight_t,
                  const float* bias, const float* a, float g0, const float* coarse, float* logits, float* disparity,
                  int64_t h, int64_t w, float* right, int64_t mode_radius, float* mode) {
@@ -942,13 +952,13 @@ void head_finish(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t 
                     int64_t d0 = 0;
                     // A whole 96- or 48-disparity row at once: independent accumulators hide
                     // the FMA latency that one 16-lane chunk at a time waits on (2x slower).
-                    if (D == 96) mix_chunk<T, 96>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg);
-                    if (D == 48) mix_chunk<T, 48>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg);
+                    if (D == 96) mix_chunk<T, 96, kV>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg);
+                    if (D == 48) mix_chunk<T, 48, kV>(src, feat.data(), Cr, weight_t, bias, a, g0, D, 0, lg);
                     if (D == 96 || D == 48) d0 = D;
                     for (; d0 + kLanes <= D; d0 += kLanes)
-                        mix_chunk<T, kLanes>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg);
+                        mix_chunk<T, kLanes, kV>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg);
                     for (; d0 < D; ++d0)
-                        mix_chunk<T, 1>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg);
+                        mix_chunk<T, 1, kV>(src, feat.data(), Cr, weight_t, bias, a, g0, D, d0, lg);
                     int64_t x0, x1;
                     float wx1;
                     upsample_taps(x, W2, x0, x1, wx1);
@@ -1339,7 +1349,7 @@ void edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, i
 
 extern "C" {
 
-int mscv_abi_version() { return 2; }
+int mscv_abi_version() { return 3; }
 
 void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
                              const float* gamma, const float* beta, float eps, int relu) {
@@ -1373,29 +1383,36 @@ static HeadInputs head_inputs(const void* const* ptrs, const int64_t* strides) {
 }
 
 void mscv_head_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
-                        const float* a, float* quarter) {
-    head_pool<float>(head_inputs(ptrs, strides), B, H, W, D, a, quarter);
+                        const float* a, float* quarter, float* base) {
+    head_pool<float>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
 }
 
 void mscv_head_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
-                         const float* a, float* quarter) {
-    head_pool<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, a, quarter);
+                         const float* a, float* quarter, float* base) {
+    head_pool<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
 }
 
-void mscv_head_finish_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
-                          int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
-                          const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right,
-                          int64_t mode_radius, float* mode) {
-    head_finish<float>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity, h,
-                       w, right, mode_radius, mode);
+// n_volumes: 4 (census, AD-U, AD-V, correlation) or 1 (base, from head_pool; fp32 only).
+void mscv_head_finish_f32(const void* const* ptrs, const int64_t* strides, int64_t n_volumes, int64_t B, int64_t H,
+                          int64_t W, int64_t D, int64_t Cr, const float* weight_t, const float* bias, const float* a,
+                          float g0, const float* coarse, float* logits, float* disparity, int64_t h, int64_t w,
+                          float* right, int64_t mode_radius, float* mode) {
+    const HeadInputs in = head_inputs(ptrs, strides);
+    if (n_volumes == 1)
+        head_finish<float, 1>(in, B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity, h, w, right,
+                              mode_radius, mode);
+    else
+        head_finish<float, 4>(in, B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity, h, w, right,
+                              mode_radius, mode);
 }
 
-void mscv_head_finish_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
-                           int64_t Cr, const float* weight_t, const float* bias, const float* a, float g0,
-                           const float* coarse, float* logits, float* disparity, int64_t h, int64_t w, float* right,
-                           int64_t mode_radius, float* mode) {
-    head_finish<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits, disparity,
-                          h, w, right, mode_radius, mode);
+void mscv_head_finish_bf16(const void* const* ptrs, const int64_t* strides, int64_t n_volumes, int64_t B, int64_t H,
+                           int64_t W, int64_t D, int64_t Cr, const float* weight_t, const float* bias, const float* a,
+                           float g0, const float* coarse, float* logits, float* disparity, int64_t h, int64_t w,
+                           float* right, int64_t mode_radius, float* mode) {
+    (void)n_volumes;  // bf16 volumes only: base is fp32
+    head_finish<uint16_t, 4>(head_inputs(ptrs, strides), B, H, W, D, Cr, weight_t, bias, a, g0, coarse, logits,
+                             disparity, h, w, right, mode_radius, mode);
 }
 
 void mscv_box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, const int64_t* radii,
