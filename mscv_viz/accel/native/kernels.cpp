@@ -593,9 +593,9 @@ void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, c
 // the image (ops.aggregate.guided_filter with box_filter's means, the same arithmetic):
 //   a = (mean(I p) - mean(I) mean(p)) / (var(I) + eps), b = mean(p) - a mean(I),
 //   q = mean(a) I + mean(b).
-// Two passes per radius, each a direct separable window sum in a thread's buffers: the first
-// writes a and b, the second their means into q. Replaces 4 box means of the volume
-// and about ten element-wise passes per radius.
+// Two passes per radius, each a separable window sum in a thread's buffers (sliding, restarted
+// every kGuidedRows rows and pixels): the first writes a and b, the second their means into q.
+// Replaces 4 box means of the volume and about ten element-wise passes per radius.
 
 // Window means of the guide and of its square over (2r + 1)^2, clipped: one channel, serial.
 void guide_moments(const float* guide, int64_t h, int64_t w, int64_t r, float* mean, float* var) {
@@ -625,6 +625,11 @@ void guide_moments(const float* guide, int64_t h, int64_t w, int64_t r, float* m
 // chunk's columns and its r columns either side, then each pixel's horizontal window of them.
 // A whole row's sums (and their means) would not stay in L2 beside the rows being read.
 constexpr int64_t kGuidedChunk = 64;  // pixels
+// Per block of kGuidedRows rows of a chunk, its first row's vertical sums are summed directly and
+// each next row's slid from them (+ the row entering, - the row leaving): 2 rows read where a
+// direct sum reads 2 r + 1, and the float error of the sliding stays a few rows long (running
+// sums over whole rows drifted 10x further from float64 means). Pixels along a chunk alike.
+constexpr int64_t kGuidedRows = 8;
 
 // Vertical sums over rows [y0, y1] of columns [ca, cb) of planes of w x D rows, into sa and sb
 // ((cb - ca) x D): of src_a and src_b, or with `weight` (w-wide rows) of src_a and weight * src_a.
@@ -660,24 +665,70 @@ inline void chunk_vertical(const float* src_a, const float* src_b, const float* 
     }
 }
 
-// The means of columns [x0, x1] of sa and sb (chunk columns of D values), times `inv`: into ma, mb.
-inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_t x0, int64_t x1, float inv,
-                             float* ma, float* mb) {
-    std::copy(sa + x0 * D, sa + (x0 + 1) * D, ma);
-    std::copy(sb + x0 * D, sb + (x0 + 1) * D, mb);
-    for (int64_t i = x0 + 1; i <= x1; ++i) {
-        const float* a = sa + i * D;
-        const float* b = sb + i * D;
+// The vertical sums of chunk_vertical moved one row down: + row `enter`, - row `leave` (either
+// -1 where the window is clipped at the image's edge and keeps that row or gains none).
+inline void chunk_slide(const float* src_a, const float* src_b, const float* weight, int64_t w, int64_t D,
+                        int64_t enter, int64_t leave, int64_t ca, int64_t cb, float* sa, float* sb) {
+    for (const int64_t j : {enter, leave}) {
+        if (j < 0) continue;
+        const float sign = j == enter ? 1.0f : -1.0f;
+        const float* a = src_a + (j * w + ca) * D;
+        if (weight) {
+            for (int64_t x = 0; x < cb - ca; ++x) {
+                const float iv = sign * weight[j * w + ca + x];
+                const float* ax = a + x * D;
+                float* sax = sa + x * D;
+                float* sbx = sb + x * D;
 #pragma omp simd
-        for (int64_t d = 0; d < D; ++d) ma[d] += a[d], mb[d] += b[d];
+                for (int64_t d = 0; d < D; ++d) sax[d] += sign * ax[d], sbx[d] += iv * ax[d];
+            }
+        } else {
+            const float* b = src_b + (j * w + ca) * D;
+            const int64_t n = (cb - ca) * D;
+#pragma omp simd
+            for (int64_t i = 0; i < n; ++i) sa[i] += sign * a[i], sb[i] += sign * b[i];
+        }
+    }
+}
+
+// The window means of pixel x (chunk from column xa, buffers from column ca) over columns
+// [x - r, x + r] clipped to [0, w) of sa and sb (chunk columns of D values), times `inv`: into
+// ma, mb. The sums ha, hb run along the chunk as the vertical ones run down it: summed directly
+// every kGuidedRows pixels, slid by one column in between.
+inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_t x, int64_t xa, int64_t ca,
+                             int64_t r, int64_t w, float inv, float* ha, float* hb, float* ma, float* mb) {
+    if ((x - xa) % kGuidedRows == 0) {
+        const int64_t x0 = std::max(x - r, int64_t{0}) - ca, x1 = std::min(x + r, w - 1) - ca;
+        std::copy(sa + x0 * D, sa + (x0 + 1) * D, ha);
+        std::copy(sb + x0 * D, sb + (x0 + 1) * D, hb);
+        for (int64_t i = x0 + 1; i <= x1; ++i) {
+            const float* a = sa + i * D;
+            const float* b = sb + i * D;
+#pragma omp simd
+            for (int64_t d = 0; d < D; ++d) ha[d] += a[d], hb[d] += b[d];
+        }
+    } else {
+        if (x + r < w) {
+            const float* a = sa + (x + r - ca) * D;
+            const float* b = sb + (x + r - ca) * D;
+#pragma omp simd
+            for (int64_t d = 0; d < D; ++d) ha[d] += a[d], hb[d] += b[d];
+        }
+        if (x - r - 1 >= 0) {
+            const float* a = sa + (x - r - 1 - ca) * D;
+            const float* b = sb + (x - r - 1 - ca) * D;
+#pragma omp simd
+            for (int64_t d = 0; d < D; ++d) ha[d] -= a[d], hb[d] -= b[d];
+        }
     }
 #pragma omp simd
-    for (int64_t d = 0; d < D; ++d) ma[d] *= inv, mb[d] *= inv;
+    for (int64_t d = 0; d < D; ++d) ma[d] = ha[d] * inv, mb[d] = hb[d] * inv;
 }
 
 void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
                 const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
     const int64_t plane = h * w * D, chunks = (w + kGuidedChunk - 1) / kGuidedChunk;
+    const int64_t row_blocks = (h + kGuidedRows - 1) / kGuidedRows;
     // a and b are written in full before they are read: left uninitialised (zeroing 2 x 11.5 MB
     // at KITTI size is a pass of its own)
     std::unique_ptr<float[]> a(new float[plane]), b(new float[plane]);
@@ -692,20 +743,26 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
             guide_moments(I, h, w, r, mean_i.data(), var_i.data());
 #pragma omp parallel
             {
-                std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ma(D), mb(D);
+                std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ha(D), hb(D), ma(D), mb(D);
                 // a and b from mean(p), mean(I p)
 #pragma omp for collapse(2) schedule(static)
-                for (int64_t y = 0; y < h; ++y) {
+                for (int64_t yb = 0; yb < row_blocks; ++yb) {
                     for (int64_t c = 0; c < chunks; ++c) {
                         const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
                         const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
+                        for (int64_t y = yb * kGuidedRows; y < std::min((yb + 1) * kGuidedRows, h); ++y) {
                         const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                        chunk_vertical(p, nullptr, I, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                        if (y == yb * kGuidedRows)
+                            chunk_vertical(p, nullptr, I, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                        else
+                            chunk_slide(p, nullptr, I, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb, sa.data(),
+                                        sb.data());
                         const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
                         for (int64_t x = xa; x < xb; ++x) {
                             const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-                            chunk_horizontal(sa.data(), sb.data(), D, x0 - ca, x1 - ca,
-                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ma.data(), mb.data());
+                            chunk_horizontal(sa.data(), sb.data(), D, x, xa, ca, r, w,
+                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ha.data(), hb.data(),
+                                             ma.data(), mb.data());
                             const float mi = mean_i[y * w + x], denom = var_i[y * w + x] + eps;
                             float* ao = a.get() + (y * w + x) * D;
                             float* bo = b.get() + (y * w + x) * D;
@@ -715,21 +772,28 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
                                 ao[d] = av, bo[d] = ma[d] - av * mi;
                             }
                         }
+                        }
                     }
                 }
                 // q from mean(a), mean(b)
 #pragma omp for collapse(2) schedule(static)
-                for (int64_t y = 0; y < h; ++y) {
+                for (int64_t yb = 0; yb < row_blocks; ++yb) {
                     for (int64_t c = 0; c < chunks; ++c) {
                         const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
                         const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
+                        for (int64_t y = yb * kGuidedRows; y < std::min((yb + 1) * kGuidedRows, h); ++y) {
                         const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                        chunk_vertical(a.get(), b.get(), nullptr, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                        if (y == yb * kGuidedRows)
+                            chunk_vertical(a.get(), b.get(), nullptr, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                        else
+                            chunk_slide(a.get(), b.get(), nullptr, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb,
+                                        sa.data(), sb.data());
                         const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
                         for (int64_t x = xa; x < xb; ++x) {
                             const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-                            chunk_horizontal(sa.data(), sb.data(), D, x0 - ca, x1 - ca,
-                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ma.data(), mb.data());
+                            chunk_horizontal(sa.data(), sb.data(), D, x, xa, ca, r, w,
+                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ha.data(), hb.data(),
+                                             ma.data(), mb.data());
                             const float iv = I[y * w + x];
                             float* ox = out + (y * w + x) * D;
                             if (k == 0) {
@@ -739,6 +803,7 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
 #pragma omp simd
                                 for (int64_t d = 0; d < D; ++d) ox[d] += g * (ma[d] * iv + mb[d]);
                             }
+                        }
                         }
                     }
                 }
