@@ -597,9 +597,10 @@ void box_mix(const float* quarter, int64_t B, int64_t h, int64_t w, int64_t D, c
 // every kGuidedRows rows and pixels): the first writes a and b, the second their means into q.
 // Replaces 4 box means of the volume and about ten element-wise passes per radius.
 
-// Window means of the guide and of its square over (2r + 1)^2, clipped: one channel, serial.
+// Window means of the guide and of its square over (2r + 1)^2, clipped: one channel, in double.
 void guide_moments(const float* guide, int64_t h, int64_t w, int64_t r, float* mean, float* var) {
     std::vector<double> s(h * w), s2(h * w);
+#pragma omp parallel for schedule(static)
     for (int64_t y = 0; y < h; ++y)
         for (int64_t x = 0; x < w; ++x) {
             double a = 0, a2 = 0;
@@ -609,6 +610,7 @@ void guide_moments(const float* guide, int64_t h, int64_t w, int64_t r, float* m
             }
             s[y * w + x] = a, s2[y * w + x] = a2;
         }
+#pragma omp parallel for schedule(static)
     for (int64_t y = 0; y < h; ++y) {
         const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
         for (int64_t x = 0; x < w; ++x) {
