@@ -152,6 +152,9 @@ PRESETS["mscvnet-lite"] = replace(
 # r = 1 and r = 4 a 32nd of its weight) and a 32-wide 1x1 convolution after the census / AD
 # stack. Started from the lighter network's weights (scripts/slim_init.py).
 PRESETS["mscvnet-lite-fast"] = replace(PRESETS["mscvnet-lite"], head_radii=(2,), traditional_widths=(32,))
+# The lighter network with only the narrower 1x1 convolution after the census / AD stack (32
+# wide), its head's three guided windows kept (docs/runs.md). Started from its weights.
+PRESETS["mscvnet-lite-slim"] = replace(PRESETS["mscvnet-lite"], traditional_widths=(32,))
 
 
 def preset(name: str) -> MSCVConfig:
