@@ -33,3 +33,12 @@ def test_tensors_without_a_partner_keep_their_fresh_values():
     state, fresh = slim_state(full.state_dict(), lite)
     assert "traditional.harvest.0.0.weight" in fresh  # other widths: not copied
     assert torch.equal(state["traditional.harvest.0.0.weight"], lite.state_dict()["traditional.harvest.0.0.weight"])
+
+
+def test_lite_slim_keeps_the_lites_head_and_every_other_tensor():
+    lite, slim = MSCVNet(PRESETS["mscvnet-lite"]), MSCVNet(PRESETS["mscvnet-lite-slim"])
+    source = lite.state_dict()
+    state, fresh = slim_state(source, slim)
+    assert fresh == [] and slim.head.radii == lite.head.radii == (1, 2, 4)
+    assert state["traditional.reduce.0.0.weight"].shape == (32, 288, 1, 1)
+    assert all(torch.equal(state[k], source[k]) for k in source if not k.startswith("traditional.reduce."))
