@@ -153,7 +153,8 @@ PRESETS["mscvnet-lite"] = replace(
 # stack. Started from the lighter network's weights (scripts/slim_init.py).
 PRESETS["mscvnet-lite-fast"] = replace(PRESETS["mscvnet-lite"], head_radii=(2,), traditional_widths=(32,))
 # The lighter network with only the narrower 1x1 convolution after the census / AD stack (32
-# wide), its head's three guided windows kept (docs/runs.md). Started from its weights.
+# wide), its head's three guided windows kept: started from its weights, the CPU's default by
+# its rule (docs/runs.md).
 PRESETS["mscvnet-lite-slim"] = replace(PRESETS["mscvnet-lite"], traditional_widths=(32,))
 
 

@@ -43,6 +43,7 @@ METHOD_LABELS = {
     "mscvnet": "MSCVNet (default)",
     "mscvnet@mscvnet": "MSCVNet full",
     "mscvnet@mscvnet-lite": "MSCVNet lite",
+    "mscvnet@mscvnet-lite-slim": "MSCVNet lite-slim",
     "mscvnet@mscvnet-gn": "MSCVNet GroupNorm",
     "mscvnet@untrained": "MSCVNet untrained",
     "mscvnet-onnx": "MSCVNet ONNX",

@@ -83,7 +83,8 @@ def test_every_shipped_weight_file_loads_strictly_into_the_plain_model(path):
 
 
 def test_the_shipped_weights_are_all_there():
-    assert {p.name for p in SHIPPED} >= {"mscvnet.pt", "mscvnet-gn.pt", "mscvnet-real.pt", "mscvnet-lite.pt"}
+    names = {"mscvnet.pt", "mscvnet-gn.pt", "mscvnet-real.pt", "mscvnet-lite.pt", "mscvnet-lite-slim.pt"}
+    assert {p.name for p in SHIPPED} >= names
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
@@ -92,8 +93,9 @@ def test_every_shipped_weight_file_reads_out_edges(path):
     # re-shipped without them would quietly score worse.
     config = MSCVConfig.from_dict(read_checkpoint(path)["config"])
     assert (config.readout, config.upsample) == ("mode", "edge_aware")
-    # the default and the lite network aggregate with guided windows; the older options as measured
-    assert config.head_window == ("guided" if path.name in ("mscvnet.pt", "mscvnet-lite.pt") else "box")
+    # the full and the light networks aggregate with guided windows; the older options as measured
+    guided = ("mscvnet.pt", "mscvnet-lite.pt", "mscvnet-lite-slim.pt")
+    assert config.head_window == ("guided" if path.name in guided else "box")
 
 
 def test_checkpoints_saved_before_the_readout_fields_load_with_the_training_path():
