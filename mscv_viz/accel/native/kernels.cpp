@@ -630,7 +630,7 @@ constexpr int64_t kGuidedChunk = 64;  // pixels
 // Per block of kGuidedRows rows of a chunk, its first row's vertical sums are summed directly and
 // each next row's slid from them (+ the row entering, - the row leaving): 2 rows read where a
 // direct sum reads 2 r + 1, and the float error of the sliding stays a few rows long (running
-// sums over whole rows drifted 10x further from float64 means). Pixels along a chunk alike.
+// sums over whole rows drift far from float64 means: docs/speed.md). Pixels along a chunk alike.
 constexpr int64_t kGuidedRows = 8;
 
 // Vertical sums over rows [y0, y1] of columns [ca, cb) of planes of w x D rows, into sa and sb
