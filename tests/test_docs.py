@@ -67,8 +67,9 @@ def test_summary_table_matches_the_committed_weights_table():
         "mscvnet@untrained",
         "sgbm",
     ]
-    figures = [(6.80, 1.43), (6.76, 1.39), (6.79, 1.43), (7.28, 1.71), (15.28, 2.43), (7.66, 1.58), (8.00, 1.52)]
-    figures.append((20.67, 3.25))
+    figures = [
+        (6.80, 1.43), (6.76, 1.39), (6.79, 1.43), (7.28, 1.71), (15.28, 2.43), (7.66, 1.58), (8.00, 1.52), (20.67, 3.25)
+    ]  # fmt: skip
     summaries = {compare_methods.method_label(m): {"d1_all": a, "epe": b} for m, (a, b) in zip(columns, figures)}
     label = compare_methods.row_label("kitti2015", ["kitti2015/training/000000_10", "kitti2015/training/000001_10"])
     table = compare_methods.summary_table([(label, "kitti2015", summaries)])

@@ -312,7 +312,7 @@ def _check_head_inputs(what, volumes, refined, weights, counts=(4,)):
 def _head_pointers(volumes, refined):
     """(pointers, strides) of the head's five inputs, or None where the kernels cannot read them
     (one dtype, unit stride along D / C). One volume (base) fills the four volume slots."""
-    tensors = [*volumes, refined] if len(volumes) == 4 else [*volumes * 4, refined]
+    tensors = [*volumes, refined] if len(volumes) == 4 else [*(list(volumes) * 4), refined]
     if _kernel_dtype(*tensors) is None or any(t.stride(1) != 1 for t in tensors):
         return None
     ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))

@@ -21,7 +21,7 @@ def hidden_channels(state: dict[str, torch.Tensor], layer: int, keep: int) -> to
 
 def slim_state(source: dict[str, torch.Tensor], target: MSCVNet) -> tuple[dict[str, torch.Tensor], list[str]]:
     """The target's state dict filled from `source`, and the names left at their fresh values."""
-    state = {k: v.clone() for k, v in target.state_dict().items()}
+    state = dict(target.state_dict())
     fresh = []
     src = {k: v.float() if v.is_floating_point() else v for k, v in source.items()}
     layers = len(target.config.traditional_widths)

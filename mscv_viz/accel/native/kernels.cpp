@@ -727,10 +727,43 @@ inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_
     for (int64_t d = 0; d < D; ++d) ma[d] = ha[d] * inv, mb[d] = hb[d] * inv;
 }
 
+// Inside a parallel region, the threads share out the (2 r + 1)^2 window means of two planes of
+// (h, w, D) (src_a and src_b, or with `weight` src_a and weight * src_a), clipped to the image,
+// and call emit(y, x, mean_a, mean_b) for every pixel: per chunk and block of rows, vertical sums
+// summed directly at the block's first row and slid below it, then each pixel's horizontal mean.
+template <typename Emit>
+void window_means(const float* src_a, const float* src_b, const float* weight, int64_t h, int64_t w, int64_t D,
+                  int64_t r, Emit&& emit) {
+    const int64_t chunks = (w + kGuidedChunk - 1) / kGuidedChunk, row_blocks = (h + kGuidedRows - 1) / kGuidedRows;
+    std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ha(D), hb(D), ma(D), mb(D);
+#pragma omp for collapse(2) schedule(static)
+    for (int64_t yb = 0; yb < row_blocks; ++yb) {
+        for (int64_t c = 0; c < chunks; ++c) {
+            const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
+            const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
+            for (int64_t y = yb * kGuidedRows; y < std::min((yb + 1) * kGuidedRows, h); ++y) {
+                const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
+                if (y == yb * kGuidedRows)
+                    chunk_vertical(src_a, src_b, weight, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                else
+                    chunk_slide(src_a, src_b, weight, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb, sa.data(),
+                                sb.data());
+                const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
+                for (int64_t x = xa; x < xb; ++x) {
+                    const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
+                    chunk_horizontal(sa.data(), sb.data(), D, x, xa, ca, r, w,
+                                     vertical_inv / static_cast<float>(x1 - x0 + 1), ha.data(), hb.data(), ma.data(),
+                                     mb.data());
+                    emit(y, x, ma.data(), mb.data());
+                }
+            }
+        }
+    }
+}
+
 void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
                 const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
-    const int64_t plane = h * w * D, chunks = (w + kGuidedChunk - 1) / kGuidedChunk;
-    const int64_t row_blocks = (h + kGuidedRows - 1) / kGuidedRows;
+    const int64_t plane = h * w * D;
     // a and b are written in full before they are read: left uninitialised (zeroing 2 x 11.5 MB
     // at KITTI size is a pass of its own)
     std::unique_ptr<float[]> a(new float[plane]), b(new float[plane]);
@@ -743,72 +776,35 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
             const int64_t r = radii[k];
             const float g = gains[k];
             guide_moments(I, h, w, r, mean_i.data(), var_i.data());
+            // the per-pixel steps capture pointers and sizes by value: no reloads through references
+            float *ap = a.get(), *bp = b.get();
+            const float *mean_ip = mean_i.data(), *var_ip = var_i.data();
 #pragma omp parallel
             {
-                std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ha(D), hb(D), ma(D), mb(D);
-                // a and b from mean(p), mean(I p)
-#pragma omp for collapse(2) schedule(static)
-                for (int64_t yb = 0; yb < row_blocks; ++yb) {
-                    for (int64_t c = 0; c < chunks; ++c) {
-                        const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
-                        const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
-                        for (int64_t y = yb * kGuidedRows; y < std::min((yb + 1) * kGuidedRows, h); ++y) {
-                        const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                        if (y == yb * kGuidedRows)
-                            chunk_vertical(p, nullptr, I, w, D, y0, y1, ca, cb, sa.data(), sb.data());
-                        else
-                            chunk_slide(p, nullptr, I, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb, sa.data(),
-                                        sb.data());
-                        const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
-                        for (int64_t x = xa; x < xb; ++x) {
-                            const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-                            chunk_horizontal(sa.data(), sb.data(), D, x, xa, ca, r, w,
-                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ha.data(), hb.data(),
-                                             ma.data(), mb.data());
-                            const float mi = mean_i[y * w + x], denom = var_i[y * w + x] + eps;
-                            float* ao = a.get() + (y * w + x) * D;
-                            float* bo = b.get() + (y * w + x) * D;
+                // a and b from ma = mean(p), mb = mean(I p)
+                window_means(p, nullptr, I, h, w, D, r, [=](int64_t y, int64_t x, const float* ma, const float* mb) {
+                    const float mi = mean_ip[y * w + x], denom = var_ip[y * w + x] + eps;
+                    float* ao = ap + (y * w + x) * D;
+                    float* bo = bp + (y * w + x) * D;
 #pragma omp simd
-                            for (int64_t d = 0; d < D; ++d) {  // ma = mean(p), mb = mean(I p)
-                                const float av = (mb[d] - mi * ma[d]) / denom;
-                                ao[d] = av, bo[d] = ma[d] - av * mi;
-                            }
-                        }
-                        }
+                    for (int64_t d = 0; d < D; ++d) {
+                        const float av = (mb[d] - mi * ma[d]) / denom;
+                        ao[d] = av, bo[d] = ma[d] - av * mi;
                     }
-                }
-                // q from mean(a), mean(b)
-#pragma omp for collapse(2) schedule(static)
-                for (int64_t yb = 0; yb < row_blocks; ++yb) {
-                    for (int64_t c = 0; c < chunks; ++c) {
-                        const int64_t xa = c * kGuidedChunk, xb = std::min(xa + kGuidedChunk, w);
-                        const int64_t ca = std::max(xa - r, int64_t{0}), cb = std::min(xb + r, w);
-                        for (int64_t y = yb * kGuidedRows; y < std::min((yb + 1) * kGuidedRows, h); ++y) {
-                        const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
-                        if (y == yb * kGuidedRows)
-                            chunk_vertical(a.get(), b.get(), nullptr, w, D, y0, y1, ca, cb, sa.data(), sb.data());
-                        else
-                            chunk_slide(a.get(), b.get(), nullptr, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb,
-                                        sa.data(), sb.data());
-                        const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
-                        for (int64_t x = xa; x < xb; ++x) {
-                            const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-                            chunk_horizontal(sa.data(), sb.data(), D, x, xa, ca, r, w,
-                                             vertical_inv / static_cast<float>(x1 - x0 + 1), ha.data(), hb.data(),
-                                             ma.data(), mb.data());
-                            const float iv = I[y * w + x];
-                            float* ox = out + (y * w + x) * D;
-                            if (k == 0) {
+                });
+                // q from ma = mean(a), mb = mean(b) (the loop's implicit barrier: a and b are complete)
+                window_means(ap, bp, nullptr, h, w, D, r,
+                             [=](int64_t y, int64_t x, const float* ma, const float* mb) {
+                                 const float iv = I[y * w + x];
+                                 float* ox = out + (y * w + x) * D;
+                                 if (k == 0) {
 #pragma omp simd
-                                for (int64_t d = 0; d < D; ++d) ox[d] = g * (ma[d] * iv + mb[d]);
-                            } else {
+                                     for (int64_t d = 0; d < D; ++d) ox[d] = g * (ma[d] * iv + mb[d]);
+                                 } else {
 #pragma omp simd
-                                for (int64_t d = 0; d < D; ++d) ox[d] += g * (ma[d] * iv + mb[d]);
-                            }
-                        }
-                        }
-                    }
-                }
+                                     for (int64_t d = 0; d < D; ++d) ox[d] += g * (ma[d] * iv + mb[d]);
+                                 }
+                             });
             }
         }
     }
