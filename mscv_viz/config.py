@@ -156,6 +156,15 @@ PRESETS["mscvnet-lite-fast"] = replace(PRESETS["mscvnet-lite"], head_radii=(2,),
 # wide), its head's three guided windows kept: started from its weights, the CPU's default by
 # its rule (docs/runs.md).
 PRESETS["mscvnet-lite-slim"] = replace(PRESETS["mscvnet-lite"], traditional_widths=(32,))
+# The slim light network with 8 channels where it had 16 at 1/2 resolution after the U-Net (the
+# ADCensus volume, the correlation's projection, the lift, hourglass 2's first scale): 8 is one
+# AVX2 register of fp32, where 12 would pad to 16 (docs/speed.md). The U-Net keeps its 16.
+PRESETS["mscvnet-lite-thin"] = replace(
+    PRESETS["mscvnet-lite-slim"],
+    guidance_channels=(8, 32, 48, 64),
+    hourglass_channels=(8, 24, 32, 48),
+    volume_channels=8,
+)
 
 
 def preset(name: str) -> MSCVConfig:
