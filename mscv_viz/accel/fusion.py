@@ -83,6 +83,31 @@ class ConvTransposeReLU(nn.ConvTranspose2d):
         )  # fmt: skip
 
 
+def conv1x1_of_parts(conv: nn.Conv2d, parts: list[torch.Tensor]) -> torch.Tensor | None:
+    """conv(torch.cat(parts, dim=1)) for a 1x1 convolution (a ConvReLU's ReLU included) without
+    the concatenation: one convolution per part, each after the first adding into the output
+    inside oneDNN (its sum post-op; a ConvReLU's ReLU after the last). fp32 CPU inference on
+    channels-last parts only (bf16 would round the partial sums), else None."""
+    if not (len(parts) > 1 and _onednn_inference(parts[0]) and not torch.is_autocast_enabled("cpu")):
+        return None
+    one_by_one = conv.kernel_size == (1, 1) and conv.stride == (1, 1) and conv.groups == 1 and conv.padding == (0, 0)
+    CL = torch.channels_last
+    if not one_by_one or not all(p.dtype == torch.float32 and p.is_contiguous(memory_format=CL) for p in parts):
+        return None
+    bounds = [0]
+    for part in parts:
+        bounds.append(bounds[-1] + part.shape[1])
+    weight = [conv.weight[:, a:b].contiguous() for a, b in zip(bounds, bounds[1:])]
+    out = F.conv2d(parts[0], weight[0], conv.bias).contiguous(memory_format=CL)
+    relu = "relu" if isinstance(conv, ConvReLU) else None
+    for i, part in enumerate(parts[1:], start=1):
+        torch.ops.mkldnn._convolution_pointwise_.binary(
+            out, part, weight[i], None, [0, 0], [1, 1], [1, 1], 1, "add", None,
+            relu if i == len(parts) - 1 else None, [], None,
+        )  # fmt: skip
+    return out
+
+
 def _sequentials(model: nn.Module, what: str) -> list[nn.Sequential]:
     """Every nn.Sequential in `model` (the rewrites work on neighbours inside one); eval mode only."""
     if model.training:

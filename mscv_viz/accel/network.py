@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 
 from mscv_viz.accel import operators
-from mscv_viz.accel.fusion import ConvReLU, GroupNormAct
+from mscv_viz.accel.fusion import ConvReLU, GroupNormAct, conv1x1_of_parts
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
 from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
 from mscv_viz.model.inputs import PreparedPair, padded_size
@@ -102,20 +102,32 @@ class FastResBlock(ResBlock):
         return norm(self.conv2[0](self.conv1(x)), residual=self.skip(x), relu=True)
 
 
+def reduce_parts(reduce: torch.nn.Sequential, parts: list[torch.Tensor]) -> torch.Tensor:
+    """reduce(torch.cat(parts, dim=1)) for a ConvNormAct with a 1x1 convolution: at fp32 the
+    convolution per part (fusion.conv1x1_of_parts: the concatenation never written), else the
+    concatenation in one channels-last pass."""
+    reduced = conv1x1_of_parts(reduce[0], parts)
+    if reduced is None:
+        return reduce(operators.cat_channels(parts))
+    for layer in list(reduce)[1:]:
+        reduced = layer(reduced)
+    return reduced
+
+
 class FastUNetUp(UNetUp):
-    """The concatenation in one channels-last pass."""
+    """The 1x1 convolution of the concatenation without it (reduce_parts)."""
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-        return self.conv(self.reduce(operators.cat_channels([self.up(x), skip])))
+        return self.conv(reduce_parts(self.reduce, [self.up(x), skip]))
 
 
 class FastFuseBlock(FuseBlock):
-    """The concatenation in one channels-last pass."""
+    """The 1x1 convolution of the concatenation without it (reduce_parts)."""
 
     def forward(self, x, skip, guidance) -> torch.Tensor:
         if self.up is not None:
             x = self.up(x)
-        return self.conv(self.reduce(operators.cat_channels([x] + [t for t in (skip, guidance) if t is not None])))
+        return self.conv(reduce_parts(self.reduce, [x] + [t for t in (skip, guidance) if t is not None]))
 
 
 class FastCorrelation(Correlation):

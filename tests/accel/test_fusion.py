@@ -114,3 +114,32 @@ def test_fused_conv_capability_by_dtype(monkeypatch):
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
     assert not onednn_fused_conv_supported(torch.bfloat16)
     assert onednn_fused_conv_supported(torch.float32) == torch.backends.mkldnn.is_available()
+
+
+@pytest.mark.parametrize("relu", [False, True])
+def test_a_1x1_convolution_of_parts_is_the_convolution_of_their_concatenation(relu):
+    from mscv_viz.accel.fusion import ConvReLU, conv1x1_of_parts
+
+    torch.manual_seed(0)
+    conv = (ConvReLU if relu else torch.nn.Conv2d)(40, 16, 1).eval()
+    parts = [torch.randn(2, c, 9, 13).contiguous(memory_format=torch.channels_last) for c in (16, 16, 8)]
+    with torch.inference_mode():
+        out = conv1x1_of_parts(conv, parts)
+        expected = conv(torch.cat(parts, dim=1))
+    assert out is not None and out.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)
+    assert (out.min() >= 0) == relu
+
+
+def test_a_1x1_convolution_of_parts_declines_where_it_does_not_apply():
+    from mscv_viz.accel.fusion import conv1x1_of_parts
+
+    conv = torch.nn.Conv2d(32, 16, 1).eval()
+    parts = [torch.randn(1, 16, 5, 7).contiguous(memory_format=torch.channels_last) for _ in range(2)]
+    assert conv1x1_of_parts(conv, parts) is None  # autograd on: the plain path
+    with torch.inference_mode():
+        assert conv1x1_of_parts(torch.nn.Conv2d(32, 16, 3, padding=1), parts) is None  # not 1x1
+        assert conv1x1_of_parts(conv, [p.contiguous() for p in parts]) is None  # not channels-last
+        assert conv1x1_of_parts(torch.nn.Conv2d(16, 16, 1), parts[:1]) is None  # nothing to concatenate
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            assert conv1x1_of_parts(conv, parts) is None  # bf16 would round the partial sums
