@@ -27,7 +27,7 @@ from mscv_viz.inference import (
     FULL_WEIGHTS,
     GROUP_NORM,
     GROUP_NORM_WEIGHTS,
-    LITE_SLIM,
+    LITE_THIN,
     NAMED_WEIGHTS,
     default_weights,
     load_model,
@@ -136,7 +136,7 @@ def bench(
     # and the other of the two shipped networks: the full one where the default is the lighter
     # one (a CPU), else the lighter one.
     group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
-    other_name = (FULL if default_weights(device) != FULL_WEIGHTS else LITE_SLIM) if weights is None else None
+    other_name = (FULL if default_weights(device) != FULL_WEIGHTS else LITE_THIN) if weights is None else None
     other = load_model(other_name, device) if other_name and NAMED_WEIGHTS[other_name].is_file() else None
     other_key = "full" if other_name == FULL else "lite"
     onnx_predictor = None
@@ -284,7 +284,7 @@ def _format_row(row: dict, precisions: list[str]) -> str:
         )
     for key, what in (
         ("full", f"the full network (--weights {FULL}"),
-        ("lite", f"the CPU's light network (--weights {LITE_SLIM}"),
+        ("lite", f"the CPU's light network (--weights {LITE_THIN}"),
     ):
         if f"mscvnet_{key}_s" in row:
             st = row[f"mscvnet_{key}_stages_s"]

@@ -165,6 +165,9 @@ PRESETS["mscvnet-lite-thin"] = replace(
     hourglass_channels=(8, 24, 32, 48),
     volume_channels=8,
 )
+# The thin light network with the U-Net's 1/2-resolution layers at 8 channels too (the stem at
+# full resolution keeps 16): every 1/2-resolution convolution 8 wide.
+PRESETS["mscvnet-lite-lean"] = replace(PRESETS["mscvnet-lite-thin"], feature_channels=(8, 24, 32, 48))
 
 
 def preset(name: str) -> MSCVConfig:

@@ -37,18 +37,22 @@ REAL_MIX = "mscvnet-real"
 # mscvnet-lite: the mscvnet-lite preset distilled from the full network: within 0.5 points of it
 # and better than census + SGM on every validation group, in about half its time on a CPU.
 # mscvnet-lite-slim: the mscvnet-lite-slim preset (a narrower 1x1 convolution after the census /
-# AD stack) started from it and trained further: by its rule (docs/runs.md) the default on a
-# CPU, faster still (docs/speed.md).
+# AD stack) started from it and trained further. mscvnet-lite-thin: the mscvnet-lite-thin preset
+# (8 channels at 1/2 after the U-Net) started from lite-slim and trained further: by its rule
+# (docs/runs.md) the default on a CPU, faster still (docs/speed.md).
 LITE = "mscvnet-lite"
 LITE_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite.pt")
 LITE_SLIM = "mscvnet-lite-slim"
 LITE_SLIM_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite-slim.pt")
+LITE_THIN = "mscvnet-lite-thin"
+LITE_THIN_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite-thin.pt")
 NAMED_WEIGHTS = {
     FULL: FULL_WEIGHTS,
     GROUP_NORM: GROUP_NORM_WEIGHTS,
     REAL_MIX: FULL_WEIGHTS.with_name("mscvnet-real.pt"),
     LITE: LITE_WEIGHTS,
     LITE_SLIM: LITE_SLIM_WEIGHTS,
+    LITE_THIN: LITE_THIN_WEIGHTS,
 }
 UNTRAINED = "untrained"
 UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
@@ -62,8 +66,9 @@ def load_model(
     touched: `mscv` and app.py opt into `hardware.keep_freed_memory` themselves (faster
     predictions, docs/speed.md). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
-    None = the default for `device` (default_weights: the slim light network on a CPU, the full
-    one elsewhere); "mscvnet" / "mscvnet-lite" / "mscvnet-lite-slim" = each by name, "mscvnet-gn" / "mscvnet-real" = the
+    None = the default for `device` (default_weights: the thin light network on a CPU, the full
+    one elsewhere); "mscvnet" / "mscvnet-lite" / "mscvnet-lite-slim" / "mscvnet-lite-thin" = each
+    by name, "mscvnet-gn" / "mscvnet-real" = the
     earlier networks (NAMED_WEIGHTS, docs/weights.md); "untrained" = random weights, the same
     every time (seed UNTRAINED_SEED; with a loud warning: its disparities are meaningless).
     Until shipped weights exist, None also falls back to an untrained model with that warning.
@@ -85,9 +90,9 @@ def load_model(
 
 
 def default_weights(device: str | torch.device = "cpu") -> Path:
-    """What weights=None loads on `device`: on a CPU the slim light network (LITE_SLIM, chosen
+    """What weights=None loads on `device`: on a CPU the thin light network (LITE_THIN, chosen
     for CPUs by the rule in docs/runs.md), elsewhere (a GPU) the full network (FULL)."""
-    return LITE_SLIM_WEIGHTS if torch.device(device).type == "cpu" else FULL_WEIGHTS
+    return LITE_THIN_WEIGHTS if torch.device(device).type == "cpu" else FULL_WEIGHTS
 
 
 def weights_path(weights: str | Path | None, device: str | torch.device = "cpu") -> Path | str:

@@ -44,6 +44,7 @@ METHOD_LABELS = {
     "mscvnet@mscvnet": "MSCVNet full",
     "mscvnet@mscvnet-lite": "MSCVNet lite",
     "mscvnet@mscvnet-lite-slim": "MSCVNet lite-slim",
+    "mscvnet@mscvnet-lite-thin": "MSCVNet lite-thin",
     "mscvnet@mscvnet-gn": "MSCVNet GroupNorm",
     "mscvnet@untrained": "MSCVNet untrained",
     "mscvnet-onnx": "MSCVNet ONNX",

@@ -96,7 +96,7 @@ def test_bench_times_the_full_network_beside_the_default_lighter_one_on_a_cpu(tm
     text = capsys.readouterr().out
     result = json.loads(out.read_text())
     row = result["sizes"][0]
-    assert result["weights"].endswith("mscvnet-lite-slim.pt") and "MSCVNet below is" in text
+    assert result["weights"].endswith("mscvnet-lite-thin.pt") and "MSCVNet below is" in text
     assert "--weights mscvnet," in text and row["ratio_full_vs_sgbm"] == row["mscvnet_full_s"] / row["sgbm_s"]
     assert 0 < row["gflop"] < 0.6 * row["full_gflop"]  # the point of it: well under the full network's arithmetic
     assert {"unet_features", "correlation", "aggregation", "head"} <= set(row["mscvnet_full_stages_s"])

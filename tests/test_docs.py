@@ -60,7 +60,7 @@ def test_summary_table_matches_the_committed_weights_table():
     columns = [
         "mscvnet",
         "mscvnet@mscvnet",
-        "mscvnet@mscvnet-lite",
+        "mscvnet@mscvnet-lite-slim",
         "census-sgm",
         "sgbm3way",
         "mscvnet@mscvnet-gn",
@@ -68,7 +68,7 @@ def test_summary_table_matches_the_committed_weights_table():
         "sgbm",
     ]
     figures = [
-        (6.80, 1.43), (6.76, 1.39), (6.79, 1.43), (7.28, 1.71), (15.28, 2.43), (7.66, 1.58), (8.00, 1.52), (20.67, 3.25)
+        (6.66, 1.40), (6.76, 1.39), (6.80, 1.43), (7.28, 1.71), (15.28, 2.43), (7.66, 1.58), (8.00, 1.52), (20.67, 3.25)
     ]  # fmt: skip
     summaries = {compare_methods.method_label(m): {"d1_all": a, "epe": b} for m, (a, b) in zip(columns, figures)}
     label = compare_methods.row_label("kitti2015", ["kitti2015/training/000000_10", "kitti2015/training/000001_10"])

@@ -13,7 +13,7 @@ from mscv_viz.inference import (
     FULL_WEIGHTS,
     GROUP_NORM,
     GROUP_NORM_WEIGHTS,
-    LITE_SLIM_WEIGHTS,
+    LITE_THIN_WEIGHTS,
     UNTRAINED,
     disparity_to_numpy,
     load_model,
@@ -53,14 +53,14 @@ def test_default_path_stays_within_a_tenth_of_a_pixel_of_fp32(weights):
     assert 0 < raw < 0.1 and filled < 0.1, (raw, filled)  # > 0: the default really is the bf16 path
 
 
-def test_the_default_is_the_slim_light_network_on_a_cpu_and_the_full_one_elsewhere():
+def test_the_default_is_the_thin_light_network_on_a_cpu_and_the_full_one_elsewhere():
     from mscv_viz.config import PRESETS
     from mscv_viz.inference import default_weights
 
-    assert weights_path(None) == weights_path(None, "cpu") == default_weights() == LITE_SLIM_WEIGHTS
+    assert weights_path(None) == weights_path(None, "cpu") == default_weights() == LITE_THIN_WEIGHTS
     assert weights_path(None, "cuda") == default_weights(torch.device("cuda:0")) == FULL_WEIGHTS
     model = load_model()
-    assert model.config == PRESETS["mscvnet-lite-slim"] and model.provenance["weights"] == str(LITE_SLIM_WEIGHTS)
+    assert model.config == PRESETS["mscvnet-lite-thin"] and model.provenance["weights"] == str(LITE_THIN_WEIGHTS)
 
 
 def test_named_weights_resolve_to_shipped_files():
@@ -74,3 +74,4 @@ def test_named_weights_resolve_to_shipped_files():
     lite = load_model("mscvnet-lite")
     assert lite.config == PRESETS["mscvnet-lite"]  # trained as the preset, shipped with its read-out
     assert load_model("mscvnet-lite-slim").config == PRESETS["mscvnet-lite-slim"]
+    assert load_model("mscvnet-lite-thin").config == PRESETS["mscvnet-lite-thin"]

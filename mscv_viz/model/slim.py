@@ -4,8 +4,9 @@ channels that the layers reading it weigh most, and those layers keep the matchi
 
 Which layers read which (`channel_graph`) covers the 1/2-resolution part of the network: the
 traditional network (the 1x1 convolutions after the census / AD stack, the three 3x3 ones
-after them), the correlation's projection, the lift of hourglass 1, hourglass 2's first and last
-scale and the head. A narrower layer elsewhere starts fresh (listed by slim_state)."""
+after them), the U-Net's layers at 1/2, the correlation's projection, the lift of hourglass 1,
+hourglass 2's first and last scale and the head. A narrower layer elsewhere starts fresh (listed
+by slim_state)."""
 
 from __future__ import annotations
 
@@ -26,9 +27,10 @@ def channel_graph(config) -> tuple[dict[str, bool], dict[str, tuple[Segment, ...
     """
     reduce = [f"traditional.reduce.{i}" for i in range(len(config.traditional_widths) + 1)]
     harvest = [f"traditional.harvest.{i}" for i in range(3)]
-    hg, up = "hourglass2", "hourglass2.fuse.3"
+    hg, up, unet = "hourglass2", "hourglass2.fuse.3", "features.up2"
     plain = (*reduce, *harvest, "corr_s2_proj", f"{hg}.stem", f"{up}.reduce", f"{up}.conv")
-    producers = {name: False for name in plain} | {"lift": True, f"{up}.up": True}
+    plain += ("features.down2", "features.conv2", f"{unet}.reduce", f"{unet}.conv")  # f"{unet}.conv": the features
+    producers = {name: False for name in plain} | {"lift": True, f"{up}.up": True, f"{unet}.up": True}
     consumers: dict[str, tuple[Segment, ...]] = {f"{b}.0.weight": (a,) for a, b in zip(reduce, reduce[1:])}
     consumers |= {
         f"{harvest[0]}.0.weight": (reduce[-1], 3),  # the reduced volume and the left image
@@ -40,6 +42,10 @@ def channel_graph(config) -> tuple[dict[str, bool], dict[str, tuple[Segment, ...
         f"{hg}.down.0.skip.0.weight": (f"{hg}.stem",),
         f"{up}.reduce.0.weight": (f"{up}.up", f"{hg}.stem", harvest[2]),  # up-sampled, skip, guidance
         f"{up}.conv.0.weight": (f"{up}.reduce",),
+        "features.conv2.0.weight": ("features.down2",),
+        "features.down4.0.weight": ("features.conv2",),
+        f"{unet}.reduce.0.weight": (f"{unet}.up", "features.conv2"),  # up-sampled, skip
+        f"{unet}.conv.0.weight": (f"{unet}.reduce",),
     }
     if config.head != "soft_argmin":
         heads = ["head.conv"]
@@ -63,10 +69,12 @@ def kept_channels(
 ) -> torch.Tensor:
     """Indices (sorted) of the `keep` output channels of `producer` that matter most: (|scale| +
     |shift|) of its norm times the norm of the weights that read each channel (`readers`, each
-    (out, channels) columns of a consumer)."""
+    (out, channels) columns of a consumer; none: the norm alone, as for the U-Net's features,
+    which the correlation reads without weights)."""
     gain = state[f"{producer}.1.weight"].float().abs() + state[f"{producer}.1.bias"].float().abs()
-    weighed = torch.stack([r.float().flatten(2).norm(dim=(0, 2)) ** 2 for r in readers]).sum(0).sqrt()
-    return (gain * weighed).topk(keep).indices.sort().values
+    if readers:
+        gain = gain * torch.stack([r.float().flatten(2).norm(dim=(0, 2)) ** 2 for r in readers]).sum(0).sqrt()
+    return gain.topk(keep).indices.sort().values
 
 
 def slim_state(source: dict[str, torch.Tensor], target: MSCVNet) -> tuple[dict[str, torch.Tensor], list[str]]:
@@ -91,8 +99,7 @@ def slim_state(source: dict[str, torch.Tensor], target: MSCVNet) -> tuple[dict[s
                 i = segments.index(producer)
                 start = sum(layout[weight][:i])
                 readers.append(src[weight][:, start : start + have])
-        if readers:
-            kept[producer] = kept_channels(src, producer, readers, want)
+        kept[producer] = kept_channels(src, producer, readers, want)
     for weight, widths in layout.items():
         columns, start = [], 0
         for segment, width in zip(consumers[weight], widths):

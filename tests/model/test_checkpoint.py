@@ -83,7 +83,8 @@ def test_every_shipped_weight_file_loads_strictly_into_the_plain_model(path):
 
 
 def test_the_shipped_weights_are_all_there():
-    names = {"mscvnet.pt", "mscvnet-gn.pt", "mscvnet-real.pt", "mscvnet-lite.pt", "mscvnet-lite-slim.pt"}
+    lite = {"mscvnet-lite.pt", "mscvnet-lite-slim.pt", "mscvnet-lite-thin.pt"}
+    names = {"mscvnet.pt", "mscvnet-gn.pt", "mscvnet-real.pt"} | lite
     assert {p.name for p in SHIPPED} >= names
 
 
@@ -94,7 +95,7 @@ def test_every_shipped_weight_file_reads_out_edges(path):
     config = MSCVConfig.from_dict(read_checkpoint(path)["config"])
     assert (config.readout, config.upsample) == ("mode", "edge_aware")
     # the full and the light networks aggregate with guided windows; the older options as measured
-    guided = ("mscvnet.pt", "mscvnet-lite.pt", "mscvnet-lite-slim.pt")
+    guided = ("mscvnet.pt", "mscvnet-lite.pt", "mscvnet-lite-slim.pt", "mscvnet-lite-thin.pt")
     assert config.head_window == ("guided" if path.name in guided else "box")
 
 

@@ -76,7 +76,7 @@ def test_lite_thin_keeps_matching_channels_through_every_concatenation():
 
 
 def test_channel_graph_names_only_layers_the_networks_have():
-    for name in ("mscvnet", "mscvnet-fast", "mscvnet-lite", "mscvnet-lite-thin"):
+    for name in ("mscvnet", "mscvnet-fast", "mscvnet-lite", "mscvnet-lite-thin", "mscvnet-lite-lean"):
         model = MSCVNet(PRESETS[name])
         names = set(model.state_dict())
         producers, consumers = channel_graph(model.config)
@@ -86,3 +86,19 @@ def test_channel_graph_names_only_layers_the_networks_have():
         for weight, segments in consumers.items():
             widths = [s if isinstance(s, int) else state[f"{s}.0.weight"].shape[producers[s]] for s in segments]
             assert state[weight].shape[1] == sum(widths), weight
+
+
+def test_lite_lean_keeps_the_unets_weightiest_features_without_weighted_readers():
+    torch.manual_seed(0)
+    thin, lean = MSCVNet(PRESETS["mscvnet-lite-thin"]), MSCVNet(PRESETS["mscvnet-lite-lean"])
+    source = thin.state_dict()
+    with torch.no_grad():  # the features the correlation reads: no weights, so the norm decides
+        source["features.up2.conv.1.weight"][[0, 7, 15]] = 50.0
+    state, fresh = slim_state(source, lean)
+    assert fresh == []
+    lean.load_state_dict(state)
+    idx = kept_channels(source, "features.up2.conv", [], 8)
+    assert {0, 7, 15} <= set(idx.tolist())
+    assert torch.equal(state["features.up2.conv.1.weight"], source["features.up2.conv.1.weight"][idx])
+    assert state["features.up2.reduce.0.weight"].shape == (8, 16, 1, 1)  # [up-sampled, skip]: 8 + 8
+    assert torch.equal(state["features.stem.0.weight"], source["features.stem.0.weight"])  # full resolution: kept
