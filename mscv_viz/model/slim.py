@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import torch
 
+from mscv_viz.config import MSCVConfig
 from mscv_viz.model.mscvnet import MSCVNet
 
 # A segment of a convolution's input: a producer's name (its channels) or a fixed width (the image)
 Segment = str | int
 
 
-def channel_graph(config) -> tuple[dict[str, bool], dict[str, tuple[Segment, ...]]]:
+def channel_graph(config: MSCVConfig) -> tuple[dict[str, bool], dict[str, tuple[Segment, ...]]]:
     """(producers, consumers) of the 1/2-resolution layers of a network with `config`.
 
     producers: the ConvNormAct / UpConvNormAct prefix ("{p}.0" the convolution, "{p}.1" its
@@ -29,7 +30,8 @@ def channel_graph(config) -> tuple[dict[str, bool], dict[str, tuple[Segment, ...
     harvest = [f"traditional.harvest.{i}" for i in range(3)]
     hg, up, unet = "hourglass2", "hourglass2.fuse.3", "features.up2"
     plain = (*reduce, *harvest, "corr_s2_proj", f"{hg}.stem", f"{up}.reduce", f"{up}.conv")
-    plain += ("features.down2", "features.conv2", f"{unet}.reduce", f"{unet}.conv")  # f"{unet}.conv": the features
+    # the U-Net at 1/2; its last layer's output, the features, is read by the correlation alone (no weights)
+    plain += ("features.down2", "features.conv2", f"{unet}.reduce", f"{unet}.conv")
     producers = {name: False for name in plain} | {"lift": True, f"{up}.up": True, f"{unet}.up": True}
     consumers: dict[str, tuple[Segment, ...]] = {f"{b}.0.weight": (a,) for a, b in zip(reduce, reduce[1:])}
     consumers |= {
