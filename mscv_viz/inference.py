@@ -67,9 +67,8 @@ def load_model(
     predictions, docs/speed.md). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
     None = the default for `device` (default_weights: the thin light network on a CPU, the full
-    one elsewhere); "mscvnet" / "mscvnet-lite" / "mscvnet-lite-slim" / "mscvnet-lite-thin" = each
-    by name, "mscvnet-gn" / "mscvnet-real" = the
-    earlier networks (NAMED_WEIGHTS, docs/weights.md); "untrained" = random weights, the same
+    one elsewhere); a NAMED_WEIGHTS name = that shipped file (the full and light networks and the
+    earlier ones, docs/weights.md); "untrained" = random weights, the same
     every time (seed UNTRAINED_SEED; with a loud warning: its disparities are meaningless).
     Until shipped weights exist, None also falls back to an untrained model with that warning.
     """

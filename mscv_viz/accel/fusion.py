@@ -94,10 +94,7 @@ def conv1x1_of_parts(conv: nn.Conv2d, parts: list[torch.Tensor]) -> torch.Tensor
     CL = torch.channels_last
     if not one_by_one or not all(p.dtype == torch.float32 and p.is_contiguous(memory_format=CL) for p in parts):
         return None
-    bounds = [0]
-    for part in parts:
-        bounds.append(bounds[-1] + part.shape[1])
-    weight = [conv.weight[:, a:b].contiguous() for a, b in zip(bounds, bounds[1:])]
+    weight = [w.contiguous() for w in conv.weight.split([part.shape[1] for part in parts], dim=1)]
     out = F.conv2d(parts[0], weight[0], conv.bias).contiguous(memory_format=CL)
     relu = "relu" if isinstance(conv, ConvReLU) else None
     for i, part in enumerate(parts[1:], start=1):

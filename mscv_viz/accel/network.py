@@ -109,7 +109,7 @@ def reduce_parts(reduce: torch.nn.Sequential, parts: list[torch.Tensor]) -> torc
     reduced = conv1x1_of_parts(reduce[0], parts)
     if reduced is None:
         return reduce(operators.cat_channels(parts))
-    for layer in list(reduce)[1:]:
+    for layer in list(reduce)[1:]:  # ConvNormAct's own slicing would rebuild it from arguments
         reduced = layer(reduced)
     return reduced
 
