@@ -5,14 +5,24 @@ methods (each called twice per round, the second call timed; medians), on the bu
     python scripts/time_networks.py --preset mscvnet-lite-thin mscvnet-lite-lean   # untrained widths
 
 `--preset` times a preset's untrained network (random weights: its time, not its accuracy).
+`--kernels-from REV` also times each network with the native kernels as git revision REV had
+them, in the same rounds (an A/B of a kernel change that host noise cannot swamp):
+
+    python scripts/time_networks.py --weights mscvnet-lite-thin --kernels-from HEAD --rounds 15
+
 Prints each one's median and its ratio to SGBM measured in the same rounds (docs/speed.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import subprocess
+import tempfile
 import warnings
+from pathlib import Path
 
+from mscv_viz.accel import native
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.bench import _interleaved_medians, load_bench_pair
 from mscv_viz.config import preset
@@ -26,6 +36,7 @@ def main() -> None:
     p.add_argument("--preset", nargs="*", default=[], help="presets whose untrained networks to time")
     p.add_argument("--rounds", type=int, default=11, help="timed rounds (the median is reported)")
     p.add_argument("--size", default="375x1242", help="HxW the pair is resized to")
+    p.add_argument("--kernels-from", metavar="REV", help="also time with the native kernels of this git revision")
     args = p.parse_args()
     if not args.weights and not args.preset:
         p.error("name at least one network with --weights or --preset")
@@ -37,9 +48,40 @@ def main() -> None:
         models |= {f"{name} (untrained)": load_model(UNTRAINED, config=preset(name)) for name in args.preset}
     timed = {"SGBM": lambda: sgbm_disparity(left, right)}
     timed |= {name: (lambda m=m: predict(left, right, model=m, precision="fp32")) for name, m in models.items()}
+    if args.kernels_from:
+        timed |= with_kernels_of(args.kernels_from, timed)
     medians = _interleaved_medians(timed, args.rounds)
     for name, seconds in medians.items():
         print(f"{name:40s} {seconds * 1e3:7.1f} ms  / SGBM {seconds / medians['SGBM']:.2f}")
+
+
+def with_kernels_of(rev: str, timed: dict) -> dict:
+    """Each network of `timed` again, run with kernels.cpp as `rev` had it (built beside the working
+    tree's; the operators find the library through native.library, swapped in for each call)."""
+    source = subprocess.run(
+        ["git", "show", f"{rev}:mscv_viz/accel/native/kernels.cpp"], check=True, capture_output=True, text=True
+    ).stdout
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "kernels.cpp"
+        path.write_text(source)
+        other = ctypes.CDLL(str(native.build(source=path)))
+    if other.mscv_abi_version() != native.ABI_VERSION:
+        raise SystemExit(
+            f"{rev}'s kernels have ABI {other.mscv_abi_version()}, the working tree's {native.ABI_VERSION}: "
+            "their functions differ, so they cannot stand in for each other"
+        )
+    other = native.typed(other)
+    current = native.library
+
+    def run_with_other(call):
+        native.library = lambda: other
+        try:
+            return call()
+        finally:
+            native.library = current
+
+    networks = {name: call for name, call in timed.items() if name != "SGBM"}
+    return {f"{name} @{rev} kernels": (lambda c=call: run_with_other(c)) for name, call in networks.items()}
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     r = json.loads(out.read_text())
     row = r["sizes"][0]
     assert row["size"] == "64x256" and row["sgbm_s"] > 0 and row["ratio_fp32_vs_sgbm"] > 0
-    assert {"census_ad_volume", "unet_features", "correlation", "aggregation"} <= set(row["mscvnet_fp32_stages_s"])
+    # the default CPU network computes its census and AD costs inside traditional_net (no volumes kept)
+    assert {"traditional_net", "unet_features", "correlation", "aggregation"} <= set(row["mscvnet_fp32_stages_s"])
     assert row["mscvnet_fp32_mean_abs_diff_px"] == 0.0
     assert row["mscvnet_half_scale_s"] > 0 and "input scale 0.5" in text
     assert [d["max_disp"] for d in r["disparities"]] == [96, 192]

@@ -8,16 +8,18 @@ each twin against it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 
-from mscv_viz.accel import operators
+from mscv_viz.accel import native, operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct, conv1x1_of_parts
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
 from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
 from mscv_viz.model.inputs import PreparedPair, padded_size
 from mscv_viz.model.mscvnet import MSCVNet
-from mscv_viz.model.stages import MSCVOutput, Stages
+from mscv_viz.model.stages import MSCVOutput, Stages, stage
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
 from mscv_viz.ops.aggregate import GUIDED_EPS
 from mscv_viz.ops.correlation import Correlation
@@ -28,6 +30,19 @@ def compute_dtype(like: torch.Tensor) -> torch.dtype:
     """The dtype autocast runs convolutions in on `like`'s device (bf16 under CPU autocast), else fp32."""
     kind = like.device.type
     return torch.get_autocast_dtype(kind) if torch.is_autocast_enabled(kind) else torch.float32
+
+
+@dataclass
+class CostsFromYUV:
+    """What FastTraditionalVolume reads in place of the census and AD volumes: the (B, 3, H, W)
+    fp32 YUV pair at 1/2, their extent (h, w), and the head's weights of the three volumes;
+    `mixed` is its output, sum_k mix[k] * volume k (B, D, H, W)."""
+
+    yuv_left: torch.Tensor
+    yuv_right: torch.Tensor
+    extent: tuple[int, int]
+    mix: list[float]
+    mixed: torch.Tensor | None = None
 
 
 class FastTraditionalVolume(TraditionalVolume):
@@ -45,10 +60,31 @@ class FastTraditionalVolume(TraditionalVolume):
         buffer[:, :, w:] = buffer[:, :, w - 1 : w]
         return tuple(buffer[:, :, :, k].permute(0, 3, 1, 2) for k in range(3))
 
-    def forward(self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation) -> torch.Tensor:
-        planar = self._planar(census, ad_u, ad_v)
-        reduced = self.reduce[1:](self._reduce_first(planar, n))
+    def forward(
+        self, census, ad_u, ad_v, left_s2_normalised, n: Normalisation, costs: CostsFromYUV | None = None
+    ) -> torch.Tensor:
+        """TraditionalVolume.forward; or, with `costs` in place of the three volumes (None), the
+        same from the YUV pair with no volume in memory (fp32): operators.census_ad_reduce
+        computes the first 1x1 convolution straight from the costs, and leaves the head's mix of
+        them in costs.mixed."""
+        if costs is None:
+            reduced = self._reduce_first(self._planar(census, ad_u, ad_v), n)
+        else:
+            reduced = self._reduce_first_from_yuv(costs, n)
+        reduced = self.reduce[1:](reduced)
         return self.harvest(operators.cat_channels([reduced, left_s2_normalised.to(reduced.dtype)]))
+
+    def _reduce_first_from_yuv(self, costs: CostsFromYUV, n: Normalisation) -> torch.Tensor:
+        conv = self.reduce[0][0]
+        weight, bias = self._folded_first(n, torch.float32)
+        y, costs.mixed = operators.census_ad_reduce(
+            costs.yuv_left, costs.yuv_right, self.num_disp, costs.extent, weight.flatten(1), bias, costs.mix
+        )
+        if isinstance(conv, ConvReLU):
+            y = y.relu_()
+        for layer in list(self.reduce[0])[1:]:
+            y = layer(y)
+        return y
 
     def _planar_buffer(self, like: torch.Tensor) -> torch.Tensor:
         """Uninitialised (B, H, W, 3, D) in the compute dtype."""
@@ -75,16 +111,8 @@ class FastTraditionalVolume(TraditionalVolume):
         the paper's interleaved order (3 d + k) to the buffer's (k D + d) and the per-channel
         normalisation folded in (weights scaled, a bias added). The same function as stacking the
         normalised volumes."""
-        conv, D = self.reduce[0][0], self.num_disp
-        mean = planar.new_tensor([n.census_mean, n.u_mean, n.v_mean], dtype=torch.float32).repeat_interleave(D)
-        std = planar.new_tensor([n.census_std, n.u_std, n.v_std], dtype=torch.float32).repeat_interleave(D)
-        cout = conv.weight.shape[0]
-        weight = conv.weight.float().view(cout, D, 3).transpose(1, 2).reshape(cout, 3 * D, 1, 1)
-        weight = weight / std.view(1, -1, 1, 1)
-        bias = -(weight.flatten(1) * mean).sum(dim=1)
-        if conv.bias is not None:
-            bias = bias + conv.bias.float()
-        weight, bias = weight.to(planar.dtype), bias.to(planar.dtype)
+        conv = self.reduce[0][0]
+        weight, bias = self._folded_first(n, planar.dtype)
         if isinstance(conv, ConvReLU):  # its ReLU, fused in (fusion.fuse_conv_relu), comes along
             y = conv.with_weights(planar, weight, bias)
         else:
@@ -92,6 +120,20 @@ class FastTraditionalVolume(TraditionalVolume):
         for layer in list(self.reduce[0])[1:]:
             y = layer(y)
         return y
+
+    def _folded_first(self, n: Normalisation, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first 1x1 convolution's (weight (O, 3D, 1, 1), bias (O,)) for the planar channel
+        order k D + d, with the volumes' normalisation folded in."""
+        conv, D = self.reduce[0][0], self.num_disp
+        mean = conv.weight.new_tensor([n.census_mean, n.u_mean, n.v_mean], dtype=torch.float32).repeat_interleave(D)
+        std = conv.weight.new_tensor([n.census_std, n.u_std, n.v_std], dtype=torch.float32).repeat_interleave(D)
+        cout = conv.weight.shape[0]
+        weight = conv.weight.float().view(cout, D, 3).transpose(1, 2).reshape(cout, 3 * D, 1, 1)
+        weight = weight / std.view(1, -1, 1, 1)
+        bias = -(weight.flatten(1) * mean).sum(dim=1)
+        if conv.bias is not None:
+            bias = bias + conv.bias.float()
+        return weight.to(dtype), bias.to(dtype)
 
 
 class FastResBlock(ResBlock):
@@ -152,10 +194,18 @@ class FastSoftArgminHead(SoftArgminHead):
     keep_logits = True
     mode_radius: int | None = None
 
+    @property
+    def fixed_windows(self) -> bool:
+        """Whether forward runs the three operators (windows with fixed gains), not the plain head."""
+        return bool(self.radii) and self.gains == "fixed"
+
     def forward(self, refined, volumes, right_extent=None, left_s2=None) -> HeadOutput:
-        if not self.radii or self.gains != "fixed" or any(v is None for v in volumes):
+        if len(volumes) == 2:  # FastMSCVNet's: the traditional volumes' mix (its weights in), correlation
+            weights = [1.0 / volumes[0][1], float(self.mix[3]) / volumes[1][1]]
+        elif not self.fixed_windows or any(v is None for v in volumes):
             return super().forward(refined, volumes, right_extent, left_s2)
-        weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
+        else:
+            weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
         tensors = [v for v, _ in volumes]
         with torch.autocast(device_type=refined.device.type, enabled=False):
             # fp32: the first pass keeps base, and the last reads it in place of the four volumes
@@ -180,12 +230,50 @@ class FastMSCVNet(MSCVNet):
     in one pass each, the logits kept only where the stages are returned (the mode read-out
     comes from the head's last pass)."""
 
+    fuse_volumes = True  # whether calls that return no stages may take _fused_traditional_stage
+
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
         if isinstance(self.head, FastSoftArgminHead):
             self.head.keep_logits = return_stages
             self.head.mode_radius = MODE_RADIUS if self.config.readout == "mode" else None
+        self._returns_stages = return_stages
         with torch.no_grad():
             return super().forward(left, right, return_stages)
+
+    def _traditional_stage(self, s: Stages, inputs: PreparedPair, extent_s2: tuple[int, int]) -> list[torch.Tensor]:
+        if not self._fuses_volumes(inputs):
+            return super()._traditional_stage(s, inputs, extent_s2)
+        n = self.normalisation
+        mix = [float(w) / std for w, std in zip(self.head.mix[:3], (n.census_std, n.u_std, n.v_std))]
+        s.yuv_left_s2, s.yuv_right_s2 = inputs.yuv_left_s2, inputs.yuv_right_s2
+        costs = CostsFromYUV(s.yuv_left_s2, s.yuv_right_s2, extent_s2, mix)
+        with stage("traditional_net"):  # the census and AD costs too: no census_ad_volume stage
+            s.traditional_s2 = self.traditional(None, None, None, inputs.left_s2_normalised, n, costs)
+            guidance = self.guidance(s.traditional_s2)
+        s.traditional_cost_mix_s2 = costs.mixed
+        s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
+        return guidance
+
+    def _fuses_volumes(self, inputs: PreparedPair) -> bool:
+        """Whether this call computes the traditional volume and the head's mix of the census and
+        AD volumes without the volumes (FastTraditionalVolume.fused_forward): no stages returned,
+        fp32, the kernels on and taking the first 1x1 convolution's width, the fast head taking
+        the correlation beside the mix."""
+        if not (self.fuse_volumes and not self._returns_stages and self.config.use_correlation):
+            return False
+        if not (isinstance(self.traditional, FastTraditionalVolume) and isinstance(self.head, FastSoftArgminHead)):
+            return False
+        if not self.head.fixed_windows or inputs.yuv_left_s2.dtype != torch.float32:
+            return False
+        if compute_dtype(inputs.yuv_left_s2) != torch.float32 or not operators.native_enabled():
+            return False
+        conv = self.traditional.reduce[0][0]
+        return conv.kernel_size == (1, 1) and conv.out_channels % native.library().mscv_reg_lanes() == 0
+
+    def _head_volumes(self, s: Stages, n: Normalisation) -> list[tuple[torch.Tensor, float] | None]:
+        if s.traditional_cost_mix_s2 is None:
+            return super()._head_volumes(s, n)
+        return [(s.traditional_cost_mix_s2, 1.0), (s.corr_s2, 1.0)]
 
     def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> PreparedPair:
         """The same PreparedPair as MSCVNet's (bit-identical), the normalised images already in the compute dtype."""

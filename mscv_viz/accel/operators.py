@@ -293,6 +293,105 @@ def census_ad_planar(
     census_ad_planar_(yuv_left, yuv_right, num_disp, extent[0], extent[1], out)
 
 
+# --- census_ad_reduce ------------------------------------------------------------------------
+
+
+def _check_reduce(yuv_left, yuv_right, num_disp, height, width, weight, bias, mix):
+    if not (yuv_left.shape == yuv_right.shape and yuv_left.dim() == 4 and yuv_left.shape[1] == 3):
+        raise ValueError(
+            f"census_ad_reduce: yuv_left {_shape(yuv_left)} and yuv_right {_shape(yuv_right)} must both be (B, 3, H, W)"
+        )
+    if not (0 < height <= yuv_left.shape[2] and 0 < width <= yuv_left.shape[3]):
+        raise ValueError(f"census_ad_reduce: extent {height} x {width} exceeds the images {_shape(yuv_left)}")
+    if weight.dim() != 2 or weight.shape[1] != 3 * num_disp or bias.shape != (weight.shape[0],):
+        raise ValueError(
+            f"census_ad_reduce: weight {_shape(weight)} / bias {_shape(bias)} must be (O, {3 * num_disp}) / (O,)"
+        )
+    if len(mix) != 3:
+        raise ValueError(f"census_ad_reduce: mix needs 3 weights (census, AD-U, AD-V), got {len(mix)}")
+
+
+def _reduce_empty(yuv_left, num_disp, out_channels):
+    B, _, H, W = yuv_left.shape
+    dev = yuv_left.device
+    out = torch.empty((B, out_channels, H, W), device=dev, memory_format=CL)
+    return out, torch.empty((B, num_disp, H, W), device=dev, memory_format=CL)
+
+
+def _replicate_pad(t: torch.Tensor, height: int, width: int) -> None:
+    """Rows >= height and columns >= width of channels-last `t` from its last row / column, in place."""
+    t[..., height:, :width] = t[..., height - 1 : height, :width]
+    t[..., width:] = t[..., width - 1 : width]
+
+
+def _reduce_reference(yuv_left, yuv_right, num_disp, height, width, weight, bias, mix):
+    B, _, H, W = yuv_left.shape
+    planar = torch.empty((B, H, W, 3, num_disp), device=yuv_left.device)
+    _planar_reference(yuv_left, yuv_right, num_disp, height, width, planar)
+    volumes = planar.permute(0, 3, 4, 1, 2)  # (B, 3, D, H, W)
+    out, mixed = _reduce_empty(yuv_left, num_disp, weight.shape[0])
+    out.copy_(F.conv2d(volumes.flatten(1, 2), weight.float()[..., None, None], bias.float()))
+    mixed.copy_(mix[0] * volumes[:, 0] + mix[1] * volumes[:, 1] + mix[2] * volumes[:, 2])
+    for t in (out, mixed):
+        _replicate_pad(t, height, width)
+    return out, mixed
+
+
+def _reduce_kernel(lib, yuv_left, yuv_right, num_disp, height, width, weight, bias, mix):
+    lanes = lib.mscv_reg_lanes()
+    O = weight.shape[0]
+    if yuv_left.dtype != torch.float32 or yuv_right.dtype != torch.float32 or O % lanes:
+        return NotImplemented
+    planes = [t[:, k, :height, :width].contiguous() for t in (yuv_left, yuv_right) for k in range(3)]
+    blocks = weight.float().view(O // lanes, lanes, 3 * num_disp).transpose(1, 2).contiguous()  # (O / L, 3D, L)
+    bias = bias.float().contiguous()
+    out, mixed = _reduce_empty(yuv_left, num_disp, O)
+    B, _, H, W = yuv_left.shape
+    lib.mscv_census_ad_reduce(
+        *(p.data_ptr() for p in planes), B, height, width, num_disp, blocks.data_ptr(), bias.data_ptr(), O,
+        (ctypes.c_float * 3)(*mix), out.data_ptr(), mixed.data_ptr(), H, W,
+    )  # fmt: skip
+    for t in (out, mixed):
+        _replicate_pad(t, height, width)
+    return out, mixed
+
+
+census_ad_reduce_op = _operator(
+    "census_ad_reduce(Tensor yuv_left, Tensor yuv_right, int num_disp, int height, int width, Tensor weight, "
+    "Tensor bias, float[] mix) -> (Tensor, Tensor)",
+    _check_reduce,
+    _reduce_reference,
+    _reduce_kernel,
+    lambda yuv_left, yuv_right, num_disp, height, width, weight, bias, mix: _reduce_empty(
+        yuv_left, num_disp, weight.shape[0]
+    ),
+)
+
+
+def census_ad_reduce(
+    yuv_left: torch.Tensor,
+    yuv_right: torch.Tensor,
+    num_disp: int,
+    extent: tuple[int, int],
+    weight: torch.Tensor,
+    bias: torch.Tensor,
+    mix: Sequence[float],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A 1x1 convolution of the census, AD-U and AD-V volumes of the (B, 3, H, W) YUV pair's
+    top-left h x w, and their weighted sum, without the volumes in memory:
+
+        out = conv1x1(stack, weight (O, 3D), bias), stack channel k D + d = volume k at disparity d
+        mixed = mix[0] census + mix[1] AD-U + mix[2] AD-V
+
+    (B, O, H, W) and (B, D, H, W) fp32 channels-last, replicate-padded past h x w as
+    TraditionalVolume.volumes pads the volumes (a 1x1 convolution commutes with that padding).
+    The kernel takes O a multiple of the vector width (8 on AVX2, 16 on AVX-512), else it is
+    the reference: census_ad_planar's volumes, then the convolution and the sum."""
+    return census_ad_reduce_op(
+        yuv_left, yuv_right, num_disp, extent[0], extent[1], weight, bias, [float(m) for m in mix]
+    )
+
+
 # --- the soft-argmin head: head_pool, box_mix, head_finish ------------------------------------
 
 
@@ -311,8 +410,8 @@ def _check_head_inputs(what, volumes, refined, weights, counts=(4,)):
 
 def _head_pointers(volumes, refined):
     """(pointers, strides) of the head's five inputs, or None where the kernels cannot read them
-    (one dtype, unit stride along D / C). One volume (base) fills the four volume slots."""
-    tensors = [*volumes, refined] if len(volumes) == 4 else [*(list(volumes) * 4), refined]
+    (one dtype, unit stride along D / C). Fewer than four volumes repeat the last in the unused slots."""
+    tensors = [*volumes, *[volumes[-1]] * (4 - len(volumes)), refined]  # unused slots repeat the last
     if _kernel_dtype(*tensors) is None or any(t.stride(1) != 1 for t in tensors):
         return None
     ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
@@ -325,7 +424,7 @@ def _cost_mix(volumes, weights) -> torch.Tensor:
 
 
 def _check_head_pool(volumes, refined, weights, keep_base):
-    _check_head_inputs("head_pool", volumes, refined, weights)
+    _check_head_inputs("head_pool", volumes, refined, weights, counts=(2, 4))
 
 
 def _head_pool_empty(volumes, keep_base):
@@ -347,7 +446,8 @@ def _head_pool_kernel(lib, volumes, refined, weights, keep_base):
     B, D, H, W = volumes[0].shape
     quarter, base = _head_pool_empty(volumes, keep_base)
     a = (ctypes.c_float * 4)(*weights)
-    _for_dtype(lib, "mscv_head_pool", refined.dtype)(*inputs, B, H, W, D, a, quarter.data_ptr(), _ptr(base))
+    n = len(volumes)
+    _for_dtype(lib, "mscv_head_pool", refined.dtype)(*inputs, n, B, H, W, D, a, quarter.data_ptr(), _ptr(base))
     return quarter, base
 
 
@@ -362,7 +462,8 @@ def head_pool(
     volumes: Sequence[torch.Tensor], refined: torch.Tensor, weights: Sequence[float], keep_base: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The 2 x 2 mean of base = sum_k weights[k] * volumes[k] (census, AD-U, AD-V, correlation,
-    each (B, D, H, W); refined (B, C, H, W), H and W even): (B, D, H/2, W/2) fp32 channels-last;
+    or census_ad_reduce's mix of the first three and correlation; each (B, D, H, W); refined
+    (B, C, H, W), H and W even): (B, D, H/2, W/2) fp32 channels-last;
     and where keep_base, base itself (B, D, H, W) fp32 channels-last (head_finish can read it in
     place of the four volumes), else None."""
     return head_pool_op(list(volumes), refined, [float(w) for w in weights], keep_base)

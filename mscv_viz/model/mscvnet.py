@@ -92,19 +92,7 @@ class MSCVNet(nn.Module):
         extent_s2 = ((H + 1) // 2, (W + 1) // 2)
         inputs = self._prepare_inputs(left, right)
         s = Stages(left_s2=inputs.left_s2, right_s2=inputs.right_s2)
-        guidance = None
-        if cfg.use_traditional:
-            s.yuv_left_s2, s.yuv_right_s2 = inputs.yuv_left_s2, inputs.yuv_right_s2
-            with torch.no_grad(), stage("census_ad_volume"):
-                s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2 = self.traditional.volumes(
-                    s.yuv_left_s2, s.yuv_right_s2, extent_s2
-                )
-            with stage("traditional_net"):
-                s.traditional_s2 = self.traditional(
-                    s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, inputs.left_s2_normalised, n
-                )
-                guidance = self.guidance(s.traditional_s2)
-            s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
+        guidance = self._traditional_stage(s, inputs, extent_s2) if cfg.use_traditional else None
         if cfg.use_correlation:
             with stage("unet_features"):
                 f2, f4 = self.features(inputs.both_normalised)
@@ -143,6 +131,22 @@ class MSCVNet(nn.Module):
     def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> PreparedPair:
         return prepare_pair(left, right, self.normalisation)
 
+    def _traditional_stage(self, s: Stages, inputs: PreparedPair, extent_s2: tuple[int, int]) -> list[torch.Tensor]:
+        """The census and AD volumes, the traditional volume and the guidance pyramid into `s`;
+        returns the pyramid."""
+        s.yuv_left_s2, s.yuv_right_s2 = inputs.yuv_left_s2, inputs.yuv_right_s2
+        with torch.no_grad(), stage("census_ad_volume"):
+            s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2 = self.traditional.volumes(
+                s.yuv_left_s2, s.yuv_right_s2, extent_s2
+            )
+        with stage("traditional_net"):
+            s.traditional_s2 = self.traditional(
+                s.census_cost_s2, s.ad_u_cost_s2, s.ad_v_cost_s2, inputs.left_s2_normalised, self.normalisation
+            )
+            guidance = self.guidance(s.traditional_s2)
+        s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
+        return guidance
+
     @property
     def checks_consistency(self) -> bool:
         """Whether forward returns `consistent`: lr_check_px > 0, at inference (not in training mode)."""
@@ -179,22 +183,22 @@ class MSCVNet(nn.Module):
         None: the soft-argmin head fills s.disparity_s2, s.logits_s2 and, where the left-right
         check runs, s.disparity_right_s2 over extent_s2 (the accelerated head also
         s.mode_disparity_s2, in place of the logits), and `_read_out` takes it from there."""
-        cfg = self.config
-        if cfg.head == "soft_argmin":
-            volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
-            if cfg.use_traditional:
-                volumes[:3] = [
-                    (s.census_cost_s2, n.census_std),
-                    (s.ad_u_cost_s2, n.u_std),
-                    (s.ad_v_cost_s2, n.v_std),
-                ]
+        if self.config.head == "soft_argmin":
             right_extent = extent_s2 if self.checks_consistency else None
-            out = self.head(s.refined_s2, volumes, right_extent, s.left_s2)
+            out = self.head(s.refined_s2, self._head_volumes(s, n), right_extent, s.left_s2)
             s.disparity_s2, s.logits_s2, s.mode_disparity_s2 = out.disparity_s2, out.logits, out.mode_disparity_s2
             if out.disparity_right_s2 is not None:
                 s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)
             return None
         return self.head(s.refined_s2)
+
+    def _head_volumes(self, s: Stages, n: Normalisation) -> list[tuple[torch.Tensor, float] | None]:
+        """(volume, std) or None for census, AD-U, AD-V and correlation: what the soft-argmin head mixes."""
+        cfg = self.config
+        volumes = [None, None, None, (s.corr_s2, 1.0) if cfg.use_correlation else None]
+        if cfg.use_traditional:
+            volumes[:3] = [(s.census_cost_s2, n.census_std), (s.ad_u_cost_s2, n.u_std), (s.ad_v_cost_s2, n.v_std)]
+        return volumes
 
     def _left_right_check(self, s: Stages, extent_s2: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:
         """(B, 1, H, W) bool at full resolution `size`: the 1/2-resolution soft-argmin disparities

@@ -159,6 +159,34 @@ def test_census_ad_planar_is_exactly_the_reference_volumes(dtype, h, w, native_o
     assert not out[:, h:].any() and not out[:, :, w:].any()  # only the extent is written
 
 
+@pytest.mark.parametrize("native_on", [True, False])
+@pytest.mark.parametrize("out_channels", [16, 32, 12])  # 12: not a multiple of the vector width, the reference
+@pytest.mark.parametrize("h, w", [(23, 61), (9, 40)])  # w < D: partners clamp at the left border
+def test_census_ad_reduce_is_the_convolution_and_the_mix_of_the_volumes(out_channels, h, w, native_on, monkeypatch):
+    if not native_on:
+        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    torch.manual_seed(h + out_channels)
+    B, D, H, W = 2, 48, h + 3, w + 5
+    yuv_l, yuv_r = (rgb_to_yuv(torch.rand(B, 3, H, W)) for _ in range(2))
+    weight, bias, mix = 0.1 * torch.randn(out_channels, 3 * D), torch.randn(out_channels), [-0.2, -9.0, -6.7]
+    planar = torch.empty(B, H, W, 3, D)
+    with torch.inference_mode():
+        out, mixed = operators.census_ad_reduce(yuv_l, yuv_r, D, (h, w), weight, bias, mix)
+        operators.census_ad_planar(yuv_l, yuv_r, D, planar, (h, w))
+    planar[:, h:, :w] = planar[:, h - 1 : h, :w]  # the volumes' replicate padding (TraditionalVolume.volumes)
+    planar[:, :, w:] = planar[:, :, w - 1 : w]
+    volumes = planar.permute(0, 3, 4, 1, 2)  # (B, 3, D, H, W)
+    expect = F.conv2d(volumes.flatten(1, 2), weight[..., None, None], bias)
+    assert out.shape == (B, out_channels, H, W) and mixed.shape == (B, D, H, W)
+    assert all(t.is_contiguous(memory_format=torch.channels_last) for t in (out, mixed))
+    torch.testing.assert_close(out, expect, atol=2e-4, rtol=1e-5)
+    torch.testing.assert_close(mixed, sum(m * volumes[:, k] for k, m in enumerate(mix)), atol=1e-5, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"must be \(O, 144\)"):
+        operators.census_ad_reduce(yuv_l, yuv_r, D, (h, w), weight[:, 1:], bias, mix)
+    with pytest.raises(ValueError, match="exceeds"):
+        operators.census_ad_reduce(yuv_l, yuv_r, D, (H + 1, w), weight, bias, mix)
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("layout", ["channels_last", "contiguous"])
 @pytest.mark.parametrize("H, W", [(37, 50), (32, 48)])  # padded on both sides / already a multiple of 16
@@ -313,6 +341,22 @@ def test_fused_head_gives_the_plain_head(dtype, keep_logits, mode_radius, window
     torch.testing.assert_close(got.disparity_s2, expect.disparity_s2, atol=1e-3, rtol=1e-4)
     assert got.disparity_right_s2.shape == (B, *extent)
     torch.testing.assert_close(got.disparity_right_s2, expect.disparity_right_s2, atol=1e-3, rtol=1e-4)
+
+
+def test_head_pool_reads_the_traditional_mix_and_the_correlation_as_the_four_volumes():
+    torch.manual_seed(4)
+    B, D, H, W = 2, 16, 8, 20
+    volumes = [_cl(torch.randn(B, D, H, W)) for _ in range(4)]
+    refined = _cl(torch.randn(B, 4, H, W))
+    weights = [-0.2, -3.0, -4.0, 1.5]
+    mix = _cl(sum(w * v for w, v in zip(weights[:3], volumes[:3])))  # what census_ad_reduce returns
+    with torch.inference_mode():
+        four = operators.head_pool(volumes, refined, weights, keep_base=True)
+        two = operators.head_pool([mix, volumes[3]], refined, [1.0, weights[3]], keep_base=True)
+    for a, b in zip(two, four):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-6)
+    with pytest.raises(ValueError, match="needs 2 or 4 volumes"):
+        operators.head_pool(volumes[:3], refined, weights[:3])
 
 
 def test_head_finish_reads_the_first_pass_base_as_it_reads_the_four_volumes():

@@ -41,7 +41,7 @@ FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shar
 # Where PyTorch's dispatch is held below AVX-512 on an AVX-512 CPU (hardware.AVX2_EMULATION_ENV),
 # the kernels build as an AVX2-only CPU gets them: -march=native less the whole AVX-512 family.
 NO_AVX512 = ("-mno-avx512f",)
-ABI_VERSION = 3
+ABI_VERSION = 4
 SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
 _i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
 # volumes, strides, n_volumes, B, H, W, D, Cr, weights, bias, a, g0, coarse, logits, disparity, h, w, right,
@@ -52,8 +52,9 @@ SIGNATURES = {
     "mscv_group_norm_act_bf16": [_ptr, _ptr, _i64, _i64, _i64, _i64, _ptr, _ptr, _f32, ctypes.c_int],
     "mscv_census_ad_planar_f32": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
     "mscv_census_ad_planar_bf16": [_ptr] * 6 + [_i64] * 4 + [_ptr, _i64, _i64],
-    "mscv_head_pool_f32": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr, _ptr],
-    "mscv_head_pool_bf16": [_ptr, _ptr] + [_i64] * 4 + [_ptr, _ptr, _ptr],
+    "mscv_census_ad_reduce": [_ptr] * 6 + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr, _ptr, _ptr, _i64, _i64],
+    "mscv_head_pool_f32": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr],
+    "mscv_head_pool_bf16": [_ptr, _ptr] + [_i64] * 5 + [_ptr, _ptr, _ptr],
     "mscv_head_finish_f32": _HEAD_FINISH,
     "mscv_head_finish_bf16": _HEAD_FINISH,
     "mscv_box_mix": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _i64, _ptr],
@@ -84,9 +85,7 @@ def library() -> ctypes.CDLL | None:
         log.warning("native kernels off: no C++ compiler %r found (install g++); using the PyTorch paths", compiler)
         return None
     try:
-        path = _cache_dir() / f"kernels-{_build_key(compiler)}.so"  # an unwritable cache is an OSError too
-        if not path.is_file():
-            _compile(compiler, path)
+        path = build(compiler)  # an unwritable cache is an OSError too
         lib = ctypes.CDLL(str(path))
     except (OSError, subprocess.CalledProcessError) as err:
         detail = getattr(err, "stderr", "") or err
@@ -95,9 +94,23 @@ def library() -> ctypes.CDLL | None:
     if lib.mscv_abi_version() != ABI_VERSION:
         log.warning("native kernels off: %s has ABI %d, expected %d", path, lib.mscv_abi_version(), ABI_VERSION)
         return None
+    return typed(lib)
+
+
+def build(compiler: str = "g++", source: Path = SOURCE) -> Path:
+    """The shared library of `source` for this machine, compiled into the cache unless it is there."""
+    path = _cache_dir() / f"kernels-{_build_key(compiler, source)}.so"
+    if not path.is_file():
+        _compile(compiler, path, source)
+    return path
+
+
+def typed(lib: ctypes.CDLL) -> ctypes.CDLL:
+    """`lib` with SIGNATURES' argument types set (ctypes would otherwise pass every int as 32 bits)."""
     for name, argtypes in SIGNATURES.items():
         getattr(lib, name).argtypes = argtypes
         getattr(lib, name).restype = None
+    lib.mscv_reg_lanes.restype = ctypes.c_int64
     return lib
 
 
@@ -113,9 +126,9 @@ def compiler_flags() -> tuple[str, ...]:
     return FLAGS + NO_AVX512 if avx512_capped() else FLAGS
 
 
-def _build_key(compiler: str) -> str:
+def _build_key(compiler: str, source: Path) -> str:
     """Hash of the source, compiler, flags and CPU features: -march=native code is per machine."""
-    h = hashlib.sha256(SOURCE.read_bytes())
+    h = hashlib.sha256(source.read_bytes())
     h.update(" ".join((compiler, *compiler_flags())).encode())
     try:
         cpu = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
@@ -125,12 +138,12 @@ def _build_key(compiler: str) -> str:
     return h.hexdigest()[:16]
 
 
-def _compile(compiler: str, path: Path) -> None:
+def _compile(compiler: str, path: Path, source: Path) -> None:
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
         staged = Path(tmp) / path.name
         subprocess.run(
-            [compiler, *compiler_flags(), "-o", str(staged), str(SOURCE)], check=True, capture_output=True, text=True
+            [compiler, *compiler_flags(), "-o", str(staged), str(source)], check=True, capture_output=True, text=True
         )
         staged.replace(path)  # atomic: a concurrent build never loads a half-written file
     log.info("built native kernels in %.1f s: %s", time.perf_counter() - start, path)

@@ -112,6 +112,7 @@ inline void store_reg(uint16_t* p, vreg v) {
 }
 #endif
 constexpr int64_t kRegLanes = sizeof(vreg) / sizeof(float);
+typedef uint32_t vregu __attribute__((vector_size(sizeof(vreg))));  // a register of uint32
 
 // a > b ? t : f, lane by lane (float, 16 lanes, or 8 without AVX-512). Without AVX-512 GCC lowers
 // a 16-lane compare and select one lane at a time, through the stack (docs/speed.md measures it),
@@ -292,23 +293,35 @@ void group_norm_act(T* x, const T* residual, int64_t N, int64_t P, int64_t C, in
 // column x at disparity d is right column max(x - d, 0). Writes [b, y, x, k, d] for y < h,
 // x < w of a buffer whose rows are Hb x Wb pixels (the caller pads the rest).
 
+// Codes of kRegLanes pixels at once, from the 5 rows around y copied with 2 replicated columns
+// either side (and a vector of slack): the neighbours are plain vector loads, no clamping.
 void census_codes(const float* img, int64_t h, int64_t w, uint32_t* codes) {
-#pragma omp parallel for schedule(static)
-    for (int64_t y = 0; y < h; ++y) {
-        for (int64_t x = 0; x < w; ++x) {
-            const float centre = img[y * w + x];
-            uint32_t code = 0;
-            int bit = 0;
-            for (int dy = -2; dy <= 2; ++dy) {
-                const int64_t yy = std::min(std::max(y + dy, int64_t{0}), h - 1);
-                for (int dx = -2; dx <= 2; ++dx) {
-                    if (dy == 0 && dx == 0) continue;
-                    const int64_t xx = std::min(std::max(x + dx, int64_t{0}), w - 1);
-                    code |= static_cast<uint32_t>(centre > img[yy * w + xx]) << bit;
-                    ++bit;
-                }
+    constexpr int64_t L = kRegLanes;
+    const int64_t stride = w + 4 + L;
+#pragma omp parallel
+    {
+        std::vector<float> rows(5 * stride);
+#pragma omp for schedule(static)
+        for (int64_t y = 0; y < h; ++y) {
+            for (int64_t dy = 0; dy < 5; ++dy) {
+                const float* src = img + std::min(std::max(y + dy - 2, int64_t{0}), h - 1) * w;
+                float* dst = rows.data() + dy * stride;
+                for (int64_t i = 0; i < stride; ++i) dst[i] = src[std::min(std::max(i - 2, int64_t{0}), w - 1)];
             }
-            codes[y * w + x] = code;
+            for (int64_t x0 = 0; x0 < w; x0 += L) {
+                const vreg centre = load_reg(rows.data() + 2 * stride + x0 + 2);
+                vregu code{};
+                uint32_t bit = 1;
+                for (int64_t dy = 0; dy < 5; ++dy)
+                    for (int64_t dx = 0; dx < 5; ++dx) {
+                        if (dy == 2 && dx == 2) continue;
+                        code |= reinterpret_cast<vregu>(centre > load_reg(rows.data() + dy * stride + x0 + dx)) & bit;
+                        bit <<= 1;
+                    }
+                alignas(64) uint32_t lanes[L];
+                std::memcpy(lanes, &code, sizeof code);
+                for (int64_t i = 0; i < std::min(L, w - x0); ++i) codes[y * w + x0 + i] = lanes[i];
+            }
         }
     }
 }
@@ -448,15 +461,18 @@ inline void head_pixel(const HeadInputs& in, int64_t b, int64_t y, int64_t x, co
         src[m] = static_cast<const T*>(in.ptr[m]) + b * in.stride[m][0] + y * in.stride[m][1] + x * in.stride[m][2];
 }
 
-// base = sum_k a_k vol_k of one pixel, all D disparities.
-template <typename T>
+// base = sum_k a_k vol_k of one pixel, all D disparities, over kV = 4 volumes (census, AD-U,
+// AD-V, correlation) or 2 (census_ad_reduce's mix of the first three, correlation).
+template <typename T, int kV>
 inline void cost_mix(const T* const* src, const float* a, int64_t D, float* base) {
 #pragma omp simd
     for (int64_t d = 0; d < D; ++d) {
         float t = load(src[0], d) * a[0];
         t += load(src[1], d) * a[1];
-        t += load(src[2], d) * a[2];
-        t += load(src[3], d) * a[3];
+        if constexpr (kV == 4) {
+            t += load(src[2], d) * a[2];
+            t += load(src[3], d) * a[3];
+        }
         base[d] = t;
     }
 }
@@ -465,7 +481,7 @@ inline void cost_mix(const T* const* src, const float* a, int64_t D, float* base
 // `base_out` base itself, (B, H, W, D), for the last pass to read in place of the four volumes:
 // in fp32 one write and one read of base move half the bytes of reading four volumes again
 // (bf16 volumes are each half of base, so there the last pass recomputes it).
-template <typename T>
+template <typename T, int kV>
 void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, const float* a, float* quarter,
                float* base_out) {
     const int64_t H2 = H / 2, W2 = W / 2;
@@ -481,7 +497,7 @@ void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D,
                         const int64_t y = 2 * qy + k / 2, x = 2 * qx + k % 2;
                         head_pixel(in, b, y, x, src);
                         float* dst = base_out ? base_out + ((b * H + y) * W + x) * D : k == 0 ? acc.data() : base.data();
-                        cost_mix(src, a, D, dst);
+                        cost_mix<T, kV>(src, a, D, dst);
                         if (k == 0 && base_out)
 #pragma omp simd
                             for (int64_t d = 0; d < D; ++d) acc[d] = dst[d];
@@ -1343,6 +1359,110 @@ __attribute__((optimize("fp-contract=off"))) void prepare_pair(const float* left
 }
 
 // ---------------------------------------------------------------------------------------------
+// census_ad_reduce: the traditional volume's first 1x1 convolution (3 D costs -> O channels, the
+// input normalisation folded into its weights) and the head's cost mix of the three volumes
+// (sum_k mix_k vol_k), both straight from the census codes and the YUV pair: no volume in memory.
+// Per kRegLanes pixels of a row, their 3 D costs go into an L1 tile, disparity-major (cost j of
+// the lanes' pixels at tile + j L), which the mix and the convolution read there: census_ad_planar
+// writes 3 D floats a pixel that the convolution and the head's first pass then read back (about
+// 140 MB each way at KITTI size). The costs are census_ad_planar's (same rules and floats), j =
+// k D + d its planar order. Writes rows y < h, columns x < w of channels-last (B, Hb, Wb, O) `out`
+// and (B, Hb, Wb, D) `mix_out`. `weight` is (O / L, 3 D, L): block ob's outputs side by side.
+
+inline vregu popcount_lanes(vregu x) {  // AVX2 has no vector popcount: the SWAR sum of bits
+    x = x - ((x >> 1) & 0x55555555u);
+    x = (x & 0x33333333u) + ((x >> 2) & 0x33333333u);
+    x = (x + (x >> 4)) & 0x0f0f0f0fu;
+    x += x >> 8;
+    return (x + (x >> 16)) & 0x3fu;
+}
+
+inline vregu load_regu(const uint32_t* p) {
+    vregu v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+
+inline vreg abs_lanes(vreg v) { return if_greater(vreg{}, v, -v, v); }
+
+void census_ad_reduce(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
+                      const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, const float* weight,
+                      const float* bias, int64_t O, const float* mix, float* out, float* mix_out, int64_t Hb,
+                      int64_t Wb) {
+    constexpr int64_t L = kRegLanes;
+    const int64_t K = 3 * D, padded = w + D + L;  // right rows: D columns before 0, L after w - 1
+    std::vector<uint32_t> code_l(h * w), code_r(h * w);
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t off = b * h * w;
+        census_codes(yl + off, h, w, code_l.data());
+        census_codes(yr + off, h, w, code_r.data());
+#pragma omp parallel
+        {
+            // Index D + x holds column x, clamped into [0, w): lane i's partner at disparity d is
+            // column x0 + i - d, so the lanes read D + x0 - d onwards, one vector.
+            std::vector<uint32_t> rc(padded), lc(w + L);
+            std::vector<float> ru(padded), rv(padded), lu(w + L), lv(w + L), tile(K * L), mixed(D * L);
+#pragma omp for schedule(static)
+            for (int64_t y = 0; y < h; ++y) {
+                const int64_t row = off + y * w;
+                for (int64_t j = 0; j < padded; ++j) {
+                    const int64_t xr = std::min(std::max(j - D, int64_t{0}), w - 1);
+                    rc[j] = code_r[y * w + xr], ru[j] = ur[row + xr], rv[j] = vr[row + xr];
+                }
+                for (int64_t x = 0; x < w + L; ++x) {  // lanes past w repeat column w - 1 (not stored)
+                    const int64_t xl = std::min(x, w - 1);
+                    lc[x] = code_l[y * w + xl], lu[x] = ul[row + xl], lv[x] = vl[row + xl];
+                }
+                for (int64_t x0 = 0; x0 < w; x0 += L) {
+                    const int64_t lanes = std::min(L, w - x0);
+                    const vregu cl = load_regu(lc.data() + x0);
+                    const vreg u = load_reg(lu.data() + x0), v = load_reg(lv.data() + x0);
+                    for (int64_t d = 0; d < D; ++d) {
+                        const int64_t j = D + x0 - d;
+                        const vreg census = __builtin_convertvector(popcount_lanes(cl ^ load_regu(rc.data() + j)), vreg);
+                        const vreg ad_u = abs_lanes(load_reg(ru.data() + j) - u);
+                        const vreg ad_v = abs_lanes(load_reg(rv.data() + j) - v);
+                        store_reg(tile.data() + d * L, census);
+                        store_reg(tile.data() + (D + d) * L, ad_u);
+                        store_reg(tile.data() + (2 * D + d) * L, ad_v);
+                        vreg m = census * mix[0];  // head_pool's order: census, then U, then V
+                        m += ad_u * mix[1];
+                        m += ad_v * mix[2];
+                        store_reg(mixed.data() + d * L, m);
+                    }
+                    // the mix to pixel-major: L x L blocks transposed, the rest of D by lanes
+                    float* mrow = mix_out + ((b * Hb + y) * Wb + x0) * D;
+                    const int64_t d_vec = D / L * L;
+                    for (int64_t d0 = 0; d0 < d_vec; d0 += L) {
+                        vreg r[L];
+                        for (int64_t i = 0; i < L; ++i) r[i] = load_reg(mixed.data() + (d0 + i) * L);
+                        transpose_tile(r);
+                        for (int64_t i = 0; i < lanes; ++i) store_reg(mrow + i * D + d0, r[i]);
+                    }
+                    for (int64_t d = d_vec; d < D; ++d)
+                        for (int64_t i = 0; i < lanes; ++i) mrow[i * D + d] = mixed[d * L + i];
+                    // the convolution, L outputs at a time: L accumulators, one vector of pixels each
+                    float* orow = out + ((b * Hb + y) * Wb + x0) * O;
+                    for (int64_t ob = 0; ob < O; ob += L) {
+                        const float* wb = weight + ob * K;
+                        vreg acc[L];
+                        for (int64_t o = 0; o < L; ++o) acc[o] = vreg{} + bias[ob + o];
+                        for (int64_t j = 0; j < K; ++j) {
+                            const vreg t = load_reg(tile.data() + j * L);
+                            const float* wj = wb + j * L;
+#pragma GCC unroll 16
+                            for (int64_t o = 0; o < L; ++o) acc[o] += t * wj[o];
+                        }
+                        transpose_tile(acc);  // acc[i]: pixel i's outputs ob .. ob + L
+                        for (int64_t i = 0; i < lanes; ++i) store_reg(orow + i * O + ob, acc[i]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // The read-out (ops.readout): from 1/2-resolution logits to a full-resolution disparity.
 //
 // mode_disparity: mode_of every pixel of (B, h, w, D) channels-last logits. Logits are finite
@@ -1412,7 +1532,9 @@ void edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, i
 
 extern "C" {
 
-int mscv_abi_version() { return 3; }
+int mscv_abi_version() { return 4; }
+
+int64_t mscv_reg_lanes() { return kRegLanes; }
 
 void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
                              const float* gamma, const float* beta, float eps, int relu) {
@@ -1430,6 +1552,14 @@ void mscv_census_ad_planar_f32(const float* yl, const float* ul, const float* vl
     census_ad_planar(yl, ul, vl, yr, ur, vr, B, h, w, D, out, Hb, Wb);
 }
 
+// O a multiple of mscv_reg_lanes(); weight (O / L, 3 D, L), as census_ad_reduce says.
+void mscv_census_ad_reduce(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
+                           const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, const float* weight,
+                           const float* bias, int64_t O, const float* mix, float* out, float* mix_out, int64_t Hb,
+                           int64_t Wb) {
+    census_ad_reduce(yl, ul, vl, yr, ur, vr, B, h, w, D, weight, bias, O, mix, out, mix_out, Hb, Wb);
+}
+
 void mscv_census_ad_planar_bf16(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
                                 const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, uint16_t* out, int64_t Hb,
                                 int64_t Wb) {
@@ -1445,14 +1575,21 @@ static HeadInputs head_inputs(const void* const* ptrs, const int64_t* strides) {
     return in;
 }
 
-void mscv_head_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
-                        const float* a, float* quarter, float* base) {
-    head_pool<float>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
+// n_volumes: 4 (census, AD-U, AD-V, correlation) or 2 (census_ad_reduce's mix, correlation).
+void mscv_head_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t n_volumes, int64_t B, int64_t H,
+                        int64_t W, int64_t D, const float* a, float* quarter, float* base) {
+    if (n_volumes == 2)
+        head_pool<float, 2>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
+    else
+        head_pool<float, 4>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
 }
 
-void mscv_head_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
-                         const float* a, float* quarter, float* base) {
-    head_pool<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
+void mscv_head_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t n_volumes, int64_t B, int64_t H,
+                         int64_t W, int64_t D, const float* a, float* quarter, float* base) {
+    if (n_volumes == 2)
+        head_pool<uint16_t, 2>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
+    else
+        head_pool<uint16_t, 4>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
 }
 
 // n_volumes: 4 (census, AD-U, AD-V, correlation) or 1 (base, from head_pool; fp32 only).
