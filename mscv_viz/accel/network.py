@@ -172,11 +172,43 @@ class FastFuseBlock(FuseBlock):
         return self.conv(reduce_parts(self.reduce, [x] + [t for t in (skip, guidance) if t is not None]))
 
 
-class FastCorrelation(Correlation):
-    """The correlation volume in one pass (channels-last, accumulated in fp32)."""
+@dataclass
+class CorrelationReaders:
+    """What FastCorrelation computes in place of the volume, for its two readers: the 1x1
+    projection's convolution (weight (O, D), bias), and the head's cost mix `mixed` (B, D, H, W),
+    to which a * correlation is added in place; `quarter` is an output, the mix's 2 x 2 mean."""
 
-    def forward(self, features_left: torch.Tensor, features_right: torch.Tensor) -> torch.Tensor:
-        return operators.correlation(features_left, features_right, self.num_disp)
+    weight: torch.Tensor
+    bias: torch.Tensor
+    a: float
+    mixed: torch.Tensor
+    quarter: torch.Tensor | None = None
+
+
+class FastCorrelation(Correlation):
+    """The correlation volume in one pass (channels-last, accumulated in fp32); or, given
+    `readers`, no volume: its projection's convolution (returned) and the head's mix and its mean
+    (operators.correlation_head)."""
+
+    def forward(
+        self, features_left: torch.Tensor, features_right: torch.Tensor, readers: CorrelationReaders | None = None
+    ) -> torch.Tensor:
+        if readers is None:
+            return operators.correlation(features_left, features_right, self.num_disp)
+        r = readers
+        proj, r.quarter = operators.correlation_head(
+            features_left, features_right, self.num_disp, r.weight, r.bias, r.a, r.mixed
+        )
+        return proj
+
+
+@dataclass
+class PooledCostMix:
+    """The soft-argmin head's input where FastMSCVNet computed it in place of the volumes: the
+    cost mix base (B, D, H, W) and its 2 x 2 mean (B, D, H/2, W/2), both fp32 channels-last."""
+
+    base: torch.Tensor
+    quarter: torch.Tensor
 
 
 class FastSoftArgminHead(SoftArgminHead):
@@ -200,29 +232,34 @@ class FastSoftArgminHead(SoftArgminHead):
         return bool(self.radii) and self.gains == "fixed"
 
     def forward(self, refined, volumes, right_extent=None, left_s2=None) -> HeadOutput:
-        if len(volumes) == 2:  # FastMSCVNet's: the traditional volumes' mix (its weights in), correlation
-            weights = [1.0 / volumes[0][1], float(self.mix[3]) / volumes[1][1]]
-        elif not self.fixed_windows or any(v is None for v in volumes):
+        if len(volumes) == 1 and isinstance(volumes[0], PooledCostMix):  # FastMSCVNet's, the first pass done
+            pooled = volumes[0]
+            with torch.autocast(device_type=refined.device.type, enabled=False):
+                return self._windows_and_finish(refined, [pooled.base], [1.0], pooled.quarter, right_extent, left_s2)
+        if not self.fixed_windows or any(v is None for v in volumes):
             return super().forward(refined, volumes, right_extent, left_s2)
-        else:
-            weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
+        weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
         tensors = [v for v, _ in volumes]
         with torch.autocast(device_type=refined.device.type, enabled=False):
             # fp32: the first pass keeps base, and the last reads it in place of the four volumes
             keep_base = refined.dtype == torch.float32
             quarter, base = operators.head_pool(tensors, refined, weights, keep_base)
-            if self.window == "guided":
-                guide = quarter_guide(left_s2)
-                coarse = operators.guided_mix(quarter, guide, self.radii, self.fixed_gains[1:], GUIDED_EPS)
-            else:
-                coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
             read, read_weights = ([base], [1.0]) if keep_base else (tensors, weights)
-            return HeadOutput(
-                *operators.head_finish(
-                    read, refined, read_weights, self.correction, self.fixed_gains[0], coarse, self.keep_logits,
-                    right_extent, self.mode_radius,
-                )
-            )  # fmt: skip
+            return self._windows_and_finish(refined, read, read_weights, quarter, right_extent, left_s2)
+
+    def _windows_and_finish(self, refined, read, read_weights, quarter, right_extent, left_s2) -> HeadOutput:
+        """The coarse windows of `quarter`, then head_finish over the volumes `read`."""
+        if self.window == "guided":
+            guide = quarter_guide(left_s2)
+            coarse = operators.guided_mix(quarter, guide, self.radii, self.fixed_gains[1:], GUIDED_EPS)
+        else:
+            coarse = operators.box_mix(quarter, self.radii, self.fixed_gains[1:])
+        return HeadOutput(
+            *operators.head_finish(
+                read, refined, read_weights, self.correction, self.fixed_gains[0], coarse, self.keep_logits,
+                right_extent, self.mode_radius,
+            )
+        )  # fmt: skip
 
 
 class FastMSCVNet(MSCVNet):
@@ -230,7 +267,7 @@ class FastMSCVNet(MSCVNet):
     in one pass each, the logits kept only where the stages are returned (the mode read-out
     comes from the head's last pass)."""
 
-    fuse_volumes = True  # whether calls that return no stages may take _fused_traditional_stage
+    fuse_volumes = True  # whether calls that return no stages may skip the volumes (_fuses_volumes)
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
         if isinstance(self.head, FastSoftArgminHead):
@@ -250,15 +287,33 @@ class FastMSCVNet(MSCVNet):
         with stage("traditional_net"):  # the census and AD costs too: no census_ad_volume stage
             s.traditional_s2 = self.traditional(None, None, None, inputs.left_s2_normalised, n, costs)
             guidance = self.guidance(s.traditional_s2)
-        s.traditional_cost_mix_s2 = costs.mixed
+        s.cost_mix_s2 = costs.mixed
         s.guidance_s2, s.guidance_s4, s.guidance_s8, s.guidance_s16 = guidance
         return guidance
 
+    def _correlation_stage(self, s: Stages) -> torch.Tensor:
+        if s.cost_mix_s2 is None:  # the volumes were computed: so is the correlation
+            return super()._correlation_stage(s)
+        proj = self.corr_s2_proj
+        conv = proj[0]
+        bias = conv.bias if conv.bias is not None else conv.weight.new_zeros(conv.out_channels)
+        readers = CorrelationReaders(conv.weight.flatten(1), bias, float(self.head.mix[3]), s.cost_mix_s2)
+        with stage("correlation"):  # with the projection's convolution, which reads the volume here
+            y = self.correlation_s2(s.features_s2_left, s.features_s2_right, readers)
+            s.corr_s4 = self.correlation_s4(s.features_s4_left, s.features_s4_right)
+        s.cost_mix_s4 = readers.quarter
+        if isinstance(conv, ConvReLU):
+            y = y.relu_()
+        for layer in list(proj)[1:]:
+            y = layer(y)
+        return y
+
     def _fuses_volumes(self, inputs: PreparedPair) -> bool:
-        """Whether this call computes the traditional volume and the head's mix of the census and
-        AD volumes without the volumes (FastTraditionalVolume.fused_forward): no stages returned,
-        fp32, the kernels on and taking the first 1x1 convolution's width, the fast head taking
-        the correlation beside the mix."""
+        """Whether this call skips the census, AD and 1/2-resolution correlation volumes: the
+        traditional network's first 1x1 convolution, the correlation's projection and the head's
+        cost mix computed from the costs as they are made (CostsFromYUV, CorrelationReaders,
+        PooledCostMix). Where no stages are returned, in fp32, the kernels on and taking both
+        convolutions' widths, and the fast head's fixed windows."""
         if not (self.fuse_volumes and not self._returns_stages and self.config.use_correlation):
             return False
         if not (isinstance(self.traditional, FastTraditionalVolume) and isinstance(self.head, FastSoftArgminHead)):
@@ -267,13 +322,16 @@ class FastMSCVNet(MSCVNet):
             return False
         if compute_dtype(inputs.yuv_left_s2) != torch.float32 or not operators.native_enabled():
             return False
-        conv = self.traditional.reduce[0][0]
-        return conv.kernel_size == (1, 1) and conv.out_channels % native.library().mscv_reg_lanes() == 0
+        first, proj = self.traditional.reduce[0][0], self.corr_s2_proj[0]
+        lanes = native.library().mscv_reg_lanes()
+        if not first.kernel_size == proj.kernel_size == (1, 1):
+            return False
+        return first.out_channels % lanes == 0 and proj.out_channels % 8 == 0
 
-    def _head_volumes(self, s: Stages, n: Normalisation) -> list[tuple[torch.Tensor, float] | None]:
-        if s.traditional_cost_mix_s2 is None:
-            return super()._head_volumes(s, n)
-        return [(s.traditional_cost_mix_s2, 1.0), (s.corr_s2, 1.0)]
+    def _soft_argmin(self, s: Stages, n: Normalisation, right_extent: tuple[int, int] | None) -> HeadOutput:
+        if s.cost_mix_s4 is None:
+            return super()._soft_argmin(s, n, right_extent)
+        return self.head(s.refined_s2, [PooledCostMix(s.cost_mix_s2, s.cost_mix_s4)], right_extent, s.left_s2)
 
     def _prepare_inputs(self, left: torch.Tensor, right: torch.Tensor) -> PreparedPair:
         """The same PreparedPair as MSCVNet's (bit-identical), the normalised images already in the compute dtype."""

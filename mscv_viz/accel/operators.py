@@ -410,8 +410,8 @@ def _check_head_inputs(what, volumes, refined, weights, counts=(4,)):
 
 def _head_pointers(volumes, refined):
     """(pointers, strides) of the head's five inputs, or None where the kernels cannot read them
-    (one dtype, unit stride along D / C). Fewer than four volumes repeat the last in the unused slots."""
-    tensors = [*volumes, *[volumes[-1]] * (4 - len(volumes)), refined]  # unused slots repeat the last
+    (one dtype, unit stride along D / C). One volume (base) fills the four volume slots."""
+    tensors = [*volumes, refined] if len(volumes) == 4 else [*(list(volumes) * 4), refined]
     if _kernel_dtype(*tensors) is None or any(t.stride(1) != 1 for t in tensors):
         return None
     ptrs = (ctypes.c_void_p * 5)(*(t.data_ptr() for t in tensors))
@@ -424,7 +424,7 @@ def _cost_mix(volumes, weights) -> torch.Tensor:
 
 
 def _check_head_pool(volumes, refined, weights, keep_base):
-    _check_head_inputs("head_pool", volumes, refined, weights, counts=(2, 4))
+    _check_head_inputs("head_pool", volumes, refined, weights)
 
 
 def _head_pool_empty(volumes, keep_base):
@@ -446,8 +446,7 @@ def _head_pool_kernel(lib, volumes, refined, weights, keep_base):
     B, D, H, W = volumes[0].shape
     quarter, base = _head_pool_empty(volumes, keep_base)
     a = (ctypes.c_float * 4)(*weights)
-    n = len(volumes)
-    _for_dtype(lib, "mscv_head_pool", refined.dtype)(*inputs, n, B, H, W, D, a, quarter.data_ptr(), _ptr(base))
+    _for_dtype(lib, "mscv_head_pool", refined.dtype)(*inputs, B, H, W, D, a, quarter.data_ptr(), _ptr(base))
     return quarter, base
 
 
@@ -462,8 +461,7 @@ def head_pool(
     volumes: Sequence[torch.Tensor], refined: torch.Tensor, weights: Sequence[float], keep_base: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The 2 x 2 mean of base = sum_k weights[k] * volumes[k] (census, AD-U, AD-V, correlation,
-    or census_ad_reduce's mix of the first three and correlation; each (B, D, H, W); refined
-    (B, C, H, W), H and W even): (B, D, H/2, W/2) fp32 channels-last;
+    each (B, D, H, W); refined (B, C, H, W), H and W even): (B, D, H/2, W/2) fp32 channels-last;
     and where keep_base, base itself (B, D, H, W) fp32 channels-last (head_finish can read it in
     place of the four volumes), else None."""
     return head_pool_op(list(volumes), refined, [float(w) for w in weights], keep_base)
@@ -817,6 +815,77 @@ def correlation(features_left: torch.Tensor, features_right: torch.Tensor, num_d
     """ops.correlation.correlation_volume (B, D, H, W), channels-last in the features' dtype,
     in one pass where the kernel runs (accumulated in fp32, rounded once)."""
     return correlation_op(features_left, features_right, num_disp)
+
+
+def _check_correlation_head(features_left, features_right, num_disp, weight, bias, a, mixed):
+    _check_correlation(features_left, features_right, num_disp)
+    B, _, H, W = features_left.shape
+    if not (mixed.shape == (B, num_disp, H, W) and mixed.dtype == torch.float32):
+        raise ValueError(f"correlation_head: mixed must be ({B}, {num_disp}, {H}, {W}) fp32, got {_shape(mixed)}")
+    if weight.dim() != 2 or weight.shape[1] != num_disp or bias.shape != (weight.shape[0],):
+        raise ValueError(
+            f"correlation_head: weight {_shape(weight)} / bias {_shape(bias)} must be (O, {num_disp}) / (O,)"
+        )
+    if H % 2 or W % 2:
+        raise ValueError(f"correlation_head: height and width must be even, got {H} x {W}")
+
+
+def _correlation_head_empty(features_left, num_disp, out_channels):
+    B, _, H, W = features_left.shape
+    dev = features_left.device
+    proj = torch.empty((B, out_channels, H, W), device=dev, memory_format=CL)
+    return proj, torch.empty((B, num_disp, H // 2, W // 2), device=dev, memory_format=CL)
+
+
+def _correlation_head_reference(features_left, features_right, num_disp, weight, bias, a, mixed):
+    corr = _correlation_reference(features_left.float(), features_right.float(), num_disp)
+    proj, quarter = _correlation_head_empty(features_left, num_disp, weight.shape[0])
+    proj.copy_(F.conv2d(corr, weight.float()[..., None, None], bias.float()))
+    mixed.add_(corr * a)
+    quarter.copy_(F.avg_pool2d(mixed, 2, 2))
+    return proj, quarter
+
+
+def _correlation_head_kernel(lib, features_left, features_right, num_disp, weight, bias, a, mixed):
+    channels_last = all(_channels_last(t) for t in (features_left, features_right, mixed))
+    fp32 = features_left.dtype == features_right.dtype == torch.float32
+    if not (channels_last and fp32) or weight.shape[0] % 8:
+        return NotImplemented
+    B, C, H, W = features_left.shape
+    weight_t, bias = weight.float().t().contiguous(), bias.float().contiguous()
+    proj, quarter = _correlation_head_empty(features_left, num_disp, weight.shape[0])
+    lib.mscv_correlation_head(
+        features_left.data_ptr(), features_right.data_ptr(), B, H, W, C, num_disp, weight_t.data_ptr(),
+        bias.data_ptr(), weight.shape[0], a, mixed.data_ptr(), proj.data_ptr(), quarter.data_ptr(),
+    )  # fmt: skip
+    return proj, quarter
+
+
+correlation_head_op = _operator(
+    "correlation_head(Tensor features_left, Tensor features_right, int num_disp, Tensor weight, Tensor bias, "
+    "float a, Tensor(a!) mixed) -> (Tensor, Tensor)",
+    _check_correlation_head,
+    _correlation_head_reference,
+    _correlation_head_kernel,
+    lambda fl, fr, num_disp, weight, bias, a, mixed: _correlation_head_empty(fl, num_disp, weight.shape[0]),
+)
+
+
+def correlation_head(
+    features_left: torch.Tensor,
+    features_right: torch.Tensor,
+    num_disp: int,
+    weight: torch.Tensor,
+    bias: torch.Tensor,
+    a: float,
+    mixed: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The correlation volume's two readers without the volume in memory: its 1x1 projection
+    conv1x1(corr, weight (O, D), bias) (B, O, H, W), and the head's base = mixed + a * corr,
+    written over `mixed` (B, D, H, W fp32 channels-last: census_ad_reduce's mix), with base's
+    2 x 2 mean (B, D, H/2, W/2) (head_pool's quarter). Both returned channels-last fp32. The
+    kernel takes fp32 channels-last features and O a multiple of 8, else the reference runs."""
+    return correlation_head_op(features_left, features_right, num_disp, weight, bias, float(a), mixed)
 
 
 # --- the read-out: mode_disparity, edge_aware_upsample ---------------------------------------

@@ -38,7 +38,7 @@ from mscv_viz.config import MSCVConfig
 from mscv_viz.model.blocks import ConvNormAct, UpConvNormAct
 from mscv_viz.model.features import UNetFeatures
 from mscv_viz.model.guidance import GuidanceEncoder
-from mscv_viz.model.heads import RegressionHead, SoftArgminHead
+from mscv_viz.model.heads import HeadOutput, RegressionHead, SoftArgminHead
 from mscv_viz.model.hourglass import Hourglass
 from mscv_viz.model.inputs import MIN_INPUT_SIZE, PreparedPair, prepare_pair
 from mscv_viz.model.stages import MSCVOutput, Stages, crop_stages, stage
@@ -98,10 +98,7 @@ class MSCVNet(nn.Module):
                 f2, f4 = self.features(inputs.both_normalised)
             s.features_s2_left, s.features_s2_right = f2.chunk(2, dim=0)
             s.features_s4_left, s.features_s4_right = f4.chunk(2, dim=0)
-            with stage("correlation"):
-                s.corr_s2 = self.correlation_s2(s.features_s2_left, s.features_s2_right)
-                s.corr_s4 = self.correlation_s4(s.features_s4_left, s.features_s4_right)
-            partner_s2 = self.corr_s2_proj(s.corr_s2)
+            partner_s2 = self._correlation_stage(s)
         else:
             partner_s2 = s.traditional_s2
 
@@ -185,12 +182,23 @@ class MSCVNet(nn.Module):
         s.mode_disparity_s2, in place of the logits), and `_read_out` takes it from there."""
         if self.config.head == "soft_argmin":
             right_extent = extent_s2 if self.checks_consistency else None
-            out = self.head(s.refined_s2, self._head_volumes(s, n), right_extent, s.left_s2)
+            out = self._soft_argmin(s, n, right_extent)
             s.disparity_s2, s.logits_s2, s.mode_disparity_s2 = out.disparity_s2, out.logits, out.mode_disparity_s2
             if out.disparity_right_s2 is not None:
                 s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)
             return None
         return self.head(s.refined_s2)
+
+    def _correlation_stage(self, s: Stages) -> torch.Tensor:
+        """Both correlation volumes of s's features into `s`; returns the 1/2-resolution one's projection."""
+        with stage("correlation"):
+            s.corr_s2 = self.correlation_s2(s.features_s2_left, s.features_s2_right)
+            s.corr_s4 = self.correlation_s4(s.features_s4_left, s.features_s4_right)
+        return self.corr_s2_proj(s.corr_s2)
+
+    def _soft_argmin(self, s: Stages, n: Normalisation, right_extent: tuple[int, int] | None) -> HeadOutput:
+        """The soft-argmin head on s's refined volume and cost volumes."""
+        return self.head(s.refined_s2, self._head_volumes(s, n), right_extent, s.left_s2)
 
     def _head_volumes(self, s: Stages, n: Normalisation) -> list[tuple[torch.Tensor, float] | None]:
         """(volume, std) or None for census, AD-U, AD-V and correlation: what the soft-argmin head mixes."""

@@ -57,9 +57,11 @@ class Stages:
     mode_disparity_s2: torch.Tensor | None = None  # (B, 1, h2, w2) the mode read-out's 1/2-res pixels (readout "mode")
     disparity: torch.Tensor | None = None  # (B, 1, H, W) full-resolution disparity, pixels
     consistent: torch.Tensor | None = None  # (B, 1, H, W) bool left-right check (lr_check_px > 0)
-    # (B, D/2, h2, w2) the head's weighted sum of the census and AD volumes, where the accelerated
-    # path computed it in their place (accel.network.FastMSCVNet; never in returned stages)
-    traditional_cost_mix_s2: torch.Tensor | None = None
+    # Where the accelerated path computes the soft-argmin head's inputs in place of the volumes
+    # (accel.network.FastMSCVNet; never in returned stages): (B, D/2, h2, w2) the head's weighted
+    # sum of the census and AD volumes, then of the correlation too; and (B, D/2, h4, w4) its 2 x 2 mean
+    cost_mix_s2: torch.Tensor | None = None
+    cost_mix_s4: torch.Tensor | None = None
 
     def items(self) -> list[tuple[str, torch.Tensor]]:
         """(name, tensor) of every stage that was computed, in pipeline order."""

@@ -55,25 +55,28 @@ def test_the_planar_volumes_are_the_plain_volumes(size):
         torch.testing.assert_close(getattr(fast, name), getattr(plain, name), rtol=1e-4, atol=1e-4)
 
 
-def test_calls_without_stages_compute_the_traditional_volume_without_the_volumes(monkeypatch):
+def test_calls_without_stages_skip_the_census_ad_and_correlation_volumes(monkeypatch):
     torch.manual_seed(3)
     model = accelerate(MSCVNet(small("mscvnet-lite-thin")))
     calls = []
-    reduce = network.operators.census_ad_reduce
-    monkeypatch.setattr(network.operators, "census_ad_reduce", lambda *a: calls.append(1) or reduce(*a))
+    for name in ("census_ad_reduce", "correlation_head"):
+        op = getattr(network.operators, name)
+        monkeypatch.setattr(network.operators, name, lambda *a, op=op, name=name: calls.append(name) or op(*a))
     left, right = torch.rand(1, 3, 45, 83), torch.rand(1, 3, 45, 83)
     with torch.inference_mode():
         staged = model(left, right, return_stages=True)  # the viewer's call: the volumes kept
-        assert not calls and staged.stages.census_cost_s2 is not None
-        assert staged.stages.traditional_cost_mix_s2 is None
+        assert not calls and staged.stages.census_cost_s2 is not None and staged.stages.corr_s2 is not None
+        assert staged.stages.cost_mix_s2 is None and staged.stages.cost_mix_s4 is None
         lean = model(left, right)
-        fused = int(network.operators.native_enabled())  # without the kernels the volumes' path is faster
-        assert len(calls) == fused
+        # without the kernels the volumes' path is the faster one, and is taken
+        fused = ["census_ad_reduce", "correlation_head"] if network.operators.native_enabled() else []
+        assert calls == fused
         model.fuse_volumes = False
         unfused = model(left, right)
-    assert len(calls) == fused
+    assert calls == fused
     torch.testing.assert_close(lean.disparity, staged.disparity, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(lean.disparity, unfused.disparity, rtol=1e-4, atol=1e-4)
+    assert torch.equal(lean.consistent, unfused.consistent)
 
 
 VARIANTS = [(name, {}) for name in sorted(PRESETS)] + [("mscvnet-fast", {"head_window": "guided"})]

@@ -343,22 +343,6 @@ def test_fused_head_gives_the_plain_head(dtype, keep_logits, mode_radius, window
     torch.testing.assert_close(got.disparity_right_s2, expect.disparity_right_s2, atol=1e-3, rtol=1e-4)
 
 
-def test_head_pool_reads_the_traditional_mix_and_the_correlation_as_the_four_volumes():
-    torch.manual_seed(4)
-    B, D, H, W = 2, 16, 8, 20
-    volumes = [_cl(torch.randn(B, D, H, W)) for _ in range(4)]
-    refined = _cl(torch.randn(B, 4, H, W))
-    weights = [-0.2, -3.0, -4.0, 1.5]
-    mix = _cl(sum(w * v for w, v in zip(weights[:3], volumes[:3])))  # what census_ad_reduce returns
-    with torch.inference_mode():
-        four = operators.head_pool(volumes, refined, weights, keep_base=True)
-        two = operators.head_pool([mix, volumes[3]], refined, [1.0, weights[3]], keep_base=True)
-    for a, b in zip(two, four):
-        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-6)
-    with pytest.raises(ValueError, match="needs 2 or 4 volumes"):
-        operators.head_pool(volumes[:3], refined, weights[:3])
-
-
 def test_head_finish_reads_the_first_pass_base_as_it_reads_the_four_volumes():
     torch.manual_seed(5)
     B, D, H, W, C = 1, 16, 8, 20, 4
@@ -438,6 +422,31 @@ def test_correlation_matches_the_loop_reference(D):
         got = operators.correlation(fl, fr, D)
     assert got.is_contiguous(memory_format=CL)
     torch.testing.assert_close(got, reference.correlation_volume(fl, fr, D), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("native_on", [True, False])
+@pytest.mark.parametrize("D, out_channels", [(96, 8), (48, 16), (32, 12)])  # 12: not a multiple of 8, the reference
+def test_correlation_head_is_the_projection_and_the_head_pool_of_the_volume(D, out_channels, native_on, monkeypatch):
+    if not native_on:
+        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    torch.manual_seed(D + out_channels)
+    B, C, H, W = 2, 16, 6, 42
+    fl, fr = (_cl(torch.randn(B, C, H, W)) for _ in range(2))
+    weight, bias, a = 0.1 * torch.randn(out_channels, D), torch.randn(out_channels), 1.3
+    mixed = _cl(torch.randn(B, D, H, W))
+    before = mixed.clone()
+    with torch.inference_mode():
+        proj, quarter = operators.correlation_head(fl, fr, D, weight, bias, a, mixed)
+        corr = operators.correlation(fl, fr, D)
+        expect_quarter, base = operators.head_pool(
+            [before, torch.zeros_like(before), torch.zeros_like(before), corr], proj, [1.0, 0.0, 0.0, a], keep_base=True
+        )
+    torch.testing.assert_close(proj, F.conv2d(corr, weight[..., None, None], bias), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(mixed, base, atol=1e-5, rtol=1e-6)  # base written over the mix
+    torch.testing.assert_close(quarter, expect_quarter, atol=1e-5, rtol=1e-6)
+    assert all(t.is_contiguous(memory_format=CL) for t in (proj, quarter))
+    with pytest.raises(ValueError, match="even"):
+        operators.correlation_head(fl[..., 1:], fr[..., 1:], D, weight, bias, a, mixed[..., 1:])
 
 
 @pytest.mark.parametrize("case", ["random", "empty rows", "none consistent", "negative"])

@@ -461,18 +461,15 @@ inline void head_pixel(const HeadInputs& in, int64_t b, int64_t y, int64_t x, co
         src[m] = static_cast<const T*>(in.ptr[m]) + b * in.stride[m][0] + y * in.stride[m][1] + x * in.stride[m][2];
 }
 
-// base = sum_k a_k vol_k of one pixel, all D disparities, over kV = 4 volumes (census, AD-U,
-// AD-V, correlation) or 2 (census_ad_reduce's mix of the first three, correlation).
-template <typename T, int kV>
+// base = sum_k a_k vol_k of one pixel, all D disparities.
+template <typename T>
 inline void cost_mix(const T* const* src, const float* a, int64_t D, float* base) {
 #pragma omp simd
     for (int64_t d = 0; d < D; ++d) {
         float t = load(src[0], d) * a[0];
         t += load(src[1], d) * a[1];
-        if constexpr (kV == 4) {
-            t += load(src[2], d) * a[2];
-            t += load(src[3], d) * a[3];
-        }
+        t += load(src[2], d) * a[2];
+        t += load(src[3], d) * a[3];
         base[d] = t;
     }
 }
@@ -481,7 +478,7 @@ inline void cost_mix(const T* const* src, const float* a, int64_t D, float* base
 // `base_out` base itself, (B, H, W, D), for the last pass to read in place of the four volumes:
 // in fp32 one write and one read of base move half the bytes of reading four volumes again
 // (bf16 volumes are each half of base, so there the last pass recomputes it).
-template <typename T, int kV>
+template <typename T>
 void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D, const float* a, float* quarter,
                float* base_out) {
     const int64_t H2 = H / 2, W2 = W / 2;
@@ -497,7 +494,7 @@ void head_pool(const HeadInputs& in, int64_t B, int64_t H, int64_t W, int64_t D,
                         const int64_t y = 2 * qy + k / 2, x = 2 * qx + k % 2;
                         head_pixel(in, b, y, x, src);
                         float* dst = base_out ? base_out + ((b * H + y) * W + x) * D : k == 0 ? acc.data() : base.data();
-                        cost_mix<T, kV>(src, a, D, dst);
+                        cost_mix(src, a, D, dst);
                         if (k == 0 && base_out)
 #pragma omp simd
                             for (int64_t d = 0; d < D; ++d) acc[d] = dst[d];
@@ -1210,55 +1207,129 @@ inline void correlate_block(const T* lrow, int64_t x0, int64_t d0, int64_t n, co
     }
 }
 
+// One row of the correlation: lrow and rrow (W x C), into orow (W x D). rev (C x stride floats,
+// 64-byte aligned), fl (C) and scratch (D) are the caller's buffers.
 template <typename T>
-void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D, T* out) {
-    // Rows of 64-byte multiples with room for a block's last aligned vector.
-    const int64_t stride = (W + D + 32 + 15) & ~int64_t{15};
+void correlate_row(const T* lrow, const T* rrow, int64_t W, int64_t C, int64_t D, int64_t stride, float* rev,
+                   float* fl, float* scratch, T* orow) {
     const float inv_c = 1.0f / static_cast<float>(C);
     constexpr int kP = 2;
+    for (int64_t c = 0; c < C; ++c)
+        for (int64_t j = 0; j < stride; ++j) rev[c * stride + j] = load(rrow, std::max(W - 1 - j, int64_t{0}) * C + c);
+    int64_t x = 0;
+    // kV = ceil((n + kP - 1 + lanes - 1) / lanes): the band plus the alignment slack
+#if defined(__AVX512F__)
+    if (D == 96)
+        for (; x + kP <= W; x += kP) correlate_block<T, kP, 7>(lrow, x, 0, D, rev, C, stride, W, D, inv_c, orow);
+    if (D == 48)
+        for (; x + kP <= W; x += kP) correlate_block<T, kP, 4>(lrow, x, 0, D, rev, C, stride, W, D, inv_c, orow);
+#else
+    if (D % 32 == 0)
+        for (; x + kP <= W; x += kP)
+            for (int64_t d0 = 0; d0 < D; d0 += 32)
+                correlate_block<T, kP, 5>(lrow, x, d0, 32, rev, C, stride, W, D, inv_c, orow);
+    if (D % 16 == 0)
+        for (; x + kP <= W; x += kP)
+            for (int64_t d0 = 0; d0 < D; d0 += 16)
+                correlate_block<T, kP, 3>(lrow, x, d0, 16, rev, C, stride, W, D, inv_c, orow);
+#endif
+    for (; x < W; ++x) {
+        for (int64_t c = 0; c < C; ++c) fl[c] = load(lrow, x * C + c);
+        const int64_t j0 = W - 1 - x;
+        int64_t d0 = 0;
+        for (; d0 + kLanes <= D; d0 += kLanes) correlate_chunk<kLanes>(fl, rev, C, stride, j0 + d0, inv_c, scratch + d0);
+        for (; d0 < D; ++d0) correlate_chunk<1>(fl, rev, C, stride, j0 + d0, inv_c, scratch + d0);
+        T* o = orow + x * D;
+#pragma omp simd
+        for (int64_t d = 0; d < D; ++d) store(o, d, scratch[d]);
+    }
+}
+
+// Rows of 64-byte multiples with room for a block's last aligned vector.
+inline int64_t correlation_stride(int64_t W, int64_t D) { return (W + D + 32 + 15) & ~int64_t{15}; }
+
+inline float* aligned64(std::vector<float>& storage) {
+    return storage.data() + ((16 - (reinterpret_cast<uintptr_t>(storage.data()) / 4) % 16) % 16);
+}
+
+template <typename T>
+void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D, T* out) {
+    const int64_t stride = correlation_stride(W, D);
 #pragma omp parallel
     {
-        std::vector<float> storage(C * stride + 16), fl(C), row(D);
-        float* rev = storage.data() + ((16 - (reinterpret_cast<uintptr_t>(storage.data()) / 4) % 16) % 16);
+        std::vector<float> storage(C * stride + 16), fl(C), scratch(D);
+        float* rev = aligned64(storage);
 #pragma omp for collapse(2) schedule(static)
-        for (int64_t b = 0; b < B; ++b) {
+        for (int64_t b = 0; b < B; ++b)
             for (int64_t y = 0; y < H; ++y) {
-                const T* rrow = right + (b * H + y) * W * C;
-                const T* lrow = left + (b * H + y) * W * C;
-                T* orow = out + (b * H + y) * W * D;
-                for (int64_t c = 0; c < C; ++c)
-                    for (int64_t j = 0; j < stride; ++j)
-                        rev[c * stride + j] = load(rrow, std::max(W - 1 - j, int64_t{0}) * C + c);
-                int64_t x = 0;
-                // kV = ceil((n + kP - 1 + lanes - 1) / lanes): the band plus the alignment slack
-#if defined(__AVX512F__)
-                if (D == 96)
-                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 7>(lrow, x, 0, D, rev, C, stride, W, D, inv_c, orow);
-                if (D == 48)
-                    for (; x + kP <= W; x += kP) correlate_block<T, kP, 4>(lrow, x, 0, D, rev, C, stride, W, D, inv_c, orow);
-#else
-                if (D % 32 == 0)
-                    for (; x + kP <= W; x += kP)
-                        for (int64_t d0 = 0; d0 < D; d0 += 32)
-                            correlate_block<T, kP, 5>(lrow, x, d0, 32, rev, C, stride, W, D, inv_c, orow);
-                if (D % 16 == 0)
-                    for (; x + kP <= W; x += kP)
-                        for (int64_t d0 = 0; d0 < D; d0 += 16)
-                            correlate_block<T, kP, 3>(lrow, x, d0, 16, rev, C, stride, W, D, inv_c, orow);
-#endif
-                for (; x < W; ++x) {
-                    for (int64_t c = 0; c < C; ++c) fl[c] = load(lrow, x * C + c);
-                    const int64_t j0 = W - 1 - x;
-                    int64_t d0 = 0;
-                    for (; d0 + kLanes <= D; d0 += kLanes)
-                        correlate_chunk<kLanes>(fl.data(), rev, C, stride, j0 + d0, inv_c, row.data() + d0);
-                    for (; d0 < D; ++d0) correlate_chunk<1>(fl.data(), rev, C, stride, j0 + d0, inv_c, row.data() + d0);
-                    T* o = orow + x * D;
-#pragma omp simd
-                    for (int64_t d = 0; d < D; ++d) store(o, d, row[d]);
-                }
+                const int64_t row = (b * H + y) * W;
+                correlate_row(left + row * C, right + row * C, W, C, D, stride, rev, fl.data(), scratch.data(),
+                              out + row * D);
             }
-        }
+    }
+}
+
+// correlation_head: the 1/2-resolution correlation without storing it, for its two readers: its
+// 1x1 projection (O outputs, O a multiple of 8; weight_t (D, O), bias) into channels-last `proj`
+// (B, H, W, O), and the head's base = mixed + a * correlation, written over `mixed` (B, H, W, D)
+// (census_ad_reduce's mix of the other volumes), with base's 2 x 2 mean into `quarter` (B, H/2,
+// W/2, D), head_pool's sums in head_pool's order. Two rows at a time per thread (the pool's
+// pairs), each in L2 while it is read. H and W even.
+typedef float f8 __attribute__((vector_size(32)));  // 8 floats: the projection's output blocks
+
+inline f8 load8(const float* p) {
+    f8 v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+
+void correlation_head(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D,
+                      const float* weight_t, const float* bias, int64_t O, float a, float* mixed, float* proj,
+                      float* quarter) {
+    const int64_t stride = correlation_stride(W, D), H2 = H / 2, W2 = W / 2;
+    constexpr int64_t kPx = 4;  // pixels per projection step: 4 independent sums hide the FMA latency
+#pragma omp parallel
+    {
+        std::vector<float> storage(C * stride + 16), fl(C), scratch(D), corr(2 * W * D);
+        float* rev = aligned64(storage);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t b = 0; b < B; ++b)
+            for (int64_t qy = 0; qy < H2; ++qy) {
+                for (int64_t r = 0; r < 2; ++r) {
+                    const int64_t row = (b * H + 2 * qy + r) * W;
+                    float* c = corr.data() + r * W * D;
+                    correlate_row(left + row * C, right + row * C, W, C, D, stride, rev, fl.data(), scratch.data(), c);
+                    float* m = mixed + row * D;
+                    for (int64_t i = 0; i < W * D; ++i) m[i] += c[i] * a;  // head_pool's t += v * a
+                    for (int64_t x0 = 0; x0 < W; x0 += kPx) {
+                        const int64_t n = std::min(kPx, W - x0);
+                        const float* cp[kPx];  // past the row's end: its last pixel again (not stored)
+                        for (int64_t p = 0; p < kPx; ++p) cp[p] = c + std::min(x0 + p, W - 1) * D;
+                        for (int64_t o0 = 0; o0 < O; o0 += 8) {
+                            f8 acc[kPx];
+                            for (int64_t p = 0; p < kPx; ++p) acc[p] = load8(bias + o0);
+                            for (int64_t d = 0; d < D; ++d) {
+                                const f8 w = load8(weight_t + d * O + o0);
+#pragma GCC unroll 4
+                                for (int64_t p = 0; p < kPx; ++p) acc[p] += cp[p][d] * w;
+                            }
+                            for (int64_t p = 0; p < n; ++p) std::memcpy(proj + (row + x0 + p) * O + o0, &acc[p], 32);
+                        }
+                    }
+                }
+                const float* b0 = mixed + (b * H + 2 * qy) * W * D;
+                const float* b1 = b0 + W * D;
+                float* q = quarter + (b * H2 + qy) * W2 * D;
+                for (int64_t qx = 0; qx < W2; ++qx)
+#pragma omp simd
+                    for (int64_t d = 0; d < D; ++d) {
+                        float acc = b0[2 * qx * D + d];
+                        acc += b0[(2 * qx + 1) * D + d];
+                        acc += b1[2 * qx * D + d];
+                        acc += b1[(2 * qx + 1) * D + d];
+                        q[qx * D + d] = acc / 4.0f;
+                    }
+            }
     }
 }
 
@@ -1575,21 +1646,14 @@ static HeadInputs head_inputs(const void* const* ptrs, const int64_t* strides) {
     return in;
 }
 
-// n_volumes: 4 (census, AD-U, AD-V, correlation) or 2 (census_ad_reduce's mix, correlation).
-void mscv_head_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t n_volumes, int64_t B, int64_t H,
-                        int64_t W, int64_t D, const float* a, float* quarter, float* base) {
-    if (n_volumes == 2)
-        head_pool<float, 2>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
-    else
-        head_pool<float, 4>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
+void mscv_head_pool_f32(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
+                        const float* a, float* quarter, float* base) {
+    head_pool<float>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
 }
 
-void mscv_head_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t n_volumes, int64_t B, int64_t H,
-                         int64_t W, int64_t D, const float* a, float* quarter, float* base) {
-    if (n_volumes == 2)
-        head_pool<uint16_t, 2>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
-    else
-        head_pool<uint16_t, 4>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
+void mscv_head_pool_bf16(const void* const* ptrs, const int64_t* strides, int64_t B, int64_t H, int64_t W, int64_t D,
+                         const float* a, float* quarter, float* base) {
+    head_pool<uint16_t>(head_inputs(ptrs, strides), B, H, W, D, a, quarter, base);
 }
 
 // n_volumes: 4 (census, AD-U, AD-V, correlation) or 1 (base, from head_pool; fp32 only).
@@ -1644,6 +1708,13 @@ void mscv_cat_channels(const void* const* parts, const int64_t* channels, int64_
 void mscv_correlation_f32(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t C,
                           int64_t D, float* out) {
     correlation(left, right, B, H, W, C, D, out);
+}
+
+// O a multiple of 8, weight_t (D, O); H and W even.
+void mscv_correlation_head(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t C,
+                           int64_t D, const float* weight_t, const float* bias, int64_t O, float a, float* mixed,
+                           float* proj, float* quarter) {
+    correlation_head(left, right, B, H, W, C, D, weight_t, bias, O, a, mixed, proj, quarter);
 }
 
 void mscv_correlation_bf16(const uint16_t* left, const uint16_t* right, int64_t B, int64_t H, int64_t W, int64_t C,
