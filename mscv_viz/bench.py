@@ -94,16 +94,33 @@ def _native_stderr_silenced():
 
 
 def stage_times(model: MSCVNet, left: np.ndarray, right: np.ndarray, precision: str) -> dict[str, float]:
-    """Seconds per labelled stage of one forward pass (profiler wall time of each label)."""
+    """Seconds per labelled stage of one forward pass (profiler wall time of each label). An
+    operator named like a stage (mscv::correlation inside the correlation stage) is not a stage."""
     from torch.profiler import ProfilerActivity, profile
 
     with _native_stderr_silenced(), profile(activities=[ProfilerActivity.CPU]) as prof:
         run_model(model, left, right, precision=precision)
-    out = {}
-    for evt in prof.key_averages():
-        if evt.key.startswith("mscv::"):
-            out[evt.key[6:]] = evt.cpu_time_total / 1e6
+    return stage_seconds(prof.events())
+
+
+def stage_seconds(events) -> dict[str, float]:
+    """Seconds per stage label (STAGE_NAMES) over profiler events, each label's outermost events only."""
+    out: dict[str, float] = {}
+    for evt in events:
+        name = evt.name.removeprefix("mscv::")
+        if evt.name.startswith("mscv::") and name in STAGE_NAMES and not _inside(evt, evt.name):
+            out[name] = out.get(name, 0.0) + evt.cpu_time_total / 1e6
     return out
+
+
+def _inside(evt, name: str) -> bool:
+    """Whether a profiler event runs inside one named `name`."""
+    parent = evt.cpu_parent
+    while parent is not None:
+        if parent.name == name:
+            return True
+        parent = parent.cpu_parent
+    return False
 
 
 def peak_rss_mb() -> float:

@@ -2,6 +2,9 @@
 
 import json
 
+import pytest
+import torch
+
 from mscv_viz.cli import main
 
 
@@ -102,3 +105,23 @@ def test_bench_times_the_full_network_beside_the_default_lighter_one_on_a_cpu(tm
     assert 0 < row["gflop"] < 0.6 * row["full_gflop"]  # the point of it: well under the full network's arithmetic
     assert {"unet_features", "correlation", "aggregation", "head"} <= set(row["mscvnet_full_stages_s"])
     assert "mscvnet_lite_s" not in row
+
+
+def test_an_operator_named_like_its_stage_is_not_counted_again():
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    from mscv_viz.bench import stage_seconds
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        with record_function("mscv::correlation"):  # the stage
+            with record_function("mscv::correlation"):  # the operator of that name inside it
+                torch.ones(1000).sum()
+            with record_function("mscv::correlation_head"):
+                torch.ones(1000).sum()
+        with record_function("mscv::head"):
+            torch.ones(10).sum()
+    events = prof.events()
+    outer = next(e for e in events if e.name == "mscv::correlation" and e.cpu_parent is None)
+    got = stage_seconds(events)
+    assert set(got) == {"correlation", "head"}
+    assert got["correlation"] == pytest.approx(outer.cpu_time_total / 1e6)
