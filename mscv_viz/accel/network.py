@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from mscv_viz.accel import native, operators
+from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct, conv1x1_of_parts
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
 from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
@@ -323,10 +323,9 @@ class FastMSCVNet(MSCVNet):
         if compute_dtype(inputs.yuv_left_s2) != torch.float32 or not operators.native_enabled():
             return False
         first, proj = self.traditional.reduce[0][0], self.corr_s2_proj[0]
-        lanes = native.library().mscv_reg_lanes()
         if not first.kernel_size == proj.kernel_size == (1, 1):
             return False
-        return first.out_channels % lanes == 0 and proj.out_channels % 8 == 0
+        return first.out_channels % 4 == 0 and proj.out_channels % 8 == 0
 
     def _soft_argmin(self, s: Stages, n: Normalisation, right_extent: tuple[int, int] | None) -> HeadOutput:
         if s.cost_mix_s4 is None:

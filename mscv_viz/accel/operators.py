@@ -338,12 +338,11 @@ def _reduce_reference(yuv_left, yuv_right, num_disp, height, width, weight, bias
 
 
 def _reduce_kernel(lib, yuv_left, yuv_right, num_disp, height, width, weight, bias, mix):
-    lanes = lib.mscv_reg_lanes()
     O = weight.shape[0]
-    if yuv_left.dtype != torch.float32 or yuv_right.dtype != torch.float32 or O % lanes:
+    if yuv_left.dtype != torch.float32 or yuv_right.dtype != torch.float32 or O % 4:
         return NotImplemented
     planes = [t[:, k, :height, :width].contiguous() for t in (yuv_left, yuv_right) for k in range(3)]
-    blocks = weight.float().view(O // lanes, lanes, 3 * num_disp).transpose(1, 2).contiguous()  # (O / L, 3D, L)
+    blocks = weight.float().t().contiguous()  # (3D, O)
     bias = bias.float().contiguous()
     out, mixed = _reduce_empty(yuv_left, num_disp, O)
     B, _, H, W = yuv_left.shape
@@ -385,8 +384,8 @@ def census_ad_reduce(
 
     (B, O, H, W) and (B, D, H, W) fp32 channels-last, replicate-padded past h x w as
     TraditionalVolume.volumes pads the volumes (a 1x1 convolution commutes with that padding).
-    The kernel takes O a multiple of the vector width (8 on AVX2, 16 on AVX-512), else it is
-    the reference: census_ad_planar's volumes, then the convolution and the sum."""
+    The kernel takes O a multiple of 4, else it is the reference: census_ad_planar's volumes,
+    then the convolution and the sum."""
     return census_ad_reduce_op(
         yuv_left, yuv_right, num_disp, extent[0], extent[1], weight, bias, [float(m) for m in mix]
     )

@@ -160,7 +160,7 @@ def test_census_ad_planar_is_exactly_the_reference_volumes(dtype, h, w, native_o
 
 
 @pytest.mark.parametrize("native_on", [True, False])
-@pytest.mark.parametrize("out_channels", [16, 32, 12])  # 12: not a multiple of the vector width, the reference
+@pytest.mark.parametrize("out_channels", [32, 16, 4, 6])  # blocks of 12, 8 and 4; 6: no block fits, the reference
 @pytest.mark.parametrize("h, w", [(23, 61), (9, 40)])  # w < D: partners clamp at the left border
 def test_census_ad_reduce_is_the_convolution_and_the_mix_of_the_volumes(out_channels, h, w, native_on, monkeypatch):
     if not native_on:

@@ -111,7 +111,6 @@ def typed(lib: ctypes.CDLL) -> ctypes.CDLL:
     for name, argtypes in SIGNATURES.items():
         getattr(lib, name).argtypes = argtypes
         getattr(lib, name).restype = None
-    lib.mscv_reg_lanes.restype = ctypes.c_int64
     return lib
 
 

@@ -1438,7 +1438,7 @@ __attribute__((optimize("fp-contract=off"))) void prepare_pair(const float* left
 // writes 3 D floats a pixel that the convolution and the head's first pass then read back (about
 // 140 MB each way at KITTI size). The costs are census_ad_planar's (same rules and floats), j =
 // k D + d its planar order. Writes rows y < h, columns x < w of channels-last (B, Hb, Wb, O) `out`
-// and (B, Hb, Wb, D) `mix_out`. `weight` is (O / L, 3 D, L): block ob's outputs side by side.
+// and (B, Hb, Wb, D) `mix_out`. `weight` is (3 D, O), O a multiple of 4.
 
 inline vregu popcount_lanes(vregu x) {  // AVX2 has no vector popcount: the SWAR sum of bits
     x = x - ((x >> 1) & 0x55555555u);
@@ -1455,6 +1455,25 @@ inline vregu load_regu(const uint32_t* p) {
 }
 
 inline vreg abs_lanes(vreg v) { return if_greater(vreg{}, v, -v, v); }
+
+// kN outputs of the lanes' pixels: bias + sum_j tile[j] * weight_t[j][o], j in order; written to
+// `out` (pixel i's at out + i * O). weight_t is (K, O) from the block's first output.
+template <int kN>
+inline void reduce_block(const float* tile, int64_t K, const float* weight_t, int64_t O, const float* bias,
+                         int64_t lanes, float* out) {
+    vreg acc[kN];
+    for (int o = 0; o < kN; ++o) acc[o] = vreg{} + bias[o];
+    for (int64_t j = 0; j < K; ++j) {
+        const vreg t = load_reg(tile + j * kRegLanes);
+        const float* wj = weight_t + j * O;
+#pragma GCC unroll 16
+        for (int o = 0; o < kN; ++o) acc[o] += t * wj[o];
+    }
+    alignas(64) float sums[kN][kRegLanes];
+    for (int o = 0; o < kN; ++o) store_reg(sums[o], acc[o]);
+    for (int64_t i = 0; i < lanes; ++i)
+        for (int o = 0; o < kN; ++o) out[i * O + o] = sums[o][i];
+}
 
 void census_ad_reduce(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
                       const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, const float* weight,
@@ -1512,20 +1531,15 @@ void census_ad_reduce(const float* yl, const float* ul, const float* vl, const f
                     }
                     for (int64_t d = d_vec; d < D; ++d)
                         for (int64_t i = 0; i < lanes; ++i) mrow[i * D + d] = mixed[d * L + i];
-                    // the convolution, L outputs at a time: L accumulators, one vector of pixels each
+                    // the convolution, 12 outputs at a time (then 8 or 4): as many independent sums
+                    // as hide the FMA latency (8 left it waiting a quarter of the time)
                     float* orow = out + ((b * Hb + y) * Wb + x0) * O;
-                    for (int64_t ob = 0; ob < O; ob += L) {
-                        const float* wb = weight + ob * K;
-                        vreg acc[L];
-                        for (int64_t o = 0; o < L; ++o) acc[o] = vreg{} + bias[ob + o];
-                        for (int64_t j = 0; j < K; ++j) {
-                            const vreg t = load_reg(tile.data() + j * L);
-                            const float* wj = wb + j * L;
-#pragma GCC unroll 16
-                            for (int64_t o = 0; o < L; ++o) acc[o] += t * wj[o];
-                        }
-                        transpose_tile(acc);  // acc[i]: pixel i's outputs ob .. ob + L
-                        for (int64_t i = 0; i < lanes; ++i) store_reg(orow + i * O + ob, acc[i]);
+                    for (int64_t ob = 0; ob < O;) {
+                        const int64_t nb = O - ob >= 12 ? 12 : O - ob >= 8 ? 8 : 4;
+                        if (nb == 12) reduce_block<12>(tile.data(), K, weight + ob, O, bias + ob, lanes, orow + ob);
+                        if (nb == 8) reduce_block<8>(tile.data(), K, weight + ob, O, bias + ob, lanes, orow + ob);
+                        if (nb == 4) reduce_block<4>(tile.data(), K, weight + ob, O, bias + ob, lanes, orow + ob);
+                        ob += nb;
                     }
                 }
             }
@@ -1605,8 +1619,6 @@ extern "C" {
 
 int mscv_abi_version() { return 4; }
 
-int64_t mscv_reg_lanes() { return kRegLanes; }
-
 void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
                              const float* gamma, const float* beta, float eps, int relu) {
     group_norm_act(x, residual, N, P, C, G, gamma, beta, eps, relu != 0);
@@ -1623,7 +1635,7 @@ void mscv_census_ad_planar_f32(const float* yl, const float* ul, const float* vl
     census_ad_planar(yl, ul, vl, yr, ur, vr, B, h, w, D, out, Hb, Wb);
 }
 
-// O a multiple of mscv_reg_lanes(); weight (O / L, 3 D, L), as census_ad_reduce says.
+// O a multiple of 4; weight (3 D, O), as census_ad_reduce says.
 void mscv_census_ad_reduce(const float* yl, const float* ul, const float* vl, const float* yr, const float* ur,
                            const float* vr, int64_t B, int64_t h, int64_t w, int64_t D, const float* weight,
                            const float* bias, int64_t O, const float* mix, float* out, float* mix_out, int64_t Hb,
