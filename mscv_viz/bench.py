@@ -1,7 +1,9 @@
 """`mscv bench`: MSCVNet per stage against OpenCV SGBM on the same pair, in one run.
 
 Every figure is a median over repeats after warm-up; ratios are against SGBM measured in the
-same run on the same image. Stage times come from the profiler labels in `MSCVNet.forward`.
+same run on the same image, the default network's also between the fastest calls of each (what
+a quiet machine gives: a busy host adds more time to the two-thread network than to SGBM, which
+runs on one). Stage times come from the profiler labels in `MSCVNet.forward`.
 """
 
 from __future__ import annotations
@@ -60,8 +62,13 @@ def _median_time(fn, repeats: int) -> float:
 
 
 def _interleaved_medians(fns: dict, repeats: int) -> dict[str, float]:
-    """Median seconds of each function, timed in turns: each round calls every function twice in
-    a row and times the second call (the first re-warms caches and the allocator after the
+    """Median seconds of each function, timed in turns (_interleaved_times)."""
+    return {name: statistics.median(ts) for name, ts in _interleaved_times(fns, repeats).items()}
+
+
+def _interleaved_times(fns: dict, repeats: int) -> dict[str, list[float]]:
+    """Seconds of each function per round, timed in turns: each round calls every function twice
+    in a row and times the second call (the first re-warms caches and the allocator after the
     others, as a user running one method over and over would have them)."""
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
@@ -70,7 +77,7 @@ def _interleaved_medians(fns: dict, repeats: int) -> dict[str, float]:
             t0 = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t0)
-    return {name: statistics.median(ts) for name, ts in times.items()}
+    return times
 
 
 @contextlib.contextmanager
@@ -204,13 +211,18 @@ def bench(
             timed[f"mscvnet_{other_key}"] = lambda a=left, b=right, p=best: predict(a, b, model=other, precision=p)
         if onnx_predictor is not None:
             timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
-        row.update({f"{name}_s": t for name, t in _interleaved_medians(timed, repeats).items()})
+        times = _interleaved_times(timed, repeats)
+        row.update({f"{name}_s": statistics.median(ts) for name, ts in times.items()})
+        # A busy host only adds time, and adds more to the two-thread network than to one-thread
+        # SGBM: the fastest calls' ratio is the one a quiet machine gives.
+        row.update({f"{name}_fastest_s": min(ts) for name, ts in times.items()})
         ref = run_model(model, left, right, precision="fp32").disparity
         for precision in precisions:
             row[f"mscvnet_{precision}_stages_s"] = stage_times(model, left, right, precision)
             d = run_model(model, left, right, precision=precision).disparity
             row[f"mscvnet_{precision}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
             row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
+            row[f"fastest_ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_fastest_s"] / row["sgbm_fastest_s"]
         row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
         if group_norm is not None:
             row["ratio_group_norm_vs_sgbm"] = row["mscvnet_group_norm_s"] / row["sgbm_s"]
@@ -285,7 +297,8 @@ def _format_row(row: dict, precisions: list[str]) -> str:
         stages = ", ".join(f"{k} {st[k] * 1e3:.0f}" for k in STAGE_NAMES if k in st)
         lines.append(
             f"  MSCVNet {name}: {row[f'mscvnet_{name}_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
-            f"{row[f'ratio_{name}_vs_sgbm']:.2f}; |d - d_fp32| {row[f'mscvnet_{name}_mean_abs_diff_px']:.3f} px)"
+            f"{row[f'ratio_{name}_vs_sgbm']:.2f}, fastest calls {row[f'fastest_ratio_{name}_vs_sgbm']:.2f}; "
+            f"|d - d_fp32| {row[f'mscvnet_{name}_mean_abs_diff_px']:.3f} px)"
             f"\n    stages ms: {stages}"
         )
     lines.append(

@@ -10,13 +10,14 @@ them, in the same rounds (an A/B of a kernel change that host noise cannot swamp
 
     python scripts/time_networks.py --weights mscvnet-lite-thin --kernels-from HEAD --rounds 15
 
-Prints each one's median and its ratio to SGBM measured in the same rounds (docs/speed.md).
+Prints each one's median and fastest call, and their ratios to SGBM's in the same rounds (docs/speed.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import statistics
 import subprocess
 import tempfile
 import warnings
@@ -24,7 +25,7 @@ from pathlib import Path
 
 from mscv_viz.accel import native
 from mscv_viz.baselines.sgbm import sgbm_disparity
-from mscv_viz.bench import _interleaved_medians, load_bench_pair
+from mscv_viz.bench import _interleaved_times, load_bench_pair
 from mscv_viz.config import preset
 from mscv_viz.hardware import keep_freed_memory
 from mscv_viz.inference import UNTRAINED, load_model, predict
@@ -50,9 +51,14 @@ def main() -> None:
     timed |= {name: (lambda m=m: predict(left, right, model=m, precision="fp32")) for name, m in models.items()}
     if args.kernels_from:
         timed |= with_kernels_of(args.kernels_from, timed)
-    medians = _interleaved_medians(timed, args.rounds)
-    for name, seconds in medians.items():
-        print(f"{name:40s} {seconds * 1e3:7.1f} ms  / SGBM {seconds / medians['SGBM']:.2f}")
+    times = _interleaved_times(timed, args.rounds)
+    medians = {name: statistics.median(ts) for name, ts in times.items()}
+    fastest = {name: min(ts) for name, ts in times.items()}
+    for name in times:
+        print(
+            f"{name:40s} median {medians[name] * 1e3:7.1f} ms  / SGBM {medians[name] / medians['SGBM']:.2f}   "
+            f"fastest {fastest[name] * 1e3:7.1f} ms  / SGBM {fastest[name] / fastest['SGBM']:.2f}"
+        )
 
 
 def with_kernels_of(rev: str, timed: dict) -> dict:

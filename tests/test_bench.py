@@ -16,6 +16,9 @@ def test_bench_small_size_reports_every_figure(tmp_path, capsys):
     r = json.loads(out.read_text())
     row = r["sizes"][0]
     assert row["size"] == "64x256" and row["sgbm_s"] > 0 and row["ratio_fp32_vs_sgbm"] > 0
+    assert 0 < row["mscvnet_fp32_fastest_s"] <= row["mscvnet_fp32_s"] and row["sgbm_fastest_s"] <= row["sgbm_s"]
+    assert row["fastest_ratio_fp32_vs_sgbm"] == row["mscvnet_fp32_fastest_s"] / row["sgbm_fastest_s"]
+    assert "fastest calls" in text
     # the default CPU network computes its census and AD costs inside traditional_net (no volumes kept)
     assert {"traditional_net", "unet_features", "correlation", "aggregation"} <= set(row["mscvnet_fp32_stages_s"])
     assert row["mscvnet_fp32_mean_abs_diff_px"] == 0.0
