@@ -648,8 +648,10 @@ constexpr int64_t kGuidedRows = 8;
 
 // Vertical sums over rows [y0, y1] of columns [ca, cb) of planes of w x D rows, into sa and sb
 // ((cb - ca) x D): of src_a and src_b, or with `weight` (w-wide rows) of src_a and weight * src_a.
+template <int64_t kD>
 inline void chunk_vertical(const float* src_a, const float* src_b, const float* weight, int64_t w, int64_t D,
                            int64_t y0, int64_t y1, int64_t ca, int64_t cb, float* sa, float* sb) {
+    if constexpr (kD > 0) D = kD;
     const int64_t n = (cb - ca) * D;
     for (int64_t j = y0; j <= y1; ++j) {
         const float* a = src_a + (j * w + ca) * D;
@@ -682,8 +684,10 @@ inline void chunk_vertical(const float* src_a, const float* src_b, const float* 
 
 // The vertical sums of chunk_vertical moved one row down: + row `enter`, - row `leave` (either
 // -1 where the window is clipped at the image's edge and keeps that row or gains none).
+template <int64_t kD>
 inline void chunk_slide(const float* src_a, const float* src_b, const float* weight, int64_t w, int64_t D,
                         int64_t enter, int64_t leave, int64_t ca, int64_t cb, float* sa, float* sb) {
+    if constexpr (kD > 0) D = kD;
     for (const int64_t j : {enter, leave}) {
         if (j < 0) continue;
         const float sign = j == enter ? 1.0f : -1.0f;
@@ -710,8 +714,10 @@ inline void chunk_slide(const float* src_a, const float* src_b, const float* wei
 // [x - r, x + r] clipped to [0, w) of sa and sb (chunk columns of D values), times `inv`: into
 // ma, mb. The sums ha, hb run along the chunk as the vertical ones run down it: summed directly
 // every kGuidedRows pixels, slid by one column in between.
+template <int64_t kD>
 inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_t x, int64_t xa, int64_t ca,
                              int64_t r, int64_t w, float inv, float* ha, float* hb, float* ma, float* mb) {
+    if constexpr (kD > 0) D = kD;
     if ((x - xa) % kGuidedRows == 0) {
         const int64_t x0 = std::max(x - r, int64_t{0}) - ca, x1 = std::min(x + r, w - 1) - ca;
         std::copy(sa + x0 * D, sa + (x0 + 1) * D, ha);
@@ -740,13 +746,16 @@ inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_
     for (int64_t d = 0; d < D; ++d) ma[d] = ha[d] * inv, mb[d] = hb[d] * inv;
 }
 
-// Inside a parallel region, the threads share out the (2 r + 1)^2 window means of two planes of
+// kD > 0: D known at compile time (96 and 48 here), so every per-pixel loop over the disparities
+// has a fixed trip count: with a runtime D their set-up cost about as much as their work (the
+// per-pixel steps are short). Inside a parallel region, the threads share out the (2 r + 1)^2 window means of two planes of
 // (h, w, D) (src_a and src_b, or with `weight` src_a and weight * src_a), clipped to the image,
 // and call emit(y, x, mean_a, mean_b) for every pixel: per chunk and block of rows, vertical sums
 // summed directly at the block's first row and slid below it, then each pixel's horizontal mean.
-template <typename Emit>
+template <int64_t kD, typename Emit>
 void window_means(const float* src_a, const float* src_b, const float* weight, int64_t h, int64_t w, int64_t D,
                   int64_t r, Emit&& emit) {
+    if constexpr (kD > 0) D = kD;
     const int64_t chunks = (w + kGuidedChunk - 1) / kGuidedChunk, row_blocks = (h + kGuidedRows - 1) / kGuidedRows;
     std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ha(D), hb(D), ma(D), mb(D);
 #pragma omp for collapse(2) schedule(static)
@@ -757,14 +766,14 @@ void window_means(const float* src_a, const float* src_b, const float* weight, i
             for (int64_t y = yb * kGuidedRows; y < std::min((yb + 1) * kGuidedRows, h); ++y) {
                 const int64_t y0 = std::max(y - r, int64_t{0}), y1 = std::min(y + r, h - 1);
                 if (y == yb * kGuidedRows)
-                    chunk_vertical(src_a, src_b, weight, w, D, y0, y1, ca, cb, sa.data(), sb.data());
+                    chunk_vertical<kD>(src_a, src_b, weight, w, D, y0, y1, ca, cb, sa.data(), sb.data());
                 else
-                    chunk_slide(src_a, src_b, weight, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb, sa.data(),
+                    chunk_slide<kD>(src_a, src_b, weight, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb, sa.data(),
                                 sb.data());
                 const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
                 for (int64_t x = xa; x < xb; ++x) {
                     const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-                    chunk_horizontal(sa.data(), sb.data(), D, x, xa, ca, r, w,
+                    chunk_horizontal<kD>(sa.data(), sb.data(), D, x, xa, ca, r, w,
                                      vertical_inv / static_cast<float>(x1 - x0 + 1), ha.data(), hb.data(), ma.data(),
                                      mb.data());
                     emit(y, x, ma.data(), mb.data());
@@ -774,8 +783,10 @@ void window_means(const float* src_a, const float* src_b, const float* weight, i
     }
 }
 
-void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
-                const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
+template <int64_t kD>
+void guided_mix_d(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
+                  const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
+    if constexpr (kD > 0) D = kD;
     const int64_t plane = h * w * D;
     // a and b are written in full before they are read: left uninitialised (zeroing 2 x 11.5 MB
     // at KITTI size is a pass of its own)
@@ -795,7 +806,7 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
 #pragma omp parallel
             {
                 // a and b from ma = mean(p), mb = mean(I p)
-                window_means(p, nullptr, I, h, w, D, r, [=](int64_t y, int64_t x, const float* ma, const float* mb) {
+                window_means<kD>(p, nullptr, I, h, w, D, r, [=](int64_t y, int64_t x, const float* ma, const float* mb) {
                     const float mi = mean_ip[y * w + x], denom = var_ip[y * w + x] + eps;
                     float* ao = ap + (y * w + x) * D;
                     float* bo = bp + (y * w + x) * D;
@@ -806,7 +817,7 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
                     }
                 });
                 // q from ma = mean(a), mb = mean(b) (the loop's implicit barrier: a and b are complete)
-                window_means(ap, bp, nullptr, h, w, D, r,
+                window_means<kD>(ap, bp, nullptr, h, w, D, r,
                              [=](int64_t y, int64_t x, const float* ma, const float* mb) {
                                  const float iv = I[y * w + x];
                                  float* ox = out + (y * w + x) * D;
@@ -821,6 +832,16 @@ void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, 
             }
         }
     }
+}
+
+void guided_mix(const float* quarter, const float* guide, int64_t B, int64_t h, int64_t w, int64_t D,
+                const int64_t* radii, const float* gains, int64_t n, float eps, float* coarse) {
+    if (D == 96)
+        guided_mix_d<96>(quarter, guide, B, h, w, D, radii, gains, n, eps, coarse);
+    else if (D == 48)
+        guided_mix_d<48>(quarter, guide, B, h, w, D, radii, gains, n, eps, coarse);
+    else
+        guided_mix_d<0>(quarter, guide, B, h, w, D, radii, gains, n, eps, coarse);
 }
 
 // Source taps of exact 2x bilinear up-sampling, align_corners=False (PyTorch's rule).
