@@ -5,8 +5,10 @@ methods (each called twice per round, the second call timed; medians), on the bu
     python scripts/time_networks.py --preset mscvnet-lite-thin mscvnet-lite-lean   # untrained widths
 
 `--preset` times a preset's untrained network (random weights: its time, not its accuracy).
-`--kernels-from REV` also times each network with the native kernels as git revision REV had
-them, in the same rounds (an A/B of a kernel change that host noise cannot swamp):
+`--with-volumes` also times each network computing its 1/2-resolution volumes, as the viewer's
+calls do (FastMSCVNet.fuse_volumes off). `--kernels-from REV` also times each network with the
+native kernels as git revision REV had them, in the same rounds (an A/B of a kernel change that
+host noise cannot swamp; the revision's kernels must have the same ABI):
 
     python scripts/time_networks.py --weights mscvnet-lite-thin --kernels-from HEAD --rounds 15
 
@@ -38,6 +40,7 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=11, help="timed rounds (the median is reported)")
     p.add_argument("--size", default="375x1242", help="HxW the pair is resized to")
     p.add_argument("--kernels-from", metavar="REV", help="also time with the native kernels of this git revision")
+    p.add_argument("--with-volumes", action="store_true", help="also time each network keeping its volumes")
     args = p.parse_args()
     if not args.weights and not args.preset:
         p.error("name at least one network with --weights or --preset")
@@ -49,6 +52,8 @@ def main() -> None:
         models |= {f"{name} (untrained)": load_model(UNTRAINED, config=preset(name)) for name in args.preset}
     timed = {"SGBM": lambda: sgbm_disparity(left, right)}
     timed |= {name: (lambda m=m: predict(left, right, model=m, precision="fp32")) for name, m in models.items()}
+    if args.with_volumes:
+        timed |= {f"{name} with volumes": with_volumes(m, left, right) for name, m in models.items()}
     if args.kernels_from:
         timed |= with_kernels_of(args.kernels_from, timed)
     times = _interleaved_times(timed, args.rounds)
@@ -59,6 +64,19 @@ def main() -> None:
             f"{name:40s} median {medians[name] * 1e3:7.1f} ms  / SGBM {medians[name] / medians['SGBM']:.2f}   "
             f"fastest {fastest[name] * 1e3:7.1f} ms  / SGBM {fastest[name] / fastest['SGBM']:.2f}"
         )
+
+
+def with_volumes(model, left, right):
+    """predict() with the census, AD and correlation volumes computed (the stages' path, less the stages)."""
+
+    def call():
+        model.fuse_volumes = False
+        try:
+            return predict(left, right, model=model, precision="fp32")
+        finally:
+            model.fuse_volumes = True
+
+    return call
 
 
 def with_kernels_of(rev: str, timed: dict) -> dict:
