@@ -747,8 +747,8 @@ inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_
 }
 
 // kD > 0: D known at compile time (96 and 48 here), so every per-pixel loop over the disparities
-// has a fixed trip count: with a runtime D their set-up cost about as much as their work (the
-// per-pixel steps are short). Inside a parallel region, the threads share out the (2 r + 1)^2 window means of two planes of
+// has a fixed trip count and no remainder handling (the per-pixel steps are short). Inside a
+// parallel region, the threads share out the (2 r + 1)^2 window means of two planes of
 // (h, w, D) (src_a and src_b, or with `weight` src_a and weight * src_a), clipped to the image,
 // and call emit(y, x, mean_a, mean_b) for every pixel: per chunk and block of rows, vertical sums
 // summed directly at the block's first row and slid below it, then each pixel's horizontal mean.
@@ -1455,11 +1455,11 @@ __attribute__((optimize("fp-contract=off"))) void prepare_pair(const float* left
 // input normalisation folded into its weights) and the head's cost mix of the three volumes
 // (sum_k mix_k vol_k), both straight from the census codes and the YUV pair: no volume in memory.
 // Per kRegLanes pixels of a row, their 3 D costs go into an L1 tile, disparity-major (cost j of
-// the lanes' pixels at tile + j L), which the mix and the convolution read there: census_ad_planar
-// writes 3 D floats a pixel that the convolution and the head's first pass then read back (about
-// 140 MB each way at KITTI size). The costs are census_ad_planar's (same rules and floats), j =
-// k D + d its planar order. Writes rows y < h, columns x < w of channels-last (B, Hb, Wb, O) `out`
-// and (B, Hb, Wb, D) `mix_out`. `weight` is (3 D, O), O a multiple of 4.
+// the lanes' pixels at tile + j L), which the mix and the convolution read there, where
+// census_ad_planar writes 3 D floats a pixel for the convolution and the head's first pass to
+// read back. The costs are census_ad_planar's (same rules and floats), j = k D + d its planar
+// order. Writes rows y < h, columns x < w of channels-last (B, Hb, Wb, O) `out` and (B, Hb, Wb,
+// D) `mix_out`. `weight` is (3 D, O), O a multiple of 4.
 
 inline vregu popcount_lanes(vregu x) {  // AVX2 has no vector popcount: the SWAR sum of bits
     x = x - ((x >> 1) & 0x55555555u);
@@ -1552,8 +1552,8 @@ void census_ad_reduce(const float* yl, const float* ul, const float* vl, const f
                     }
                     for (int64_t d = d_vec; d < D; ++d)
                         for (int64_t i = 0; i < lanes; ++i) mrow[i * D + d] = mixed[d * L + i];
-                    // the convolution, 12 outputs at a time (then 8 or 4): as many independent sums
-                    // as hide the FMA latency (8 left it waiting a quarter of the time)
+                    // the convolution, 12 outputs at a time (then 8 or 4): 12 independent sums keep
+                    // both FMA pipes fed where 8 barely cover the FMA latency
                     float* orow = out + ((b * Hb + y) * Wb + x0) * O;
                     for (int64_t ob = 0; ob < O;) {
                         const int64_t nb = O - ob >= 12 ? 12 : O - ob >= 8 ? 8 : 4;
