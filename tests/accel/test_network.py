@@ -62,7 +62,10 @@ def test_calls_without_stages_skip_the_census_ad_and_correlation_volumes(monkeyp
     for name in ("census_ad_reduce", "correlation_head"):
         op = getattr(network.operators, name)
         monkeypatch.setattr(network.operators, name, lambda *a, op=op, name=name: calls.append(name) or op(*a))
-    left, right = torch.rand(1, 3, 45, 83), torch.rand(1, 3, 45, 83)
+    with torch.no_grad():  # a correction that is not zero, so that the head's every term counts
+        for p in model.head.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    left, right = torch.rand(2, 3, 45, 83), torch.rand(2, 3, 45, 83)  # a batch: per-pair offsets
     with torch.inference_mode():
         staged = model(left, right, return_stages=True)  # the viewer's call: the volumes kept
         assert not calls and staged.stages.census_cost_s2 is not None and staged.stages.corr_s2 is not None
