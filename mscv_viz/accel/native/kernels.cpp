@@ -7,7 +7,7 @@
 // converted with round-to-nearest-even like PyTorch. Threads: OpenMP, the same libgomp runtime
 // (and thread count) PyTorch uses once it is loaded.
 
-#if defined(__AVX512BF16__)
+#if defined(__AVX__)
 #include <immintrin.h>
 #endif
 #include <omp.h>
@@ -898,6 +898,28 @@ inline void transpose_tile(V* r) {
         }
     }
 }
+
+#if defined(__AVX__) && !defined(__AVX512F__)
+// The 8 x 8 transpose of AVX2 registers in 24 shuffles: pairs interleaved, then pairs of pairs,
+// then 128-bit halves exchanged. GCC lowers each two-source shuffle of the generic transpose to
+// two permutes and a blend here, three times the instructions.
+inline void transpose_tile(v8f* r) {
+    __m256 t[8], u[8];
+    for (int i = 0; i < 8; i += 2) {
+        t[i] = _mm256_unpacklo_ps(r[i], r[i + 1]);
+        t[i + 1] = _mm256_unpackhi_ps(r[i], r[i + 1]);
+    }
+    for (int i = 0; i < 8; i += 4)
+        for (int j = 0; j < 2; ++j) {
+            u[i + 2 * j] = _mm256_shuffle_ps(t[i + j], t[i + j + 2], _MM_SHUFFLE(1, 0, 1, 0));
+            u[i + 2 * j + 1] = _mm256_shuffle_ps(t[i + j], t[i + j + 2], _MM_SHUFFLE(3, 2, 3, 2));
+        }
+    for (int i = 0; i < 4; ++i) {
+        r[i] = _mm256_permute2f128_ps(u[i], u[i + 4], 0x20);
+        r[i + 4] = _mm256_permute2f128_ps(u[i], u[i + 4], 0x31);
+    }
+}
+#endif
 
 // Soft-argmin of 16 pixels at once, one per lane: their logit for disparity d is the vector at
 // t + d * step (a block transposed to disparity-major, or its skewed diagonal for the right view),
