@@ -312,9 +312,11 @@ class FastMSCVNet(MSCVNet):
         """Whether this call skips the census, AD and 1/2-resolution correlation volumes: the
         traditional network's first 1x1 convolution, the correlation's projection and the head's
         cost mix computed from the costs as they are made (CostsFromYUV, CorrelationReaders,
-        PooledCostMix). Where no stages are returned, in fp32, the kernels on and taking both
-        convolutions' widths, and the fast head's fixed windows."""
+        PooledCostMix). Where no stages are returned, on a CPU in fp32, the kernels on and taking
+        both convolutions' widths, and the fast head's fixed windows."""
         if not (self.fuse_volumes and not self._returns_stages and self.config.use_correlation):
+            return False
+        if inputs.yuv_left_s2.device.type != "cpu":  # the operators' references would run there
             return False
         if not (isinstance(self.traditional, FastTraditionalVolume) and isinstance(self.head, FastSoftArgminHead)):
             return False
