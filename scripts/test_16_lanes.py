@@ -1,0 +1,62 @@
+"""Run the kernel tests with the native kernels' 16-lane (AVX-512) code paths on a CPU without
+AVX-512: kernels.cpp is built with `__AVX512F__` renamed to a macro of its own and that macro
+defined, so every `#if defined(__AVX512F__)` branch compiles to GCC's generic 16-lane vectors,
+which run (slowly) on AVX2. The instruction selection is the compiler's; this checks the
+branches' logic (lane counts, transposes, blocks) where no AVX-512 machine is at hand:
+
+    python scripts/test_16_lanes.py            # tests/accel, tests/ops, tests/model
+    python scripts/test_16_lanes.py -k reduce  # extra arguments go to pytest
+
+The two tests of how the library is built (a missing compiler, an unwritable cache) are left
+out: here the library is swapped in, not built.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCE = ROOT / "mscv_viz" / "accel" / "native" / "kernels.cpp"
+MACRO = "MSCV_LANES16"
+
+
+def pytest_configure(config) -> None:
+    """pytest plugin side: swap the built library for the 16-lane one before any test runs."""
+    import ctypes
+
+    from mscv_viz.accel import native
+
+    lib = native.typed(ctypes.CDLL(os.environ["MSCV_VIZ_LANES16_LIBRARY"]))
+
+    class Swapped:
+        def __call__(self):
+            return lib
+
+        def cache_clear(self) -> None:
+            pass
+
+    native.library = Swapped()
+
+
+def main() -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        source, library = Path(tmp) / "kernels16.cpp", Path(tmp) / "kernels16.so"
+        source.write_text(SOURCE.read_text().replace("__AVX512F__", MACRO))
+        flags = ["-O2", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17", "-Wno-psabi"]
+        build = subprocess.run(["g++", f"-D{MACRO}", *flags, "-o", str(library), str(source)], capture_output=True)
+        if build.returncode:
+            sys.stderr.write(build.stderr.decode())
+            return build.returncode
+        env = dict(os.environ, MSCV_VIZ_LANES16_LIBRARY=str(library))
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "scripts"), env.get("PYTHONPATH")]))
+        skip = "not a_missing_compiler_turns_the_kernels_off and not an_unwritable_cache_turns_the_kernels_off"
+        args = ["-p", "test_16_lanes", "-k", skip, "tests/accel", "tests/ops", "tests/model", *sys.argv[1:]]
+        return subprocess.run([sys.executable, "-m", "pytest", *args], cwd=ROOT, env=env).returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
