@@ -1,9 +1,9 @@
 """`mscv bench`: MSCVNet per stage against OpenCV SGBM on the same pair, in one run.
 
 Every figure is a median over repeats after warm-up; ratios are against SGBM measured in the
-same run on the same image, the default network's also between the fastest calls of each (what
-a quiet machine gives: a busy host adds more time to the two-thread network than to SGBM, which
-runs on one). Stage times come from the profiler labels in `MSCVNet.forward`.
+same run on the same image, the default network's also between the fastest calls of each (a
+busy host slows the two-thread network and one-thread SGBM unevenly, either more than the other:
+docs/speed.md). Stage times come from the profiler labels in `MSCVNet.forward`.
 """
 
 from __future__ import annotations
@@ -59,11 +59,6 @@ def _median_time(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
-
-
-def _interleaved_medians(fns: dict, repeats: int) -> dict[str, float]:
-    """Median seconds of each function, timed in turns (_interleaved_times)."""
-    return {name: statistics.median(ts) for name, ts in _interleaved_times(fns, repeats).items()}
 
 
 def _interleaved_times(fns: dict, repeats: int) -> dict[str, list[float]]:
@@ -213,8 +208,8 @@ def bench(
             timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
         times = _interleaved_times(timed, repeats)
         row.update({f"{name}_s": statistics.median(ts) for name, ts in times.items()})
-        # A busy host only adds time, and adds more to the two-thread network than to one-thread
-        # SGBM: the fastest calls' ratio is the one a quiet machine gives.
+        # A busy host only adds time, unevenly between methods: the fastest calls' ratio is the
+        # one nearest a quiet machine's.
         row.update({f"{name}_fastest_s": min(ts) for name, ts in times.items()})
         ref = run_model(model, left, right, precision="fp32").disparity
         for precision in precisions:

@@ -1,6 +1,6 @@
 """Run the kernel tests with the native kernels' 16-lane (AVX-512) code paths on a CPU without
-AVX-512: kernels.cpp is built with `__AVX512F__` renamed to a macro of its own and that macro
-defined, so every `#if defined(__AVX512F__)` branch compiles to GCC's generic 16-lane vectors,
+AVX-512: kernels.cpp is built (native.build, its flags) with `__AVX512F__` renamed to a macro of
+its own and that macro defined, so every `#if defined(__AVX512F__)` branch compiles to GCC's generic 16-lane vectors,
 which run (slowly) on AVX2. The instruction selection is the compiler's; this checks the
 branches' logic (lane counts, transposes, blocks) where no AVX-512 machine is at hand:
 
@@ -20,17 +20,14 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCE = ROOT / "mscv_viz" / "accel" / "native" / "kernels.cpp"
 MACRO = "MSCV_LANES16"
 
 
 def pytest_configure(config) -> None:
     """pytest plugin side: swap the built library for the 16-lane one before any test runs."""
-    import ctypes
-
     from mscv_viz.accel import native
 
-    lib = native.typed(ctypes.CDLL(os.environ["MSCV_VIZ_LANES16_LIBRARY"]))
+    lib = native.load(Path(os.environ["MSCV_VIZ_LANES16_LIBRARY"]))
 
     class Swapped:
         def __call__(self):
@@ -43,14 +40,16 @@ def pytest_configure(config) -> None:
 
 
 def main() -> int:
+    from mscv_viz.accel import native
+
     with tempfile.TemporaryDirectory() as tmp:
-        source, library = Path(tmp) / "kernels16.cpp", Path(tmp) / "kernels16.so"
-        source.write_text(SOURCE.read_text().replace("__AVX512F__", MACRO))
-        flags = ["-O2", "-march=native", "-fopenmp", "-shared", "-fPIC", "-std=c++17", "-Wno-psabi"]
-        build = subprocess.run(["g++", f"-D{MACRO}", *flags, "-o", str(library), str(source)], capture_output=True)
-        if build.returncode:
-            sys.stderr.write(build.stderr.decode())
-            return build.returncode
+        source = Path(tmp) / "kernels16.cpp"
+        source.write_text(f"#define {MACRO}\n" + native.SOURCE.read_text().replace("__AVX512F__", MACRO))
+        try:
+            library = native.build(source=source)
+        except subprocess.CalledProcessError as err:
+            sys.stderr.write(err.stderr)
+            return err.returncode
         env = dict(os.environ, MSCV_VIZ_LANES16_LIBRARY=str(library))
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "scripts"), env.get("PYTHONPATH")]))
         skip = "not a_missing_compiler_turns_the_kernels_off and not an_unwritable_cache_turns_the_kernels_off"

@@ -18,7 +18,6 @@ Prints each one's median and fastest call, and their ratios to SGBM's in the sam
 from __future__ import annotations
 
 import argparse
-import ctypes
 import statistics
 import subprocess
 import tempfile
@@ -88,13 +87,10 @@ def with_kernels_of(rev: str, timed: dict) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "kernels.cpp"
         path.write_text(source)
-        other = ctypes.CDLL(str(native.build(source=path)))
-    if other.mscv_abi_version() != native.ABI_VERSION:
-        raise SystemExit(
-            f"{rev}'s kernels have ABI {other.mscv_abi_version()}, the working tree's {native.ABI_VERSION}: "
-            "their functions differ, so they cannot stand in for each other"
-        )
-    other = native.typed(other)
+        try:
+            other = native.load(native.build(source=path))
+        except ValueError as err:
+            raise SystemExit(f"{rev}'s kernels cannot stand in for the working tree's: {err}") from err
     current = native.library
 
     def run_with_other(call):

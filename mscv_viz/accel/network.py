@@ -75,16 +75,11 @@ class FastTraditionalVolume(TraditionalVolume):
         return self.harvest(operators.cat_channels([reduced, left_s2_normalised.to(reduced.dtype)]))
 
     def _reduce_first_from_yuv(self, costs: CostsFromYUV, n: Normalisation) -> torch.Tensor:
-        conv = self.reduce[0][0]
         weight, bias = self._folded_first(n, torch.float32)
         y, costs.mixed = operators.census_ad_reduce(
             costs.yuv_left, costs.yuv_right, self.num_disp, costs.extent, weight.flatten(1), bias, costs.mix
         )
-        if isinstance(conv, ConvReLU):
-            y = y.relu_()
-        for layer in list(self.reduce[0])[1:]:
-            y = layer(y)
-        return y
+        return after_convolution(self.reduce[0], y)
 
     def _planar_buffer(self, like: torch.Tensor) -> torch.Tensor:
         """Uninitialised (B, H, W, 3, D) in the compute dtype."""
@@ -117,9 +112,7 @@ class FastTraditionalVolume(TraditionalVolume):
             y = conv.with_weights(planar, weight, bias)
         else:
             y = F.conv2d(planar, weight, bias)
-        for layer in list(self.reduce[0])[1:]:
-            y = layer(y)
-        return y
+        return after_convolution(self.reduce[0], y, relu_done=True)
 
     def _folded_first(self, n: Normalisation, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
         """The first 1x1 convolution's (weight (O, 3D, 1, 1), bias (O,)) for the planar channel
@@ -151,9 +144,18 @@ def reduce_parts(reduce: torch.nn.Sequential, parts: list[torch.Tensor]) -> torc
     reduced = conv1x1_of_parts(reduce[0], parts)
     if reduced is None:
         return reduce(operators.cat_channels(parts))
-    for layer in list(reduce)[1:]:  # ConvNormAct's own slicing would rebuild it from arguments
-        reduced = layer(reduced)
-    return reduced
+    return after_convolution(reduce, reduced, relu_done=True)  # conv1x1_of_parts ran a ConvReLU's ReLU
+
+
+def after_convolution(block: torch.nn.Sequential, y: torch.Tensor, relu_done: bool = False) -> torch.Tensor:
+    """The rest of ConvNormAct `block` on `y`, its convolution's output computed elsewhere: a
+    ConvReLU's ReLU unless `relu_done`, then the layers after the convolution (ConvNormAct's own
+    slicing would rebuild it from constructor arguments)."""
+    if isinstance(block[0], ConvReLU) and not relu_done:
+        y = y.relu_()
+    for layer in list(block)[1:]:
+        y = layer(y)
+    return y
 
 
 class FastUNetUp(UNetUp):
@@ -238,7 +240,7 @@ class FastSoftArgminHead(SoftArgminHead):
                 return self._windows_and_finish(refined, [pooled.base], [1.0], pooled.quarter, right_extent, left_s2)
         if not self.fixed_windows or any(v is None for v in volumes):
             return super().forward(refined, volumes, right_extent, left_s2)
-        weights = [float(w) / std for w, (_, std) in zip(self.mix, volumes)]
+        weights = self.volume_weights([std for _, std in volumes])
         tensors = [v for v, _ in volumes]
         with torch.autocast(device_type=refined.device.type, enabled=False):
             # fp32: the first pass keeps base, and the last reads it in place of the four volumes
@@ -246,6 +248,11 @@ class FastSoftArgminHead(SoftArgminHead):
             quarter, base = operators.head_pool(tensors, refined, weights, keep_base)
             read, read_weights = ([base], [1.0]) if keep_base else (tensors, weights)
             return self._windows_and_finish(refined, read, read_weights, quarter, right_extent, left_s2)
+
+    def volume_weights(self, stds) -> list[float]:
+        """mix_k / std_k: each volume's weight in the cost mix, for volumes (census, AD-U, AD-V,
+        correlation, or the first of them) of standard deviations `stds`."""
+        return [float(w) / std for w, std in zip(self.mix, stds)]
 
     def _windows_and_finish(self, refined, read, read_weights, quarter, right_extent, left_s2) -> HeadOutput:
         """The coarse windows of `quarter`, then head_finish over the volumes `read`."""
@@ -281,7 +288,7 @@ class FastMSCVNet(MSCVNet):
         if not self._fuses_volumes(inputs):
             return super()._traditional_stage(s, inputs, extent_s2)
         n = self.normalisation
-        mix = [float(w) / std for w, std in zip(self.head.mix[:3], (n.census_std, n.u_std, n.v_std))]
+        mix = self.head.volume_weights((n.census_std, n.u_std, n.v_std))
         s.yuv_left_s2, s.yuv_right_s2 = inputs.yuv_left_s2, inputs.yuv_right_s2
         costs = CostsFromYUV(s.yuv_left_s2, s.yuv_right_s2, extent_s2, mix)
         with stage("traditional_net"):  # the census and AD costs too: no census_ad_volume stage
@@ -297,16 +304,13 @@ class FastMSCVNet(MSCVNet):
         proj = self.corr_s2_proj
         conv = proj[0]
         bias = conv.bias if conv.bias is not None else conv.weight.new_zeros(conv.out_channels)
-        readers = CorrelationReaders(conv.weight.flatten(1), bias, float(self.head.mix[3]), s.cost_mix_s2)
+        a = self.head.volume_weights((1.0,) * 4)[3]  # the correlation's, std 1
+        readers = CorrelationReaders(conv.weight.flatten(1), bias, a, s.cost_mix_s2)
         with stage("correlation"):  # with the projection's convolution, which reads the volume here
             y = self.correlation_s2(s.features_s2_left, s.features_s2_right, readers)
             s.corr_s4 = self.correlation_s4(s.features_s4_left, s.features_s4_right)
         s.cost_mix_s4 = readers.quarter
-        if isinstance(conv, ConvReLU):
-            y = y.relu_()
-        for layer in list(proj)[1:]:
-            y = layer(y)
-        return y
+        return after_convolution(proj, y)
 
     def _fuses_volumes(self, inputs: PreparedPair) -> bool:
         """Whether this call skips the census, AD and 1/2-resolution correlation volumes: the

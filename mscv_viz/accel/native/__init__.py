@@ -86,16 +86,13 @@ def library() -> ctypes.CDLL | None:
         log.warning("native kernels off: no C++ compiler %r found (install g++); using the PyTorch paths", compiler)
         return None
     try:
-        path = build(compiler)  # an unwritable cache is an OSError too
-        lib = ctypes.CDLL(str(path))
+        return load(build(compiler))  # an unwritable cache is an OSError too
     except (OSError, subprocess.CalledProcessError) as err:
         detail = getattr(err, "stderr", "") or err
         log.warning("native kernels off: building %s failed (%s); using the PyTorch paths", SOURCE.name, detail)
-        return None
-    if lib.mscv_abi_version() != ABI_VERSION:
-        log.warning("native kernels off: %s has ABI %d, expected %d", path, lib.mscv_abi_version(), ABI_VERSION)
-        return None
-    return typed(lib)
+    except ValueError as err:  # another ABI
+        log.warning("native kernels off: %s", err)
+    return None
 
 
 def build(compiler: str = "g++", source: Path = SOURCE) -> Path:
@@ -106,8 +103,12 @@ def build(compiler: str = "g++", source: Path = SOURCE) -> Path:
     return path
 
 
-def typed(lib: ctypes.CDLL) -> ctypes.CDLL:
-    """`lib` with SIGNATURES' argument types set (ctypes would otherwise pass every int as 32 bits)."""
+def load(path: Path) -> ctypes.CDLL:
+    """The library at `path` with SIGNATURES' argument types set (ctypes would otherwise pass every
+    int as 32 bits); ValueError where its ABI is not this module's (its functions differ)."""
+    lib = ctypes.CDLL(str(path))
+    if lib.mscv_abi_version() != ABI_VERSION:
+        raise ValueError(f"{path} has ABI {lib.mscv_abi_version()}, expected {ABI_VERSION}")
     for name, argtypes in SIGNATURES.items():
         getattr(lib, name).argtypes = argtypes
         getattr(lib, name).restype = None

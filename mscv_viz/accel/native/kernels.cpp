@@ -79,6 +79,8 @@ inline void store16(uint16_t* p, v16f v) {
 #endif
 }
 
+typedef float v8f __attribute__((vector_size(32)));
+
 // One register's floats: 16 with AVX-512, else 8. Where a kernel keeps an array of accumulators,
 // GCC holds 16-lane vectors on an AVX2 CPU in memory (a load and store per operation), so those
 // loops use this width.
@@ -89,7 +91,6 @@ inline vreg load_reg(const uint16_t* p) { return load16(p); }
 inline void store_reg(float* p, vreg v) { store16(p, v); }
 inline void store_reg(uint16_t* p, vreg v) { store16(p, v); }
 #else
-typedef float v8f __attribute__((vector_size(32)));
 typedef v8f vreg;
 typedef uint16_t v8u16 __attribute__((vector_size(16)));
 typedef uint32_t v8u32 __attribute__((vector_size(32)));
@@ -1318,10 +1319,8 @@ void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W,
 // (census_ad_reduce's mix of the other volumes), with base's 2 x 2 mean into `quarter` (B, H/2,
 // W/2, D), head_pool's sums in head_pool's order. Two rows at a time per thread (the pool's
 // pairs), each in L2 while it is read. H and W even.
-typedef float f8 __attribute__((vector_size(32)));  // 8 floats: the projection's output blocks
-
-inline f8 load8(const float* p) {
-    f8 v;
+inline v8f load8(const float* p) {  // the projection's output blocks are 8 floats, any vector width
+    v8f v;
     std::memcpy(&v, p, sizeof v);
     return v;
 }
@@ -1349,10 +1348,10 @@ void correlation_head(const float* left, const float* right, int64_t B, int64_t 
                         const float* cp[kPx];  // past the row's end: its last pixel again (not stored)
                         for (int64_t p = 0; p < kPx; ++p) cp[p] = c + std::min(x0 + p, W - 1) * D;
                         for (int64_t o0 = 0; o0 < O; o0 += 8) {
-                            f8 acc[kPx];
+                            v8f acc[kPx];
                             for (int64_t p = 0; p < kPx; ++p) acc[p] = load8(bias + o0);
                             for (int64_t d = 0; d < D; ++d) {
-                                const f8 w = load8(weight_t + d * O + o0);
+                                const v8f w = load8(weight_t + d * O + o0);
 #pragma GCC unroll 4
                                 for (int64_t p = 0; p < kPx; ++p) acc[p] += cp[p][d] * w;
                             }
