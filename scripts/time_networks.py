@@ -6,9 +6,11 @@ methods (each called twice per round, the second call timed; medians), on the bu
 
 `--preset` times a preset's untrained network (random weights: its time, not its accuracy).
 `--with-volumes` also times each network computing its 1/2-resolution volumes, as the viewer's
-calls do (FastMSCVNet.fuse_volumes off). `--kernels-from REV` also times each network with the
-native kernels as git revision REV had them, in the same rounds (an A/B of a kernel change that
-host noise cannot swamp; the revision's kernels must have the same ABI):
+calls do (FastMSCVNet.fuse_volumes off). `--without-winograd` also times each network with its
+3x3 convolutions as oneDNN's direct ones (fusion.WinogradConv2d off). `--kernels-from REV` also
+times each network with the native kernels as git revision REV had them, in the same rounds (an
+A/B of a kernel change that host noise cannot swamp; the revision's kernels must have the same
+ABI):
 
     python scripts/time_networks.py --weights mscvnet-lite-thin --kernels-from HEAD --rounds 15
 
@@ -25,6 +27,7 @@ import warnings
 from pathlib import Path
 
 from mscv_viz.accel import native
+from mscv_viz.accel.fusion import _Winograd
 from mscv_viz.baselines.sgbm import sgbm_disparity
 from mscv_viz.bench import _interleaved_times, load_bench_pair
 from mscv_viz.config import preset
@@ -40,6 +43,9 @@ def main() -> None:
     p.add_argument("--size", default="375x1242", help="HxW the pair is resized to")
     p.add_argument("--kernels-from", metavar="REV", help="also time with the native kernels of this git revision")
     p.add_argument("--with-volumes", action="store_true", help="also time each network keeping its volumes")
+    p.add_argument(
+        "--without-winograd", action="store_true", help="also time each network with oneDNN's 3x3 convolutions"
+    )
     args = p.parse_args()
     if not args.weights and not args.preset:
         p.error("name at least one network with --weights or --preset")
@@ -53,6 +59,8 @@ def main() -> None:
     timed |= {name: (lambda m=m: predict(left, right, model=m, precision="fp32")) for name, m in models.items()}
     if args.with_volumes:
         timed |= {f"{name} with volumes": with_volumes(m, left, right) for name, m in models.items()}
+    if args.without_winograd:
+        timed |= {f"{name} without Winograd": without_winograd(m, left, right) for name, m in models.items()}
     if args.kernels_from:
         timed |= with_kernels_of(args.kernels_from, timed)
     times = _interleaved_times(timed, args.rounds)
@@ -74,6 +82,19 @@ def with_volumes(model, left, right):
             return predict(left, right, model=model, precision="fp32")
         finally:
             model.fuse_volumes = True
+
+    return call
+
+
+def without_winograd(model, left, right):
+    """predict() with the 3x3 convolutions as oneDNN runs them (the Winograd twins switched off)."""
+
+    def call():
+        _Winograd.enabled = False
+        try:
+            return predict(left, right, model=model, precision="fp32")
+        finally:
+            _Winograd.enabled = True
 
     return call
 

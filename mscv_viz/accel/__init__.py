@@ -5,7 +5,8 @@ makes CPU inference fast lives here and enters through `accelerate`, which compu
 function (tests/accel):
 
 - fusion.py: BatchNorm folded into the convolution before it, GroupNorm fused with its ReLU
-  (and a ResBlock's skip), a ReLU right after a convolution run inside oneDNN's convolution;
+  (and a ResBlock's skip), a ReLU right after a convolution run inside oneDNN's convolution,
+  the 3x3 convolutions of 16 channels and more by Winograd's F(2 x 2, 3 x 3) on AVX2 CPUs;
 - network.py: fast twins of the model's modules (the traditional volumes written into one
   buffer that the first convolution reads with the normalisation folded in, one-pass
   concatenations and correlation, the fixed-gain head in three passes);
@@ -19,7 +20,7 @@ from __future__ import annotations
 import torch
 
 from mscv_viz.accel import network
-from mscv_viz.accel.fusion import GroupNormAct, fold_batchnorm, fuse_conv_relu, fuse_group_norm_act
+from mscv_viz.accel.fusion import GroupNormAct, fold_batchnorm, fuse_conv_relu, fuse_group_norm_act, use_winograd
 from mscv_viz.accel.operators import native_enabled
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
 from mscv_viz.model.heads import SoftArgminHead
@@ -49,6 +50,7 @@ def accelerate(model: MSCVNet) -> MSCVNet:
     fold_batchnorm(model)
     fuse_group_norm_act(model)
     fuse_conv_relu(model)
+    use_winograd(model)
     for module in model.modules():
         twin = TWINS.get(type(module))
         if type(module) is ResBlock and isinstance(module.conv2[1], GroupNormAct):

@@ -887,6 +887,74 @@ def correlation_head(
     return correlation_head_op(features_left, features_right, num_disp, weight, bias, float(a), mixed)
 
 
+# --- conv3x3_winograd -----------------------------------------------------------------------
+
+# Winograd's F(2 x 2, 3 x 3) filter transform: U = G g G^T for each (output, input) channel pair.
+_WINOGRAD_G = ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0))
+WINOGRAD_OUT_CHANNELS = (8, 16, 24, 32, 48)  # the kernel's output blocks (a multiple of 8 dividing 12 x 8)
+
+
+def winograd_weights(weight: torch.Tensor) -> torch.Tensor:
+    """(O, C, 3, 3) convolution weights as F(2 x 2, 3 x 3)'s 16 (C, O) matrices, (16, C, O) fp32
+    (computed in float64): what conv3x3_winograd multiplies the transformed input tiles by."""
+    G = torch.tensor(_WINOGRAD_G, dtype=torch.float64, device=weight.device)
+    u = torch.einsum("ik,ockl,jl->ijco", G, weight.detach().double(), G)
+    return u.reshape(16, weight.shape[1], weight.shape[0]).float().contiguous()
+
+
+def _check_conv3x3(x, weight, winograd, bias, relu):
+    if x.dim() != 4 or weight.dim() != 4 or tuple(weight.shape[1:]) != (x.shape[1], 3, 3):
+        raise ValueError(f"conv3x3_winograd: weight {_shape(weight)} must be (O, {x.shape[1]}, 3, 3) for x {_shape(x)}")
+    O, C = weight.shape[:2]
+    if winograd.shape != (16, C, O):
+        raise ValueError(f"conv3x3_winograd: winograd weights {_shape(winograd)} must be (16, {C}, {O})")
+    if not (bias is None or bias.shape == (O,)):
+        raise ValueError(f"conv3x3_winograd: bias must be ({O},), got {_shape(bias)}")
+
+
+def _conv3x3_reference(x, weight, winograd, bias, relu):
+    y = F.conv2d(x, weight, bias, padding=1)
+    return torch.relu(y) if relu else y
+
+
+def _conv3x3_empty(x, weight):
+    N, _, H, W = x.shape
+    return torch.empty((N, weight.shape[0], H, W), device=x.device, dtype=x.dtype, memory_format=CL)
+
+
+def _conv3x3_kernel(lib, x, weight, winograd, bias, relu):
+    N, C, H, W = x.shape
+    O = weight.shape[0]
+    fp32 = all(t is None or t.dtype == torch.float32 for t in (x, winograd, bias))
+    if not (fp32 and _channels_last(x) and winograd.is_contiguous() and C % 8 == 0 and O in WINOGRAD_OUT_CHANNELS):
+        return NotImplemented
+    bias = None if bias is None else bias.contiguous()
+    out = _conv3x3_empty(x, weight)
+    lib.mscv_conv3x3_winograd(x.data_ptr(), N, H, W, C, O, winograd.data_ptr(), _ptr(bias), int(relu), out.data_ptr())
+    return out
+
+
+conv3x3_winograd_op = _operator(
+    "conv3x3_winograd(Tensor x, Tensor weight, Tensor winograd, Tensor? bias, bool relu) -> Tensor",
+    _check_conv3x3,
+    _conv3x3_reference,
+    _conv3x3_kernel,
+    lambda x, weight, winograd, bias, relu: _conv3x3_empty(x, weight),
+)
+
+
+def conv3x3_winograd(
+    x: torch.Tensor, weight: torch.Tensor, winograd: torch.Tensor, bias: torch.Tensor | None, relu: bool
+) -> torch.Tensor:
+    """conv2d(x, weight (O, C, 3, 3), bias, padding=1), then ReLU if `relu`, as a channels-last
+    (N, O, H, W) tensor. The kernel (fp32 channels-last x, C a multiple of 8, O one of
+    WINOGRAD_OUT_CHANNELS) runs Winograd's F(2 x 2, 3 x 3) with `winograd` =
+    winograd_weights(weight): 16 C O multiply-adds per 2 x 2 outputs where the direct sum does
+    36, equal to it within rounding (a few 1e-7 of the output's scale); elsewhere the
+    reference, F.conv2d with `weight`."""
+    return conv3x3_winograd_op(x, weight, winograd, bias, relu)
+
+
 # --- the read-out: mode_disparity, edge_aware_upsample ---------------------------------------
 
 

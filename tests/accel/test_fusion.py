@@ -143,3 +143,46 @@ def test_a_1x1_convolution_of_parts_declines_where_it_does_not_apply():
         assert conv1x1_of_parts(torch.nn.Conv2d(16, 16, 1), parts[:1]) is None  # nothing to concatenate
         with torch.autocast("cpu", dtype=torch.bfloat16):
             assert conv1x1_of_parts(conv, parts) is None  # bf16 would round the partial sums
+
+
+def test_winograd_twins_compute_the_convolutions_they_replace(monkeypatch):
+    from mscv_viz.accel import fusion
+
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")  # where they pay
+    torch.manual_seed(0)
+    convs = [
+        torch.nn.Conv2d(16, 24, 3, padding=1, bias=False),  # swapped
+        fusion.ConvReLU(24, 16, 3, padding=1),  # swapped, its ReLU kept
+        torch.nn.Conv2d(16, 16, 3, stride=2, padding=1),  # strided: kept
+        torch.nn.Conv2d(16, 8, 3, padding=1),  # 8 outputs: kept (slower there)
+    ]
+    model = torch.nn.Sequential(*convs).eval()
+    keys = list(model.state_dict())
+    x = torch.randn(2, 16, 11, 14).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        before = model(x)
+        assert fusion.use_winograd(model) == 2
+        after = model(x)
+    assert [type(m) for m in model] == [
+        fusion.WinogradConv2d,
+        fusion.WinogradConvReLU,
+        torch.nn.Conv2d,
+        torch.nn.Conv2d,
+    ]
+    assert list(model.state_dict()) == keys
+    torch.testing.assert_close(after, before, atol=1e-5, rtol=1e-5)
+    with torch.inference_mode():  # a weight written in place: the transformed copy is remade
+        model[0].weight.mul_(-1)
+        flipped = model[0](x)
+    torch.testing.assert_close(flipped, torch.nn.functional.conv2d(x, model[0].weight, padding=1), atol=1e-5, rtol=1e-5)
+    y = model[1](x[:, :16].repeat(1, 2, 1, 1)[:, :24].requires_grad_())  # autograd: the Conv2d's own path
+    y.sum().backward()
+    with pytest.raises(ValueError, match="eval mode"):
+        fusion.use_winograd(model.train())
+
+
+def test_winograd_is_left_to_onednn_on_avx512_kernels(monkeypatch):
+    from mscv_viz.accel import fusion
+
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
+    assert not fusion.winograd_pays(torch.nn.Conv2d(16, 16, 3, padding=1))

@@ -1319,11 +1319,12 @@ void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W,
 // (census_ad_reduce's mix of the other volumes), with base's 2 x 2 mean into `quarter` (B, H/2,
 // W/2, D), head_pool's sums in head_pool's order. Two rows at a time per thread (the pool's
 // pairs), each in L2 while it is read. H and W even.
-inline v8f load8(const float* p) {  // the projection's output blocks are 8 floats, any vector width
+inline v8f load8(const float* p) {  // blocks of 8 floats, any vector width
     v8f v;
     std::memcpy(&v, p, sizeof v);
     return v;
 }
+inline void store8(float* p, v8f v) { std::memcpy(p, &v, sizeof v); }
 
 void correlation_head(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D,
                       const float* weight_t, const float* bias, int64_t O, float a, float* mixed, float* proj,
@@ -1355,7 +1356,7 @@ void correlation_head(const float* left, const float* right, int64_t B, int64_t 
 #pragma GCC unroll 4
                                 for (int64_t p = 0; p < kPx; ++p) acc[p] += cp[p][d] * w;
                             }
-                            for (int64_t p = 0; p < n; ++p) std::memcpy(proj + (row + x0 + p) * O + o0, &acc[p], 32);
+                            for (int64_t p = 0; p < n; ++p) store8(proj + (row + x0 + p) * O + o0, acc[p]);
                         }
                     }
                 }
@@ -1590,6 +1591,150 @@ void census_ad_reduce(const float* yl, const float* ul, const float* vl, const f
 }
 
 // ---------------------------------------------------------------------------------------------
+// conv3x3_winograd: a 3x3 convolution, stride 1, zero padding 1, of channels-last (N, H, W, Cin)
+// fp32 into (N, H, W, Cout), by Winograd's minimal filtering F(2 x 2, 3 x 3) (Lavin & Gray,
+// CVPR 2016): per 2 x 2 output tile, the 4 x 4 input patch transformed (V = B^T d B), 16
+// products of Cin x Cout matrices with the transformed weights (U = G g G^T, the caller's, as
+// (16, Cin, Cout)), and the output transform (A^T M A): 16 Cin Cout multiply-adds per tile
+// where the direct convolution does 36. The products run over a block of 12 / (Cout / 8)
+// tiles of one tile row, each weight register shared by the block's tiles (12 sums in
+// registers); the block's V and M stay in L1. Cin a multiple of 8, Cout 8, 16, 24, 32 or 48.
+// The transforms add and subtract only (G's halves are in U), so the result differs from the
+// direct sum by rounding: a few 1e-7 of the output's scale.
+
+// Input columns of a block of tiles, vertically transformed (B^T on the 4 rows), at R + col * 4 Cin;
+// then each tile's horizontal transform (B on its 4 columns) into V (16, kNT, Cin).
+template <int kNT>
+inline void winograd_input(const float* const* rows, int64_t W, int64_t Cin, int64_t t0, int64_t nt, float* R,
+                           float* V) {
+    for (int64_t col = 0; col < 2 * nt + 2; ++col) {
+        const int64_t x = 2 * t0 - 1 + col;
+        float* rc = R + col * 4 * Cin;
+        if (x < 0 || x >= W) {
+            std::fill(rc, rc + 4 * Cin, 0.0f);
+            continue;
+        }
+        for (int64_t c = 0; c < Cin; c += 8) {
+            const v8f d0 = load8(rows[0] + x * Cin + c), d1 = load8(rows[1] + x * Cin + c);
+            const v8f d2 = load8(rows[2] + x * Cin + c), d3 = load8(rows[3] + x * Cin + c);
+            store8(rc + c, d0 - d2);
+            store8(rc + Cin + c, d1 + d2);
+            store8(rc + 2 * Cin + c, d2 - d1);
+            store8(rc + 3 * Cin + c, d1 - d3);
+        }
+    }
+    for (int64_t t = 0; t < kNT; ++t) {
+        if (t >= nt) {  // the row's last block: zeros for the missing tiles (never stored)
+            for (int pos = 0; pos < 16; ++pos) std::fill(V + (pos * kNT + t) * Cin, V + (pos * kNT + t + 1) * Cin, 0.0f);
+            continue;
+        }
+        for (int i = 0; i < 4; ++i)
+            for (int64_t c = 0; c < Cin; c += 8) {
+                const float* r = R + (2 * t * 4 + i) * Cin + c;  // columns 2t .. 2t + 3, row i
+                const v8f a = load8(r), b = load8(r + 4 * Cin), e = load8(r + 8 * Cin), f = load8(r + 12 * Cin);
+                float* v = V + (4 * i * kNT + t) * Cin + c;
+                store8(v, a - e);
+                store8(v + kNT * Cin, b + e);
+                store8(v + 2 * kNT * Cin, e - b);
+                store8(v + 3 * kNT * Cin, b - f);
+            }
+    }
+}
+
+// M (16, kNT, Cout) = V (16, kNT, Cin) x U (16, Cin, Cout), per position: kNT x kNO sums in registers.
+template <int kNO>
+inline void winograd_products(const float* V, const float* U, int64_t Cin, int64_t Cout, float* M) {
+    constexpr int kNT = 12 / kNO;
+    for (int pos = 0; pos < 16; ++pos) {
+        const float* vp = V + pos * kNT * Cin;
+        const float* up = U + pos * Cin * Cout;
+        v8f acc[kNT][kNO];
+#pragma GCC unroll 12
+        for (int t = 0; t < kNT; ++t)
+#pragma GCC unroll 6
+            for (int k = 0; k < kNO; ++k) acc[t][k] = v8f{};
+        for (int64_t c = 0; c < Cin; ++c) {
+            v8f w[kNO];
+#pragma GCC unroll 6
+            for (int k = 0; k < kNO; ++k) w[k] = load8(up + c * Cout + 8 * k);
+#pragma GCC unroll 12
+            for (int t = 0; t < kNT; ++t) {
+                const float v = vp[t * Cin + c];  // a broadcast from memory (a vector + float would add 0 first)
+#pragma GCC unroll 6
+                for (int k = 0; k < kNO; ++k) acc[t][k] += w[k] * v;
+            }
+        }
+        float* mp = M + pos * kNT * Cout;
+#pragma GCC unroll 12
+        for (int t = 0; t < kNT; ++t)
+#pragma GCC unroll 6
+            for (int k = 0; k < kNO; ++k) store8(mp + t * Cout + 8 * k, acc[t][k]);
+    }
+}
+
+template <int kNO>
+void winograd_tile_row(const float* in, int64_t H, int64_t W, int64_t Cin, int64_t Cout, const float* U,
+                       const float* bias, bool relu, int64_t n, int64_t ty, const float* zero, float* R, float* V,
+                       float* M, float* out) {
+    constexpr int kNT = 12 / kNO;
+    const float* rows[4];  // input rows 2 ty - 1 .. 2 ty + 2; the zero row outside the image
+    for (int i = 0; i < 4; ++i) {
+        const int64_t y = 2 * ty - 1 + i;
+        rows[i] = y >= 0 && y < H ? in + (n * H + y) * W * Cin : zero;
+    }
+    const int64_t tiles = (W + 1) / 2;
+    for (int64_t t0 = 0; t0 < tiles; t0 += kNT) {
+        const int64_t nt = std::min<int64_t>(kNT, tiles - t0);
+        winograd_input<kNT>(rows, W, Cin, t0, nt, R, V);
+        winograd_products<kNO>(V, U, Cin, Cout, M);
+        for (int64_t t = 0; t < nt; ++t) {  // A^T M A, + bias, ReLU
+            const int64_t x = 2 * (t0 + t);
+            for (int k = 0; k < kNO; ++k) {
+                v8f s[2][4];
+                for (int j = 0; j < 4; ++j) {
+                    const float* mj = M + (j * kNT + t) * Cout + 8 * k;
+                    const v8f m0 = load8(mj), m1 = load8(mj + 4 * kNT * Cout);
+                    const v8f m2 = load8(mj + 8 * kNT * Cout), m3 = load8(mj + 12 * kNT * Cout);
+                    s[0][j] = m0 + m1 + m2;
+                    s[1][j] = m1 - m2 - m3;
+                }
+                const v8f b = bias ? load8(bias + 8 * k) : v8f{};
+                for (int a = 0; a < 2 && 2 * ty + a < H; ++a) {
+                    v8f o0 = s[a][0] + s[a][1] + s[a][2] + b, o1 = s[a][1] - s[a][2] - s[a][3] + b;
+                    if (relu) o0 = o0 > v8f{} ? o0 : v8f{}, o1 = o1 > v8f{} ? o1 : v8f{};
+                    float* o = out + ((n * H + 2 * ty + a) * W + x) * Cout + 8 * k;
+                    store8(o, o0);
+                    if (x + 1 < W) store8(o + Cout, o1);
+                }
+            }
+        }
+    }
+}
+
+void conv3x3_winograd(const float* in, int64_t N, int64_t H, int64_t W, int64_t Cin, int64_t Cout, const float* U,
+                      const float* bias, bool relu, float* out) {
+    const int64_t tile_rows = (H + 1) / 2;
+#pragma omp parallel
+    {
+        std::vector<float> R((2 * 12 + 2) * 4 * Cin), V(16 * 12 * Cin), M(16 * 12 * Cout), zero(W * Cin, 0.0f);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t n = 0; n < N; ++n)
+            for (int64_t ty = 0; ty < tile_rows; ++ty) {
+                const auto row = [&](auto kernel) {
+                    kernel(in, H, W, Cin, Cout, U, bias, relu, n, ty, zero.data(), R.data(), V.data(), M.data(), out);
+                };
+                switch (Cout / 8) {
+                    case 1: row(winograd_tile_row<1>); break;
+                    case 2: row(winograd_tile_row<2>); break;
+                    case 3: row(winograd_tile_row<3>); break;
+                    case 4: row(winograd_tile_row<4>); break;
+                    default: row(winograd_tile_row<6>); break;
+                }
+            }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // The read-out (ops.readout): from 1/2-resolution logits to a full-resolution disparity.
 //
 // mode_disparity: mode_of every pixel of (B, h, w, D) channels-last logits. Logits are finite
@@ -1659,7 +1804,7 @@ void edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, i
 
 extern "C" {
 
-int mscv_abi_version() { return 4; }
+int mscv_abi_version() { return 5; }
 
 void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
                              const float* gamma, const float* beta, float eps, int relu) {
@@ -1799,6 +1944,12 @@ void mscv_prepare_pair_bf16(const float* left, const float* right, const int64_t
                             int64_t W, int64_t Hp, int64_t Wp, float mean, float std, uint16_t* full, float* half,
                             float* yuv, uint16_t* half_norm) {
     prepare_pair(left, right, strides, B, H, W, Hp, Wp, mean, std, full, half, yuv, half_norm);
+}
+
+// Cin a multiple of 8, Cout 8, 16, 24, 32 or 48; U (16, Cin, Cout) as conv3x3_winograd says.
+void mscv_conv3x3_winograd(const float* in, int64_t N, int64_t H, int64_t W, int64_t Cin, int64_t Cout,
+                           const float* U, const float* bias, int relu, float* out) {
+    conv3x3_winograd(in, N, H, W, Cin, Cout, U, bias, relu != 0, out);
 }
 
 }  // extern "C"
