@@ -306,6 +306,19 @@ def test_right_softargmin_and_verdicts_are_the_torch_check(D, w):
     assert 0.2 < expect.float().mean() < 0.8  # both verdicts occur
 
 
+def test_soft_argmin_of_sharp_cost_curves_leaves_out_only_negligible_terms():
+    # Logits 30 x randn: most registers of 8 or 16 pixels at one disparity lie over 24 below all
+    # their maxima, and skip their exps; the sums must still be the softmax's.
+    torch.manual_seed(3)
+    B, D, H, W = 1, 48, 6, 70
+    logits = _cl(30 * torch.randn(B, D, H, W))
+    gaps = logits - logits.amax(dim=1, keepdim=True)
+    assert (gaps < -24).float().mean() > 0.6
+    with torch.inference_mode():
+        got = operators.right_softargmin(logits, (H, W))
+    torch.testing.assert_close(got, soft_argmin_rows(right_view_logits(logits)), atol=1e-5, rtol=1e-6)
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("keep_logits, mode_radius", [(True, None), (False, None), (True, 2), (False, 0)])
 @pytest.mark.parametrize("window", ["box", "guided"])

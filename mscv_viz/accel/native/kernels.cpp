@@ -922,10 +922,28 @@ inline void transpose_tile(v8f* r) {
 }
 #endif
 
+// Whether any lane of v is above t.
+inline bool any_above(vreg v, float t) {
+#if defined(__AVX__) && !defined(__AVX512F__)
+    return _mm256_movemask_ps(_mm256_cmp_ps(v, _mm256_set1_ps(t), _CMP_GT_OQ)) != 0;
+#else
+    bool any = false;
+    for (int i = 0; i < kRegLanes; ++i) any |= v[i] > t;
+    return any;
+#endif
+}
+
+// Below this logit gap to its pixel's largest, a soft-argmin term is left out: exp(-24) < 4e-11,
+// so even all 95 others together stay under half an ulp of the sum, which the largest term makes
+// at least 1 (the float sums come out the same or one ulp apart). Most of a sharp cost curve is
+// that far below its peak: on the bench pair 3 in 4 registers of 8 pixels at one disparity.
+constexpr float kNegligibleGap = -24.0f;
+
 // Soft-argmin of 16 pixels at once, one per lane: their logit for disparity d is the vector at
 // t + d * step (a block transposed to disparity-major, or its skewed diagonal for the right view),
 // so the max and the sums over d are vertical: no horizontal reductions. The 16 lanes are
 // 16 / kRegLanes registers side by side (a 16-lane vector lives in memory without AVX-512).
+// A register whose lanes are all kNegligibleGap or more below their maxima skips its exps.
 inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
     constexpr int kH = 16 / kRegLanes;
     vreg m[kH], total[kH], moment[kH];
@@ -943,7 +961,9 @@ inline v16f softargmin_lanes(const float* t, int64_t D, int64_t step) {
     for (int64_t d = 0; d < D; ++d) {
 #pragma GCC unroll 2
         for (int h = 0; h < kH; ++h) {
-            const vreg e = exp_approx(load_reg(t + d * step + h * kRegLanes) - m[h]);
+            const vreg x = load_reg(t + d * step + h * kRegLanes) - m[h];
+            if (!any_above(x, kNegligibleGap)) continue;
+            const vreg e = exp_approx(x);
             total[h] += e;
             moment[h] += e * dv;
         }
