@@ -23,6 +23,7 @@ from mscv_viz.accel import network
 from mscv_viz.accel.fusion import GroupNormAct, fold_batchnorm, fuse_conv_relu, fuse_group_norm_act, use_winograd
 from mscv_viz.accel.operators import native_enabled
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
+from mscv_viz.model.features import UNetFeatures
 from mscv_viz.model.heads import SoftArgminHead
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.traditional import TraditionalVolume
@@ -33,6 +34,7 @@ __all__ = ["accelerate", "native_enabled"]
 TWINS = {
     TraditionalVolume: network.FastTraditionalVolume,
     UNetUp: network.FastUNetUp,
+    UNetFeatures: network.FastUNetFeatures,
     FuseBlock: network.FastFuseBlock,
     Correlation: network.FastCorrelation,
     SoftArgminHead: network.FastSoftArgminHead,

@@ -134,7 +134,7 @@ def winograd_pays(conv: nn.Module) -> bool:
     shape_ok = conv.kernel_size == (3, 3) and conv.stride == (1, 1) and conv.padding == (1, 1)
     plain = conv.dilation == (1, 1) and conv.groups == 1 and conv.padding_mode == "zeros"
     channels_ok = conv.in_channels >= 16 and conv.in_channels % 8 == 0
-    return shape_ok and plain and channels_ok and conv.out_channels in operators.WINOGRAD_OUT_CHANNELS[1:]
+    return shape_ok and plain and channels_ok and conv.out_channels in operators.BLOCKED_OUT_CHANNELS[1:]
 
 
 def use_winograd(model: nn.Module) -> int:

@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from mscv_viz.accel import operators
 from mscv_viz.accel.fusion import ConvReLU, GroupNormAct, conv1x1_of_parts
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
+from mscv_viz.model.features import UNetFeatures
 from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
 from mscv_viz.model.inputs import PreparedPair, padded_size
 from mscv_viz.model.mscvnet import MSCVNet
@@ -156,6 +157,36 @@ def after_convolution(block: torch.nn.Sequential, y: torch.Tensor, relu_done: bo
     for layer in list(block)[1:]:
         y = layer(y)
     return y
+
+
+class FastUNetFeatures(UNetFeatures):
+    """The stem's GroupNorm and ReLU applied as the first down-sampling reads its output
+    (operators.group_norm_affine, then conv2x2_affine): the normalised full-resolution stem (61
+    MB at KITTI size, the largest tensor of a prediction) is never written, and its only reader,
+    the 2x2 stride-2 convolution, runs as a register-blocked kernel. fp32 CPU inference with the
+    kernels on; elsewhere UNetFeatures.level2."""
+
+    def level2(self, image: torch.Tensor) -> torch.Tensor:
+        conv, norm = self.stem[0], self.stem[1]
+        down = self.down2[0]
+        fusable = (
+            not torch.is_grad_enabled()
+            and image.device.type == "cpu"
+            and compute_dtype(image) == torch.float32
+            and operators.native_enabled()
+            and isinstance(norm, GroupNormAct)
+            and all(type(m) is torch.nn.Identity for m in list(self.stem)[2:])
+            and type(down) is torch.nn.Conv2d
+            and down.kernel_size == (2, 2) and down.stride == (2, 2) and down.padding == (0, 0)
+            and down.groups == 1 and down.dilation == (1, 1)
+        )  # fmt: skip
+        if not fusable:
+            return super().level2(image)
+        y = conv(image)
+        scale, shift = operators.group_norm_affine(y, norm.num_groups, norm.weight, norm.bias, norm.eps)
+        return after_convolution(
+            self.down2, operators.conv2x2_affine(y, scale, shift, norm.relu, down.weight, down.bias)
+        )
 
 
 class FastUNetUp(UNetUp):

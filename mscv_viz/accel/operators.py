@@ -49,6 +49,9 @@ from mscv_viz.ops.shift import banded_dot_volume, windowed_volume
 LIB = torch.library.Library("mscv", "DEF")
 KERNEL_DTYPES = (torch.float32, torch.bfloat16)
 CL = torch.channels_last
+# Output channels of the register-blocked products (conv3x3_winograd, conv2x2_affine): 8-float
+# blocks whose count divides 12, the sums the 16 AVX2 registers hold beside their operands.
+BLOCKED_OUT_CHANNELS = (8, 16, 24, 32, 48)
 
 
 def native_enabled() -> bool:
@@ -162,6 +165,114 @@ def group_norm_act(
     where x (and residual) are channels-last fp32 / bf16 of one dtype; for inference only."""
     _group_norm_act_(x, residual, num_groups, weight, bias, eps, relu)
     return x
+
+
+# --- group_norm_affine, conv2x2_affine --------------------------------------------------------
+
+
+def _check_group_norm_affine(x, num_groups, weight, bias, eps):
+    _check_group_norm(x, None, num_groups, weight, bias, eps, False)
+
+
+def _group_norm_affine_reference(x, num_groups, weight, bias, eps):
+    N, C = x.shape[:2]
+    groups = x.float().reshape(N, num_groups, -1)
+    var, mean = torch.var_mean(groups, dim=2, correction=0)
+    rstd = (var + eps).rsqrt().repeat_interleave(C // num_groups, dim=1)  # (N, C)
+    scale = rstd * (1.0 if weight is None else weight.float())
+    shift = (0.0 if bias is None else bias.float()) - mean.repeat_interleave(C // num_groups, dim=1) * scale
+    return scale.contiguous(), shift.contiguous()
+
+
+def _group_norm_affine_kernel(lib, x, num_groups, weight, bias, eps):
+    if x.dtype != torch.float32 or not _channels_last(x):
+        return NotImplemented
+    N, C, H, W = x.shape
+    params = [None if p is None else p.detach().float().contiguous() for p in (weight, bias)]
+    scale, shift = (torch.empty((N, C)) for _ in range(2))
+    lib.mscv_group_norm_affine_f32(
+        x.data_ptr(), N, H * W, C, num_groups, *map(_ptr, params), eps, scale.data_ptr(), shift.data_ptr()
+    )
+    return scale, shift
+
+
+group_norm_affine_op = _operator(
+    "group_norm_affine(Tensor x, int num_groups, Tensor? weight, Tensor? bias, float eps) -> (Tensor, Tensor)",
+    _check_group_norm_affine,
+    _group_norm_affine_reference,
+    _group_norm_affine_kernel,
+    lambda x, num_groups, weight, bias, eps: tuple(x.new_empty(x.shape[:2], dtype=torch.float32) for _ in range(2)),
+)
+
+
+def group_norm_affine(
+    x: torch.Tensor, num_groups: int, weight: torch.Tensor | None, bias: torch.Tensor | None, eps: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """GroupNorm of x (N, C, H, W) as a per-sample, per-channel affine map: (scale, shift), each
+    (N, C) fp32, with group_norm(x, num_groups, weight, bias, eps) = scale x + shift. The kernel
+    (fp32 channels-last) reads x once, as group_norm_act's first pass does."""
+    return group_norm_affine_op(x, num_groups, weight, bias, eps)
+
+
+def _check_conv2x2(x, scale, shift, relu, weight, bias):
+    N, C = x.shape[:2]
+    if x.dim() != 4 or scale.shape != (N, C) or shift.shape != (N, C):
+        raise ValueError(f"conv2x2_affine: scale {_shape(scale)} / shift {_shape(shift)} must be ({N}, {C})")
+    if weight.dim() != 4 or tuple(weight.shape[1:]) != (C, 2, 2):
+        raise ValueError(f"conv2x2_affine: weight {_shape(weight)} must be (O, {C}, 2, 2)")
+    if not (bias is None or bias.shape == (weight.shape[0],)):
+        raise ValueError(f"conv2x2_affine: bias must be ({weight.shape[0]},), got {_shape(bias)}")
+
+
+def _conv2x2_reference(x, scale, shift, relu, weight, bias):
+    mapped = x * scale[:, :, None, None].to(x.dtype) + shift[:, :, None, None].to(x.dtype)
+    return F.conv2d(torch.relu(mapped) if relu else mapped, weight, bias, stride=2)
+
+
+def _conv2x2_empty(x, weight):
+    N, _, H, W = x.shape
+    return torch.empty((N, weight.shape[0], H // 2, W // 2), device=x.device, dtype=x.dtype, memory_format=CL)
+
+
+def _conv2x2_kernel(lib, x, scale, shift, relu, weight, bias):
+    N, C, H, W = x.shape
+    O = weight.shape[0]
+    fp32 = all(t is None or t.dtype == torch.float32 for t in (x, scale, shift, weight, bias))
+    if not (fp32 and _channels_last(x) and C % 8 == 0 and O in BLOCKED_OUT_CHANNELS and H >= 2 and W >= 2):
+        return NotImplemented
+    weight_t = weight.detach().permute(2, 3, 1, 0).reshape(4 * C, O).contiguous()  # row (2 dy + dx) C + c
+    scale, shift = scale.contiguous(), shift.contiguous()
+    bias = None if bias is None else bias.detach().contiguous()
+    out = _conv2x2_empty(x, weight)
+    lib.mscv_conv2x2_affine(
+        x.data_ptr(), N, H, W, C, scale.data_ptr(), shift.data_ptr(), int(relu), weight_t.data_ptr(), _ptr(bias), O,
+        out.data_ptr(),
+    )  # fmt: skip
+    return out
+
+
+conv2x2_affine_op = _operator(
+    "conv2x2_affine(Tensor x, Tensor scale, Tensor shift, bool relu, Tensor weight, Tensor? bias) -> Tensor",
+    _check_conv2x2,
+    _conv2x2_reference,
+    _conv2x2_kernel,
+    lambda x, scale, shift, relu, weight, bias: _conv2x2_empty(x, weight),
+)
+
+
+def conv2x2_affine(
+    x: torch.Tensor,
+    scale: torch.Tensor,
+    shift: torch.Tensor,
+    relu: bool,
+    weight: torch.Tensor,
+    bias: torch.Tensor | None,
+) -> torch.Tensor:
+    """conv2d(relu?(scale x + shift), weight (O, C, 2, 2), bias, stride=2) with the (N, C) affine
+    map (group_norm_affine's) applied as x is read: the mapped tensor is never written. (N, O,
+    H/2, W/2) channels-last. The kernel takes fp32 channels-last x, C a multiple of 8 and O one
+    of BLOCKED_OUT_CHANNELS; elsewhere the reference."""
+    return conv2x2_affine_op(x, scale, shift, relu, weight, bias)
 
 
 # --- prepare_pair -----------------------------------------------------------------------------
@@ -891,7 +1002,6 @@ def correlation_head(
 
 # Winograd's F(2 x 2, 3 x 3) filter transform: U = G g G^T for each (output, input) channel pair.
 _WINOGRAD_G = ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0))
-WINOGRAD_OUT_CHANNELS = (8, 16, 24, 32, 48)  # the kernel's output blocks (a multiple of 8 dividing 12 x 8)
 
 
 def winograd_weights(weight: torch.Tensor) -> torch.Tensor:
@@ -926,7 +1036,7 @@ def _conv3x3_kernel(lib, x, weight, winograd, bias, relu):
     N, C, H, W = x.shape
     O = weight.shape[0]
     fp32 = all(t is None or t.dtype == torch.float32 for t in (x, winograd, bias))
-    if not (fp32 and _channels_last(x) and winograd.is_contiguous() and C % 8 == 0 and O in WINOGRAD_OUT_CHANNELS):
+    if not (fp32 and _channels_last(x) and winograd.is_contiguous() and C % 8 == 0 and O in BLOCKED_OUT_CHANNELS):
         return NotImplemented
     bias = None if bias is None else bias.contiguous()
     out = _conv3x3_empty(x, weight)
@@ -948,7 +1058,7 @@ def conv3x3_winograd(
 ) -> torch.Tensor:
     """conv2d(x, weight (O, C, 3, 3), bias, padding=1), then ReLU if `relu`, as a channels-last
     (N, O, H, W) tensor. The kernel (fp32 channels-last x, C a multiple of 8, O one of
-    WINOGRAD_OUT_CHANNELS) runs Winograd's F(2 x 2, 3 x 3) with `winograd` =
+    BLOCKED_OUT_CHANNELS) runs Winograd's F(2 x 2, 3 x 3) with `winograd` =
     winograd_weights(weight): 16 C O multiply-adds per 2 x 2 outputs where the direct sum does
     36, equal to it within rounding (a few 1e-7 of the output's scale); elsewhere the
     reference, F.conv2d with `weight`."""

@@ -27,9 +27,13 @@ class UNetFeatures(nn.Module):
         self.up8, self.up4, self.up2 = UNetUp(c16, c8, norm), UNetUp(c8, c4, norm), UNetUp(c4, c2, norm)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        e2 = self.conv2(self.down2(self.stem(image)))
+        e2 = self.conv2(self.level2(image))
         e4 = self.conv4(self.down4(e2))
         e8 = self.conv8(self.down8(e4))
         e16 = self.conv16(self.down16(e8))
         f4 = self.up4(self.up8(e16, e8), e4)
         return self.up2(f4, e2), f4
+
+    def level2(self, image: torch.Tensor) -> torch.Tensor:
+        """The full-resolution stem and the first down-sampling, to 1/2."""
+        return self.down2(self.stem(image))

@@ -127,3 +127,30 @@ def test_the_accelerated_model_runs_without_autograd():
     model = accelerate(MSCVNet(small("mscvnet-fast")))
     out = model(torch.rand(1, 3, 32, 64), torch.rand(1, 3, 32, 64))
     assert not out.disparity.requires_grad
+
+
+def test_the_stem_normalisation_is_applied_as_the_first_down_sampling_reads_it():
+    torch.manual_seed(4)
+    model = MSCVNet(small("mscvnet-lite-thin")).eval()
+    features = model.features
+    with torch.no_grad():
+        for m in features.modules():  # non-trivial GroupNorm parameters
+            if isinstance(m, torch.nn.GroupNorm):
+                m.weight.uniform_(0.5, 1.5), m.bias.normal_()
+    image = torch.rand(2, 3, 24, 40).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        expect = features.level2(image)
+    accelerate(model)
+    assert isinstance(features, network.FastUNetFeatures)
+    calls = []
+    real = network.operators.conv2x2_affine
+    with torch.inference_mode():
+        network.operators.conv2x2_affine = lambda *a: calls.append(1) or real(*a)
+        try:
+            got = features.level2(image)
+        finally:
+            network.operators.conv2x2_affine = real
+    assert calls == ([1] if network.operators.native_enabled() else [])
+    torch.testing.assert_close(got, expect, rtol=1e-4, atol=1e-4)
+    with torch.no_grad():  # autograd off but not inference mode: the same path; with it on, the plain one
+        torch.testing.assert_close(features.level2(image), expect, rtol=1e-4, atol=1e-4)

@@ -530,3 +530,40 @@ def test_conv3x3_winograd_checks_its_arguments_and_takes_any_layout():
             operators.conv3x3_winograd(x, weight, winograd[:, :8], None, False)
         with pytest.raises(ValueError, match=r"bias must be \(16,\)"):
             operators.conv3x3_winograd(x, weight, winograd, torch.zeros(8), False)
+
+
+@pytest.mark.parametrize("native_on", [True, False])
+@pytest.mark.parametrize("C, groups, affine", [(16, 2, True), (24, 3, False)])
+def test_group_norm_affine_is_group_norm_as_scale_and_shift(C, groups, affine, native_on, monkeypatch):
+    if not native_on:
+        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    torch.manual_seed(C)
+    x = _cl(torch.randn(2, C, 9, 13) * 3 + 1)
+    w, b = (torch.rand(C) + 0.5, torch.randn(C)) if affine else (None, None)
+    with torch.inference_mode():
+        scale, shift = operators.group_norm_affine(x, groups, w, b, 1e-5)
+    assert scale.shape == shift.shape == (2, C)
+    got = x * scale[:, :, None, None] + shift[:, :, None, None]
+    torch.testing.assert_close(got, F.group_norm(x, groups, w, b, 1e-5), atol=2e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("native_on", [True, False])
+@pytest.mark.parametrize("C, O, H, W", [(16, 16, 10, 14), (16, 8, 7, 9), (8, 24, 6, 30), (16, 12, 4, 4)])
+@pytest.mark.parametrize("relu", [True, False])  # odd sizes drop the last row / column, as conv2d; 12: the reference
+def test_conv2x2_affine_is_the_strided_convolution_of_the_mapped_input(C, O, H, W, relu, native_on, monkeypatch):
+    if not native_on:
+        monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
+    torch.manual_seed(O + H)
+    x = _cl(torch.randn(2, C, H, W))
+    scale, shift = torch.rand(2, C) + 0.5, torch.randn(2, C)
+    weight, bias = 0.2 * torch.randn(O, C, 2, 2), torch.randn(O)
+    mapped = x * scale[:, :, None, None] + shift[:, :, None, None]
+    expect = F.conv2d(mapped.relu() if relu else mapped, weight, bias, stride=2)
+    with torch.inference_mode():
+        got = operators.conv2x2_affine(x, scale, shift, relu, weight, bias)
+    assert got.shape == expect.shape and got.is_contiguous(memory_format=CL)
+    torch.testing.assert_close(got, expect, atol=2e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match=r"must be \(2, "):
+        operators.conv2x2_affine(x, scale[:1], shift, relu, weight, bias)
+    with pytest.raises(ValueError, match=r"must be \(O, "):
+        operators.conv2x2_affine(x, scale, shift, relu, weight[..., :1], bias)

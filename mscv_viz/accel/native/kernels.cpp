@@ -243,16 +243,16 @@ void channel_moments_any(const T* x, int64_t C, int64_t p0, int64_t p1, double* 
     }
 }
 
+// GroupNorm's per-channel affine map of sample n as scale[n C + c], shift[n C + c]: y = scale x +
+// shift is group_norm(x) with gamma and beta (either may be null: 1 and 0).
 template <typename T>
-void group_norm_act(T* x, const T* residual, int64_t N, int64_t P, int64_t C, int64_t G, const float* gamma,
-                    const float* beta, float eps, bool relu) {
+void group_norm_affine(const T* x, int64_t N, int64_t P, int64_t C, int64_t G, const float* gamma,
+                       const float* beta, float eps, float* scale, float* shift) {
     const int64_t cpg = C / G;
     const int64_t blocks = (P + kMomentBlock - 1) / kMomentBlock;
     std::vector<double> sums(2 * C);
-    std::vector<float> scale(C), shift(C);
     for (int64_t n = 0; n < N; ++n) {
-        T* xn = x + n * P * C;
-        const T* rn = residual ? residual + n * P * C : nullptr;
+        const T* xn = x + n * P * C;
         std::fill(sums.begin(), sums.end(), 0.0);
 #pragma omp parallel
         {
@@ -275,14 +275,26 @@ void group_norm_act(T* x, const T* residual, int64_t N, int64_t P, int64_t C, in
             const double rstd = 1.0 / std::sqrt(var + eps);
             for (int64_t c = g * cpg; c < (g + 1) * cpg; ++c) {
                 const double a = (gamma ? gamma[c] : 1.0) * rstd;
-                scale[c] = static_cast<float>(a);
-                shift[c] = static_cast<float>((beta ? beta[c] : 0.0) - mean * a);
+                scale[n * C + c] = static_cast<float>(a);
+                shift[n * C + c] = static_cast<float>((beta ? beta[c] : 0.0) - mean * a);
             }
         }
-        if (rn && relu) apply_affine<T, true, true>(xn, rn, P, C, scale.data(), shift.data());
-        else if (rn) apply_affine<T, true, false>(xn, rn, P, C, scale.data(), shift.data());
-        else if (relu) apply_affine<T, false, true>(xn, rn, P, C, scale.data(), shift.data());
-        else apply_affine<T, false, false>(xn, rn, P, C, scale.data(), shift.data());
+    }
+}
+
+template <typename T>
+void group_norm_act(T* x, const T* residual, int64_t N, int64_t P, int64_t C, int64_t G, const float* gamma,
+                    const float* beta, float eps, bool relu) {
+    std::vector<float> scale(C), shift(C);
+    for (int64_t n = 0; n < N; ++n) {  // each sample's pass right after its moments, while in cache
+        T* xn = x + n * P * C;
+        const T* rn = residual ? residual + n * P * C : nullptr;
+        group_norm_affine(xn, 1, P, C, G, gamma, beta, eps, scale.data(), shift.data());
+        const float *a = scale.data(), *b = shift.data();
+        if (rn && relu) apply_affine<T, true, true>(xn, rn, P, C, a, b);
+        else if (rn) apply_affine<T, true, false>(xn, rn, P, C, a, b);
+        else if (relu) apply_affine<T, false, true>(xn, rn, P, C, a, b);
+        else apply_affine<T, false, false>(xn, rn, P, C, a, b);
     }
 }
 
@@ -1755,6 +1767,76 @@ void conv3x3_winograd(const float* in, int64_t N, int64_t H, int64_t W, int64_t 
 }
 
 // ---------------------------------------------------------------------------------------------
+// conv2x2_affine: a 2x2 convolution with stride 2 (no padding) of relu?(scale x + shift), the
+// per-sample, per-channel affine map (a GroupNorm's, group_norm_affine) applied as the input is
+// read: the normalised input is never written. x channels-last (N, H, W, Cin) fp32, scale and
+// shift (N, Cin), weight_t (4 Cin, Cout) with row (2 dy + dx) Cin + c, out (N, H/2, W/2, Cout).
+// Per block of 12 / (Cout / 8) output pixels of a row, their 4 Cin mapped inputs go into an L1
+// tile, then a register-blocked product (12 sums). Cin and Cout multiples of 8, Cout / 8 one of
+// 1, 2, 3, 4, 6.
+template <int kNO>
+void conv2x2_affine_row(const float* x, int64_t H, int64_t W, int64_t Cin, const float* a, const float* b,
+                        bool relu, const float* weight_t, const float* bias, int64_t Cout, int64_t n, int64_t oy,
+                        float* tile, float* out) {
+    constexpr int kNP = 12 / kNO;
+    const int64_t Wo = W / 2, K = 4 * Cin;
+    for (int64_t ox0 = 0; ox0 < Wo; ox0 += kNP) {
+        const int64_t np = std::min<int64_t>(kNP, Wo - ox0);
+        for (int p = 0; p < kNP; ++p) {  // past the row's end: its last pixel again (not stored)
+            const int64_t ox = ox0 + std::min<int64_t>(p, np - 1);
+            for (int tap = 0; tap < 4; ++tap) {
+                const float* src = x + ((n * H + 2 * oy + tap / 2) * W + 2 * ox + tap % 2) * Cin;
+                float* dst = tile + p * K + tap * Cin;
+                for (int64_t c = 0; c < Cin; c += 8) {
+                    v8f v = load8(src + c) * load8(a + c) + load8(b + c);
+                    if (relu) v = v > v8f{} ? v : v8f{};
+                    store8(dst + c, v);
+                }
+            }
+        }
+        v8f acc[kNP][kNO];
+        for (int p = 0; p < kNP; ++p)
+            for (int k = 0; k < kNO; ++k) acc[p][k] = bias ? load8(bias + 8 * k) : v8f{};
+        for (int64_t j = 0; j < K; ++j) {
+            v8f w[kNO];
+#pragma GCC unroll 6
+            for (int k = 0; k < kNO; ++k) w[k] = load8(weight_t + j * Cout + 8 * k);
+#pragma GCC unroll 12
+            for (int p = 0; p < kNP; ++p) {
+                const float v = tile[p * K + j];
+#pragma GCC unroll 6
+                for (int k = 0; k < kNO; ++k) acc[p][k] += w[k] * v;
+            }
+        }
+        for (int p = 0; p < np; ++p)
+            for (int k = 0; k < kNO; ++k) store8(out + ((n * (H / 2) + oy) * Wo + ox0 + p) * Cout + 8 * k, acc[p][k]);
+    }
+}
+
+void conv2x2_affine(const float* x, int64_t N, int64_t H, int64_t W, int64_t Cin, const float* scale,
+                    const float* shift, bool relu, const float* weight_t, const float* bias, int64_t Cout, float* out) {
+#pragma omp parallel
+    {
+        std::vector<float> tile(12 * 4 * Cin);
+#pragma omp for collapse(2) schedule(static)
+        for (int64_t n = 0; n < N; ++n)
+            for (int64_t oy = 0; oy < H / 2; ++oy) {
+                const float *a = scale + n * Cin, *b = shift + n * Cin;
+                const auto row = [&](auto kernel) {
+                    kernel(x, H, W, Cin, a, b, relu, weight_t, bias, Cout, n, oy, tile.data(), out);
+                };
+                switch (Cout / 8) {
+                    case 1: row(conv2x2_affine_row<1>); break;
+                    case 2: row(conv2x2_affine_row<2>); break;
+                    case 3: row(conv2x2_affine_row<3>); break;
+                    case 4: row(conv2x2_affine_row<4>); break;
+                    default: row(conv2x2_affine_row<6>); break;
+                }
+            }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // The read-out (ops.readout): from 1/2-resolution logits to a full-resolution disparity.
 //
 // mode_disparity: mode_of every pixel of (B, h, w, D) channels-last logits. Logits are finite
@@ -1824,11 +1906,23 @@ void edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, i
 
 extern "C" {
 
-int mscv_abi_version() { return 5; }
+int mscv_abi_version() { return 6; }
 
 void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
                              const float* gamma, const float* beta, float eps, int relu) {
     group_norm_act(x, residual, N, P, C, G, gamma, beta, eps, relu != 0);
+}
+
+void mscv_group_norm_affine_f32(const float* x, int64_t N, int64_t P, int64_t C, int64_t G, const float* gamma,
+                                const float* beta, float eps, float* scale, float* shift) {
+    group_norm_affine(x, N, P, C, G, gamma, beta, eps, scale, shift);
+}
+
+// Cin and Cout multiples of 8, Cout / 8 one of 1, 2, 3, 4, 6; weight_t (4 Cin, Cout) as conv2x2_affine says.
+void mscv_conv2x2_affine(const float* x, int64_t N, int64_t H, int64_t W, int64_t Cin, const float* scale,
+                         const float* shift, int relu, const float* weight_t, const float* bias, int64_t Cout,
+                         float* out) {
+    conv2x2_affine(x, N, H, W, Cin, scale, shift, relu != 0, weight_t, bias, Cout, out);
 }
 
 void mscv_group_norm_act_bf16(uint16_t* x, const uint16_t* residual, int64_t N, int64_t P, int64_t C, int64_t G,
