@@ -181,22 +181,40 @@ template <typename T, int kC>
 void channel_moments(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
     if constexpr (kC > 0) {  // whole registers over super-pixels: kL / kRegLanes accumulators of each kind
         constexpr int64_t kL = std::lcm(int64_t{kC}, kRegLanes), kPer = kL / kC, kV = kL / kRegLanes;
-        vreg s[kV], q[kV];
+        // kU super-pixels a step into kU sets of sums: at least 4 independent chains of each kind
+        // (with one register a super-pixel, a single chain waits out the add latency per pixel)
+        constexpr int64_t kU = kV >= 4 ? 1 : 4 / kV;
+        vreg s[kU][kV], q[kU][kV];
 #pragma GCC unroll 16
-        for (int v = 0; v < kV; ++v) s[v] = q[v] = vreg{};
+        for (int u = 0; u < kU; ++u)
+#pragma GCC unroll 16
+            for (int v = 0; v < kV; ++v) s[u][v] = q[u][v] = vreg{};
+        const int64_t p_wide = p0 + (p1 - p0) / (kPer * kU) * (kPer * kU);
+        for (int64_t p = p0; p < p_wide; p += kPer * kU) {
+#pragma GCC unroll 4
+            for (int u = 0; u < kU; ++u)
+#pragma GCC unroll 16
+                for (int v = 0; v < kV; ++v) {
+                    const vreg val = load_reg(x + (p + u * kPer) * kC + kRegLanes * v);
+                    s[u][v] += val;
+                    q[u][v] += val * val;
+                }
+        }
         const int64_t p_end = p0 + (p1 - p0) / kPer * kPer;
-        for (int64_t p = p0; p < p_end; p += kPer) {
+        for (int64_t p = p_wide; p < p_end; p += kPer) {  // whole super-pixels left over
 #pragma GCC unroll 16
             for (int v = 0; v < kV; ++v) {
                 const vreg val = load_reg(x + p * kC + kRegLanes * v);
-                s[v] += val;
-                q[v] += val * val;
+                s[0][v] += val;
+                q[0][v] += val * val;
             }
         }
+        for (int u = 1; u < kU; ++u)
+            for (int v = 0; v < kV; ++v) s[0][v] += s[u][v], q[0][v] += q[u][v];
         for (int v = 0; v < kV; ++v)
             for (int i = 0; i < kRegLanes; ++i) {
-                sums[(kRegLanes * v + i) % kC] += s[v][i];
-                sums[kC + (kRegLanes * v + i) % kC] += q[v][i];
+                sums[(kRegLanes * v + i) % kC] += s[0][v][i];
+                sums[kC + (kRegLanes * v + i) % kC] += q[0][v][i];
             }
         for (int64_t p = p_end; p < p1; ++p)  // pixels after the last whole super-pixel
             for (int64_t c = 0; c < kC; ++c) {
@@ -230,6 +248,7 @@ void channel_moments(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums
 template <typename T>
 void channel_moments_any(const T* x, int64_t C, int64_t p0, int64_t p1, double* sums) {
     switch (C) {
+        case 8: return channel_moments<T, 8>(x, C, p0, p1, sums);  // the thin network's 1/2-resolution layers
         case 16: return channel_moments<T, 16>(x, C, p0, p1, sums);
         case 24: return channel_moments<T, 24>(x, C, p0, p1, sums);  // the lite preset's U-Net
         case 32: return channel_moments<T, 32>(x, C, p0, p1, sums);
