@@ -19,6 +19,7 @@
 #include <limits>
 #include <memory>
 #include <numeric>
+#include <type_traits>
 #include <vector>
 
 namespace {
@@ -742,54 +743,51 @@ inline void chunk_slide(const float* src_a, const float* src_b, const float* wei
     }
 }
 
+// A register of floats (vreg) or one float, loaded and stored alike.
+template <typename V>
+inline V load_v(const float* p) {
+    if constexpr (std::is_same_v<V, float>) return *p;
+    else return load_reg(p);
+}
+inline void store_v(float* p, float v) { *p = v; }
+inline void store_v(float* p, vreg v) { store_reg(p, v); }
+
 // The window means of pixel x (chunk from column xa, buffers from column ca) over columns
-// [x - r, x + r] clipped to [0, w) of sa and sb (chunk columns of D values), times `inv`: into
-// ma, mb. The sums ha, hb run along the chunk as the vertical ones run down it: summed directly
-// every kGuidedRows pixels, slid by one column in between.
-template <int64_t kD>
-inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_t x, int64_t xa, int64_t ca,
-                             int64_t r, int64_t w, float inv, float* ha, float* hb, float* ma, float* mb) {
-    if constexpr (kD > 0) D = kD;
+// [x - r, x + r] clipped to [0, w) of sa and sb (chunk columns of D values), times `inv`, for
+// the disparities from d (a register of them, V = vreg, or one, V = float): ma, mb. The sums ha,
+// hb run along the chunk as the vertical ones run down it: summed directly every kGuidedRows
+// pixels, slid by one column in between (+ column x + r, then - column x - r - 1).
+template <typename V>
+inline void chunk_horizontal(const float* sa, const float* sb, int64_t D, int64_t d, int64_t x, int64_t xa,
+                             int64_t ca, int64_t r, int64_t w, float inv, float* ha, float* hb, V& ma, V& mb) {
+    V a, b;
     if ((x - xa) % kGuidedRows == 0) {
         const int64_t x0 = std::max(x - r, int64_t{0}) - ca, x1 = std::min(x + r, w - 1) - ca;
-        std::copy(sa + x0 * D, sa + (x0 + 1) * D, ha);
-        std::copy(sb + x0 * D, sb + (x0 + 1) * D, hb);
-        for (int64_t i = x0 + 1; i <= x1; ++i) {
-            const float* a = sa + i * D;
-            const float* b = sb + i * D;
-#pragma omp simd
-            for (int64_t d = 0; d < D; ++d) ha[d] += a[d], hb[d] += b[d];
-        }
+        a = load_v<V>(sa + x0 * D + d), b = load_v<V>(sb + x0 * D + d);
+        for (int64_t i = x0 + 1; i <= x1; ++i) a += load_v<V>(sa + i * D + d), b += load_v<V>(sb + i * D + d);
     } else {
-        if (x + r < w) {
-            const float* a = sa + (x + r - ca) * D;
-            const float* b = sb + (x + r - ca) * D;
-#pragma omp simd
-            for (int64_t d = 0; d < D; ++d) ha[d] += a[d], hb[d] += b[d];
-        }
-        if (x - r - 1 >= 0) {
-            const float* a = sa + (x - r - 1 - ca) * D;
-            const float* b = sb + (x - r - 1 - ca) * D;
-#pragma omp simd
-            for (int64_t d = 0; d < D; ++d) ha[d] -= a[d], hb[d] -= b[d];
-        }
+        a = load_v<V>(ha + d), b = load_v<V>(hb + d);
+        if (x + r < w) a += load_v<V>(sa + (x + r - ca) * D + d), b += load_v<V>(sb + (x + r - ca) * D + d);
+        if (x - r - 1 >= 0) a -= load_v<V>(sa + (x - r - 1 - ca) * D + d), b -= load_v<V>(sb + (x - r - 1 - ca) * D + d);
     }
-#pragma omp simd
-    for (int64_t d = 0; d < D; ++d) ma[d] = ha[d] * inv, mb[d] = hb[d] * inv;
+    store_v(ha + d, a), store_v(hb + d, b);
+    ma = a * inv, mb = b * inv;
 }
 
 // kD > 0: D known at compile time (96 and 48 here), so every per-pixel loop over the disparities
-// has a fixed trip count and no remainder handling (the per-pixel steps are short). Inside a
-// parallel region, the threads share out the (2 r + 1)^2 window means of two planes of
-// (h, w, D) (src_a and src_b, or with `weight` src_a and weight * src_a), clipped to the image,
-// and call emit(y, x, mean_a, mean_b) for every pixel: per chunk and block of rows, vertical sums
-// summed directly at the block's first row and slid below it, then each pixel's horizontal mean.
+// has a fixed trip count (the per-pixel steps are short). Inside a parallel region, the threads
+// share out the (2 r + 1)^2 window means of two planes of (h, w, D) (src_a and src_b, or with
+// `weight` src_a and weight * src_a), clipped to the image, and call emit(y, x, d, mean_a,
+// mean_b) for every pixel and register of kRegLanes disparities from d (then single ones past
+// the last whole register), the means in registers: per chunk and block of rows, vertical sums
+// summed directly at the block's first row and slid below it, then each pixel's horizontal
+// window and its reader in one pass over D.
 template <int64_t kD, typename Emit>
 void window_means(const float* src_a, const float* src_b, const float* weight, int64_t h, int64_t w, int64_t D,
                   int64_t r, Emit&& emit) {
     if constexpr (kD > 0) D = kD;
     const int64_t chunks = (w + kGuidedChunk - 1) / kGuidedChunk, row_blocks = (h + kGuidedRows - 1) / kGuidedRows;
-    std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ha(D), hb(D), ma(D), mb(D);
+    std::vector<float> sa((kGuidedChunk + 2 * r) * D), sb(sa.size()), ha(D), hb(D);
 #pragma omp for collapse(2) schedule(static)
     for (int64_t yb = 0; yb < row_blocks; ++yb) {
         for (int64_t c = 0; c < chunks; ++c) {
@@ -801,14 +799,22 @@ void window_means(const float* src_a, const float* src_b, const float* weight, i
                     chunk_vertical<kD>(src_a, src_b, weight, w, D, y0, y1, ca, cb, sa.data(), sb.data());
                 else
                     chunk_slide<kD>(src_a, src_b, weight, w, D, y + r < h ? y + r : -1, y - r - 1, ca, cb, sa.data(),
-                                sb.data());
+                                    sb.data());
                 const float vertical_inv = 1.0f / static_cast<float>(y1 - y0 + 1);
                 for (int64_t x = xa; x < xb; ++x) {
                     const int64_t x0 = std::max(x - r, int64_t{0}), x1 = std::min(x + r, w - 1);
-                    chunk_horizontal<kD>(sa.data(), sb.data(), D, x, xa, ca, r, w,
-                                     vertical_inv / static_cast<float>(x1 - x0 + 1), ha.data(), hb.data(), ma.data(),
-                                     mb.data());
-                    emit(y, x, ma.data(), mb.data());
+                    const float inv = vertical_inv / static_cast<float>(x1 - x0 + 1);
+                    int64_t d = 0;
+                    for (; d + kRegLanes <= D; d += kRegLanes) {
+                        vreg ma, mb;
+                        chunk_horizontal(sa.data(), sb.data(), D, d, x, xa, ca, r, w, inv, ha.data(), hb.data(), ma, mb);
+                        emit(y, x, d, ma, mb);
+                    }
+                    for (; d < D; ++d) {  // D off a multiple of the register width
+                        float ma, mb;
+                        chunk_horizontal(sa.data(), sb.data(), D, d, x, xa, ca, r, w, inv, ha.data(), hb.data(), ma, mb);
+                        emit(y, x, d, ma, mb);
+                    }
                 }
             }
         }
@@ -838,29 +844,20 @@ void guided_mix_d(const float* quarter, const float* guide, int64_t B, int64_t h
 #pragma omp parallel
             {
                 // a and b from ma = mean(p), mb = mean(I p)
-                window_means<kD>(p, nullptr, I, h, w, D, r, [=](int64_t y, int64_t x, const float* ma, const float* mb) {
+                window_means<kD>(p, nullptr, I, h, w, D, r, [=](int64_t y, int64_t x, int64_t d, auto ma, auto mb) {
                     const float mi = mean_ip[y * w + x], denom = var_ip[y * w + x] + eps;
-                    float* ao = ap + (y * w + x) * D;
-                    float* bo = bp + (y * w + x) * D;
-#pragma omp simd
-                    for (int64_t d = 0; d < D; ++d) {
-                        const float av = (mb[d] - mi * ma[d]) / denom;
-                        ao[d] = av, bo[d] = ma[d] - av * mi;
-                    }
+                    const auto av = (mb - mi * ma) / denom;
+                    store_v(ap + (y * w + x) * D + d, av);
+                    store_v(bp + (y * w + x) * D + d, ma - av * mi);
                 });
                 // q from ma = mean(a), mb = mean(b) (the loop's implicit barrier: a and b are complete)
-                window_means<kD>(ap, bp, nullptr, h, w, D, r,
-                             [=](int64_t y, int64_t x, const float* ma, const float* mb) {
-                                 const float iv = I[y * w + x];
-                                 float* ox = out + (y * w + x) * D;
-                                 if (k == 0) {
-#pragma omp simd
-                                     for (int64_t d = 0; d < D; ++d) ox[d] = g * (ma[d] * iv + mb[d]);
-                                 } else {
-#pragma omp simd
-                                     for (int64_t d = 0; d < D; ++d) ox[d] += g * (ma[d] * iv + mb[d]);
-                                 }
-                             });
+                window_means<kD>(ap, bp, nullptr, h, w, D, r, [=](int64_t y, int64_t x, int64_t d, auto ma, auto mb) {
+                    using V = decltype(ma);
+                    const float iv = I[y * w + x];
+                    float* ox = out + (y * w + x) * D + d;
+                    const V q = g * (ma * iv + mb);
+                    store_v(ox, k == 0 ? q : load_v<V>(ox) + q);
+                });
             }
         }
     }
