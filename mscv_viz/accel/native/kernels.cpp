@@ -81,6 +81,12 @@ inline void store16(uint16_t* p, v16f v) {
 }
 
 typedef float v8f __attribute__((vector_size(32)));
+inline v8f load8(const float* p) {  // blocks of 8 floats, any vector width
+    v8f v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+inline void store8(float* p, v8f v) { std::memcpy(p, &v, sizeof v); }
 
 // One register's floats: 16 with AVX-512, else 8. Where a kernel keeps an array of accumulators,
 // GCC holds 16-lane vectors on an AVX2 CPU in memory (a load and store per operation), so those
@@ -422,7 +428,6 @@ inline v16f from_bits(v16i32 b) {
     std::memcpy(&f, &b, sizeof f);
     return f;
 }
-#if !defined(__AVX512F__)
 typedef int32_t v8i32 __attribute__((vector_size(32)));
 inline v8i32 to_int32(v8f v) { return __builtin_convertvector(v, v8i32); }
 inline v8f from_bits(v8i32 b) {
@@ -430,7 +435,6 @@ inline v8f from_bits(v8i32 b) {
     std::memcpy(&f, &b, sizeof f);
     return f;
 }
-#endif
 
 // Cephes expf on a float or a vector (V = float, v16f or, without AVX-512, v8f): 2^n e^r with |r| <= ln2 / 2, degree-6
 // polynomial, ~1 ulp. n rounds to nearest even by the 1.5 * 2^23 trick, exact for
@@ -1306,8 +1310,21 @@ void correlate_row(const T* lrow, const T* rrow, int64_t W, int64_t C, int64_t D
                    float* fl, float* scratch, T* orow) {
     const float inv_c = 1.0f / static_cast<float>(C);
     constexpr int kP = 2;
-    for (int64_t c = 0; c < C; ++c)
-        for (int64_t j = 0; j < stride; ++j) rev[c * stride + j] = load(rrow, std::max(W - 1 - j, int64_t{0}) * C + c);
+    int64_t j0 = 0;
+    if constexpr (std::is_same_v<T, float>) {  // 8 pixels x 8 channels a step, transposed in registers
+        if (C % 8 == 0)
+            for (; j0 + 8 <= W; j0 += 8)
+                for (int64_t c0 = 0; c0 < C; c0 += 8) {
+                    v8f r[8];  // r[i]: pixel W - 1 - (j0 + i), channels c0 .. c0 + 7
+                    for (int i = 0; i < 8; ++i) r[i] = load8(rrow + (W - 1 - j0 - i) * C + c0);
+                    transpose_tile(r);
+                    for (int c = 0; c < 8; ++c) store8(rev + (c0 + c) * stride + j0, r[c]);
+                }
+    }
+    for (int64_t j = j0; j < stride; ++j) {  // the rest pixel by pixel: its C channels one contiguous read
+        const T* px = rrow + std::max(W - 1 - j, int64_t{0}) * C;
+        for (int64_t c = 0; c < C; ++c) rev[c * stride + j] = load(px, c);
+    }
     int64_t x = 0;
     // kV = ceil((n + kP - 1 + lanes - 1) / lanes): the band plus the alignment slack
 #if defined(__AVX512F__)
@@ -1367,12 +1384,6 @@ void correlation(const T* left, const T* right, int64_t B, int64_t H, int64_t W,
 // (census_ad_reduce's mix of the other volumes), with base's 2 x 2 mean into `quarter` (B, H/2,
 // W/2, D), head_pool's sums in head_pool's order. Two rows at a time per thread (the pool's
 // pairs), each in L2 while it is read. H and W even.
-inline v8f load8(const float* p) {  // blocks of 8 floats, any vector width
-    v8f v;
-    std::memcpy(&v, p, sizeof v);
-    return v;
-}
-inline void store8(float* p, v8f v) { std::memcpy(p, &v, sizeof v); }
 
 void correlation_head(const float* left, const float* right, int64_t B, int64_t H, int64_t W, int64_t C, int64_t D,
                       const float* weight_t, const float* bias, int64_t O, float a, float* mixed, float* proj,
