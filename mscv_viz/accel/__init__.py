@@ -6,7 +6,7 @@ function (tests/accel):
 
 - fusion.py: BatchNorm folded into the convolution before it, GroupNorm fused with its ReLU
   (and a ResBlock's skip), a ReLU right after a convolution run inside oneDNN's convolution,
-  the 3x3 convolutions of 16 channels and more by Winograd's F(2 x 2, 3 x 3) on AVX2 CPUs;
+  the 3x3 convolutions (stride 1) by Winograd's F(4 x 4, 3 x 3) on AVX2 CPUs;
 - network.py: fast twins of the model's modules (the traditional volumes written into one
   buffer that the first convolution reads with the normalisation folded in, one-pass
   concatenations and correlation, the fixed-gain head in three passes);

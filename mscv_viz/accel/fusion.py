@@ -86,26 +86,28 @@ class ConvTransposeReLU(nn.ConvTranspose2d):
 class _Winograd:
     """What WinogradConv2d and WinogradConvReLU share: the operator call where it applies (fp32
     CPU inference outside autocast and graph capture) and the transformed weights, cached and
-    remade when the weight tensor changes (a new tensor, or one written in place). `enabled`
-    (class-wide) False runs the convolutions as oneDNN's again (scripts/time_networks.py times
-    both)."""
+    remade when the weight tensor changes (a new tensor, or one written in place). `tile`
+    (class-wide) picks F(4 x 4, 3 x 3), 2.25 multiply-adds an output and channel pair, or F(2 x 2,
+    3 x 3), 4 (docs/speed.md); `enabled` False runs the convolutions as oneDNN's again
+    (scripts/time_winograd.py times both)."""
 
     enabled = True
+    tile = 4
 
     def winograd_forward(self, x: torch.Tensor, relu: bool) -> torch.Tensor | None:
         if not self.enabled or torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
             return None
         if x.device.type != "cpu" or x.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
             return None
-        key = (self.weight.data_ptr(), self.weight._version)
+        key = (self.weight.data_ptr(), self.weight._version, self.tile)
         cached = getattr(self, "_winograd_cache", None)
         if cached is None or cached[0] != key:
-            cached = self._winograd_cache = (key, operators.winograd_weights(self.weight))
+            cached = self._winograd_cache = (key, operators.winograd_weights(self.weight, self.tile))
         return operators.conv3x3_winograd(x, self.weight, cached[1], self.bias, relu)
 
 
 class WinogradConv2d(_Winograd, nn.Conv2d):
-    """A 3x3 convolution (stride 1, padding 1) by Winograd's F(2 x 2, 3 x 3) at fp32 CPU
+    """A 3x3 convolution (stride 1, padding 1) by Winograd's minimal filtering at fp32 CPU
     inference (operators.conv3x3_winograd: fewer multiply-adds than oneDNN's direct
     convolution, the same function within rounding). `use_winograd` swaps it in where it pays;
     parameters and state-dict keys are the Conv2d's. Elsewhere the Conv2d's forward."""
@@ -125,16 +127,15 @@ class WinogradConvReLU(_Winograd, ConvReLU):
 
 def winograd_pays(conv: nn.Module) -> bool:
     """Whether WinogradConv2d stands in for `conv` (a Conv2d or ConvReLU): 3x3, stride 1, zero
-    padding 1, no dilation or groups, at least 16 input channels in multiples of 8 and 16-48
-    output channels; on a CPU whose PyTorch runs AVX2, not AVX-512 kernels. Measured on an AVX2
-    CPU (docs/speed.md): 0.6-0.9x oneDNN's time there from 16 channels up, slower at 8 and not
-    measured against oneDNN's AVX-512 kernels."""
+    padding 1, no dilation or groups, input channels a multiple of 8 and 8-48 output channels; on
+    a CPU whose PyTorch runs AVX2, not AVX-512 kernels. Measured on an AVX2 CPU (docs/speed.md):
+    F(4 x 4, 3 x 3) in 0.5-0.8x oneDNN's time there; not measured against oneDNN's AVX-512
+    kernels."""
     if type(conv) not in (nn.Conv2d, ConvReLU) or torch.backends.cpu.get_cpu_capability().startswith("AVX512"):
         return False
     shape_ok = conv.kernel_size == (3, 3) and conv.stride == (1, 1) and conv.padding == (1, 1)
     plain = conv.dilation == (1, 1) and conv.groups == 1 and conv.padding_mode == "zeros"
-    channels_ok = conv.in_channels >= 16 and conv.in_channels % 8 == 0
-    return shape_ok and plain and channels_ok and conv.out_channels in operators.BLOCKED_OUT_CHANNELS[1:]
+    return shape_ok and plain and conv.in_channels % 8 == 0 and conv.out_channels in operators.BLOCKED_OUT_CHANNELS
 
 
 def use_winograd(model: nn.Module) -> int:

@@ -1000,24 +1000,36 @@ def correlation_head(
 
 # --- conv3x3_winograd -----------------------------------------------------------------------
 
-# Winograd's F(2 x 2, 3 x 3) filter transform: U = G g G^T for each (output, input) channel pair.
-_WINOGRAD_G = ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0))
+# Winograd's filter transforms, U = G g G^T for each (output, input) channel pair: F(2 x 2, 3 x 3)
+# (4 x 4 input tiles) and F(4 x 4, 3 x 3) (6 x 6), by output tile size.
+_WINOGRAD_G = {
+    2: ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0)),
+    4: (
+        (1 / 4, 0.0, 0.0),
+        (-1 / 6, -1 / 6, -1 / 6),
+        (-1 / 6, 1 / 6, -1 / 6),
+        (1 / 24, 1 / 12, 1 / 6),
+        (1 / 24, -1 / 12, 1 / 6),
+        (0.0, 0.0, 1.0),
+    ),
+}
 
 
-def winograd_weights(weight: torch.Tensor) -> torch.Tensor:
-    """(O, C, 3, 3) convolution weights as F(2 x 2, 3 x 3)'s 16 (C, O) matrices, (16, C, O) fp32
-    (computed in float64): what conv3x3_winograd multiplies the transformed input tiles by."""
-    G = torch.tensor(_WINOGRAD_G, dtype=torch.float64, device=weight.device)
+def winograd_weights(weight: torch.Tensor, tile: int = 2) -> torch.Tensor:
+    """(O, C, 3, 3) convolution weights as the (C, O) matrices of F(tile x tile, 3 x 3), one per
+    input-tile position: (16, C, O) for tile 2, (36, C, O) for tile 4, fp32 (computed in float64):
+    what conv3x3_winograd multiplies the transformed input tiles by."""
+    G = torch.tensor(_WINOGRAD_G[tile], dtype=torch.float64, device=weight.device)
     u = torch.einsum("ik,ockl,jl->ijco", G, weight.detach().double(), G)
-    return u.reshape(16, weight.shape[1], weight.shape[0]).float().contiguous()
+    return u.reshape(G.shape[0] ** 2, weight.shape[1], weight.shape[0]).float().contiguous()
 
 
 def _check_conv3x3(x, weight, winograd, bias, relu):
     if x.dim() != 4 or weight.dim() != 4 or tuple(weight.shape[1:]) != (x.shape[1], 3, 3):
         raise ValueError(f"conv3x3_winograd: weight {_shape(weight)} must be (O, {x.shape[1]}, 3, 3) for x {_shape(x)}")
     O, C = weight.shape[:2]
-    if winograd.shape != (16, C, O):
-        raise ValueError(f"conv3x3_winograd: winograd weights {_shape(winograd)} must be (16, {C}, {O})")
+    if winograd.shape not in ((16, C, O), (36, C, O)):
+        raise ValueError(f"conv3x3_winograd: winograd weights {_shape(winograd)} must be (16 or 36, {C}, {O})")
     if not (bias is None or bias.shape == (O,)):
         raise ValueError(f"conv3x3_winograd: bias must be ({O},), got {_shape(bias)}")
 
@@ -1040,7 +1052,10 @@ def _conv3x3_kernel(lib, x, weight, winograd, bias, relu):
         return NotImplemented
     bias = None if bias is None else bias.contiguous()
     out = _conv3x3_empty(x, weight)
-    lib.mscv_conv3x3_winograd(x.data_ptr(), N, H, W, C, O, winograd.data_ptr(), _ptr(bias), int(relu), out.data_ptr())
+    tile = 2 if winograd.shape[0] == 16 else 4
+    lib.mscv_conv3x3_winograd(
+        x.data_ptr(), N, H, W, C, O, winograd.data_ptr(), _ptr(bias), int(relu), tile, out.data_ptr()
+    )
     return out
 
 
@@ -1058,10 +1073,11 @@ def conv3x3_winograd(
 ) -> torch.Tensor:
     """conv2d(x, weight (O, C, 3, 3), bias, padding=1), then ReLU if `relu`, as a channels-last
     (N, O, H, W) tensor. The kernel (fp32 channels-last x, C a multiple of 8, O one of
-    BLOCKED_OUT_CHANNELS) runs Winograd's F(2 x 2, 3 x 3) with `winograd` =
-    winograd_weights(weight): 16 C O multiply-adds per 2 x 2 outputs where the direct sum does
-    36, equal to it within rounding (a few 1e-7 of the output's scale); elsewhere the
-    reference, F.conv2d with `weight`."""
+    BLOCKED_OUT_CHANNELS) runs Winograd's F(2 x 2, 3 x 3) or F(4 x 4, 3 x 3), as `winograd` =
+    winograd_weights(weight, tile) has 16 or 36 matrices: 4 or 2.25 C O multiply-adds per
+    output where the direct sum does 9, equal to it within rounding (a few 1e-7 of the
+    output's scale for tile 2, about 1e-6 for tile 4); elsewhere the reference, F.conv2d with
+    `weight`."""
     return conv3x3_winograd_op(x, weight, winograd, bias, relu)
 
 

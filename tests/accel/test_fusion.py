@@ -153,12 +153,12 @@ def test_winograd_twins_compute_the_convolutions_they_replace(monkeypatch):
     convs = [
         torch.nn.Conv2d(16, 24, 3, padding=1, bias=False),  # swapped
         fusion.ConvReLU(24, 16, 3, padding=1),  # swapped, its ReLU kept
-        torch.nn.Conv2d(16, 16, 3, stride=2, padding=1),  # strided: kept
-        torch.nn.Conv2d(16, 8, 3, padding=1),  # 8 outputs: kept (slower there)
+        torch.nn.Conv2d(16, 12, 3, stride=2, padding=1),  # strided: kept
+        torch.nn.Conv2d(12, 8, 3, padding=1),  # 12 inputs, off the kernel's 8-channel blocks: kept
     ]
     model = torch.nn.Sequential(*convs).eval()
     keys = list(model.state_dict())
-    x = torch.randn(2, 16, 11, 14).contiguous(memory_format=torch.channels_last)
+    x = torch.randn(2, 16, 11, 14).contiguous(memory_format=torch.channels_last)  # odd: partial 4 x 4 tiles
     with torch.inference_mode():
         before = model(x)
         assert fusion.use_winograd(model) == 2
@@ -170,11 +170,11 @@ def test_winograd_twins_compute_the_convolutions_they_replace(monkeypatch):
         torch.nn.Conv2d,
     ]
     assert list(model.state_dict()) == keys
-    torch.testing.assert_close(after, before, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(after, before, atol=1e-4, rtol=1e-4)
     with torch.inference_mode():  # a weight written in place: the transformed copy is remade
         model[0].weight.mul_(-1)
         flipped = model[0](x)
-    torch.testing.assert_close(flipped, torch.nn.functional.conv2d(x, model[0].weight, padding=1), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(flipped, torch.nn.functional.conv2d(x, model[0].weight, padding=1), atol=1e-4, rtol=1e-4)
     y = model[1](x[:, :16].repeat(1, 2, 1, 1)[:, :24].requires_grad_())  # autograd: the Conv2d's own path
     y.sum().backward()
     with pytest.raises(ValueError, match="eval mode"):

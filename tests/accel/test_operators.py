@@ -503,7 +503,8 @@ def test_an_unwritable_cache_turns_the_kernels_off(monkeypatch, tmp_path, caplog
     [(16, 16, 13, 37), (8, 24, 6, 5), (48, 48, 9, 12), (32, 8, 1, 1), (24, 32, 2, 3), (16, 12, 5, 7)],
 )  # odd and one-pixel extents (a tile half outside); 12 outputs: no kernel block, the reference
 @pytest.mark.parametrize("relu, with_bias", [(False, False), (True, True)])
-def test_conv3x3_winograd_is_the_convolution(cin, cout, h, w, relu, with_bias, native_on, monkeypatch):
+@pytest.mark.parametrize("tile", [2, 4])  # F(2 x 2, 3 x 3) and F(4 x 4, 3 x 3): the latter rounds ~10x more
+def test_conv3x3_winograd_is_the_convolution(cin, cout, h, w, relu, with_bias, tile, native_on, monkeypatch):
     if not native_on:
         monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
     torch.manual_seed(cin + cout + h)
@@ -511,22 +512,23 @@ def test_conv3x3_winograd_is_the_convolution(cin, cout, h, w, relu, with_bias, n
     weight, bias = 0.2 * torch.randn(cout, cin, 3, 3), torch.randn(cout) if with_bias else None
     expect = F.conv2d(x, weight, bias, padding=1)
     with torch.inference_mode():
-        got = operators.conv3x3_winograd(x, weight, operators.winograd_weights(weight), bias, relu)
+        got = operators.conv3x3_winograd(x, weight, operators.winograd_weights(weight, tile), bias, relu)
     assert got.shape == (2, cout, h, w) and got.is_contiguous(memory_format=CL)
-    torch.testing.assert_close(got, expect.relu() if relu else expect, atol=2e-5, rtol=1e-5)
+    tolerance = 2e-5 if tile == 2 else 1e-4
+    torch.testing.assert_close(got, expect.relu() if relu else expect, atol=tolerance, rtol=tolerance)
 
 
 def test_conv3x3_winograd_checks_its_arguments_and_takes_any_layout():
     x, weight = torch.randn(1, 16, 4, 6), torch.randn(16, 16, 3, 3)
     winograd = operators.winograd_weights(weight)
-    assert winograd.shape == (16, 16, 16)
+    assert winograd.shape == (16, 16, 16) and operators.winograd_weights(weight, 4).shape == (36, 16, 16)
     with torch.inference_mode():  # not channels-last: the reference
         torch.testing.assert_close(
             operators.conv3x3_winograd(x, weight, winograd, None, False), F.conv2d(x, weight, padding=1)
         )
         with pytest.raises(ValueError, match=r"must be \(O, 16, 3, 3\)"):
             operators.conv3x3_winograd(x, weight[:, :8], winograd, None, False)
-        with pytest.raises(ValueError, match=r"must be \(16, 16, 16\)"):
+        with pytest.raises(ValueError, match=r"must be \(16 or 36, 16, 16\)"):
             operators.conv3x3_winograd(x, weight, winograd[:, :8], None, False)
         with pytest.raises(ValueError, match=r"bias must be \(16,\)"):
             operators.conv3x3_winograd(x, weight, winograd, torch.zeros(8), False)

@@ -41,7 +41,7 @@ FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shar
 # Where PyTorch's dispatch is held below AVX-512 on an AVX-512 CPU (hardware.AVX2_EMULATION_ENV),
 # the kernels build as an AVX2-only CPU gets them: -march=native less the whole AVX-512 family.
 NO_AVX512 = ("-mno-avx512f",)
-ABI_VERSION = 6
+ABI_VERSION = 7
 SUPPORTED_DTYPES = (torch.float32, torch.bfloat16)
 _i64, _f32, _ptr = ctypes.c_int64, ctypes.c_float, ctypes.c_void_p
 # volumes, strides, n_volumes, B, H, W, D, Cr, weights, bias, a, g0, coarse, logits, disparity, h, w, right,
@@ -70,7 +70,7 @@ SIGNATURES = {
     "mscv_lr_verdicts": [_ptr, _ptr] + [_i64] * 5 + [_f32, _i64, _i64, _ptr],
     "mscv_group_norm_affine_f32": [_ptr] + [_i64] * 4 + [_ptr, _ptr, _f32, _ptr, _ptr],
     "mscv_conv2x2_affine": [_ptr] + [_i64] * 4 + [_ptr, _ptr, ctypes.c_int, _ptr, _ptr, _i64, _ptr],
-    "mscv_conv3x3_winograd": [_ptr] + [_i64] * 5 + [_ptr, _ptr, ctypes.c_int, _ptr],
+    "mscv_conv3x3_winograd": [_ptr] + [_i64] * 5 + [_ptr, _ptr, ctypes.c_int, _i64, _ptr],
     "mscv_prepare_pair_f32": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
     "mscv_prepare_pair_bf16": [_ptr, _ptr, _ptr] + [_i64] * 5 + [_f32, _f32] + [_ptr] * 4,
 }

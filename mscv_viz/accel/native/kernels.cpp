@@ -1700,35 +1700,29 @@ inline void winograd_input(const float* const* rows, int64_t W, int64_t Cin, int
     }
 }
 
-// M (16, kNT, Cout) = V (16, kNT, Cin) x U (16, Cin, Cout), per position: kNT x kNO sums in registers.
-template <int kNO>
-inline void winograd_products(const float* V, const float* U, int64_t Cin, int64_t Cout, float* M) {
-    constexpr int kNT = 12 / kNO;
-    for (int pos = 0; pos < 16; ++pos) {
-        const float* vp = V + pos * kNT * Cin;
-        const float* up = U + pos * Cin * Cout;
-        v8f acc[kNT][kNO];
+// One position's product: M (kNT, Cout) = V (kNT, Cin) x U (Cin, Cout), kNT x kNO sums in registers.
+template <int kNO, int kNT>
+inline void winograd_products(const float* vp, const float* up, int64_t Cin, int64_t Cout, float* mp) {
+    v8f acc[kNT][kNO];
 #pragma GCC unroll 12
-        for (int t = 0; t < kNT; ++t)
+    for (int t = 0; t < kNT; ++t)
 #pragma GCC unroll 6
-            for (int k = 0; k < kNO; ++k) acc[t][k] = v8f{};
-        for (int64_t c = 0; c < Cin; ++c) {
-            v8f w[kNO];
+        for (int k = 0; k < kNO; ++k) acc[t][k] = v8f{};
+    for (int64_t c = 0; c < Cin; ++c) {
+        v8f w[kNO];
 #pragma GCC unroll 6
-            for (int k = 0; k < kNO; ++k) w[k] = load8(up + c * Cout + 8 * k);
+        for (int k = 0; k < kNO; ++k) w[k] = load8(up + c * Cout + 8 * k);
 #pragma GCC unroll 12
-            for (int t = 0; t < kNT; ++t) {
-                const float v = vp[t * Cin + c];  // a broadcast from memory (a vector + float would add 0 first)
+        for (int t = 0; t < kNT; ++t) {
+            const float v = vp[t * Cin + c];  // a broadcast from memory (a vector + float would add 0 first)
 #pragma GCC unroll 6
-                for (int k = 0; k < kNO; ++k) acc[t][k] += w[k] * v;
-            }
+            for (int k = 0; k < kNO; ++k) acc[t][k] += w[k] * v;
         }
-        float* mp = M + pos * kNT * Cout;
-#pragma GCC unroll 12
-        for (int t = 0; t < kNT; ++t)
-#pragma GCC unroll 6
-            for (int k = 0; k < kNO; ++k) store8(mp + t * Cout + 8 * k, acc[t][k]);
     }
+#pragma GCC unroll 12
+    for (int t = 0; t < kNT; ++t)
+#pragma GCC unroll 6
+        for (int k = 0; k < kNO; ++k) store8(mp + t * Cout + 8 * k, acc[t][k]);
 }
 
 template <int kNO>
@@ -1745,7 +1739,8 @@ void winograd_tile_row(const float* in, int64_t H, int64_t W, int64_t Cin, int64
     for (int64_t t0 = 0; t0 < tiles; t0 += kNT) {
         const int64_t nt = std::min<int64_t>(kNT, tiles - t0);
         winograd_input<kNT>(rows, W, Cin, t0, nt, R, V);
-        winograd_products<kNO>(V, U, Cin, Cout, M);
+        for (int pos = 0; pos < 16; ++pos)
+            winograd_products<kNO, kNT>(V + pos * kNT * Cin, U + pos * Cin * Cout, Cin, Cout, M + pos * kNT * Cout);
         for (int64_t t = 0; t < nt; ++t) {  // A^T M A, + bias, ReLU
             const int64_t x = 2 * (t0 + t);
             for (int k = 0; k < kNO; ++k) {
@@ -1770,24 +1765,122 @@ void winograd_tile_row(const float* in, int64_t H, int64_t W, int64_t Cin, int64
     }
 }
 
+// F(4 x 4, 3 x 3) (Lavin & Gray's larger tile): per 4 x 4 outputs, the 6 x 6 input patch
+// transformed, 36 products of Cin x Cout matrices with U (36, Cin, Cout), the output transform:
+// 36 Cin Cout multiply-adds per 16 outputs where F(2 x 2, 3 x 3) does 64 and the direct sum 144.
+// Its transforms multiply by 2, 4, 5 and 8, so its rounding error is several times F(2 x 2)'s
+// (still about 1e-6 of the output's scale). Same blocking as conv3x3_winograd.
+template <int kNT>
+inline void winograd4_input(const float* const* rows, int64_t W, int64_t Cin, int64_t t0, int64_t nt, float* R,
+                            float* V) {
+    for (int64_t col = 0; col < 4 * nt + 2; ++col) {  // B^T on the 6 rows of each column
+        const int64_t x = 4 * t0 - 1 + col;
+        float* rc = R + col * 6 * Cin;
+        if (x < 0 || x >= W) {
+            std::fill(rc, rc + 6 * Cin, 0.0f);
+            continue;
+        }
+        for (int64_t c = 0; c < Cin; c += 8) {
+            v8f d[6];
+            for (int i = 0; i < 6; ++i) d[i] = load8(rows[i] + x * Cin + c);
+            store8(rc + c, 4.0f * d[0] - 5.0f * d[2] + d[4]);
+            store8(rc + Cin + c, -4.0f * (d[1] + d[2]) + d[3] + d[4]);
+            store8(rc + 2 * Cin + c, 4.0f * (d[1] - d[2]) - d[3] + d[4]);
+            store8(rc + 3 * Cin + c, 2.0f * (d[3] - d[1]) - d[2] + d[4]);
+            store8(rc + 4 * Cin + c, 2.0f * (d[1] - d[3]) - d[2] + d[4]);
+            store8(rc + 5 * Cin + c, 4.0f * d[1] - 5.0f * d[3] + d[5]);
+        }
+    }
+    for (int64_t t = 0; t < kNT; ++t) {  // B on the 6 columns of each tile
+        if (t >= nt) {
+            for (int pos = 0; pos < 36; ++pos) std::fill_n(V + (pos * kNT + t) * Cin, Cin, 0.0f);
+            continue;
+        }
+        for (int i = 0; i < 6; ++i)
+            for (int64_t c = 0; c < Cin; c += 8) {
+                v8f d[6];
+                for (int j = 0; j < 6; ++j) d[j] = load8(R + ((4 * t + j) * 6 + i) * Cin + c);
+                float* v = V + (6 * i * kNT + t) * Cin + c;
+                const int64_t step = kNT * Cin;
+                store8(v, 4.0f * d[0] - 5.0f * d[2] + d[4]);
+                store8(v + step, -4.0f * (d[1] + d[2]) + d[3] + d[4]);
+                store8(v + 2 * step, 4.0f * (d[1] - d[2]) - d[3] + d[4]);
+                store8(v + 3 * step, 2.0f * (d[3] - d[1]) - d[2] + d[4]);
+                store8(v + 4 * step, 2.0f * (d[1] - d[3]) - d[2] + d[4]);
+                store8(v + 5 * step, 4.0f * d[1] - 5.0f * d[3] + d[5]);
+            }
+    }
+}
+
+template <int kNO>
+void winograd4_tile_row(const float* in, int64_t H, int64_t W, int64_t Cin, int64_t Cout, const float* U,
+                        const float* bias, bool relu, int64_t n, int64_t ty, const float* zero, float* R, float* V,
+                        float* M, float* out) {
+    constexpr int kNT = 12 / kNO;
+    const float* rows[6];  // input rows 4 ty - 1 .. 4 ty + 4; the zero row outside the image
+    for (int i = 0; i < 6; ++i) {
+        const int64_t y = 4 * ty - 1 + i;
+        rows[i] = y >= 0 && y < H ? in + (n * H + y) * W * Cin : zero;
+    }
+    const int64_t tiles = (W + 3) / 4;
+    for (int64_t t0 = 0; t0 < tiles; t0 += kNT) {
+        const int64_t nt = std::min<int64_t>(kNT, tiles - t0);
+        winograd4_input<kNT>(rows, W, Cin, t0, nt, R, V);
+        for (int pos = 0; pos < 36; ++pos) winograd_products<kNO, kNT>(V + pos * kNT * Cin, U + pos * Cin * Cout, Cin, Cout, M + pos * kNT * Cout);
+        for (int64_t t = 0; t < nt; ++t) {  // A^T M A, + bias, ReLU
+            const int64_t x = 4 * (t0 + t);
+            for (int k = 0; k < kNO; ++k) {
+                v8f s[4][6];
+                for (int j = 0; j < 6; ++j) {
+                    v8f m[6];
+                    for (int i = 0; i < 6; ++i) m[i] = load8(M + ((6 * i + j) * kNT + t) * Cout + 8 * k);
+                    s[0][j] = m[0] + m[1] + m[2] + m[3] + m[4];
+                    s[1][j] = m[1] - m[2] + 2.0f * (m[3] - m[4]);
+                    s[2][j] = m[1] + m[2] + 4.0f * (m[3] + m[4]);
+                    s[3][j] = m[1] - m[2] + 8.0f * (m[3] - m[4]) + m[5];
+                }
+                const v8f b = bias ? load8(bias + 8 * k) : v8f{};
+                for (int a = 0; a < 4 && 4 * ty + a < H; ++a) {
+                    const v8f* r = s[a];
+                    v8f o[4] = {r[0] + r[1] + r[2] + r[3] + r[4] + b, r[1] - r[2] + 2.0f * (r[3] - r[4]) + b,
+                                r[1] + r[2] + 4.0f * (r[3] + r[4]) + b, r[1] - r[2] + 8.0f * (r[3] - r[4]) + r[5] + b};
+                    float* orow = out + ((n * H + 4 * ty + a) * W + x) * Cout + 8 * k;
+                    for (int e = 0; e < 4 && x + e < W; ++e) store8(orow + e * Cout, relu ? (o[e] > v8f{} ? o[e] : v8f{}) : o[e]);
+                }
+            }
+        }
+    }
+}
+
 void conv3x3_winograd(const float* in, int64_t N, int64_t H, int64_t W, int64_t Cin, int64_t Cout, const float* U,
-                      const float* bias, bool relu, float* out) {
-    const int64_t tile_rows = (H + 1) / 2;
+                      const float* bias, bool relu, int64_t tile, float* out) {
+    const int64_t tile_rows = (H + tile - 1) / tile, alpha = tile + 2;
 #pragma omp parallel
     {
-        std::vector<float> R((2 * 12 + 2) * 4 * Cin), V(16 * 12 * Cin), M(16 * 12 * Cout), zero(W * Cin, 0.0f);
+        std::vector<float> R((tile * 12 + 2) * alpha * Cin), V(alpha * alpha * 12 * Cin), M(alpha * alpha * 12 * Cout),
+            zero(W * Cin, 0.0f);
 #pragma omp for collapse(2) schedule(static)
         for (int64_t n = 0; n < N; ++n)
             for (int64_t ty = 0; ty < tile_rows; ++ty) {
                 const auto row = [&](auto kernel) {
                     kernel(in, H, W, Cin, Cout, U, bias, relu, n, ty, zero.data(), R.data(), V.data(), M.data(), out);
                 };
-                switch (Cout / 8) {
-                    case 1: row(winograd_tile_row<1>); break;
-                    case 2: row(winograd_tile_row<2>); break;
-                    case 3: row(winograd_tile_row<3>); break;
-                    case 4: row(winograd_tile_row<4>); break;
-                    default: row(winograd_tile_row<6>); break;
+                if (tile == 4) {
+                    switch (Cout / 8) {
+                        case 1: row(winograd4_tile_row<1>); break;
+                        case 2: row(winograd4_tile_row<2>); break;
+                        case 3: row(winograd4_tile_row<3>); break;
+                        case 4: row(winograd4_tile_row<4>); break;
+                        default: row(winograd4_tile_row<6>); break;
+                    }
+                } else {
+                    switch (Cout / 8) {
+                        case 1: row(winograd_tile_row<1>); break;
+                        case 2: row(winograd_tile_row<2>); break;
+                        case 3: row(winograd_tile_row<3>); break;
+                        case 4: row(winograd_tile_row<4>); break;
+                        default: row(winograd_tile_row<6>); break;
+                    }
                 }
             }
     }
@@ -1933,7 +2026,7 @@ void edge_aware_upsample(const float* d, const uint8_t* consistent, int64_t B, i
 
 extern "C" {
 
-int mscv_abi_version() { return 6; }
+int mscv_abi_version() { return 7; }
 
 void mscv_group_norm_act_f32(float* x, const float* residual, int64_t N, int64_t P, int64_t C, int64_t G,
                              const float* gamma, const float* beta, float eps, int relu) {
@@ -2087,10 +2180,10 @@ void mscv_prepare_pair_bf16(const float* left, const float* right, const int64_t
     prepare_pair(left, right, strides, B, H, W, Hp, Wp, mean, std, full, half, yuv, half_norm);
 }
 
-// Cin a multiple of 8, Cout 8, 16, 24, 32 or 48; U (16, Cin, Cout) as conv3x3_winograd says.
+// Cin a multiple of 8, Cout 8, 16, 24, 32 or 48; tile 2 (U (16, Cin, Cout)) or 4 (U (36, Cin, Cout)).
 void mscv_conv3x3_winograd(const float* in, int64_t N, int64_t H, int64_t W, int64_t Cin, int64_t Cout,
-                           const float* U, const float* bias, int relu, float* out) {
-    conv3x3_winograd(in, N, H, W, Cin, Cout, U, bias, relu != 0, out);
+                           const float* U, const float* bias, int relu, int64_t tile, float* out) {
+    conv3x3_winograd(in, N, H, W, Cin, Cout, U, bias, relu != 0, tile, out);
 }
 
 }  // extern "C"
