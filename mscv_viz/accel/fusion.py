@@ -128,9 +128,8 @@ class WinogradConvReLU(_Winograd, ConvReLU):
 def winograd_pays(conv: nn.Module) -> bool:
     """Whether WinogradConv2d stands in for `conv` (a Conv2d or ConvReLU): 3x3, stride 1, zero
     padding 1, no dilation or groups, input channels a multiple of 8 and 8-48 output channels; on
-    a CPU whose PyTorch runs AVX2, not AVX-512 kernels. Measured on an AVX2 CPU (docs/speed.md):
-    F(4 x 4, 3 x 3) in 0.5-0.8x oneDNN's time there; not measured against oneDNN's AVX-512
-    kernels."""
+    a CPU whose PyTorch runs AVX2, not AVX-512 kernels: where it was measured faster than oneDNN
+    (docs/speed.md), which was not timed against oneDNN's AVX-512 kernels."""
     if type(conv) not in (nn.Conv2d, ConvReLU) or torch.backends.cpu.get_cpu_capability().startswith("AVX512"):
         return False
     shape_ok = conv.kernel_size == (3, 3) and conv.stride == (1, 1) and conv.padding == (1, 1)

@@ -968,7 +968,7 @@ inline bool any_above(vreg v, float t) {
 // Below this logit gap to its pixel's largest, a soft-argmin term is left out: exp(-24) < 4e-11,
 // so even all 95 others together stay under half an ulp of the sum, which the largest term makes
 // at least 1 (the float sums come out the same or one ulp apart). Most of a sharp cost curve is
-// that far below its peak: on the bench pair 3 in 4 registers of 8 pixels at one disparity.
+// that far below its peak (docs/speed.md counts the registers that skip).
 constexpr float kNegligibleGap = -24.0f;
 
 // Soft-argmin of 16 pixels at once, one per lane: their logit for disparity d is the vector at
