@@ -329,8 +329,9 @@ def _format_row(row: dict, precisions: list[str]) -> str:
             f"(/ SGBM = {row['ratio_census_sgm_vs_sgbm']:.1f})"
         )
     lines.append(
-        f"  one prediction {row['gflop']:.1f} GFLOP (convolutions and matrix products); fp32 ran at "
-        f"{row['achieved_gflops_fp32']:.0f} GFLOP/s"
+        f"  one prediction {row['gflop']:.1f} GFLOP (convolutions and matrix products, counted as direct "
+        f"convolutions: the Winograd ones do fewer); fp32 ran at {row['achieved_gflops_fp32']:.0f} GFLOP/s "
+        "of that count"
     )
     lines.append(f"  peak RSS {row['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)

@@ -6,7 +6,9 @@ and given:
 
 - FLOPs: `torch.utils.flop_counter` on the plain network of the same configuration (convolutions
   and matrix products; the banded products of the census, correlation and box-filter volumes count
-  their zero bands too, so these are upper bounds),
+  their zero bands too, and the 3x3 convolutions the accelerated network runs by Winograd's
+  method count as direct ones, so these are upper bounds and a part's GFLOP/s can pass the
+  machine's peak),
 - bytes moved: what it reads and writes at its boundary (its tensor inputs, outputs and
   parameters, each once: a lower bound on its memory traffic),
 - achieved GFLOP/s and arithmetic intensity (FLOP per byte): a part far below the machine's peak
