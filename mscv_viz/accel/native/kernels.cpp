@@ -1651,8 +1651,9 @@ void census_ad_reduce(const float* yl, const float* ul, const float* vl, const f
 
 // ---------------------------------------------------------------------------------------------
 // conv3x3_winograd: a 3x3 convolution, stride 1, zero padding 1, of channels-last (N, H, W, Cin)
-// fp32 into (N, H, W, Cout), by Winograd's minimal filtering F(2 x 2, 3 x 3) (Lavin & Gray,
-// CVPR 2016): per 2 x 2 output tile, the 4 x 4 input patch transformed (V = B^T d B), 16
+// fp32 into (N, H, W, Cout), by Winograd's minimal filtering (Lavin & Gray, CVPR 2016) with
+// output tiles of 2 x 2 (F(2 x 2, 3 x 3), here) or 4 x 4 (F(4 x 4, 3 x 3), below; the one the
+// network uses). F(2 x 2, 3 x 3): per 2 x 2 output tile, the 4 x 4 input patch transformed (V = B^T d B), 16
 // products of Cin x Cout matrices with the transformed weights (U = G g G^T, the caller's, as
 // (16, Cin, Cout)), and the output transform (A^T M A): 16 Cin Cout multiply-adds per tile
 // where the direct convolution does 36. The products run over a block of 12 / (Cout / 8)
