@@ -58,9 +58,13 @@ def main() -> None:
     timed = {"SGBM": lambda: sgbm_disparity(left, right)}
     timed |= {name: (lambda m=m: predict(left, right, model=m, precision="fp32")) for name, m in models.items()}
     if args.with_volumes:
-        timed |= {f"{name} with volumes": with_volumes(m, left, right) for name, m in models.items()}
+        # the census, AD and correlation volumes computed (the stages' path, less the stages)
+        timed |= {f"{name} with volumes": switched_off(m, "fuse_volumes", m, left, right) for name, m in models.items()}
     if args.without_winograd:
-        timed |= {f"{name} without Winograd": without_winograd(m, left, right) for name, m in models.items()}
+        # the 3x3 convolutions as oneDNN runs them
+        timed |= {
+            f"{name} without Winograd": switched_off(_Winograd, "enabled", m, left, right) for name, m in models.items()
+        }
     if args.kernels_from:
         timed |= with_kernels_of(args.kernels_from, timed)
     times = _interleaved_times(timed, args.rounds)
@@ -73,28 +77,15 @@ def main() -> None:
         )
 
 
-def with_volumes(model, left, right):
-    """predict() with the census, AD and correlation volumes computed (the stages' path, less the stages)."""
+def switched_off(owner, switch: str, model, left, right):
+    """predict() with the boolean class or model attribute `switch` of `owner` False for the call."""
 
     def call():
-        model.fuse_volumes = False
+        setattr(owner, switch, False)
         try:
             return predict(left, right, model=model, precision="fp32")
         finally:
-            model.fuse_volumes = True
-
-    return call
-
-
-def without_winograd(model, left, right):
-    """predict() with the 3x3 convolutions as oneDNN runs them (the Winograd twins switched off)."""
-
-    def call():
-        _Winograd.enabled = False
-        try:
-            return predict(left, right, model=model, precision="fp32")
-        finally:
-            _Winograd.enabled = True
+            setattr(owner, switch, True)
 
     return call
 

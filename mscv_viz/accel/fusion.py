@@ -32,13 +32,19 @@ class GroupNormAct(nn.GroupNorm):
         return operators.group_norm_act(x, self.num_groups, self.weight, self.bias, self.eps, relu, residual)
 
 
+def cpu_inference(x: torch.Tensor) -> bool:
+    """Whether `x` is being run through for CPU inference outside graph capture: no autograd, no
+    tracing or compiling, a CPU tensor (where the inference-only kernels may stand in)."""
+    if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
+        return False
+    return x.device.type == "cpu"
+
+
 def _onednn_inference(x: torch.Tensor) -> bool:
     """Whether a ReLU may run inside oneDNN's convolution: CPU inference outside graph capture,
     where this CPU's oneDNN has the fused operator for the compute dtype (its bf16 kernels need
     AVX-512 BW/VL/DQ or AVX-NE-CONVERT: an AVX2-only CPU takes the plain path under bf16)."""
-    if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
-        return False
-    if x.device.type != "cpu":
+    if not cpu_inference(x):
         return False
     dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
     return onednn_fused_conv_supported(dtype)
@@ -95,9 +101,7 @@ class _Winograd:
     tile = 4
 
     def winograd_forward(self, x: torch.Tensor, relu: bool) -> torch.Tensor | None:
-        if not self.enabled or torch.is_grad_enabled() or torch.jit.is_tracing() or torch.compiler.is_compiling():
-            return None
-        if x.device.type != "cpu" or x.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
+        if not (self.enabled and cpu_inference(x)) or x.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
             return None
         key = (self.weight.data_ptr(), self.weight._version, self.tile)
         cached = getattr(self, "_winograd_cache", None)

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from mscv_viz.accel import operators
-from mscv_viz.accel.fusion import ConvReLU, GroupNormAct, conv1x1_of_parts
+from mscv_viz.accel.fusion import ConvReLU, GroupNormAct, conv1x1_of_parts, cpu_inference
 from mscv_viz.model.blocks import FuseBlock, ResBlock, UNetUp
 from mscv_viz.model.features import UNetFeatures
 from mscv_viz.model.heads import HeadOutput, SoftArgminHead, quarter_guide
@@ -170,8 +170,7 @@ class FastUNetFeatures(UNetFeatures):
         conv, norm = self.stem[0], self.stem[1]
         down = self.down2[0]
         fusable = (
-            not torch.is_grad_enabled()
-            and image.device.type == "cpu"
+            cpu_inference(image)
             and compute_dtype(image) == torch.float32
             and operators.native_enabled()
             and isinstance(norm, GroupNormAct)

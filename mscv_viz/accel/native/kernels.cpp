@@ -1651,52 +1651,77 @@ void census_ad_reduce(const float* yl, const float* ul, const float* vl, const f
 
 // ---------------------------------------------------------------------------------------------
 // conv3x3_winograd: a 3x3 convolution, stride 1, zero padding 1, of channels-last (N, H, W, Cin)
-// fp32 into (N, H, W, Cout), by Winograd's minimal filtering (Lavin & Gray, CVPR 2016) with
-// output tiles of 2 x 2 (F(2 x 2, 3 x 3), here) or 4 x 4 (F(4 x 4, 3 x 3), below; the one the
-// network uses). F(2 x 2, 3 x 3): per 2 x 2 output tile, the 4 x 4 input patch transformed (V = B^T d B), 16
-// products of Cin x Cout matrices with the transformed weights (U = G g G^T, the caller's, as
-// (16, Cin, Cout)), and the output transform (A^T M A): 16 Cin Cout multiply-adds per tile
-// where the direct convolution does 36. The products run over a block of 12 / (Cout / 8)
-// tiles of one tile row, each weight register shared by the block's tiles (12 sums in
-// registers); the block's V and M stay in L1. Cin a multiple of 8, Cout 8, 16, 24, 32 or 48.
-// The transforms add and subtract only (G's halves are in U), so the result differs from the
-// direct sum by rounding: a few 1e-7 of the output's scale.
+// fp32 into (N, H, W, Cout), by Winograd's minimal filtering F(m x m, 3 x 3) (Lavin & Gray,
+// CVPR 2016), output tiles of m = 2 or 4: per tile, the (m + 2)^2 input patch transformed
+// (V = B^T d B), (m + 2)^2 products of Cin x Cout matrices with the transformed weights (U = G g
+// G^T, the caller's, as ((m + 2)^2, Cin, Cout)), and the output transform (A^T M A): 16 Cin Cout
+// multiply-adds per 4 outputs (m = 2) or 36 per 16 (m = 4) where the direct convolution does 9
+// per output. The products run over a block of 12 / (Cout / 8) tiles of one tile row, each
+// weight register shared by the block's tiles (12 sums in registers); the block's V and M stay
+// in L1. Cin a multiple of 8, Cout 8, 16, 24, 32 or 48. m = 2's transforms add and subtract
+// only (G's halves are in U): a few 1e-7 of the output's scale from the direct sum; m = 4's
+// multiply by 2, 4, 5 and 8: about 1e-6.
 
-// Input columns of a block of tiles, vertically transformed (B^T on the 4 rows), at R + col * 4 Cin;
-// then each tile's horizontal transform (B on its 4 columns) into V (16, kNT, Cin).
-template <int kNT>
+// B^T of F(m x m, 3 x 3) on m + 2 values (one row or column of a patch, a register of channels).
+template <int kTile>
+inline void winograd_input_1d(const v8f* d, v8f* v) {
+    if constexpr (kTile == 2) {
+        v[0] = d[0] - d[2], v[1] = d[1] + d[2], v[2] = d[2] - d[1], v[3] = d[1] - d[3];
+    } else {
+        v[0] = 4.0f * d[0] - 5.0f * d[2] + d[4];
+        v[1] = -4.0f * (d[1] + d[2]) + d[3] + d[4];
+        v[2] = 4.0f * (d[1] - d[2]) - d[3] + d[4];
+        v[3] = 2.0f * (d[3] - d[1]) - d[2] + d[4];
+        v[4] = 2.0f * (d[1] - d[3]) - d[2] + d[4];
+        v[5] = 4.0f * d[1] - 5.0f * d[3] + d[5];
+    }
+}
+
+// A^T of F(m x m, 3 x 3): m + 2 transformed values to m outputs.
+template <int kTile>
+inline void winograd_output_1d(const v8f* m, v8f* y) {
+    if constexpr (kTile == 2) {
+        y[0] = m[0] + m[1] + m[2], y[1] = m[1] - m[2] - m[3];
+    } else {
+        y[0] = m[0] + m[1] + m[2] + m[3] + m[4];
+        y[1] = m[1] - m[2] + 2.0f * (m[3] - m[4]);
+        y[2] = m[1] + m[2] + 4.0f * (m[3] + m[4]);
+        y[3] = m[1] - m[2] + 8.0f * (m[3] - m[4]) + m[5];
+    }
+}
+
+// The block's input columns m t0 - 1 .. m (t0 + nt) + 1, vertically transformed (B^T on the m + 2
+// rows), at R + (col (m + 2) + i) Cin; then each tile's horizontal transform (B on its m + 2
+// columns) into V ((m + 2)^2, kNT, Cin); tiles nt .. kNT - 1 (past the row's end) zero.
+template <int kTile, int kNT>
 inline void winograd_input(const float* const* rows, int64_t W, int64_t Cin, int64_t t0, int64_t nt, float* R,
                            float* V) {
-    for (int64_t col = 0; col < 2 * nt + 2; ++col) {
-        const int64_t x = 2 * t0 - 1 + col;
-        float* rc = R + col * 4 * Cin;
+    constexpr int kA = kTile + 2;
+    for (int64_t col = 0; col < kTile * nt + 2; ++col) {
+        const int64_t x = kTile * t0 - 1 + col;
+        float* rc = R + col * kA * Cin;
         if (x < 0 || x >= W) {
-            std::fill(rc, rc + 4 * Cin, 0.0f);
+            std::fill(rc, rc + kA * Cin, 0.0f);
             continue;
         }
         for (int64_t c = 0; c < Cin; c += 8) {
-            const v8f d0 = load8(rows[0] + x * Cin + c), d1 = load8(rows[1] + x * Cin + c);
-            const v8f d2 = load8(rows[2] + x * Cin + c), d3 = load8(rows[3] + x * Cin + c);
-            store8(rc + c, d0 - d2);
-            store8(rc + Cin + c, d1 + d2);
-            store8(rc + 2 * Cin + c, d2 - d1);
-            store8(rc + 3 * Cin + c, d1 - d3);
+            v8f d[kA], v[kA];
+            for (int i = 0; i < kA; ++i) d[i] = load8(rows[i] + x * Cin + c);
+            winograd_input_1d<kTile>(d, v);
+            for (int i = 0; i < kA; ++i) store8(rc + i * Cin + c, v[i]);
         }
     }
     for (int64_t t = 0; t < kNT; ++t) {
-        if (t >= nt) {  // the row's last block: zeros for the missing tiles (never stored)
-            for (int pos = 0; pos < 16; ++pos) std::fill(V + (pos * kNT + t) * Cin, V + (pos * kNT + t + 1) * Cin, 0.0f);
+        if (t >= nt) {
+            for (int pos = 0; pos < kA * kA; ++pos) std::fill_n(V + (pos * kNT + t) * Cin, Cin, 0.0f);
             continue;
         }
-        for (int i = 0; i < 4; ++i)
+        for (int i = 0; i < kA; ++i)
             for (int64_t c = 0; c < Cin; c += 8) {
-                const float* r = R + (2 * t * 4 + i) * Cin + c;  // columns 2t .. 2t + 3, row i
-                const v8f a = load8(r), b = load8(r + 4 * Cin), e = load8(r + 8 * Cin), f = load8(r + 12 * Cin);
-                float* v = V + (4 * i * kNT + t) * Cin + c;
-                store8(v, a - e);
-                store8(v + kNT * Cin, b + e);
-                store8(v + 2 * kNT * Cin, e - b);
-                store8(v + 3 * kNT * Cin, b - f);
+                v8f d[kA], v[kA];
+                for (int j = 0; j < kA; ++j) d[j] = load8(R + ((kTile * t + j) * kA + i) * Cin + c);
+                winograd_input_1d<kTile>(d, v);
+                for (int j = 0; j < kA; ++j) store8(V + ((kA * i + j) * kNT + t) * Cin + c, v[j]);
             }
     }
 }
@@ -1726,130 +1751,57 @@ inline void winograd_products(const float* vp, const float* up, int64_t Cin, int
         for (int k = 0; k < kNO; ++k) store8(mp + t * Cout + 8 * k, acc[t][k]);
 }
 
-template <int kNO>
+template <int kTile, int kNO>
 void winograd_tile_row(const float* in, int64_t H, int64_t W, int64_t Cin, int64_t Cout, const float* U,
                        const float* bias, bool relu, int64_t n, int64_t ty, const float* zero, float* R, float* V,
                        float* M, float* out) {
-    constexpr int kNT = 12 / kNO;
-    const float* rows[4];  // input rows 2 ty - 1 .. 2 ty + 2; the zero row outside the image
-    for (int i = 0; i < 4; ++i) {
-        const int64_t y = 2 * ty - 1 + i;
+    constexpr int kNT = 12 / kNO, kA = kTile + 2;
+    const float* rows[kA];  // input rows m ty - 1 .. m ty + m; the zero row outside the image
+    for (int i = 0; i < kA; ++i) {
+        const int64_t y = kTile * ty - 1 + i;
         rows[i] = y >= 0 && y < H ? in + (n * H + y) * W * Cin : zero;
     }
-    const int64_t tiles = (W + 1) / 2;
+    const int64_t tiles = (W + kTile - 1) / kTile;
     for (int64_t t0 = 0; t0 < tiles; t0 += kNT) {
         const int64_t nt = std::min<int64_t>(kNT, tiles - t0);
-        winograd_input<kNT>(rows, W, Cin, t0, nt, R, V);
-        for (int pos = 0; pos < 16; ++pos)
+        winograd_input<kTile, kNT>(rows, W, Cin, t0, nt, R, V);
+        for (int pos = 0; pos < kA * kA; ++pos)
             winograd_products<kNO, kNT>(V + pos * kNT * Cin, U + pos * Cin * Cout, Cin, Cout, M + pos * kNT * Cout);
         for (int64_t t = 0; t < nt; ++t) {  // A^T M A, + bias, ReLU
-            const int64_t x = 2 * (t0 + t);
+            const int64_t x = kTile * (t0 + t);
             for (int k = 0; k < kNO; ++k) {
-                v8f s[2][4];
-                for (int j = 0; j < 4; ++j) {
-                    const float* mj = M + (j * kNT + t) * Cout + 8 * k;
-                    const v8f m0 = load8(mj), m1 = load8(mj + 4 * kNT * Cout);
-                    const v8f m2 = load8(mj + 8 * kNT * Cout), m3 = load8(mj + 12 * kNT * Cout);
-                    s[0][j] = m0 + m1 + m2;
-                    s[1][j] = m1 - m2 - m3;
+                v8f s[kTile][kA];  // A^T down each column of M
+                for (int j = 0; j < kA; ++j) {
+                    v8f m[kA], y[kTile];
+                    for (int i = 0; i < kA; ++i) m[i] = load8(M + ((kA * i + j) * kNT + t) * Cout + 8 * k);
+                    winograd_output_1d<kTile>(m, y);
+                    for (int a = 0; a < kTile; ++a) s[a][j] = y[a];
                 }
                 const v8f b = bias ? load8(bias + 8 * k) : v8f{};
-                for (int a = 0; a < 2 && 2 * ty + a < H; ++a) {
-                    v8f o0 = s[a][0] + s[a][1] + s[a][2] + b, o1 = s[a][1] - s[a][2] - s[a][3] + b;
-                    if (relu) o0 = o0 > v8f{} ? o0 : v8f{}, o1 = o1 > v8f{} ? o1 : v8f{};
-                    float* o = out + ((n * H + 2 * ty + a) * W + x) * Cout + 8 * k;
-                    store8(o, o0);
-                    if (x + 1 < W) store8(o + Cout, o1);
+                for (int a = 0; a < kTile && kTile * ty + a < H; ++a) {
+                    v8f o[kTile];
+                    winograd_output_1d<kTile>(s[a], o);
+                    float* orow = out + ((n * H + kTile * ty + a) * W + x) * Cout + 8 * k;
+                    for (int e = 0; e < kTile && x + e < W; ++e) {
+                        const v8f v = o[e] + b;
+                        store8(orow + e * Cout, relu ? (v > v8f{} ? v : v8f{}) : v);
+                    }
                 }
             }
         }
     }
 }
 
-// F(4 x 4, 3 x 3) (Lavin & Gray's larger tile): per 4 x 4 outputs, the 6 x 6 input patch
-// transformed, 36 products of Cin x Cout matrices with U (36, Cin, Cout), the output transform:
-// 36 Cin Cout multiply-adds per 16 outputs where F(2 x 2, 3 x 3) does 64 and the direct sum 144.
-// Its transforms multiply by 2, 4, 5 and 8, so its rounding error is several times F(2 x 2)'s
-// (still about 1e-6 of the output's scale). Same blocking as conv3x3_winograd.
-template <int kNT>
-inline void winograd4_input(const float* const* rows, int64_t W, int64_t Cin, int64_t t0, int64_t nt, float* R,
-                            float* V) {
-    for (int64_t col = 0; col < 4 * nt + 2; ++col) {  // B^T on the 6 rows of each column
-        const int64_t x = 4 * t0 - 1 + col;
-        float* rc = R + col * 6 * Cin;
-        if (x < 0 || x >= W) {
-            std::fill(rc, rc + 6 * Cin, 0.0f);
-            continue;
-        }
-        for (int64_t c = 0; c < Cin; c += 8) {
-            v8f d[6];
-            for (int i = 0; i < 6; ++i) d[i] = load8(rows[i] + x * Cin + c);
-            store8(rc + c, 4.0f * d[0] - 5.0f * d[2] + d[4]);
-            store8(rc + Cin + c, -4.0f * (d[1] + d[2]) + d[3] + d[4]);
-            store8(rc + 2 * Cin + c, 4.0f * (d[1] - d[2]) - d[3] + d[4]);
-            store8(rc + 3 * Cin + c, 2.0f * (d[3] - d[1]) - d[2] + d[4]);
-            store8(rc + 4 * Cin + c, 2.0f * (d[1] - d[3]) - d[2] + d[4]);
-            store8(rc + 5 * Cin + c, 4.0f * d[1] - 5.0f * d[3] + d[5]);
-        }
-    }
-    for (int64_t t = 0; t < kNT; ++t) {  // B on the 6 columns of each tile
-        if (t >= nt) {
-            for (int pos = 0; pos < 36; ++pos) std::fill_n(V + (pos * kNT + t) * Cin, Cin, 0.0f);
-            continue;
-        }
-        for (int i = 0; i < 6; ++i)
-            for (int64_t c = 0; c < Cin; c += 8) {
-                v8f d[6];
-                for (int j = 0; j < 6; ++j) d[j] = load8(R + ((4 * t + j) * 6 + i) * Cin + c);
-                float* v = V + (6 * i * kNT + t) * Cin + c;
-                const int64_t step = kNT * Cin;
-                store8(v, 4.0f * d[0] - 5.0f * d[2] + d[4]);
-                store8(v + step, -4.0f * (d[1] + d[2]) + d[3] + d[4]);
-                store8(v + 2 * step, 4.0f * (d[1] - d[2]) - d[3] + d[4]);
-                store8(v + 3 * step, 2.0f * (d[3] - d[1]) - d[2] + d[4]);
-                store8(v + 4 * step, 2.0f * (d[1] - d[3]) - d[2] + d[4]);
-                store8(v + 5 * step, 4.0f * d[1] - 5.0f * d[3] + d[5]);
-            }
-    }
-}
-
-template <int kNO>
-void winograd4_tile_row(const float* in, int64_t H, int64_t W, int64_t Cin, int64_t Cout, const float* U,
-                        const float* bias, bool relu, int64_t n, int64_t ty, const float* zero, float* R, float* V,
-                        float* M, float* out) {
-    constexpr int kNT = 12 / kNO;
-    const float* rows[6];  // input rows 4 ty - 1 .. 4 ty + 4; the zero row outside the image
-    for (int i = 0; i < 6; ++i) {
-        const int64_t y = 4 * ty - 1 + i;
-        rows[i] = y >= 0 && y < H ? in + (n * H + y) * W * Cin : zero;
-    }
-    const int64_t tiles = (W + 3) / 4;
-    for (int64_t t0 = 0; t0 < tiles; t0 += kNT) {
-        const int64_t nt = std::min<int64_t>(kNT, tiles - t0);
-        winograd4_input<kNT>(rows, W, Cin, t0, nt, R, V);
-        for (int pos = 0; pos < 36; ++pos) winograd_products<kNO, kNT>(V + pos * kNT * Cin, U + pos * Cin * Cout, Cin, Cout, M + pos * kNT * Cout);
-        for (int64_t t = 0; t < nt; ++t) {  // A^T M A, + bias, ReLU
-            const int64_t x = 4 * (t0 + t);
-            for (int k = 0; k < kNO; ++k) {
-                v8f s[4][6];
-                for (int j = 0; j < 6; ++j) {
-                    v8f m[6];
-                    for (int i = 0; i < 6; ++i) m[i] = load8(M + ((6 * i + j) * kNT + t) * Cout + 8 * k);
-                    s[0][j] = m[0] + m[1] + m[2] + m[3] + m[4];
-                    s[1][j] = m[1] - m[2] + 2.0f * (m[3] - m[4]);
-                    s[2][j] = m[1] + m[2] + 4.0f * (m[3] + m[4]);
-                    s[3][j] = m[1] - m[2] + 8.0f * (m[3] - m[4]) + m[5];
-                }
-                const v8f b = bias ? load8(bias + 8 * k) : v8f{};
-                for (int a = 0; a < 4 && 4 * ty + a < H; ++a) {
-                    const v8f* r = s[a];
-                    v8f o[4] = {r[0] + r[1] + r[2] + r[3] + r[4] + b, r[1] - r[2] + 2.0f * (r[3] - r[4]) + b,
-                                r[1] + r[2] + 4.0f * (r[3] + r[4]) + b, r[1] - r[2] + 8.0f * (r[3] - r[4]) + r[5] + b};
-                    float* orow = out + ((n * H + 4 * ty + a) * W + x) * Cout + 8 * k;
-                    for (int e = 0; e < 4 && x + e < W; ++e) store8(orow + e * Cout, relu ? (o[e] > v8f{} ? o[e] : v8f{}) : o[e]);
-                }
-            }
-        }
+// f(std::integral_constant<int, Cout / 8>{}) for the output blocks the register-blocked kernels
+// take: Cout / 8 one of 1, 2, 3, 4, 6 (the callers check).
+template <typename F>
+inline void by_output_blocks(int64_t Cout, F&& f) {
+    switch (Cout / 8) {
+        case 1: return f(std::integral_constant<int, 1>{});
+        case 2: return f(std::integral_constant<int, 2>{});
+        case 3: return f(std::integral_constant<int, 3>{});
+        case 4: return f(std::integral_constant<int, 4>{});
+        default: return f(std::integral_constant<int, 6>{});
     }
 }
 
@@ -1862,28 +1814,12 @@ void conv3x3_winograd(const float* in, int64_t N, int64_t H, int64_t W, int64_t 
             zero(W * Cin, 0.0f);
 #pragma omp for collapse(2) schedule(static)
         for (int64_t n = 0; n < N; ++n)
-            for (int64_t ty = 0; ty < tile_rows; ++ty) {
-                const auto row = [&](auto kernel) {
-                    kernel(in, H, W, Cin, Cout, U, bias, relu, n, ty, zero.data(), R.data(), V.data(), M.data(), out);
-                };
-                if (tile == 4) {
-                    switch (Cout / 8) {
-                        case 1: row(winograd4_tile_row<1>); break;
-                        case 2: row(winograd4_tile_row<2>); break;
-                        case 3: row(winograd4_tile_row<3>); break;
-                        case 4: row(winograd4_tile_row<4>); break;
-                        default: row(winograd4_tile_row<6>); break;
-                    }
-                } else {
-                    switch (Cout / 8) {
-                        case 1: row(winograd_tile_row<1>); break;
-                        case 2: row(winograd_tile_row<2>); break;
-                        case 3: row(winograd_tile_row<3>); break;
-                        case 4: row(winograd_tile_row<4>); break;
-                        default: row(winograd_tile_row<6>); break;
-                    }
-                }
-            }
+            for (int64_t ty = 0; ty < tile_rows; ++ty)
+                by_output_blocks(Cout, [&](auto blocks) {
+                    constexpr int kNO = decltype(blocks)::value;
+                    const auto row = tile == 4 ? winograd_tile_row<4, kNO> : winograd_tile_row<2, kNO>;
+                    row(in, H, W, Cin, Cout, U, bias, relu, n, ty, zero.data(), R.data(), V.data(), M.data(), out);
+                });
     }
 }
 
@@ -1943,16 +1879,10 @@ void conv2x2_affine(const float* x, int64_t N, int64_t H, int64_t W, int64_t Cin
         for (int64_t n = 0; n < N; ++n)
             for (int64_t oy = 0; oy < H / 2; ++oy) {
                 const float *a = scale + n * Cin, *b = shift + n * Cin;
-                const auto row = [&](auto kernel) {
-                    kernel(x, H, W, Cin, a, b, relu, weight_t, bias, Cout, n, oy, tile.data(), out);
-                };
-                switch (Cout / 8) {
-                    case 1: row(conv2x2_affine_row<1>); break;
-                    case 2: row(conv2x2_affine_row<2>); break;
-                    case 3: row(conv2x2_affine_row<3>); break;
-                    case 4: row(conv2x2_affine_row<4>); break;
-                    default: row(conv2x2_affine_row<6>); break;
-                }
+                by_output_blocks(Cout, [&](auto blocks) {
+                    conv2x2_affine_row<decltype(blocks)::value>(x, H, W, Cin, a, b, relu, weight_t, bias, Cout, n, oy,
+                                                                tile.data(), out);
+                });
             }
     }
 }
