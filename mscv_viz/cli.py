@@ -445,6 +445,8 @@ def cmd_eval(args) -> int:
         )
         method = args.method
     _print_table(rows, summary, f"{args.dataset} ({method})")
+    for s in summary.get("skipped", ()):
+        print(f"left out (not scored): {s['name']}: {s['error']}")
     why = None
     if tally is not None:
         from mscv_viz.attribution import why_table

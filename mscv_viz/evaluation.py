@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mscv_viz.errors import InputError, MscvError
 from mscv_viz.metrics import evaluate_pair, summarize
 
 logger = logging.getLogger(__name__)
@@ -50,26 +51,43 @@ def evaluate_dataset(
     """Per-pair metrics (with `name` and `seconds`) and the dataset summary.
 
     Either `method` (run on each pair) or `predictions` (sample -> disparity, e.g. read from a
-    folder) gives each prediction.
+    folder) gives each prediction. A pair that cannot be read or predicted (an MscvError: a
+    corrupt file, a prediction missing from a folder, a pair too large) is left out with a
+    warning and listed in the summary's `skipped` ({name, error} each); InputError when none is left.
     """
-    rows = []
+    rows, skipped = [], []
     indices = range(len(dataset))
     if progress:
         from tqdm import tqdm
 
         indices = tqdm(indices, desc=f"eval {dataset_name}", unit="pair")
     for i in indices:
-        sample = dataset[i]
-        t0 = time.perf_counter()
-        pred = method(sample.left, sample.right) if method is not None else predictions(sample)
-        seconds = time.perf_counter() - t0
-        if sample.disparity is None:
-            rows.append({"name": sample.name, "seconds": seconds})
+        name = _pair_name(dataset, i)
+        try:
+            sample = dataset[i]
+            name = sample.name
+            t0 = time.perf_counter()
+            pred = method(sample.left, sample.right) if method is not None else predictions(sample)
+            seconds = time.perf_counter() - t0
+            metrics = evaluate_pair(dataset_name, pred, sample) if sample.disparity is not None else {}
+        except MscvError as e:
+            logger.warning("%s: left out of the scores: %s", name, e)
+            skipped.append({"name": name, "error": str(e)})
             continue
-        metrics = evaluate_pair(dataset_name, pred, sample)
-        rows.append({"name": sample.name, "seconds": seconds, **metrics})
+        rows.append({"name": name, "seconds": seconds, **metrics})
+    if skipped and not rows:
+        first = skipped[0]
+        raise InputError(f"{dataset_name}: no pair could be scored; the first: {first['name']}: {first['error']}")
     scored = [{k: v for k, v in r.items() if k not in ("name", "seconds")} for r in rows if len(r) > 2]
     summary = summarize(dataset_name, scored) if scored else {}
     summary["pairs"] = len(rows)
     summary["seconds_per_pair"] = float(np.mean([r["seconds"] for r in rows])) if rows else float("nan")
+    if skipped:
+        summary["skipped"] = skipped
     return rows, summary
+
+
+def _pair_name(dataset, index: int) -> str:
+    """Pair `index`'s name before it is read (the dataset's `names`, else its index)."""
+    names = getattr(dataset, "names", None)
+    return str(names[index]) if names is not None and index < len(names) else f"pair {index}"

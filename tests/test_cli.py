@@ -196,6 +196,22 @@ def test_eval_pred_dir_matches_independent_d1(tmp_path, capsys):
     )
 
 
+def test_eval_goes_on_past_a_pair_it_cannot_read_and_names_it(sample_data, tmp_path, capsys):
+    import json
+    import shutil
+
+    for scene in ("broken", "good"):
+        shutil.copytree(sample_data / "middlebury2006-opencv" / "kitti", tmp_path / "m" / scene)
+    (tmp_path / "m" / "broken" / "kittiR.jpg").write_bytes(b"not a JPEG")
+    args = ["eval", "--dataset", "middlebury2014", "--root", str(tmp_path / "m"), "--method", "sgbm"]
+    assert main(args + ["--json", str(tmp_path / "m.json")]) == 0
+    out = capsys.readouterr().out
+    assert "middlebury2006/good" in out and "left out (not scored): broken: " in out and "kittiR.jpg" in out
+    report = json.loads((tmp_path / "m.json").read_text())
+    assert [r["name"] for r in report["pairs"]] == ["middlebury2006/good"]
+    assert [s["name"] for s in report["summary"]["skipped"]] == ["broken"]
+
+
 def test_user_errors_exit_2_with_one_line(small_pair, tmp_path):
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.zeros((64, 64, 3), np.uint8))

@@ -31,3 +31,26 @@ def test_discover_and_score_a_folder_of_validation_pairs(sample_data):
     assert [r["d1_all"] for r in rows] == [0.0, 0.0] and summary["pairs"] == 2
     rows, summary = evaluate_dataset("kitti2015", kitti, lambda left, right: np.zeros(left.shape[:2]), progress=False)
     assert summary["d1_all"] == pytest.approx(100.0)  # every KITTI ground truth here is >= 4.6 px
+
+
+def test_a_pair_that_cannot_be_read_is_left_out_and_named(sample_data, tmp_path, caplog):
+    import shutil
+
+    from mscv_viz.datasets import open_dataset
+    from mscv_viz.errors import InputError
+
+    for scene in ("broken", "good"):
+        shutil.copytree(sample_data / "middlebury2006-opencv" / "kitti", tmp_path / scene)
+    truth = tmp_path / "broken" / "kittiGT.png"
+    truth.write_bytes(truth.read_bytes()[:300])  # truncated
+    ds = open_dataset("middlebury2014", tmp_path)
+    with caplog.at_level(logging.WARNING, logger="mscv_viz.evaluation"):
+        rows, summary = evaluate_dataset("middlebury2014", ds, predictions=lambda s: s.disparity, progress=False)
+    assert [r["name"] for r in rows] == ["middlebury2006/good"] and summary["pairs"] == 1
+    assert summary["bad_2"] == 0.0
+    [skipped] = summary["skipped"]
+    assert skipped["name"] == "broken" and "kittiGT.png: truncated PNG" in skipped["error"]
+    assert "broken: left out of the scores" in caplog.text
+    shutil.rmtree(tmp_path / "good")
+    with pytest.raises(InputError, match="no pair could be scored; the first: broken: .*truncated PNG"):
+        evaluate_dataset("middlebury2014", open_dataset("middlebury2014", tmp_path), predictions=lambda s: s.disparity)

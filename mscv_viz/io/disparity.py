@@ -12,6 +12,7 @@ import numpy as np
 
 from mscv_viz.errors import InputError
 from mscv_viz.io.atomic import atomic_write
+from mscv_viz.io.images import decode_image, png_header, read_bytes
 from mscv_viz.io.kitti_png import KITTI_DISPARITY_SCALE, read_gray_png, write_kitti_disparity
 from mscv_viz.io.pfm import read_pfm, write_pfm
 
@@ -40,20 +41,37 @@ def _read_npy(path: Path) -> np.ndarray:
     return squeezed.astype(np.float32)
 
 
+def _png_values(path: Path) -> np.ndarray:
+    """A disparity PNG's raw values, (H, W) uint8 or uint16: grayscale, or 8-bit RGB with three
+    equal channels (some Middlebury 2006 downloads store their truth so); refused otherwise."""
+    data = read_bytes(path)
+    _, _, depth, colour = png_header(data, path)
+    if colour != "RGB" or depth != 8:
+        return read_gray_png(path, depths=(8, 16))
+    bgr = decode_image(data, path)
+    differ = int(np.count_nonzero((bgr[..., 0] != bgr[..., 1]) | (bgr[..., 0] != bgr[..., 2])))
+    if differ:
+        raise InputError(
+            f"{path}: an 8-bit RGB disparity PNG must have three equal channels (grey stored as RGB); "
+            f"they differ on {differ} of {bgr.shape[0] * bgr.shape[1]} pixels: a colour-mapped image, not disparity"
+        )
+    return np.ascontiguousarray(bgr[..., 0])
+
+
 def read_disparity(path: str | os.PathLike, scale: float | None = None) -> np.ndarray:
     """(H, W) float32 disparity in pixels; NaN where there is none.
 
     - .pfm, .npy: float values (divided by `scale` if given); NaN / inf -> NaN
       (Middlebury 2014 writes inf for unknown).
     - .png: 16-bit = stored value / (`scale` or 256, KITTI); 8-bit only with `scale`
-      (Middlebury 2003: 4, OpenCV Aloe: 1). 0 -> NaN.
+      (Middlebury 2003: 4, OpenCV Aloe: 1), grey or RGB with three equal channels. 0 -> NaN.
     """
     path = Path(path)
     suffix = _suffix(path)
     if scale is not None and not (np.isfinite(scale) and scale > 0):
         raise InputError(f"{path}: disparity scale must be a positive number, got {scale!r}")
     if suffix == ".png":
-        raw = read_gray_png(path, depths=(8, 16))
+        raw = _png_values(path)
         if raw.dtype == np.uint8 and scale is None:
             raise InputError(f"{path}: 8-bit disparity PNG needs a scale (Middlebury 2003: 4, OpenCV Aloe: 1)")
         disp = raw.astype(np.float32) / np.float32(scale or KITTI_DISPARITY_SCALE)

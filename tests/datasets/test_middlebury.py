@@ -41,6 +41,19 @@ def test_2006_layout_as_opencv_ships_aloe(sample_data, assert_gt_aligns):
     assert_gt_aligns(sample)
 
 
+def test_2006_truth_stored_as_rgb_with_equal_channels(sample_data, tmp_path):
+    import shutil
+
+    scene = tmp_path / "kitti"
+    shutil.copytree(sample_data / "middlebury2006-opencv" / "kitti", scene)
+    grey = cv2.imread(str(scene / "kittiGT.png"), cv2.IMREAD_UNCHANGED)
+    assert grey.ndim == 2
+    cv2.imwrite(str(scene / "kittiGT.png"), cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
+    sample = MiddleburyDataset(scene)[0]
+    expected = MiddleburyDataset(sample_data / "middlebury2006-opencv" / "kitti")[0].disparity
+    np.testing.assert_array_equal(sample.disparity, expected)
+
+
 def test_2014_scene_and_folder_of_scenes(tmp_path):
     _scene_2014(tmp_path / "Piano-perfect")
     _scene_2014(tmp_path / "Adirondack-perfect", inf_at=(1, 3))

@@ -62,3 +62,24 @@ def test_three_channel_pfm_is_refused(tmp_path):
     write_pfm(tmp_path / "c.pfm", np.zeros((2, 2, 3), np.float32))
     with pytest.raises(InputError, match="3-channel"):
         read_disparity(tmp_path / "c.pfm")
+
+
+def test_8bit_rgb_png_with_equal_channels_reads_as_grey(tmp_path):
+    """Some Middlebury 2006 downloads store their uint8 truth as RGB with three equal channels."""
+    grey = np.array([[0, 40, 200]], np.uint8)
+    rgb = np.repeat(grey[..., None], 3, axis=2)
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb)
+    cv2.imwrite(str(tmp_path / "grey.png"), grey)
+    np.testing.assert_array_equal(read_disparity(tmp_path / "rgb.png", scale=1), [[np.nan, 40.0, 200.0]])
+    np.testing.assert_array_equal(
+        read_disparity(tmp_path / "rgb.png", scale=4), read_disparity(tmp_path / "grey.png", scale=4)
+    )
+    with pytest.raises(InputError, match="needs a scale"):
+        read_disparity(tmp_path / "rgb.png")
+    rgb[0, 1, 2] = 41  # one channel off: a colour-mapped picture, not disparity
+    cv2.imwrite(str(tmp_path / "colour.png"), rgb)
+    with pytest.raises(InputError, match=r"colour\.png: .*three equal channels.*differ on 1 of 3 pixels"):
+        read_disparity(tmp_path / "colour.png", scale=1)
+    cv2.imwrite(str(tmp_path / "rgb16.png"), np.repeat(grey[..., None], 3, axis=2).astype(np.uint16))
+    with pytest.raises(InputError, match="found 16-bit RGB"):
+        read_disparity(tmp_path / "rgb16.png")
