@@ -134,7 +134,8 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         "--max-depth",
         type=float,
         default=None,
-        help="clip point clouds at this depth, m (default: fitted, the 98th percentile of the scene's depths)",
+        help="clip point clouds at this depth, m (default: fitted, the nearer of the 98th percentile and 3 x "
+        "the median of the scene's depths)",
     )
     g.add_argument(
         "--keep-sky",

@@ -124,6 +124,9 @@ def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
 
 SKY_MIN_DEPTH_M = 30.0  # with a metric camera, a sky region lies at least this far away
 SKY_RELATIVE_DISPARITY = 0.35  # without one: its median disparity at most this share of the rest's
+# Far: beyond 3 x the scene's median depth, where a pixel of disparity error is a third of the
+# median disparity: KITTI's streaks past ~52 m (7.3 px), yet an ETH3D scene at 3-6 m keeps its fence.
+FAR_RATIO = 3.0
 
 
 def sky_mask(
@@ -205,13 +208,13 @@ def scene_cloud(
     max_depth_m: float | None = None,
     drop_sky: bool = True,
     far_percentile: float = 98.0,
-    min_disparity_px: float = 8.0,
+    far_ratio: float = FAR_RATIO,
 ) -> SceneCloud:
     """The prediction's cloud with the sky, low-confidence pixels (`low_confidence` (H, W) bool:
     MSCVNet's filled pixels) and far points dropped, each counted. The depth limit is
     `max_depth_m` if given, else the nearer of the `far_percentile` of the remaining depths and
-    the depth of `min_disparity_px` (beyond it one pixel of disparity error moves a point by more
-    than 1/8 of its depth: KITTI's streaks past ~49 m); point and voxel sizes come from the
+    `far_ratio` times their median: far for this scene, whatever its scale (a metric constant
+    tuned on KITTI cut a close-range ETH3D scene in half); point and voxel sizes come from the
     median depth's pixel footprint, depth / focal."""
     depth = disparity_to_depth(disparity, calib)
     valid = np.isfinite(depth) & (depth > 0)
@@ -227,8 +230,10 @@ def scene_cloud(
         keep &= ~sky
     if max_depth_m is None:
         remaining = depth[keep]
-        max_depth_m = float(np.percentile(remaining, far_percentile)) if remaining.size else 80.0
-        max_depth_m = min(max_depth_m, calib.focal_px * calib.baseline_m / (min_disparity_px + calib.doffs_px))
+        if remaining.size:
+            max_depth_m = min(float(np.percentile(remaining, far_percentile)), far_ratio * float(np.median(remaining)))
+        else:
+            max_depth_m = 80.0
         max_depth_m = float(np.ceil(max_depth_m * 10) / 10) if max_depth_m > 0 else 1.0  # one decimal, up
     dropped["far"] = int((keep & (depth > max_depth_m)).sum())
     cloud = disparity_to_points(np.where(keep, disparity, np.nan), calib, image, max_depth_m)

@@ -86,7 +86,7 @@ def test_scene_cloud_drops_sky_low_confidence_and_far_points_and_counts_them():
     assert sky[:10].all() and not sky[14:].any()  # to the horizon: grown over the texture window's edge
     d = np.full((H, W), 40.0, np.float32)
     d[:10] = 1.0  # the sky is far (25 m with this camera)
-    d[30:, :5] = 2.0  # far: below 8 px
+    d[30:, :5] = 2.0  # far: 25 m, 20 times the scene's median depth
     d[20, 20] = np.nan
     low = np.zeros((H, W), bool)
     low[15, 30:40] = True
@@ -94,7 +94,7 @@ def test_scene_cloud_drops_sky_low_confidence_and_far_points_and_counts_them():
     scene = scene_cloud(d, calib, image, low)
     assert scene.dropped == {"no disparity": 1, "low confidence": 10, "sky": int(sky.sum()), "far": 50}
     assert len(scene.cloud) == H * W - 1 - 10 - int(sky.sum()) - 50
-    assert scene.max_depth_m == pytest.approx(6.3)  # the depth of 8 px, 6.25 m, rounded up to 0.1
+    assert scene.max_depth_m == pytest.approx(3.8)  # 3 x the median depth, 1.25 m, rounded up to 0.1
     assert scene.point_size_m == pytest.approx(0.02) and scene.voxel_m == pytest.approx(0.01)  # 1.25 m / 100 px
     assert len(scene_cloud(d, calib, image, None, drop_sky=False).cloud) > len(scene.cloud)
 
@@ -129,3 +129,44 @@ def test_the_sky_takes_the_fringe_its_texture_window_leaves_beside_a_pole():
     sky = sky_mask(image)
     assert sky[:20, 27].all() and sky[:20, 32].all()  # the sky-coloured pixels touching the pole
     assert not sky[:, 28:32].any()  # the pole stays
+
+
+def _layered_scene(depths_m, shares, calib, H=60, W=80, seed=0):
+    """(H, W) disparity of bands of rows at the given depths (each band's share of the rows),
+    with a textured image (no sky): a stand-in for a real scene's depth layers."""
+    rows = np.round(np.cumsum([0.0, *shares]) / sum(shares) * H).astype(int)
+    d = np.zeros((H, W), np.float32)
+    for z, r0, r1 in zip(depths_m, rows[:-1], rows[1:]):
+        d[r0:r1] = calib.focal_px * calib.baseline_m / z
+    d += np.random.default_rng(seed).normal(0, 0.05, d.shape).astype(np.float32)
+    image = np.random.default_rng(seed).integers(0, 120, (H, W, 3), dtype=np.uint8)
+    return d, image
+
+
+def test_the_far_cut_keeps_a_close_range_scenes_background():
+    """ETH3D-like: a 6 cm baseline, a fence at 2 m, a building at 5 m, trees at 9 m (about 1.6 px):
+    the far cut follows the scene's own depths and keeps more than 90 % of the valid points (the
+    old 8 px rule cut everything past 0.4 m here)."""
+    from mscv_viz.diagnostics.pointcloud import scene_cloud
+
+    calib = Calibration(focal_px=540.0, cx_px=40.0, cy_px=30.0, baseline_m=0.06)
+    d, image = _layered_scene((2.0, 5.0, 9.0), (0.4, 0.35, 0.25), calib)
+    scene = scene_cloud(d, calib, image)
+    assert scene.dropped.get("sky", 0) == 0
+    assert len(scene.cloud) > 0.9 * d.size
+    assert scene.dropped["far"] < 0.1 * d.size
+    assert scene.cloud.depth.max() > 8.0  # the trees are in
+
+
+def test_the_far_cut_still_drops_kittis_far_streaks():
+    """KITTI-like: road and cars at 6-20 m, streaks of guessed disparity at 60-200 m (under 7 px):
+    they go, the near scene stays."""
+    from mscv_viz.diagnostics.pointcloud import scene_cloud
+
+    calib = Calibration(focal_px=721.5, cx_px=40.0, cy_px=30.0, baseline_m=0.54)
+    d, image = _layered_scene((200.0, 60.0, 20.0, 10.0, 6.0), (0.06, 0.06, 0.28, 0.3, 0.3), calib)
+    scene = scene_cloud(d, calib, image)
+    streaks = int(np.round(0.12 * d.shape[0])) * d.shape[1]
+    assert scene.dropped["far"] == streaks
+    assert scene.cloud.depth.max() < 25.0
+    assert len(scene.cloud) == d.size - streaks
