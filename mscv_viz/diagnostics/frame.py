@@ -5,6 +5,7 @@ and the small NumPy derivations that fill some of its fields (`pipeline.Pipeline
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -167,6 +168,15 @@ def weights_label(weights: str) -> str:
         return weights
     parts = weights.replace("\\", "/").rstrip("/").split("/")
     return "/".join(parts[-2:])
+
+
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.:/])(?:[A-Za-z]:)?[/\\](?:[^\s/\\:,;()`'\"]+[/\\])+[^\s/\\:,;()`'\"]*")
+
+
+def without_absolute_paths(text: str) -> str:
+    """`text` with every absolute file path in it shortened to its folder and name
+    (`weights_label`): what a shared file may say about where its inputs lay."""
+    return _ABSOLUTE_PATH.sub(lambda m: weights_label(m.group(0)), text)
 
 
 def usable_ground_truth(disparity: np.ndarray | None) -> np.ndarray | None:

@@ -119,6 +119,19 @@ def voxel_downsample(cloud: PointCloud, voxel_m: float) -> PointCloud:
     return cloud.subset(np.sort(packed[first] % n))
 
 
+def fit_voxel(cloud: PointCloud, max_points: int, start_m: float) -> float:
+    """The smallest voxel side on the ladder `start_m` x 2^(k/4), k = 0, 1, ... that leaves at
+    most `max_points` of `cloud` (`voxel_downsample`); `start_m` (the scene's point spacing at its
+    median depth, `SceneCloud.voxel_m`) when it already does. A budget of points, not a metric
+    constant: a 2 m Middlebury scene keeps its detail at millimetres where KITTI needs 5 cm."""
+    if start_m <= 0:
+        raise ValueError(f"fit_voxel: start_m must be positive, got {start_m}")
+    voxel = start_m
+    while len(voxel_downsample(cloud, voxel)) > max_points:
+        voxel *= 2**0.25
+    return voxel
+
+
 # --- The stakeholder scene: what is dropped, and sizes fitted to the scene ---------------------
 
 

@@ -99,14 +99,14 @@ def who_annotations(label_a: str, label_b: str) -> rr.AnnotationContext:
 
 
 def _scene(method: str, name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
-    """One method's 3-D scene from its left camera, the ground-truth cloud and the camera's image
-    plane (it would hide the scene) hidden at first, as in rerun_sink.scene_view."""
-    z = float(np.median(frame.cloud.depth)) if len(frame.cloud) else 10.0
+    """One method's 3-D scene as rerun_sink.scene_view starts it (above, behind and left of the
+    left camera: from the camera itself the cloud is a flat photo), the ground-truth cloud and the
+    camera's image plane (it would hide the scene) hidden at first."""
     hidden = (E.cloud_ground_truth, E.camera_image)
     return rrb.Spatial3DView(
         origin=C.method(method, E.world),
         name=name,
-        eye_controls=rrb.EyeControls3D(position=(0.0, 0.0, 0.0), look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)),
+        eye_controls=rerun_sink.scene_eye(frame),
         overrides={C.method(method, p): rrb.EntityBehavior(visible=False) for p in hidden},
         line_grid=rrb.LineGrid3D(visible=False),
     )

@@ -15,6 +15,7 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `world/camera/image/left` | EncodedImage (JPEG) | the left image in the frustum |
 | `world/points/prediction` | Points3D | reprojected prediction, coloured from the left image |
 | `world/points/ground_truth` | Points3D | reprojected ground truth, tinted cyan, hidden by the blueprint |
+| `world/picked` | (Viser only) icosphere | the 3-D point of the pixel whose cost curves are shown |
 | `world_legend` | TextDocument (markdown) | the 3-D scene's colours, what was dropped (sky, far, ...) |
 | `disparity/prediction`, `.../ground_truth` | DepthImage (float16) | full-resolution pixels, turbo |
 | `disparity/right_view` | DepthImage (float16) | MSCVNet's right-view disparity that the left-right |
@@ -72,6 +73,7 @@ class EntityPaths:
     camera_image: str = "world/camera/image/left"
     cloud_prediction: str = "world/points/prediction"
     cloud_ground_truth: str = "world/points/ground_truth"
+    picked: str = "world/picked"  # Viser: a sphere at the pixel whose cost curves are shown
     prediction: str = "disparity/prediction"
     ground_truth: str = "disparity/ground_truth"
     right_view: str = "disparity/right_view"

@@ -287,6 +287,27 @@ def _depth_image(d: np.ndarray, frame: FrameDiagnostics) -> rr.DepthImage:
 
 
 SCENE_EYE = (-0.2, -0.3, -0.4)  # the first 3-D view's eye, in units of the median depth: left, up, back
+CAMERA_SHARE = 0.05  # the camera's frustum and axes: this share of the median depth (a marker, not a wall)
+
+
+def median_depth(frame: FrameDiagnostics) -> float:
+    """The prediction cloud's median depth (10 units for an empty cloud)."""
+    return float(np.median(frame.cloud.depth)) if len(frame.cloud) else 10.0
+
+
+def camera_size(frame: FrameDiagnostics) -> float:
+    """Frustum depth and axis length of the camera in the 3-D view, fitted to the scene: a 2 m
+    fixed frustum cut through a 4 m Middlebury scene; 5 % of the median depth marks the camera
+    at any scale (KITTI: 0.7 m)."""
+    return CAMERA_SHARE * median_depth(frame)
+
+
+def scene_eye(frame: FrameDiagnostics) -> rrb.EyeControls3D:
+    """The first 3-D view's eye: SCENE_EYE from the camera, looking at the median depth ahead."""
+    z = median_depth(frame)
+    return rrb.EyeControls3D(
+        position=tuple(float(v * z) for v in SCENE_EYE), look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)
+    )
 
 
 def scene_view(name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
@@ -294,12 +315,10 @@ def scene_view(name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
     camera, looking at the scene's median depth straight ahead (y down), so the cloud reads as
     3-D at once (from the camera itself it is a flat photo) and the camera's frustum is in sight;
     the ground-truth cloud hidden (its eye icon shows it)."""
-    z = float(np.median(frame.cloud.depth)) if len(frame.cloud) else 10.0
-    eye = tuple(float(v * z) for v in SCENE_EYE)
     return rrb.Spatial3DView(
         origin=E.world,
         name=name,
-        eye_controls=rrb.EyeControls3D(position=eye, look_target=(0.0, 0.0, z), eye_up=(0.0, -1.0, 0.0)),
+        eye_controls=scene_eye(frame),
         # The camera's image plane would cover the cloud in front of it: both start hidden (eye icons show them).
         overrides={
             E.cloud_ground_truth: rrb.EntityBehavior(visible=False),
@@ -513,9 +532,10 @@ class RerunSink:
                 image_from_camera=frame.calib.K,
                 resolution=[W, H],
                 camera_xyz=rr.ViewCoordinates.RDF,
-                image_plane_distance=2.0,
+                image_plane_distance=camera_size(frame),
             ),
         )
+        rec.log(E.camera, rr.TransformAxes3D(axis_length=camera_size(frame)))
         rec.log(E.camera_image, rr.Image(frame.left).compress(jpeg_quality=90))
         voxel = frame.voxel_m if self.cloud_voxel_m is None else self.cloud_voxel_m
         rec.log(E.cloud_prediction, _points(frame.cloud, voxel))

@@ -7,14 +7,18 @@
     turntable.*     the cloud swinging about its median depth, for slides (GIF and JPEG stills)
     README.md       how to open each
 
-Sizes stay small enough to e-mail (a KITTI pair: see docs/share.md): the clouds are voxel
-down-sampled and the Viser points stored as float16 (steps of 3 cm at 32-64 m, finer than the
-stereo depth's own at that range), and the .rrd leaves the cost volumes out (11 MB each).
+Sizes stay small enough to e-mail (figures in docs/share.md): the clouds are voxel down-sampled
+to a budget of points (`ShareOptions.scene_points`, `rrd_points`), the voxel fitted to the scene
+(`pointcloud.fit_voxel`: millimetres on a 2 m Middlebury scene, centimetres on KITTI), the Viser
+points stored as float16 (steps of 3 cm at 32-64 m, finer than the stereo depth's own there), and
+the .rrd leaves the cost volumes out (11 MB each). No file names a path of the machine that wrote
+it (`frame.without_absolute_paths`); a pair without calibration says its camera was a default one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import html
 import io
 import logging
@@ -26,8 +30,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mscv_viz.diagnostics.colors import KITTI_ERROR_BINS, KITTI_ERROR_COLORS, kitti_error_map, tint
-from mscv_viz.diagnostics.frame import weights_label
-from mscv_viz.diagnostics.pointcloud import voxel_downsample
+from mscv_viz.diagnostics.frame import weights_label, without_absolute_paths
+from mscv_viz.diagnostics.pointcloud import fit_voxel, voxel_downsample
 from mscv_viz.errors import InputError
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import scene_name
@@ -38,7 +42,7 @@ if TYPE_CHECKING:
 
 SCENE_FILE = "scene.html"
 RRD_FILE = "recording.rrd"
-MARKER_FILE = ".mscv-share"  # lists what a share wrote: only those files are ever replaced
+MARKER_FILE = ".mscv-share"  # lists what a share wrote, with each file's SHA-256: only those, unedited, are replaced
 ERROR_CLOUD = scene_name(E.cloud_prediction) + "_error"  # a sibling: hiding one leaves the other
 NO_GT_GREY = (110, 110, 110)
 
@@ -61,8 +65,10 @@ def _quiet_server():
 class ShareOptions:
     """What goes into the shared folder, and how small."""
 
-    scene_voxel_m: float = 0.05  # voxel down-sampling of the Viser clouds (0: every point)
-    rrd_voxel_m: float = 0.1  # voxel down-sampling of the .rrd's clouds
+    scene_points: int = 160_000  # at most this many predicted points in scene.html (KITTI: 5-6 cm voxels)
+    rrd_points: int = 80_000  # and in the .rrd's clouds (KITTI: about 10 cm voxels)
+    scene_voxel_m: float | None = None  # a fixed voxel for scene.html in place of the budget (0: every point)
+    rrd_voxel_m: float | None = None  # and for the .rrd
     volumes: bool = False  # keep the cost volumes in the .rrd (about 45 MB more for a KITTI pair)
     turntable: TurntableOptions = field(default_factory=TurntableOptions)
 
@@ -75,6 +81,8 @@ class ShareReport:
     sizes: dict[str, int]  # path relative to the folder -> bytes
     scene_points: int
     seconds: float
+    scene_voxel_m: float = 0.0  # the voxels of scene.html's and the .rrd's clouds
+    rrd_voxel_m: float = 0.0
 
     @property
     def total_bytes(self) -> int:
@@ -92,12 +100,59 @@ class ShareReport:
 
 
 def _shrink(frame: FrameDiagnostics, voxel_m: float) -> FrameDiagnostics:
+    """`frame` with its clouds in `voxel_m` voxels and points at least a voxel wide (no gaps)."""
     gt = frame.cloud_ground_truth
     return replace(
         frame,
         cloud=voxel_downsample(frame.cloud, voxel_m),
         cloud_ground_truth=voxel_downsample(gt, voxel_m) if gt is not None else None,
+        point_size_m=max(frame.point_size_m, voxel_m),
     )
+
+
+def shareable(frame: FrameDiagnostics) -> FrameDiagnostics:
+    """`frame` as a shared file may tell it: every path it names (calibration, weights, the pair)
+    cut to its folder and name, never this machine's absolute path."""
+    calib = replace(frame.calib, source=without_absolute_paths(frame.calib.source))
+    warning = without_absolute_paths(frame.calib_warning) if frame.calib_warning else None
+    return replace(
+        frame,
+        name=without_absolute_paths(frame.name),
+        pair=without_absolute_paths(frame.pair),
+        calib=calib,
+        calib_warning=warning,
+        weights=weights_label(frame.weights),
+    )
+
+
+def _voxels(frame: FrameDiagnostics, options: ShareOptions) -> tuple[float, float]:
+    """The voxel sides of scene.html's and the .rrd's clouds: as given, else the smallest that keeps
+    the prediction's cloud (within its depth limit) to the budget, from the scene's point spacing."""
+    shown = frame.cloud.subset(frame.cloud.depth <= frame.max_depth_m)
+    start = frame.voxel_m if frame.voxel_m > 0 else 0.01
+    scene = (
+        options.scene_voxel_m if options.scene_voxel_m is not None else fit_voxel(shown, options.scene_points, start)
+    )
+    rrd = options.rrd_voxel_m if options.rrd_voxel_m is not None else fit_voxel(shown, options.rrd_points, start)
+    return scene, rrd
+
+
+def default_camera_note(frame: FrameDiagnostics) -> str | None:
+    """What a share says when no calibration was given: the camera is a default one."""
+    if not frame.calib_warning:
+        return None
+    return (
+        f"No calibration was given for this pair: the camera is a default one ({frame.calib.source}), "
+        "so depths and sizes in the scene are approximate"
+        + ("" if frame.calib.is_metric else ", only up to scale")
+        + "."
+    )
+
+
+def _length(metres: float, metric: bool) -> str:
+    if not metric:
+        return f"{metres:.3g} units"
+    return f"{metres * 100:.2g} cm" if metres < 1 else f"{metres:.3g} m"
 
 
 def _error_colors(frame: FrameDiagnostics) -> np.ndarray:
@@ -155,6 +210,9 @@ def _legend_html(frame: FrameDiagnostics) -> str:
         "<li>show or hide a cloud: the scene-tree button (top right), world, points, its eye</li>",
         "<li>drag: orbit; right-drag: pan; wheel: zoom</li>",
     ]
+    note = default_camera_note(frame)
+    if note:
+        rows.insert(0, f'<li class="warn"><b>default camera</b>: {html.escape(note)}</li>')
     title = html.escape(f"{frame.name}: {frame.method}" + (" (UNTRAINED)" if frame.untrained else ""))
     return f"""<style>
 #mscv-legend {{ position: fixed; left: 10px; bottom: 10px; z-index: 1000; max-width: 360px; max-height: 60vh;
@@ -167,6 +225,7 @@ def _legend_html(frame: FrameDiagnostics) -> str:
 #mscv-legend td, #mscv-legend th {{ padding: 0 8px 0 0; text-align: left; font-weight: normal; }}
 #mscv-legend th {{ color: #999; }}
 #mscv-legend .sw {{ display: inline-block; width: 10px; height: 10px; }}
+#mscv-legend .warn {{ color: #ffcf40; }}
 </style>
 <details id="mscv-legend" open><summary>{title}</summary>
 <ul>{"".join(rows)}</ul>
@@ -185,6 +244,8 @@ def scene_html(frame: FrameDiagnostics) -> tuple[str, int]:
         sink = ViserSink("127.0.0.1", 0, camera_image=True, view="overview")
     try:
         sink.show(frame)
+        if sink.pick_marker is not None:  # the live app's marker of the shown curves' pixel: no curves here
+            sink.pick_marker.remove()
         scene = sink.server.scene
         keep = frame.cloud.depth <= frame.max_depth_m
         pred = scene.add_point_cloud(  # the same node as the app's, quantised for the file
@@ -220,7 +281,7 @@ def scene_html(frame: FrameDiagnostics) -> tuple[str, int]:
             sink.stop()
 
 
-def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int) -> str:
+def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int, voxels: tuple[float, float]) -> str:
     import rerun
 
     volumes = (
@@ -230,12 +291,14 @@ def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int) -> str:
     )
     weights = f" (`{weights_label(frame.weights)}`)" if frame.method == "mscvnet" else ""
     version = rerun.__version__
+    metric = frame.calib.is_metric
+    scene_voxel, rrd_voxel = (_length(v, metric) + " voxels" if v > 0 else "every point" for v in voxels)
     rows = [
         ("file", "what", "how to open"),
         ("---", "---", "---"),
         (
             f"`{SCENE_FILE}`",
-            f"the 3D scene: predicted cloud ({points} points, {options.scene_voxel_m:g} m voxels), the left "
+            f"the 3D scene: predicted cloud ({points} points, {scene_voxel}), the left "
             "camera with its image, the legend and the metrics",
             f"double-click it, or serve the folder (`python3 -m http.server 8000`, then "
             f"http://localhost:8000/{SCENE_FILE}); a recent Chrome, Firefox, Edge or Safari; it loads nothing "
@@ -244,7 +307,7 @@ def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int) -> str:
         (
             f"`{RRD_FILE}`",
             f"every stage of the pair for Rerun {version} ({volumes}), on its tabs (the default blueprint); "
-            f"clouds in {options.rrd_voxel_m:g} m voxels",
+            f"clouds in {rrd_voxel}",
             f"`pip install rerun-sdk=={version}` and `rerun {RRD_FILE}`, or drag the file onto the web viewer "
             f"of that version, https://app.rerun.io/version/{version}/ (the file stays in your browser)",
         ),
@@ -255,9 +318,12 @@ def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int) -> str:
         ),
     ]
     table = "\n".join("| " + " | ".join(r) + " |" for r in rows)
+    note = default_camera_note(frame)
+    camera = f"\n**Default camera.** {note} Give the calibration (`--calib`) for metric depth.\n" if note else ""
     return f"""# {frame.name}: {frame.method}{weights}
 
 Written by `python app.py --share`. Nothing here needs Python.
+{camera}
 
 {table}
 
@@ -271,15 +337,33 @@ orbit, right-drag to pan, wheel to zoom. The panel at the bottom left is the leg
 """
 
 
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _written(folder: Path) -> dict[str, str | None]:
+    """An earlier share's MARKER_FILE: name -> the SHA-256 it wrote (None: an older marker without)."""
+    marker = folder / MARKER_FILE
+    if not marker.is_file():
+        return {}
+    out: dict[str, str | None] = {}
+    for line in marker.read_text().splitlines():
+        name, _, digest = line.strip().partition(" ")
+        if name:
+            out[name] = digest.strip() or None
+    return out
+
+
 def check_share_folder(folder: str | Path) -> None:
     """InputError unless `folder` is new, empty, or an earlier share (its MARKER_FILE lists every
-    file in it that the share would replace): a share never replaces a file it did not write."""
+    file in it that the share would replace, with its digest): a share never replaces a file it
+    did not write, nor one of its own that was edited since (a README with the user's notes)."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputError(f"--share {folder}: a file of that name exists; give a folder")
     if not folder.is_dir():
         return
-    ours = set((folder / MARKER_FILE).read_text().split()) if (folder / MARKER_FILE).is_file() else set()
+    ours = _written(folder)
     foreign = sorted(p.name for p in folder.iterdir() if p.name != MARKER_FILE and p.name not in ours)
     clash = [n for n in foreign if n in (SCENE_FILE, RRD_FILE, "README.md") or n.startswith("turntable")]
     if clash or (foreign and not ours):
@@ -287,6 +371,14 @@ def check_share_folder(folder: str | Path) -> None:
         raise InputError(
             f"--share {folder}: the folder holds files --share did not write ({shown}); "
             "give a new or empty folder, or an earlier share"
+        )
+    edited = sorted(
+        n for n, digest in ours.items() if digest and (folder / n).is_file() and _digest(folder / n) != digest
+    )
+    if edited:
+        raise InputError(
+            f"--share {folder}: {', '.join(edited)} changed since --share wrote {'them' if len(edited) > 1 else 'it'}; "
+            "move your edited copy away (or delete it) to share again here, or give a new folder"
         )
 
 
@@ -303,23 +395,29 @@ def write_share(folder: str | Path, frame: FrameDiagnostics, options: ShareOptio
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise InputError(f"--share {folder}: cannot write here ({e.strerror or e})") from None
-    small = _shrink(frame, options.scene_voxel_m)
+    frame = shareable(frame)
+    voxels = _voxels(frame, options)
+    small = _shrink(frame, voxels[0])
     page, points = scene_html(small)
     (folder / SCENE_FILE).write_text(page, encoding="utf-8")
 
-    sink = RerunSink(folder / RRD_FILE, cloud_voxel_m=options.rrd_voxel_m)
+    sink = RerunSink(folder / RRD_FILE, cloud_voxel_m=voxels[1])
     try:
         sink.log_frame(0, frame if options.volumes else replace(frame, volumes=[]))
         sink.finish_file()
     finally:
         sink.abort()
 
-    frames = render_turntable(small.cloud.xyz, small.cloud.rgb, options.turntable)
-    written = write_turntable(folder, frames, options.turntable)
-    (folder / "README.md").write_text(_readme(frame, options, points), encoding="utf-8")
+    turntable = options.turntable
+    if turntable.splat_m is None:  # splats two voxels wide: the cloud reads as surfaces, at any scale
+        turntable = replace(turntable, splat_m=2.0 * (voxels[0] or small.voxel_m))
+    frames = render_turntable(small.cloud.xyz, small.cloud.rgb, turntable)
+    written = write_turntable(folder, frames, turntable)
+    (folder / "README.md").write_text(_readme(frame, options, points, voxels), encoding="utf-8")
     names = [SCENE_FILE, RRD_FILE, *(p.name for p in written), "README.md"]
-    (folder / MARKER_FILE).write_text("\n".join(names) + "\n")
-    return ShareReport(folder, {n: (folder / n).stat().st_size for n in names}, points, time.perf_counter() - t0)
+    (folder / MARKER_FILE).write_text("".join(f"{n} {_digest(folder / n)}\n" for n in names))
+    sizes = {n: (folder / n).stat().st_size for n in names}
+    return ShareReport(folder, sizes, points, time.perf_counter() - t0, *voxels)
 
 
 class ShareFolders:

@@ -9,13 +9,14 @@ Coordinates are the cloud's own: the left camera's RDF frame (x right, y down, z
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 BACKGROUND_RGB = (24, 26, 32)
+SPLAT_DEPTH_SHARE = 0.007  # an unset splat side: this share of the median depth (KITTI's 14 m: 0.1 m)
 
 
 @dataclass(frozen=True)
@@ -27,10 +28,12 @@ class TurntableOptions:
     width: int = 960  # frame width of the stills, px (height is 9/16 of it)
     fov_deg: float = 60.0  # horizontal field of view of the turntable camera
     yaw_deg: float = 15.0  # the swing's amplitude either side of the left camera's view
-    splat_m: float = 0.1  # splat side in metres (drawn 1 to 5 px wide)
+    splat_m: float | None = (
+        None  # splat side in metres (drawn 1 to 5 px wide); None: SPLAT_DEPTH_SHARE of the median depth
+    )
     gif_width: int = 400  # the GIF is smaller: a GIF of point splats grows fast with its size
     gif_colors: int = 64  # one palette for every frame (no flicker)
-    stills: int = 4  # evenly spaced JPEG frames at full width
+    stills: int = 4  # JPEG frames at full width, evenly spaced in yaw over the swing (each a different view)
 
     @property
     def height(self) -> int:
@@ -46,6 +49,25 @@ def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.stack([right, np.cross(forward, right), forward])
 
 
+def yaw_deg(k: int, options: TurntableOptions) -> float:
+    """The swing's angle at frame k: 0, out to +yaw_deg, back through 0 to -yaw_deg, and home."""
+    return options.yaw_deg * math.sin(2 * math.pi * k / options.frames)
+
+
+def still_frames(options: TurntableOptions) -> list[int]:
+    """The frames written as stills: the nearest to `stills` yaws spread evenly from -yaw_deg to
+    +yaw_deg, so that no two stills show the same view (frames k and frames/2 - k of the sine
+    swing are the same pose)."""
+    yaws = np.array([yaw_deg(k, options) for k in range(options.frames)])
+    chosen: list[int] = []
+    for target in np.linspace(-options.yaw_deg, options.yaw_deg, options.stills):
+        order = np.argsort(np.abs(yaws - target), kind="stable")
+        k = next((int(i) for i in order if not any(abs(yaws[i] - yaws[j]) < 1e-6 for j in chosen)), None)
+        if k is not None:
+            chosen.append(k)
+    return sorted(chosen)
+
+
 def orbit(xyz: np.ndarray, options: TurntableOptions) -> list[tuple[np.ndarray, np.ndarray]]:
     """Poses (R_camera_world, position) of the swing around the cloud's median depth."""
     z_mid = float(np.median(xyz[:, 2])) if len(xyz) else 10.0
@@ -53,7 +75,7 @@ def orbit(xyz: np.ndarray, options: TurntableOptions) -> list[tuple[np.ndarray, 
     start = np.array([0.0, -0.2 * z_mid, -0.25 * z_mid])  # behind and above the left camera
     poses = []
     for k in range(options.frames):
-        yaw = math.radians(options.yaw_deg) * math.sin(2 * math.pi * k / options.frames)
+        yaw = math.radians(yaw_deg(k, options))
         c, s = math.cos(yaw), math.sin(yaw)
         rot_y = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
         position = target + rot_y @ (start - target)
@@ -102,6 +124,9 @@ def render_turntable(xyz: np.ndarray, rgb: np.ndarray, options: TurntableOptions
     """Every frame of the turntable of an (N, 3) cloud with (N, 3) uint8 colours."""
     options = options or TurntableOptions()
     xyz = np.asarray(xyz, np.float64)
+    if options.splat_m is None:
+        z_mid = float(np.median(xyz[:, 2])) if len(xyz) else 10.0
+        options = replace(options, splat_m=SPLAT_DEPTH_SHARE * z_mid)
     return [render_splats(xyz, rgb, R, p, options) for R, p in orbit(xyz, options)]
 
 
@@ -124,7 +149,7 @@ def write_turntable(folder: Path, frames: list[np.ndarray], options: TurntableOp
     duration = 10 * round(100 / options.fps)  # GIF delays are whole centiseconds
     indexed[0].save(gif, save_all=True, append_images=indexed[1:], duration=duration, loop=0)
     paths = [gif]
-    for k in np.linspace(0, len(frames), options.stills, endpoint=False).astype(int):
+    for k in still_frames(replace(options, frames=len(frames))):
         path = folder / f"turntable_{k:03d}.jpg"
         cv2.imwrite(str(path), cv2.cvtColor(frames[k], cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 88])
         paths.append(path)

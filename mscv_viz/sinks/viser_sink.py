@@ -218,6 +218,8 @@ def _curve_plot(pixel, curve) -> tuple[tuple[np.ndarray, ...], tuple]:
 
     better = "lower" if curve.polarity == "cost" else "higher"
     true = pixel.true_disparity
+    outside = pixel.out_of_view(curve)
+    padding = np.where(outside, v, np.nan)  # drawn grey over the curve, as Rerun's bars are
     series = (
         viser.uplot.Series(label="disparity (px)"),
         viser.uplot.Series(label=f"{curve.name} ({better} is better)", stroke="#5aa0ff", width=1.5),
@@ -230,6 +232,10 @@ def _curve_plot(pixel, curve) -> tuple[tuple[np.ndarray, ...], tuple]:
         viser.uplot.Series(label=f"best {curve.best_disparity_px:g} px", stroke="#ffffff", width=1.0),
     )
     data = (d, v, spike(true), spike(pixel.predicted_disparity), spike(curve.best_disparity_px))
+    if outside.any():
+        label = f"d > x = {pixel.x}: outside the right image (padding)"
+        series += (viser.uplot.Series(label=label, stroke="#6e6e6e", width=2.5),)
+        data += (padding,)
     return data, series
 
 
@@ -285,7 +291,7 @@ class ViserSink:
         self.pair_index: int | None = None
         self._stage_images: dict[str, np.ndarray] = {}
         self._colors: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
-        self.cloud_handle = self.gt_handle = self.frustum = None
+        self.cloud_handle = self.gt_handle = self.frustum = self.pick_marker = None
         self.mask_debug: MaskDebug | None = None
         self.picked: dict = {}  # label -> PixelCurves of the pixels picked on this frame
         self.shown_curves = None
@@ -643,6 +649,8 @@ class ViserSink:
                 message = "" if picked else f"({x}, {y}) is outside the {W}x{H} image"
             except ValueError:
                 message = f"{state.pick_text!r}: type x,y such as 600,300"
+        if picked is not None and self.gui_pick.value != f"{picked[0]},{picked[1]}":
+            self.gui_pick.value = f"{picked[0]},{picked[1]}"  # the box says which pixel is shown, not an old one
         with self.lock:
             self.state.pick_ray, self.state.pick_text = None, ""
         choices = {f"{i}: {c.label} {c.kind}": c for i, c in enumerate(f.curves)}
@@ -663,15 +671,19 @@ class ViserSink:
         if self.gui_curve_pixel.value != choice:
             self.gui_curve_pixel.value = choice
         self._take()  # the assignments above ran the callbacks
+        with self.lock:
+            self.state.pick_text = ""
         shown = choices.get(choice)
         self.shown_curves = shown
+        self._mark_pixel(shown)
         if shown is None:
             self.gui_curve_summary.content = message or "no cost curves for this pair"
             return
+        story = self._story(shown) if f.why is not None else ""
         self.gui_curve_summary.content = (
             f"**{shown.summary()}**\n\n"
             + (f"*{message}*\n\n" if message else "")
-            + (f"{self._story(shown)}\n\n" if f.why is not None else "")
+            + (f"{story}\n\n" if story else "")
             + "spikes: green true, red predicted, white the volume's best match"
             + (
                 f"; past d = x = {shown.x} px the match would lie outside the right image (padding)"
@@ -687,11 +699,28 @@ class ViserSink:
                 data, series = _curve_plot(shown, c)
                 self.curve_plots.append(self.api.gui.add_uplot(data, series, aspect=2.2, scales=_scales(data)))
 
+    def _mark_pixel(self, shown) -> None:
+        """A yellow sphere at the 3-D point of the pixel whose curves are shown (none without one)."""
+        f = self.frame
+        name = scene_name(E.picked)
+        d = float(f.prediction[shown.y, shown.x]) if shown is not None else math.nan
+        z = f.calib.focal_px * f.calib.baseline_m / (d + f.calib.doffs_px) if d + f.calib.doffs_px > 0 else math.nan
+        if not math.isfinite(z):
+            if self.pick_marker is not None:
+                self.pick_marker.visible = False
+            return
+        xyz = ((shown.x - f.calib.cx_px) * z / f.calib.focal_px, (shown.y - f.calib.cy_px) * z / f.calib.focal_px, z)
+        self.pick_marker = self.api.scene.add_icosphere(
+            name, radius=3.0 * max(self.state.point_size, f.point_size_m), color=(255, 230, 0), position=xyz
+        )
+
     def _story(self, shown) -> str:
-        """Why the pixel of `shown` (PixelCurves) is wrong, stage by stage (`why_wrong.pixel_story`)."""
+        """Why the pixel of `shown` (PixelCurves) is wrong, stage by stage (`why_wrong.pixel_story`),
+        less its first line: the summary above it says where, true and predicted."""
         f = self.frame
         at = lambda a: float(a[shown.y, shown.x]) if a is not None else math.nan  # noqa: E731
-        return pixel_story(f.why, shown, at(f.why_logits_wta), at(f.network_disparity)).replace("\n", "  \n")
+        story = pixel_story(f.why, shown, at(f.why_logits_wta), at(f.network_disparity)).split("\n")
+        return "  \n".join(story[1:])
 
     def _apply_mask(self, state: ViewState, recompute: bool) -> None:
         """The mask debugger: recompute mask, loss and statistics when eps or lambda changed (the
@@ -787,7 +816,8 @@ class ViserSink:
         self.last_saved = path
         self.gui_status.content = f"saved `{path}` ({n} points)"
         if client is not None:
-            client.send_file_download(path.name, path.read_bytes())
+            # save_immediately: the browser saves the file (without it Viser only shows a link to it)
+            client.send_file_download(path.name, path.read_bytes(), save_immediately=True)
             client.add_notification("PLY saved", f"{path} ({n} points)", auto_close_seconds=5.0)
 
     # --- Serving --------------------------------------------------------------------------------

@@ -165,10 +165,13 @@ def test_page_renders_and_controls_reach_python(sink):
             time.sleep(1)
             shot(page, "4-picked")
 
-            page.get_by_role("button", name="save PLY").click()
-            assert wait_until(lambda: "save" in sink.state.dirty, 10)
-            sink.apply()
+            with page.expect_download(timeout=30_000) as download:  # the browser saves it, not only the server
+                page.get_by_role("button", name="save PLY").click()
+                assert wait_until(lambda: "save" in sink.state.dirty, 10)
+                sink.apply()
             assert sink.last_saved.stat().st_size > 1000
+            assert download.value.suggested_filename == sink.last_saved.name
+            assert Path(download.value.path()).read_bytes() == sink.last_saved.read_bytes()
         finally:
             browser.close()
     assert outside == []

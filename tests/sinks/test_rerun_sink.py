@@ -329,3 +329,21 @@ def test_plots_carry_their_key_in_the_title_not_a_legend_over_the_data(frame):
     profiles = [v for v in mask_tab.contents[1].contents if isinstance(v, rrb.BarChartView)]
     assert len(profiles) == 2 and all("PlotLegend" in v.properties for v in profiles)
     assert "blue" in profiles[0].name and "eps" in profiles[1].name
+
+
+def test_the_camera_marker_follows_the_scenes_size(frame, tmp_path):
+    """The frustum's depth and the camera's axes are 5 % of the median depth: a scene ten times
+    nearer gets a camera ten times smaller (a fixed 2 m frustum cut through a 4 m Middlebury scene)."""
+    from dataclasses import replace
+
+    near = replace(frame, cloud=replace(frame.cloud, xyz=frame.cloud.xyz * 0.1))
+    sizes = []
+    for name, f in (("far", frame), ("near", near)):
+        columns = data_columns(log_to(tmp_path / f"{name}.rrd", f))
+        plane = columns[("/" + E.pinhole, "Pinhole:image_plane_distance")].to_pylist()[-1][0]
+        axes = columns[("/" + E.camera, "TransformAxes3D:axis_length")].to_pylist()[-1][0]
+        assert plane == pytest.approx(axes, rel=1e-6)
+        sizes.append(plane)
+    median = float(np.median(frame.cloud.depth))
+    assert sizes[0] == pytest.approx(0.05 * median, rel=1e-5)
+    assert sizes[1] == pytest.approx(0.1 * sizes[0], rel=1e-5)

@@ -62,8 +62,8 @@ def test_folder_contents_and_sizes(shared):
         SCENE_FILE,
         RRD_FILE,
         "turntable.gif",
-        "turntable_000.jpg",
-        "turntable_003.jpg",
+        "turntable_002.jpg",
+        "turntable_005.jpg",
         "README.md",
     }
     assert report.sizes == {name: (folder / name).stat().st_size for name in report.sizes}
@@ -272,5 +272,87 @@ def test_the_share_lists_what_it_wrote(shared):
     from mscv_viz.sinks.share import MARKER_FILE
 
     _, report = shared
-    listed = set((report.folder / MARKER_FILE).read_text().split())
+    rows = [line.split() for line in (report.folder / MARKER_FILE).read_text().splitlines()]
+    listed = {name for name, _ in rows}
     assert listed == set(report.sizes) and {SCENE_FILE, RRD_FILE, "README.md"} <= listed
+    assert all(len(digest) == 64 for _, digest in rows)  # each file's SHA-256: an edited one is not replaced
+
+
+def test_the_density_follows_the_scene_not_a_metric_constant(shared, tmp_path):
+    """The same pixels ten times closer (a Middlebury-sized scene): the voxel shrinks ten times and
+    the share keeps as many points; a fixed 5 cm voxel kept a few thousand of them."""
+    from mscv_viz.diagnostics.pointcloud import voxel_downsample
+
+    frame, report = shared
+    near_cloud = replace(frame.cloud, xyz=frame.cloud.xyz * 0.1)
+    near = replace(
+        frame,
+        cloud=near_cloud,
+        cloud_ground_truth=replace(frame.cloud_ground_truth, xyz=frame.cloud_ground_truth.xyz * 0.1),
+        max_depth_m=frame.max_depth_m * 0.1,
+        voxel_m=frame.voxel_m * 0.1,
+    )
+    budget = replace(QUICK, scene_points=20_000, rrd_points=8_000)
+    far_report = write_share(tmp_path / "far", frame, budget)
+    near_report = write_share(tmp_path / "near", near, budget)
+    assert far_report.scene_voxel_m == pytest.approx(10 * near_report.scene_voxel_m, rel=1e-6)
+    assert near_report.scene_points == far_report.scene_points
+    assert 15_000 < near_report.scene_points <= 20_000  # the budget, closely
+    assert len(voxel_downsample(near.cloud, 0.05)) < 0.15 * near_report.scene_points  # what the fixed voxel kept
+    assert near_report.rrd_voxel_m > near_report.scene_voxel_m
+    assert f"{near_report.scene_points} points" in (tmp_path / "near" / "README.md").read_text()
+
+
+def _strings(value) -> list[str]:
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, dict):
+        return [s for v in value.values() for s in _strings(v)]
+    if isinstance(value, (list, tuple)):
+        return [s for v in value for s in _strings(v)]
+    return []
+
+
+def test_no_file_names_an_absolute_path_and_a_default_camera_is_said(shared, tmp_path):
+    frame, _ = shared
+    where = str(tmp_path / "inputs" / "kitti" / "calib.txt")
+    calib = replace(frame.calib, source=where, is_metric=False)
+    warning = f"{frame.name} has no calibration: using the default camera (give --calib for exact depth)"
+    placed = replace(frame, calib=calib, calib_warning=warning, weights=str(tmp_path / "ckpt" / "last.pt"))
+    report = write_share(tmp_path / "share", placed, QUICK)
+    roots = {str(tmp_path), str(tmp_path.parent), "/tmp/", "/home/", "/work/"}
+    for name in report.sizes:
+        path = report.folder / name
+        if name.endswith((".html", ".md")):
+            text = path.read_text()
+            assert not [r for r in roots if r in text], name
+    messages, _ = embedded_scene((report.folder / SCENE_FILE).read_text())
+    assert not [s for s in _strings(messages) if any(r in s for r in roots)]
+    texts = []
+    for chunk in RrdReader(report.folder / RRD_FILE).stream():
+        batch = chunk.to_record_batch()
+        for column in batch.columns:
+            if "string" in str(column.type) or "utf8" in str(column.type):  # text, also inside lists and structs
+                texts += _strings(column.to_pylist())
+    assert any("calib.txt" in t for t in texts)  # the legend still names the file ...
+    assert not [t for t in texts if any(r in t for r in roots)]  # ... by its folder and name only
+    page = (report.folder / SCENE_FILE).read_text()
+    readme = (report.folder / "README.md").read_text()
+    assert "default camera" in page and "approximate" in page
+    assert "**Default camera.**" in readme and "--calib" in readme
+    assert "Default camera" not in (shared[1].folder / "README.md").read_text()  # a calibrated pair: no note
+
+
+def test_sharing_again_keeps_a_readme_the_user_edited(shared, tmp_path):
+    from mscv_viz.sinks.share import check_share_folder
+
+    frame, _ = shared
+    folder = tmp_path / "again"
+    write_share(folder, frame, QUICK)
+    check_share_folder(folder)  # untouched: may be shared again
+    (folder / "README.md").write_text((folder / "README.md").read_text() + "\nmy notes for the meeting\n")
+    with pytest.raises(InputError, match=r"README.md changed since --share wrote it; move your edited copy away"):
+        write_share(folder, frame, QUICK)
+    assert (folder / "README.md").read_text().endswith("my notes for the meeting\n")
+    (folder / "README.md").unlink()
+    write_share(folder, frame, QUICK)  # moved away: shared again

@@ -97,6 +97,24 @@ def test_save_ply_button(sink, tmp_path):
     assert "saved" in sink.gui_status.content
 
 
+def test_save_ply_sends_the_file_for_the_browser_to_save(sink):
+    """A click from a browser tab: the file goes to that tab to be saved at once (Viser's default
+    only shows a link to it in a notification, and nothing was downloaded)."""
+
+    class Tab:
+        sent, notes = [], []
+
+        def send_file_download(self, name, content, **kw):
+            self.sent.append((name, len(content), kw))
+
+        def add_notification(self, *args, **kw):
+            self.notes.append(args)
+
+    tab = Tab()
+    sink._save_ply(tab, sink.state)
+    assert tab.sent == [("cloud.ply", sink.last_saved.stat().st_size, {"save_immediately": True})]
+
+
 def test_pair_selector_asks_the_provider(sink, frames):
     asked = []
 
@@ -165,6 +183,11 @@ def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
     sink.apply()
     assert sink.gui_curve_pixel.value == "typed: (100, 50)" and sink.shown_curves.kind == "typed"
     assert "past d = x = 100 px" in sink.gui_curve_summary.content  # the volumes reach 190 px
+    plot = sink.curve_plots[0]
+    padding = next(i for i, se in enumerate(plot.series) if "outside the right image" in se["label"])
+    d = plot.data[0]
+    assert np.isnan(plot.data[padding][d <= 100]).all() and np.isfinite(plot.data[padding][d > 100]).all()
+    assert plot.series[padding]["stroke"] == "#6e6e6e"  # greyed, as Rerun's padding bars
     v = f.volumes[0]
     exact = v.quantized.dequantize()[:, 25, 50]
     np.testing.assert_allclose(sink.shown_curves.curves[0].values, exact, rtol=1e-6)
@@ -176,6 +199,11 @@ def test_cost_curves_of_a_typed_and_a_clicked_pixel(sink, frames):
     sink.apply()
     assert sink.shown_curves.label == "(200, 60)" and "clicked: (200, 60)" in sink.gui_curve_pixel.options
     assert sink.shown_curves.kind == "clicked"
+    assert sink.gui_pick.value == "200,60"  # the box names the shown pixel, not the one typed before
+    np.testing.assert_allclose(sink.pick_marker.position, point, rtol=1e-4)  # a marker at it in 3D
+    assert sink.pick_marker.visible
+    sink.apply()
+    assert sink.shown_curves.label == "(200, 60)"  # the box's new value did not pick again
 
 
 def test_why_wrong_colours_the_cloud_and_a_typed_pixel_tells_its_story(tmp_path):
@@ -198,7 +226,8 @@ def test_why_wrong_colours_the_cloud_and_a_typed_pixel_tells_its_story(tmp_path)
         s.gui_pick.value = f"{x},{y}"
         s.apply()
         story = s.gui_curve_summary.content
-        assert f"({x}, {y}): true " in story and f"**{CAUSES[frame.why.causes[y, x]]}**" in story
+        assert f"({x}, {y}) typed: true " in story and f"**{CAUSES[frame.why.causes[y, x]]}**" in story
+        assert story.count(" true ") == 1  # the summary says where and what; the story does not repeat it
         assert "- census: best" in story and "- head's logits: best" in story
     finally:
         s.stop()
