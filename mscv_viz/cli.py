@@ -55,6 +55,7 @@ def _method_args(p: argparse.ArgumentParser) -> None:
         help="mscvnet: run the network on the pair resized by this factor in (0, 1] and up-sample its "
         "disparity (0.5: about 4x faster, less accurate; see the README's Speed section); default 1",
     )
+    flags.add_range_flag(p)
     flags.add_model_flags(p)
 
 
@@ -335,16 +336,28 @@ def _write_color(path: Path, disparity: np.ndarray, value_range: tuple[float, fl
 
 
 def cmd_predict(args) -> int:
-    from mscv_viz.io.disparity import write_disparity
+    from mscv_viz.datasets.calibration import ndisp_beside
+    from mscv_viz.datasets.sample import pair_name, stated_range
+    from mscv_viz.io.atomic import check_writable
+    from mscv_viz.io.disparity import check_disparity_output, write_disparity
     from mscv_viz.io.images import read_pair
     from mscv_viz.methods import get_method
 
+    check_disparity_output(args.output)  # a bad --output or --color is refused before the network runs
+    if args.color:
+        if args.color.suffix.lower() != ".png":
+            raise InputError(f"{args.color}: --color writes a PNG; give a .png file name")
+        check_writable(args.color)
     left, right = read_pair(args.left, args.right)
+    name = pair_name(args.left)
+    max_disparity = args.max_disparity
+    if max_disparity is None and (max_disparity := stated_range(ndisp_beside(args.left), left.shape[1])):
+        log.info("%s: disparity range %g px (ndisp of %s)", name, max_disparity, args.left.parent / "calib.txt")
     method = get_method(args.method, args.weights, args.device, args.precision, fill=not args.holes, scale=args.scale)
     with _naming(args.left):  # the network checks the pair's size and memory first
-        disparity = method(left, right)
+        disparity = method(left, right, max_disparity=max_disparity, name=name)
     write_disparity(args.output, disparity)
-    log.info("wrote %s (%dx%d, %s)", args.output, disparity.shape[1], disparity.shape[0], args.method)
+    log.info("wrote %s (%s, %dx%d, %s)", args.output, name, disparity.shape[1], disparity.shape[0], args.method)
     if args.color:
         _write_color(args.color, disparity, args.color_range)
         log.info("wrote %s", args.color)
@@ -418,8 +431,10 @@ def cmd_eval(args) -> int:
         dataset = _Limited(dataset, args.limit)
     if args.why and (args.method != "mscvnet" or args.pred_dir is not None or args.compare is not None):
         raise InputError("--why walks the network's stages: it takes --method mscvnet, not --pred-dir or --compare")
-    if args.why and args.scale != 1:
-        raise InputError("--why explains the full-resolution network: leave out --scale")
+    if args.why and (args.scale != 1 or args.max_disparity is not None):
+        raise InputError("--why explains the full-resolution network: leave out --scale and --max-disparity")
+    if args.max_disparity is not None and (args.pred_dir is not None or args.compare is not None):
+        raise InputError("--max-disparity goes with the method eval runs, not --pred-dir or --compare")
     if args.compare is not None:
         return _eval_compare(args, dataset)
     tally = None
@@ -436,12 +451,14 @@ def cmd_eval(args) -> int:
         rows, summary = evaluate_dataset(args.dataset, dataset, predictions=predict)
         method = args.method
     else:
+        from mscv_viz.datasets.sample import sample_range
         from mscv_viz.methods import get_method
 
         rows, summary = evaluate_dataset(
             args.dataset,
             dataset,
             method=get_method(args.method, args.weights, args.device, args.precision, scale=args.scale),
+            pair_range=lambda sample: args.max_disparity or sample_range(sample),
         )
         method = args.method
     _print_table(rows, summary, f"{args.dataset} ({method})")

@@ -47,11 +47,14 @@ def evaluate_dataset(
     method: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     predictions: Callable[[object], np.ndarray] | None = None,
     progress: bool = True,
+    pair_range: Callable[[object], float | None] | None = None,
 ) -> tuple[list[dict], dict]:
     """Per-pair metrics (with `name` and `seconds`) and the dataset summary.
 
     Either `method` (run on each pair) or `predictions` (sample -> disparity, e.g. read from a
-    folder) gives each prediction. A pair that cannot be read or predicted (an MscvError: a
+    folder) gives each prediction. `pair_range` (sample -> its disparity range in px, or None)
+    is passed to `method` with the pair's name, as `methods.get_method`'s functions take them:
+    method(left, right, max_disparity=..., name=...). A pair that cannot be read or predicted (an MscvError: a
     corrupt file, a prediction missing from a folder, a pair too large) is left out with a
     warning and listed in the summary's `skipped` ({name, error} each); InputError when none is left.
     """
@@ -67,7 +70,12 @@ def evaluate_dataset(
             sample = dataset[i]
             name = sample.name
             t0 = time.perf_counter()
-            pred = method(sample.left, sample.right) if method is not None else predictions(sample)
+            if method is None:
+                pred = predictions(sample)
+            elif pair_range is None:
+                pred = method(sample.left, sample.right)
+            else:
+                pred = method(sample.left, sample.right, max_disparity=pair_range(sample), name=sample.name)
             seconds = time.perf_counter() - t0
             metrics = evaluate_pair(dataset_name, pred, sample) if sample.disparity is not None else {}
         except MscvError as e:

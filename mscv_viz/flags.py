@@ -1,7 +1,8 @@
 """Command-line flags that `mscv` and `app.py` share, declared once.
 
 Groups: the model (--weights, --device, --precision), the pair (--left, --right), the ground
-truth (--gt, --gt-scale), a dataset (--dataset, --root, --split); the HxW size type. Method and
+truth (--gt, --gt-scale), a dataset (--dataset, --root, --split), the disparity range
+(--max-disparity); the HxW size and positive number types. Method and
 dataset choices come from their registries (`methods.METHODS`, `datasets.DATASET_NAMES`).
 """
 
@@ -29,6 +30,30 @@ def size(text: str) -> tuple[int, int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected HxW such as 128x320, got {text!r}") from None
     return h, w
+
+
+def positive(text: str) -> float:
+    """A positive finite number; an argparse type."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def add_range_flag(p) -> None:
+    """--max-disparity: the pairs' disparity range, px (None: each pair's calib.txt ndisp)."""
+    p.add_argument(
+        "--max-disparity",
+        type=positive,
+        default=None,
+        metavar="PX",
+        help="the pairs' largest disparity, px at their size (default: calib.txt's ndisp where a pair has one); "
+        "MSCVNet reaches 190 px: a wider range runs it at the scale where the range fits, says so, and "
+        "up-samples its disparity (docs/range.md)",
+    )
 
 
 def add_model_flags(

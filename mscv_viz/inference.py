@@ -113,8 +113,11 @@ def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> to
     return torch.from_numpy(scaled).permute(2, 0, 1)[None].to(device).contiguous(memory_format=torch.channels_last)
 
 
-def validate_pair(left: np.ndarray, right: np.ndarray, what: str = "image", stages: bool = False) -> None:
-    """Refuse, before allocating, a pair the network cannot take (InputError naming `what`)."""
+def validate_pair(
+    left: np.ndarray, right: np.ndarray, what: str = "image", stages: bool = False, scale: float = 1.0
+) -> None:
+    """Refuse, before allocating, a pair the network cannot take (InputError naming `what`);
+    `scale`: the factor the pair was already resized by."""
     if left.shape != right.shape:
         raise InputError(
             f"{what}: left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}"
@@ -124,14 +127,20 @@ def validate_pair(left: np.ndarray, right: np.ndarray, what: str = "image", stag
         raise InputError(f"{what} is {W}x{H}: MSCVNet needs at least {MIN_INPUT_SIZE}x{MIN_INPUT_SIZE} px")
     from mscv_viz.resources import check_memory
 
-    check_memory(H, W, stages=stages, what=what)
+    check_memory(H, W, stages=stages, what=what, scale=scale)
 
 
 def run_model(
-    model: MSCVNet, left: np.ndarray, right: np.ndarray, return_stages: bool = False, precision: str = "auto"
+    model: MSCVNet,
+    left: np.ndarray,
+    right: np.ndarray,
+    return_stages: bool = False,
+    precision: str = "auto",
+    scale: float = 1.0,
 ) -> MSCVOutput:
-    """Run `model` on one RGB uint8 pair. precision: "fp32", "bf16" or "auto" (bf16 where fast)."""
-    validate_pair(left, right, stages=return_stages)
+    """Run `model` on one RGB uint8 pair. precision: "fp32", "bf16" or "auto" (bf16 where fast).
+    scale: the factor the pair was already resized by (a refusal for memory suggests a smaller one)."""
+    validate_pair(left, right, stages=return_stages, scale=scale)
     device = next(model.parameters()).device
     use_bf16 = precision == "bf16" or (precision == "auto" and device.type == "cpu" and bf16_supported())
     use_bf16 = use_bf16 and device.type in ("cpu", "cuda")
@@ -149,6 +158,8 @@ def predict(
     precision: str = "auto",
     fill: bool = True,
     scale: float = 1.0,
+    max_disparity: float | None = None,
+    name: str = "pair",
 ) -> np.ndarray:
     """Disparity of a rectified RGB uint8 pair: (H, W) float32 pixels of the left image.
 
@@ -159,28 +170,89 @@ def predict(
     scale < 1 trades accuracy for speed: the pair is area-resized by `scale`, the network runs
     there, and its disparity is bilinearly up-sampled to H x W and multiplied by the width ratio
     (holes nearest-neighbour). At 0.5 it takes about a quarter of the time.
+
+    max_disparity: the pair's disparity range, px at H x W (Middlebury's ndisp). Past the
+    network's reach (`reach_px`) the pair runs at `range_scale` instead, where it fits, and a log
+    line naming `name` says so; a prediction piled up at the range's end is warned about
+    (`warn_range_end`).
     """
     if not 0 < scale <= 1:
         raise InputError(f"scale must be in (0, 1], got {scale}")
     model = model or load_model(weights, device)
-    if scale == 1:
-        return disparity_to_numpy(run_model(model, left, right, precision=precision), fill)
     H, W = left.shape[:2]
+    reach = reach_px(model)
+    fit = range_scale(max_disparity, reach)
+    if fit < scale:
+        scale = fit
+        log.info(
+            "%s: its disparities reach %g px, past the network's %g px: running it at %.3g scale (%dx%d) "
+            "and up-sampling (docs/range.md)",
+            name, max_disparity, reach, scale, round(W * scale), round(H * scale),
+        )  # fmt: skip
+    if scale == 1:
+        out = run_model(model, left, right, precision=precision)
+        warn_range_end(out.disparity[0, 0].float().cpu().numpy(), reach, name)
+        return disparity_to_numpy(out, fill)
     size = (max(1, round(W * scale)), max(1, round(H * scale)))
     if min(size) < MIN_INPUT_SIZE:
         raise InputError(
-            f"scale {scale}: {W}x{H} becomes {size[0]}x{size[1]}, below MSCVNet's {MIN_INPUT_SIZE} px minimum"
+            f"scale {scale:.3g}: {W}x{H} becomes {size[0]}x{size[1]}, below MSCVNet's {MIN_INPUT_SIZE} px minimum"
         )
     import cv2
 
     small = [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (left, right)]
-    out = run_model(model, *small, precision=precision)
+    out = run_model(model, *small, precision=precision, scale=scale)
+    warn_range_end(out.disparity[0, 0].float().cpu().numpy(), reach, name, scale)
     filled = cv2.resize(disparity_to_numpy(out, fill=True), (W, H), interpolation=cv2.INTER_LINEAR)
     filled *= W / size[0]
     if fill or out.consistent is None:
         return filled
     consistent = cv2.resize(out.consistent[0, 0].numpy().astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST)
     return consistent_disparity(filled, consistent > 0, fill=False)
+
+
+# The read-out's last bin is at max_disp - 2 px (192 -> 190): the farthest the network reaches.
+RANGE_END_PX = 2.0
+# A prediction "piles up" at the range's end where more than PILED_SHARE of its pixels lie within
+# PILED_PX of the reach: a share measured far below it on pairs inside the range and well above
+# it on a pair whose truth passes the reach (docs/range.md).
+PILED_PX = 2.0
+PILED_SHARE = 0.005
+
+
+def reach_px(model: MSCVNet) -> float:
+    """The largest disparity `model` can predict, px at the size it runs at."""
+    return float(model.config.max_disp - RANGE_END_PX)
+
+
+def range_scale(max_disparity: float | None, reach: float) -> float:
+    """The scale (<= 1) at which disparities up to `max_disparity` px fit the network's `reach`
+    px: 1 where they fit already or the range is not known (None)."""
+    if max_disparity is None:
+        return 1.0
+    if not (np.isfinite(max_disparity) and max_disparity > 0):
+        raise InputError(f"disparity range must be a positive number of pixels, got {max_disparity!r}")
+    return min(1.0, reach / float(max_disparity))
+
+
+def range_end_share(disparity: np.ndarray, reach: float) -> float:
+    """Share of the finite pixels of `disparity` (px at the size the network ran at) within
+    PILED_PX of its `reach`."""
+    finite = disparity[np.isfinite(disparity)]
+    return float(np.mean(finite >= reach - PILED_PX)) if finite.size else 0.0
+
+
+def warn_range_end(disparity: np.ndarray, reach: float, name: str = "pair", scale: float = 1.0) -> float:
+    """Warn when the prediction piles up at the network's range end (its truth likely goes past
+    it); returns `range_end_share`. `disparity` is at the size the network ran at, `scale` of the pair."""
+    share = range_end_share(disparity, reach)
+    if share > PILED_SHARE:
+        log.warning(
+            "%s: %.1f %% of the pixels sit at the network's range end (%g px at this size): the scene's disparities "
+            "likely go further; give its range (--max-disparity PX) to run it at a scale where it fits (docs/range.md)",
+            name, 100 * share, reach / scale,
+        )  # fmt: skip
+    return share
 
 
 def disparity_to_numpy(out: MSCVOutput, fill: bool = True, index: int = 0) -> np.ndarray:

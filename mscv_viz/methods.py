@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+log = logging.getLogger(__name__)
 MethodFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+# Every method get_method returns also takes the pair's disparity range and name as keywords:
+# fn(left, right, max_disparity=None, name="pair") (evaluation passes each pair's).
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,9 @@ def get_method(
     fill: MSCVNet's pixels that fail its left-right check are filled from their neighbours
     (True) or left NaN (False), the holes SGBM leaves where its own check fails.
     scale: 'mscvnet' only: run the network on the pair resized by this factor (`inference.predict`).
+    max_disparity (a keyword of the returned function): the pair's disparity range, px; 'mscvnet'
+    runs a range past its reach at a reduced scale (`inference.predict`); the others search 192
+    px whatever it is, and say so when it is wider.
     """
     if scale != 1 and name != "mscvnet":
         from mscv_viz.errors import InputError
@@ -68,8 +75,9 @@ def get_method(
 
         model = load_model(weights, device)
 
-        def run(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-            return predict(left, right, model=model, precision=precision, fill=fill, scale=scale)
+        def run(left: np.ndarray, right: np.ndarray, max_disparity: float | None = None, name: str = "pair"):
+            return predict(left, right, model=model, precision=precision, fill=fill, scale=scale,
+                           max_disparity=max_disparity, name=name)  # fmt: skip
 
         run.model = model  # type: ignore[attr-defined]
         return run
@@ -77,13 +85,30 @@ def get_method(
         from mscv_viz.export import OnnxPredictor, onnx_for_weights
 
         predictor = OnnxPredictor(onnx_for_weights(weights))
-        return lambda left, right: predictor(left, right, fill=fill)
+        return _fixed_range(name, lambda left, right: predictor(left, right, fill=fill))
     if name in SGBM_METHODS:
         from mscv_viz.baselines.sgbm import sgbm_disparity
 
-        return lambda left, right: sgbm_disparity(left, right, mode=name)
+        return _fixed_range(name, lambda left, right: sgbm_disparity(left, right, mode=name))
     if name == "census-sgm":
         from mscv_viz.baselines.census_sgm import census_sgm_disparity
 
-        return census_sgm_disparity
+        return _fixed_range(name, census_sgm_disparity)
     raise ValueError(f"unknown method {name!r}; choose one of {', '.join(METHOD_NAMES)}")
+
+
+FIXED_RANGE_PX = 192  # what SGBM, census + SGM and the exported network search
+
+
+def _fixed_range(method: str, fn: MethodFn):
+    """`fn` taking the range keywords: a range past FIXED_RANGE_PX is said to be cut."""
+
+    def run(left: np.ndarray, right: np.ndarray, max_disparity: float | None = None, name: str = "pair"):
+        if max_disparity is not None and max_disparity > FIXED_RANGE_PX:
+            log.warning(
+                "%s: its disparities reach %g px; %s searches %d: farther ones are cut (only mscvnet follows "
+                "the range, docs/range.md)", name, max_disparity, method, FIXED_RANGE_PX,
+            )  # fmt: skip
+        return fn(left, right)
+
+    return run

@@ -18,7 +18,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from mscv_viz.datasets.calibration import default_calibration
-from mscv_viz.datasets.sample import Calibration, StereoSample
+from mscv_viz.datasets.rescale import scale_sample
+from mscv_viz.datasets.sample import Calibration, StereoSample, sample_range
 from mscv_viz.diagnostics.colors import kitti_error_map, pca_rgb
 from mscv_viz.diagnostics.cost_curves import PixelCurves, pick_pixels, pixel_cost_curves
 from mscv_viz.diagnostics.frame import (
@@ -43,8 +44,9 @@ from mscv_viz.diagnostics.volumes import (
     wta_disparity,
 )
 from mscv_viz.errors import InputError
-from mscv_viz.methods import METHODS, VIEWER_METHODS
-from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, pairs_metrics
+from mscv_viz.inference import RANGE_END_PX, range_scale, reach_px, warn_range_end
+from mscv_viz.methods import FIXED_RANGE_PX, METHODS, VIEWER_METHODS
+from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, metrics_line, pairs_metrics
 from mscv_viz.model.stages import FEATURE_STAGES
 
 log = logging.getLogger(__name__)
@@ -67,6 +69,9 @@ class ViewerOptions:
     loss_lambda: float = 0.5  # the loss weight map shows 1 - lambda * mask
     mask_eps: float = 1.0  # discontinuity mask threshold, pixels
     mask_row: int | None = None  # row of the mask's profile (figure 3); None = the row with most mask pixels
+    # The pairs' disparity range, px (app.py --max-disparity); None: each pair's calib.txt ndisp.
+    # A range past the method's reach shows the pair at the scale where it fits (docs/range.md).
+    max_disparity: float | None = None
 
 
 _WARNED: set[str] = set()  # calibration warnings given in this run (see `new_run`)
@@ -166,13 +171,17 @@ class Pipeline:
         timings: dict[str, float] = {}
         family = dataset if dataset in METRIC_FAMILIES or dataset.startswith("middlebury") else "pairs"
         with _timed(timings, "method"):
+            sample = self.fit_range(sample)
             self.check_pixels(sample.shape)
             calib, calib_warning = self.calibration(sample, dataset)
             method = self.run_method(sample)
+            warn_range_end(method.network if method.network is not None else method.prediction, self.reach, sample.name)
         timings["method"] -= method.views_s
         timings["views"] = method.views_s
         with _timed(timings, "metrics"):
             truth = self.ground_truth_fields(sample, method.prediction, family)
+        if truth.metrics:  # the console's word on the pair (the viewer shows them all)
+            log.info("%s: %s", sample.name, metrics_line(family, truth.metrics))
         with _timed(timings, "why"):
             why = self.why_fields(sample, method, truth, family)
         with _timed(timings, "volumes"):
@@ -200,6 +209,27 @@ class Pipeline:
             timings=timings,
             **why,
         )
+
+    @property
+    def reach(self) -> float:
+        """The largest disparity the method finds, px (the network's, or the 192 px others search)."""
+        return reach_px(self.model) if self.model is not None else FIXED_RANGE_PX - RANGE_END_PX
+
+    def fit_range(self, sample: StereoSample) -> StereoSample:
+        """`sample` at the scale where its disparity range (the option, else its calib.txt ndisp)
+        fits the method's reach, said in a log line; `sample` itself where it fits or none is known."""
+        max_disparity = self.options.max_disparity or sample_range(sample)
+        scale = range_scale(max_disparity, self.reach)
+        if scale == 1:
+            return sample
+        scaled = scale_sample(sample, scale)
+        H, W = scaled.shape
+        log.info(
+            "%s: its disparities reach %g px, past %s's %g px: shown at %.3g scale (%dx%d), its ground truth "
+            "and camera scaled with it (docs/range.md)",
+            sample.name, max_disparity, self.options.method, self.reach, scale, W, H,
+        )  # fmt: skip
+        return scaled
 
     def check_pixels(self, shape: tuple[int, int]) -> None:
         """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""

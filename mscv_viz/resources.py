@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from mscv_viz.errors import InputError
 
-# Measured on 375 x 1242 (KITTI): peak resident memory grows by about 1.9 kB per input pixel for
-# one forward pass, about 3.5 kB with every stage kept; 2.5 / 4.5 kB leave a margin.
-BYTES_PER_PIXEL = 2_500
-BYTES_PER_PIXEL_STAGES = 4_500
+# Peak resident memory one forward pass adds per input pixel, the widest shipped network's rate
+# with a margin (docs/range.md has the measured rates; the fixed part, the model and the
+# libraries, is already resident when this is checked). With every stage kept the viewer's
+# diagnostics of them come on top.
+BYTES_PER_PIXEL = 700
+BYTES_PER_PIXEL_STAGES = 1_000
 
 
 def available_bytes() -> int | None:
@@ -31,11 +35,27 @@ def estimate_bytes(height: int, width: int, stages: bool = False, batch: int = 1
     return batch * height * width * (BYTES_PER_PIXEL_STAGES if stages else BYTES_PER_PIXEL)
 
 
-def check_memory(height: int, width: int, stages: bool = False, batch: int = 1, what: str = "image") -> None:
-    """Raise InputError, before allocating, when a forward pass would not fit in memory."""
+def check_memory(
+    height: int, width: int, stages: bool = False, batch: int = 1, what: str = "image", scale: float = 1.0
+) -> None:
+    """Raise InputError, before allocating, when a forward pass would not fit in memory; it
+    suggests the `--scale` (of the pair before the `scale` it was already resized by) that fits."""
     need, have = estimate_bytes(height, width, stages, batch), available_bytes()
     if have is not None and need > have:
+        fit = fitting_scale(need, have)
+        hint = f"run it at --scale {scale * fit:.2g} (about {_size(need * fit**2)})" if fit else "free memory"
+        at = f" at scale {scale:.3g}" if scale != 1 else ""
         raise InputError(
-            f"{what} is {width}x{height}: MSCVNet needs about {need / 2**30:.1f} GiB for it, "
-            f"{have / 2**30:.1f} GiB is available; downscale it (e.g. by 2) or use --method sgbm"
+            f"{what}{at} is {width}x{height}: MSCVNet needs about {_size(need)} for it, "
+            f"{_size(have)} is available; {hint} or use --method sgbm"
         )
+
+
+def _size(n: float) -> str:
+    return f"{n / 1e9:.1f} GB" if n >= 1e8 else f"{n / 1e6:.1f} MB"
+
+
+def fitting_scale(need: int, have: int) -> float:
+    """The largest scale, rounded down to a twentieth, whose pixels (scale squared) fit `have` bytes;
+    0 when not even a twentieth does."""
+    return float(np.floor(20 * np.sqrt(have / need)) / 20)

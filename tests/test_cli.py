@@ -43,7 +43,10 @@ def test_predict_every_output_format(small_pair, tmp_path, capsys):
         d = read_disparity(out)
         assert d.shape == (128, 320) and np.isfinite(d).all()
     colour = cv2.imread(str(tmp_path / "c.png"))
-    assert colour.shape == (128 + 44, 320, 3) and colour.std() > 0  # the image and its colour bar
+    from mscv_viz.diagnostics.colors import color_bar
+
+    bar = color_bar(320, 0.0, 1.0, "turbo", "disparity (px)").shape[0]
+    assert colour.shape == (128 + bar, 320, 3) and colour.std() > 0  # the image and its colour bar
 
 
 def test_predict_color_with_a_fixed_range(small_pair, tmp_path):
@@ -210,6 +213,69 @@ def test_eval_goes_on_past_a_pair_it_cannot_read_and_names_it(sample_data, tmp_p
     report = json.loads((tmp_path / "m.json").read_text())
     assert [r["name"] for r in report["pairs"]] == ["middlebury2006/good"]
     assert [s["name"] for s in report["summary"]["skipped"]] == ["broken"]
+
+
+def test_predict_follows_the_range_its_calib_txt_states_or_the_flag(small_pair, tmp_path, caplog):
+    import logging
+    import shutil
+
+    scene = tmp_path / "Adirondack"
+    scene.mkdir()
+    shutil.copy(small_pair / "left.png", scene / "im0.png")
+    shutil.copy(small_pair / "right.png", scene / "im1.png")
+    calib = "cam0=[100 0 160; 0 100 64; 0 0 1]\nbaseline=100\nndisp={}\n"
+    (scene / "calib.txt").write_text(calib.format(304))
+    args = ["predict", "--left", str(scene / "im0.png"), "--right", str(scene / "im1.png")]
+    args += ["--output", str(tmp_path / "d.pfm"), "--weights", "untrained"]
+    with caplog.at_level(logging.INFO, logger="mscv_viz"):
+        assert main(args) == 0
+        assert f"Adirondack: disparity range 304 px (ndisp of {scene / 'calib.txt'})" in caplog.text
+        scaled = "Adirondack: its disparities reach 304 px, past the network's 190 px: running it at 0.625 scale"
+        assert f"{scaled} (200x80)" in caplog.text
+        assert read_disparity(tmp_path / "d.pfm").shape == (128, 320)
+        assert "wrote " in caplog.text and "(Adirondack, 320x128, mscvnet)" in caplog.text
+        caplog.clear()
+        assert main(args + ["--max-disparity", "150"]) == 0  # the flag over calib.txt: it fits
+        assert "running it at" not in caplog.text
+        (scene / "calib.txt").write_text(calib.format(320))  # ETH3D's way: ndisp = the width, no bound
+        assert main(args) == 0
+        assert "disparity range" not in caplog.text and "running it at" not in caplog.text
+    with pytest.raises(SystemExit):
+        main(args + ["--max-disparity", "-3"])
+
+
+def test_a_method_with_a_fixed_range_says_a_wider_one_is_cut(small_pair, tmp_path, caplog):
+    import logging
+
+    args = ["predict", *_pair_args(small_pair), "--output", str(tmp_path / "d.npy"), "--method", "sgbm"]
+    with caplog.at_level(logging.INFO, logger="mscv_viz"):
+        assert main(args + ["--max-disparity", "250"]) == 0
+        cut = f"{small_pair.name}: its disparities reach 250 px; sgbm searches 192: farther ones are cut"
+        assert cut in caplog.text
+        caplog.clear()
+        assert main(args + ["--max-disparity", "150"]) == 0
+        assert "cut" not in caplog.text
+
+
+def test_predict_refuses_a_bad_output_before_the_network_runs(small_pair, tmp_path, monkeypatch, capsys):
+    import mscv_viz.methods
+
+    def never(*args, **kwargs):
+        raise AssertionError("the method was built before --output was checked")
+
+    monkeypatch.setattr(mscv_viz.methods, "get_method", never)
+    (tmp_path / "d.pfm").mkdir()
+    cases = [
+        ([str(tmp_path / "missing" / "d.pfm")], f"folder {tmp_path / 'missing'} does not exist"),
+        ([str(tmp_path / "d.tif")], "unknown disparity suffix '.tif'"),
+        ([str(tmp_path / "d.pfm")], "is a folder"),
+        ([str(tmp_path / "d.npy"), "--color", str(tmp_path / "c.jpg")], "--color writes a PNG"),
+        ([str(tmp_path / "d.npy"), "--color", str(tmp_path / "no" / "c.png")], "does not exist"),
+    ]
+    for output, fragment in cases:
+        assert main(["predict", *_pair_args(small_pair), "--output", *output]) == 2
+        err = capsys.readouterr().err
+        assert err.count("mscv: error") == 1 and fragment in err, err
 
 
 def test_user_errors_exit_2_with_one_line(small_pair, tmp_path):

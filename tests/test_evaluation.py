@@ -54,3 +54,30 @@ def test_a_pair_that_cannot_be_read_is_left_out_and_named(sample_data, tmp_path,
     shutil.rmtree(tmp_path / "good")
     with pytest.raises(InputError, match="no pair could be scored; the first: broken: .*truncated PNG"):
         evaluate_dataset("middlebury2014", open_dataset("middlebury2014", tmp_path), predictions=lambda s: s.disparity)
+
+
+def test_each_pair_gets_its_range_and_name_when_asked(tmp_path):
+    from mscv_viz.datasets import open_dataset
+    from tests.datasets.test_middlebury import _scene_2014
+
+    for scene, ndisp in (("Piano", 5), ("Wide", 8)):  # 8 px wide images
+        _scene_2014(tmp_path / scene)
+        calib = tmp_path / scene / "calib.txt"
+        calib.write_text(calib.read_text().replace("ndisp=16", f"ndisp={ndisp}"))
+    ds = open_dataset("middlebury2014", tmp_path)
+    calls = []
+
+    def method(left, right, **kwargs):
+        calls.append(kwargs)
+        return np.full(left.shape[:2], 3.5, np.float32)
+
+    from mscv_viz.datasets.sample import sample_range
+
+    evaluate_dataset("middlebury2014", ds, method, progress=False, pair_range=sample_range)
+    assert calls == [
+        {"max_disparity": 5.0, "name": "middlebury2014/Piano"},
+        {"max_disparity": None, "name": "middlebury2014/Wide"},  # ndisp 8 = the width: no bound
+    ]
+    calls.clear()
+    evaluate_dataset("middlebury2014", ds, method, progress=False)
+    assert calls == [{}, {}]  # a plain (left, right) method as before

@@ -78,13 +78,28 @@ def test_too_small_and_too_large(pair, tmp_path, capsys, monkeypatch):
         "tiny.png",
         "at least 16x16",
     )
-    monkeypatch.setattr(resources, "available_bytes", lambda: 10 * 2**20)
+    # 64 x 128 px at resources.BYTES_PER_PIXEL: about 6 MB; at half the size a quarter of it fits
+    monkeypatch.setattr(resources, "available_bytes", lambda: 1_500_000)
     assert_refused(
         predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", "untrained")),
         capsys,
         "left.png",
-        "GiB",
+        "needs about 5.7 MB",
+        "run it at --scale 0.5 (about 1.4 MB) or use --method sgbm",
     )
+    assert main(predict_args(pair, out=tmp_path / "o.pfm", extra=("--weights", "untrained", "--scale", "0.5"))) == 0
+    monkeypatch.setattr(resources, "available_bytes", lambda: 360_000)  # the suggestion is of the pair as given
+    code, lines, err = run_cli(predict_args(pair, extra=("--weights", "untrained", "--scale", "0.5")), capsys)
+    assert code == 2 and "image at scale 0.5 is 64x32: " in lines[0] and "--scale 0.25 (about" in lines[0], err
+
+
+def test_the_memory_estimate_follows_the_measured_rate():
+    # Measured (docs/range.md): a 2872 x 1984 pair (5.7 Mpx) peaked at 2.8 GB for the thin light
+    # network and 3.1 GB for the full one; the estimate keeps a margin without doubling it.
+    assert 3.1e9 < resources.estimate_bytes(1984, 2872) < 5.6e9
+    assert resources.estimate_bytes(6000, 9000) < 40e9  # not the 125.7 GiB it once claimed
+    assert resources.fitting_scale(100, 25) == 0.5 and resources.fitting_scale(100, 24) == 0.45
+    assert resources.fitting_scale(10_000, 1) == 0.0
 
 
 def test_bad_ground_truth_files(pair, tmp_path, capsys):

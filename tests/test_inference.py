@@ -75,3 +75,58 @@ def test_named_weights_resolve_to_shipped_files():
     assert lite.config == PRESETS["mscvnet-lite"]  # trained as the preset, shipped with its read-out
     assert load_model("mscvnet-lite-slim").config == PRESETS["mscvnet-lite-slim"]
     assert load_model("mscvnet-lite-thin").config == PRESETS["mscvnet-lite-thin"]
+
+
+def test_range_scale_and_the_share_at_the_range_end():
+    from mscv_viz.errors import InputError
+    from mscv_viz.inference import range_end_share, range_scale, reach_px
+
+    assert reach_px(load_model(None)) == 190.0  # max_disp 192: the read-out's last bin
+    assert range_scale(None, 190) == range_scale(150, 190) == range_scale(190, 190) == 1.0
+    assert range_scale(380, 190) == 0.5 and range_scale(292, 190) == pytest.approx(0.6507, abs=1e-4)
+    with pytest.raises(InputError, match="positive number of pixels"):
+        range_scale(-4, 190)
+    d = np.array([[189.0, 10.0], [188.5, np.nan]], np.float32)
+    assert range_end_share(d, 190.0) == pytest.approx(2 / 3)  # within 2 px of the reach, of the finite ones
+    assert range_end_share(np.full((2, 2), np.nan, np.float32), 190.0) == 0.0
+
+
+def test_a_range_past_the_reach_runs_at_the_scale_where_it_fits(caplog):
+    """The bundled KITTI pair's near car (up to 60 px) enlarged 4x: truth up to 240 px, past the
+    network's 190. Cut at 190 every pixel past 200 px is wrong; given the range, the network runs
+    at 190 / 320 of the size, its disparity goes past 200 and most of those pixels are right."""
+    import logging
+
+    import cv2
+
+    from mscv_viz.inference import predict
+    from mscv_viz.io.images import read_image
+    from mscv_viz.io.kitti_png import read_kitti_disparity
+
+    sample = Path(__file__).resolve().parents[1] / "mscv_viz" / "samples" / "kitti2015" / "training"
+    box = (slice(180, 340), slice(0, 400))
+    left, right = (
+        cv2.resize(read_image(sample / sub / "000000_10.png")[box], None, fx=4, fy=4, interpolation=cv2.INTER_CUBIC)
+        for sub in ("image_2", "image_3")
+    )
+    gt = read_kitti_disparity(sample / "disp_occ_0" / "000000_10.png")[box]
+    far = np.isfinite(gt) & (4 * gt > 200)
+    assert far.sum() > 400
+    model = load_model(None)
+
+    def wrong_far(prediction):  # |error| > 3 px at the pair's own (unenlarged) size
+        small = cv2.resize(prediction, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_AREA) / 4
+        return float(np.mean(np.abs(small - gt)[far] > 3))
+
+    with caplog.at_level(logging.INFO, logger="mscv_viz.inference"):
+        cut = predict(left, right, model=model, name="car")
+        assert "car: " in caplog.text and "% of the pixels sit at the network's range end (190 px" in caplog.text
+        caplog.clear()
+        followed = predict(left, right, model=model, max_disparity=320.0, name="car")
+    assert "car: its disparities reach 320 px, past the network's 190 px: running it at 0.594 scale (950x380)" in (
+        caplog.text
+    )
+    assert "range end" not in caplog.text
+    assert followed.shape == cut.shape == left.shape[:2]
+    assert np.nanmax(cut) <= 190.01 and wrong_far(cut) == 1.0
+    assert np.nanmax(followed) > 220 and wrong_far(followed) < 0.75

@@ -134,7 +134,21 @@ def read_middlebury_calib(path: str | os.PathLike) -> Calibration:
         baseline_m=float(fields["baseline"]) / 1000.0,
         doffs_px=float(doffs),
         source=str(path),
+        ndisp_px=fields.get("ndisp"),
     )
+
+
+def ndisp_beside(image: str | os.PathLike) -> float | None:
+    """Middlebury's ndisp from a calib.txt in `image`'s folder (a scene's), None where there is none
+    (`sample.stated_range` says whether it bounds the pair's disparities)."""
+    path = Path(image).parent / "calib.txt"
+    if not path.is_file():
+        return None
+    try:
+        ndisp = middlebury_calib_fields(path).get("ndisp")
+    except InputError:  # another format, or a file without cam0 / baseline: no range stated
+        return None
+    return float(ndisp) if ndisp is not None else None
 
 
 def read_calib(path: str | os.PathLike) -> Calibration:

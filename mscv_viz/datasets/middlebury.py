@@ -8,9 +8,10 @@
   disparity = value in pixels at the images' own size, 0 = unknown).
 
 `root` may be one scene folder, a folder of scenes, or MiddEval3's own layout (`MiddEval3/`
-holding `trainingQ/<scene>/`, `testQ/<scene>/`, ...: scenes named `trainingQ/<scene>`); each
-scene's layout is detected. ETH3D two-view (`two_view_training/<scene>/` with the 2014 file
-names) reads the same way as `ETH3DDataset`, scored by ETH3D's own headline, bad-1.
+holding `trainingQ/<scene>/`, `testQ/<scene>/`, ...); a scene in such a folder is named
+`trainingQ/<scene>` whichever of these roots it was found from. Each scene's layout is
+detected. ETH3D two-view (`two_view_training/<scene>/` with the 2014 file names) reads the same
+way as `ETH3DDataset`, scored by ETH3D's own headline, bad-1.
 """
 
 from __future__ import annotations
@@ -58,11 +59,19 @@ def _first(folder: Path, *names: str) -> Path | None:
     return next((folder / n for n in names if (folder / n).is_file()), None)
 
 
+def scene_name(folder: Path) -> str:
+    """A scene's name whatever root it was found from: its folder's, under MiddEval3's resolution
+    folder where it sits in one ('trainingQ/Adirondack')."""
+    folder = Path(os.path.abspath(folder))
+    return f"{folder.parent.name}/{folder.name}" if MIDDEVAL3_SPLIT.match(folder.parent.name) else folder.name
+
+
 def detect_scene(folder: Path) -> MiddleburyScene | None:
     """The scene in `folder` if it has one of the three layouts, else None."""
+    name = scene_name(folder)
     if (folder / "im0.png").is_file() and (folder / "im1.png").is_file():
         return MiddleburyScene(
-            folder.name,
+            name,
             "middlebury2014",
             folder / "im0.png",
             folder / "im1.png",
@@ -74,7 +83,7 @@ def detect_scene(folder: Path) -> MiddleburyScene | None:
         )
     if (folder / "im2.png").is_file() and (folder / "im6.png").is_file():
         return MiddleburyScene(
-            folder.name,
+            name,
             "middlebury2003",
             folder / "im2.png",
             folder / "im6.png",
@@ -85,9 +94,7 @@ def detect_scene(folder: Path) -> MiddleburyScene | None:
         match = OPENCV_LEFT.match(left.name)
         right = folder / f"{match.group(1)}R.{match.group(2)}" if match else None
         if right is not None and right.is_file():
-            return MiddleburyScene(
-                folder.name, "middlebury2006", left, right, _first(folder, f"{match.group(1)}GT.png"), 1.0
-            )
+            return MiddleburyScene(name, "middlebury2006", left, right, _first(folder, f"{match.group(1)}GT.png"), 1.0)
     return None
 
 
@@ -126,7 +133,7 @@ class MiddleburyDataset:
             return scenes
         splits = [p for p in folders if MIDDEVAL3_SPLIT.match(p.name)]  # MiddEval3/trainingQ/<scene>/
         return [
-            replace(s, name=f"{split.name}/{s.name}")
+            s
             for split in splits
             for s in map(detect_scene, sorted(p for p in split.iterdir() if p.is_dir()))
             if s is not None

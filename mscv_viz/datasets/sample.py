@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+# File stems that only say which view a file is (Middlebury's im0 / im2 / view1, left, L).
+GENERIC_STEM = re.compile(r"(im|img|image|view|left|l|cam)[_-]?\d*", re.IGNORECASE)
 # Scene Flow's documented focal length; used when a reader has no calibration of its own.
 SCENEFLOW_FOCAL_PX = 1050.0
 
@@ -26,6 +29,7 @@ class Calibration:
     doffs_px: float = 0.0  # Middlebury's x-difference of principal points; 0 elsewhere
     is_metric: bool = True
     source: str = ""  # where it came from (file path, or 'default ...')
+    ndisp_px: float | None = None  # the pair's disparity range, px (Middlebury's ndisp); None: not stated
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802 (the usual name)
@@ -68,3 +72,25 @@ class StereoSample:
     @property
     def shape(self) -> tuple[int, int]:
         return self.left.shape[:2]
+
+
+def pair_name(left: str | Path) -> str:
+    """A pair's name from its left image's path: the file's stem ('000000_10'), or its folder's
+    name where the stem only says which view it is ('teddy/im2.png' -> 'teddy')."""
+    left = Path(left)
+    folder = left.resolve().parent.name
+    if GENERIC_STEM.fullmatch(left.stem) and folder and not GENERIC_STEM.fullmatch(folder):
+        return folder
+    return left.stem
+
+
+def stated_range(ndisp: float | None, width: int) -> float | None:
+    """`ndisp` as a disparity range, px, for an image `width` px wide: None where none is stated
+    or it is no bound (ETH3D's calib.txt gives the image's width: no disparity reaches it)."""
+    return float(ndisp) if ndisp is not None and 0 < ndisp < width else None
+
+
+def sample_range(sample: StereoSample) -> float | None:
+    """The pair's disparity range in px as its dataset states it (calib.txt's ndisp), else None."""
+    ndisp = sample.calib.ndisp_px if sample.calib is not None else None
+    return stated_range(ndisp if ndisp is not None else sample.meta.get("ndisp"), sample.shape[1])

@@ -24,6 +24,19 @@ def _umask() -> int:
 _FILE_MODE = 0o666 & ~_umask()  # what open() would have given a new file
 
 
+def check_writable(path: str | os.PathLike) -> None:
+    """InputError, before any work is done, where a file cannot be written at `path`: its folder
+    missing or not writable, or a folder in its place."""
+    path = Path(path)
+    folder = path.parent
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; give a file name")
+    if not folder.is_dir():
+        raise InputError(f"{path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: folder {folder} is not writable")
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path next to `path` (same suffix, so writers that pick a format by

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from mscv_viz.errors import InputError
-from mscv_viz.io.atomic import atomic_write
+from mscv_viz.io.atomic import atomic_write, check_writable
 from mscv_viz.io.images import decode_image, png_header, read_bytes
 from mscv_viz.io.kitti_png import KITTI_DISPARITY_SCALE, read_gray_png, write_kitti_disparity
 from mscv_viz.io.pfm import read_pfm, write_pfm
@@ -86,6 +86,14 @@ def read_disparity(path: str | os.PathLike, scale: float | None = None) -> np.nd
     disp = disp / np.float32(scale) if scale is not None else disp
     disp[~np.isfinite(disp)] = np.nan
     return disp
+
+
+def check_disparity_output(path: str | os.PathLike) -> None:
+    """InputError where `write_disparity` would refuse `path` (its suffix, its folder), checked
+    before the disparity is computed."""
+    path = Path(path)
+    _suffix(path)
+    check_writable(path)
 
 
 def write_disparity(path: str | os.PathLike, disp: np.ndarray) -> None:

@@ -119,3 +119,26 @@ def summarize(dataset_name: str, results: Iterable[dict] | KittiD1) -> dict[str,
 
 
 __all__ = ["KittiD1", "evaluate_pair", "fill_prediction", "metric_family", "pairs_metrics", "summarize"]
+
+
+# What one line about a pair shows, per family: its benchmark's headline first.
+HEADLINE = {
+    "kitti2015": ("d1_all", "d1_all_noc", "epe"),
+    "kitti2012": ("out_all_3", "out_noc_3", "avg_all"),
+    "sceneflow": ("epe", "bad_1", "bad_3"),
+    "middlebury": ("bad_2", "bad_1", "avgerr"),
+    "eth3d": ("bad_1", "bad_2", "avgerr"),
+    "pairs": ("d1_all", "epe", "bad_3"),
+}
+
+
+def metrics_line(dataset_name: str, metrics: dict) -> str:
+    """'bad_2 6.86 %, bad_1 12.40 %, avgerr 1.20 px': the family's headline metrics present in
+    `metrics` (percent for outlier shares, px for errors); '' where none is."""
+    cells = []
+    for key in HEADLINE[metric_family(dataset_name)]:
+        value = metrics.get(key)
+        if value is not None and np.isfinite(value):
+            unit = "px" if key == "epe" or key.startswith(("avg", "rms")) else "%"
+            cells.append(f"{key} {value:.2f} {unit}")
+    return ", ".join(cells)

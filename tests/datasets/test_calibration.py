@@ -59,7 +59,7 @@ def test_kitti2012(tmp_path):
 def test_middlebury(tmp_path):
     path = _file(tmp_path, MIDDLEBURY)
     calib = read_middlebury_calib(path)
-    assert calib == Calibration(3997.684, 1176.728, 1011.728, 0.193001, 131.111, source=str(path))
+    assert calib == Calibration(3997.684, 1176.728, 1011.728, 0.193001, 131.111, source=str(path), ndisp_px=280)
     fields = middlebury_calib_fields(path)
     assert fields["ndisp"] == 280 and fields["cam1"].shape == (3, 3)
     assert read_calib(path) == calib

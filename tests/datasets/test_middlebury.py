@@ -63,7 +63,7 @@ def test_2014_scene_and_folder_of_scenes(tmp_path):
     assert np.isnan(sample.disparity[1, 3]) and np.isfinite(sample.disparity).sum() == 47
     assert np.isnan(sample.disparity_noc[:, :2]).all() and np.isfinite(sample.disparity_noc).sum() == 35
     assert sample.calib.baseline_m == pytest.approx(0.15) and sample.calib.doffs_px == 1
-    assert sample.meta["ndisp"] == 16
+    assert sample.meta["ndisp"] == 16 and sample.calib.ndisp_px == 16
     single = MiddleburyDataset(tmp_path / "Piano-perfect")
     assert single.names == ["Piano-perfect"]
 
@@ -86,7 +86,10 @@ def test_middeval3_own_layout(tmp_path):
     assert ds.names == ["testQ/Australia", "trainingQ/Adirondack", "trainingQ/Piano"]
     assert ds[0].disparity is None and ds[1].disparity is not None
     assert ds[1].name == "middlebury2014/trainingQ/Adirondack"
-    assert MiddleburyDataset(tmp_path / "MiddEval3" / "trainingQ").names == ["Adirondack", "Piano"]
+    # The same names whichever root reached them: the resolution folder, or the scene itself
+    assert MiddleburyDataset(tmp_path / "MiddEval3" / "trainingQ").names == ["trainingQ/Adirondack", "trainingQ/Piano"]
+    scene = MiddleburyDataset(tmp_path / "MiddEval3" / "trainingQ" / "Adirondack")
+    assert scene.names == ["trainingQ/Adirondack"] and scene[0].name == ds[1].name
 
 
 def test_eth3d_two_view_is_its_own_dataset_scored_by_bad_1(tmp_path):

@@ -50,3 +50,13 @@ def test_summarize_averages_other_families():
     results = [evaluate_pair("sceneflow", PRED, _sample(GT)), evaluate_pair("sceneflow", GT, _sample(GT))]
     summary = summarize("sceneflow", results)
     assert summary["bad_3"] == pytest.approx(37.5) and summary["pairs"] == 2
+
+
+def test_metrics_line_shows_the_headline_first_with_units():
+    from mscv_viz.metrics import metrics_line
+
+    scores = {"avgerr": 1.2, "bad_1": 12.4, "bad_2": 6.864, "rms": None, "density": 1.0}
+    assert metrics_line("middlebury2014", scores) == "bad_2 6.86 %, bad_1 12.40 %, avgerr 1.20 px"
+    assert metrics_line("eth3d", scores) == "bad_1 12.40 %, bad_2 6.86 %, avgerr 1.20 px"
+    assert metrics_line("kitti2015", {"d1_all": 3.0, "epe": float("nan")}) == "d1_all 3.00 %"
+    assert metrics_line("pairs", {}) == ""
