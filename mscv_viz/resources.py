@@ -39,11 +39,19 @@ def check_memory(
     height: int, width: int, stages: bool = False, batch: int = 1, what: str = "image", scale: float = 1.0
 ) -> None:
     """Raise InputError, before allocating, when a forward pass would not fit in memory; it
-    suggests the `--scale` (of the pair before the `scale` it was already resized by) that fits."""
+    names the scale (of the pair before the `scale` it was already resized by) that fits: as
+    `--scale` for one pass, for the stages (the viewer, `mscv stages`, which have no --scale) as
+    a size to resize or crop to."""
     need, have = estimate_bytes(height, width, stages, batch), available_bytes()
     if have is not None and need > have:
         fit = fitting_scale(need, have)
-        hint = f"run it at --scale {scale * fit:.2g} (about {_size(need * fit**2)})" if fit else "free memory"
+        small = f"about {_size(need * fit**2)}"
+        if not fit:
+            hint = "free memory"
+        elif stages:
+            hint = f"at {scale * fit:.2g} of its size it fits ({small}): resize or crop it (app.py --crop HxW)"
+        else:
+            hint = f"run it at --scale {scale * fit:.2g} ({small})"
         at = f" at scale {scale:.3g}" if scale != 1 else ""
         raise InputError(
             f"{what}{at} is {width}x{height}: MSCVNet needs about {_size(need)} for it, "

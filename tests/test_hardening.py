@@ -13,6 +13,7 @@ import torch
 from mscv_viz import resources
 from mscv_viz.cli import main
 from mscv_viz.config import PRESETS
+from mscv_viz.errors import InputError
 from mscv_viz.model.checkpoint import save_checkpoint
 from mscv_viz.model.mscvnet import MSCVNet
 
@@ -100,6 +101,10 @@ def test_the_memory_estimate_follows_the_measured_rate():
     assert resources.estimate_bytes(6000, 9000) < 40e9  # not the 125.7 GiB it once claimed
     assert resources.fitting_scale(100, 25) == 0.5 and resources.fitting_scale(100, 24) == 0.45
     assert resources.fitting_scale(10_000, 1) == 0.0
+    with pytest.MonkeyPatch.context() as m:  # the stages (the viewer, mscv stages) have no --scale
+        m.setattr(resources, "available_bytes", lambda: 1_500_000)
+        with pytest.raises(InputError, match=r"at 0\.5 of its size it fits \(about 1\.4 MB\): resize or crop it"):
+            resources.check_memory(64, 90, stages=True)
 
 
 def test_bad_ground_truth_files(pair, tmp_path, capsys):
