@@ -181,7 +181,7 @@ class Pipeline:
         with _timed(timings, "metrics"):
             truth = self.ground_truth_fields(sample, method.prediction, family)
         if truth.metrics:  # the console's word on the pair (the viewer shows them all)
-            log.info("%s: %s", sample.name, metrics_line(family, truth.metrics))
+            log.info("%s (%s): %s", sample.name, opt.method, metrics_line(family, truth.metrics))
         with _timed(timings, "why"):
             why = self.why_fields(sample, method, truth, family)
         with _timed(timings, "volumes"):

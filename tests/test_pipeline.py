@@ -34,7 +34,7 @@ def test_a_range_past_the_reach_is_shown_at_the_scale_where_it_fits(pair, caplog
     assert "kitti2015/crop: its disparities reach 304 px, past mscvnet's 190 px: shown at 0.625 scale (200x80)" in (
         caplog.text
     )
-    assert f"kitti2015/crop: d1_all {frame.metrics['d1_all']:.2f} %, " in caplog.text  # a single pair says its metrics
+    assert f"kitti2015/crop (mscvnet): d1_all {frame.metrics['d1_all']:.2f} %, " in caplog.text  # the console's word
     assert frame.name == pair.name and frame.left.shape == (80, 200, 3) and frame.prediction.shape == (80, 200)
     np.testing.assert_array_equal(frame.ground_truth, scale_disparity(pair.disparity, (80, 200)))
     assert frame.calib.focal_px == pytest.approx(0.625 * 721.5) and frame.calib.baseline_m == 0.54
