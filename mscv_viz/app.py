@@ -312,13 +312,34 @@ def ensure_writable(folder: Path) -> None:
         ) from None
 
 
-def projected_rrd_bytes(height: int, width: int, method: str, volumes: bool) -> int:
-    """About how many bytes one pair adds to an .rrd: the uint8 volumes (MSCVNet: four of 96
-    disparities at 1/2 and one of 48 at 1/4; SGBM: two at 1/2) plus ~18 bytes a pixel for the
-    images, maps and clouds (measured on KITTI: 54.5 MB a pair, 46.2 MB of it volumes)."""
+MAP_BYTES_PER_PIXEL = 18  # the images and maps of a pair in an .rrd (KITTI 000000: 8.3 MB for 466 k px)
+CLOUD_BYTES_PER_POINT = 15  # a Points3D point: xyz float32 and RGB
+CLOUD_SHARE = (0.2, 1.0)  # of the pixels, the points the .rrd's fitted voxels keep: KITTI 0.6, Middlebury 0.9
+
+
+def projected_rrd_bytes(height: int, width: int, method: str, volumes: bool) -> tuple[int, int]:
+    """(low, high) bytes one pair adds to an .rrd: the uint8 volumes (MSCVNet: four of 96
+    disparities at 1/2 and one of 48 at 1/4; SGBM: two at 1/2), MAP_BYTES_PER_PIXEL for the
+    images and maps, and the cloud, whose size only the scene decides (CLOUD_SHARE of the pixels
+    as points): the single figure of 18 bytes a pixel left the clouds out and projected 50 MB
+    where 71 MB were written."""
     h2, w2, h4, w4 = -(-height // 2), -(-width // 2), -(-height // 4), -(-width // 4)
     volume = (4 * 96 * h2 * w2 + 48 * h4 * w4) if method == "mscvnet" else 2 * 96 * h2 * w2
-    return 18 * height * width + (volume if volumes else 0)
+    base = MAP_BYTES_PER_PIXEL * height * width + (volume if volumes else 0)
+    low, high = (round(base + share * height * width * CLOUD_BYTES_PER_POINT) for share in CLOUD_SHARE)
+    return low, high
+
+
+# How the summary line names the pipeline's steps: "volumes" is the views computed from the volumes
+# (WTA maps, epipolar slices, cost curves), which --no-volumes still shows; it logs no volume.
+STEP_NAMES = {"volumes": "volume views", "why": "why wrong"}
+
+
+def _gigabytes(low: int, high: int) -> str:
+    """A projected range in MB or GB, as a person reads it."""
+    if high < 1e9:
+        return f"{low / 1e6:.0f}-{high / 1e6:.0f} MB"
+    return f"{low / 1e9:.2f}-{high / 1e9:.2f} GB"
 
 
 def _ssh_hint(host: str, ports: Sequence[int]) -> str:
@@ -375,13 +396,17 @@ def run_app(args) -> int:
     if multi:
         per_pair = projected_rrd_bytes(H, W, args.method, not args.no_volumes)
         bare = projected_rrd_bytes(H, W, args.method, False)
-        with_volumes = len(inputs.selected) if args.volumes_for is None else len(args.volumes_for)
-        total = with_volumes * per_pair + (len(inputs.selected) - with_volumes) * bare
+        with_volumes = (
+            0 if args.no_volumes else len(inputs.selected) if args.volumes_for is None else len(args.volumes_for)
+        )
+        low, high = (with_volumes * v + (len(inputs.selected) - with_volumes) * b for v, b in zip(per_pair, bare))
         print(
-            f"app: projected size: {len(inputs.selected)} pairs x ~{per_pair / 1e6:.0f} MB "
-            f"(~{bare / 1e6:.0f} MB without volumes) = ~{total / 1e9:.2f} GB"
+            f"app: projected size: {len(inputs.selected)} pairs x {per_pair[0] / 1e6:.0f}-{per_pair[1] / 1e6:.0f} MB"
+            + ("" if args.no_volumes else f" ({bare[0] / 1e6:.0f}-{bare[1] / 1e6:.0f} MB without volumes)")
+            + f" = {_gigabytes(low, high)} (the clouds' share depends on the scenes)"
             + (" in one file per pair" if args.rrd_per_pair else f" in {rrd}")
         )
+        total = high
         if total > 2e9:
             print(
                 "app: warning: that is a large recording: --volumes-for I,J logs the volumes of chosen pairs only, "
@@ -430,7 +455,9 @@ def run_app(args) -> int:
         written = rerun.close()
         elapsed = time.perf_counter() - t0
         size_mb = sum(p.stat().st_size for p in written) / 1e6
-        steps = ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())
+        steps = ", ".join(f"{STEP_NAMES.get(k, k)} {v:.1f} s" for k, v in timings.items())
+        if args.no_volumes:
+            steps += "; volumes not logged"
         where = written[0] if len(written) == 1 else f"{len(written)} recordings in {written[0].parent}"
         pairs = first_name if not multi else f"{len(inputs.selected)} pairs ({first_name}, ...)"
         print(f"wrote {where} ({size_mb:.1f} MB): {pairs} in {elapsed:.1f} s ({steps})")

@@ -9,10 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from mscv_viz.comparison import ERROR_RULES, pixel_errors
-from mscv_viz.diagnostics.frame import usable_ground_truth
+from mscv_viz.diagnostics.frame import refinement_maps, usable_ground_truth
 from mscv_viz.diagnostics.mask import mask_debug
 from mscv_viz.diagnostics.volumes import Volume, logits_volume, volumes_from_stages
-from mscv_viz.diagnostics.why_wrong import CAUSES, WhyWrong, why_wrong
+from mscv_viz.diagnostics.why_wrong import CAUSES, NOT_TESTABLE, WhyWrong, why_wrong
 from mscv_viz.metrics import metric_family
 
 
@@ -40,7 +40,10 @@ def network_why(model, sample, dataset_name: str, precision: str = "auto", mask_
     if gt is None:
         return PairWhy(sample.name, prediction, network, None, volumes, logits)
     mask = mask_debug(prediction, gt, mask_eps).mask
-    why = pair_causes(sample, dataset_name, prediction, network, gt, volumes, logits, model.config.max_disp, mask)
+    unrefined = refinement_maps(out.stages, network.shape).get("unrefined_disparity")
+    why = pair_causes(
+        sample, dataset_name, prediction, network, gt, volumes, logits, model.config.max_disp, mask, unrefined
+    )
     return PairWhy(sample.name, prediction, network, why, volumes, logits)
 
 
@@ -54,11 +57,14 @@ def pair_causes(
     logits: Volume | None,
     max_disp: float,
     mask: np.ndarray,
+    unrefined: np.ndarray | None = None,
 ) -> WhyWrong:
-    """`why_wrong` of one pair's final and network disparities, each scored by the dataset's rule
+    """`why_wrong` of one pair's final and network disparities (and, for a refining network, its
+    disparity before the refinement, `refinement_maps`), each scored by the dataset's rule
     (`comparison.pixel_errors`): what the viewer's pipeline and `network_why` share."""
     _, wrong = pixel_errors(dataset_name, prediction, sample)
     _, network_wrong = pixel_errors(dataset_name, network, sample)
+    unrefined_wrong = pixel_errors(dataset_name, unrefined, sample)[1] if unrefined is not None else None
     return why_wrong(
         wrong,
         ground_truth,
@@ -69,6 +75,7 @@ def pair_causes(
         ground_truth_noc=sample.disparity_noc,
         ground_truth_right=sample.disparity_right,
         mask=mask,
+        unrefined_wrong=unrefined_wrong,
     )
 
 
@@ -80,13 +87,20 @@ class WhyTally:
         self.pairs: list[dict] = []
         self.counts = dict.fromkeys(CAUSES, 0)
         self.on_mask = dict.fromkeys(CAUSES, 0.0)
+        self.occlusion_untested: list[str] = []  # pairs without a non-occluded mask or right-view truth
+        self.refinement = False  # some pair's network refines (its summaries list the refinement cause)
 
     def add(self, result: PairWhy) -> None:
         if result.why is None:
             return
         pair_counts = result.why.counts()
         mask_shares = result.why.discontinuity_shares()
-        self.pairs.append({"name": result.name, "wrong": sum(pair_counts.values()), "counts": pair_counts})
+        row = {"name": result.name, "wrong": sum(pair_counts.values()), "counts": pair_counts}
+        if not result.why.occlusion_tested:
+            row["occlusion"] = NOT_TESTABLE
+            self.occlusion_untested.append(result.name)
+        self.refinement |= result.why.refinement_tested
+        self.pairs.append(row)
         for c in CAUSES:
             self.counts[c] += pair_counts[c]
             self.on_mask[c] += mask_shares[c] * pair_counts[c]
@@ -99,6 +113,9 @@ class WhyTally:
             "dataset": self.dataset_name,
             "rule": ERROR_RULES[metric_family(self.dataset_name)],
             "wrong_pixels": total,
+            # Pairs whose occluded wrong pixels went to the later causes: occlusion was not testable there.
+            "occlusion_untested_pairs": list(self.occlusion_untested),
+            "refinement": self.refinement,
             "share_percent": {c: (100.0 * n / total if total else 0.0) for c, n in self.counts.items()},
             "on_mask_percent": {
                 c: (100.0 * self.on_mask[c] / self.counts[c] if self.counts[c] else 0.0) for c in CAUSES
@@ -130,13 +147,30 @@ def dataset_why(model, dataset_name: str, dataset, precision: str = "auto", prog
 
 
 def why_table(report: dict) -> str:
-    """Markdown: per cause the share of the dataset's wrong pixels and the share on the mask."""
+    """Markdown: per cause the share of the dataset's wrong pixels and the share on the mask;
+    "not testable" for occlusion where no pair could test it, and a note naming the pairs that
+    could not where only some could."""
     lines = [
         f"# why wrong: {report['dataset']} ({report['wrong_pixels']} wrong pixels; wrong = {report['rule']})",
         "",
         "| cause | share of wrong pixels | of which on the discontinuity mask |",
         "|---|---|---|",
     ]
+    untested = report.get("occlusion_untested_pairs", [])
+    none_tested = bool(untested) and len(untested) == len(report["pairs"])
     for c in CAUSES:
+        if c == "refinement" and not report.get("refinement", False):
+            continue
+        if c == "occluded" and none_tested:
+            lines.append(f"| {c} | {NOT_TESTABLE} | - |")
+            continue
         lines.append(f"| {c} | {report['share_percent'][c]:.1f} % | {report['on_mask_percent'][c]:.1f} % |")
+    if untested:
+        named = ", ".join(untested[:5]) + (", ..." if len(untested) > 5 else "")
+        which = "any pair" if none_tested else f"{len(untested)} of {len(report['pairs'])} pairs ({named})"
+        lines += [
+            "",
+            f"Occlusion is not testable on {which}: no non-occluded mask nor right-view truth; their "
+            "occluded wrong pixels are counted under the later causes.",
+        ]
     return "\n".join(lines)

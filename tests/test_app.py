@@ -207,3 +207,24 @@ def test_both_serving_modes_announce_servers_alike(capsys):
     _announce_servers(SimpleNamespace(viser_port=8081, host="127.0.0.1"), rerun, viser)
     out = capsys.readouterr().out
     assert "in use" not in out and "listen on" not in out and "Viser 3D scene" in out
+
+
+def test_the_projected_size_holds_what_is_written_and_the_timings_say_what_they_timed(tmp_path, capsys):
+    """--all projected 18 bytes a pixel and left the clouds out ("~0.05 GB", 71 MB written): the
+    range now holds the file; and under --no-volumes the summary names the volume views it timed
+    and says no volume was logged (it read "volumes 2.2 s")."""
+    import re
+
+    root = tmp_path / "kitti" / "training"
+    for folder in ("image_2", "image_3", "disp_occ_0"):
+        (root / folder).mkdir(parents=True)
+        for name in ("000000_10.png", "000001_10.png"):
+            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    rrd = tmp_path / "all.rrd"
+    args = ["--dataset", "kitti2015", "--root", str(tmp_path / "kitti"), "--all", "--method", "sgbm"]
+    assert app.main([*args, "--crop", "256x768", "--no-serve", "--no-volumes", "--rrd", str(rrd)]) == 0
+    out = capsys.readouterr().out
+    low, high = (float(v) * 1e6 for v in re.search(r"= (\d+)-(\d+) MB", out).groups())
+    assert low <= rrd.stat().st_size <= high, (low, rrd.stat().st_size, high)
+    summary = next(line for line in out.splitlines() if line.startswith("wrote "))
+    assert "volume views" in summary and "volumes not logged" in summary

@@ -147,30 +147,64 @@ def tint(rgb: np.ndarray, colour: tuple[int, int, int] = GROUND_TRUTH_TINT, amou
     return np.round(out).clip(0, 255).astype(np.uint8)
 
 
-def _text(img: np.ndarray, text: str, x: int, y: int, scale: float = 0.4) -> None:
+KEY_TEXT_SCALE = 0.42  # Hershey simplex: about 9 px capitals where the key is shown at its own width
+# Keys are drawn this wide and scaled with the image they sit under (`with_color_bar`, Rerun's
+# `log_key`): a 1242 px KITTI image shown a third of its size in a grid keeps 10 px text.
+KEY_WIDTH_PX = 440
+KEY_HEIGHT_PX = 56
+RAMP_ROWS = (20, 34)  # the ramp's rows in a key: its label above, its ticks and their values below
+KEY_BACKGROUND = 24
+
+
+def _text(img: np.ndarray, text: str, x: int, y: int, scale: float = KEY_TEXT_SCALE) -> None:
     cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (230, 230, 230), 1, cv2.LINE_AA)
 
 
+def text_width(text: str, scale: float = KEY_TEXT_SCALE) -> int:
+    """Width in pixels of `text` as `_text` draws it."""
+    return cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0]
+
+
+def _key_canvas(width: int, label: str, height: int = KEY_HEIGHT_PX) -> tuple[np.ndarray, int, int]:
+    """A key's dark canvas with `label` on its own row above the ramp (never over it, however
+    long: cut with '...' at the key's width), and the ramp's first and last columns."""
+    img = np.full((height, width, 3), KEY_BACKGROUND, np.uint8)
+    while label and text_width(label) > width - 8:
+        label = label[:-4] + "..." if len(label) > 4 else ""
+    _text(img, label, 4, RAMP_ROWS[0] - 6)
+    return img, 8, width - 8
+
+
+def _tick(img: np.ndarray, x: int, text: str) -> None:
+    """A tick under the ramp at column x with its value centred below, kept inside the key."""
+    W = img.shape[1]
+    img[RAMP_ROWS[1] : RAMP_ROWS[1] + 4, min(max(x, 0), W - 1)] = 230
+    w = text_width(text)
+    _text(img, text, int(min(max(x - w / 2, 1), W - w - 1)), RAMP_ROWS[1] + 18)
+
+
 def color_bar(
-    width: int, vmin: float, vmax: float, colormap: str = "turbo", label: str = "disparity (px)", height: int = 44
+    width: int,
+    vmin: float,
+    vmax: float,
+    colormap: str = "turbo",
+    label: str = "disparity (px)",
+    height: int = KEY_HEIGHT_PX,
 ) -> np.ndarray:
-    """(height, width, 3) uint8 key of a colour map: the ramp from the map's first colour (vmin,
-    left) to its last (vmax, right) with about six labelled ticks and `label` on the left, on a
-    dark background. vmin > vmax is a reversed axis (a flipped cost: high values dark)."""
-    img = np.full((height, width, 3), 24, np.uint8)
-    text_w = 8 * len(label) + 12
-    x0, x1 = min(text_w, width // 3), width - 24
+    """(height, width, 3) uint8 key of a colour map: `label` on top, the ramp from the map's first
+    colour (vmin, left) to its last (vmax, right) and about six labelled ticks under it, on a dark
+    background. vmin > vmax is a reversed axis (a flipped cost: high values dark)."""
+    img, x0, x1 = _key_canvas(width, label, height)
     n = max(x1 - x0, 2)
-    img[6:20, x0 : x0 + n] = scalar_to_rgb(np.linspace(0.0, 1.0, n)[None, :].repeat(14, 0), 0.0, 1.0, colormap)
-    _text(img, label, 4, 18)
+    r0, r1 = RAMP_ROWS
+    img[r0:r1, x0 : x0 + n] = scalar_to_rgb(np.linspace(0.0, 1.0, n)[None, :].repeat(r1 - r0, 0), 0.0, 1.0, colormap)
     lo, hi = min(vmin, vmax), max(vmin, vmax)
     span = hi - lo
     step = nice_step(span / 6) if span > 0 else 1.0
     t = math.ceil(lo / step) * step
     while t <= hi + 1e-9:
         x = x0 + int(round((t - vmin) / (vmax - vmin) * (n - 1))) if span > 0 else x0
-        img[20:25, x] = 230
-        _text(img, f"{t:g}", min(max(0, x - 8), width - 8 * len(f"{t:g}")), 38)
+        _tick(img, x, f"{t:g}")
         t += step
     return img
 
@@ -181,17 +215,64 @@ def nice_step(raw: float) -> float:
     return next(m * power for m in (1, 2, 5, 10) if m * power >= raw)
 
 
-def error_legend(width: int, height: int = 44) -> np.ndarray:
-    """(height, width, 3) uint8 key of `kitti_error_map`: its ten colours with the bins of the
-    normalised error n = min(|e| / 3 px, 20 |e| / d) (1 = the D1 outlier threshold)."""
-    img = np.full((height, width, 3), 24, np.uint8)
-    _text(img, "error n", 4, 18)
-    x0 = 70
-    cell = max(8, (width - x0 - 8) // len(KITTI_ERROR_COLORS))
+ERROR_KEY_LABEL = "KITTI error: min(|e| / 3 px, 20 |e| / d), 1 = D1 outlier"
+
+
+def error_legend(width: int, height: int = KEY_HEIGHT_PX) -> np.ndarray:
+    """(height, width, 3) uint8 key of `kitti_error_map`: its ten colours over the bins of the
+    normalised error n = min(|e| / 3 px, 20 |e| / d) (1 = the D1 outlier threshold), named on top."""
+    img, x0, x1 = _key_canvas(width, ERROR_KEY_LABEL, height)
+    n = len(KITTI_ERROR_COLORS)
+    edges = np.round(np.linspace(x0, x1, n + 1)).astype(int)  # the bins side by side over the ramp
+    r0, r1 = RAMP_ROWS
+    every = 1 if (x1 - x0) / n >= 44 else 2  # room for each bin's value, else every other one
     for i, c in enumerate(KITTI_ERROR_COLORS):
-        img[6:20, x0 + i * cell : x0 + (i + 1) * cell - 1] = c
-        if i % 2 == 0 or cell > 40:
-            _text(img, f"{KITTI_ERROR_BINS[i]:g}", x0 + i * cell, 38, 0.35)
+        img[r0:r1, edges[i] : edges[i + 1]] = c
+        if i % every == 0 or i == n - 1:
+            value = KITTI_ERROR_BINS[i]
+            text = "1/16" if value == 0.0625 else ("1/8" if value == 0.125 else f"{value:g}")
+            _tick(img, int(edges[i]), text + ("+" if i == n - 1 else ""))
+    return img
+
+
+def diverging_rgb(x: np.ndarray, limit: float) -> np.ndarray:
+    """(H, W) -> uint8 RGB: -limit blue, 0 white, +limit red (clipped); non-finite black."""
+    t = np.clip(np.nan_to_num(np.asarray(x, np.float32) / max(limit, 1e-6), nan=0.0), -1.0, 1.0)
+    pos, neg = np.clip(t, 0, 1), np.clip(-t, 0, 1)
+    rgb = np.stack([1 - 0.8 * neg, 1 - 0.85 * (pos + neg), 1 - 0.8 * pos], axis=-1)
+    rgb = (255 * np.clip(rgb, 0, 1)).astype(np.uint8)
+    rgb[~np.isfinite(x)] = 0
+    return rgb
+
+
+def diverging_key(limit: float, label: str, width: int = KEY_WIDTH_PX, height: int = KEY_HEIGHT_PX) -> np.ndarray:
+    """The key of `diverging_rgb` over [-limit, limit]: `label` on top, ticks under the ramp."""
+    img, x0, x1 = _key_canvas(width, label, height)
+    r0, r1 = RAMP_ROWS
+    ramp = np.linspace(-limit, limit, max(x1 - x0, 2))[None, :].repeat(r1 - r0, 0)
+    img[r0:r1, x0 : x0 + ramp.shape[1]] = diverging_rgb(ramp, limit)
+    step = nice_step(limit / 3) if limit > 0 else 1.0
+    t = -math.floor(limit / step + 1e-9) * step
+    while t <= limit + 1e-9:
+        _tick(img, x0 + int(round((t + limit) / (2 * limit) * (ramp.shape[1] - 1))), f"{t:+g}" if t else "0")
+        t += step
+    return img
+
+
+def swatch_key(
+    entries: list[tuple[str, tuple[int, int, int]]], width: int = KEY_WIDTH_PX, columns: int = 2
+) -> np.ndarray:
+    """(h, width, 3) uint8 key of named colours: a swatch and its name per entry, in `columns`
+    columns (names cut with '...' to their column)."""
+    rows = -(-len(entries) // columns)
+    img = np.full((8 + 22 * rows, width, 3), KEY_BACKGROUND, np.uint8)
+    cell = width // columns
+    for i, (name, colour) in enumerate(entries):
+        x, y = 6 + (i // rows) * cell, 6 + (i % rows) * 22
+        img[y : y + 14, x : x + 18] = colour
+        while name and text_width(name) > cell - 30:
+            name = name[:-4] + "..." if len(name) > 4 else ""
+        _text(img, name, x + 24, y + 12)
     return img
 
 

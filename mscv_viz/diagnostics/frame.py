@@ -13,7 +13,7 @@ import numpy as np
 from mscv_viz.datasets.sample import Calibration
 from mscv_viz.diagnostics.colors import scalar_to_rgb
 from mscv_viz.diagnostics.cost_curves import CostCurve, PixelCurves
-from mscv_viz.diagnostics.mask import MaskDebug
+from mscv_viz.diagnostics.mask import MaskDebug, error_rule
 from mscv_viz.diagnostics.pointcloud import PointCloud
 from mscv_viz.diagnostics.volumes import QuantizedVolume
 from mscv_viz.diagnostics.why_wrong import WhyWrong
@@ -79,9 +79,21 @@ class FrameDiagnostics:
     why: WhyWrong | None = None  # the cause of each wrong pixel (MSCVNet with ground truth)
     why_logits_wta: np.ndarray | None = None  # (H, W) px: the head's logits' winner, full resolution
     network_disparity: np.ndarray | None = None  # (H, W) px: MSCVNet's own disparity before check and fill
+    # config.refinement (`refinement_maps`): the read-out's disparity before the sub-pixel
+    # refinement, and what the refinement added (px, bounded by its max_delta_px)
+    unrefined_disparity: np.ndarray | None = None  # (H, W) px
+    refinement_residual: np.ndarray | None = None  # (H, W) px
 
     def __post_init__(self) -> None:
         self.pair = self.pair or self.name
+        if self.mask_debug is not None and self.ground_truth is not None:  # errors by the dataset's rule
+            self.mask_debug = self.mask_debug.with_rule(error_rule(self.dataset), self.prediction, self.ground_truth)
+
+    def shown_metrics(self) -> dict[str, float]:
+        """The metrics a table lists: KITTI 2015's D1 only where it is the dataset's metric (a
+        Middlebury or ETH3D table listed d1_all)."""
+        kitti = self.dataset in ("kitti2015", "pairs")
+        return {k: v for k, v in self.metrics.items() if kitti or not k.startswith("d1_")}
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -137,7 +149,7 @@ class FrameDiagnostics:
 
     def metrics_markdown(self) -> str:
         rows = ["| metric | value |", "|---|---|"]
-        for key, value in self.metrics.items():
+        for key, value in self.shown_metrics().items():
             unit = " px" if key.startswith(("epe", "avgerr", "rms", "avg_")) else ("" if key == "density" else " %")
             rows.append(f"| {key} | {value:.3f}{unit} |")
         if len(rows) == 2:
@@ -177,6 +189,21 @@ def without_absolute_paths(text: str) -> str:
     """`text` with every absolute file path in it shortened to its folder and name
     (`weights_label`): what a shared file may say about where its inputs lay."""
     return _ABSOLUTE_PATH.sub(lambda m: weights_label(m.group(0)), text)
+
+
+def refinement_maps(stages, shape: tuple[int, int]) -> dict[str, np.ndarray]:
+    """unrefined_disparity and refinement_residual, (H, W) float32 px, from a network's Stages
+    (`disparity_unrefined`, `refinement_residual`: config.refinement); empty without them."""
+    H, W = shape
+    out = {}
+    for field_name, stage in (
+        ("unrefined_disparity", "disparity_unrefined"),
+        ("refinement_residual", "refinement_residual"),
+    ):
+        t = getattr(stages, stage, None) if stages is not None else None
+        if t is not None:
+            out[field_name] = t[0, 0, :H, :W].float().cpu().numpy().astype(np.float32)
+    return out
 
 
 def usable_ground_truth(disparity: np.ndarray | None) -> np.ndarray | None:

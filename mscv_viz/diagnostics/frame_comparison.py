@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from mscv_viz.comparison import (
@@ -27,7 +26,7 @@ from mscv_viz.comparison import (
     pixel_errors,
     who_is_right,
 )
-from mscv_viz.diagnostics.colors import with_color_bar
+from mscv_viz.diagnostics.colors import KEY_WIDTH_PX, diverging_key, diverging_rgb, swatch_key, with_color_bar
 from mscv_viz.diagnostics.frame import FrameDiagnostics
 from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, NOT_WRONG
 from mscv_viz.metrics import fill_prediction, metric_family
@@ -62,7 +61,7 @@ class FrameComparison:
     added: np.ndarray | None = None
 
     def difference_key(self) -> np.ndarray:
-        """The key of `difference_rgb` (640 px wide)."""
+        """The key of `difference_rgb` (colors.KEY_WIDTH_PX wide)."""
         return diverging_key(_symmetric_limit(self.difference), "B - A disparity (px)")
 
     def difference_rgb(self) -> np.ndarray:
@@ -71,7 +70,7 @@ class FrameComparison:
         return with_key(diverging_rgb(self.difference, limit), self.difference_key())
 
     def error_difference_key(self) -> np.ndarray | None:
-        """The key of `error_difference_rgb` (640 px wide)."""
+        """The key of `error_difference_rgb` (colors.KEY_WIDTH_PX wide)."""
         if self.error_difference is None:
             return None
         return diverging_key(_symmetric_limit(self.error_difference), "|e_B| - |e_A| (px): blue B better, red A")
@@ -205,33 +204,6 @@ def cause_changes(
     return removed, added
 
 
-def diverging_rgb(x: np.ndarray, limit: float) -> np.ndarray:
-    """(H, W) -> uint8 RGB: -limit blue, 0 white, +limit red (clipped); non-finite black."""
-    t = np.clip(np.nan_to_num(np.asarray(x, np.float32) / max(limit, 1e-6), nan=0.0), -1.0, 1.0)
-    pos, neg = np.clip(t, 0, 1), np.clip(-t, 0, 1)
-    rgb = np.stack([1 - 0.8 * neg, 1 - 0.85 * (pos + neg), 1 - 0.8 * pos], axis=-1)
-    rgb = (255 * np.clip(rgb, 0, 1)).astype(np.uint8)
-    rgb[~np.isfinite(x)] = 0
-    return rgb
-
-
-def diverging_key(limit: float, label: str, width: int = 640, height: int = 44) -> np.ndarray:
-    """The key of `diverging_rgb` over [-limit, limit] with ticks and `label`."""
-    img = np.full((height, width, 3), 24, np.uint8)
-    x0, x1 = min(8 * len(label) + 12, width // 2), width - 24
-    ramp = np.linspace(-limit, limit, max(x1 - x0, 2))[None, :].repeat(14, 0)
-    img[6:20, x0 : x0 + ramp.shape[1]] = diverging_rgb(ramp, limit)
-    _text(img, label, 4, 18, 0.35)
-    step = _nice_step(limit / 3) if limit > 0 else 1.0
-    t = -np.floor(limit / step) * step
-    while t <= limit + 1e-9:
-        x = x0 + int(round((t + limit) / (2 * limit) * (ramp.shape[1] - 1)))
-        img[20:25, x] = 230
-        _text(img, f"{t:g}", max(0, x - 8), 38)
-        t += step
-    return img
-
-
 def who_colours(who: np.ndarray) -> np.ndarray:
     """(H, W) uint8 classes -> (H, W, 3) uint8 in WHO_COLORS."""
     palette = np.zeros((256, 3), np.uint8)
@@ -240,9 +212,10 @@ def who_colours(who: np.ndarray) -> np.ndarray:
     return palette[who]
 
 
-def who_key(width: int, label_a: str, label_b: str, height: int = 44) -> np.ndarray:
-    """The key of `who_colours`: a swatch and a name per class."""
-    img = np.full((height, width, 3), 24, np.uint8)
+def who_key(width: int, label_a: str, label_b: str) -> np.ndarray:
+    """The key of `who_colours`: a swatch and a name per class, in two columns (`swatch_key`),
+    drawn KEY_WIDTH_PX wide whatever `width`: scaled with the map under which it sits, its text
+    grows with it (at the map's own width it was 4 px text in a grid of views)."""
     names = {
         BOTH_RIGHT: "both right",
         ONLY_A_RIGHT: f"only A right: {_short(label_a)}",
@@ -250,12 +223,8 @@ def who_key(width: int, label_a: str, label_b: str, height: int = 44) -> np.ndar
         NEITHER_RIGHT: "neither",
         NO_GROUND_TRUTH: "no ground truth",
     }
-    cell = max(width // len(names), 60)
-    for i, (c, name) in enumerate(names.items()):
-        x = i * cell + 6
-        img[10:26, x : x + 16] = WHO_COLORS[c] if c != NO_GROUND_TRUTH else (60, 60, 60)
-        _text(img, name[: max(4, (cell - 30) // 7)], x + 20, 23, 0.35)
-    return img
+    colours = {c: WHO_COLORS[c] if c != NO_GROUND_TRUTH else (60, 60, 60) for c in names}
+    return swatch_key([(n, colours[c]) for c, n in names.items()], KEY_WIDTH_PX)
 
 
 DIFFERENCE_LIMIT_PX = (1.0, 16.0)  # the colour range of the difference maps, clipped beyond
@@ -264,7 +233,7 @@ DIFFERENCE_LIMIT_PX = (1.0, 16.0)  # the colour range of the difference maps, cl
 def _short(label: str, length: int = 14) -> str:
     """A method label for a key: a checkpoint path by its file name, cut to `length` characters."""
     name = label.replace("\\", "/").rsplit("/", 1)[-1]
-    return name if len(name) <= length else name[: length - 1] + "~"
+    return name if len(name) <= length else name[: length - 3] + "..."
 
 
 def _symmetric_limit(x: np.ndarray) -> float:
@@ -288,10 +257,6 @@ def with_key(image: np.ndarray, key: np.ndarray) -> np.ndarray:
     """`image` with `key` stacked below, scaled to the image's width with its aspect kept (its
     text grows with the image: legible wherever the image is)."""
     return with_color_bar(image, key)
-
-
-def _text(img: np.ndarray, text: str, x: int, y: int, scale: float = 0.4) -> None:
-    cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (230, 230, 230), 1, cv2.LINE_AA)
 
 
 def _fmt(v) -> str:

@@ -9,7 +9,7 @@ is the paper's per-pixel term, L = max(tau, |d_gt - d| (1 - lambda M))^(1/8), ov
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -19,7 +19,44 @@ from mscv_viz.diagnostics.colors import scalar_to_rgb
 from mscv_viz.ops.discontinuity import discontinuity_mask
 
 LOSS_MAX_DISP = 192.0  # the paper's loss uses pixels with 0 < d_gt < 192
-ERROR_PX = 3.0  # a pixel is an error when |d_gt - d| > 3 px (the bad-3 criterion)
+ERROR_PX = 3.0  # without a dataset, a pixel is an error when |d_gt - d| > 3 px (the bad-3 criterion)
+
+
+@dataclass(frozen=True)
+class ErrorRule:
+    """When a pixel with ground truth counts as wrong: |e| > px, and > relative * d_gt where
+    relative > 0 (KITTI 2015's D1). The rule of each dataset's primary metric, as Why wrong's."""
+
+    px: float
+    relative: float = 0.0
+    name: str = "> 3 px"
+
+    def wrong(self, prediction: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
+        """(H, W) bool: finite truth and the prediction off by more than the rule allows."""
+        with np.errstate(invalid="ignore"):
+            err = np.abs(prediction - ground_truth)
+            out = np.isfinite(ground_truth) & ~(err <= self.px)  # a missing prediction is wrong
+            if self.relative > 0:
+                out &= ~(err <= self.relative * np.abs(ground_truth))
+        return out
+
+
+BAD_3 = ErrorRule(ERROR_PX, 0.0, f"> {ERROR_PX:g} px")
+D1 = ErrorRule(3.0, 0.05, "D1: > 3 px and > 5 %")
+ERROR_RULES = {  # metric family -> its primary metric's rule (comparison.ERROR_RULES in words)
+    "kitti2015": D1,
+    "pairs": D1,
+    "kitti2012": ErrorRule(3.0, 0.0, "Out-3: > 3 px"),
+    "middlebury": ErrorRule(2.0, 0.0, "bad-2: > 2 px"),
+    "eth3d": ErrorRule(1.0, 0.0, "bad-1: > 1 px"),
+    "sceneflow": ErrorRule(3.0, 0.0, "> 3 px"),
+}
+
+
+def error_rule(dataset: str) -> ErrorRule:
+    """The rule of `dataset`'s metric family (any 'middlebury*' name: bad-2); BAD_3 for a name
+    without one."""
+    return ERROR_RULES.get("middlebury" if dataset.startswith("middlebury") else dataset, BAD_3)
 
 
 def compute_mask(ground_truth: np.ndarray, eps: float) -> np.ndarray:
@@ -52,7 +89,7 @@ class ClassStatistics:
     name: str
     pixels: int
     share: float  # of all pixels of the image, 0..1
-    errors: int  # |d_gt - d| > ERROR_PX (0 for the class without ground truth)
+    errors: int  # wrong by the ErrorRule (0 for the class without ground truth)
     mean_error_px: float  # NaN without ground truth
     mean_loss: float  # NaN where the loss skips the class
 
@@ -62,12 +99,13 @@ class ClassStatistics:
 
 
 def class_statistics(
-    prediction: np.ndarray, ground_truth: np.ndarray, mask: np.ndarray, loss: np.ndarray
+    prediction: np.ndarray, ground_truth: np.ndarray, mask: np.ndarray, loss: np.ndarray, rule: ErrorRule = BAD_3
 ) -> list[ClassStatistics]:
     """Statistics of the classes 'discontinuity' (the mask), 'continuous' (the other pixels with
-    ground truth) and 'no ground truth'."""
+    ground truth) and 'no ground truth'; errors by `rule`."""
     valid = np.isfinite(ground_truth)
     err = np.abs(prediction - ground_truth)
+    wrong = rule.wrong(prediction, ground_truth)
     total = mask.size
     out = []
     for name, sel in (
@@ -76,7 +114,7 @@ def class_statistics(
         ("no ground truth", ~valid),
     ):
         n = int(sel.sum())
-        e, lo = err[sel], loss[sel]
+        e, lo, bad = err[sel], loss[sel], wrong[sel]
         e = e[np.isfinite(e)]
         lo = lo[np.isfinite(lo)]
         out.append(
@@ -84,7 +122,7 @@ def class_statistics(
                 name,
                 n,
                 n / total if total else 0.0,
-                int((e > ERROR_PX).sum()),
+                int(bad.sum()),
                 float(e.mean()) if e.size else math.nan,
                 float(lo.mean()) if lo.size else math.nan,
             )
@@ -92,11 +130,11 @@ def class_statistics(
     return out
 
 
-def statistics_markdown(stats: list[ClassStatistics], eps: float, loss_lambda: float) -> str:
+def statistics_markdown(stats: list[ClassStatistics], eps: float, loss_lambda: float, rule: ErrorRule = BAD_3) -> str:
     rows = [
         f"#### Discontinuity mask (eps = {eps:g} px, lambda = {loss_lambda:g})",
         "",
-        f"| class | pixels | share | errors > {ERROR_PX:g} px | mean error | mean loss |",
+        f"| class | pixels | share | errors ({rule.name}) | mean error | mean loss |",
         "|---|---|---|---|---|---|",
     ]
     for s in stats:
@@ -202,11 +240,12 @@ def loss_image(loss: np.ndarray, radius: int = 0) -> tuple[np.ndarray, tuple[flo
     return rgb, (lo, hi)
 
 
-def mask_classes(prediction: np.ndarray, ground_truth: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def mask_classes(
+    prediction: np.ndarray, ground_truth: np.ndarray, mask: np.ndarray, rule: ErrorRule = BAD_3
+) -> np.ndarray:
     """(H, W) uint8 for the mask-over-error view: 0 not marked, 1 marked and correct, 2 marked and
-    an error (|d_gt - d| > ERROR_PX)."""
-    with np.errstate(invalid="ignore"):
-        error = np.abs(prediction - ground_truth) > ERROR_PX
+    an error (wrong by `rule`)."""
+    error = rule.wrong(prediction, ground_truth)
     return np.where(mask, np.where(error, 2, 1), 0).astype(np.uint8)
 
 
@@ -221,9 +260,21 @@ class MaskDebug:
     classes: np.ndarray  # (H, W) uint8, `mask_classes`
     statistics: list[ClassStatistics]
     profile: RowProfile
+    rule: ErrorRule = BAD_3  # what counts as an error in `classes` and `statistics`
 
     def markdown(self) -> str:
-        return statistics_markdown(self.statistics, self.eps, self.loss_lambda)
+        return statistics_markdown(self.statistics, self.eps, self.loss_lambda, self.rule)
+
+    def with_rule(self, rule: ErrorRule, prediction: np.ndarray, ground_truth: np.ndarray) -> MaskDebug:
+        """The same mask and loss with errors counted by `rule` (a dataset's, as Why wrong counts them)."""
+        if rule == self.rule:
+            return self
+        return replace(
+            self,
+            rule=rule,
+            classes=mask_classes(prediction, ground_truth, self.mask, rule),
+            statistics=class_statistics(prediction, ground_truth, self.mask, self.loss, rule),
+        )
 
 
 def mask_debug(
@@ -233,8 +284,10 @@ def mask_debug(
     loss_lambda: float = 0.5,
     row: int | None = None,
     tau: float = 1.0,
+    rule: ErrorRule = BAD_3,
 ) -> MaskDebug:
-    """Mask, per-pixel loss, classes, statistics and the row profile (`row` None: the densest row)."""
+    """Mask, per-pixel loss, classes, statistics (errors by `rule`, a dataset's `error_rule`) and
+    the row profile (`row` None: the densest row)."""
     mask = compute_mask(ground_truth, eps)
     loss = pixel_loss(prediction, ground_truth, mask, loss_lambda, tau)
     row = densest_row(mask) if row is None else row
@@ -243,7 +296,8 @@ def mask_debug(
         loss_lambda=loss_lambda,
         mask=mask,
         loss=loss,
-        classes=mask_classes(prediction, ground_truth, mask),
-        statistics=class_statistics(prediction, ground_truth, mask, loss),
+        classes=mask_classes(prediction, ground_truth, mask, rule),
+        statistics=class_statistics(prediction, ground_truth, mask, loss, rule),
         profile=row_profile(ground_truth, row, eps, mask),
+        rule=rule,
     )

@@ -7,17 +7,22 @@ bad-1 on ETH3D, 3 px on Scene Flow). Its cause is the first rule that holds, in 
 1. `beyond range`: the true disparity is at or past the volumes' range (no volume can hold it);
 2. `out of view`: x - d < 0, the match lies left of the right image;
 3. `occluded`: the dataset's non-occluded mask leaves the pixel out, or (without one, where the
-   right view's truth exists) the truth fails its own left-right test by more than 1 px;
+   right view's truth exists) the truth fails its own left-right test by more than 1 px. With
+   neither (KITTI's `disp_occ_0` alone, an ETH3D scene without `mask0nocc.png`) occlusion cannot
+   be tested: `occlusion_tested` is False, the summaries say "not testable", and the occluded
+   pixels fall to the later rules;
 4. `post-processing`: the network's own disparity (before the left-right check and fill) passes
    the error rule; the check or the fill broke it;
-5. `no volume had it`: no matching volume (census, corr_s2, corr_s4) has a local best within one
+5. `refinement` (a network with `config.refinement`): the disparity before its sub-pixel
+   refinement passes the rule; the refinement made it wrong;
+6. `no volume had it`: no matching volume (census, corr_s2, corr_s4) has a local best within one
    step of its stride of the truth among its CANDIDATES best local optima: ambiguous or
    textureless matching;
-6. `the cascade lost it`: some volume had it (among its best candidates; `volume_best` says
+7. `the cascade lost it`: some volume had it (among its best candidates; `volume_best` says
    where it was a volume's very best), the head's matching logits do not have their best there:
    aggregation and the hourglasses moved it away;
-7. `regression`: the logits' best bin is the truth's, the head's sub-pixel read-out or the
-   up-sampling is not (also every wrong pixel of a head without logits that rules 1-6 leave).
+8. `regression`: the logits' best bin is the truth's, the head's sub-pixel read-out or the
+   up-sampling is not (also every wrong pixel of a head without logits that rules 1-7 leave).
 
 `at discontinuity` is a flag beside the class: the pixel lies on the discontinuity mask.
 Every rule reads the stages the viewer already has; "within one step" is |k s - d| <= s for
@@ -43,20 +48,23 @@ CAUSES = (
     "out of view",
     "occluded",
     "post-processing",
+    "refinement",
     "no volume had it",
     "the cascade lost it",
     "regression",
 )
-BEYOND_RANGE, OUT_OF_VIEW, OCCLUDED, POST_PROCESSING, NO_VOLUME, CASCADE, REGRESSION = range(len(CAUSES))
+BEYOND_RANGE, OUT_OF_VIEW, OCCLUDED, POST_PROCESSING, REFINEMENT, NO_VOLUME, CASCADE, REGRESSION = range(len(CAUSES))
 CAUSE_COLORS = (  # one colour per cause, for the class map and the Viser cloud
     (120, 120, 120),
     (170, 110, 60),
     (70, 70, 200),
     (0, 210, 210),
+    (255, 140, 170),
     (240, 200, 0),
     (230, 40, 40),
     (200, 60, 220),
 )
+NOT_TESTABLE = "not testable"  # how the summaries show a cause the pair's data cannot tell
 VOLUME_NAMES = ("census", "corr_s2", "corr_s4")  # the volumes rule 5 reads (the ones a net has)
 
 
@@ -66,7 +74,18 @@ class WhyWrong:
 
     causes: np.ndarray  # (H, W) int8: an index of CAUSES, NOT_WRONG where right or without truth
     at_discontinuity: np.ndarray  # (H, W) bool: wrong and on the discontinuity mask
-    volume_best: np.ndarray  # (H, W) bool: some volume's very best was the truth (rule 6's strong case)
+    volume_best: np.ndarray  # (H, W) bool: some volume's very best was the truth (rule 7's strong case)
+    occlusion_tested: bool = True  # False: no non-occluded mask nor right-view truth (rule 3 skipped)
+    refinement_tested: bool = False  # True: the network refines, rule 5 read its unrefined disparity
+
+    def untested(self) -> tuple[str, ...]:
+        """The causes this pair's data or network cannot tell (the summaries say "not testable";
+        a network without refinement has no refinement cause at all: `shown_causes`)."""
+        return () if self.occlusion_tested else ("occluded",)
+
+    def shown_causes(self) -> tuple[str, ...]:
+        """The causes a summary lists: every one, less `refinement` for a network without it."""
+        return tuple(c for c in CAUSES if c != "refinement" or self.refinement_tested)
 
     def counts(self) -> dict[str, int]:
         """Wrong pixels per cause (every cause, zeros included)."""
@@ -132,6 +151,7 @@ def why_wrong(
     ground_truth_right: np.ndarray | None = None,
     mask: np.ndarray | None = None,
     volume_names: Sequence[str] = VOLUME_NAMES,
+    unrefined_wrong: np.ndarray | None = None,
 ) -> WhyWrong:
     """The cause of every wrong pixel (see the module docstring for the rules, in order).
 
@@ -142,7 +162,9 @@ def why_wrong(
     matching logits as a similarity Volume (None: rule 6 has nothing to compare, rule 7 takes the
     rest); ground_truth_noc / ground_truth_right: the non-occluded truth and the right view's
     truth, where the dataset has them; mask: (H, W) bool discontinuity mask; volume_names: the
-    volumes rule 5 reads (SGBM: its SAD, with its SGM aggregation as `logits`).
+    volumes rule 6 reads (SGBM: its SAD, with its SGM aggregation as `logits`); unrefined_wrong:
+    (H, W) bool, the rule on the network's disparity before its sub-pixel refinement (None: the
+    network has none, rule 5 is skipped).
     """
     H, W = wrong.shape
     causes = np.full((H, W), NOT_WRONG, np.int8)
@@ -167,6 +189,8 @@ def why_wrong(
             assign(OCCLUDED, np.isfinite(back) & (np.abs(back - d) > OCCLUSION_LR_PX))
     if network_wrong is not None:
         assign(POST_PROCESSING, ~network_wrong[y, x])
+    if unrefined_wrong is not None:
+        assign(REFINEMENT, ~unrefined_wrong[y, x])
     matching = [v for v in volumes if v.name in volume_names]
     had_it = np.zeros(len(x), bool)
     for v in matching:
@@ -180,11 +204,12 @@ def why_wrong(
         assign(CASCADE, np.abs(best_disparity(logits, x, y) - d) > logits.stride)
     assign(REGRESSION, np.ones(len(x), bool))
     at_mask = (causes >= 0) & (mask if mask is not None else np.zeros((H, W), bool))
-    return WhyWrong(causes, at_mask, volume_best & (causes >= 0))
+    tested = ground_truth_noc is not None or ground_truth_right is not None
+    return WhyWrong(causes, at_mask, volume_best & (causes >= 0), tested, unrefined_wrong is not None)
 
 
 def pixel_story(why: WhyWrong, curves: PixelCurves, logits_best_px: float = math.nan, network_px: float = math.nan,
-                volume_names: Sequence[str] = VOLUME_NAMES) -> str:  # fmt: skip
+                volume_names: Sequence[str] = VOLUME_NAMES, unrefined_px: float = math.nan) -> str:  # fmt: skip
     """One short text for a pixel from its cost curves (`FrameDiagnostics.curves_at`): its truth
     and prediction and, stage by stage, what each preferred and how far that was from the truth
     (with its runner-up optima), then the cause."""
@@ -203,6 +228,10 @@ def pixel_story(why: WhyWrong, curves: PixelCurves, logits_best_px: float = math
         lines.append(f"- {c.name}: best {best:g} px, {best - true:+.1f} from the truth{others}")
     if math.isfinite(logits_best_px):
         lines.append(f"- head's logits: best {logits_best_px:g} px, {logits_best_px - true:+.1f} from the truth")
+    if math.isfinite(unrefined_px):
+        lines.append(
+            f"- before the sub-pixel refinement: {unrefined_px:.1f} px ({unrefined_px - true:+.1f} from the truth)"
+        )
     if math.isfinite(network_px):
         lines.append(f"- network before its left-right check: {network_px:.1f} px")
     cause = int(why.causes[y, x])
@@ -210,16 +239,23 @@ def pixel_story(why: WhyWrong, curves: PixelCurves, logits_best_px: float = math
         lines.append("right by the dataset's rule")
     else:
         flag = ", on the discontinuity mask" if why.at_discontinuity[y, x] else ""
-        lines.append(f"wrong: **{CAUSES[cause]}**{flag}")
+        untested = "; occlusion not testable on this pair" if not why.occlusion_tested else ""
+        lines.append(f"wrong: **{CAUSES[cause]}**{flag}{untested}")
     return "\n".join(lines)
 
 
 RULE_SUMMARY = (
     "Each wrong pixel takes the first cause that holds, in this order: beyond the volumes' range; "
     "out of view (x - d < 0); occluded (the noc mask, or the truth's own left-right test); "
-    "post-processing (the network's own disparity was right); no volume had it (not among the "
+    "post-processing (the network's own disparity was right); refinement (a refining network: its "
+    "disparity before the refinement was right); no volume had it (not among the "
     f"{CANDIDATES} best local optima of census, corr_s2, corr_s4 within one stride step); the cascade "
     "lost it (a volume had it, the head's logits did not); regression (the logits' best bin was right)."
+)
+OCCLUSION_UNTESTED = (
+    "**Occlusion is not testable on this pair**: it has neither a non-occluded mask nor the right "
+    "view's truth, so its occluded wrong pixels are counted under the later causes (mostly no "
+    "volume had it, the cascade lost it)."
 )
 
 
@@ -233,20 +269,20 @@ def why_markdown(why: WhyWrong, dataset: str) -> str:
         "| cause | pixels | share | on the mask |",
         "|---|---|---|---|",
     ]
-    for c in CAUSES:
-        lines.append(f"| {c} | {counts[c]} | {100 * shares[c]:.1f} % | {100 * on_mask[c]:.0f} % |")
+    for c in why.shown_causes():
+        if c in why.untested():
+            lines.append(f"| {c} | {NOT_TESTABLE} | {NOT_TESTABLE} | - |")
+        else:
+            lines.append(f"| {c} | {counts[c]} | {100 * shares[c]:.1f} % | {100 * on_mask[c]:.0f} % |")
+    if why.untested():
+        lines += ["", OCCLUSION_UNTESTED]
     lines += ["", RULE_SUMMARY, "", "Click a pixel in Viser (or type x,y) for its story: each stage's choice."]
     return "\n".join(lines)
 
 
-def why_key(width: int) -> np.ndarray:
-    """(h, width, 3) uint8 key of the cause colours: one swatch and name per cause, two columns."""
-    import cv2
+def why_key(width: int, causes: Sequence[str] = CAUSES, columns: int = 2) -> np.ndarray:
+    """(h, width, 3) uint8 key of the cause colours: one swatch and name per cause (of `causes`,
+    a pair's `WhyWrong.shown_causes()`), in `columns` columns."""
+    from mscv_viz.diagnostics.colors import swatch_key
 
-    rows = (len(CAUSES) + 1) // 2
-    key = np.full((10 + 22 * rows, width, 3), 24, np.uint8)
-    for i, (cause, colour) in enumerate(zip(CAUSES, CAUSE_COLORS, strict=True)):
-        x, y = 8 + (i // rows) * (width // 2), 8 + (i % rows) * 22
-        key[y : y + 14, x : x + 22] = colour
-        cv2.putText(key, cause, (x + 28, y + 12), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (230, 230, 230), 1, cv2.LINE_AA)
-    return key
+    return swatch_key([(c, CAUSE_COLORS[CAUSES.index(c)]) for c in causes], width, columns)

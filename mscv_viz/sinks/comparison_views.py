@@ -11,7 +11,7 @@ under `methods/<name>/`; what compares them goes under `compare/`:
 | `compare/error_difference` | Image (raw RGB, key below) | abs(e_B) - abs(e_A): blue where B is closer |
 | `compare/who_is_right` | Image (raw RGB, key below) | the who-is-right map in its five colours |
 | `compare/who_is_right/classes` | SegmentationImage + AnnotationContext | its classes (WHO_CLASSES), named on hover |
-| `compare/why_removed`, `compare/why_added` | Image (raw RGB) | wrong pixels B fixed (in A's cause's colour) |
+| `compare/why_removed`, `compare/why_added` | Image (raw RGB, key below) | wrong pixels B fixed (in A's cause) |
 |  |  | and broke (in B's), over the dimmed left image; white: a method without causes |
 | `compare/metrics` | TextDocument (markdown) | both methods' metrics and B - A, the shares, cause changes, WTA |
 | `compare/scores` | AnyValues; `/a`, `/b`, `/b_minus_a` Scalars | each pair's metrics on the `frame` timeline |
@@ -35,7 +35,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from mscv_viz.comparison import PRIMARY_METRIC, WHO_CLASSES
+from mscv_viz.diagnostics.colors import KEY_WIDTH_PX, swatch_key
 from mscv_viz.diagnostics.frame_comparison import WHO_COLORS, FrameComparison
+from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES
 from mscv_viz.metrics import metric_family
 from mscv_viz.sinks import rerun_sink
 from mscv_viz.sinks.entities import ENTITIES as E
@@ -138,8 +140,10 @@ def comparison_blueprint(
         tabs.append(
             rrb.Horizontal(
                 rrb.Vertical(
-                    image(origin=C.why_removed, name="errors B removed, in A's cause colours (Why wrong tab's)"),
-                    image(origin=C.why_added, name="errors B added, in B's cause colours; white: no causes"),
+                    image(origin=C.why_removed, name="errors B removed, in A's cause colours (key below)"),
+                    image(
+                        origin=C.why_added, name="errors B added, in B's cause colours (key below); white: no causes"
+                    ),
                 ),
                 rrb.TextDocumentView(origin=C.metrics, name="metrics and cause changes"),
                 column_shares=[3, 2],
@@ -262,7 +266,9 @@ class ComparisonRerunSink(RerunSink):
             rec.log(C.who_classes, rr.SegmentationImage(c.who, opacity=1.0))
         for path, which in ((C.why_removed, "removed"), (C.why_added, "added")):
             rgb = c.cause_changes_rgb(which)
-            rec.log(path, rr.Image(rgb) if rgb is not None else rr.Clear(recursive=False))
+            rec.log(path, rr.Image(rgb) if rgb is not None else rr.Clear(recursive=True))
+            if rgb is not None:  # the cause colours' key under each map (the pairs' own Why wrong tabs are A's and B's)
+                rerun_sink.log_key(rec, path, rgb.shape[:2], cause_changes_key(c))
         wta = c.wta_markdown()
         text = c.metrics_markdown() + (f"\n\n#### Winner-take-all of each volume alone\n\n{wta}" if wta else "")
         rec.log(C.metrics, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
@@ -283,6 +289,14 @@ class ComparisonRerunSink(RerunSink):
     def log_pairs(self, markdown: str) -> None:
         """The per-pair table over a dataset (static: it covers every frame)."""
         self.rec.log(C.pairs, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def cause_changes_key(c: FrameComparison) -> np.ndarray:
+    """The key of the Causes tab's maps: the causes either method can have, and white for a method
+    without causes."""
+    shown = [cause for f in (c.a, c.b) if f.why is not None for cause in f.why.shown_causes()]
+    entries = [(cause, CAUSE_COLORS[i]) for i, cause in enumerate(CAUSES) if cause in shown]
+    return swatch_key([*entries, ("unknown (no stages)", (255, 255, 255))], KEY_WIDTH_PX)
 
 
 def difference_colours(c: FrameComparison, frame: FrameDiagnostics) -> tuple[np.ndarray, np.ndarray, str]:

@@ -38,6 +38,9 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 |  |  | / hidden), marked (drawn below the axis), eps (the threshold, a band) |
 | `errors/kitti` | Image (raw RGB) | KITTI devkit error map |
 | `input/left/why` | SegmentationImage + AnnotationContext | each wrong pixel's cause (diagnostics.why_wrong), 0 clear |
+| `input/left/why/markers` | Points2D | one dot per wrong pixel in its cause's colour, a fixed size on screen |
+| `disparity/unrefined` | DepthImage (float16) | config.refinement: the read-out's disparity before the refinement |
+| `disparity/refinement_residual` | Image (raw RGB) | what the refinement added, px: blue - white - red, +-2 px |
 | `why/summary` | TextDocument (markdown) | the share of wrong pixels per cause and on the mask, the rules |
 | `<image>/key` | Transform3D + Image (raw RGB) | the colour key of a colour-mapped image, drawn under |
 |  |  | it at its width: disparities, WTA maps, error maps, loss, loss weight |
@@ -77,6 +80,8 @@ class EntityPaths:
     prediction: str = "disparity/prediction"
     ground_truth: str = "disparity/ground_truth"
     right_view: str = "disparity/right_view"
+    unrefined: str = "disparity/unrefined"
+    refinement_residual: str = "disparity/refinement_residual"
     loss_weight: str = "mask/loss_weight"
     mask_markers: str = "input/left/discontinuity/markers"
     mask_row: str = "input/left/discontinuity/row"
@@ -92,6 +97,7 @@ class EntityPaths:
     metrics: str = "metrics"
     metrics_table: str = "metrics/table"
     why_classes: str = "input/left/why"
+    why_markers: str = "input/left/why/markers"
     why_summary: str = "why/summary"
 
     @staticmethod
@@ -136,6 +142,8 @@ _TITLES = {
     ENTITIES.right_view: "right-view disparity (left-right check)",
     ENTITIES.loss_weight: "loss weight 1 - lambda M",
     ENTITIES.error_map: "KITTI error map",
+    ENTITIES.unrefined: "disparity before the sub-pixel refinement",
+    ENTITIES.refinement_residual: "refinement residual (px): blue lowered, red raised",
 }
 _PREFIXES = {
     "volumes/": "cost volume",

@@ -26,8 +26,16 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from mscv_viz.diagnostics.colors import color_bar, error_legend, scalar_to_rgb, tint
-from mscv_viz.diagnostics.mask import ERROR_PX, MaskDebug, loss_image, marker_radius
+from mscv_viz.diagnostics.colors import (
+    KEY_WIDTH_PX,
+    color_bar,
+    diverging_key,
+    diverging_rgb,
+    error_legend,
+    scalar_to_rgb,
+    tint,
+)
+from mscv_viz.diagnostics.mask import MaskDebug, loss_image, marker_radius
 from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
 from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, why_key, why_markdown
 from mscv_viz.errors import InputError, MscvError
@@ -46,14 +54,15 @@ MASK_CLASSES = [(0, "smooth", (0, 0, 0, 0)), (1, "discontinuity", (*MASK_RGB, 25
 ERROR_CLASSES = [
     (0, "not marked", (0, 0, 0, 0)),
     (1, "marked, correct", (255, 255, 255, 255)),
-    (2, f"marked, error > {ERROR_PX:g} px", (*MASK_RGB, 255)),
+    (2, "marked, wrong by the dataset's rule (the statistics' header names it)", (*MASK_RGB, 255)),
 ]
-MASK_LEGEND = f"""#### How to read this tab
+MASK_LEGEND = """#### How to read this tab
 
 - **mask**: marked pixels as magenta dots of a fixed size on screen (zoom in for the exact
   pixels); the yellow line is the profile row (`--mask-row Y`; default: the row with most marks).
 - **mask over the error map**: KITTI devkit error colours (blue small .. red large); marked pixels
-  white where the prediction is within {ERROR_PX:g} px, magenta where it is off by more.
+  white where the prediction is right, magenta where it is wrong, by the dataset's rule (the
+  statistics' header names it: D1 on KITTI 2015, bad-2 on Middlebury, bad-1 on ETH3D, as Why wrong).
 - **per-pixel loss**: max(tau, abs(d_gt - d) (1 - lambda M))^(1/8), inferno from 1 (black) to
   the labelled pixels' 99th percentile (yellow; the key under it); sparse ground truth spread over
   its unlabelled neighbours; slate where the loss skips a pixel (no truth, or d_gt >= 192).
@@ -65,7 +74,7 @@ MASK_LEGEND = f"""#### How to read this tab
   axis) are the edges of each hidden run: Ym and y1 always, yn and Yk where Y jumps up again
   by more than eps (a thin object such as a pole).
 """
-KEY_WIDTH_PX = 440  # colour keys are drawn this wide, then scaled to their image's width
+RESIDUAL_LIMIT_PX = 2.0  # the refinement residual's colour range, +-: its bound (model.refinement max_delta_px)
 KEY_SHARE = 0.1  # of the cost-volume page's height: the volume's key
 MARKER_RADIUS = rr.Radius.ui_points(1.5)  # a marked pixel stays visible however far the view is zoomed out
 PROFILE_COLORS = {
@@ -207,14 +216,15 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         rrb.Vertical(
             rrb.BarChartView(
                 origin=E.profile,
-                contents=[f"+ {E.profile}/y", f"+ {E.profile}/y_max"],
+                contents=[f"+ {E.profile}/y", f"+ {E.profile}/y_max", f"+ {E.profile}/axis_end"],
                 name="profile row over x (px): Y = x - D blue; Ymax grey where above Y (hidden)",
                 plot_legend=rrb.PlotLegend(visible=False),
             ),
             rrb.BarChartView(
                 origin=E.profile,
                 contents=[
-                    f"+ {E.profile}/{n}" for n in ("eps", "difference_continuous", "difference_hidden", "marked")
+                    f"+ {E.profile}/{n}"
+                    for n in ("eps", "difference_continuous", "difference_hidden", "marked", "axis_end")
                 ],
                 name="M = Ymax - Y: orange > eps (grey band), hidden; magenta below 0: marked",
                 plot_legend=rrb.PlotLegend(visible=False),
@@ -247,8 +257,8 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
     why_tab = rrb.Horizontal(
         image(
             origin=E.left,
-            contents=["+ $origin", f"+ {E.why_classes}", f"+ {E.key(E.why_classes)}"],
-            name="why wrong: each wrong pixel's cause (hover for its name; key below)",
+            contents=["+ $origin", f"+ {E.why_classes}", f"+ {E.why_markers}", f"+ {E.key(E.why_classes)}"],
+            name="why wrong: each wrong pixel's cause, dots a fixed size at any zoom (hover for its name; key below)",
         ),
         rrb.TextDocumentView(origin=E.why_summary, name="causes: shares and rules"),
         column_shares=[3, 1],
@@ -260,9 +270,17 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         column_shares=[4, 1],
         name="3D",
     )
-    # No empty Features tab for a method without features (SGBM).
+    refinement_tab = rrb.Grid(
+        image(origin=E.unrefined, name="before the sub-pixel refinement"),
+        image(origin=E.refinement_residual, name="refinement residual (px): blue lowered, red raised; key below"),
+        image(origin=E.prediction, name="after it: the predicted disparity"),
+        image(origin=E.error_map, name="KITTI error map"),
+        grid_columns=2,
+        name="Refinement",
+    )
+    # No empty Features tab for a method without features (SGBM), no Refinement tab without one.
     tabs = [overview, volume_tab, curves_tab, *([features_tab] if frame.features else []), mask_tab, errors_tab]
-    tabs += [why_tab, world]
+    tabs += [*([refinement_tab] if frame.refinement_residual is not None else []), why_tab, world]
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
@@ -460,6 +478,8 @@ def log_mask_debug(rec: rr.RecordingStream, debug: MaskDebug, error_map: np.ndar
             f"{E.profile}/{name}",
             rr.BarChart(values.astype(np.float32), abscissa=p.x, widths=widths, color=PROFILE_COLORS[name]),
         )
+    # An empty bar past the last column widens the x range: the last tick ("1000") is not cut to "100".
+    rec.log(f"{E.profile}/axis_end", rr.BarChart([0.0], abscissa=[float(W) * 1.08 + 2.0]))
 
 
 class RerunSink:
@@ -601,9 +621,24 @@ class RerunSink:
         else:
             for path in (E.inconsistent, E.right_view):
                 rec.log(path, rr.Clear(recursive=False))
+        if frame.unrefined_disparity is not None and frame.refinement_residual is not None:
+            rec.log(E.unrefined, _depth_image(frame.unrefined_disparity, frame))
+            log_key(rec, E.unrefined, frame.shape, disparity_key)
+            rec.log(E.refinement_residual, rr.Image(diverging_rgb(frame.refinement_residual, RESIDUAL_LIMIT_PX)))
+            residual_key = diverging_key(RESIDUAL_LIMIT_PX, "refinement residual (px): blue lowered, red raised")
+            log_key(rec, E.refinement_residual, frame.shape, residual_key)
+        else:
+            for path in (E.unrefined, E.refinement_residual):
+                rec.log(path, rr.Clear(recursive=True))
         if frame.why is not None:
             rec.log(E.why_classes, rr.SegmentationImage((frame.why.causes + 1).astype(np.uint8), opacity=0.8))
-            log_key(rec, E.why_classes, frame.shape, why_key(KEY_WIDTH_PX))
+            # Dots a fixed size on screen: KITTI's sparse truth leaves each cause a 1-pixel speck at fit-to-window.
+            wrong = frame.why.causes >= 0
+            palette = np.array(CAUSE_COLORS, np.uint8)
+            rec.log(E.why_markers, _markers(wrong, palette[frame.why.causes[wrong]]))
+            # Three columns, 1.5 keys wide: under a wide image the key stays a strip, not a second image.
+            key = why_key(3 * KEY_WIDTH_PX // 2, frame.why.shown_causes(), columns=3)
+            log_key(rec, E.why_classes, frame.shape, key)
             rec.log(E.why_summary, rr.TextDocument(why_markdown(frame.why, frame.dataset), media_type=md))
         else:
             rec.log(E.why_classes, rr.Clear(recursive=True))

@@ -23,15 +23,17 @@ import viser
 from mscv_viz.diagnostics.colors import (
     color_bar,
     colorize_disparity,
+    diverging_key,
+    diverging_rgb,
     error_legend,
     kitti_error_map,
     nice_step,
     scalar_to_rgb,
+    swatch_key,
     tint,
     with_color_bar,
 )
 from mscv_viz.diagnostics.mask import (
-    ERROR_PX,
     MaskDebug,
     dilate,
     loss_image,
@@ -40,7 +42,7 @@ from mscv_viz.diagnostics.mask import (
     mask_debug,
     row_profile,
 )
-from mscv_viz.diagnostics.why_wrong import pixel_story, why_key
+from mscv_viz.diagnostics.why_wrong import CAUSES, pixel_story, why_key
 from mscv_viz.errors import MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
 from mscv_viz.sinks.entities import scene_name, stage_title
@@ -65,6 +67,10 @@ KEY_GUARD_HTML = (
 )
 NO_GT_GREY = (110, 110, 110)
 PANEL_WIDTH_PX = 640  # stage images are shrunk to this width for the panel
+# Keys are drawn this wide: the panel shows its images about this wide, so their text is ~1:1
+# (drawn at 640 px, it was ~6 px text there); under a panel image the key is scaled to its width.
+KEY_WIDTH_PX = 360
+RESIDUAL_LIMIT_PX = 2.0  # the refinement residual's colour range, +- px (its bound)
 INCONSISTENT_RGB = (0, 255, 255)  # cyan: pixels the left-right check filled
 MASK_RGB = (255, 0, 255)
 MASK_VIEWS = ("mask on the left image", "mask only", "mask over the error map", "per-pixel loss", "loss weight")
@@ -107,8 +113,8 @@ def mask_key(debug: MaskDebug, view: str, width: int) -> np.ndarray | None:
 MASK_CAPTIONS = {
     "mask on the left image": "marked pixels magenta (dilated to stay visible); the profile row dotted yellow",
     "mask only": "marked pixels magenta on black; the profile row dotted yellow",
-    "mask over the error map": f"KITTI error colours; marked and correct white, marked and an error > {ERROR_PX:g} px "
-    "magenta",
+    "mask over the error map": "KITTI error colours; marked and right white, marked and wrong magenta, by the "
+    "dataset's rule (the statistics name it)",
     "per-pixel loss": "max(tau, |d_gt - d| (1 - lambda M))^(1/8): inferno, black 1 .. yellow at the labelled pixels' "
     "99th percentile (the key below); each labelled pixel spread over its unlabelled neighbours; slate where the "
     "loss skips the pixel (no ground truth)",
@@ -132,6 +138,10 @@ def stage_images(frame: FrameDiagnostics) -> dict[str, np.ndarray]:
         out[E.mask] = overlay
     if frame.right_view is not None:
         out[E.right_view] = colorize_disparity(frame.right_view, lo, hi)
+    if frame.unrefined_disparity is not None and frame.refinement_residual is not None:
+        out[E.unrefined] = colorize_disparity(frame.unrefined_disparity, lo, hi)
+        key = diverging_key(RESIDUAL_LIMIT_PX, "refinement residual (px): blue lowered, red raised", KEY_WIDTH_PX)
+        out[E.refinement_residual] = with_color_bar(diverging_rgb(frame.refinement_residual, RESIDUAL_LIMIT_PX), key)
     if frame.inconsistent is not None:
         overlay = frame.left.copy()
         overlay[frame.inconsistent] = INCONSISTENT_RGB
@@ -556,26 +566,13 @@ class ViserSink:
     def _legend_image(self, mode: str) -> np.ndarray:
         f = self.frame
         if mode == "disparity":
-            return color_bar(PANEL_WIDTH_PX, *f.disparity_range, "turbo", "disparity (px)")
+            return color_bar(KEY_WIDTH_PX, *f.disparity_range, "turbo", "disparity (px)")
         if mode == "error":
-            bar = error_legend(PANEL_WIDTH_PX)
-            bar[-6:, :] = 24
-            return bar
+            return error_legend(KEY_WIDTH_PX)
         if mode == "why wrong":
-            return why_key(PANEL_WIDTH_PX)
-        key = np.full((28, PANEL_WIDTH_PX, 3), 24, np.uint8)
-        key[8:20, 8:40] = tint(np.full((12, 32, 3), 200, np.uint8))
-        cv2.putText(
-            key,
-            "image colours; ground truth tinted cyan",
-            (48, 19),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.45,
-            (230, 230, 230),
-            1,
-            cv2.LINE_AA,
-        )
-        return key
+            return why_key(KEY_WIDTH_PX, f.why.shown_causes() if f.why is not None else CAUSES)
+        cyan = tuple(int(c) for c in tint(np.full((1, 3), 200, np.uint8))[0])
+        return swatch_key([("image colours", (200, 200, 200)), ("ground truth: tinted cyan", cyan)], KEY_WIDTH_PX)
 
     def _apply_cloud(self, state: ViewState) -> None:
         f = self.frame
@@ -719,7 +716,9 @@ class ViserSink:
         less its first line: the summary above it says where, true and predicted."""
         f = self.frame
         at = lambda a: float(a[shown.y, shown.x]) if a is not None else math.nan  # noqa: E731
-        story = pixel_story(f.why, shown, at(f.why_logits_wta), at(f.network_disparity)).split("\n")
+        story = pixel_story(
+            f.why, shown, at(f.why_logits_wta), at(f.network_disparity), unrefined_px=at(f.unrefined_disparity)
+        ).split("\n")
         return "  \n".join(story[1:])
 
     def _apply_mask(self, state: ViewState, recompute: bool) -> None:
@@ -750,12 +749,14 @@ class ViserSink:
                     handle.value = value
             self._take()  # those assignments ran the callbacks: nothing more to do
         elif (state.mask_eps, state.mask_lambda) != (debug.eps, debug.loss_lambda):
-            debug = mask_debug(f.prediction, f.ground_truth, state.mask_eps, state.mask_lambda, state.mask_row)
+            debug = mask_debug(
+                f.prediction, f.ground_truth, state.mask_eps, state.mask_lambda, state.mask_row, rule=debug.rule
+            )
         elif state.mask_row is not None and state.mask_row != debug.profile.row:
             debug = replace(debug, profile=row_profile(f.ground_truth, state.mask_row, debug.eps, debug.mask))
         self.mask_debug = debug
         image = _shrink(mask_image(f, debug, state.mask_view))
-        key = mask_key(debug, state.mask_view, image.shape[1])
+        key = mask_key(debug, state.mask_view, KEY_WIDTH_PX)
         self.gui_mask_image.image = image if key is None else with_color_bar(image, key)
         self.gui_mask_image.label = state.mask_view
         self.gui_mask_caption.content = MASK_CAPTIONS[state.mask_view]
@@ -790,12 +791,11 @@ class ViserSink:
             if (self.gui_disparity.max, self.gui_disparity.step) != ((D - 1) * s, s):
                 self.gui_disparity.step, self.gui_disparity.max = s, (D - 1) * s
             k = min(max(round(state.disparity_px / s), 0), D - 1)
-            image = _shrink(volume.slice_rgb(k))
             lo, hi = volume.quantized.real_range
-            caption = (
-                f"{stage_title(state.stage)} at d = {k * s} px (index {k} of {D}); {volume.label}; "
-                f"viridis, dark {lo:.3g} .. bright {hi:.3g}: bright = good match"
-            )
+            what = "cost, flipped" if volume.polarity == "cost" else "similarity"
+            key = color_bar(KEY_WIDTH_PX, lo, hi, "viridis", f"{what}: bright = good match")
+            image = with_color_bar(_shrink(volume.slice_rgb(k)), key)  # the same strip as Rerun's
+            caption = f"{stage_title(state.stage)} at d = {k * s} px (index {k} of {D}); {volume.label}"
         self.gui_image.image = image
         self.gui_image.label = stage_title(state.stage)
         self.gui_caption.content = caption

@@ -3,10 +3,15 @@ import numpy as np
 import pytest
 
 from mscv_viz.diagnostics.colors import (
+    ERROR_KEY_LABEL,
+    KEY_BACKGROUND,
     KITTI_ERROR_BINS,
     KITTI_ERROR_COLORS,
+    RAMP_ROWS,
     color_bar,
     colorize_disparity,
+    diverging_key,
+    error_legend,
     kitti_error_map,
     pca_rgb,
     scalar_to_rgb,
@@ -141,12 +146,41 @@ def test_a_key_under_an_image_keeps_its_aspect():
     image = np.zeros((375, 1242, 3), np.uint8)
     bar = color_bar(640, 0, 90)
     stacked = with_color_bar(image, bar)
-    assert stacked.shape[1] == 1242 and stacked.shape[0] == 375 + round(44 * 1242 / 640)  # text grows with it
+    h = bar.shape[0]
+    assert stacked.shape[1] == 1242 and stacked.shape[0] == 375 + round(h * 1242 / 640)  # text grows with it
     small = with_color_bar(np.zeros((100, 320, 3), np.uint8), bar)
-    assert small.shape[0] == 100 + 22
+    assert small.shape[0] == 100 + round(h / 2)
 
 
 def test_color_bar_reads_a_reversed_range():
     bar = color_bar(400, 24, 0, "viridis", "cost")  # a flipped cost: dark = 24, bright = 0
-    ramp = bar[12, 100:376].astype(int).sum(axis=1)
+    ramp = bar[(RAMP_ROWS[0] + RAMP_ROWS[1]) // 2, 10:390].astype(int).sum(axis=1)
     assert ramp[-1] > ramp[0]  # the ramp still runs dark to bright
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda w: color_bar(w, 0, 1000, "viridis", "census cost, flipped: bright = good match (a long label)"),
+        lambda w: error_legend(w),
+        lambda w: diverging_key(16.0, "|e_B| - |e_A| (px): blue B better, red A", w),
+    ],
+    ids=["color_bar", "error_legend", "diverging_key"],
+)
+@pytest.mark.parametrize("width", [200, 360, 440])
+def test_a_keys_label_and_ticks_stay_off_its_ramp_and_inside_it(make, width):
+    """The label on its own row (it overlapped the census key's gradient), the tick values inside
+    the key (the last one was cut off), the ramp rows nothing but colours."""
+    key = make(width)
+    r0, r1 = RAMP_ROWS
+    text = (key[:r0] > 200).all(axis=2)  # the label's light pixels are above the ramp
+    assert text.any()
+    ramp = key[r0:r1]
+    assert not (ramp == KEY_BACKGROUND).all(axis=2)[:, 10 : width - 10].all(axis=0).any()  # no gap in it
+    assert len({tuple(c) for c in ramp[:, 10 : width - 10].reshape(-1, 3)}) >= 8  # colours, not text
+    below = (key[r1 + 4 :] > 200).all(axis=2)
+    assert below.any() and not below[:, 0].any() and not below[:, -1].any()  # values inside the key
+
+
+def test_the_kitti_error_key_says_what_it_measures():
+    assert "min(|e| / 3 px, 20 |e| / d)" in ERROR_KEY_LABEL and "D1" in ERROR_KEY_LABEL

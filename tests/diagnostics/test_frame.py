@@ -35,3 +35,21 @@ def test_weights_are_named_without_this_machines_paths(tmp_path):
     assert weights_label(str(tmp_path / "weights" / "mscvnet.pt")) == "weights/mscvnet.pt"
     assert weights_label("runs/site/last.pt") == "site/last.pt"
     assert weights_label("mscvnet-real") == "mscvnet-real" and weights_label("C:\\w\\x.pt") == "w/x.pt"
+
+
+def test_a_frame_counts_mask_errors_by_its_datasets_rule_and_lists_its_metrics():
+    """The pipeline's mask statistics (3 px) are recounted by the frame's dataset rule, and a
+    Middlebury or ETH3D table does not list KITTI's D1."""
+    from dataclasses import replace
+
+    from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
+    from mscv_viz.datasets.crop import crop_sample
+    from mscv_viz.pipeline import Pipeline, ViewerOptions
+
+    sample = crop_sample(open_dataset("kitti2015", SAMPLE_ROOT)[0], 64, 256)
+    frame = Pipeline(ViewerOptions(method="sgbm")).run(sample, "kitti2015")
+    assert frame.mask_debug.rule.name.startswith("D1") and "d1_all" in frame.metrics_markdown()
+    eth3d = replace(frame, dataset="eth3d", mask_debug=frame.mask_debug)
+    assert eth3d.mask_debug.rule.name.startswith("bad-1") and "errors (bad-1: > 1 px)" in eth3d.mask_debug.markdown()
+    assert "| d1_all |" not in eth3d.metrics_markdown() and "| bad_1 |" in eth3d.metrics_markdown()
+    assert "| d1_all |" not in replace(frame, dataset="middlebury").metrics_markdown()

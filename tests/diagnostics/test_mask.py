@@ -106,3 +106,21 @@ def test_loss_image_ranges_on_the_labelled_pixels_and_spreads_sparse_truth():
     assert tuple(rgb[8, 8]) == NO_LOSS_RGB and tuple(rgb[2, 6]) == NO_LOSS_RGB  # no truth near
     assert tuple(loss_image(loss)[0][3, 3]) == NO_LOSS_RGB  # radius 0: only the labelled pixels
     assert loss_range(np.full((2, 2), np.nan)) == (1.0, 2.0)  # no labelled pixel at all
+
+
+def test_errors_are_counted_by_the_datasets_rule():
+    """The statistics used "> 3 px" on every dataset where Why wrong uses the dataset's rule: a
+    1.5 px error is wrong on ETH3D (bad-1), right on Middlebury (bad-2) and KITTI; a 4 px error
+    at 100 px is right by KITTI 2015's D1 (under 5 %), wrong by KITTI 2012's Out-3."""
+    from mscv_viz.diagnostics.mask import error_rule, mask_debug
+
+    gt = np.full((8, 16), 100.0, np.float32)
+    pred = gt.copy()
+    pred[:, :4] += 1.5
+    pred[:, 4:8] += 4.0
+    wrong = {d: int(error_rule(d).wrong(pred, gt).sum()) for d in ("eth3d", "middlebury2014", "kitti2015", "kitti2012")}
+    assert wrong == {"eth3d": 64, "middlebury2014": 32, "kitti2015": 0, "kitti2012": 32}
+    debug = mask_debug(pred, gt, rule=error_rule("eth3d"))
+    continuous = next(s for s in debug.statistics if s.name == "continuous")
+    assert continuous.errors == 64 and "errors (bad-1: > 1 px)" in debug.markdown()
+    assert mask_debug(pred, gt).with_rule(error_rule("eth3d"), pred, gt).statistics == debug.statistics

@@ -43,6 +43,7 @@ def _cause_at(x=30, y=1, **kw) -> str:
         max_disp=2 * D,
         ground_truth_noc=kw.get("noc"),
         ground_truth_right=kw.get("right"),
+        unrefined_wrong=kw.get("unrefined_wrong"),
     )
     assert why.counts()[ww.CAUSES[why.causes[y, x]]] == 1
     return ww.CAUSES[why.causes[y, x]]
@@ -107,3 +108,94 @@ def test_shares_flags_and_story():
     assert "before its left-right check: 19.5 px" in story
     rgb = why.class_rgb()
     assert tuple(rgb[1, 31]) == ww.CAUSE_COLORS[ww.CASCADE] and tuple(rgb[1, 0]) == (0, 0, 0)
+
+
+def test_refinement_is_told_apart_from_regression():
+    """The logits' best bin is the truth's (rule 8's case): with the disparity before the
+    refinement right, the refinement made it wrong; with it wrong too, the read-out did."""
+    right_before = np.zeros((H, W), bool)
+    assert _cause_at(logits_at=10.0, census_at=10.0, corr_at=10.0) == "regression"
+    assert _cause_at(logits_at=10.0, census_at=10.0, corr_at=10.0, unrefined_wrong=right_before) == "refinement"
+    assert _cause_at(logits_at=10.0, census_at=10.0, corr_at=10.0, unrefined_wrong=~right_before) == "regression"
+    # After post-processing: a network whose own disparity was right is the check's or fill's doing.
+    assert _cause_at(network_wrong=np.zeros((H, W), bool), unrefined_wrong=right_before) == "post-processing"
+    # Before the volumes: the refinement is blamed only where the disparity it was given was right.
+    assert _cause_at(census_at=20.0, corr_at=20.0, unrefined_wrong=right_before) == "refinement"
+
+
+def _why(noc=None, right=None, unrefined_wrong=None):
+    gt, volumes, logits = _case()
+    wrong = np.zeros((H, W), bool)
+    wrong[1, 30] = True
+    return ww.why_wrong(
+        wrong, gt, volumes, np.ones((H, W), bool), logits, 2 * D,
+        ground_truth_noc=noc, ground_truth_right=right, unrefined_wrong=unrefined_wrong,
+    )  # fmt: skip
+
+
+def test_occlusion_is_not_testable_without_a_mask_or_the_right_views_truth():
+    untested = _why()
+    assert not untested.occlusion_tested and untested.untested() == ("occluded",)
+    md = ww.why_markdown(untested, "kitti2015")
+    assert "| occluded | not testable | not testable | - |" in md and "not testable on this pair" in md
+    assert "| occluded | 0 |" not in md
+    tested = _why(noc=np.full((H, W), 10.0, np.float32))
+    assert tested.occlusion_tested and tested.untested() == ()
+    assert "| occluded | 0 | 0.0 % |" in ww.why_markdown(tested, "kitti2015")
+    assert _why(right=np.full((H, W), 10.0, np.float32)).occlusion_tested
+
+
+def test_summaries_list_the_refinement_cause_only_for_a_refining_network():
+    plain, refining = _why(), _why(unrefined_wrong=np.ones((H, W), bool))
+    assert "refinement" not in plain.shown_causes() and "refinement" in refining.shown_causes()
+    assert "| refinement |" not in ww.why_markdown(plain, "eth3d")
+    assert "| refinement | 0 |" in ww.why_markdown(refining, "eth3d")
+    pink = ww.CAUSE_COLORS[ww.REFINEMENT]
+    has_swatch = [
+        bool((key == pink).all(axis=2).any()) for key in (ww.why_key(400, c) for c in (plain.shown_causes(), ww.CAUSES))
+    ]
+    assert has_swatch == [False, True]
+
+
+def test_the_dataset_table_says_not_testable_and_names_the_pairs():
+    from mscv_viz.attribution import PairWhy, WhyTally, why_table
+
+    tally = WhyTally("kitti2015")
+    for name, noc in (("000000_10", np.full((H, W), 10.0, np.float32)), ("000001_10", None)):
+        tally.add(PairWhy(name, np.zeros((H, W)), np.zeros((H, W)), _why(noc=noc), [], None))
+    report = tally.report()
+    assert report["occlusion_untested_pairs"] == ["000001_10"] and report["pairs"][1]["occlusion"] == "not testable"
+    table = why_table(report)
+    assert "Occlusion is not testable on 1 of 2 pairs (000001_10)" in table and "| refinement |" not in table
+    only_untested = WhyTally("kitti2015")
+    only_untested.add(PairWhy("000001_10", np.zeros((H, W)), np.zeros((H, W)), _why(), [], None))
+    assert "| occluded | not testable | - |" in why_table(only_untested.report())
+
+
+def test_a_refining_network_is_read_before_and_after_its_refinement():
+    """network_why on a network with `config.refinement` (its residual made nonzero): the causes
+    read the disparity before the refinement, and `refinement_maps` gives both stages."""
+    import torch
+
+    refine = pytest.importorskip("mscv_viz.train.refine", reason="the refinement's training module")
+    from mscv_viz.accel import accelerate
+    from mscv_viz.attribution import network_why
+    from mscv_viz.datasets import SAMPLE_ROOT, open_dataset
+    from mscv_viz.datasets.crop import crop_sample
+    from mscv_viz.diagnostics.frame import refinement_maps
+    from mscv_viz.inference import run_model
+
+    torch.manual_seed(0)
+    net, _ = refine.refined_network("mscvnet-lite-thin")
+    torch.nn.init.normal_(net.refine.out.weight, std=0.01)
+    model = accelerate(net)
+    sample = crop_sample(open_dataset("kitti2015", SAMPLE_ROOT)[0], 96, 256)
+    result = network_why(model, sample, "kitti2015")
+    assert result.why.refinement_tested and "refinement" in result.why.shown_causes()
+    out = run_model(model, sample.left, sample.right, return_stages=True)
+    maps = refinement_maps(out.stages, sample.shape)
+    assert set(maps) == {"unrefined_disparity", "refinement_residual"}
+    assert maps["unrefined_disparity"].shape == sample.shape and np.abs(maps["refinement_residual"]).max() > 0
+    np.testing.assert_allclose(
+        maps["unrefined_disparity"] + maps["refinement_residual"], out.disparity[0, 0].numpy(), atol=1e-3
+    )

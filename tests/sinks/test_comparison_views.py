@@ -161,7 +161,9 @@ def test_the_method_switch_changes_the_drawn_cloud(comparison, frames):
         assert sink.gui_difference_key.visible and sink.gui_difference_key.label == label
         assert "|e_B| - |e_A|" in label
         assert sink.gui_legend_image.label == label  # the scene's own key says so too, not "image colours"
-        assert key.shape[:2] == (44, 640)  # the key at its own size, not squeezed into the image's width
+        from mscv_viz.diagnostics.colors import KEY_HEIGHT_PX, KEY_WIDTH_PX
+
+        assert key.shape[:2] == (KEY_HEIGHT_PX, KEY_WIDTH_PX)  # the key at its own size, not the image's width
         sink.gui_method.value = "A: untrained"  # the colouring stays: A's cloud in the same difference colours
         assert sink.apply()
         keep = a.cloud.depth <= sink.state.max_depth
@@ -223,3 +225,18 @@ def test_in_a_browser_the_method_switch_redraws_the_cloud(comparison, frames):
                 browser.close()
     finally:
         sink.stop()
+
+
+def test_the_causes_maps_carry_their_key_and_the_3d_tab_starts_off_the_camera(rrd, comparison):
+    """The Causes tab pointed to a Why wrong tab a compare recording does not have: its maps have
+    their own key now. The 3D views start above and behind each camera, as a pair's own 3D tab."""
+    paths = {str(p).strip("/") for p in RrdReader(str(rrd)).store().schema().entity_paths()}
+    assert {E.key(C.why_removed), E.key(C.why_added)} <= paths
+    blueprint = comparison_blueprint(comparison, ("untrained", "sgbm"))
+    causes = next(t for t in blueprint.root_container.contents if t.name == "Causes")
+    assert "Why wrong tab" not in str([v.name for v in causes.contents[0].contents])
+    world = next(t for t in blueprint.root_container.contents if t.name == "3D")
+    for view in world.contents:
+        eye = view.properties["EyeControls3D"]
+        x, y, z = eye.position.as_arrow_array().to_pylist()[0]
+        assert y < 0 and z < 0 and x != 0

@@ -347,3 +347,48 @@ def test_the_camera_marker_follows_the_scenes_size(frame, tmp_path):
     median = float(np.median(frame.cloud.depth))
     assert sizes[0] == pytest.approx(0.05 * median, rel=1e-5)
     assert sizes[1] == pytest.approx(0.1 * sizes[0], rel=1e-5)
+
+
+def test_wrong_pixels_are_dots_a_fixed_size_on_screen(frame, tmp_path):
+    """KITTI's sparse truth leaves each cause a 1-pixel speck at fit-to-window: a dot per wrong
+    pixel in its cause's colour, a fixed size on screen like the Mask tab's."""
+    from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS
+
+    columns = data_columns(log_to(tmp_path / "why.rrd", frame))
+    positions = np.asarray(columns[("/" + E.why_markers, "Points2D:positions")].to_pylist()[-1])
+    colours = columns[("/" + E.why_markers, "Points2D:colors")].to_pylist()[-1]
+    wrong = np.argwhere(frame.why.causes >= 0)
+    assert len(positions) == len(wrong) > 0
+    np.testing.assert_array_equal(positions[:, ::-1] - 0.5, wrong)  # (x, y) at the pixel centres
+    y, x = wrong[0]
+    r, g, b = CAUSE_COLORS[frame.why.causes[y, x]]
+    assert colours[0] == (r << 24) | (g << 16) | (b << 8) | 255
+    radii = columns[("/" + E.why_markers, "Points2D:radii")].to_pylist()[-1]
+    assert radii[0] < 0  # negative: ui points, a fixed size on screen
+    why_tab = next(t for t in build_blueprint(frame).root_container.contents if t.name == "Why wrong")
+    assert f"+ {E.why_markers}" in why_tab.contents[0].contents
+
+
+def test_the_refinement_stages_when_the_network_has_them(frame, tmp_path):
+    """A refining network's disparity before the refinement (turbo, the frame's range) and its
+    residual (diverging, +-2 px, with a key), on a tab of their own; none without."""
+    H, W = frame.shape
+    residual = np.linspace(-2.0, 2.0, H * W, dtype=np.float32).reshape(H, W)
+    refined = replace(frame, unrefined_disparity=frame.prediction - residual, refinement_residual=residual)
+    names = [t.name for t in build_blueprint(refined).root_container.contents]
+    plain_names = [t.name for t in build_blueprint(frame).root_container.contents]
+    assert "Refinement" in names and "Refinement" not in plain_names
+    columns = data_columns(log_to(tmp_path / "refined.rrd", refined))
+    assert ("/" + E.unrefined, "DepthImage:buffer") in columns
+    rgb = columns[("/" + E.refinement_residual, "Image:buffer")].to_pylist()[-1]
+    rgb = np.asarray(rgb, np.uint8).reshape(H, W, 3)
+    assert rgb[0, 0, 2] > rgb[0, 0, 0] and rgb[-1, -1, 0] > rgb[-1, -1, 2]  # -2 px blue, +2 px red
+    assert ("/" + E.key(E.refinement_residual), "Image:buffer") in columns
+    plain = data_columns(log_to(tmp_path / "plain.rrd", frame))
+    assert ("/" + E.refinement_residual, "Image:buffer") not in plain
+
+
+def test_the_mask_profile_keeps_its_last_tick(frame, tmp_path):
+    columns = data_columns(log_to(tmp_path / "profile.rrd", frame))
+    end = columns[("/" + f"{E.profile}/axis_end", "BarChart:abscissa")].to_pylist()[-1]
+    assert end[0]["buffer"][0] > frame.shape[1]  # past the last column: "1000" is not cut to "100"

@@ -82,7 +82,11 @@ def test_stage_selector_and_disparity_slider(sink, frames):
     sink.gui_disparity.value = 80  # in pixels
     sink.apply()
     assert "d = 80 px (index 40 of 96)" in sink.gui_caption.content
-    assert sink.gui_image.image.shape[:2] == (48, 160) and not np.array_equal(first, sink.gui_image.image)
+    image = sink.gui_image.image
+    assert image.shape[1] == 160 and image.shape[0] > 48 and not np.array_equal(first, image)
+    key = image[48:]  # the slice, then its colour key as a strip (as Rerun's), not a line of text
+    assert len(np.unique(key.reshape(-1, 3), axis=0)) > 20
+    assert "viridis" not in sink.gui_caption.content
     sink.gui_stage.value = stage_title(E.error_map)
     sink.apply()
     assert sink.gui_disparity.disabled
@@ -231,3 +235,18 @@ def test_why_wrong_colours_the_cloud_and_a_typed_pixel_tells_its_story(tmp_path)
         assert "- census: best" in story and "- head's logits: best" in story
     finally:
         s.stop()
+
+
+def test_a_refining_networks_stages_are_in_the_selector(frames):
+    from mscv_viz.sinks.viser_sink import stage_images
+
+    f = frames[0]
+    H, W = f.shape
+    residual = np.linspace(-2.0, 2.0, H * W, dtype=np.float32).reshape(H, W)
+    refined = replace(f, unrefined_disparity=f.prediction - residual, refinement_residual=residual)
+    images = stage_images(refined)
+    assert E.unrefined in images and E.refinement_residual in images and E.unrefined not in stage_images(f)
+    shown = images[E.refinement_residual]
+    assert shown.shape[1] == W and shown.shape[0] > H  # the diverging map with its key in px below
+    assert shown[0, 0, 2] > shown[0, 0, 0] and shown[H - 1, W - 1, 0] > shown[H - 1, W - 1, 2]
+    assert "refinement" in stage_title(E.refinement_residual) and "(px)" in stage_title(E.refinement_residual)
