@@ -137,6 +137,7 @@ def fit_voxel(cloud: PointCloud, max_points: int, start_m: float) -> float:
 
 SKY_MIN_DEPTH_M = 30.0  # with a metric camera, a sky region lies at least this far away
 SKY_RELATIVE_DISPARITY = 0.35  # without one: its median disparity at most this share of the rest's
+SKY_COLOUR_STEP = 24  # an RGB channel's largest difference from the sky around it that is still sky
 # Far: beyond 3 x the scene's median depth, where a pixel of disparity error is a third of the
 # median disparity: KITTI's streaks past ~52 m (7.3 px), yet an ETH3D scene at 3-6 m keeps its fence.
 FAR_RATIO = 3.0
@@ -155,9 +156,10 @@ def sky_mask(
     pixels (grey standard deviation below `max_std` over a `window` square) connected to the top
     row, within the top `max_row_share` of the image, grown by half a window into the sky-coloured
     pixels beside it (the window straddles a pole's or a branch's edge there: left in, they take
-    the foreground's disparity and float as light-blue fringes). Stereo has nothing to match in
-    the sky, so its disparities are guesses that make streaks; a grey road is darker and not
-    connected to the top.
+    the foreground's disparity and float as light-blue fringes), and by a whole window into the
+    pixels of the local sky's colour (within SKY_COLOUR_STEP: a lamp arm's blended outline).
+    Stereo has nothing to match in the sky, so its disparities are guesses that make streaks; a
+    grey road is darker and not connected to the top.
 
     With `disparity`, a region counts as sky only if it is far: its median disparity at most
     `far_disparity_px` (the disparity of SKY_MIN_DEPTH_M with a metric camera, `scene_cloud`), or
@@ -187,7 +189,19 @@ def sky_mask(
         )
     sky = np.isin(labels, top) & (smooth > 0)
     k = 2 * (window // 2) + 1
-    return sky | (cv2.dilate(sky.astype(np.uint8), np.ones((k, k), np.uint8)) > 0) & skyish
+    sky |= (cv2.dilate(sky.astype(np.uint8), np.ones((k, k), np.uint8)) > 0) & skyish
+    # Then, within a window of it, the sky-coloured pixels the texture test left: a street lamp's
+    # arm or a pole's outline blended with the sky (noisy, so never "smooth") takes the arm's
+    # disparity and floats as a light-blue outline in 3-D. "Sky-coloured" is within
+    # SKY_COLOUR_STEP of the mean colour of the sky pixels around it, so a white facade next to
+    # a blue sky stays.
+    ring = 2 * window + 1
+    m = sky.astype(np.float32)
+    count = cv2.boxFilter(m, -1, (ring, ring), normalize=False)
+    local = cv2.boxFilter(rgb.astype(np.float32) * m[..., None], -1, (ring, ring), normalize=False)
+    local /= np.maximum(count, 1.0)[..., None]
+    alike = np.abs(rgb.astype(np.float32) - local).max(axis=2) < SKY_COLOUR_STEP
+    return sky | (alike & skyish & (count > 0))
 
 
 @dataclass(frozen=True)

@@ -170,3 +170,27 @@ def test_the_far_cut_still_drops_kittis_far_streaks():
     assert scene.dropped["far"] == streaks
     assert scene.cloud.depth.max() < 25.0
     assert len(scene.cloud) == d.size - streaks
+
+
+def test_a_lamp_arms_sky_coloured_outline_goes_with_the_sky():
+    """A thin dark arm across the sky with a band of noisy sky-coloured pixels around it (never
+    "smooth", so never in the texture test's sky, and wider than half a window): the band takes
+    the arm's disparity and made a light-blue outline in 3-D; it goes with the sky, the arm stays,
+    and a white facade beside the blue sky stays too."""
+    from mscv_viz.diagnostics.pointcloud import sky_mask
+
+    H, W = 48, 80
+    sky_rgb = np.array((150, 185, 235))
+    image = np.empty((H, W, 3), np.uint8)
+    image[:] = sky_rgb
+    rng = np.random.default_rng(4)
+    band = np.zeros((H, W), bool)
+    band[12:24, 10:60] = True  # 6 px either side of the arm
+    image[band] = np.clip(sky_rgb + rng.integers(-15, 16, (int(band.sum()), 3)), 0, 255)
+    image[17:19, 10:60] = (35, 30, 25)  # the arm
+    image[:30, 66:] = np.clip(235 + rng.integers(-20, 21, (30, W - 66, 3)), 0, 255)  # a white facade
+    image[30:] = rng.integers(0, 90, (H - 30, W, 3), dtype=np.uint8)  # dark ground
+    sky = sky_mask(image)
+    assert sky[12:17, 12:58].all() and sky[19:24, 12:58].all()  # the outline, whole
+    assert not sky[17:19, 10:60].any()  # the arm
+    assert sky[:30, 66:].mean() < 0.2  # the facade: only its edge, a few px, at most
