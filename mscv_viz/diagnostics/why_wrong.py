@@ -244,11 +244,11 @@ def pixel_story(why: WhyWrong, curves: PixelCurves, logits_best_px: float = math
     return "\n".join(lines)
 
 
+REFINEMENT_RULE = "refinement (its disparity before the sub-pixel refinement was right); "
 RULE_SUMMARY = (
     "Each wrong pixel takes the first cause that holds, in this order: beyond the volumes' range; "
     "out of view (x - d < 0); occluded (the noc mask, or the truth's own left-right test); "
-    "post-processing (the network's own disparity was right); refinement (a refining network: its "
-    "disparity before the refinement was right); no volume had it (not among the "
+    f"post-processing (the network's own disparity was right); {REFINEMENT_RULE}no volume had it (not among the "
     f"{CANDIDATES} best local optima of census, corr_s2, corr_s4 within one stride step); the cascade "
     "lost it (a volume had it, the head's logits did not); regression (the logits' best bin was right)."
 )
@@ -276,7 +276,8 @@ def why_markdown(why: WhyWrong, dataset: str) -> str:
             lines.append(f"| {c} | {counts[c]} | {100 * shares[c]:.1f} % | {100 * on_mask[c]:.0f} % |")
     if why.untested():
         lines += ["", OCCLUSION_UNTESTED]
-    lines += ["", RULE_SUMMARY, "", "Click a pixel in Viser (or type x,y) for its story: each stage's choice."]
+    rules = RULE_SUMMARY if why.refinement_tested else RULE_SUMMARY.replace(REFINEMENT_RULE, "")
+    lines += ["", rules, "", "Click a pixel in Viser (or type x,y) for its story: each stage's choice."]
     return "\n".join(lines)
 
 

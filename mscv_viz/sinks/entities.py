@@ -40,6 +40,7 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `input/left/why` | SegmentationImage + AnnotationContext | each wrong pixel's cause (diagnostics.why_wrong), 0 clear |
 | `input/left/why/markers` | Points2D | one dot per wrong pixel in its cause's colour, a fixed size on screen |
 | `disparity/unrefined` | DepthImage (float16) | config.refinement: the read-out's disparity before the refinement |
+| `disparity/refined` | DepthImage (float16) | and after it: the network's, before its left-right check and fill |
 | `disparity/refinement_residual` | Image (raw RGB) | what the refinement added, px: blue - white - red, +-2 px |
 | `why/summary` | TextDocument (markdown) | the share of wrong pixels per cause and on the mask, the rules |
 | `<image>/key` | Transform3D + Image (raw RGB) | the colour key of a colour-mapped image, drawn under |
@@ -81,6 +82,7 @@ class EntityPaths:
     ground_truth: str = "disparity/ground_truth"
     right_view: str = "disparity/right_view"
     unrefined: str = "disparity/unrefined"
+    refined: str = "disparity/refined"
     refinement_residual: str = "disparity/refinement_residual"
     loss_weight: str = "mask/loss_weight"
     mask_markers: str = "input/left/discontinuity/markers"

@@ -273,7 +273,7 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
     refinement_tab = rrb.Grid(
         image(origin=E.unrefined, name="before the sub-pixel refinement"),
         image(origin=E.refinement_residual, name="refinement residual (px): blue lowered, red raised; key below"),
-        image(origin=E.prediction, name="after it: the predicted disparity"),
+        image(origin=E.refined, name="after it (the network's, before its left-right check and fill)"),
         image(origin=E.error_map, name="KITTI error map"),
         grid_columns=2,
         name="Refinement",
@@ -624,11 +624,14 @@ class RerunSink:
         if frame.unrefined_disparity is not None and frame.refinement_residual is not None:
             rec.log(E.unrefined, _depth_image(frame.unrefined_disparity, frame))
             log_key(rec, E.unrefined, frame.shape, disparity_key)
+            refined = frame.unrefined_disparity + frame.refinement_residual
+            rec.log(E.refined, _depth_image(refined, frame))
+            log_key(rec, E.refined, frame.shape, disparity_key)
             rec.log(E.refinement_residual, rr.Image(diverging_rgb(frame.refinement_residual, RESIDUAL_LIMIT_PX)))
             residual_key = diverging_key(RESIDUAL_LIMIT_PX, "refinement residual (px): blue lowered, red raised")
             log_key(rec, E.refinement_residual, frame.shape, residual_key)
         else:
-            for path in (E.unrefined, E.refinement_residual):
+            for path in (E.unrefined, E.refined, E.refinement_residual):
                 rec.log(path, rr.Clear(recursive=True))
         if frame.why is not None:
             rec.log(E.why_classes, rr.SegmentationImage((frame.why.causes + 1).astype(np.uint8), opacity=0.8))

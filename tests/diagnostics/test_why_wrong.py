@@ -149,6 +149,8 @@ def test_summaries_list_the_refinement_cause_only_for_a_refining_network():
     plain, refining = _why(), _why(unrefined_wrong=np.ones((H, W), bool))
     assert "refinement" not in plain.shown_causes() and "refinement" in refining.shown_causes()
     assert "| refinement |" not in ww.why_markdown(plain, "eth3d")
+    assert "refinement (its disparity" not in ww.why_markdown(plain, "eth3d")
+    assert "refinement (its disparity" in ww.why_markdown(refining, "eth3d")
     assert "| refinement | 0 |" in ww.why_markdown(refining, "eth3d")
     pink = ww.CAUSE_COLORS[ww.REFINEMENT]
     has_swatch = [

@@ -384,6 +384,7 @@ def test_the_refinement_stages_when_the_network_has_them(frame, tmp_path):
     rgb = np.asarray(rgb, np.uint8).reshape(H, W, 3)
     assert rgb[0, 0, 2] > rgb[0, 0, 0] and rgb[-1, -1, 0] > rgb[-1, -1, 2]  # -2 px blue, +2 px red
     assert ("/" + E.key(E.refinement_residual), "Image:buffer") in columns
+    assert ("/" + E.refined, "DepthImage:buffer") in columns  # after the refinement, before check and fill
     plain = data_columns(log_to(tmp_path / "plain.rrd", frame))
     assert ("/" + E.refinement_residual, "Image:buffer") not in plain
 
