@@ -256,24 +256,40 @@ EPIPOLAR_LEGEND = (((255, 255, 255), "WTA"), ((40, 255, 40), "ground truth"), ((
 def epipolar_figure(rgb: np.ndarray, stride: int, tick_px: int = 32) -> np.ndarray:
     """An `epipolar_rgb` slice made readable: rows repeated so the slice is about 2.5 times wider
     than tall, a disparity axis on the left (ticks every `tick_px` full-resolution pixels) and a
-    legend strip under it (the colours of the paths; bright = a good match)."""
+    legend under it (the colours of the paths; bright = a good match), its entries wrapped onto as
+    many rows as the figure's width needs (one row cut the legend off a narrow slice)."""
+    from mscv_viz.diagnostics.colors import KEY_BACKGROUND, text_width
+
     D, w = rgb.shape[:2]
     k = max(1, round(w / (2.5 * D)))
     body = np.repeat(rgb, k, axis=0)
-    margin, strip = 40, 20
-    out = np.zeros((D * k + strip, w + margin, 3), np.uint8)
+    margin, row_h, scale = 40, 18, 0.38
+    width = w + margin
+    entries = [(colour, name) for colour, name in EPIPOLAR_LEGEND] + [
+        (None, "d px down, x across;"),
+        (None, "bright = good match"),
+    ]
+    rows, x, placed = 0, 4, []
+    for colour, name in entries:
+        need = (16 if colour is not None else 0) + text_width(name, scale) + 10
+        if x + need > width and x > 4:
+            rows, x = rows + 1, 4
+        placed.append((colour, name, x, rows))
+        x += need
+    out = np.zeros((D * k + row_h * (rows + 1) + 4, width, 3), np.uint8)
+    out[D * k :] = KEY_BACKGROUND
     out[: D * k, margin:] = body
     font, grey = cv2.FONT_HERSHEY_SIMPLEX, (200, 200, 200)
     for d in range(0, D * stride, tick_px):
         y = int(d / stride * k)
         out[y, margin - 5 : margin] = grey
         cv2.putText(out, str(d), (2, min(y + 4, D * k - 2)), font, 0.33, grey, 1, cv2.LINE_AA)
-    x = margin
-    for colour, name in EPIPOLAR_LEGEND:
-        out[D * k + 7 : D * k + 13, x : x + 12] = colour
-        cv2.putText(out, name, (x + 15, D * k + 14), font, 0.35, grey, 1, cv2.LINE_AA)
-        x += 24 + 7 * len(name)
-    cv2.putText(out, "d px down, x across; bright = good match", (x + 6, D * k + 14), font, 0.35, grey, 1, cv2.LINE_AA)
+    for colour, name, x, row in placed:
+        y = D * k + 4 + row * row_h
+        if colour is not None:
+            out[y + 5 : y + 11, x : x + 12] = colour
+            x += 16
+        cv2.putText(out, name, (x, y + 12), font, scale, grey, 1, cv2.LINE_AA)
     return out
 
 

@@ -141,3 +141,16 @@ def test_sgbm_volumes_recover_a_shift():
     sad, sgm = sgbm_volumes(left, right, max_disp=32)
     assert sad.data.shape == (16, 16, 48) and sad.polarity == sgm.polarity == "cost"
     assert np.all(wta_disparity(sgm)[3:-3, 12:-3] == 8)
+
+
+@pytest.mark.parametrize("width", [120, 310, 620])
+def test_the_epipolar_legend_wraps_inside_the_figure(width):
+    """One row of legend ran off a narrow slice (the share's 1/4 volume): it wraps, and no text
+    touches the figure's right edge."""
+    from mscv_viz.diagnostics.volumes import epipolar_figure
+
+    rgb = np.zeros((48, width, 3), np.uint8)
+    fig = epipolar_figure(rgb, 4)
+    text = (fig > 150).all(axis=2)
+    assert text.any() and not text[:, -2:].any()
+    assert (fig[-4:, :] > 150).all(axis=2).sum() == 0  # nothing cut at the bottom either
