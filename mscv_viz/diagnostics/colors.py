@@ -245,6 +245,15 @@ def diverging_rgb(x: np.ndarray, limit: float) -> np.ndarray:
     return rgb
 
 
+def symmetric_limit(x: np.ndarray, low: float, high: float, percentile: float = 99.0) -> float:
+    """The colour range +-limit of `diverging_rgb` for `x`: the `percentile` of |x| over its
+    nonzero finite values, rounded up to 1, 2 or 5 times a power of ten, within [low, high]."""
+    finite = np.abs(np.asarray(x)[np.isfinite(x)])
+    finite = finite[finite > 0]
+    raw = float(np.percentile(finite, percentile)) if finite.size else low
+    return float(min(high, max(low, nice_step(max(raw, 1e-9)))))
+
+
 def diverging_key(limit: float, label: str, width: int = KEY_WIDTH_PX, height: int = KEY_HEIGHT_PX) -> np.ndarray:
     """The key of `diverging_rgb` over [-limit, limit]: `label` on top, ticks under the ramp."""
     img, x0, x1 = _key_canvas(width, label, height)

@@ -41,7 +41,7 @@ them, the Viser sink names its scene nodes and stage selector after them, and te
 | `input/left/why/markers` | Points2D | one dot per wrong pixel in its cause's colour, a fixed size on screen |
 | `disparity/unrefined` | DepthImage (float16) | config.refinement: the read-out's disparity before the refinement |
 | `disparity/refined` | DepthImage (float16) | and after it: the network's, before its left-right check and fill |
-| `disparity/refinement_residual` | Image (raw RGB) | what the refinement added, px: blue - white - red, +-2 px |
+| `disparity/refinement_residual` | Image (raw RGB) | what the refinement added, px: blue - white - red, range fitted |
 | `why/summary` | TextDocument (markdown) | the share of wrong pixels per cause and on the mask, the rules |
 | `<image>/key` | Transform3D + Image (raw RGB) | the colour key of a colour-mapped image, drawn under |
 |  |  | it at its width: disparities, WTA maps, error maps, loss, loss weight |

@@ -33,6 +33,7 @@ from mscv_viz.diagnostics.colors import (
     diverging_rgb,
     error_legend,
     scalar_to_rgb,
+    symmetric_limit,
     tint,
 )
 from mscv_viz.diagnostics.mask import MaskDebug, loss_image, marker_radius
@@ -74,7 +75,7 @@ MASK_LEGEND = """#### How to read this tab
   axis) are the edges of each hidden run: Ym and y1 always, yn and Yk where Y jumps up again
   by more than eps (a thin object such as a pole).
 """
-RESIDUAL_LIMIT_PX = 2.0  # the refinement residual's colour range, +-: its bound (model.refinement max_delta_px)
+RESIDUAL_LIMIT_PX = (0.05, 2.0)  # the refinement residual's colour range, +-: fitted within these (2: its bound)
 KEY_SHARE = 0.1  # of the cost-volume page's height: the volume's key
 MARKER_RADIUS = rr.Radius.ui_points(1.5)  # a marked pixel stays visible however far the view is zoomed out
 PROFILE_COLORS = {
@@ -627,8 +628,9 @@ class RerunSink:
             refined = frame.unrefined_disparity + frame.refinement_residual
             rec.log(E.refined, _depth_image(refined, frame))
             log_key(rec, E.refined, frame.shape, disparity_key)
-            rec.log(E.refinement_residual, rr.Image(diverging_rgb(frame.refinement_residual, RESIDUAL_LIMIT_PX)))
-            residual_key = diverging_key(RESIDUAL_LIMIT_PX, "refinement residual (px): blue lowered, red raised")
+            limit = symmetric_limit(frame.refinement_residual, *RESIDUAL_LIMIT_PX)
+            rec.log(E.refinement_residual, rr.Image(diverging_rgb(frame.refinement_residual, limit)))
+            residual_key = diverging_key(limit, "refinement residual (px): blue lowered, red raised")
             log_key(rec, E.refinement_residual, frame.shape, residual_key)
         else:
             for path in (E.unrefined, E.refined, E.refinement_residual):

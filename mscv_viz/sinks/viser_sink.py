@@ -30,6 +30,7 @@ from mscv_viz.diagnostics.colors import (
     nice_step,
     scalar_to_rgb,
     swatch_key,
+    symmetric_limit,
     tint,
     with_color_bar,
 )
@@ -70,7 +71,7 @@ PANEL_WIDTH_PX = 640  # stage images are shrunk to this width for the panel
 # Keys are drawn this wide: the panel shows its images about this wide, so their text is ~1:1
 # (drawn at 640 px, it was ~6 px text there); under a panel image the key is scaled to its width.
 KEY_WIDTH_PX = 360
-RESIDUAL_LIMIT_PX = 2.0  # the refinement residual's colour range, +- px (its bound)
+RESIDUAL_LIMIT_PX = (0.05, 2.0)  # the refinement residual's colour range, +- px: fitted within these (2: its bound)
 INCONSISTENT_RGB = (0, 255, 255)  # cyan: pixels the left-right check filled
 MASK_RGB = (255, 0, 255)
 MASK_VIEWS = ("mask on the left image", "mask only", "mask over the error map", "per-pixel loss", "loss weight")
@@ -140,8 +141,9 @@ def stage_images(frame: FrameDiagnostics) -> dict[str, np.ndarray]:
         out[E.right_view] = colorize_disparity(frame.right_view, lo, hi)
     if frame.unrefined_disparity is not None and frame.refinement_residual is not None:
         out[E.unrefined] = colorize_disparity(frame.unrefined_disparity, lo, hi)
-        key = diverging_key(RESIDUAL_LIMIT_PX, "refinement residual (px): blue lowered, red raised", KEY_WIDTH_PX)
-        out[E.refinement_residual] = with_color_bar(diverging_rgb(frame.refinement_residual, RESIDUAL_LIMIT_PX), key)
+        limit = symmetric_limit(frame.refinement_residual, *RESIDUAL_LIMIT_PX)
+        key = diverging_key(limit, "refinement residual (px): blue lowered, red raised", KEY_WIDTH_PX)
+        out[E.refinement_residual] = with_color_bar(diverging_rgb(frame.refinement_residual, limit), key)
     if frame.inconsistent is not None:
         overlay = frame.left.copy()
         overlay[frame.inconsistent] = INCONSISTENT_RGB

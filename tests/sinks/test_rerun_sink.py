@@ -385,6 +385,10 @@ def test_the_refinement_stages_when_the_network_has_them(frame, tmp_path):
     assert rgb[0, 0, 2] > rgb[0, 0, 0] and rgb[-1, -1, 0] > rgb[-1, -1, 2]  # -2 px blue, +2 px red
     assert ("/" + E.key(E.refinement_residual), "Image:buffer") in columns
     assert ("/" + E.refined, "DepthImage:buffer") in columns  # after the refinement, before check and fill
+    small = replace(frame, unrefined_disparity=frame.prediction, refinement_residual=0.1 * residual)
+    rgb = data_columns(log_to(tmp_path / "small.rrd", small))[("/" + E.refinement_residual, "Image:buffer")]
+    rgb = np.asarray(rgb.to_pylist()[-1], np.uint8).reshape(H, W, 3)
+    assert rgb[0, 0, 0] < 120  # -0.2 px is deep blue: the range fits the residual (over +-2 it was near white)
     plain = data_columns(log_to(tmp_path / "plain.rrd", frame))
     assert ("/" + E.refinement_residual, "Image:buffer") not in plain
 
