@@ -2,7 +2,6 @@ import pytest
 import torch
 
 from mscv_viz.accel.fusion import fold_batchnorm
-from mscv_viz.hardware import cpu_vector_features
 from mscv_viz.model.mscvnet import MSCVNet
 
 from ..model.test_mscvnet import small
@@ -59,16 +58,18 @@ def test_relu_inside_the_convolution_is_the_same_function(bf16):
     sequentials = [m for m in model.modules() if isinstance(m, torch.nn.Sequential)]
     assert not any(isinstance(m, torch.nn.ReLU) for seq in sequentials for m in seq)  # ResBlock.act stays
     assert any(isinstance(m, ConvReLU) for m in model.modules())
-    # Bit-identical where oneDNN runs its AVX-512 kernels. Its AVX2 kernels pick another
-    # implementation for some strided convolutions once a post-op is attached: last-bit
-    # differences (1.5e-8 at most on this model, measured under hardware.AVX2_EMULATION_ENV;
-    # its disparities and verdicts came out identical there).
-    exact = cpu_vector_features()["avx512"]  # False on AVX2-only CPUs and where AVX-512 is held
+    # The same function, not the same code: with a ReLU post-op attached oneDNN may pick another
+    # convolution kernel (other accumulation orders), and which one depends on the vendor as well
+    # as the instruction set (Intel AVX-512: bit-identical; AMD Zen 4 / 5 with AVX-512 and AVX2
+    # CPUs: last-bit differences, 1.5e-8 at most on this model in fp32). So every stage within
+    # the rounding of sums over at most 3 x 3 x 288 products (under bf16, one bf16 step of 2^-7);
+    # verdicts, thresholded far from those differences, equal (on all four CPU kinds).
+    rtol, atol = (2**-7, 1e-3) if bf16 else (1e-5, 1e-6)
     for (name, a), (_, b) in zip(after.items(), before.items()):  # every stage, e.g. traditional_s2
-        if exact or name == "consistent":
+        if name == "consistent":
             assert torch.equal(a, b), name
         else:
-            torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5, msg=name)
+            torch.testing.assert_close(a, b, atol=atol, rtol=rtol, msg=name)
 
 
 def test_conv_relu_falls_back_with_autograd():

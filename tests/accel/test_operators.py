@@ -390,16 +390,24 @@ def test_cat_channels_is_torch_cat():
 @native_only
 @pytest.mark.parametrize("weights", [None, "mscvnet-gn"])  # BatchNorm (shipped) and GroupNorm kernels
 def test_shipped_model_native_and_torch_paths_agree(monkeypatch, weights):
-    # The kernels change only rounding: on a real KITTI pair the disparities agree far inside
-    # the 0.1 px bound the fast path keeps against fp32.
+    # In fp32 the kernels change only rounding (Winograd's and the fused sums' order): on a real
+    # KITTI crop the two paths agree far inside 0.01 px (0.0000 on AVX-512; 1.1e-4 px at most on
+    # AVX2). The default precision is bf16 where the CPU has fast bf16, and there the two paths
+    # round differently, so each is held to the bound the docs promise against the fp32
+    # reference: a mean within 0.1 px, and a few pixels whole pixels off where left-right
+    # verdicts flip and the fill follows (docs/speed.md: 0.04-0.28 % of the pixels > 1 px,
+    # measured on an AMD Zen 5; at most 1 % allowed). On CPUs without fast bf16, "auto" is fp32.
     from mscv_viz.bench import load_bench_pair
 
     left, right = (image[:192, :640] for image in load_bench_pair())
     model = load_model(weights)
-    fast = predict(left, right, model)
+    fast, fast_exact = (predict(left, right, model, precision=p) for p in ("auto", "fp32"))
     monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
-    reference = predict(left, right, model)
-    assert np.abs(fast - reference).mean() < 0.01
+    plain, reference = (predict(left, right, model, precision=p) for p in ("auto", "fp32"))
+    assert np.abs(fast_exact - reference).mean() < 0.01
+    for path in (fast, plain):
+        gap = np.abs(path - reference)
+        assert gap.mean() < 0.1 and (gap > 1).mean() < 0.01, (gap.mean(), (gap > 1).mean())
 
 
 @native_only
