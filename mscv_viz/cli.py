@@ -65,6 +65,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", required=True)
 
+    _predict_parser(sub)
+    _stages_parser(sub)
+    _eval_parser(sub)
+    _bench_parser(sub)
+    _export_parser(sub)
+    _train_parser(sub)
+    _adapt_parser(sub)
+    _refinement_parser(sub)
+    return parser
+
+
+def _predict_parser(sub) -> None:
+    """`mscv predict`."""
     p = sub.add_parser("predict", help="disparity of one rectified pair")
     flags.add_pair_flags(p, required=True)
     p.add_argument(
@@ -95,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _method_args(p)
 
+
+def _stages_parser(sub) -> None:
+    """`mscv stages`."""
     p = sub.add_parser("stages", help="dump every MSCVNet stage tensor of one pair to an .npz")
     flags.add_pair_flags(p, required=True)
     flags.add_ground_truth_flags(p, use="adds discontinuity_mask and error")
@@ -108,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
         precision_help="fp32 (default: the exact path, what an independent check expects) or bf16",
     )
 
+
+def _eval_parser(sub) -> None:
+    """`mscv eval`."""
     p = sub.add_parser("eval", help="score a method (or predictions on disk) on a dataset with devkit metrics")
     flags.add_dataset_flags(p, required=True)
     p.add_argument(
@@ -134,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _method_args(p)
 
+
+def _bench_parser(sub) -> None:
+    """`mscv bench`."""
     p = sub.add_parser("bench", help="time MSCVNet per stage against OpenCV SGBM on the bundled KITTI pair")
     p.add_argument(
         "--size",
@@ -158,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", type=Path, default=None, help="write every figure here")
 
+
+def _export_parser(sub) -> None:
+    """`mscv export`."""
     p = sub.add_parser("export", help="export MSCVNet to ONNX (dynamic height and width)")
     p.add_argument("--onnx", required=True, type=Path, help="output .onnx file")
     flags.add_model_flags(p, device=False, precision=None)
@@ -170,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="after exporting, compare ONNX Runtime with PyTorch on this pair and print max |delta d|",
     )
 
+
+def _train_parser(sub) -> None:
+    """`mscv train`."""
     from mscv_viz.train.recipe import RECIPES
 
     p = sub.add_parser("train", help="train MSCVNet (procedural data by default); works under torchrun")
@@ -259,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     _config_flags(p, TRAIN_CONFIG_FLAGS)
     p.add_argument("--no-progress", action="store_true", help="a plain line every 10 log intervals instead of a bar")
 
+
+def _adapt_parser(sub) -> None:
+    """`mscv adapt`."""
     p = sub.add_parser(
         "adapt",
         help="adapt a checkpoint to your own pairs without ground truth (self-supervised), with a before/after report",
@@ -286,23 +317,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None, help="peak learning rate (default 5e-5)")
     p.add_argument("--report-limit", type=int, default=None, help="score only the first N pairs before/after")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return parser
 
 
-def _config_flags(p: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
-    """One --flag per TrainConfig field, typed and documented from the field itself (its
-    metadata's "help"; default: the recipe's)."""
+# `mscv train-refinement` flags: RefinementConfig fields of the same name
+REFINEMENT_CONFIG_FLAGS = (
+    "weights", "steps", "batch_size", "lr", "procedural_scenes", "procedural_fraction", "photometric_weight",
+    "smoothness_weight", "photometric_edge_px", "max_pair_pixels", "init_from", "seed", "checkpoint_every", "threads",
+)  # fmt: skip
+
+
+def _refinement_parser(sub) -> None:
+    from mscv_viz.train.refine import RefinementConfig
+
+    p = sub.add_parser(
+        "train-refinement",
+        help="train the sub-pixel refinement stage over a trained network's frozen weights "
+        "(procedural truth and real pairs' photometric error; docs/training.md)",
+    )
+    p.add_argument("--out", required=True, type=Path, help="run folder: last.pt (the network with its refinement)")
+    p.add_argument(
+        "--unlabeled", action="append", metavar="[LAYOUT:]ROOT",
+        help="real rectified pairs without ground truth (a pairs.csv manifest, or LAYOUT:ROOT); repeatable",
+    )  # fmt: skip
+    p.add_argument("--crop", type=flags.size, default=None, help="training crop HxW, even (default 192x384)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from OUT/last.pt")
+    p.add_argument("--no-progress", action="store_true", help="a plain line every 100 steps instead of a bar")
+    _config_flags(p, REFINEMENT_CONFIG_FLAGS, RefinementConfig, "default: %(default)s")
+    p.set_defaults(**{k: getattr(RefinementConfig(), k) for k in REFINEMENT_CONFIG_FLAGS})
+
+
+def _config_flags(p: argparse.ArgumentParser, names: tuple[str, ...], config_cls=None, default_text: str = "") -> None:
+    """One --flag per field of `config_cls` (TrainConfig unless given), typed and documented from
+    the field itself (its metadata's "help"; default: the recipe's)."""
     import dataclasses
 
     from mscv_viz.train.recipe import TrainConfig
 
-    kinds = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    kinds = {f.name: f for f in dataclasses.fields(config_cls or TrainConfig)}
     for name in names:
         f = kinds[name]
         doc = f.metadata.get("help", "").replace("%", "%%")
         p.add_argument(
-            f"--{name.replace('_', '-')}", type=type(f.default), default=None, help=f"{doc} (default: the recipe's)"
-        )
+            f"--{name.replace('_', '-')}", type=type(f.default), default=None,
+            help=f"{doc} ({default_text or 'default: the recipe' + chr(39) + 's'})",
+        )  # fmt: skip
 
 
 def _color_range(text: str) -> tuple[float, float]:
@@ -615,6 +673,19 @@ def cmd_adapt(args) -> int:
     return 0
 
 
+def cmd_train_refinement(args) -> int:
+    from mscv_viz.train.refine import RefinementConfig, train_refinement
+
+    cfg = RefinementConfig(
+        unlabeled=tuple(args.unlabeled or ()),
+        **({"crop": args.crop} if args.crop else {}),
+        **{name: getattr(args, name) for name in REFINEMENT_CONFIG_FLAGS},
+    )
+    path = train_refinement(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    log.info("network with its refinement: %s (view it: python app.py --weights %s)", path, path)
+    return 0
+
+
 def cmd_bench(args) -> int:
     from mscv_viz.bench import bench
     from mscv_viz.io.atomic import atomic_write
@@ -666,6 +737,7 @@ COMMANDS = {
     "eval": cmd_eval,
     "train": cmd_train,
     "adapt": cmd_adapt,
+    "train-refinement": cmd_train_refinement,
 }
 
 

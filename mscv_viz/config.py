@@ -33,6 +33,9 @@ class MSCVConfig:
     upsample: str = "bilinear"  # to full resolution: "bilinear" or "edge_aware" (nearest at edges, failed checks)
     hourglass_context: int = 0  # beyond the paper: box-pooled context window at 1/16, in cells (0 = off)
     exportable: bool = False  # volumes by index gathers instead of strided views: exports to ONNX
+    # Beyond the paper (off in the table 2 presets): a residual sub-pixel refinement of the
+    # full-resolution disparity, from the left image and the right warped by it (model.refinement).
+    refinement: bool = False
 
     @property
     def num_disp_s2(self) -> int:

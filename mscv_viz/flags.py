@@ -13,7 +13,8 @@ from pathlib import Path
 
 WEIGHTS_HELP = (
     "MSCVNet checkpoint (.pt); default: on a CPU the light network 'mscvnet-lite-thin' (under half the full "
-    "one's time there, a few tenths of a point less accurate, better than census + SGM on every validation group), "
+    "one's time there; ahead of census + SGM on five of the seven validation groups, behind it on Middlebury "
+    "2014 and ETH3D, docs/weights.md), "
     "on a GPU the full one; 'mscvnet' for the full network (trained on procedural scenes and real pairs; "
     "docs/weights.md); 'mscvnet-lite-slim' and 'mscvnet-lite' for the light networks it started from; "
     "'mscvnet-gn' for the procedural-only network; 'mscvnet-real' for the one the full network continued from; "

@@ -35,7 +35,7 @@ GROUP_NORM_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-gn.pt")
 # better than the untrained network on FlyingThings3D EPE, so an option.
 REAL_MIX = "mscvnet-real"
 # mscvnet-lite: the mscvnet-lite preset distilled from the full network: within 0.5 points of it
-# and better than census + SGM on every validation group, in about half its time on a CPU.
+# on the five validation groups of its day, in about half its time on a CPU.
 # mscvnet-lite-slim: the mscvnet-lite-slim preset (a narrower 1x1 convolution after the census /
 # AD stack) started from it and trained further. mscvnet-lite-thin: the mscvnet-lite-thin preset
 # (8 channels at 1/2 after the U-Net) started from lite-slim and trained further: by its rule

@@ -27,6 +27,7 @@ from mscv_viz.diagnostics.frame import (
     LoggedVolume,
     disparity_range,
     loss_weight_map,
+    refinement_maps,
     usable_ground_truth,
 )
 from mscv_viz.diagnostics.mask import MaskDebug, mask_debug
@@ -93,6 +94,7 @@ class MethodResult:
     right_view: np.ndarray | None = None  # (H, W) right view's disparity that check compared with
     network: np.ndarray | None = None  # (H, W) MSCVNet's own disparity before its check and fill
     logits: Volume | None = None  # the soft-argmin head's matching logits (similarity)
+    refinement: dict = field(default_factory=dict)  # frame.refinement_maps: unrefined_disparity, refinement_residual
     views_s: float = 0.0  # seconds spent turning the stages into volume slices and feature images
 
 
@@ -208,6 +210,7 @@ class Pipeline:
             mask_eps=opt.mask_eps,
             timings=timings,
             **why,
+            **method.refinement,
         )
 
     @property
@@ -263,6 +266,7 @@ class Pipeline:
         result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
         result.network = out.disparity[0, 0].float().cpu().numpy()
         result.logits = logits_volume(stages)
+        result.refinement = refinement_maps(stages, sample.shape)
         if out.consistent is not None:
             H, W = result.prediction.shape
             right = stages.disparity_right_s2[0, 0].float().cpu().numpy()
@@ -304,6 +308,7 @@ class Pipeline:
             method.logits,
             self.model.config.max_disp,
             truth.mask,
+            method.refinement.get("unrefined_disparity"),
         )
         logits_wta = wta_disparity(method.logits, sample.shape) if method.logits is not None else None
         return {"why": why, "why_logits_wta": logits_wta, "network_disparity": method.network}

@@ -121,6 +121,10 @@ def main() -> None:
     p.add_argument("--weights", default=None, help="MSCVNet checkpoint (default: the device's default weights)")
     p.add_argument("--methods", nargs="+", default=["mscvnet", "sgbm"], help="METHOD or METHOD@WEIGHTS")
     p.add_argument("--scale", type=float, default=1.0, help="MSCVNet input scale (see mscv predict --scale)")
+    p.add_argument(
+        "--precision", default="auto", choices=("auto", "fp32", "bf16"),
+        help="MSCVNet's precision (auto: bf16 where the CPU has fast bf16); fp32 gives the same figures on every CPU",
+    )  # fmt: skip
     p.add_argument("--json", type=Path, default=None)
     p.add_argument(
         "--write-docs",
@@ -135,7 +139,7 @@ def main() -> None:
     for spec in args.methods:
         name, _, weights = spec.partition("@")
         scale = args.scale if name == "mscvnet" else 1.0
-        methods[spec] = get_method(name, weights or args.weights, scale=scale)
+        methods[spec] = get_method(name, weights or args.weights, scale=scale, precision=args.precision)
     report, summary_rows = {}, []
     for label, name, dataset in discover_datasets(args.root):
         keys = KEYS.get(name, ("epe",))

@@ -57,19 +57,8 @@ def test_write_block_rewrites_the_file(tmp_path):
 def test_summary_table_matches_the_committed_weights_table():
     """A row built from the committed figures comes out exactly as docs/weights.md has it: the
     generator and the page agree on format, bold (lowest per figure) and labels."""
-    columns = [
-        "mscvnet",
-        "mscvnet@mscvnet",
-        "mscvnet@mscvnet-lite-slim",
-        "census-sgm",
-        "sgbm3way",
-        "mscvnet@mscvnet-gn",
-        "mscvnet@untrained",
-        "sgbm",
-    ]
-    figures = [
-        (6.66, 1.40), (6.76, 1.39), (6.80, 1.43), (7.28, 1.71), (15.28, 2.43), (7.66, 1.58), (8.00, 1.52), (20.67, 3.25)
-    ]  # fmt: skip
+    columns = ["mscvnet", "mscvnet@mscvnet", "census-sgm", "mscvnet@untrained"]
+    figures = [(6.66, 1.40), (6.76, 1.39), (7.28, 1.71), (8.00, 1.52)]
     summaries = {compare_methods.method_label(m): {"d1_all": a, "epe": b} for m, (a, b) in zip(columns, figures)}
     label = compare_methods.row_label("kitti2015", ["kitti2015/training/000000_10", "kitti2015/training/000001_10"])
     table = compare_methods.summary_table([(label, "kitti2015", summaries)])

@@ -21,6 +21,8 @@ silent, docs/design.md decides; the remaining choices made here:
   correction from the refined volume that starts at zero, and takes their expectation. With
   `head_radii` (the shipped `mscvnet-fast`) the costs are also mean-aggregated over windows at
   1/4 resolution with per-pixel learned gains (SoftArgminHead).
+- Beyond the paper, `config.refinement` adds a last stage after the read-out: a residual
+  sub-pixel refinement at full resolution (model.refinement), off in the table 2 presets.
 
 This is the plain PyTorch definition: autograd, CUDA and ONNX export (`config.exportable`) run
 it as written. What makes CPU inference fast (fused kernels, buffers written in place, folded
@@ -41,6 +43,7 @@ from mscv_viz.model.guidance import GuidanceEncoder
 from mscv_viz.model.heads import HeadOutput, RegressionHead, SoftArgminHead
 from mscv_viz.model.hourglass import Hourglass
 from mscv_viz.model.inputs import MIN_INPUT_SIZE, PreparedPair, prepare_pair
+from mscv_viz.model.refinement import SubpixelRefinement
 from mscv_viz.model.stages import MSCVOutput, Stages, crop_stages, stage
 from mscv_viz.model.traditional import Normalisation, TraditionalVolume
 from mscv_viz.ops.consistency import (
@@ -81,6 +84,8 @@ class MSCVNet(nn.Module):
             )
         else:
             self.head = RegressionHead(hc[0], cfg.regression_bias)
+        if cfg.refinement:
+            self.refine = SubpixelRefinement()
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, return_stages: bool = False) -> MSCVOutput:
         cfg, n = self.config, self.normalisation
@@ -119,6 +124,10 @@ class MSCVNet(nn.Module):
         if disparity is None:  # the soft-argmin head: its 1/2-resolution result read out to full
             with stage("readout"):
                 disparity = self._read_out(s, consistent)
+        if cfg.refinement:
+            with stage("refinement"):
+                s.disparity_unrefined = disparity
+                disparity, s.refinement_residual = self._refine(disparity, left, right)
         disparity = disparity[..., :H, :W]
         if not return_stages:
             return MSCVOutput(disparity=disparity, consistent=consistent)
@@ -188,6 +197,13 @@ class MSCVNet(nn.Module):
                 s.disparity_right_s2 = out.disparity_right_s2.unsqueeze(1)
             return None
         return self.head(s.refined_s2)
+
+    def _refine(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor):
+        """model.refinement over the padded full-resolution disparity, the pair padded as the
+        network's input (replicate): (refined, residual), both (B, 1, Hp, Wp)."""
+        Hp, Wp = disparity.shape[-2:]
+        pad = (0, Wp - left.shape[-1], 0, Hp - left.shape[-2])
+        return self.refine(disparity, F.pad(left, pad, mode="replicate"), F.pad(right, pad, mode="replicate"))
 
     def _correlation_stage(self, s: Stages) -> torch.Tensor:
         """Both correlation volumes of s's features into `s`; returns the 1/2-resolution one's projection."""

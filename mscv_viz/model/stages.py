@@ -55,6 +55,8 @@ class Stages:
     disparity_s2: torch.Tensor | None = None  # (B, 1, h2, w2) soft-argmin head only: 1/2-res pixels
     disparity_right_s2: torch.Tensor | None = None  # (B, 1, h2, w2) right view's, from logits_s2 (lr check)
     mode_disparity_s2: torch.Tensor | None = None  # (B, 1, h2, w2) the mode read-out's 1/2-res pixels (readout "mode")
+    disparity_unrefined: torch.Tensor | None = None  # (B, 1, H, W) config.refinement: the read-out's, its input
+    refinement_residual: torch.Tensor | None = None  # (B, 1, H, W) what it added, px (bounded)
     disparity: torch.Tensor | None = None  # (B, 1, H, W) full-resolution disparity, pixels
     consistent: torch.Tensor | None = None  # (B, 1, H, W) bool left-right check (lr_check_px > 0)
     # Where the accelerated path computes the soft-argmin head's inputs in place of the volumes
@@ -88,6 +90,7 @@ STAGE_NAMES = (
     "head",
     "left_right_check",
     "readout",
+    "refinement",
 )
 
 

@@ -76,12 +76,13 @@ def photometric_loss(
     return (error * weight).sum() / weight.sum().clamp(min=1.0)
 
 
-def edge_aware_smoothness(disparity: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
-    """Mean |grad d| exp(-10 |grad I|) in x and y, d divided by its per-image mean (scale free).
+def edge_aware_smoothness(disparity: torch.Tensor, image: torch.Tensor, scale_free: bool = True) -> torch.Tensor:
+    """Mean |grad d| exp(-10 |grad I|) in x and y, d divided by its per-image mean (scale free;
+    scale_free=False: in pixels, for a map near zero such as a refinement's residual).
 
     The factor 10 makes an edge of 0.1 in image intensity (in [0, 1]) let the disparity jump.
     """
-    d = disparity / disparity.mean(dim=(2, 3), keepdim=True).clamp(min=1e-3)
+    d = disparity / disparity.mean(dim=(2, 3), keepdim=True).clamp(min=1e-3) if scale_free else disparity
     dx, dy = (d[..., :, 1:] - d[..., :, :-1]).abs(), (d[..., 1:, :] - d[..., :-1, :]).abs()
     ix = (image[..., :, 1:] - image[..., :, :-1]).abs().mean(dim=1, keepdim=True)
     iy = (image[..., 1:, :] - image[..., :-1, :]).abs().mean(dim=1, keepdim=True)

@@ -1,0 +1,109 @@
+"""Sub-pixel refinement at full resolution (beyond the paper, `config.refinement`).
+
+Everything of figure 1 after the volumes runs at 1/2 resolution or coarser, where one bin is two
+full-resolution pixels: a read-out half a bin off is a pixel off, which is what ETH3D's bad-1 and
+Middlebury's bad-2 count. This stage corrects the read-out's full-resolution disparity d by a
+residual learned from what the full-resolution pair says about it (the StereoNet / StereoDRNet
+kind of refinement, with HITNet's local cost band around each pixel's hypothesis):
+
+- the left image's luminance and its x and y gradients;
+- the photometric evidence around d: left luminance minus the right's sampled at x - (d + k)
+  for k = -1, 0, +1 (a +-1 px band of signed differences, one bilinear warp);
+- d's own x and y gradients (the local slant, and its edges), clamped to +-4 px.
+
+Each full-resolution map enters at 1/2 resolution as four channels (pixel-unshuffle), so the
+convolutions run on a quarter of the pixels and still see every full-resolution sample; a
+dilated stack (dilations 1, 2, 4, 8, 1: a 65 x 65 px reach at full resolution) lets a weakly
+textured or slanted patch read the slant and the evidence around it. The last convolution's four
+outputs per 1/2-resolution pixel are the four full-resolution residuals (pixel-shuffle), bounded
+to +-`max_delta_px` (a scaled tanh). It starts at zero, so a fresh refinement computes what the
+network did without one, and it is zero where the match falls outside the right image (x - d <
+0: no evidence there). Its input disparity is detached: the refinement corrects the stages before
+it and never pushes them (`mscv train-refinement` trains it over frozen weights).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mscv_viz.model.blocks import ConvNormAct
+from mscv_viz.ops.photometric import warp_right_to_left
+
+LUMA = (0.299, 0.587, 0.114)  # BT.601, as ops.color
+BAND_PX = (-1, 0, 1)  # offsets of the photometric band around d, whole full-resolution px
+MAPS = 3 + len(BAND_PX) + 2  # luminance and its 2 gradients, the band, d's 2 gradients
+INPUT_CHANNELS = 4 * MAPS  # pixel-unshuffled by 2
+SLANT_CLAMP_PX = 4.0
+DILATIONS = (1, 2, 4, 8, 1)
+
+
+def luminance(image: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) RGB -> (B, 1, H, W) BT.601 luma."""
+    r, g, b = image.unbind(1)
+    return (LUMA[0] * r + LUMA[1] * g + LUMA[2] * b).unsqueeze(1)
+
+
+def _shift_x(image: torch.Tensor, k: int) -> torch.Tensor:
+    """image(x - k) for a whole k, the border column replicated."""
+    W = image.shape[-1]
+    if k > 0:
+        return F.pad(image[..., : W - k], (k, 0, 0, 0), mode="replicate")
+    if k < 0:
+        return F.pad(image[..., -k:], (0, -k, 0, 0), mode="replicate")
+    return image
+
+
+def photometric_band(left_y: torch.Tensor, right_y: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """(B, len(BAND_PX), H, W): left_y(x) - right_y(x - d(x) - k) for each offset k of BAND_PX.
+
+    One bilinear warp (ops.photometric) of the right luminance and its copies shifted by whole
+    pixels; a match beyond the right image's edge reads its edge column."""
+    shifted = torch.cat([_shift_x(right_y, k) for k in BAND_PX], dim=1)
+    return left_y - warp_right_to_left(shifted, disparity)
+
+
+def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Forward differences in x and y, zero in the last column / row."""
+    return F.pad(x[..., 1:] - x[..., :-1], (0, 1)), F.pad(x[..., 1:, :] - x[..., :-1, :], (0, 0, 0, 1))
+
+
+def refinement_inputs(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """(B, INPUT_CHANNELS, H/2, W/2): the full-resolution evidence, pixel-unshuffled by 2.
+
+    left, right: (B, 3, H, W) RGB in [0, 1] (H, W even); disparity: (B, 1, H, W) fp32 px."""
+    left_y, right_y = luminance(left.float()), luminance(right.float())
+    band = photometric_band(left_y, right_y, disparity)
+    slant = [g.clamp(-SLANT_CLAMP_PX, SLANT_CLAMP_PX) for g in _gradients(disparity)]
+    maps = torch.cat([left_y - 0.5, *(4.0 * g for g in _gradients(left_y)), 4.0 * band, *slant], dim=1)
+    return F.pixel_unshuffle(maps, 2)
+
+
+class SubpixelRefinement(nn.Module):
+    """d -> d + residual at full resolution. forward(disparity (B, 1, H, W) px, left, right (B, 3,
+    H, W) RGB in [0, 1], H and W even) -> (refined (B, 1, H, W) fp32, residual (B, 1, H, W))."""
+
+    def __init__(self, channels: int = 16, max_delta_px: float = 2.0):
+        super().__init__()
+        self.max_delta_px = max_delta_px
+        self.body = nn.Sequential(ConvNormAct(INPUT_CHANNELS, channels, 3, 1, "none"))
+        for d in DILATIONS:
+            self.body.append(nn.Conv2d(channels, channels, 3, 1, d, dilation=d))
+            self.body.append(nn.ReLU(inplace=True))
+        self.out = nn.Conv2d(channels, 4, 3, 1, 1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(
+        self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        d = disparity.detach().float()
+        x = refinement_inputs(left, right, d)
+        raw = F.pixel_shuffle(self.out(self.body(x)).float(), 2)
+        residual = self.max_delta_px * torch.tanh(raw / self.max_delta_px)
+        # Where the match falls left of the right image (x - d < 0) there is no evidence to refine
+        # by (the band reads the edge column) and training never saw such pixels: left alone.
+        x_px = torch.arange(d.shape[-1], device=d.device, dtype=d.dtype)
+        residual = residual * (x_px - d >= 0)
+        return d + residual, residual

@@ -1,0 +1,116 @@
+import pytest
+import torch
+
+from mscv_viz.accel import accelerate
+from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.refinement import BAND_PX, INPUT_CHANNELS, SubpixelRefinement, photometric_band, refinement_inputs
+
+from .test_mscvnet import small
+
+
+def textured_pair(disparity: float, H: int = 48, W: int = 96, seed: int = 0):
+    """A smooth random texture and its right view: right(x) = left(x + d) for a constant d (sub-pixel:
+    the texture is an analytic sum of sines, so both views are exact)."""
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.arange(W, dtype=torch.float64).view(1, W)
+    y = torch.arange(H, dtype=torch.float64).view(H, 1)
+    freq = torch.rand(6, 2, generator=gen, dtype=torch.float64)
+    phase = torch.rand(6, generator=gen, dtype=torch.float64)
+
+    def image(shift):
+        v = sum(torch.sin(0.25 * (1 + 2 * f[0]) * (x + shift) + 0.3 * f[1] * y + 6.3 * p) for f, p in zip(freq, phase))
+        return (0.5 + v / 12).float().expand(1, 3, H, W).contiguous()
+
+    return image(0.0), image(disparity)
+
+
+def test_photometric_band_reads_the_right_image_at_x_minus_d_minus_k():
+    left, right = textured_pair(0.0)
+    right = torch.roll(left, 3, dims=-1)  # right(x) = left(x - 3): d = -3 here, any sign works for the warp
+    d = torch.full((1, 1, 48, 96), -3.0)
+    y = left[:, :1]
+    band = photometric_band(y, right[:, :1], d)
+    assert band.shape == (1, len(BAND_PX), 48, 96)
+    zero = BAND_PX.index(0)
+    assert band[:, zero, :, 8:-8].abs().max() < 1e-5  # the true hypothesis matches
+    assert band[:, BAND_PX.index(1), :, 8:-8].abs().mean() > 10 * band[:, zero, :, 8:-8].abs().mean()
+
+
+def test_inputs_and_output_shapes():
+    left, right = textured_pair(2.5)
+    d = torch.full((1, 1, 48, 96), 2.5)
+    assert refinement_inputs(left, right, d).shape == (1, INPUT_CHANNELS, 24, 48)
+    refined, residual = SubpixelRefinement()(d, left, right)
+    assert refined.shape == residual.shape == (1, 1, 48, 96) and refined.dtype == torch.float32
+
+
+def test_a_fresh_refinement_computes_the_network_without_it():
+    torch.manual_seed(0)
+    plain = MSCVNet(small("mscvnet-lite-thin")).eval()
+    refined = MSCVNet(small("mscvnet-lite-thin", refinement=True)).eval()
+    missing, unexpected = refined.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("refine.") for k in missing)
+    left, right = torch.rand(1, 3, 40, 72), torch.rand(1, 3, 40, 72)
+    with torch.no_grad():
+        a = plain(left, right).disparity
+        out = refined(left, right, return_stages=True)
+    assert torch.equal(out.disparity, a)  # the last convolution starts at zero
+    s = out.stages
+    assert s.disparity_unrefined.shape == s.refinement_residual.shape == (1, 1, 40, 72)  # cropped like the rest
+    assert torch.equal(s.disparity_unrefined, a) and not s.refinement_residual.any()
+
+
+def test_it_learns_a_sub_pixel_correction_from_the_images():
+    # The read-out 0.6 px off on a textured pair whose true disparity is 4.3 px: trained on this
+    # one case with its truth, the refinement must remove most of the error (the band and the
+    # warp carry what it needs; a bug in either leaves the error where it is).
+    torch.manual_seed(0)
+    left, right = textured_pair(4.3)
+    truth = torch.full((1, 1, 48, 96), 4.3)
+    base = truth + 0.6
+    refine = SubpixelRefinement()
+    optimizer = torch.optim.Adam(refine.parameters(), lr=3e-3)
+    inside = (slice(None), slice(None), slice(4, -4), slice(8, -8))
+    before = float((base - truth)[inside].abs().mean())
+    for _ in range(150):
+        refined, _ = refine(base, left, right)
+        loss = (refined - truth)[inside].abs().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        after = float((refine(base, left, right)[0] - truth)[inside].abs().mean())
+    assert after < 0.3 * before, (before, after)
+
+
+def test_its_correction_is_bounded():
+    refine = SubpixelRefinement(max_delta_px=2.0)
+    torch.nn.init.constant_(refine.out.bias, 100.0)
+    left, right = textured_pair(1.0)
+    d = torch.full((1, 1, 48, 96), 1.0)
+    d[..., 40:] = 60.0  # from x = 40 to 59 the match is left of the right image
+    _, residual = refine(d, left, right)
+    assert residual.max() <= 2.0 and residual[..., 1:40].min() > 1.9
+    assert not residual[..., 0].any() and not residual[..., 40:60].any()  # x - d < 0: left alone
+    assert residual[..., 60:].min() > 1.9
+
+
+@pytest.mark.parametrize("name", ["mscvnet-lite-thin", "mscvnet-fast-context"])
+def test_accelerated_refinement_is_the_plain_one(name):
+    torch.manual_seed(1)
+    net = MSCVNet(small(name, refinement=True)).eval()
+    torch.nn.init.normal_(net.refine.out.weight, std=0.05)
+    left, right = torch.rand(1, 3, 48, 80), torch.rand(1, 3, 48, 80)  # a multiple of 16: no padding
+    with torch.no_grad():
+        plain = net(left, right, return_stages=True)
+    fast = accelerate(net)
+    with torch.inference_mode():
+        accelerated = fast(left, right, return_stages=True)
+    s = accelerated.stages
+    assert s.refinement_residual.abs().max() > 1e-3  # the stage does something here
+    # The stage itself, on the same input: fused convolutions, the same sums.
+    with torch.no_grad():
+        _, residual = net.refine(s.disparity_unrefined, left, right)
+    torch.testing.assert_close(s.refinement_residual, residual, atol=1e-5, rtol=1e-5)
+    # The whole network: the stages before it differ in rounding (Winograd, fused kernels).
+    torch.testing.assert_close(accelerated.disparity, plain.disparity, atol=1e-3, rtol=1e-4)
