@@ -64,6 +64,19 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         "point clouds. No arguments: the bundled KITTI 2015 sample with the default weights (on a CPU the lighter "
         "network), served on 127.0.0.1 until Ctrl-C.",
     )
+    _pair_flags(p)
+    _dataset_flags(p)
+    _method_flags(p)
+    _diagnostics_flags(p)
+    _outputs_flags(p)
+    _serving_flags(p)
+    p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    return p
+
+
+def _pair_flags(p: argparse.ArgumentParser) -> None:
+    """Flags of input: one pair (images, truth, calibration)."""
     g = p.add_argument_group("input: one pair")
     flags.add_pair_flags(g)
     flags.add_ground_truth_flags(g)
@@ -73,6 +86,10 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         help="calibration file (KITTI calib_cam_to_cam / calib, Middlebury calib.txt); default: "
         "a stated default camera, with a warning",
     )
+
+
+def _dataset_flags(p: argparse.ArgumentParser) -> None:
+    """Flags of input: a dataset's pairs."""
     g = p.add_argument_group("input: a dataset")
     flags.add_dataset_flags(g)
     g.add_argument("--index", type=int, default=0, help="pair to show (default 0)")
@@ -97,9 +114,14 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         metavar="HxW",
         help="use the bottom-centre HxW window of each pair (fast previews)",
     )
+
+
+def _method_flags(p: argparse.ArgumentParser) -> None:
+    """Flags of the method whose stages are shown, or two to compare."""
     g = p.add_argument_group("method")
     flags.add_method_flag(g, VIEWER_METHODS, "whose stages to show: ")
     flags.add_model_flags(g)
+    flags.add_range_flag(g)
     g.add_argument(
         "--compare",
         default=None,
@@ -107,6 +129,10 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         help="two methods side by side instead of --method: names, weights names, checkpoint paths or "
         "METHOD@WEIGHTS (docs/compare.md); B's cost curves at A's pixels",
     )
+
+
+def _diagnostics_flags(p: argparse.ArgumentParser) -> None:
+    """Flags of the cost curves' pixels, the mask and the point clouds."""
     g = p.add_argument_group("diagnostics")
     g.add_argument(
         "--pixel",
@@ -152,6 +178,10 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         action="store_true",
         help="do not log the cost volumes as tensors (saves ~45 MB per KITTI pair)",
     )
+
+
+def _outputs_flags(p: argparse.ArgumentParser) -> None:
+    """Flags of the files written."""
     g = p.add_argument_group("outputs")
     g.add_argument(
         "--outputs",
@@ -194,6 +224,10 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
         "HTML page, a small .rrd, a turntable GIF and a README (docs/share.md); several pairs: one sub-folder "
         "each. DIR must be new, empty or an earlier share: files --share did not write are never replaced",
     )
+
+
+def _serving_flags(p: argparse.ArgumentParser) -> None:
+    """Flags of the Rerun and Viser servers."""
     g = p.add_argument_group("serving")
     g.add_argument("--no-serve", action="store_true", help="log, write the files and exit (no servers)")
     g.add_argument(
@@ -204,9 +238,6 @@ def build_parser(prog: str = "app.py") -> argparse.ArgumentParser:
     g.add_argument("--viser-port", type=int, default=8080, help="Viser port (default 8080; a busy one: the next)")
     g.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC server port (default 9876)")
     g.add_argument("--web-port", type=int, default=9090, help="Rerun web viewer port (default 9090)")
-    p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
-    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    return p
 
 
 def viewer_options(args) -> ViewerOptions:
@@ -230,11 +261,13 @@ def viewer_options(args) -> ViewerOptions:
         log_volumes=not args.no_volumes,
         mask_row=args.mask_row,
         mask_eps=args.mask_eps,
+        max_disparity=args.max_disparity,
     )
 
 
 def _one_pair(args) -> StereoSample:
     from mscv_viz.datasets.calibration import read_calib
+    from mscv_viz.datasets.sample import pair_name
     from mscv_viz.io.disparity import read_disparity
     from mscv_viz.io.images import read_pair
 
@@ -251,7 +284,7 @@ def _one_pair(args) -> StereoSample:
             )
     calib = read_calib(args.calib) if args.calib is not None else None
     return StereoSample(
-        name=args.left.stem,
+        name=pair_name(args.left),
         left=left,
         right=right,
         disparity=gt,
@@ -368,10 +401,7 @@ def run_app(args) -> int:
         raise InputError(f"--rrd {rrd}: a Rerun recording must end in .rrd")
     share_of = (lambda i: args.share / file_stem(inputs.names[i])) if multi else (lambda i: args.share)  # noqa: E731
     if args.share is not None:  # refused before any work, not after it
-        from mscv_viz.sinks.share import check_share_folder
-
-        for i in inputs.selected:
-            check_share_folder(share_of(i))
+        _check_share_folders(share_of, inputs.selected)
     if args.ply is not None and not multi and args.ply.suffix.lower() != ".ply":
         raise InputError(f"--ply {args.ply}: must end in .ply")
 
@@ -394,24 +424,7 @@ def run_app(args) -> int:
     for folder in folders - {None}:
         ensure_writable(folder)
     if multi:
-        per_pair = projected_rrd_bytes(H, W, args.method, not args.no_volumes)
-        bare = projected_rrd_bytes(H, W, args.method, False)
-        with_volumes = (
-            0 if args.no_volumes else len(inputs.selected) if args.volumes_for is None else len(args.volumes_for)
-        )
-        low, high = (with_volumes * v + (len(inputs.selected) - with_volumes) * b for v, b in zip(per_pair, bare))
-        print(
-            f"app: projected size: {len(inputs.selected)} pairs x {per_pair[0] / 1e6:.0f}-{per_pair[1] / 1e6:.0f} MB"
-            + ("" if args.no_volumes else f" ({bare[0] / 1e6:.0f}-{bare[1] / 1e6:.0f} MB without volumes)")
-            + f" = {_gigabytes(low, high)} (the clouds' share depends on the scenes)"
-            + (" in one file per pair" if args.rrd_per_pair else f" in {rrd}")
-        )
-        total = high
-        if total > 2e9:
-            print(
-                "app: warning: that is a large recording: --volumes-for I,J logs the volumes of chosen pairs only, "
-                "--no-volumes none, --rrd-per-pair writes one file a pair"
-            )
+        _print_projected_size(args, len(inputs.selected), (H, W), rrd)
 
     pipeline = Pipeline(options)
     rerun_server = viser_sink = rerun = None
@@ -453,14 +466,8 @@ def run_app(args) -> int:
             for k, v in frame.timings.items():
                 timings[k] = timings.get(k, 0.0) + v
         written = rerun.close()
-        elapsed = time.perf_counter() - t0
-        size_mb = sum(p.stat().st_size for p in written) / 1e6
-        steps = ", ".join(f"{STEP_NAMES.get(k, k)} {v:.1f} s" for k, v in timings.items())
-        if args.no_volumes:
-            steps += "; volumes not logged"
-        where = written[0] if len(written) == 1 else f"{len(written)} recordings in {written[0].parent}"
         pairs = first_name if not multi else f"{len(inputs.selected)} pairs ({first_name}, ...)"
-        print(f"wrote {where} ({size_mb:.1f} MB): {pairs} in {elapsed:.1f} s ({steps})")
+        _print_written(written, pairs, time.perf_counter() - t0, timings, args.no_volumes)
 
         def provider(i: int) -> FrameDiagnostics:  # the pair chosen in a Viser tab, logged to Rerun once
             frame = compute(i)
@@ -473,6 +480,43 @@ def run_app(args) -> int:
         return 0
     finally:
         _shut_down(rerun, viser_sink, rerun_server)
+
+
+def _check_share_folders(share_of, pairs) -> None:
+    from mscv_viz.sinks.share import check_share_folder
+
+    for i in pairs:
+        check_share_folder(share_of(i))
+
+
+def _print_projected_size(args, pairs: int, size: tuple[int, int], rrd: Path) -> None:
+    """The console's projection of a multi-pair recording's size, and a warning past 2 GB."""
+    H, W = size
+    per_pair = projected_rrd_bytes(H, W, args.method, not args.no_volumes)
+    bare = projected_rrd_bytes(H, W, args.method, False)
+    with_volumes = 0 if args.no_volumes else pairs if args.volumes_for is None else len(args.volumes_for)
+    low, high = (with_volumes * v + (pairs - with_volumes) * b for v, b in zip(per_pair, bare))
+    print(
+        f"app: projected size: {pairs} pairs x {per_pair[0] / 1e6:.0f}-{per_pair[1] / 1e6:.0f} MB"
+        + ("" if args.no_volumes else f" ({bare[0] / 1e6:.0f}-{bare[1] / 1e6:.0f} MB without volumes)")
+        + f" = {_gigabytes(low, high)} (the clouds' share depends on the scenes)"
+        + (" in one file per pair" if args.rrd_per_pair else f" in {rrd}")
+    )
+    if high > 2e9:
+        print(
+            "app: warning: that is a large recording: --volumes-for I,J logs the volumes of chosen pairs only, "
+            "--no-volumes none, --rrd-per-pair writes one file a pair"
+        )
+
+
+def _print_written(written: list[Path], pairs: str, elapsed: float, timings: dict, no_volumes: bool) -> None:
+    """The console's summary line: what was written, its size, and where the time went."""
+    size_mb = sum(p.stat().st_size for p in written) / 1e6
+    steps = ", ".join(f"{STEP_NAMES.get(k, k)} {v:.1f} s" for k, v in timings.items())
+    if no_volumes:
+        steps += "; volumes not logged"
+    where = written[0] if len(written) == 1 else f"{len(written)} recordings in {written[0].parent}"
+    print(f"wrote {where} ({size_mb:.1f} MB): {pairs} in {elapsed:.1f} s ({steps})")
 
 
 def _progress(inputs, multi: bool, what: str):
@@ -502,23 +546,12 @@ def run_compare(args) -> int:
     new_run()
     from dataclasses import replace
 
-    from mscv_viz.comparison import ComparisonTable, parse_compare, score_pair
+    from mscv_viz.comparison import ComparisonTable, score_pair
     from mscv_viz.diagnostics.frame_comparison import compare_frames
     from mscv_viz.sinks.comparison_views import ComparisonRerunSink, method_names
     from mscv_viz.sinks.rerun_sink import RerunServer
 
-    specs = parse_compare(args.compare)
-    for s in specs:
-        if s.method not in VIEWER_METHODS:
-            raise InputError(f"--compare {s.label}: app.py shows the stages of {', '.join(VIEWER_METHODS)} only")
-    if args.weights is not None:
-        raise InputError("--compare names each method's weights itself (METHOD@WEIGHTS): drop --weights")
-    for flag, value in (("--share", args.share), ("--ply", args.ply)):
-        if value is not None:
-            raise InputError(f"{flag} writes one method's scene: drop it or --compare")
-    for flag, value in (("--volumes-for", args.volumes_for), ("--rrd-per-pair", args.rrd_per_pair or None)):
-        if value is not None:
-            raise InputError(f"{flag} is not supported with --compare (use --no-volumes, one recording)")
+    specs = _compare_specs(args)
     labels = (specs[0].label, specs[1].label)
     options = viewer_options(args)
     inputs = SelectedPairs(args)
@@ -599,6 +632,25 @@ def run_compare(args) -> int:
         return 0
     finally:
         _shut_down(sink, viser_sink, rerun_server)
+
+
+def _compare_specs(args):
+    """The two methods of --compare, refused (InputError) with a flag that applies to one method."""
+    from mscv_viz.comparison import parse_compare
+
+    specs = parse_compare(args.compare)
+    for s in specs:
+        if s.method not in VIEWER_METHODS:
+            raise InputError(f"--compare {s.label}: app.py shows the stages of {', '.join(VIEWER_METHODS)} only")
+    if args.weights is not None:
+        raise InputError("--compare names each method's weights itself (METHOD@WEIGHTS): drop --weights")
+    for flag, value in (("--share", args.share), ("--ply", args.ply)):
+        if value is not None:
+            raise InputError(f"{flag} writes one method's scene: drop it or --compare")
+    for flag, value in (("--volumes-for", args.volumes_for), ("--rrd-per-pair", args.rrd_per_pair or None)):
+        if value is not None:
+            raise InputError(f"{flag} is not supported with --compare (use --no-volumes, one recording)")
+    return specs
 
 
 def _announce_servers(args, rerun_server, viser_sink) -> None:

@@ -150,19 +150,8 @@ def bench(
     time `--method census-sgm` (once per size, outside the interleaved repeats: it takes seconds).
     profile: also where the first size's time, FLOPs and bytes go, per stage and per layer
     (`mscv_viz.profile`, fp32)."""
-    model = load_model(weights, device)
-    # With the default weights, the procedural-only GroupNorm network too (--weights mscvnet-gn),
-    # and the other of the two shipped networks: the full one where the default is the lighter
-    # one (a CPU), else the lighter one.
-    group_norm = load_model(GROUP_NORM, device) if weights is None and GROUP_NORM_WEIGHTS.is_file() else None
-    other_name = (FULL if default_weights(device) != FULL_WEIGHTS else LITE_THIN) if weights is None else None
-    other = load_model(other_name, device) if other_name and NAMED_WEIGHTS[other_name].is_file() else None
-    other_key = "full" if other_name == FULL else "lite"
-    onnx_predictor = None
-    if onnx:
-        from mscv_viz.export import OnnxPredictor, onnx_for_weights
-
-        onnx_predictor = OnnxPredictor(onnx_for_weights(weights))
+    models = _bench_models(weights, device, onnx)
+    model = models["default"]
     precisions = ["fp32"]
     if device == "cuda" or bf16_supported():
         precisions.append("bf16")
@@ -176,103 +165,14 @@ def bench(
         "malloc_keeps_freed_memory": keep_freed_memory(),
         "sizes": [],
     }
-    features = ", ".join(k[4:] for k, v in path.items() if k.startswith("has_") and v) or "none of AVX2 / AVX-512"
-    if path["avx512_held_at_avx2"]:
-        features += f" (AVX-512 present, held at {path['cpu_capability']} by ATEN_CPU_CAPABILITY)"
-    progress(
-        f"{device}: {torch.get_num_threads()} threads, vector features {features}; path: "
-        f"{path['default_precision']}, native kernels {'on' if path['native_kernels'] else 'off'}, "
-        f"oneDNN conv+ReLU fusion {'on' if path['onednn_conv_relu_fusion'] else 'off'}; "
-        f"fp32 matrix product peak measured {path['matmul_gflops_fp32']:.0f} GFLOP/s; "
-        f"MSCVNet below is {results['weights']}"
-    )
+    progress(_machine_line(device, path, results["weights"]))
     for size in sizes:
-        left, right = load_bench_pair(size)
-        row: dict = {"size": f"{size[0]}x{size[1]}"}
-        best = precisions[-1]
-        # Every method timed in turns, repeat by repeat, so that the machine's drift (10-20 % over
-        # minutes here) moves all of them alike and the ratios stay honest. MSCVNet is timed as
-        # a user waits for it: predict() (the network, the left-right check and the fill).
-        timed = {mode: (lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m)) for mode in ("sgbm", "sgbm3way")}
-        for precision in precisions:
-            timed[f"mscvnet_{precision}"] = lambda p=precision, a=left, b=right: predict(a, b, model=model, precision=p)
-        # The speed knob: the network on the pair resized by HALF_SCALE (predict(scale=...)).
-        timed["mscvnet_half_scale"] = lambda a=left, b=right, p=best: predict(
-            a, b, model=model, precision=p, scale=HALF_SCALE
-        )
-        if group_norm is not None:
-            timed["mscvnet_group_norm"] = lambda a=left, b=right, p=best: predict(a, b, model=group_norm, precision=p)
-        if other is not None:
-            timed[f"mscvnet_{other_key}"] = lambda a=left, b=right, p=best: predict(a, b, model=other, precision=p)
-        if onnx_predictor is not None:
-            timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
-        times = _interleaved_times(timed, repeats)
-        row.update({f"{name}_s": statistics.median(ts) for name, ts in times.items()})
-        # A busy host only adds time, unevenly between methods: the fastest calls' ratio is the
-        # one nearest a quiet machine's.
-        row.update({f"{name}_fastest_s": min(ts) for name, ts in times.items()})
-        ref = run_model(model, left, right, precision="fp32").disparity
-        for precision in precisions:
-            row[f"mscvnet_{precision}_stages_s"] = stage_times(model, left, right, precision)
-            d = run_model(model, left, right, precision=precision).disparity
-            row[f"mscvnet_{precision}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
-            row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
-            row[f"fastest_ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_fastest_s"] / row["sgbm_fastest_s"]
-        row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
-        if group_norm is not None:
-            row["ratio_group_norm_vs_sgbm"] = row["mscvnet_group_norm_s"] / row["sgbm_s"]
-            d = run_model(group_norm, left, right, precision=best).disparity  # against the default's fp32
-            row["mscvnet_group_norm_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
-        if other is not None:
-            row[f"ratio_{other_key}_vs_sgbm"] = row[f"mscvnet_{other_key}_s"] / row["sgbm_s"]
-            row[f"mscvnet_{other_key}_stages_s"] = stage_times(other, left, right, best)
-            row[f"{other_key}_gflop"] = prediction_gflop(other, left, right)
-        if onnx_predictor is not None:
-            row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
-            d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
-            row["mscvnet_onnx_mean_abs_diff_px"] = float(np.abs(d - ref[0, 0].float().cpu().numpy()).mean())
-        if census_sgm:
-            from mscv_viz.baselines.census_sgm import census_sgm_disparity
-
-            t0 = time.perf_counter()
-            census_sgm_disparity(left, right)
-            row["census_sgm_s"] = time.perf_counter() - t0
-            row["ratio_census_sgm_vs_sgbm"] = row["census_sgm_s"] / row["sgbm_s"]
-        if batch > 1:
-            lt = torch.from_numpy(left).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
-            rt = torch.from_numpy(right).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
-            best = precisions[-1]
-            with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=best == "bf16"):
-                model(lt, rt)
-                row[f"batch{batch}_s_per_pair"] = (
-                    _median_time(lambda a=lt, b=rt: model(a, b), max(2, repeats // 2)) / batch
-                )
-        row["gflop"] = prediction_gflop(model, left, right)
-        row["achieved_gflops_fp32"] = row["gflop"] / row["mscvnet_fp32_s"]
-        row["peak_rss_mb"] = peak_rss_mb()
+        row = _size_row(models, size, precisions, repeats, batch, census_sgm)
         results["sizes"].append(row)
         progress(_format_row(row, precisions))
     if profile:
-        from mscv_viz.profile import profile_json, profile_parts, profile_table
-
-        left, right = load_bench_pair(sizes[0])
-        results["profile"] = {}
-        for depth, what in ((1, "stages"), (2, "layers")):
-            rows = profile_parts(model, left, right, "fp32", depth=depth, repeats=max(1, repeats // 2))
-            results["profile"][what] = profile_json(rows)
-            progress(f"\nwhere the time goes at {sizes[0][0]}x{sizes[0][1]}, fp32, by {what}:\n")
-            progress(profile_table(rows, path["matmul_gflops_fp32"] if depth == 1 else None))
-    # Growth with the number of disparities, at the first size, on a fresh (untrained) model
-    # prepared for inference as load_model prepares the shipped one, timed as predict().
-    left, right = load_bench_pair(sizes[0])
-    results["disparities"] = []
-    for nd in disparities:
-        m = accelerate(MSCVNet(replace(model.config, max_disp=nd)))
-        precision = precisions[-1]
-        predict(left, right, model=m, precision=precision)
-        t = _median_time(lambda m=m, p=precision: predict(left, right, model=m, precision=p), max(2, repeats // 2))
-        results["disparities"].append({"max_disp": nd, "mscvnet_s": t})
-        progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
+        results["profile"] = _profile(model, sizes[0], repeats, path["matmul_gflops_fp32"], progress)
+    results["disparities"] = _disparity_growth(model, sizes[0], disparities, precisions[-1], repeats, progress)
     if log_rerun:
         results["rerun"] = _bench_logging(model, sizes[0])
         r = results["rerun"]
@@ -283,6 +183,138 @@ def bench(
             f"diagnostics {r['diagnostics_s']:.2f} s"
         )
     return results
+
+
+def _bench_models(weights, device: str, onnx: bool) -> dict:
+    """The models a bench times: "default" (`weights`), and with the default weights the
+    procedural-only GroupNorm network ("group_norm") and the other of the two shipped networks
+    (the full one where the default is the lighter one, a CPU, else the lighter one: "full" or
+    "lite"); "onnx", the exported graph's predictor, when asked for. Absent ones are None."""
+    models = {"default": load_model(weights, device), "group_norm": None, "other": None, "onnx": None}
+    if weights is None and GROUP_NORM_WEIGHTS.is_file():
+        models["group_norm"] = load_model(GROUP_NORM, device)
+    other_name = (FULL if default_weights(device) != FULL_WEIGHTS else LITE_THIN) if weights is None else None
+    if other_name and NAMED_WEIGHTS[other_name].is_file():
+        models["other"] = load_model(other_name, device)
+    models["other_key"] = "full" if other_name == FULL else "lite"
+    if onnx:
+        from mscv_viz.export import OnnxPredictor, onnx_for_weights
+
+        models["onnx"] = OnnxPredictor(onnx_for_weights(weights))
+    return models
+
+
+def _machine_line(device: str, path: dict, weights) -> str:
+    features = ", ".join(k[4:] for k, v in path.items() if k.startswith("has_") and v) or "none of AVX2 / AVX-512"
+    if path["avx512_held_at_avx2"]:
+        features += f" (AVX-512 present, held at {path['cpu_capability']} by ATEN_CPU_CAPABILITY)"
+    return (
+        f"{device}: {torch.get_num_threads()} threads, vector features {features}; path: "
+        f"{path['default_precision']}, native kernels {'on' if path['native_kernels'] else 'off'}, "
+        f"oneDNN conv+ReLU fusion {'on' if path['onednn_conv_relu_fusion'] else 'off'}; "
+        f"fp32 matrix product peak measured {path['matmul_gflops_fp32']:.0f} GFLOP/s; "
+        f"MSCVNet below is {weights}"
+    )
+
+
+def _size_row(models: dict, size, precisions: list[str], repeats: int, batch: int, census_sgm: bool) -> dict:
+    """Every figure of one size: the interleaved timings, their ratios to SGBM, the precisions'
+    differences, stage times, GFLOP and memory."""
+    model, group_norm, other, onnx_predictor = models["default"], models["group_norm"], models["other"], models["onnx"]
+    other_key = models["other_key"]
+    left, right = load_bench_pair(size)
+    row: dict = {"size": f"{size[0]}x{size[1]}"}
+    best = precisions[-1]
+    # Every method timed in turns, repeat by repeat, so that the machine's drift (10-20 % over
+    # minutes here) moves all of them alike and the ratios stay honest. MSCVNet is timed as
+    # a user waits for it: predict() (the network, the left-right check and the fill).
+    timed = {mode: (lambda m=mode, a=left, b=right: sgbm_disparity(a, b, m)) for mode in ("sgbm", "sgbm3way")}
+    for precision in precisions:
+        timed[f"mscvnet_{precision}"] = lambda p=precision, a=left, b=right: predict(a, b, model=model, precision=p)
+    # The speed knob: the network on the pair resized by HALF_SCALE (predict(scale=...)).
+    timed["mscvnet_half_scale"] = lambda a=left, b=right, p=best: predict(
+        a, b, model=model, precision=p, scale=HALF_SCALE
+    )
+    if group_norm is not None:
+        timed["mscvnet_group_norm"] = lambda a=left, b=right, p=best: predict(a, b, model=group_norm, precision=p)
+    if other is not None:
+        timed[f"mscvnet_{other_key}"] = lambda a=left, b=right, p=best: predict(a, b, model=other, precision=p)
+    if onnx_predictor is not None:
+        timed["mscvnet_onnx"] = lambda a=left, b=right: onnx_predictor(a, b)
+    times = _interleaved_times(timed, repeats)
+    row.update({f"{name}_s": statistics.median(ts) for name, ts in times.items()})
+    # A busy host only adds time, unevenly between methods: the fastest calls' ratio is the
+    # one nearest a quiet machine's.
+    row.update({f"{name}_fastest_s": min(ts) for name, ts in times.items()})
+    ref = run_model(model, left, right, precision="fp32").disparity
+    for precision in precisions:
+        row[f"mscvnet_{precision}_stages_s"] = stage_times(model, left, right, precision)
+        d = run_model(model, left, right, precision=precision).disparity
+        row[f"mscvnet_{precision}_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
+        row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
+        row[f"fastest_ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_fastest_s"] / row["sgbm_fastest_s"]
+    row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
+    if group_norm is not None:
+        row["ratio_group_norm_vs_sgbm"] = row["mscvnet_group_norm_s"] / row["sgbm_s"]
+        d = run_model(group_norm, left, right, precision=best).disparity  # against the default's fp32
+        row["mscvnet_group_norm_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
+    if other is not None:
+        row[f"ratio_{other_key}_vs_sgbm"] = row[f"mscvnet_{other_key}_s"] / row["sgbm_s"]
+        row[f"mscvnet_{other_key}_stages_s"] = stage_times(other, left, right, best)
+        row[f"{other_key}_gflop"] = prediction_gflop(other, left, right)
+    if onnx_predictor is not None:
+        row["ratio_onnx_vs_sgbm"] = row["mscvnet_onnx_s"] / row["sgbm_s"]
+        d = onnx_predictor.raw(left, right)[0]  # the network's disparity, as `ref` (before any fill)
+        row["mscvnet_onnx_mean_abs_diff_px"] = float(np.abs(d - ref[0, 0].float().cpu().numpy()).mean())
+    if census_sgm:
+        from mscv_viz.baselines.census_sgm import census_sgm_disparity
+
+        t0 = time.perf_counter()
+        census_sgm_disparity(left, right)
+        row["census_sgm_s"] = time.perf_counter() - t0
+        row["ratio_census_sgm_vs_sgbm"] = row["census_sgm_s"] / row["sgbm_s"]
+    if batch > 1:
+        row[f"batch{batch}_s_per_pair"] = _batch_seconds_per_pair(model, left, right, batch, best, repeats)
+    row["gflop"] = prediction_gflop(model, left, right)
+    row["achieved_gflops_fp32"] = row["gflop"] / row["mscvnet_fp32_s"]
+    row["peak_rss_mb"] = peak_rss_mb()
+    return row
+
+
+def _batch_seconds_per_pair(model: MSCVNet, left, right, batch: int, precision: str, repeats: int) -> float:
+    lt = torch.from_numpy(left).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
+    rt = torch.from_numpy(right).permute(2, 0, 1)[None].float().div(255).repeat(batch, 1, 1, 1)
+    with torch.inference_mode(), torch.autocast("cpu", torch.bfloat16, enabled=precision == "bf16"):
+        model(lt, rt)
+        return _median_time(lambda a=lt, b=rt: model(a, b), max(2, repeats // 2)) / batch
+
+
+def _profile(model: MSCVNet, size, repeats: int, peak_gflops: float, progress) -> dict:
+    """Where the time goes at `size` in fp32 (mscv_viz.profile), by stage and by layer."""
+    from mscv_viz.profile import profile_json, profile_parts, profile_table
+
+    left, right = load_bench_pair(size)
+    out = {}
+    for depth, what in ((1, "stages"), (2, "layers")):
+        rows = profile_parts(model, left, right, "fp32", depth=depth, repeats=max(1, repeats // 2))
+        out[what] = profile_json(rows)
+        progress(f"\nwhere the time goes at {size[0]}x{size[1]}, fp32, by {what}:\n")
+        progress(profile_table(rows, peak_gflops if depth == 1 else None))
+    return out
+
+
+def _disparity_growth(model: MSCVNet, size, disparities, precision: str, repeats: int, progress) -> list[dict]:
+    """Growth with the number of disparities at `size`, on a fresh (untrained) model prepared for
+    inference as load_model prepares the shipped one, timed as predict()."""
+    left, right = load_bench_pair(size)
+    rows = []
+    for nd in disparities:
+        m = accelerate(MSCVNet(replace(model.config, max_disp=nd)))
+        predict(left, right, model=m, precision=precision)
+        t = _median_time(lambda m=m, p=precision: predict(left, right, model=m, precision=p), max(2, repeats // 2))
+        rows.append({"max_disp": nd, "mscvnet_s": t})
+        progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
+    return rows
 
 
 def _format_row(row: dict, precisions: list[str]) -> str:

@@ -50,11 +50,7 @@ def test_no_serve_end_to_end(tmp_path):
 
 
 def test_all_pairs_of_a_dataset_on_the_frame_timeline(tmp_path, capsys):
-    root = tmp_path / "kitti" / "training"
-    for folder in ("image_2", "image_3", "disp_occ_0"):
-        (root / folder).mkdir(parents=True)
-        for name in ("000000_10.png", "000001_10.png"):
-            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    _two_pair_kitti(tmp_path)
     rrd = tmp_path / "all.rrd"
     args = [
         "--dataset",
@@ -85,11 +81,7 @@ def test_all_pairs_of_a_dataset_on_the_frame_timeline(tmp_path, capsys):
 
 
 def test_a_recording_per_pair_and_volumes_for_chosen_pairs(tmp_path, capsys):
-    root = tmp_path / "kitti" / "training"
-    for folder in ("image_2", "image_3", "disp_occ_0"):
-        (root / folder).mkdir(parents=True)
-        for name in ("000000_10.png", "000001_10.png"):
-            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    _two_pair_kitti(tmp_path)
     args = ["--dataset", "kitti2015", "--root", str(tmp_path / "kitti"), "--all", "--method", "sgbm"]
     args += ["--crop", "64x256", "--no-serve", "--outputs", str(tmp_path / "out"), "--rrd-per-pair"]
     assert app.main([*args, "--volumes-for", "1"]) == 0
@@ -103,11 +95,7 @@ def test_a_recording_per_pair_and_volumes_for_chosen_pairs(tmp_path, capsys):
 def test_compare_over_a_dataset(tmp_path, capsys, caplog):
     """--compare A,B --all: both methods under methods/<name>/, the comparison of each pair on the
     timeline, and the per-pair table logged and printed."""
-    root = tmp_path / "kitti" / "training"
-    for folder in ("image_2", "image_3", "disp_occ_0"):
-        (root / folder).mkdir(parents=True)
-        for name in ("000000_10.png", "000001_10.png"):
-            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    _two_pair_kitti(tmp_path)
     rrd = tmp_path / "compare.rrd"
     args = ["--dataset", "kitti2015", "--root", str(tmp_path / "kitti"), "--all", "--compare", "untrained,sgbm"]
     assert app.main([*args, "--crop", "64x256", "--no-volumes", "--no-serve", "--rrd", str(rrd)]) == 0
@@ -215,11 +203,7 @@ def test_the_projected_size_holds_what_is_written_and_the_timings_say_what_they_
     and says no volume was logged (it read "volumes 2.2 s")."""
     import re
 
-    root = tmp_path / "kitti" / "training"
-    for folder in ("image_2", "image_3", "disp_occ_0"):
-        (root / folder).mkdir(parents=True)
-        for name in ("000000_10.png", "000001_10.png"):
-            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    _two_pair_kitti(tmp_path)
     rrd = tmp_path / "all.rrd"
     args = ["--dataset", "kitti2015", "--root", str(tmp_path / "kitti"), "--all", "--method", "sgbm"]
     assert app.main([*args, "--crop", "256x768", "--no-serve", "--no-volumes", "--rrd", str(rrd)]) == 0
@@ -228,3 +212,29 @@ def test_the_projected_size_holds_what_is_written_and_the_timings_say_what_they_
     assert low <= rrd.stat().st_size <= high, (low, rrd.stat().st_size, high)
     summary = next(line for line in out.splitlines() if line.startswith("wrote "))
     assert "volume views" in summary and "volumes not logged" in summary
+
+
+def test_the_range_flag_and_a_left_right_pair_name_reach_the_pipeline(tmp_path):
+    from mscv_viz.app import _one_pair, build_parser, viewer_options
+
+    scene = tmp_path / "teddy"
+    scene.mkdir()
+    image = np.random.default_rng(0).integers(0, 255, (32, 48, 3), dtype=np.uint8)
+    for name in ("im2.png", "im6.png"):
+        cv2.imwrite(str(scene / name), image)
+    args = build_parser().parse_args(
+        ["--left", str(scene / "im2.png"), "--right", str(scene / "im6.png"), "--max-disparity", "250"]
+    )
+    assert viewer_options(args).max_disparity == 250
+    assert _one_pair(args).name == "teddy"  # the folder, not the view's stem "im2"
+    assert viewer_options(build_parser().parse_args([])).max_disparity is None  # each pair's ndisp
+
+
+def _two_pair_kitti(tmp_path: Path) -> Path:
+    """tmp_path/kitti: a KITTI 2015 layout of two pairs, each the bundled sample."""
+    root = tmp_path / "kitti" / "training"
+    for folder in ("image_2", "image_3", "disp_occ_0"):
+        (root / folder).mkdir(parents=True)
+        for name in ("000000_10.png", "000001_10.png"):
+            shutil.copy(SAMPLE_ROOT / folder / "000000_10.png", root / folder / name)
+    return tmp_path / "kitti"

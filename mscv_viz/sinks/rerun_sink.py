@@ -129,10 +129,27 @@ def log_key(rec: rr.RecordingStream, image: str, shape: tuple[int, int], key: np
 
 
 def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Blueprint:
-    """Tabs: Overview, Cost volumes, Features, Mask and errors, 3D (built from the first frame)."""
+    """Tabs: Overview, Cost volumes, Cost curves, Features, Mask, Errors, Refinement, Why wrong, 3D
+    (built from the first frame)."""
+    # No empty Features tab for a method without features (SGBM), no Refinement tab without one.
+    tabs = [_overview_tab(frame), _volume_tab(frame), _curves_tab(frame)]
+    tabs += [_features_tab(frame)] if frame.features else []
+    tabs += [_mask_tab(), _errors_tab(frame)]
+    tabs += [_refinement_tab()] if frame.refinement_residual is not None else []
+    tabs += [_why_tab(), _world_tab(frame)]
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs, active_tab=active_tab),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def _overview_tab(frame: FrameDiagnostics) -> rrb.Container:
+    """The pair, its disparity, its truth, its cloud and its figures."""
     image = rrb.Spatial2DView
     left_only = ["+ $origin/**", f"- {E.mask}/**", f"- {E.inconsistent}/**", f"- {E.why_classes}/**"]
-    overview = rrb.Grid(
+    return rrb.Grid(
         image(origin=E.left, contents=left_only, name="left (+ curve pixels)"),
         image(origin=E.right, name="right"),
         image(origin=E.prediction, name="predicted disparity"),
@@ -143,6 +160,11 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         grid_columns=2,
         name="Overview",
     )
+
+
+def _volume_tab(frame: FrameDiagnostics) -> rrb.Container:
+    """One page per logged cost volume: its slices, the epipolar slice and its winner-take-all."""
+    image = rrb.Spatial2DView
     volume_pages = []
     for v in frame.volumes:
         stored = "costs stored flipped, " if v.polarity == "cost" else ""
@@ -181,7 +203,11 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
             )
             for n in frame.wta
         ]
-    volume_tab = rrb.Tabs(*volume_pages, name="Cost volumes")
+    return rrb.Tabs(*volume_pages, name="Cost volumes")
+
+
+def _curves_tab(frame: FrameDiagnostics) -> rrb.Container:
+    """A column per curve pixel: its story and its cost curves."""
     curve_columns = [
         rrb.Vertical(
             rrb.TextDocumentView(origin=f"{E.curves(i)}/about", name=f"pixel {i}"),
@@ -197,15 +223,23 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         )
         for i, curves in enumerate(frame.curves)
     ]
-    curves_tab = rrb.Horizontal(
+    return rrb.Horizontal(
         *(curve_columns or [rrb.TextDocumentView(origin=E.metrics_table, name="no cost curves")]),
         name="Cost curves",
     )
+
+
+def _features_tab(frame: FrameDiagnostics) -> rrb.Container:
+    """The feature stages as images."""
+    image = rrb.Spatial2DView
     features = [image(origin=E.feature(n), name=n) for n in frame.features]
-    features_tab = rrb.Grid(
-        *(features or [rrb.TextDocumentView(origin=E.description, name="no features")]), name="Features"
-    )
-    mask_tab = rrb.Horizontal(
+    return rrb.Grid(*(features or [rrb.TextDocumentView(origin=E.description, name="no features")]), name="Features")
+
+
+def _mask_tab() -> rrb.Container:
+    """The discontinuity mask, its loss, its row profile and its statistics."""
+    image = rrb.Spatial2DView
+    return rrb.Horizontal(
         rrb.Grid(
             image(origin=E.left, contents=["+ $origin", f"+ {E.mask}/**"], name="mask on the left image"),
             image(origin=E.left, contents=[f"+ {E.mask}/**"], name="mask only"),
@@ -236,6 +270,11 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         column_shares=[1.2, 1],
         name="Mask",
     )
+
+
+def _errors_tab(frame: FrameDiagnostics) -> rrb.Container:
+    """The error map, the left-right check and the figures."""
+    image = rrb.Spatial2DView
     lr_views = []
     if frame.inconsistent is not None:
         lr_views = [
@@ -246,7 +285,7 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
             ),
             image(origin=E.right_view, name="right-view disparity the check compares with"),
         ]
-    errors_tab = rrb.Grid(
+    return rrb.Grid(
         image(origin=E.error_map, name="KITTI error map"),
         *lr_views,
         image(origin=E.prediction, name="predicted disparity"),
@@ -255,7 +294,12 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         grid_columns=2,
         name="Errors",
     )
-    why_tab = rrb.Horizontal(
+
+
+def _why_tab() -> rrb.Container:
+    """Each wrong pixel's cause and their shares."""
+    image = rrb.Spatial2DView
+    return rrb.Horizontal(
         image(
             origin=E.left,
             contents=["+ $origin", f"+ {E.why_classes}", f"+ {E.why_markers}", f"+ {E.key(E.why_classes)}"],
@@ -265,28 +309,28 @@ def build_blueprint(frame: FrameDiagnostics, active_tab: int = 0) -> rrb.Bluepri
         column_shares=[3, 1],
         name="Why wrong",
     )
-    world = rrb.Horizontal(
+
+
+def _world_tab(frame: FrameDiagnostics) -> rrb.Container:
+    """The 3D scene and its legend."""
+    return rrb.Horizontal(
         scene_view("3D: prediction (image colours); ground truth (cyan tint) off: eye icon", frame),
         rrb.TextDocumentView(origin=E.scene_legend, name="legend"),
         column_shares=[4, 1],
         name="3D",
     )
-    refinement_tab = rrb.Grid(
+
+
+def _refinement_tab() -> rrb.Container:
+    """The sub-pixel refinement: its input, its residual, its output."""
+    image = rrb.Spatial2DView
+    return rrb.Grid(
         image(origin=E.unrefined, name="before the sub-pixel refinement"),
         image(origin=E.refinement_residual, name="refinement residual (px): blue lowered, red raised; key below"),
         image(origin=E.refined, name="after it (the network's, before its left-right check and fill)"),
         image(origin=E.error_map, name="KITTI error map"),
         grid_columns=2,
         name="Refinement",
-    )
-    # No empty Features tab for a method without features (SGBM), no Refinement tab without one.
-    tabs = [overview, volume_tab, curves_tab, *([features_tab] if frame.features else []), mask_tab, errors_tab]
-    tabs += [*([refinement_tab] if frame.refinement_residual is not None else []), why_tab, world]
-    return rrb.Blueprint(
-        rrb.Tabs(*tabs, active_tab=active_tab),
-        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
     )
 
 
@@ -574,98 +618,14 @@ class RerunSink:
                 rec.log(path, rr.Clear(recursive=False))
             for path in (E.mask, E.loss_weight, E.mask_over_error, E.loss, E.mask_statistics, E.profile):
                 rec.log(path, rr.Clear(recursive=True))
-
-        for v in frame.volumes:
-            q = v.quantized
-            rec.log(
-                E.volume(v.name),
-                rr.Tensor(q.data, dim_names=volume_dim_names(v.stride), value_range=list(q.value_range)),
-            )
-            lo, hi = q.real_range
-            what = "cost, flipped" if v.polarity == "cost" else "similarity"
-            rec.log(
-                E.key_volume(v.name), rr.Image(color_bar(KEY_WIDTH_PX, lo, hi, "viridis", f"{what}: bright = good"))
-            )
-            rec.log(
-                E.volume(v.name),
-                rr.AnyValues(
-                    value_offset=q.offset,
-                    value_scale=q.scale,
-                    real_min=lo,
-                    real_max=hi,
-                    stride=v.stride,
-                    polarity=v.polarity,
-                ),
-            )
-        for name, d in frame.wta.items():
-            rec.log(E.wta(name), _depth_image(d, frame))
-            log_key(rec, E.wta(name), d.shape, disparity_key)
-        for name, rgb in frame.epipolar.items():
-            rec.log(E.epipolar(name), rr.Image(rgb))  # raw: the .rrd compresses flat maps (+0.1 MB a pair vs PNG)
-        for name, rgb in frame.features.items():
-            rec.log(E.feature(name), rr.Image(rgb).compress(jpeg_quality=90))
-
-        if frame.mask is not None:
-            rec.log(E.mask, rr.SegmentationImage(frame.mask.astype(np.uint8), opacity=0.7))
-            rec.log(E.loss_weight, rr.Image(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")))
-            weight_key = color_bar(KEY_WIDTH_PX, 1 - frame.loss_lambda, 1.0, "viridis", "1 - lambda M")
-            log_key(rec, E.loss_weight, frame.shape, weight_key)
-        if frame.mask_debug is not None:
-            log_mask_debug(rec, frame.mask_debug, frame.error_map)
-        if frame.error_map is not None:
-            rec.log(E.error_map, rr.Image(frame.error_map))
-            log_key(rec, E.error_map, frame.shape, error_legend(KEY_WIDTH_PX))
-        if frame.inconsistent is not None:
-            rec.log(E.inconsistent, rr.SegmentationImage(frame.inconsistent.astype(np.uint8), opacity=0.6))
-            rec.log(E.right_view, _depth_image(frame.right_view, frame))
-            log_key(rec, E.right_view, frame.shape, disparity_key)
-        else:
-            for path in (E.inconsistent, E.right_view):
-                rec.log(path, rr.Clear(recursive=False))
-        if frame.unrefined_disparity is not None and frame.refinement_residual is not None:
-            rec.log(E.unrefined, _depth_image(frame.unrefined_disparity, frame))
-            log_key(rec, E.unrefined, frame.shape, disparity_key)
-            refined = frame.unrefined_disparity + frame.refinement_residual
-            rec.log(E.refined, _depth_image(refined, frame))
-            log_key(rec, E.refined, frame.shape, disparity_key)
-            limit = symmetric_limit(frame.refinement_residual, *RESIDUAL_LIMIT_PX)
-            rec.log(E.refinement_residual, rr.Image(diverging_rgb(frame.refinement_residual, limit)))
-            residual_key = diverging_key(limit, "refinement residual (px): blue lowered, red raised")
-            log_key(rec, E.refinement_residual, frame.shape, residual_key)
-        else:
-            for path in (E.unrefined, E.refined, E.refinement_residual):
-                rec.log(path, rr.Clear(recursive=True))
-        if frame.why is not None:
-            rec.log(E.why_classes, rr.SegmentationImage((frame.why.causes + 1).astype(np.uint8), opacity=0.8))
-            # Dots a fixed size on screen: KITTI's sparse truth leaves each cause a 1-pixel speck at fit-to-window.
-            wrong = frame.why.causes >= 0
-            palette = np.array(CAUSE_COLORS, np.uint8)
-            rec.log(E.why_markers, _markers(wrong, palette[frame.why.causes[wrong]]))
-            # Three columns, 1.5 keys wide: under a wide image the key stays a strip, not a second image.
-            key = why_key(3 * KEY_WIDTH_PX // 2, frame.why.shown_causes(), columns=3)
-            log_key(rec, E.why_classes, frame.shape, key)
-            rec.log(E.why_summary, rr.TextDocument(why_markdown(frame.why, frame.dataset), media_type=md))
-        else:
-            rec.log(E.why_classes, rr.Clear(recursive=True))
-            rec.log(E.why_summary, rr.TextDocument(WHY_UNAVAILABLE, media_type=md))
+        _log_volumes(rec, frame, disparity_key)
+        _log_mask_and_errors(rec, frame, disparity_key)
+        _log_refinement(rec, frame, disparity_key)
+        _log_why(rec, frame)
         extra = {"mask_pixels": int(frame.mask.sum())} if frame.mask is not None else {"has_ground_truth": False}
         rec.log(E.metrics, rr.AnyValues(**frame.metrics, **extra))
         rec.log(E.metrics_table, rr.TextDocument(frame.metrics_markdown(), media_type=md))
-
-        if frame.curves:
-            rec.log(
-                E.pixels,
-                rr.Points2D(
-                    [(c.x, c.y) for c in frame.curves],
-                    # short, so neighbours do not collide; the Cost curves tab says why each was picked
-                    labels=[f"pixel {i}" for i in range(len(frame.curves))],
-                    colors=[(255, 255, 0)],
-                    radii=rr.Radius.ui_points(5.0),
-                    show_labels=True,
-                ),
-            )
-        for i, c in enumerate(frame.curves):
-            log_curves(rec, E.curves(i), c)
+        _log_curves(rec, frame)
 
     def log(self, index: int, frame: FrameDiagnostics) -> None:
         """`Sink`: `log_frame`."""
@@ -845,3 +805,108 @@ class RerunServer:
     def stop(self) -> None:
         stop_process(self.process)
         self.log_file.close()
+
+
+def _log_volumes(rec, frame: FrameDiagnostics, disparity_key: np.ndarray) -> None:
+    """The cost volumes as tensors with their keys, their WTA images, epipolar slices and features."""
+    for v in frame.volumes:
+        q = v.quantized
+        rec.log(
+            E.volume(v.name),
+            rr.Tensor(q.data, dim_names=volume_dim_names(v.stride), value_range=list(q.value_range)),
+        )
+        lo, hi = q.real_range
+        what = "cost, flipped" if v.polarity == "cost" else "similarity"
+        rec.log(E.key_volume(v.name), rr.Image(color_bar(KEY_WIDTH_PX, lo, hi, "viridis", f"{what}: bright = good")))
+        rec.log(
+            E.volume(v.name),
+            rr.AnyValues(
+                value_offset=q.offset,
+                value_scale=q.scale,
+                real_min=lo,
+                real_max=hi,
+                stride=v.stride,
+                polarity=v.polarity,
+            ),
+        )
+    for name, d in frame.wta.items():
+        rec.log(E.wta(name), _depth_image(d, frame))
+        log_key(rec, E.wta(name), d.shape, disparity_key)
+    for name, rgb in frame.epipolar.items():
+        rec.log(E.epipolar(name), rr.Image(rgb))  # raw: the .rrd compresses flat maps (+0.1 MB a pair vs PNG)
+    for name, rgb in frame.features.items():
+        rec.log(E.feature(name), rr.Image(rgb).compress(jpeg_quality=90))
+
+
+def _log_mask_and_errors(rec, frame: FrameDiagnostics, disparity_key: np.ndarray) -> None:
+    """The discontinuity mask and its loss weight, the error map, the left-right check."""
+    if frame.mask is not None:
+        rec.log(E.mask, rr.SegmentationImage(frame.mask.astype(np.uint8), opacity=0.7))
+        rec.log(E.loss_weight, rr.Image(scalar_to_rgb(frame.loss_weight, 1 - frame.loss_lambda, 1.0, "viridis")))
+        weight_key = color_bar(KEY_WIDTH_PX, 1 - frame.loss_lambda, 1.0, "viridis", "1 - lambda M")
+        log_key(rec, E.loss_weight, frame.shape, weight_key)
+    if frame.mask_debug is not None:
+        log_mask_debug(rec, frame.mask_debug, frame.error_map)
+    if frame.error_map is not None:
+        rec.log(E.error_map, rr.Image(frame.error_map))
+        log_key(rec, E.error_map, frame.shape, error_legend(KEY_WIDTH_PX))
+    if frame.inconsistent is not None:
+        rec.log(E.inconsistent, rr.SegmentationImage(frame.inconsistent.astype(np.uint8), opacity=0.6))
+        rec.log(E.right_view, _depth_image(frame.right_view, frame))
+        log_key(rec, E.right_view, frame.shape, disparity_key)
+    else:
+        for path in (E.inconsistent, E.right_view):
+            rec.log(path, rr.Clear(recursive=False))
+
+
+def _log_refinement(rec, frame: FrameDiagnostics, disparity_key: np.ndarray) -> None:
+    """The sub-pixel refinement's input, output and residual (cleared for a network without one)."""
+    if frame.unrefined_disparity is not None and frame.refinement_residual is not None:
+        rec.log(E.unrefined, _depth_image(frame.unrefined_disparity, frame))
+        log_key(rec, E.unrefined, frame.shape, disparity_key)
+        refined = frame.unrefined_disparity + frame.refinement_residual
+        rec.log(E.refined, _depth_image(refined, frame))
+        log_key(rec, E.refined, frame.shape, disparity_key)
+        limit = symmetric_limit(frame.refinement_residual, *RESIDUAL_LIMIT_PX)
+        rec.log(E.refinement_residual, rr.Image(diverging_rgb(frame.refinement_residual, limit)))
+        residual_key = diverging_key(limit, "refinement residual (px): blue lowered, red raised")
+        log_key(rec, E.refinement_residual, frame.shape, residual_key)
+    else:
+        for path in (E.unrefined, E.refined, E.refinement_residual):
+            rec.log(path, rr.Clear(recursive=True))
+
+
+def _log_why(rec, frame: FrameDiagnostics) -> None:
+    """Why wrong: each wrong pixel's cause, as a segmentation and fixed-size dots, and the shares."""
+    md = rr.MediaType.MARKDOWN
+    if frame.why is not None:
+        rec.log(E.why_classes, rr.SegmentationImage((frame.why.causes + 1).astype(np.uint8), opacity=0.8))
+        # Dots a fixed size on screen: KITTI's sparse truth leaves each cause a 1-pixel speck at fit-to-window.
+        wrong = frame.why.causes >= 0
+        palette = np.array(CAUSE_COLORS, np.uint8)
+        rec.log(E.why_markers, _markers(wrong, palette[frame.why.causes[wrong]]))
+        # Three columns, 1.5 keys wide: under a wide image the key stays a strip, not a second image.
+        key = why_key(3 * KEY_WIDTH_PX // 2, frame.why.shown_causes(), columns=3)
+        log_key(rec, E.why_classes, frame.shape, key)
+        rec.log(E.why_summary, rr.TextDocument(why_markdown(frame.why, frame.dataset), media_type=md))
+    else:
+        rec.log(E.why_classes, rr.Clear(recursive=True))
+        rec.log(E.why_summary, rr.TextDocument(WHY_UNAVAILABLE, media_type=md))
+
+
+def _log_curves(rec, frame: FrameDiagnostics) -> None:
+    """The curve pixels on the left image and each one's cost curves."""
+    if frame.curves:
+        rec.log(
+            E.pixels,
+            rr.Points2D(
+                [(c.x, c.y) for c in frame.curves],
+                # short, so neighbours do not collide; the Cost curves tab says why each was picked
+                labels=[f"pixel {i}" for i in range(len(frame.curves))],
+                colors=[(255, 255, 0)],
+                radii=rr.Radius.ui_points(5.0),
+                show_labels=True,
+            ),
+        )
+    for i, c in enumerate(frame.curves):
+        log_curves(rec, E.curves(i), c)

@@ -303,75 +303,16 @@ def train(
     if steps is not None:
         cfg = replace(cfg, steps=steps)
     torch.manual_seed(cfg.seed)
-    model_cfg = replace(
-        preset(cfg.model_preset),
-        loss_lambda=cfg.loss_lambda,
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.model_overrides.items()},
-    )
-    model = MSCVNet(model_cfg).to(device)
-    optimizer = torch.optim.Adam(parameter_groups(model, cfg), lr=cfg.lr, betas=(0.9, 0.999))
-    start, best, wall = 0, math.inf, 0.0
-    if payload is None and cfg.init_from:
-        init = read_checkpoint(cfg.init_from)
-        try:
-            state = {k: v.float() if v.is_floating_point() else v for k, v in init["state_dict"].items()}
-            fresh = model.state_dict()
-            for k in state:  # cfg.reinit: these keep their fresh initialisation
-                if k.startswith(cfg.reinit) and cfg.reinit:
-                    state[k] = fresh[k]
-            added = [k for k in fresh if k not in state and ".context." in k]  # blocks that start as identity
-            state.update({k: fresh[k] for k in added})
-            if added:
-                msg = "--init-from %s: %d tensors of the pooled-context blocks start fresh"
-                log.info(msg, cfg.init_from, len(added))
-            model.load_state_dict(state)
-        except RuntimeError as e:
-            raise CheckpointError(
-                f"{cfg.init_from}: weights do not fit --model-preset {cfg.model_preset}: {str(e).splitlines()[0]}"
-            ) from e
-    if payload is not None:
-        model.load_state_dict(payload["state_dict"])
-        optimizer.load_state_dict(payload["training"]["optimizer"])
-        start, best = payload["training"]["step"], payload["training"].get("best_metric", math.inf)
-        wall = payload["training"].get("wall_s", 0.0)
-        _set_rng_state(payload["training"]["rng"])
-    model = model.to(memory_format=torch.channels_last)
+    model, optimizer, (start, best, wall) = _model_and_optimizer(cfg, device, payload)
     teacher = None
     if cfg.teacher:
         teacher, _ = model_from_checkpoint(cfg.teacher, device)
         teacher = accelerate(teacher.requires_grad_(False))  # inference only: through the seam
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    loader = _training_loader(cfg, out_dir, rank, world, start)
 
-    dataset, shuffle = build_training_data(cfg, out_dir / "proxy-cache")
-    real_pairs = getattr(dataset, "unlabeled", dataset if cfg.data == "none" else None)
-    if real_pairs is not None and rank == 0:  # every pair's label once, before the first step
-        shares = real_pairs.precompute(workers=min(2, os.cpu_count() or 1))
-        log.info("%s proxy labels, labelled share of the pixels per domain: %s", cfg.proxy_teacher,
-                 ", ".join(f"{d} {v:.0%}" for d, v in shares.items()))  # fmt: skip
-    sampler = StepSampler(len(dataset), rank, world, start * cfg.batch_size, cfg.seed, shuffle)
-    loader = DataLoader(
-        dataset,
-        batch_size=cfg.batch_size,
-        sampler=sampler,
-        num_workers=cfg.num_workers,
-        worker_init_fn=_worker_init if cfg.num_workers else None,
-        drop_last=True,
-        persistent_workers=cfg.num_workers > 0,
-        prefetch_factor=4 if cfg.num_workers else None,
-    )
-
-    recorder = None
-    if rank == 0:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        from mscv_viz.sinks.rerun_training import TrainingRecorder
-
-        recorder = TrainingRecorder(out_dir / f"train-from-{start:07d}.rrd")
     end = cfg.steps if stop_after is None else min(cfg.steps, start + stop_after)
-    bar = None
-    if rank == 0 and progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=end, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True)
+    recorder, bar = _run_outputs(cfg, out_dir, rank, progress, start, end)
     use_bf16 = training_uses_bf16(cfg, device)
     _train_mode(net, cfg)
     step, t_last, data_wait = start, time.perf_counter(), 0.0
@@ -398,98 +339,177 @@ def train(
         t0 = time.perf_counter()
         batch = next(batches)
         data_wait += time.perf_counter() - t0
-        left = batch["left"].to(device).contiguous(memory_format=torch.channels_last)
-        right = batch["right"].to(device).contiguous(memory_format=torch.channels_last)
         lr = learning_rate(cfg, step)
         for group in optimizer.param_groups:
             group["lr"] = lr * group.get("lr_scale", 1.0)
-        real = batch["real"].to(device) if "real" in batch else torch.zeros(left.shape[0], device=device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-            if teacher is not None:  # distillation: the teacher's disparity on every pixel is the target
-                with torch.no_grad():
-                    gt = teacher(left, right).disparity.float()
-            else:
-                gt = batch["disparity"].to(device)
-                if cfg.ignore_out_of_view:
-                    gt = out_of_view_as_invalid(gt)
-            needs_stages = bool(cfg.volume_loss_weight or cfg.head_ce_weight) or bool(real.any())
-            out = net(left, right, return_stages=needs_stages)
-            pred = out.disparity
-        loss, terms = training_loss(cfg, step, out, left, right, gt, real)
-        loss_value = float(loss.detach())
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-        optimizer.step()
+        left, gt, pred, loss_value, terms, grad_norm = _train_step(
+            cfg, step, net, model, optimizer, teacher, batch, device, use_bf16
+        )
         step += 1
         now = time.perf_counter()
         dt, t_last = now - t_last, now
         wall += dt
-        if rank == 0:
-            with torch.no_grad():
-                valid = valid_disparity(gt)
-                err = (pred.detach().float() - gt).abs()[valid]
-                epe = float(err.mean()) if err.numel() else float("nan")
-                d1 = float(((err > 3) & (err > 0.05 * gt[valid])).float().mean() * 100) if err.numel() else float("nan")
-            sps = cfg.batch_size * world / dt
-            if bar is not None:
-                bar.set_postfix(
-                    loss=f"{loss_value:.3f}",
-                    epe=f"{epe:.2f}",
-                    lr=f"{lr:.1e}",
-                    sps=f"{sps:.1f}",
-                    refresh=False,
-                )
-                bar.update(1)
-            if step % cfg.log_every == 0 or step == end:
-                recorder.log_scalars(
-                    step,
-                    {
-                        "loss/total": loss_value,
-                        **terms,
-                        "train/epe": epe,
-                        "train/d1": d1,
-                        "lr": lr,
-                        "samples_per_s": sps,
-                        "s_per_step": dt,
-                        "data_wait_s": data_wait / cfg.log_every,
-                        "grad_norm": float(grad_norm),
-                    },
-                )
-                data_wait = 0.0
-                if bar is None and rank == 0 and (step % (cfg.log_every * 10) == 0 or step == end):
-                    # without a progress bar (--no-progress, logs of background runs) a plain line
-                    print(
-                        f"{cfg.name}: step {step}/{end} loss {loss_value:.3f} train EPE {epe:.2f} "
-                        f"lr {lr:.1e} {sps:.1f} samples/s",
-                        flush=True,
-                    )
-            if step % (cfg.log_every * 20) == 0:
-                recorder.log_sample(step, left[0], gt[0, 0], pred[0, 0].detach())
-            if cfg.validate_every and step % cfg.validate_every == 0:
-                metric = _validate(model, cfg, step, recorder, out_dir)
-                if metric < best:
-                    best = metric
-                    save(out_dir / "best.pt")
-                _train_mode(net, cfg)
-            if step % cfg.checkpoint_every == 0 or step == end:
-                save(last)
+        if rank != 0:
+            continue
+        scalars = {"loss/total": loss_value, **terms, "lr": lr, "samples_per_s": cfg.batch_size * world / dt,
+                   "s_per_step": dt, "data_wait_s": data_wait / cfg.log_every, "grad_norm": grad_norm}  # fmt: skip
+        if _report_step(cfg, step, end, bar, recorder, scalars, gt, pred):
+            data_wait = 0.0
+        if step % (cfg.log_every * 20) == 0:
+            recorder.log_sample(step, left[0], gt[0, 0], pred[0, 0].detach())
+        if cfg.validate_every and step % cfg.validate_every == 0:
+            metric = _validate(model, cfg, step, recorder, out_dir)
+            if metric < best:
+                best = metric
+                save(out_dir / "best.pt")
+            _train_mode(net, cfg)
+        if step % cfg.checkpoint_every == 0 or step == end:
+            save(last)
     if bar is not None:
         bar.close()
-    if world > 1:  # record that every rank ends with the same weights
-        digests = [None] * world
-        dist.all_gather_object(digests, weights_digest(model))
-        if rank == 0:
-            payload = read_checkpoint(last)
-            payload["provenance"]["ddp_rank_digests"] = digests
-            torch.save(payload, last.with_suffix(".tmp"))
-            os.replace(last.with_suffix(".tmp"), last)
-            if len(set(digests)) != 1:
-                log.error("DDP ranks ended with different weights: %s", digests)
-        dist.barrier()
+    if world > 1:
+        _check_ranks_agree(model, last, rank, world)
     if recorder is not None:
         recorder.close()
     return last
+
+
+def _run_outputs(cfg: TrainConfig, out_dir: Path, rank: int, progress: bool, start: int, end: int):
+    """(Rerun recorder, progress bar) of rank 0, each None elsewhere (the bar also without progress)."""
+    if rank != 0:
+        return None, None
+    from tqdm import tqdm
+
+    from mscv_viz.sinks.rerun_training import TrainingRecorder
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    recorder = TrainingRecorder(out_dir / f"train-from-{start:07d}.rrd")
+    bar = tqdm(total=end, initial=start, desc=cfg.name, unit="step", dynamic_ncols=True) if progress else None
+    return recorder, bar
+
+
+def _model_and_optimizer(cfg: TrainConfig, device: torch.device, payload: dict | None):
+    """The model of cfg's preset (started from cfg.init_from, or resumed from `payload`), its Adam
+    optimizer, and (start step, best validation metric, wall seconds so far)."""
+    model_cfg = replace(
+        preset(cfg.model_preset),
+        loss_lambda=cfg.loss_lambda,
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.model_overrides.items()},
+    )
+    model = MSCVNet(model_cfg).to(device)
+    optimizer = torch.optim.Adam(parameter_groups(model, cfg), lr=cfg.lr, betas=(0.9, 0.999))
+    progress = (0, math.inf, 0.0)
+    if payload is None and cfg.init_from:
+        _start_from(model, cfg)
+    if payload is not None:
+        model.load_state_dict(payload["state_dict"])
+        optimizer.load_state_dict(payload["training"]["optimizer"])
+        training = payload["training"]
+        progress = (training["step"], training.get("best_metric", math.inf), training.get("wall_s", 0.0))
+        _set_rng_state(training["rng"])
+    return model.to(memory_format=torch.channels_last), optimizer, progress
+
+
+def _start_from(model: MSCVNet, cfg: TrainConfig) -> None:
+    """Load cfg.init_from's weights into `model`; cfg.reinit prefixes and pooled-context blocks
+    the checkpoint lacks keep their fresh initialisation."""
+    init = read_checkpoint(cfg.init_from)
+    try:
+        state = {k: v.float() if v.is_floating_point() else v for k, v in init["state_dict"].items()}
+        fresh = model.state_dict()
+        for k in state:  # cfg.reinit: these keep their fresh initialisation
+            if k.startswith(cfg.reinit) and cfg.reinit:
+                state[k] = fresh[k]
+        added = [k for k in fresh if k not in state and ".context." in k]  # blocks that start as identity
+        state.update({k: fresh[k] for k in added})
+        if added:
+            log.info("--init-from %s: %d tensors of the pooled-context blocks start fresh", cfg.init_from, len(added))
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise CheckpointError(
+            f"{cfg.init_from}: weights do not fit --model-preset {cfg.model_preset}: {str(e).splitlines()[0]}"
+        ) from e
+
+
+def _training_loader(cfg: TrainConfig, out_dir: Path, rank: int, world: int, start: int) -> DataLoader:
+    """The run's data (proxy labels computed first, on rank 0), batched from item start * batch."""
+    dataset, shuffle = build_training_data(cfg, out_dir / "proxy-cache")
+    real_pairs = getattr(dataset, "unlabeled", dataset if cfg.data == "none" else None)
+    if real_pairs is not None and rank == 0:  # every pair's label once, before the first step
+        shares = real_pairs.precompute(workers=min(2, os.cpu_count() or 1))
+        log.info("%s proxy labels, labelled share of the pixels per domain: %s", cfg.proxy_teacher,
+                 ", ".join(f"{d} {v:.0%}" for d, v in shares.items()))  # fmt: skip
+    sampler = StepSampler(len(dataset), rank, world, start * cfg.batch_size, cfg.seed, shuffle)
+    return DataLoader(
+        dataset,
+        batch_size=cfg.batch_size,
+        sampler=sampler,
+        num_workers=cfg.num_workers,
+        worker_init_fn=_worker_init if cfg.num_workers else None,
+        drop_last=True,
+        persistent_workers=cfg.num_workers > 0,
+        prefetch_factor=4 if cfg.num_workers else None,
+    )
+
+
+def _train_step(cfg, step, net, model, optimizer, teacher, batch, device, use_bf16):
+    """One optimizer step: (left, target, prediction, loss, loss terms, gradient norm)."""
+    left = batch["left"].to(device).contiguous(memory_format=torch.channels_last)
+    right = batch["right"].to(device).contiguous(memory_format=torch.channels_last)
+    real = batch["real"].to(device) if "real" in batch else torch.zeros(left.shape[0], device=device)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
+        if teacher is not None:  # distillation: the teacher's disparity on every pixel is the target
+            with torch.no_grad():
+                gt = teacher(left, right).disparity.float()
+        else:
+            gt = batch["disparity"].to(device)
+            if cfg.ignore_out_of_view:
+                gt = out_of_view_as_invalid(gt)
+        needs_stages = bool(cfg.volume_loss_weight or cfg.head_ce_weight) or bool(real.any())
+        out = net(left, right, return_stages=needs_stages)
+    loss, terms = training_loss(cfg, step, out, left, right, gt, real)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+    optimizer.step()
+    return left, gt, out.disparity, float(loss.detach()), terms, float(grad_norm)
+
+
+def _report_step(cfg: TrainConfig, step: int, end: int, bar, recorder, scalars: dict, gt, pred) -> bool:
+    """The progress bar, and every cfg.log_every steps the Rerun scalars (with the batch's EPE and
+    D1) and, without a bar, a plain line every 10 of them. True when the scalars were logged."""
+    with torch.no_grad():
+        valid = valid_disparity(gt)
+        err = (pred.detach().float() - gt).abs()[valid]
+        epe = float(err.mean()) if err.numel() else float("nan")
+        d1 = float(((err > 3) & (err > 0.05 * gt[valid])).float().mean() * 100) if err.numel() else float("nan")
+    loss, lr = scalars["loss/total"], scalars["lr"]
+    if bar is not None:
+        sps = f"{scalars['samples_per_s']:.1f}"
+        bar.set_postfix(loss=f"{loss:.3f}", epe=f"{epe:.2f}", lr=f"{lr:.1e}", sps=sps, refresh=False)
+        bar.update(1)
+    if not (step % cfg.log_every == 0 or step == end):
+        return False
+    recorder.log_scalars(step, {**scalars, "train/epe": epe, "train/d1": d1})
+    if bar is None and (step % (cfg.log_every * 10) == 0 or step == end):
+        # without a progress bar (--no-progress, logs of background runs) a plain line
+        print(f"{cfg.name}: step {step}/{end} loss {loss:.3f} train EPE {epe:.2f} lr {lr:.1e} "
+              f"{scalars['samples_per_s']:.1f} samples/s", flush=True)  # fmt: skip
+    return True
+
+
+def _check_ranks_agree(model: MSCVNet, last: Path, rank: int, world: int) -> None:
+    """Record in last.pt that every DDP rank ends with the same weights (an error if not)."""
+    digests = [None] * world
+    dist.all_gather_object(digests, weights_digest(model))
+    if rank == 0:
+        payload = read_checkpoint(last)
+        payload["provenance"]["ddp_rank_digests"] = digests
+        torch.save(payload, last.with_suffix(".tmp"))
+        os.replace(last.with_suffix(".tmp"), last)
+        if len(set(digests)) != 1:
+            log.error("DDP ranks ended with different weights: %s", digests)
+    dist.barrier()
 
 
 def training_uses_bf16(cfg: TrainConfig, device: torch.device) -> bool:
