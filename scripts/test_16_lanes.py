@@ -1,5 +1,5 @@
 """Run the kernel tests with the native kernels' 16-lane (AVX-512) code paths on a CPU without
-AVX-512: kernels.cpp is built (native.build, its flags) with `__AVX512F__` renamed to a macro of
+AVX-512: the kernel sources are built (native.build, its flags) with `__AVX512F__` renamed to a macro of
 its own and that macro defined, so every `#if defined(__AVX512F__)` branch compiles to GCC's generic 16-lane vectors,
 which run (slowly) on AVX2. The instruction selection is the compiler's; this checks the
 branches' logic (lane counts, transposes, blocks) where no AVX-512 machine is at hand:
@@ -43,8 +43,10 @@ def main() -> int:
     from mscv_viz.accel import native
 
     with tempfile.TemporaryDirectory() as tmp:
-        source = Path(tmp) / "kernels16.cpp"
-        source.write_text(f"#define {MACRO}\n" + native.SOURCE.read_text().replace("__AVX512F__", MACRO))
+        source = Path(tmp) / "kernels16"
+        source.mkdir()
+        for file in native.sources():
+            (source / file.name).write_text(f"#define {MACRO}\n" + file.read_text().replace("__AVX512F__", MACRO))
         try:
             library = native.build(source=source)
         except subprocess.CalledProcessError as err:

@@ -91,16 +91,19 @@ def switched_off(owner, switch: str, model, left, right):
 
 
 def with_kernels_of(rev: str, timed: dict) -> dict:
-    """Each network of `timed` again, run with kernels.cpp as `rev` had it (built beside the working
+    """Each network of `timed` again, run with the kernel sources as `rev` had them (its .cpp and .h
+    files of accel/native: one kernels.cpp before the split by family; built beside the working
     tree's; the operators find the library through native.library, swapped in for each call)."""
-    source = subprocess.run(
-        ["git", "show", f"{rev}:mscv_viz/accel/native/kernels.cpp"], check=True, capture_output=True, text=True
-    ).stdout
+    folder = "mscv_viz/accel/native"
+    names = subprocess.run(
+        ["git", "ls-tree", "--name-only", f"{rev}:{folder}"], check=True, capture_output=True, text=True
+    ).stdout.split()
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "kernels.cpp"
-        path.write_text(source)
+        for name in (n for n in names if n.endswith((".cpp", ".h"))):
+            text = subprocess.run(["git", "show", f"{rev}:{folder}/{name}"], check=True, capture_output=True, text=True)
+            (Path(tmp) / name).write_text(text.stdout)
         try:
-            other = native.load(native.build(source=path))
+            other = native.load(native.build(source=Path(tmp)))
         except ValueError as err:
             raise SystemExit(f"{rev}'s kernels cannot stand in for the working tree's: {err}") from err
     current = native.library

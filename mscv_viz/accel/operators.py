@@ -11,7 +11,7 @@ a backward.
 
 Why a `torch.library` registration over a library built without torch headers, rather than a
 `torch.utils.cpp_extension` build: building against `torch/extension.h` takes several times as
-long as g++ on kernels.cpp alone, and `torch.library.Library` dispatch costs a fraction of
+long as g++ on the kernel sources alone, and `torch.library.Library` dispatch costs a fraction of
 `torch.library.custom_op`'s per call (a prediction makes 20-90 calls); docs/speed.md has the
 figures.
 

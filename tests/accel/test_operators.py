@@ -429,6 +429,25 @@ def test_a_missing_compiler_turns_the_kernels_off(monkeypatch, caplog):
     assert native.library() is not None
 
 
+def test_every_source_and_header_keys_the_build(tmp_path):
+    for file in native.sources():
+        (tmp_path / file.name).write_bytes(file.read_bytes())
+    names = [p.name for p in native.sources(tmp_path)]
+    assert "vec.h" in names and "abi.cpp" in names and "kernels.cpp" not in names
+    key = native._build_key("g++", tmp_path)
+    for name in ("vec.h", "head.cpp"):  # the shared header and one family's file
+        before = (tmp_path / name).read_text()
+        (tmp_path / name).write_text(before + "// changed\n")
+        assert native._build_key("g++", tmp_path) != key, name
+        (tmp_path / name).write_text(before)
+    assert native._build_key("g++", tmp_path) == key
+
+
+def test_no_kernel_source_is_over_800_lines():
+    lines = {p.name: len(p.read_text().splitlines()) for p in native.sources()}
+    assert max(lines.values()) < 800, lines
+
+
 def test_switch_off_by_environment(monkeypatch):
     monkeypatch.setenv("MSCV_VIZ_NATIVE", "0")
     assert not operators.native_enabled()

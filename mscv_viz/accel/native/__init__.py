@@ -1,4 +1,10 @@
-"""The fused CPU kernels (kernels.cpp): compiled on first use with the system's g++, loaded with ctypes.
+"""The fused CPU kernels: compiled on first use with the system's g++, loaded with ctypes.
+
+The C++ sources beside this file are one per operator family, as PyTorch's
+aten/src/ATen/native/cpu/ keeps them: vec.h (vector types, lane helpers, transposes), group_norm,
+census_ad, head (with the read-out), aggregate (box and guided windows), convolution (Winograd,
+2x2 affine), correlation, prepare, cat, and abi.cpp (the ABI version). Every .cpp goes into one
+shared library in one g++ call.
 
 Nothing calls this library but `accel.operators`, which registers each kernel as a typed
 PyTorch operator (`torch.ops.mscv.*`): arguments are checked there (shapes, dtypes, memory
@@ -10,7 +16,7 @@ library builds in a few seconds (g++ -O3, `-march=native` for the machine it run
 AVX-512 where PyTorch's dispatch is held at AVX2), where a
 one-function extension that includes `torch/extension.h` took much longer here (figures in
 `accel.operators`). It is cached under `~/.cache/mscv_viz/native` (or $MSCV_VIZ_CACHE/native)
-keyed by the source, the flags and the CPU's feature flags. OpenMP threads come from the
+keyed by every source and header, the flags and the CPU's feature flags. OpenMP threads come from the
 libgomp PyTorch has already loaded.
 
 Where g++ is missing or the build fails, `library()` returns None (with one warning) and every
@@ -36,7 +42,7 @@ from mscv_viz.hardware import avx512_capped
 
 log = logging.getLogger(__name__)
 
-SOURCE = Path(__file__).with_name("kernels.cpp")
+SOURCE_DIR = Path(__file__).parent
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
 # Where PyTorch's dispatch is held below AVX-512 on an AVX-512 CPU (hardware.AVX2_EMULATION_ENV),
 # the kernels build as an AVX2-only CPU gets them: -march=native less the whole AVX-512 family.
@@ -92,18 +98,28 @@ def library() -> ctypes.CDLL | None:
         return load(build(compiler))  # an unwritable cache is an OSError too
     except (OSError, subprocess.CalledProcessError) as err:
         detail = getattr(err, "stderr", "") or err
-        log.warning("native kernels off: building %s failed (%s); using the PyTorch paths", SOURCE.name, detail)
+        log.warning("native kernels off: building the kernels failed (%s); using the PyTorch paths", detail)
     except ValueError as err:  # another ABI
         log.warning("native kernels off: %s", err)
     return None
 
 
-def build(compiler: str = "g++", source: Path = SOURCE) -> Path:
-    """The shared library of `source` for this machine, compiled into the cache unless it is there."""
+def build(compiler: str = "g++", source: Path = SOURCE_DIR) -> Path:
+    """The shared library of `source` for this machine, compiled into the cache unless it is there.
+
+    `source`: a folder whose .cpp files make the library (its headers included by them), or one
+    .cpp file (an older revision's single kernels.cpp)."""
     path = _cache_dir() / f"kernels-{_build_key(compiler, source)}.so"
     if not path.is_file():
         _compile(compiler, path, source)
     return path
+
+
+def sources(source: Path = SOURCE_DIR) -> list[Path]:
+    """The files the library of `source` is built from, .cpp and .h, in name order."""
+    if source.is_file():
+        return [source]
+    return sorted(p for p in source.iterdir() if p.suffix in (".cpp", ".h"))
 
 
 def load(path: Path) -> ctypes.CDLL:
@@ -131,8 +147,11 @@ def compiler_flags() -> tuple[str, ...]:
 
 
 def _build_key(compiler: str, source: Path) -> str:
-    """Hash of the source, compiler, flags and CPU features: -march=native code is per machine."""
-    h = hashlib.sha256(source.read_bytes())
+    """Hash of every source and header, the compiler, flags and CPU features: -march=native code
+    is per machine, and a change to any file rebuilds."""
+    h = hashlib.sha256()
+    for file in sources(source):
+        h.update(file.name.encode() + b"\0" + file.read_bytes() + b"\0")
     h.update(" ".join((compiler, *compiler_flags())).encode())
     try:
         cpu = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
@@ -147,7 +166,10 @@ def _compile(compiler: str, path: Path, source: Path) -> None:
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
         staged = Path(tmp) / path.name
         subprocess.run(
-            [compiler, *compiler_flags(), "-o", str(staged), str(source)], check=True, capture_output=True, text=True
+            [compiler, *compiler_flags(), "-o", str(staged), *(str(p) for p in sources(source) if p.suffix == ".cpp")],
+            check=True,
+            capture_output=True,
+            text=True,
         )
         staged.replace(path)  # atomic: a concurrent build never loads a half-written file
     log.info("built native kernels in %.1f s: %s", time.perf_counter() - start, path)
