@@ -306,14 +306,22 @@ def _profile(model: MSCVNet, size, repeats: int, peak_gflops: float, progress) -
 def _disparity_growth(model: MSCVNet, size, disparities, precision: str, repeats: int, progress) -> list[dict]:
     """Growth with the number of disparities at `size`, on a fresh (untrained) model prepared for
     inference as load_model prepares the shipped one, timed as predict()."""
+    import logging
+
     left, right = load_bench_pair(size)
     rows = []
-    for nd in disparities:
-        m = accelerate(MSCVNet(replace(model.config, max_disp=nd)))
-        predict(left, right, model=m, precision=precision)
-        t = _median_time(lambda m=m, p=precision: predict(left, right, model=m, precision=p), max(2, repeats // 2))
-        rows.append({"max_disp": nd, "mscvnet_s": t})
-        progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
+    inference_log = logging.getLogger("mscv_viz.inference")
+    level = inference_log.level
+    inference_log.setLevel(logging.ERROR)  # a range narrowed on purpose: no "piled up at the range end" warning
+    try:
+        for nd in disparities:
+            m = accelerate(MSCVNet(replace(model.config, max_disp=nd)))
+            predict(left, right, model=m, precision=precision)
+            t = _median_time(lambda m=m, p=precision: predict(left, right, model=m, precision=p), max(2, repeats // 2))
+            rows.append({"max_disp": nd, "mscvnet_s": t})
+            progress(f"  max_disp {nd:4d}: MSCVNet {t * 1e3:7.1f} ms")
+    finally:
+        inference_log.setLevel(level)
     return rows
 
 
