@@ -346,7 +346,9 @@ def _refinement_parser(sub) -> None:
     p.set_defaults(**{k: getattr(RefinementConfig(), k) for k in REFINEMENT_CONFIG_FLAGS})
 
 
-def _config_flags(p: argparse.ArgumentParser, names: tuple[str, ...], config_cls=None, default_text: str = "") -> None:
+def _config_flags(
+    p: argparse.ArgumentParser, names: tuple[str, ...], config_cls=None, default_text: str = "default: the recipe's"
+) -> None:
     """One --flag per field of `config_cls` (TrainConfig unless given), typed and documented from
     the field itself (its metadata's "help"; default: the recipe's)."""
     import dataclasses
@@ -359,7 +361,7 @@ def _config_flags(p: argparse.ArgumentParser, names: tuple[str, ...], config_cls
         doc = f.metadata.get("help", "").replace("%", "%%")
         p.add_argument(
             f"--{name.replace('_', '-')}", type=type(f.default), default=None,
-            help=f"{doc} ({default_text or 'default: the recipe' + chr(39) + 's'})",
+            help=f"{doc} ({default_text})",
         )  # fmt: skip
 
 

@@ -29,20 +29,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from mscv_viz.model.blocks import ConvNormAct
+from mscv_viz.ops.color import luminance
 from mscv_viz.ops.photometric import warp_right_to_left
 
-LUMA = (0.299, 0.587, 0.114)  # BT.601, as ops.color
 BAND_PX = (-1, 0, 1)  # offsets of the photometric band around d, whole full-resolution px
 MAPS = 3 + len(BAND_PX) + 2  # luminance and its 2 gradients, the band, d's 2 gradients
 INPUT_CHANNELS = 4 * MAPS  # pixel-unshuffled by 2
 SLANT_CLAMP_PX = 4.0
 DILATIONS = (1, 2, 4, 8, 1)
-
-
-def luminance(image: torch.Tensor) -> torch.Tensor:
-    """(B, 3, H, W) RGB -> (B, 1, H, W) BT.601 luma."""
-    r, g, b = image.unbind(1)
-    return (LUMA[0] * r + LUMA[1] * g + LUMA[2] * b).unsqueeze(1)
 
 
 def _shift_x(image: torch.Tensor, k: int) -> torch.Tensor:

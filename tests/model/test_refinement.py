@@ -25,7 +25,7 @@ def textured_pair(disparity: float, H: int = 48, W: int = 96, seed: int = 0):
 
 
 def test_photometric_band_reads_the_right_image_at_x_minus_d_minus_k():
-    left, right = textured_pair(0.0)
+    left, _ = textured_pair(0.0)
     right = torch.roll(left, 3, dims=-1)  # right(x) = left(x - 3): d = -3 here, any sign works for the warp
     d = torch.full((1, 1, 48, 96), -3.0)
     y = left[:, :1]
