@@ -99,7 +99,12 @@ def _pair_domain(dataset, i: int) -> str:
 def _proxy_job(args) -> None:
     """Worker of `UnlabeledCrops.precompute`: one pair (two .npy images) to its proxy label's cache file."""
     left_path, right_path, teacher, path = args
-    from mscv_viz.train.proxy import proxy_labels
+    from mscv_viz.train.proxy import network_weights, proxy_labels
+
+    if network_weights(teacher) is not None:  # a "self:" network in each worker: one thread apiece
+        import torch
+
+        torch.set_num_threads(1)
 
     _save(Path(path), proxy_labels(np.load(left_path), np.load(right_path), teacher))
 
@@ -137,11 +142,11 @@ class UnlabeledCrops(Dataset):
         teacher: str = "census-sgm",
         sampling: str = "domain",
     ):
-        from mscv_viz.train.proxy import NETWORK_TEACHER, PROXY_TEACHERS
+        from mscv_viz.train.proxy import PROXY_TEACHERS, network_weights
 
         if sampling not in ("domain", "pairs"):
             raise ValueError(f"sampling must be 'domain' or 'pairs', got {sampling!r}")
-        if teacher not in PROXY_TEACHERS and not (teacher.startswith(NETWORK_TEACHER) and len(teacher) > 4):
+        if teacher not in PROXY_TEACHERS and network_weights(teacher) is None:
             raise ValueError(f"unknown proxy teacher {teacher!r}; choose one of {', '.join(PROXY_TEACHERS)}")
         self.datasets = [d for d in datasets if len(d)]
         if not self.datasets:
@@ -200,7 +205,7 @@ class UnlabeledCrops(Dataset):
         from mscv_viz.train.proxy import NETWORK_TEACHER
 
         if self.teacher.startswith(NETWORK_TEACHER):
-            workers = 1
+            workers = 1  # the network alone, on this process's threads ("self:" is mostly census + SGM: pooled)
 
         if self.cache_dir is None:
             raise ValueError("precompute needs a cache_dir")

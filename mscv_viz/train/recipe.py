@@ -59,8 +59,9 @@ class TrainConfig:
     proxy_weight: float = doc(1.0, "real items: smooth-L1 to the proxy label")
     proxy_teacher: str = doc(
         "census-sgm",
-        'proxy labels: "census-sgm" (agreeing with SGBM 3-way), "sgbm", or "net:WEIGHTS" (a trained '
-        "MSCVNet's left-right-consistent disparity: distillation)",
+        'proxy labels: "census-sgm" (agreeing with SGBM 3-way), "sgbm", "net:WEIGHTS" (a trained '
+        'MSCVNet\'s left-right-consistent disparity: distillation), or "self:WEIGHTS" (that disparity and '
+        "census-sgm's, whichever explains the pair better photometrically where they differ: self-training)",
     )
     real_sampling: str = doc("domain", 'real pairs: "domain" (domains weighted by sqrt(pairs)) or "pairs" (uniform)')
     photometric_weight: float = doc(1.0, "real items: SSIM + L1 of the right view warped by the prediction")

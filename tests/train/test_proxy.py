@@ -16,7 +16,9 @@ def test_census_teacher_keeps_only_pixels_both_matchers_agree_on(monkeypatch):
 
 
 def test_unknown_teacher_is_a_clear_error():
-    with pytest.raises(ValueError, match="unknown proxy teacher 'x'; choose one of census-sgm, sgbm, net:WEIGHTS"):
+    with pytest.raises(
+        ValueError, match="unknown proxy teacher 'x'; choose one of census-sgm, sgbm, net:WEIGHTS, self:WEIGHTS"
+    ):
         proxy.proxy_labels(None, None, "x")
 
 
@@ -46,3 +48,40 @@ def test_labels_of_a_known_shift_are_right_where_kept():
     label = proxy.proxy_labels(left, right)
     kept = label[np.isfinite(label)]
     assert proxy.labelled_share(label) > 0.5 and np.abs(kept - 7).max() <= 1.0
+
+
+def _textured_pair(shift: int, shape=(48, 200)):
+    rng = np.random.default_rng(3)
+    left = (rng.random((*shape, 3)) * 255).astype(np.uint8)
+    return left, np.roll(left, -shift, axis=1)
+
+
+def test_arbitration_keeps_whichever_label_the_pair_confirms():
+    left, right = _textured_pair(6)
+    H, W = left.shape[:2]
+    student = np.full((H, W), 6.0, np.float32)
+    teacher = np.full((H, W), 6.4, np.float32)  # within AGREEMENT_PX: the student's stays
+    student[:, 100:] = 13.0  # the student wrong on the right half ...
+    teacher[:, :100] = 2.0  # ... the teacher on the left half
+    student[:10] = np.nan  # a row band only the teacher labels
+    teacher[-10:, 60:] = np.nan  # and one only the student does
+    label = proxy.arbitrate(left, right, student, teacher)
+    inner = slice(20, 38)
+    np.testing.assert_array_equal(label[inner, 20:90], 6.0)  # the student's, the teacher's was wrong
+    np.testing.assert_array_equal(label[inner, 120:190], np.float32(6.4))  # the teacher's, the student's was wrong
+    np.testing.assert_array_equal(label[:10], teacher[:10])
+    np.testing.assert_array_equal(label[-10:, 60:], student[-10:, 60:])
+    both_nan = np.full((H, W), np.nan, np.float32)
+    assert np.isnan(proxy.arbitrate(left, right, both_nan, both_nan)).all()
+
+
+def test_self_teacher_arbitrates_the_networks_labels_against_the_census_teachers(monkeypatch):
+    left, right = _textured_pair(5, (32, 96))
+    census = np.full(left.shape[:2], 5.0, np.float32)
+    monkeypatch.setattr(proxy, "census_labels", lambda left, right: census)
+    label = proxy.proxy_labels(left, right, "self:untrained")
+    assert np.isfinite(label).all()  # the census label fills every pixel the network leaves
+    assert proxy.teacher_key("self:untrained") == "self-untrained"
+    assert proxy.network_weights("self:") is None and proxy.network_weights("net:x") == "x"
+    with pytest.raises(ValueError, match="unknown proxy teacher 'self:'"):
+        proxy.proxy_labels(left, right, "self:")
