@@ -12,7 +12,7 @@ cross-entropy) scaled to a GPU: procedural scenes drawn on the GPU in the main p
 time, not by a step count). Starts from the shipped GroupNorm weights unless --init-from says
 otherwise. Writes OUT/last.pt (resumable with --resume) and OUT/validation.md: the devkit
 metrics of the result, its untrained network and SGBM on every labelled group of
---validation-root, and each volume's winner-take-all D1 (scripts/volume_wta.py).
+--validation-root, and each volume's winner-take-all D1.
 """
 
 from __future__ import annotations
@@ -23,21 +23,46 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # volume_wta, beside this script
-
-from volume_wta import volume_errors  # noqa: E402
-
-from mscv_viz.evaluation import discover_datasets, evaluate_dataset  # noqa: E402
-from mscv_viz.inference import GROUP_NORM_WEIGHTS, load_model, predict  # noqa: E402
-from mscv_viz.methods import get_method  # noqa: E402
-from mscv_viz.train.recipe import RECIPES  # noqa: E402
-from mscv_viz.train.trainer import train  # noqa: E402
+from mscv_viz.diagnostics.volumes import upsample_nearest
+from mscv_viz.evaluation import discover_datasets, evaluate_dataset
+from mscv_viz.inference import GROUP_NORM_WEIGHTS, load_model, predict, run_model
+from mscv_viz.methods import get_method
+from mscv_viz.train.recipe import RECIPES
+from mscv_viz.train.trainer import train
 
 PRIMARY = {"kitti2015": "d1_all", "kitti2012": "out_all_3", "middlebury2014": "bad_2", "sceneflow": "epe"}
 TINY_MODEL = {"max_disp": 32, "feature_channels": [8, 8, 8, 8], "guidance_channels": [32, 8, 8, 8],
               "hourglass_channels": [8, 8, 8, 8]}  # fmt: skip
+VOLUMES = {  # stage field -> (stride, higher is better)
+    "census_cost_s2": (2, False),
+    "ad_u_cost_s2": (2, False),
+    "ad_v_cost_s2": (2, False),
+    "corr_s2": (2, True),
+    "corr_s4": (4, True),
+    "logits_s2": (2, True),  # the head's logits: what the network as a whole matches with
+}
+
+
+def volume_errors(model, sample) -> dict[str, tuple[int, int]]:
+    """{volume: (outliers, pixels)} of one pair's winner-take-all (argmin of a cost, argmax of a
+    similarity, up-sampled to the input) against its ground truth: D1, the KITTI 2015 rule."""
+    stages = run_model(model, sample.left, sample.right, return_stages=True, precision="fp32").stages
+    gt = sample.disparity
+    valid = np.isfinite(gt) & (gt > 0)
+    out = {}
+    for name, (stride, higher) in VOLUMES.items():
+        volume = getattr(stages, name)
+        if volume is None:
+            continue
+        v = volume[0].float().numpy()
+        index = v.argmax(0) if higher else v.argmin(0)
+        d = upsample_nearest(index.astype(np.float32) * stride, stride, gt.shape)
+        e = np.abs(d - gt)[valid]
+        out[name] = (int(((e > 3) & (e > 0.05 * gt[valid])).sum()), int(valid.sum()))
+    return out
 
 
 def gpu_config(args, device: str):
@@ -84,7 +109,7 @@ def validation_table(weights: Path, root: Path, tiny: bool) -> str:
         for i in range(len(dataset)):
             sample = dataset[i]
             if sample.disparity is not None:
-                for volume, (bad, n, _) in volume_errors(trained, sample).items():
+                for volume, (bad, n) in volume_errors(trained, sample).items():
                     acc = wta.setdefault(group, {}).setdefault(volume, [0, 0])
                     acc[0], acc[1] = acc[0] + bad, acc[1] + n
     names = sorted({v for g in wta.values() for v in g})

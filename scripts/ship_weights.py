@@ -2,12 +2,10 @@
 
     python scripts/ship_weights.py runs/synthetic-cpu/last.pt [--out mscv_viz/weights/mscvnet-gn.pt]
 
-A GroupNorm checkpoint (what `mscv train` makes here) goes to mscvnet-gn.pt, and
-scripts/freeze_group_norm.py then writes the shipped mscvnet.pt from it; a BatchNorm checkpoint
-(e.g. from a GPU run) can be shipped as mscvnet.pt directly with --out. A shipped file given
-again keeps its provenance: `--readout` / `--upsample` / `--head-window` change only how its
-disparity is computed from the same weights (config fields without parameters; the state-dict
-keys stay).
+A checkpoint goes to mscvnet-gn.pt unless --out names the shipped file it replaces (`--out
+mscv_viz/weights/mscvnet.pt`). A shipped file given again keeps its provenance: `--readout` /
+`--upsample` / `--head-window` change only how its disparity is computed from the same weights
+(config fields without parameters; the state-dict keys stay).
 """
 
 from __future__ import annotations

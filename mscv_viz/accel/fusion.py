@@ -95,7 +95,7 @@ class _Winograd:
     remade when the weight tensor changes (a new tensor, or one written in place). `tile`
     (class-wide) picks F(4 x 4, 3 x 3), 2.25 multiply-adds an output and channel pair, or F(2 x 2,
     3 x 3), 4 (docs/speed.md); `enabled` False runs the convolutions as oneDNN's again
-    (scripts/time_winograd.py times both)."""
+    (`scripts/time_networks.py --without-winograd` times both)."""
 
     enabled = True
     tile = 4
