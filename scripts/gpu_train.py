@@ -1,4 +1,4 @@
-"""Train the shipped preset on an NVIDIA GPU for a fixed number of minutes, then score it.
+"""Train the full network's preset on an NVIDIA GPU for a fixed number of minutes, then score it.
 
     python scripts/gpu_train.py --minutes 10 --unlabeled DIR/pairs.csv --validation-root DIR --out runs/gpu
     python scripts/gpu_train.py ... --init-from checkpoints/census-ce/last.pt --no-reinit  # continue CPU run
@@ -7,11 +7,11 @@
 The recipe is `real-mix-cpu` (procedural scenes with ground truth, half the items; the real pairs
 of --unlabeled without it, the other half: SGBM proxy labels, photometric SSIM + L1 through the
 left-right check, edge-aware smoothness; every correlation volume trained by its own
-cross-entropy) scaled to a GPU: procedural scenes drawn on the GPU in the main process, batch
-16 of 256 x 512 crops, bf16 autocast, constant learning rate after warm-up (the run ends by
-time, not by a step count). Starts from the shipped GroupNorm weights unless --init-from says
-otherwise. Writes OUT/last.pt (resumable with --resume) and OUT/validation.md: the devkit
-metrics of the result, its untrained network and SGBM on every labelled group of
+cross-entropy) on `mscvnet-fast-context`, scaled to a GPU: procedural scenes drawn on the GPU in
+the main process, batch 16 of 256 x 512 crops, bf16 autocast, constant learning rate after
+warm-up (the run ends by time, not by a step count). Starts from the shipped full network unless
+--init-from says otherwise. Writes OUT/last.pt (resumable with --resume) and OUT/validation.md:
+the devkit metrics of the result, its untrained network and SGBM on every labelled group of
 --validation-root, and each volume's winner-take-all D1.
 """
 
@@ -28,7 +28,7 @@ import torch
 
 from mscv_viz.diagnostics.volumes import upsample_nearest
 from mscv_viz.evaluation import discover_datasets, evaluate_dataset
-from mscv_viz.inference import GROUP_NORM_WEIGHTS, load_model, predict, run_model
+from mscv_viz.inference import FULL_WEIGHTS, load_model, predict, run_model
 from mscv_viz.methods import get_method
 from mscv_viz.train.recipe import RECIPES
 from mscv_viz.train.trainer import train
@@ -69,6 +69,7 @@ def gpu_config(args, device: str):
     cfg = replace(
         RECIPES["real-mix-cpu"],
         name="gpu-real-mix",
+        model_preset="mscvnet-fast-context",
         steps=10**7,  # the run ends by time
         lr_schedule="constant",
         batch_size=args.batch_size,
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/gpu"), help="run folder")
     p.add_argument("--unlabeled", action="append", required=True, help="real pairs without ground truth (repeatable)")
     p.add_argument("--validation-root", type=Path, default=None, help="labelled pairs to score the result on")
-    p.add_argument("--init-from", type=Path, default=GROUP_NORM_WEIGHTS, help="starting weights")
+    p.add_argument("--init-from", type=Path, default=FULL_WEIGHTS, help="starting weights")
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--crop", type=lambda t: tuple(int(v) for v in t.split("x")), default=(256, 512),
                    help="HxW")  # fmt: skip
