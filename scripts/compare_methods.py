@@ -4,7 +4,7 @@
 
 DIR holds datasets in the folders `evaluation.discover_datasets` knows (kitti2015/, kitti2012/,
 middlebury2003/, middlebury2006-opencv/, middlebury2014/, sceneflow/). A method is a name of
-`mscv_viz.methods` or METHOD@WEIGHTS (`mscvnet@mscvnet-gn`, `mscvnet@untrained`, a .pt path).
+`mscv_viz.methods` or METHOD@WEIGHTS (`mscvnet@mscvnet`, `mscvnet@untrained`, a .pt path).
 Prints a markdown table per dataset (the same figures `mscv eval` gives), then one summary table,
 datasets by methods, the one `--write-docs` puts between the markers of docs/weights.md.
 """
@@ -42,10 +42,7 @@ FOLDER_LABELS = {
 METHOD_LABELS = {
     "mscvnet": "MSCVNet (default)",
     "mscvnet@mscvnet": "MSCVNet full",
-    "mscvnet@mscvnet-lite": "MSCVNet lite",
-    "mscvnet@mscvnet-lite-slim": "MSCVNet lite-slim",
     "mscvnet@mscvnet-lite-thin": "MSCVNet lite-thin",
-    "mscvnet@mscvnet-gn": "MSCVNet GroupNorm",
     "mscvnet@untrained": "MSCVNet untrained",
     "mscvnet-onnx": "MSCVNet ONNX",
     "sgbm": "SGBM",

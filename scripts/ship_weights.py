@@ -1,11 +1,10 @@
 """Turn a training checkpoint into the shipped weights: fp16, no optimizer state, with provenance.
 
-    python scripts/ship_weights.py runs/synthetic-cpu/last.pt [--out mscv_viz/weights/mscvnet-gn.pt]
+    python scripts/ship_weights.py RUN/last.pt --out mscv_viz/weights/mscvnet-lite-thin.pt
 
-A checkpoint goes to mscvnet-gn.pt unless --out names the shipped file it replaces (`--out
-mscv_viz/weights/mscvnet.pt`). A shipped file given again keeps its provenance: `--readout` /
-`--upsample` / `--head-window` change only how its disparity is computed from the same weights
-(config fields without parameters; the state-dict keys stay).
+--out names the file: a shipped one it replaces, or a new path. A shipped file given again keeps
+its provenance: `--readout` / `--upsample` / `--head-window` change only how its disparity is
+computed from the same weights (config fields without parameters; the state-dict keys stay).
 """
 
 from __future__ import annotations
@@ -19,13 +18,11 @@ import torch
 from mscv_viz.config import PRESETS
 from mscv_viz.model.checkpoint import model_from_checkpoint, save_checkpoint
 
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "mscv_viz" / "weights" / "mscvnet-gn.pt"
-
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", type=Path)
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    p.add_argument("--out", type=Path, required=True, help="the weights file to write")
     p.add_argument(
         "--lr-check-px",
         type=float,

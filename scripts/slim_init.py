@@ -1,6 +1,6 @@
-"""Start a narrower preset from a trained network's weights: how `mscvnet-lite-fast` began.
+"""Start a narrower preset from a trained network's weights, as each lighter network began.
 
-    python scripts/slim_init.py --weights mscvnet-lite --preset mscvnet-lite-fast --out runs/init.pt
+    python scripts/slim_init.py --weights mscvnet-lite-thin --preset mscvnet-lite-lean --out runs/init.pt
 
 Every tensor whose name and shape the two networks share is copied. Where the target's
 traditional network has a narrower hidden 1x1 convolution after the census / AD stack, it keeps
@@ -24,8 +24,8 @@ from mscv_viz.model.traditional import Normalisation
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--weights", default="mscvnet-lite", help="the trained network to start from (name or .pt)")
-    p.add_argument("--preset", default="mscvnet-lite-fast", help="the narrower preset")
+    p.add_argument("--weights", default="mscvnet-lite-thin", help="the trained network to start from (name or .pt)")
+    p.add_argument("--preset", default="mscvnet-lite-lean", help="the narrower preset")
     p.add_argument("--out", required=True, help="where to write the starting checkpoint")
     args = p.parse_args()
     source = read_checkpoint(weights_path(args.weights))

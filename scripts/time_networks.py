@@ -1,7 +1,7 @@
 """Time several MSCVNet networks in turns with SGBM in one process, as `mscv bench` times its
 methods (each called twice per round, the second call timed; medians), on the bundled KITTI pair:
 
-    python scripts/time_networks.py --weights mscvnet-lite-thin mscvnet-lite-slim --rounds 11
+    python scripts/time_networks.py --weights mscvnet-lite-thin mscvnet --rounds 11
     python scripts/time_networks.py --preset mscvnet-lite-thin mscvnet-lite-lean   # untrained widths
 
 `--preset` times a preset's untrained network (random weights: its time, not its accuracy).
