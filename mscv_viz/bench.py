@@ -27,8 +27,6 @@ from mscv_viz.hardware import bf16_supported, fast_path_summary, keep_freed_memo
 from mscv_viz.inference import (
     FULL,
     FULL_WEIGHTS,
-    GROUP_NORM,
-    GROUP_NORM_WEIGHTS,
     LITE_THIN,
     NAMED_WEIGHTS,
     default_weights,
@@ -186,13 +184,11 @@ def bench(
 
 
 def _bench_models(weights, device: str, onnx: bool) -> dict:
-    """The models a bench times: "default" (`weights`), and with the default weights the
-    procedural-only GroupNorm network ("group_norm") and the other of the two shipped networks
-    (the full one where the default is the lighter one, a CPU, else the lighter one: "full" or
-    "lite"); "onnx", the exported graph's predictor, when asked for. Absent ones are None."""
-    models = {"default": load_model(weights, device), "group_norm": None, "other": None, "onnx": None}
-    if weights is None and GROUP_NORM_WEIGHTS.is_file():
-        models["group_norm"] = load_model(GROUP_NORM, device)
+    """The models a bench times: "default" (`weights`), and with the default weights the other
+    of the two shipped networks (the full one where the default is the lighter one, a CPU, else
+    the lighter one: "full" or "lite"); "onnx", the exported graph's predictor, when asked for.
+    Absent ones are None."""
+    models = {"default": load_model(weights, device), "other": None, "onnx": None}
     other_name = (FULL if default_weights(device) != FULL_WEIGHTS else LITE_THIN) if weights is None else None
     if other_name and NAMED_WEIGHTS[other_name].is_file():
         models["other"] = load_model(other_name, device)
@@ -220,7 +216,7 @@ def _machine_line(device: str, path: dict, weights) -> str:
 def _size_row(models: dict, size, precisions: list[str], repeats: int, batch: int, census_sgm: bool) -> dict:
     """Every figure of one size: the interleaved timings, their ratios to SGBM, the precisions'
     differences, stage times, GFLOP and memory."""
-    model, group_norm, other, onnx_predictor = models["default"], models["group_norm"], models["other"], models["onnx"]
+    model, other, onnx_predictor = models["default"], models["other"], models["onnx"]
     other_key = models["other_key"]
     left, right = load_bench_pair(size)
     row: dict = {"size": f"{size[0]}x{size[1]}"}
@@ -235,8 +231,6 @@ def _size_row(models: dict, size, precisions: list[str], repeats: int, batch: in
     timed["mscvnet_half_scale"] = lambda a=left, b=right, p=best: predict(
         a, b, model=model, precision=p, scale=HALF_SCALE
     )
-    if group_norm is not None:
-        timed["mscvnet_group_norm"] = lambda a=left, b=right, p=best: predict(a, b, model=group_norm, precision=p)
     if other is not None:
         timed[f"mscvnet_{other_key}"] = lambda a=left, b=right, p=best: predict(a, b, model=other, precision=p)
     if onnx_predictor is not None:
@@ -254,10 +248,6 @@ def _size_row(models: dict, size, precisions: list[str], repeats: int, batch: in
         row[f"ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_s"] / row["sgbm_s"]
         row[f"fastest_ratio_{precision}_vs_sgbm"] = row[f"mscvnet_{precision}_fastest_s"] / row["sgbm_fastest_s"]
     row["ratio_half_scale_vs_sgbm"] = row["mscvnet_half_scale_s"] / row["sgbm_s"]
-    if group_norm is not None:
-        row["ratio_group_norm_vs_sgbm"] = row["mscvnet_group_norm_s"] / row["sgbm_s"]
-        d = run_model(group_norm, left, right, precision=best).disparity  # against the default's fp32
-        row["mscvnet_group_norm_mean_abs_diff_px"] = float((d.float() - ref.float()).abs().mean())
     if other is not None:
         row[f"ratio_{other_key}_vs_sgbm"] = row[f"mscvnet_{other_key}_s"] / row["sgbm_s"]
         row[f"mscvnet_{other_key}_stages_s"] = stage_times(other, left, right, best)
@@ -340,13 +330,6 @@ def _format_row(row: dict, precisions: list[str]) -> str:
         f"  MSCVNet {precisions[-1]} at input scale {HALF_SCALE}: {row['mscvnet_half_scale_s'] * 1e3:.0f} ms  "
         f"(MSCVNet / SGBM = {row['ratio_half_scale_vs_sgbm']:.2f}; less accurate, see the README)"
     )
-    if "mscvnet_group_norm_s" in row:
-        lines.append(
-            f"  MSCVNet {precisions[-1]}, the procedural-only GroupNorm network without pooled context "
-            f"(--weights mscvnet-gn): {row['mscvnet_group_norm_s'] * 1e3:.0f} ms  (MSCVNet / SGBM = "
-            f"{row['ratio_group_norm_vs_sgbm']:.2f}; a different model: |d - d_fp32| "
-            f"{row['mscvnet_group_norm_mean_abs_diff_px']:.3f} px, see the README)"
-        )
     for key, what in (
         ("full", f"the full network (--weights {FULL}"),
         ("lite", f"the CPU's light network (--weights {LITE_THIN}"),

@@ -142,7 +142,7 @@ def _eval_parser(sub) -> None:
         metavar="A,B",
         default=None,
         help="score two methods on the same pairs instead of --method: each a method name, weights "
-        "(untrained, mscvnet-real, a checkpoint path) or METHOD@WEIGHTS; pairs where B is worse first",
+        "(untrained, mscvnet, mscvnet-lite-thin, a checkpoint path) or METHOD@WEIGHTS; pairs where B is worse first",
     )
     p.add_argument(
         "--why",

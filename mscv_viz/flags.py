@@ -12,13 +12,10 @@ import argparse
 from pathlib import Path
 
 WEIGHTS_HELP = (
-    "MSCVNet checkpoint (.pt); default: on a CPU the light network 'mscvnet-lite-thin' (under half the full "
-    "one's time there; ahead of census + SGM on five of the seven validation groups, behind it on Middlebury "
-    "2014 and ETH3D, docs/weights.md), "
-    "on a GPU the full one; 'mscvnet' for the full network (trained on procedural scenes and real pairs; "
-    "docs/weights.md); 'mscvnet-lite-slim' and 'mscvnet-lite' for the light networks it started from; "
-    "'mscvnet-gn' for the procedural-only network; 'mscvnet-real' for the one the full network continued from; "
-    "'untrained' for random weights"
+    "MSCVNet checkpoint (.pt) or one of three names: 'mscvnet-lite-thin', the light network and the default "
+    "on a CPU (under half the full one's time there; ahead of census + SGM on five of the seven validation "
+    "groups, behind it on Middlebury 2014 and ETH3D); 'mscvnet', the full network and the default on a GPU; "
+    "'untrained' for random weights (what the architecture gives before learning); docs/weights.md"
 )
 PRECISIONS = ("auto", "bf16", "fp32")
 PRECISION_HELP = "MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32"

@@ -22,38 +22,18 @@ from mscv_viz.ops.hole_filling import apply_consistency
 
 log = logging.getLogger(__name__)
 
-# The full network (`--weights mscvnet`, the default off a CPU): the mscvnet-fast-context network
-# (GroupNorm) trained here on procedural scenes and real pairs without ground truth, chosen by a
-# rule written before its run: better than its untrained network and SGBM on every validation
-# group (docs/weights.md).
+# The two trained networks a user chooses between (docs/weights.md has their figures and rules):
+# the full network (`--weights mscvnet`, the default off a CPU), the mscvnet-fast-context preset
+# trained here on procedural scenes and real pairs without ground truth; and the thin light network
+# (`--weights mscvnet-lite-thin`, the default on a CPU: under half the full one's time there).
 FULL = "mscvnet"
 FULL_WEIGHTS = Path(__file__).resolve().parent / "weights" / "mscvnet.pt"
-GROUP_NORM = "mscvnet-gn"
-GROUP_NORM_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-gn.pt")
-# mscvnet-gn: the procedural-only GroupNorm network. mscvnet-real: it trained further on real pairs
-# without ground truth (recipe real-mix-cpu), the starting point of the full network; not
-# better than the untrained network on FlyingThings3D EPE, so an option.
-REAL_MIX = "mscvnet-real"
-# mscvnet-lite: the mscvnet-lite preset distilled from the full network: within 0.5 points of it
-# on the five validation groups of its day, in about half its time on a CPU.
-# mscvnet-lite-slim: the mscvnet-lite-slim preset (a narrower 1x1 convolution after the census /
-# AD stack) started from it and trained further. mscvnet-lite-thin: the mscvnet-lite-thin preset
-# (8 channels at 1/2 after the U-Net) started from lite-slim and trained further: by its rule
-# (docs/runs.md) the default on a CPU, faster still (docs/speed.md).
-LITE = "mscvnet-lite"
-LITE_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite.pt")
-LITE_SLIM = "mscvnet-lite-slim"
-LITE_SLIM_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite-slim.pt")
 LITE_THIN = "mscvnet-lite-thin"
 LITE_THIN_WEIGHTS = FULL_WEIGHTS.with_name("mscvnet-lite-thin.pt")
-NAMED_WEIGHTS = {
-    FULL: FULL_WEIGHTS,
-    GROUP_NORM: GROUP_NORM_WEIGHTS,
-    REAL_MIX: FULL_WEIGHTS.with_name("mscvnet-real.pt"),
-    LITE: LITE_WEIGHTS,
-    LITE_SLIM: LITE_SLIM_WEIGHTS,
-    LITE_THIN: LITE_THIN_WEIGHTS,
-}
+NAMED_WEIGHTS = {FULL: FULL_WEIGHTS, LITE_THIN: LITE_THIN_WEIGHTS}
+# Names that shipped once (steps of the history, docs/log/weights-record.md), each with the last
+# commit whose mscv_viz/weights/ has its file.
+RETIRED_WEIGHTS = dict.fromkeys(("mscvnet-gn", "mscvnet-real", "mscvnet-lite", "mscvnet-lite-slim"), "247ac55")
 UNTRAINED = "untrained"
 UNTRAINED_SEED = 0  # random initialisation of "untrained": reproducible figures
 
@@ -67,9 +47,10 @@ def load_model(
     predictions, docs/speed.md). `device` must exist here (else InputError, one line).
     weights: a checkpoint path;
     None = the default for `device` (default_weights: the thin light network on a CPU, the full
-    one elsewhere); a NAMED_WEIGHTS name = that shipped file (the full and light networks and the
-    earlier ones, docs/weights.md); "untrained" = random weights, the same
-    every time (seed UNTRAINED_SEED; with a loud warning: its disparities are meaningless).
+    one elsewhere); a NAMED_WEIGHTS name = that shipped file (the full and the thin light network,
+    docs/weights.md; a RETIRED_WEIGHTS name is an InputError saying how to get its file back);
+    "untrained" = random weights, the same every time (seed UNTRAINED_SEED; with a loud warning:
+    its disparities are meaningless).
     Until shipped weights exist, None also falls back to an untrained model with that warning.
     """
     device = check_device(device)
@@ -96,13 +77,25 @@ def default_weights(device: str | torch.device = "cpu") -> Path:
 
 def weights_path(weights: str | Path | None, device: str | torch.device = "cpu") -> Path | str:
     """The checkpoint `weights` names (None = default_weights(device), a NAMED_WEIGHTS name =
-    that file), or UNTRAINED (asked for, or nothing shipped)."""
+    that file), or UNTRAINED (asked for, or nothing shipped); a RETIRED_WEIGHTS name is an
+    InputError naming the commit that still has its file."""
     if str(weights) == UNTRAINED:
         return UNTRAINED
+    if str(weights) in RETIRED_WEIGHTS:
+        raise InputError(retired_message(str(weights)))
     if weights is None:
         default = default_weights(device)
         return default if default.is_file() else UNTRAINED
     return NAMED_WEIGHTS.get(str(weights), Path(weights))
+
+
+def retired_message(name: str) -> str:
+    """One line: which commit still has retired weights `name` and how to use its file."""
+    commit, file = RETIRED_WEIGHTS[name], f"{name}.pt"
+    return (
+        f"--weights {name} was retired; its file is in commit {commit}: "
+        f"git show {commit}:mscv_viz/weights/{file} > {file}, then --weights {file}"
+    )
 
 
 def image_to_tensor(image: np.ndarray, device: str | torch.device = "cpu") -> torch.Tensor:

@@ -102,7 +102,8 @@ def test_the_table_as_markdown_puts_b_s_losses_first():
 def test_method_specs(tmp_path):
     assert parse_method_spec("sgbm") == MethodSpec("sgbm", "sgbm")
     assert parse_method_spec("untrained") == MethodSpec("untrained", "mscvnet", "untrained")
-    assert parse_method_spec("mscvnet@mscvnet-gn") == MethodSpec("mscvnet@mscvnet-gn", "mscvnet", "mscvnet-gn")
+    spec = "mscvnet@mscvnet-lite-thin"
+    assert parse_method_spec(spec) == MethodSpec(spec, "mscvnet", "mscvnet-lite-thin")
     checkpoint = tmp_path / "adapted.pt"
     checkpoint.write_bytes(b"")
     assert parse_method_spec(str(checkpoint)) == MethodSpec(str(checkpoint), "mscvnet", str(checkpoint))

@@ -36,3 +36,34 @@ def test_size_reads_hxw_and_says_what_it_expected():
     assert flags.size("128x320") == (128, 320) and flags.size("64X96") == (64, 96)
     with pytest.raises(argparse.ArgumentTypeError, match="expected HxW such as 128x320, got '12'"):
         flags.size("12")
+
+
+def _weights_helps(parser: argparse.ArgumentParser) -> dict[str, str]:
+    """prog -> the --weights help of `parser` and of each of its subcommands."""
+    helps = {}
+    for action in parser._actions:
+        if "--weights" in action.option_strings:
+            helps[parser.prog] = action.help
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                helps.update(_weights_helps(sub))
+    return helps
+
+
+def test_weights_help_names_exactly_the_shipped_three():
+    import re
+
+    from mscv_viz.app import build_parser as app_parser
+    from mscv_viz.cli import build_parser as mscv_parser
+    from mscv_viz.inference import NAMED_WEIGHTS, UNTRAINED
+
+    three = {*NAMED_WEIGHTS, UNTRAINED}
+    assert three == {"mscvnet", "mscvnet-lite-thin", "untrained"}
+    helps = {**_weights_helps(mscv_parser()), **_weights_helps(app_parser())}
+    assert {"mscv predict", "mscv eval", "app.py"} <= set(helps)
+    for prog, text in helps.items():
+        named = set(re.findall(r"'([a-z][\w-]*)'", text))
+        assert named <= three, (prog, named - three)  # a retired name offered nowhere
+        if text == flags.WEIGHTS_HELP:
+            assert named == three, prog
+    assert helps["mscv predict"] == helps["app.py"] == flags.WEIGHTS_HELP

@@ -11,9 +11,9 @@ from mscv_viz.hardware import bf16_supported
 from mscv_viz.inference import (
     FULL,
     FULL_WEIGHTS,
-    GROUP_NORM,
-    GROUP_NORM_WEIGHTS,
+    LITE_THIN,
     LITE_THIN_WEIGHTS,
+    RETIRED_WEIGHTS,
     UNTRAINED,
     disparity_to_numpy,
     load_model,
@@ -22,28 +22,27 @@ from mscv_viz.inference import (
 )
 
 
-def test_full_weights_are_the_pooled_context_preset_and_the_alias_loads_group_norm():
+def test_full_weights_are_the_pooled_context_preset():
     from mscv_viz.config import PRESETS
 
-    shipped, group_norm = load_model(FULL), load_model(GROUP_NORM)
-    assert shipped.config == PRESETS["mscvnet-fast-context"] and group_norm.config.norm == "group"
-    assert group_norm.config.hourglass_context == 0
+    shipped = load_model(FULL)
+    assert shipped.config == PRESETS["mscvnet-fast-context"] and shipped.config.norm == "group"
     assert tuple(shipped.provenance["train_config"]["procedural"]["object_radius"]) == (0.04, 1.35)
 
 
 def test_weights_names_resolve_to_their_files():
     assert weights_path(FULL) == FULL_WEIGHTS and FULL_WEIGHTS.is_file()
-    assert weights_path(GROUP_NORM) == GROUP_NORM_WEIGHTS and GROUP_NORM_WEIGHTS.is_file()
+    assert weights_path(LITE_THIN) == LITE_THIN_WEIGHTS and LITE_THIN_WEIGHTS.is_file()
     assert weights_path(UNTRAINED) == UNTRAINED
     assert weights_path("runs/x/best.pt") == Path("runs/x/best.pt")
 
 
 @pytest.mark.skipif(not bf16_supported(), reason="the default is fp32 on CPUs without fast bf16")
-@pytest.mark.parametrize("weights", [None, FULL, GROUP_NORM])
+@pytest.mark.parametrize("weights", [None, FULL])
 def test_default_path_stays_within_a_tenth_of_a_pixel_of_fp32(weights):
     # The bound on the real KITTI pair at full size; measured 0.0076 (network) / 0.018 px
-    # (after the fill) for the full network's earlier weights, 0.0078 / 0.020 px for the GroupNorm
-    # ones. None: the lighter network, the default on a CPU.
+    # (after the fill) for the full network's earlier weights. None: the thin light network, the
+    # default on a CPU.
     left, right = load_bench_pair()
     model = load_model(weights)
     fast, exact = (run_model(model, left, right, precision=p) for p in ("auto", "fp32"))
@@ -67,14 +66,31 @@ def test_named_weights_resolve_to_shipped_files():
     from mscv_viz.config import PRESETS
     from mscv_viz.inference import NAMED_WEIGHTS, weights_path
 
+    assert set(NAMED_WEIGHTS) == {FULL, LITE_THIN}  # with "untrained", what a user chooses between
     for name, path in NAMED_WEIGHTS.items():
         assert weights_path(name) == path and path.is_file()
-    model = load_model("mscvnet-real")
-    assert model.config.norm == "group" and "real pairs" in model.provenance.get("data", "")
-    lite = load_model("mscvnet-lite")
-    assert lite.config == PRESETS["mscvnet-lite"]  # trained as the preset, shipped with its read-out
-    assert load_model("mscvnet-lite-slim").config == PRESETS["mscvnet-lite-slim"]
-    assert load_model("mscvnet-lite-thin").config == PRESETS["mscvnet-lite-thin"]
+    assert load_model(LITE_THIN).config == PRESETS["mscvnet-lite-thin"]  # trained as the preset
+
+
+@pytest.mark.parametrize("name", sorted(RETIRED_WEIGHTS))
+def test_a_retired_name_says_in_one_line_which_commit_has_its_file(name):
+    from mscv_viz.errors import InputError
+
+    commit = RETIRED_WEIGHTS[name]
+    assert len(commit) >= 7 and not (FULL_WEIGHTS.parent / f"{name}.pt").exists()
+    with pytest.raises(InputError) as raised:
+        load_model(name)
+    assert str(raised.value) == (
+        f"--weights {name} was retired; its file is in commit {commit}: "
+        f"git show {commit}:mscv_viz/weights/{name}.pt > {name}.pt, then --weights {name}.pt"
+    )
+    repo = FULL_WEIGHTS.parents[2]
+    if (repo / ".git").exists():  # in a clone: the commit named has the file (a shallow one may lack it)
+        import subprocess
+
+        known = subprocess.run(["git", "-C", repo, "cat-file", "-e", f"{commit}^{{commit}}"], capture_output=True)
+        if known.returncode == 0:
+            subprocess.run(["git", "-C", repo, "cat-file", "-e", f"{commit}:mscv_viz/weights/{name}.pt"], check=True)
 
 
 def test_range_scale_and_the_share_at_the_range_end():

@@ -388,7 +388,7 @@ def test_cat_channels_is_torch_cat():
 
 
 @native_only
-@pytest.mark.parametrize("weights", [None, "mscvnet-gn"])  # BatchNorm (shipped) and GroupNorm kernels
+@pytest.mark.parametrize("weights", [None, "mscvnet"])  # the CPU default and the full network
 def test_shipped_model_native_and_torch_paths_agree(monkeypatch, weights):
     # In fp32 the kernels change only rounding (Winograd's and the fused sums' order): on a real
     # KITTI crop the two paths agree far inside 0.01 px (0.0000 on AVX-512; 1.1e-4 px at most on

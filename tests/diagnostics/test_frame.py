@@ -34,7 +34,7 @@ def test_weights_are_named_without_this_machines_paths(tmp_path):
 
     assert weights_label(str(tmp_path / "weights" / "mscvnet.pt")) == "weights/mscvnet.pt"
     assert weights_label("runs/site/last.pt") == "site/last.pt"
-    assert weights_label("mscvnet-real") == "mscvnet-real" and weights_label("C:\\w\\x.pt") == "w/x.pt"
+    assert weights_label("mscvnet-lite-thin") == "mscvnet-lite-thin" and weights_label("C:\\w\\x.pt") == "w/x.pt"
 
 
 def test_a_frame_counts_mask_errors_by_its_datasets_rule_and_lists_its_metrics():

@@ -82,10 +82,28 @@ def test_every_shipped_weight_file_loads_strictly_into_the_plain_model(path):
     model.load_state_dict(payload["state_dict"], strict=True)
 
 
-def test_the_shipped_weights_are_all_there():
-    lite = {"mscvnet-lite.pt", "mscvnet-lite-slim.pt", "mscvnet-lite-thin.pt"}
-    names = {"mscvnet.pt", "mscvnet-gn.pt", "mscvnet-real.pt"} | lite
-    assert {p.name for p in SHIPPED} >= names
+def test_the_shipped_weights_are_the_two_networks_a_user_chooses_between():
+    assert {p.name for p in SHIPPED} == {"mscvnet.pt", "mscvnet-lite-thin.pt"}
+
+
+def test_a_run_state_slimmed_to_its_model_starts_a_run_and_loads_strictly(tmp_path):
+    # How checkpoints/census-ce/last.pt was slimmed (checkpoints/README.md): the model in fp32, the
+    # step and training config moved to the provenance, Adam's moments and the RNG states dropped.
+    from mscv_viz.train.trainer import train
+
+    from ..train.test_trainer import TINY, _digest
+
+    full = train(TINY, tmp_path / "full", progress=False, steps=2)
+    payload = torch.load(full, weights_only=False)
+    training = payload.pop("training")
+    payload["provenance"].update(step=training["step"], train_config=training["train_config"])
+    slim = tmp_path / "slim.pt"
+    torch.save(payload, slim)
+    assert slim.stat().st_size < 0.6 * full.stat().st_size
+    model_from_checkpoint(slim)  # strict: every key
+    assert {v.dtype for v in read_checkpoint(slim)["state_dict"].values()} == {torch.float32}  # as trained
+    started = train(replace(TINY, init_from=str(slim), lr=0.0), tmp_path / "next", progress=False, steps=1)
+    assert _digest(started) == _digest(slim) == _digest(full)  # lr 0: the weights it started from
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
@@ -94,9 +112,7 @@ def test_every_shipped_weight_file_reads_out_edges(path):
     # re-shipped without them would quietly score worse.
     config = MSCVConfig.from_dict(read_checkpoint(path)["config"])
     assert (config.readout, config.upsample) == ("mode", "edge_aware")
-    # the full and the light networks aggregate with guided windows; the older options as measured
-    guided = ("mscvnet.pt", "mscvnet-lite.pt", "mscvnet-lite-slim.pt", "mscvnet-lite-thin.pt")
-    assert config.head_window == ("guided" if path.name in guided else "box")
+    assert config.head_window == "guided"  # the full and the light network aggregate with guided windows
 
 
 def test_checkpoints_saved_before_the_readout_fields_load_with_the_training_path():
