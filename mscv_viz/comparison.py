@@ -2,7 +2,7 @@
 
 The engine behind `mscv eval --compare A,B` and `app.py --compare A,B`. A and B are method
 specs (`parse_method_spec`): a registry method (`mscvnet`, `sgbm`, ...), a weights name
-(`untrained`, `mscvnet-real`, ...) or checkpoint path (an adapted one too) run by MSCVNet, or
+(`mscvnet-lite-thin`, `mscvnet`, `untrained`) or checkpoint path (an adapted one too) run by MSCVNet, or
 METHOD@WEIGHTS.
 
 Each pixel with ground truth is right or wrong by its dataset's error rule (`ERROR_RULES`, the

@@ -174,7 +174,7 @@ class FrameDiagnostics:
 
 
 def weights_label(weights: str) -> str:
-    """How pages and shared files name weights: a name as given ('mscvnet-real', 'untrained'), a
+    """How pages and shared files name weights: a name as given ('mscvnet-lite-thin', 'untrained'), a
     file by its folder and name ('site/last.pt'), never by this machine's absolute path."""
     if "/" not in weights and "\\" not in weights:
         return weights
