@@ -174,13 +174,14 @@ def predict(
     model = model or load_model(weights, device)
     H, W = left.shape[:2]
     reach = reach_px(model)
-    fit = range_scale(max_disparity, reach)
+    fit = range_scale(max_disparity, reach, left)
     if fit < scale:
         scale = fit
         log.info(
-            "%s: its disparities reach %g px, past the network's %g px: running it at %.3g scale (%dx%d) "
+            "%s: its disparities reach %g px, past the network's %g px: running it at %.3g scale (%dx%d)%s "
             "and up-sampling (docs/range.md)",
             name, max_disparity, reach, scale, round(W * scale), round(H * scale),
+            detail_note(scale, max_disparity, reach),
         )  # fmt: skip
     if scale == 1:
         out = run_model(model, left, right, precision=precision)
@@ -218,14 +219,31 @@ def reach_px(model: MSCVNet) -> float:
     return float(model.config.max_disp - RANGE_END_PX)
 
 
-def range_scale(max_disparity: float | None, reach: float) -> float:
+def range_scale(max_disparity: float | None, reach: float, image: np.ndarray | None = None) -> float:
     """The scale (<= 1) at which disparities up to `max_disparity` px fit the network's `reach`
-    px: 1 where they fit already or the range is not known (None)."""
+    px: 1 where they fit already or the range is not known (None). Where the pair must shrink and
+    `image` (its left view) is given, no larger than 1 / `ops.detail.enlargement(image)`: an
+    enlarged picture runs near the size of its detail (docs/range.md)."""
     if max_disparity is None:
         return 1.0
     if not (np.isfinite(max_disparity) and max_disparity > 0):
         raise InputError(f"disparity range must be a positive number of pixels, got {max_disparity!r}")
-    return min(1.0, reach / float(max_disparity))
+    fit = min(1.0, reach / float(max_disparity))
+    if fit < 1 and image is not None:
+        from mscv_viz.ops.detail import enlargement
+
+        fit = min(fit, 1.0 / enlargement(image))
+    return fit
+
+
+def detail_note(scale: float, max_disparity: float, reach: float) -> str:
+    """What a range log line adds where `range_scale` went below the range's own fit because
+    the picture is enlarged: "" otherwise."""
+    fit = range_scale(max_disparity, reach)
+    if scale >= fit - 1e-9:
+        return ""
+    enlarged = 1 / scale
+    return f"; its range fits at {fit:.3g}, but the picture looks enlarged about {enlarged:.2g}x and loses nothing here"
 
 
 def range_end_share(disparity: np.ndarray, reach: float) -> float:

@@ -45,7 +45,7 @@ from mscv_viz.diagnostics.volumes import (
     wta_disparity,
 )
 from mscv_viz.errors import InputError
-from mscv_viz.inference import RANGE_END_PX, range_scale, reach_px, warn_range_end
+from mscv_viz.inference import RANGE_END_PX, detail_note, range_scale, reach_px, warn_range_end
 from mscv_viz.methods import FIXED_RANGE_PX, METHODS, VIEWER_METHODS
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, metrics_line, pairs_metrics
 from mscv_viz.model.stages import FEATURE_STAGES
@@ -222,15 +222,16 @@ class Pipeline:
         """`sample` at the scale where its disparity range (the option, else its calib.txt ndisp)
         fits the method's reach, said in a log line; `sample` itself where it fits or none is known."""
         max_disparity = self.options.max_disparity or sample_range(sample)
-        scale = range_scale(max_disparity, self.reach)
+        scale = range_scale(max_disparity, self.reach, sample.left)
         if scale == 1:
             return sample
         scaled = scale_sample(sample, scale)
         H, W = scaled.shape
         log.info(
-            "%s: its disparities reach %g px, past %s's %g px: shown at %.3g scale (%dx%d), its ground truth "
+            "%s: its disparities reach %g px, past %s's %g px: shown at %.3g scale (%dx%d)%s, its ground truth "
             "and camera scaled with it (docs/range.md)",
             sample.name, max_disparity, self.options.method, self.reach, scale, W, H,
+            detail_note(scale, max_disparity, self.reach),
         )  # fmt: skip
         return scaled
 

@@ -110,7 +110,8 @@ def test_range_scale_and_the_share_at_the_range_end():
 def test_a_range_past_the_reach_runs_at_the_scale_where_it_fits(caplog):
     """The bundled KITTI pair's near car (up to 60 px) enlarged 4x: truth up to 240 px, past the
     network's 190. Cut at 190 every pixel past 200 px is wrong; given the range, the network runs
-    at 190 / 320 of the size, its disparity goes past 200 and most of those pixels are right."""
+    where it fits (at the crop's own size, since the enlarged picture holds no finer detail), its
+    disparity goes past 200 and most of those pixels are right."""
     import logging
 
     import cv2
@@ -139,10 +140,11 @@ def test_a_range_past_the_reach_runs_at_the_scale_where_it_fits(caplog):
         assert "car: " in caplog.text and "% of the pixels sit at the network's range end (190 px" in caplog.text
         caplog.clear()
         followed = predict(left, right, model=model, max_disparity=320.0, name="car")
-    assert "car: its disparities reach 320 px, past the network's 190 px: running it at 0.594 scale (950x380)" in (
-        caplog.text
-    )
+    assert (
+        "car: its disparities reach 320 px, past the network's 190 px: running it at 0.25 scale (400x160); its range "
+        "fits at 0.594, but the picture looks enlarged about 4x and loses nothing here and up-sampling" in caplog.text
+    )  # the crop was enlarged 4x: it runs at its own size (ops.detail)
     assert "range end" not in caplog.text
     assert followed.shape == cut.shape == left.shape[:2]
     assert np.nanmax(cut) <= 190.01 and wrong_far(cut) == 1.0
-    assert np.nanmax(followed) > 220 and wrong_far(followed) < 0.75
+    assert np.nanmax(followed) > 200 and wrong_far(followed) < 0.5  # 207 px and 0.30 measured
