@@ -635,9 +635,20 @@ def _key_value(text: str) -> tuple[str, float | tuple[float, ...]]:
         raise argparse.ArgumentTypeError(f"expected FIELD=NUMBER or FIELD=LOW,HIGH, got {text!r}") from None
 
 
+def _cap_onednn_for_training() -> None:
+    """hardware.cap_onednn_for_training, said in a log line where it acts."""
+    from mscv_viz.hardware import cap_onednn_for_training
+
+    if isa := cap_onednn_for_training():
+        log.info("oneDNN held at %s for training on this AMD AVX-512 CPU (its AVX-512 kernels crash here; "
+                 "docs/training.md); fp32 unless --precision bf16", isa)  # fmt: skip
+
+
 def cmd_train(args) -> int:
     from mscv_viz.train.recipe import RECIPES, recipe
     from mscv_viz.train.trainer import train
+
+    _cap_onednn_for_training()
 
     cfg = recipe(
         args.recipe,
@@ -661,6 +672,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_adapt(args) -> int:
+    _cap_onednn_for_training()
     from mscv_viz.inference import FULL, weights_path
     from mscv_viz.train.adapt import adapt
 

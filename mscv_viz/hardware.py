@@ -47,6 +47,44 @@ def avx512_capped() -> bool:
     return has_avx512 and torch.backends.cpu.get_cpu_capability() != "AVX512"
 
 
+def cpu_vendor() -> str:
+    """/proc/cpuinfo's vendor_id ("AuthenticAMD", "GenuineIntel"), "" where it cannot be read."""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("vendor_id"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return ""
+
+
+# oneDNN's AVX-512 kernels corrupt the heap in the backward pass of MSCVNet's training step on
+# AMD CPUs with AVX-512 (measured on a Zen 5, 2026-12-25: "double free or corruption" or a
+# segfault at step 1, fp32 and bf16, the native kernels on or off; its AVX2 kernels train).
+TRAINING_ONEDNN_ISA = "AVX2"
+
+
+def cap_onednn_for_training() -> str | None:
+    """On an AMD CPU with AVX-512, cap oneDNN at TRAINING_ONEDNN_ISA for this process, unless
+    ONEDNN_MAX_CPU_ISA is set already; returns the value set (None: nothing changed). oneDNN reads
+    the variable at its first primitive: call this before the first convolution."""
+    import os
+
+    if "ONEDNN_MAX_CPU_ISA" in os.environ or cpu_vendor() != "AuthenticAMD" or not cpu_vector_features()["avx512"]:
+        return None
+    os.environ["ONEDNN_MAX_CPU_ISA"] = TRAINING_ONEDNN_ISA
+    return TRAINING_ONEDNN_ISA
+
+
+def onednn_capped() -> bool:
+    """Whether ONEDNN_MAX_CPU_ISA holds oneDNN below AVX-512 (bf16 convolutions are then emulated)."""
+    import os
+
+    isa = os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper()
+    return bool(isa) and not isa.startswith("AVX512") and isa not in ("ALL", "AVX10_1_512", "AVX10_1_512_AMX")
+
+
 def cpu_vector_features() -> dict[str, bool]:
     """The x86 vector extensions that may run here (all False elsewhere): the CPU's, less the
     AVX-512 family (and AMX) where `avx512_capped()`."""

@@ -112,3 +112,36 @@ def test_the_makefile_avx2_leg_sets_the_same_variables():
     makefile = (Path(__file__).parents[1] / "Makefile").read_text()
     line = next(ln for ln in makefile.splitlines() if ln.startswith("AVX2_ENV :="))
     assert dict(kv.split("=", 1) for kv in line.split(":=", 1)[1].split()) == AVX2_EMULATION_ENV
+
+
+def test_training_caps_onednn_on_amd_avx512_only(monkeypatch):
+    from mscv_viz import hardware
+
+    def features(avx512):
+        return lambda: {"avx2": True, "avx512": avx512, "avx512_vnni": avx512, "avx512_bf16": avx512, "amx": False}
+
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "recorded")  # so that teardown restores what was there
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA")
+    for vendor, avx512 in (("GenuineIntel", True), ("AuthenticAMD", False)):
+        monkeypatch.setattr(hardware, "cpu_vendor", lambda v=vendor: v)
+        monkeypatch.setattr(hardware, "cpu_vector_features", features(avx512))
+        assert hardware.cap_onednn_for_training() is None and "ONEDNN_MAX_CPU_ISA" not in os.environ
+    monkeypatch.setattr(hardware, "cpu_vendor", lambda: "AuthenticAMD")
+    monkeypatch.setattr(hardware, "cpu_vector_features", features(True))
+    assert hardware.cap_onednn_for_training() == "AVX2" and os.environ["ONEDNN_MAX_CPU_ISA"] == "AVX2"
+    assert hardware.onednn_capped()
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX512_CORE_AMX")
+    assert hardware.cap_onednn_for_training() is None and not hardware.onednn_capped()  # a user's choice stands
+
+
+def test_a_capped_onednn_trains_in_fp32(monkeypatch):
+    import torch
+
+    from mscv_viz.train.recipe import recipe
+    from mscv_viz.train.trainer import training_uses_bf16
+
+    monkeypatch.setattr("mscv_viz.hardware.bf16_supported", lambda: True)
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)
+    assert training_uses_bf16(recipe("synthetic-cpu"), torch.device("cpu"))
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    assert not training_uses_bf16(recipe("synthetic-cpu"), torch.device("cpu"))

@@ -513,11 +513,12 @@ def _check_ranks_agree(model: MSCVNet, last: Path, rank: int, world: int) -> Non
 
 
 def training_uses_bf16(cfg: TrainConfig, device: torch.device) -> bool:
-    """bf16 autocast for cfg.precision "bf16", and for "auto" on CUDA or a CPU with fast bf16."""
-    from mscv_viz.hardware import bf16_supported
+    """bf16 autocast for cfg.precision "bf16", and for "auto" on CUDA or a CPU with fast bf16
+    whose oneDNN is not held below AVX-512 (`hardware.cap_onednn_for_training`)."""
+    from mscv_viz.hardware import bf16_supported, onednn_capped
 
     if cfg.precision == "auto":
-        return device.type == "cuda" or (device.type == "cpu" and bf16_supported())
+        return device.type == "cuda" or (device.type == "cpu" and bf16_supported() and not onednn_capped())
     return cfg.precision == "bf16"
 
 
