@@ -60,7 +60,12 @@ def _method_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mscv", description="MSCVNet stereo matching and diagnostics.")
+    parser = argparse.ArgumentParser(
+        prog="mscv",
+        description="MSCVNet stereo matching and diagnostics.",
+        epilog="weights (--weights): 'mscvnet-lite-thin' (the CPU default), 'mscvnet' (the full network, the GPU "
+        "default) or 'untrained'; docs/weights.md",
+    )
     parser.add_argument("--debug", action="store_true", help="show full tracebacks for errors")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", required=True)

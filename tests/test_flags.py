@@ -67,3 +67,4 @@ def test_weights_help_names_exactly_the_shipped_three():
         if text == flags.WEIGHTS_HELP:
             assert named == three, prog
     assert helps["mscv predict"] == helps["app.py"] == flags.WEIGHTS_HELP
+    assert set(re.findall(r"'([a-z][\w-]*)'", mscv_parser().format_help())) == three  # mscv --help too

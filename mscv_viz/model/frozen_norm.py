@@ -7,12 +7,12 @@ sets each BatchNorm channel's running mean and variance to its GroupNorm group's
 and (biased) variance averaged over calibration pairs, so the BatchNorm network equals the
 GroupNorm one on an image whose group moments are those averages, and approximates it elsewhere.
 
-A different model, not a rounding of the same one: measured on the real validation pairs (docs/weights.md)
-its disparities are 0.23-1.37 px (mean 0.72) from the GroupNorm model's, mostly where the
-left-right verdicts flip (median under 0.004 px where both keep a pixel;
-`scripts/disparity_gap.py --against mscvnet-gn`); its scores are within half a point, better on
-some pairs and worse on others (README). The shipped weights are made this way
-(scripts/freeze_group_norm.py).
+A different model, not a rounding of the same one: measured on the real validation pairs
+its disparities were 0.23-1.37 px (mean 0.72) from the GroupNorm model's, mostly where the
+left-right verdicts flip (median under 0.004 px where both keep a pixel), and its scores within
+half a point, better on some pairs and worse on others (docs/log/weights-record.md; the probe
+scripts that measured it are retired, scripts/README.md says where they are). No shipped weights
+are made this way now.
 """
 
 from __future__ import annotations
