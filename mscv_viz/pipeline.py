@@ -25,6 +25,7 @@ from mscv_viz.diagnostics.cost_curves import PixelCurves, pick_pixels, pixel_cos
 from mscv_viz.diagnostics.frame import (
     FrameDiagnostics,
     LoggedVolume,
+    ShownScale,
     disparity_range,
     loss_weight_map,
     refinement_maps,
@@ -173,7 +174,7 @@ class Pipeline:
         timings: dict[str, float] = {}
         family = dataset if dataset in METRIC_FAMILIES or dataset.startswith("middlebury") else "pairs"
         with _timed(timings, "method"):
-            sample = self.fit_range(sample)
+            sample, shown_scale = self.fit_range(sample)
             self.check_pixels(sample.shape)
             calib, calib_warning = self.calibration(sample, dataset)
             method = self.run_method(sample)
@@ -211,6 +212,7 @@ class Pipeline:
             timings=timings,
             **why,
             **method.refinement,
+            shown_scale=shown_scale,
         )
 
     @property
@@ -218,13 +220,14 @@ class Pipeline:
         """The largest disparity the method finds, px (the network's, or the 192 px others search)."""
         return reach_px(self.model) if self.model is not None else FIXED_RANGE_PX - RANGE_END_PX
 
-    def fit_range(self, sample: StereoSample) -> StereoSample:
+    def fit_range(self, sample: StereoSample) -> tuple[StereoSample, ShownScale | None]:
         """`sample` at the scale where its disparity range (the option, else its calib.txt ndisp)
-        fits the method's reach, said in a log line; `sample` itself where it fits or none is known."""
+        fits the method's reach, said in a log line, and why it is shown so; `sample` itself and
+        None where it fits or none is known."""
         max_disparity = self.options.max_disparity or sample_range(sample)
         scale = range_scale(max_disparity, self.reach, sample.left)
         if scale == 1:
-            return sample
+            return sample, None
         scaled = scale_sample(sample, scale)
         H, W = scaled.shape
         log.info(
@@ -233,7 +236,10 @@ class Pipeline:
             sample.name, max_disparity, self.options.method, self.reach, scale, W, H,
             detail_note(scale, max_disparity, self.reach),
         )  # fmt: skip
-        return scaled
+        enlarged = 1 / scale if scale < range_scale(max_disparity, self.reach) - 1e-9 else None
+        owner = "the network" if self.model is not None else self.options.method
+        shown = ShownScale(scale, sample.shape, scaled.shape, float(max_disparity), self.reach, owner, enlarged)
+        return scaled, shown
 
     def check_pixels(self, shape: tuple[int, int]) -> None:
         """InputError for a requested cost-curve pixel outside an image of `shape` (H, W)."""

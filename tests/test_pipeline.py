@@ -43,4 +43,29 @@ def test_a_range_past_the_reach_is_shown_at_the_scale_where_it_fits(pair, caplog
     with caplog.at_level(logging.INFO, logger="mscv_viz.pipeline"):
         assert wide.run(pair, "kitti2015").left.shape == pair.left.shape  # the option over ndisp: it fits
     assert "shown at" not in caplog.text
-    assert wide.reach == 190.0 and wide.fit_range(replace(pair, calib=None)) is not None
+    uncalibrated = replace(pair, calib=None)
+    assert wide.reach == 190.0 and wide.fit_range(uncalibrated) == (uncalibrated, None)
+
+
+@pytest.mark.filterwarnings("ignore:UNTRAINED")
+def test_the_record_says_the_scale_a_pair_is_shown_at_and_why(pair):
+    from mscv_viz.datasets.rescale import scale_sample
+
+    frame = Pipeline(ViewerOptions(weights="untrained", log_volumes=False, num_pixels=1)).run(pair, "kitti2015")
+    said = "shown and scored at 0.625 scale (200 x 80 of 320 x 128): its range (304 px) passes the network's 190 px"
+    assert frame.shown_scale.sentence() == f"{said} (docs/range.md)"
+    # enlarged 4x with a range that fits at 0.633: the picture's enlargement sets the scale
+    big = scale_sample(pair, 4.0)
+    big = replace(big, calib=replace(big.calib, ndisp_px=300.0))
+    frame = Pipeline(ViewerOptions(weights="untrained", log_volumes=False, num_pixels=1)).run(big, "kitti2015")
+    said = (
+        "shown and scored at 0.25 scale (320 x 128 of 1280 x 512): its range (300 px) passes the network's 190 px "
+        "and the picture looks enlarged about 4x (docs/range.md)"
+    )
+    assert frame.shown_scale.sentence() == said
+    assert said in frame.description_markdown() and f"| scale | {said} |" in frame.metrics_markdown()
+    sgbm = Pipeline(ViewerOptions(method="sgbm", log_volumes=False, num_pixels=1)).run(pair, "kitti2015")
+    assert "passes sgbm's 190 px (docs/range.md)" in sgbm.shown_scale.sentence()
+    inside = Pipeline(ViewerOptions(method="sgbm", log_volumes=False, num_pixels=1, max_disparity=150.0))
+    frame = inside.run(pair, "kitti2015")
+    assert frame.shown_scale is None and "scale" not in frame.metrics_markdown() + frame.description_markdown()

@@ -35,6 +35,28 @@ class LoggedVolume:
         return scalar_to_rgb(q.data[index].astype(np.float32), *q.value_range, "viridis")
 
 
+@dataclass(frozen=True)
+class ShownScale:
+    """Why a pair is shown, and scored, smaller than its own size: its disparity range passes the
+    method's reach (`Pipeline.fit_range`), and where the picture looks enlarged, smaller still."""
+
+    scale: float
+    full_size: tuple[int, int]  # (H, W) of the pair as given
+    shown_size: tuple[int, int]  # (H, W) it is shown and scored at
+    range_px: float  # its disparity range (--max-disparity, else calib.txt's ndisp)
+    reach_px: float  # the farthest the method finds at the size it runs at
+    reach_of: str  # whose reach: "the network", or a method's name
+    enlarged: float | None = None  # the picture's enlargement, where that set the scale
+
+    def sentence(self) -> str:
+        """'shown and scored at 0.25 scale (718 x 496 of 2872 x 1984): its range (292 px) passes ...'"""
+        (h, w), (H, W) = self.shown_size, self.full_size
+        why = f"its range ({self.range_px:g} px) passes {self.reach_of}'s {self.reach_px:g} px"
+        if self.enlarged:
+            why += f" and the picture looks enlarged about {self.enlarged:.2g}x"
+        return f"shown and scored at {self.scale:.3g} scale ({w} x {h} of {W} x {H}): {why} (docs/range.md)"
+
+
 @dataclass
 class FrameDiagnostics:
     """Everything the sinks show for one pair."""
@@ -83,6 +105,7 @@ class FrameDiagnostics:
     # refinement, and what the refinement added (px, bounded by its max_delta_px)
     unrefined_disparity: np.ndarray | None = None  # (H, W) px
     refinement_residual: np.ndarray | None = None  # (H, W) px
+    shown_scale: ShownScale | None = None  # set where the pair is shown smaller than its own size
 
     def __post_init__(self) -> None:
         self.pair = self.pair or self.name
@@ -130,7 +153,8 @@ class FrameDiagnostics:
             )
         c = self.calib
         lines += [
-            f"- image: {self.shape[1]} x {self.shape[0]} px",
+            f"- image: {self.shape[1]} x {self.shape[0]} px"
+            + (f", **{self.shown_scale.sentence()}**" if self.shown_scale else ""),
             f"- camera: f = {c.focal_px:.1f} px, c = ({c.cx_px:.1f}, {c.cy_px:.1f}), "
             f"baseline = {c.baseline_m:.4g}"
             f"{' m' if c.is_metric else ' (arbitrary unit)'}, doffs = {c.doffs_px:g} px",
@@ -154,6 +178,8 @@ class FrameDiagnostics:
             rows.append(f"| {key} | {value:.3f}{unit} |")
         if len(rows) == 2:
             rows.append("| (no ground truth) | |")
+        if self.shown_scale is not None:
+            rows.append(f"| scale | {self.shown_scale.sentence()} |")
         if self.mask is not None:
             rows.append(f"| discontinuity mask | {int(self.mask.sum())} px |")
         if self.inconsistent is not None:

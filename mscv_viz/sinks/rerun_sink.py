@@ -396,7 +396,8 @@ def scene_legend(frame: FrameDiagnostics, voxel_m: float) -> str:
     dropped = "".join(f"\n- {reason}: {n} points" for reason, n in frame.cloud_dropped.items() if n)
     return (
         "#### 3-D scene\n\n"
-        "- **prediction**: the left image's colours\n"
+        + (f"**{frame.shown_scale.sentence()}**\n\n" if frame.shown_scale else "")
+        + "- **prediction**: the left image's colours\n"
         "- **ground truth**: image colours tinted cyan; hidden at first (eye icon in the view's entity list)\n"
         "- **camera**: the left camera at the origin, x right, y down, z forward (RDF)\n"
         f"- clouds voxel-down-sampled to {voxel_m:.3g} {unit} here (Viser and PLY keep every point)\n"

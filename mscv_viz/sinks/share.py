@@ -191,6 +191,15 @@ def _markdown_tables_html(markdown: str) -> str:
     return "".join(out)
 
 
+def _metrics_markdown(frame: FrameDiagnostics) -> str:
+    """The metrics' tables without the scale row: a share says the scale once, above them."""
+    return replace(frame, shown_scale=None).metrics_markdown()
+
+
+def _capitalised(text: str) -> str:
+    return text[:1].upper() + text[1:]
+
+
 def _legend_html(frame: FrameDiagnostics) -> str:
     """The page's overlay panel: what the scene's nodes are, the error palette, the metrics."""
     swatches = "".join(
@@ -213,6 +222,8 @@ def _legend_html(frame: FrameDiagnostics) -> str:
     note = default_camera_note(frame)
     if note:
         rows.insert(0, f'<li class="warn"><b>default camera</b>: {html.escape(note)}</li>')
+    if frame.shown_scale:
+        rows.insert(0, f'<li class="warn"><b>reduced scale</b>: {html.escape(frame.shown_scale.sentence())}</li>')
     title = html.escape(f"{frame.name}: {frame.method}" + (" (UNTRAINED)" if frame.untrained else ""))
     return f"""<style>
 #mscv-legend {{ position: fixed; left: 10px; bottom: 10px; z-index: 1000; max-width: 360px; max-height: 60vh;
@@ -229,7 +240,7 @@ def _legend_html(frame: FrameDiagnostics) -> str:
 </style>
 <details id="mscv-legend" open><summary>{title}</summary>
 <ul>{"".join(rows)}</ul>
-<details open><summary>metrics</summary>{_markdown_tables_html(frame.metrics_markdown())}</details>
+<details open><summary>metrics</summary>{_markdown_tables_html(_metrics_markdown(frame))}</details>
 </details>
 """
 
@@ -320,6 +331,8 @@ def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int, voxels:
     table = "\n".join("| " + " | ".join(r) + " |" for r in rows)
     note = default_camera_note(frame)
     camera = f"\n**Default camera.** {note} Give the calibration (`--calib`) for metric depth.\n" if note else ""
+    if frame.shown_scale:
+        camera = f"\n**Reduced scale.** {_capitalised(frame.shown_scale.sentence())}.\n" + camera
     return f"""# {frame.name}: {frame.method}{weights}
 
 Written by `python app.py --share`. Nothing here needs Python.
@@ -333,7 +346,7 @@ orbit, right-drag to pan, wheel to zoom. The panel at the bottom left is the leg
 
 ## Metrics
 
-{frame.metrics_markdown()}
+{_metrics_markdown(frame)}
 """
 
 

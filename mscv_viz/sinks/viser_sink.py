@@ -477,8 +477,10 @@ class ViserSink:
     def _apply_frame(self) -> None:
         f = self.frame
         H, W = f.shape
-        self.gui_status.content = f"**{f.name}** ({f.method}{', UNTRAINED' if f.untrained else ''})" + (
-            f"\n\n{f.calib_warning}" if f.calib_warning else ""
+        self.gui_status.content = (
+            f"**{f.name}** ({f.method}{', UNTRAINED' if f.untrained else ''})"
+            + (f"\n\n{f.shown_scale.sentence()}" if f.shown_scale else "")
+            + (f"\n\n{f.calib_warning}" if f.calib_warning else "")
         )
         if self.pair_index is not None and self.gui_pair.value != self.pair_names[self.pair_index]:
             self.gui_pair.value = self.pair_names[self.pair_index]

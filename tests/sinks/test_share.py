@@ -4,6 +4,7 @@ back, and the page opened from a plain static server in headless Chromium with t
 
 import base64
 import collections
+import html
 import re
 import socket
 import subprocess
@@ -356,3 +357,29 @@ def test_sharing_again_keeps_a_readme_the_user_edited(shared, tmp_path):
     assert (folder / "README.md").read_text().endswith("my notes for the meeting\n")
     (folder / "README.md").unlink()
     write_share(folder, frame, QUICK)  # moved away: shared again
+
+
+def test_a_pair_shown_at_a_reduced_scale_says_so_in_every_file(shared, tmp_path):
+    from mscv_viz.diagnostics.frame import ShownScale
+
+    frame, _ = shared
+    H, W = frame.shape
+    shown = ShownScale(0.25, (4 * H, 4 * W), (H, W), 292.0, 190.0, "the network", 4.0)
+    said = shown.sentence()
+    assert said == (
+        f"shown and scored at 0.25 scale ({W} x {H} of {4 * W} x {4 * H}): its range (292 px) passes the network's "
+        "190 px and the picture looks enlarged about 4x (docs/range.md)"
+    )
+    report = write_share(tmp_path / "share", replace(frame, shown_scale=shown), QUICK)
+    readme = (report.folder / "README.md").read_text()
+    assert f"**Reduced scale.** S{said[1:]}." in readme and readme.count(said[1:]) == 1
+    page = (report.folder / SCENE_FILE).read_text()
+    assert f"<b>reduced scale</b>: {html.escape(said)}" in page and page.count(html.escape(said)) == 1
+    texts = {}
+    for chunk in RrdReader(report.folder / RRD_FILE).stream():
+        batch = chunk.to_record_batch()
+        for column in batch.columns:
+            if "utf8" in str(column.type) or "string" in str(column.type):
+                texts.setdefault(str(chunk.entity_path), []).extend(_strings(column.to_pylist()))
+    for entity in (E.description, E.metrics_table, E.scene_legend):  # about this pair, metrics, 3D legend
+        assert any(said in t for t in texts["/" + entity.lstrip("/")]), entity

@@ -250,3 +250,16 @@ def test_a_refining_networks_stages_are_in_the_selector(frames):
     assert shown.shape[1] == W and shown.shape[0] > H  # the diverging map with its key in px below
     assert shown[0, 0, 2] > shown[0, 0, 0] and shown[H - 1, W - 1, 0] > shown[H - 1, W - 1, 2]
     assert "refinement" in stage_title(E.refinement_residual) and "(px)" in stage_title(E.refinement_residual)
+
+
+def test_the_pair_panel_says_the_scale_a_pair_is_shown_at(sink, frames):
+    from mscv_viz.diagnostics.frame import ShownScale
+
+    H, W = frames[0].shape
+    shown = ShownScale(0.5, (2 * H, 2 * W), (H, W), 380.0, 190.0, "sgbm")
+    sink.show(replace(frames[0], shown_scale=shown), 0)
+    assert f"shown and scored at 0.5 scale ({W} x {H} of {2 * W} x {2 * H}): its range (380 px) passes sgbm's" in (
+        sink.gui_status.content
+    )
+    sink.show(frames[0], 0)
+    assert "scale" not in sink.gui_status.content
