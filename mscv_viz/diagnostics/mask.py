@@ -130,10 +130,21 @@ def class_statistics(
     return out
 
 
+EMPTY_MASK = (
+    "**No discontinuity pixels on this pair**: the mask marks pixels whose truth lands behind an earlier "
+    "surface (Y = x - D below its running maximum), and this pair's truth has none (truth that leaves "
+    "occluded pixels without a value, as ETH3D's does, never has). The mask's class and Why wrong's "
+    '"on the mask" are not testable here.'
+)
+
+
 def statistics_markdown(stats: list[ClassStatistics], eps: float, loss_lambda: float, rule: ErrorRule = BAD_3) -> str:
+    """The statistics table, opened by EMPTY_MASK where the mask has no pixel."""
+    empty = any(s.name == "discontinuity" and s.pixels == 0 for s in stats)
     rows = [
         f"#### Discontinuity mask (eps = {eps:g} px, lambda = {loss_lambda:g})",
         "",
+        *([EMPTY_MASK, ""] if empty else []),
         f"| class | pixels | share | errors ({rule.name}) | mean error | mean loss |",
         "|---|---|---|---|---|---|",
     ]

@@ -77,6 +77,7 @@ class WhyWrong:
     volume_best: np.ndarray  # (H, W) bool: some volume's very best was the truth (rule 7's strong case)
     occlusion_tested: bool = True  # False: no non-occluded mask nor right-view truth (rule 3 skipped)
     refinement_tested: bool = False  # True: the network refines, rule 5 read its unrefined disparity
+    mask_tested: bool = True  # False: the discontinuity mask has no pixel ("on the mask" not testable)
 
     def untested(self) -> tuple[str, ...]:
         """The causes this pair's data or network cannot tell (the summaries say "not testable";
@@ -205,7 +206,14 @@ def why_wrong(
     assign(REGRESSION, np.ones(len(x), bool))
     at_mask = (causes >= 0) & (mask if mask is not None else np.zeros((H, W), bool))
     tested = ground_truth_noc is not None or ground_truth_right is not None
-    return WhyWrong(causes, at_mask, volume_best & (causes >= 0), tested, unrefined_wrong is not None)
+    return WhyWrong(
+        causes,
+        at_mask,
+        volume_best & (causes >= 0),
+        tested,
+        unrefined_wrong is not None,
+        mask_tested=mask is not None and bool(mask.any()),
+    )
 
 
 def pixel_story(why: WhyWrong, curves: PixelCurves, logits_best_px: float = math.nan, network_px: float = math.nan,
@@ -259,6 +267,12 @@ OCCLUSION_UNTESTED = (
 )
 
 
+MASK_UNTESTED = (
+    '**"On the mask" is not testable on this pair**: its truth gives no discontinuity pixels (truth '
+    "without values at occluded pixels, as ETH3D's, never fires the mask rule; the Mask tab says why)."
+)
+
+
 def why_markdown(why: WhyWrong, dataset: str) -> str:
     """The causes of one pair as markdown: shares of the wrong pixels, shares on the mask, the rules."""
     counts, shares, on_mask = why.counts(), why.shares(), why.discontinuity_shares()
@@ -270,12 +284,15 @@ def why_markdown(why: WhyWrong, dataset: str) -> str:
         "|---|---|---|---|",
     ]
     for c in why.shown_causes():
+        mask = f"{100 * on_mask[c]:.0f} %" if why.mask_tested else NOT_TESTABLE
         if c in why.untested():
             lines.append(f"| {c} | {NOT_TESTABLE} | {NOT_TESTABLE} | - |")
         else:
-            lines.append(f"| {c} | {counts[c]} | {100 * shares[c]:.1f} % | {100 * on_mask[c]:.0f} % |")
+            lines.append(f"| {c} | {counts[c]} | {100 * shares[c]:.1f} % | {mask} |")
     if why.untested():
         lines += ["", OCCLUSION_UNTESTED]
+    if not why.mask_tested:
+        lines += ["", MASK_UNTESTED]
     rules = RULE_SUMMARY if why.refinement_tested else RULE_SUMMARY.replace(REFINEMENT_RULE, "")
     lines += ["", rules, "", "Click a pixel in Viser (or type x,y) for its story: each stage's choice."]
     return "\n".join(lines)

@@ -485,7 +485,7 @@ def log_mask_debug(rec: rr.RecordingStream, debug: MaskDebug, error_map: np.ndar
         rr.LineStrips2D(
             [[(0, p.row + 0.5), (W, p.row + 0.5)]],
             colors=[(255, 255, 0)],
-            labels=[f"profile row {p.row}"],
+            labels=[f"profile row {p.row}" + ("" if debug.mask.any() else ": no discontinuity pixels on this pair")],
             show_labels=True,
             radii=rr.Radius.ui_points(0.75),
         ),

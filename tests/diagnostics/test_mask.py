@@ -124,3 +124,15 @@ def test_errors_are_counted_by_the_datasets_rule():
     continuous = next(s for s in debug.statistics if s.name == "continuous")
     assert continuous.errors == 64 and "errors (bad-1: > 1 px)" in debug.markdown()
     assert mask_debug(pred, gt).with_rule(error_rule("eth3d"), pred, gt).statistics == debug.statistics
+
+
+def test_truth_without_values_at_occlusions_gives_an_empty_mask_and_says_so():
+    # An object (d 3, x 4..5) before a background (d 0) hides background x 1..3 in the right view.
+    with_occlusions = np.array([[0, 0, 0, 0, 3, 3, 0, 0]], np.float32)
+    without = np.array([[0, N, N, N, 3, 3, 0, 0]], np.float32)  # ETH3D's truth: no value there
+    prediction = np.zeros_like(with_occlusions)
+    assert compute_mask(with_occlusions, 1.0).any() and not compute_mask(without, 1.0).any()
+    assert "No discontinuity pixels" not in mask_debug(prediction, with_occlusions).markdown()
+    md = mask_debug(prediction, without).markdown()
+    assert "**No discontinuity pixels on this pair**" in md and "ETH3D" in md
+    assert md.index("No discontinuity") < md.index("| class |")  # said before the table

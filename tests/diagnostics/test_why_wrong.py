@@ -123,13 +123,13 @@ def test_refinement_is_told_apart_from_regression():
     assert _cause_at(census_at=20.0, corr_at=20.0, unrefined_wrong=right_before) == "refinement"
 
 
-def _why(noc=None, right=None, unrefined_wrong=None):
+def _why(noc=None, right=None, unrefined_wrong=None, mask=None):
     gt, volumes, logits = _case()
     wrong = np.zeros((H, W), bool)
     wrong[1, 30] = True
     return ww.why_wrong(
         wrong, gt, volumes, np.ones((H, W), bool), logits, 2 * D,
-        ground_truth_noc=noc, ground_truth_right=right, unrefined_wrong=unrefined_wrong,
+        ground_truth_noc=noc, ground_truth_right=right, unrefined_wrong=unrefined_wrong, mask=mask,
     )  # fmt: skip
 
 
@@ -201,3 +201,14 @@ def test_a_refining_network_is_read_before_and_after_its_refinement():
     np.testing.assert_allclose(
         maps["unrefined_disparity"] + maps["refinement_residual"], out.disparity[0, 0].numpy(), atol=1e-3
     )
+
+
+def test_on_the_mask_is_not_testable_where_the_mask_is_empty():
+    marked = np.zeros((H, W), bool)
+    marked[1, 30] = True
+    tested = _why(noc=np.full((H, W), 10.0, np.float32), mask=marked)
+    assert tested.mask_tested and "| no volume had it | 1 | 100.0 % | 100 % |" in ww.why_markdown(tested, "eth3d")
+    empty = _why(noc=np.full((H, W), 10.0, np.float32), mask=np.zeros((H, W), bool))
+    md = ww.why_markdown(empty, "eth3d")
+    assert not empty.mask_tested and "| no volume had it | 1 | 100.0 % | not testable |" in md
+    assert "| occluded | 0 | 0.0 % | not testable |" in md and '**"On the mask" is not testable on this pair**' in md

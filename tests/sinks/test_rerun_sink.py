@@ -397,3 +397,22 @@ def test_the_mask_profile_keeps_its_last_tick(frame, tmp_path):
     columns = data_columns(log_to(tmp_path / "profile.rrd", frame))
     end = columns[("/" + f"{E.profile}/axis_end", "BarChart:abscissa")].to_pylist()[-1]
     assert end[0]["buffer"][0] > frame.shape[1]  # past the last column: "1000" is not cut to "100"
+
+
+def test_an_empty_mask_is_said_on_the_mask_tab(frame, tmp_path):
+    from mscv_viz.diagnostics.mask import mask_debug
+
+    flat = np.full(frame.shape, 10.0, np.float32)  # a plane: nothing hidden, no discontinuity pixels
+    empty = replace(frame, mask_debug=mask_debug(frame.prediction, flat))
+    columns = data_columns(log_to(tmp_path / "empty.rrd", empty))
+    label = columns[("/" + E.mask_row, "LineStrips2D:labels")].to_pylist()[-1]
+    assert label == [f"profile row {empty.mask_debug.profile.row}: no discontinuity pixels on this pair"]
+    text = columns[("/" + E.mask_statistics, "TextDocument:text")].to_pylist()[-1][0]
+    assert "**No discontinuity pixels on this pair**" in text
+    dense = fill_prediction(frame.prediction)  # a dense truth marks pixels
+    marked = replace(frame, mask_debug=mask_debug(frame.prediction, dense))
+    assert marked.mask_debug.mask.any()
+    columns = data_columns(log_to(tmp_path / "marked.rrd", marked))
+    assert columns[("/" + E.mask_row, "LineStrips2D:labels")].to_pylist()[-1] == [
+        f"profile row {marked.mask_debug.profile.row}"
+    ]

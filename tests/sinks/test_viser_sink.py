@@ -263,3 +263,12 @@ def test_the_pair_panel_says_the_scale_a_pair_is_shown_at(sink, frames):
     )
     sink.show(frames[0], 0)
     assert "scale" not in sink.gui_status.content
+
+
+def test_the_mask_panel_says_when_the_truth_gives_no_mask(sink, frames):
+    flat = np.full(frames[0].shape, 10.0, np.float32)  # a plane: nothing hidden, no discontinuity pixels
+    sink.show(replace(frames[0], ground_truth=flat, mask_debug=mask_debug(frames[0].prediction, flat)), 0)
+    assert "**No discontinuity pixels on this pair**" in sink.gui_mask_stats.content
+    dense = fill_prediction(frames[0].prediction)  # a dense truth marks pixels
+    sink.show(replace(frames[0], ground_truth=dense, mask_debug=mask_debug(frames[0].prediction, dense)), 0)
+    assert sink.mask_debug.mask.any() and "No discontinuity pixels" not in sink.gui_mask_stats.content
