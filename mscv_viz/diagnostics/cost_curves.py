@@ -41,7 +41,7 @@ class PixelCurves:
     curves: tuple[CostCurve, ...]
     true_disparity: float = math.nan
     predicted_disparity: float = math.nan
-    kind: str = "chosen"  # why this pixel: one of PIXEL_KINDS, "chosen" (--pixel) or "clicked"
+    kind: str = "chosen"  # why: one of PIXEL_KINDS, NEXT_LARGEST (#n), "chosen" (--pixel) or "clicked"
 
     @property
     def label(self) -> str:
@@ -132,6 +132,7 @@ def default_pixels(shape: tuple[int, int], count: int = 3) -> list[tuple[int, in
 
 
 PIXEL_KINDS = ("largest error", "on the discontinuity mask", "correct (< 1 px)", "no ground truth here")
+NEXT_LARGEST = "next largest error"  # the further picks, ranked: "next largest error (#2)"
 
 
 def interior(shape: tuple[int, int], max_disp: int = 192) -> tuple[tuple[int, int], tuple[int, int]]:
@@ -158,7 +159,8 @@ def pick_pixels(
 ) -> list[tuple[int, int, str]]:
     """Default cost-curve pixels (x, y, kind), inside `interior` and spread over error types: the
     largest error, the largest error on the discontinuity mask, a correct pixel (error < 1 px,
-    the one nearest the image centre), then further large errors at least `min_distance` apart.
+    the one nearest the image centre), then further large errors at least `min_distance` apart
+    ("next largest error (#2)", ...: each kind names one pixel).
     Without ground truth: `default_pixels`, each of kind "no ground truth here"."""
     shape = prediction.shape
     if ground_truth is None or not np.isfinite(ground_truth).any():
@@ -199,7 +201,8 @@ def pick_pixels(
     rest = largest(usable)
     while len(chosen) < count:
         before = len(chosen)
-        take(rest, PIXEL_KINDS[0])
+        rank = 1 + sum(kind.startswith(("largest", "next largest")) for _, _, kind in chosen)
+        take(rest, f"{NEXT_LARGEST} (#{rank})")
         if len(chosen) == before:
             break
     return chosen[:count]

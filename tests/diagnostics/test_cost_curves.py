@@ -91,6 +91,10 @@ def test_default_pixels_keep_off_the_borders_and_cover_the_error_types():
     assert all(x0 <= x < x1 and y0 <= y < y1 for x, y, _ in picked)
     more = pick_pixels(pred, gt, mask, count=5)
     assert len(more) == 5 and len({(x, y) for x, y, _ in more}) == 5
+    assert [k for _, _, k in more][3:] == ["next largest error (#2)", "next largest error (#3)"]
+    # An empty mask (ETH3D's truth): no mask pixel, and no two pixels share a label.
+    plain = pick_pixels(pred, gt, np.zeros((H, W), bool), count=3)
+    assert [k for _, _, k in plain] == ["largest error", "correct (< 1 px)", "next largest error (#2)"]
 
 
 def test_without_ground_truth_the_pixels_say_so():
