@@ -39,6 +39,7 @@ from mscv_viz.diagnostics.volumes import (
     epipolar_figure,
     epipolar_rgb,
     logits_volume,
+    note_colourless,
     quantize,
     sgbm_volumes,
     upsample_nearest,
@@ -270,7 +271,8 @@ class Pipeline:
         out = run_model(self.model, sample.left, sample.right, return_stages=True, precision=self.options.precision)
         stages = out.stages
         t0 = time.perf_counter()
-        result = MethodResult(disparity_to_numpy(out, fill=True), volumes_from_stages(stages))
+        volumes = note_colourless(volumes_from_stages(stages), sample.left, sample.right)
+        result = MethodResult(disparity_to_numpy(out, fill=True), volumes)
         result.network = out.disparity[0, 0].float().cpu().numpy()
         result.logits = logits_volume(stages)
         result.refinement = refinement_maps(stages, sample.shape)

@@ -69,3 +69,15 @@ def test_the_record_says_the_scale_a_pair_is_shown_at_and_why(pair):
     inside = Pipeline(ViewerOptions(method="sgbm", log_volumes=False, num_pixels=1, max_disparity=150.0))
     frame = inside.run(pair, "kitti2015")
     assert frame.shown_scale is None and "scale" not in frame.metrics_markdown() + frame.description_markdown()
+
+
+@pytest.mark.filterwarnings("ignore:UNTRAINED")
+def test_a_grey_pairs_colour_volumes_are_labelled_flat(pair):
+    from mscv_viz.diagnostics.volumes import NO_COLOUR
+
+    grey = replace(pair, left=np.repeat(pair.left[..., 1:2], 3, 2), right=np.repeat(pair.right[..., 1:2], 3, 2))
+    pipeline = Pipeline(ViewerOptions(weights="untrained", num_pixels=1, max_disparity=150.0))
+    frame = pipeline.run(grey, "kitti2015")
+    flat = {v.name for v in frame.volumes if v.label.endswith(NO_COLOUR)}
+    assert flat == {"ad_u", "ad_v"} and {c.title for c in frame.curves[0].curves} >= {f"ad_u ({NO_COLOUR})"}
+    assert not any(v.label.endswith(NO_COLOUR) for v in pipeline.run(pair, "kitti2015").volumes)

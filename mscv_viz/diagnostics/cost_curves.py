@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mscv_viz.diagnostics.volumes import Volume, best_index, volumes_from_stages
+from mscv_viz.diagnostics.volumes import NO_COLOUR, Volume, best_index, volumes_from_stages
 from mscv_viz.model.stages import Stages
 
 
@@ -25,6 +25,11 @@ class CostCurve:
     polarity: str  # "cost" (lower is better) or "similarity" (higher is better)
     disparity_px: np.ndarray  # (D,) full-resolution disparities
     values: np.ndarray  # (D,) float32
+
+    @property
+    def title(self) -> str:
+        """The curve's name, with NO_COLOUR where its volume is a grey pair's flat AD-U or AD-V."""
+        return f"{self.name} ({NO_COLOUR})" if self.label.endswith(NO_COLOUR) else self.name
 
     @property
     def best_disparity_px(self) -> float:

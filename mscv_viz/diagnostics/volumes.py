@@ -12,7 +12,7 @@ is better: correlation). `best_index` picks argmin or argmax; only the uint8 cop
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -60,6 +60,27 @@ STAGE_VOLUMES: tuple[tuple[str, str, int, str, str, tuple[float | None, float | 
     ("corr_s2", "corr_s2", 2, "similarity", "feature correlation at 1/2 (similarity)", (None, None)),
     ("corr_s4", "corr_s4", 4, "similarity", "feature correlation at 1/4 (similarity)", (None, None)),
 )
+
+
+# A grey pair (ETH3D, EuRoC) has U = V = 0: its AD-U and AD-V volumes are flat (rounding noise).
+COLOUR_VOLUMES = ("ad_u", "ad_v")
+NO_COLOUR = "flat: this pair has no colour (U and V are 0)"
+
+
+def colourless(*images: np.ndarray) -> bool:
+    """True where every (H, W, 3) uint8 image has equal channels, within one level: a grey pair."""
+    for image in images:
+        channels = image.astype(np.int16)
+        if image.ndim == 3 and (np.abs(channels[..., :1] - channels).max() > 1):
+            return False
+    return True
+
+
+def note_colourless(volumes: list[Volume], left: np.ndarray, right: np.ndarray) -> list[Volume]:
+    """`volumes` with the colour volumes' labels ending in NO_COLOUR where the pair is grey."""
+    if not colourless(left, right):
+        return volumes
+    return [replace(v, label=f"{v.label}; {NO_COLOUR}") if v.name in COLOUR_VOLUMES else v for v in volumes]
 
 
 def volumes_from_stages(stages: Stages) -> list[Volume]:

@@ -38,6 +38,7 @@ from mscv_viz.diagnostics.colors import (
 )
 from mscv_viz.diagnostics.mask import MaskDebug, loss_image, marker_radius
 from mscv_viz.diagnostics.pointcloud import PointCloud, voxel_downsample
+from mscv_viz.diagnostics.volumes import NO_COLOUR
 from mscv_viz.diagnostics.why_wrong import CAUSE_COLORS, CAUSES, why_key, why_markdown
 from mscv_viz.errors import InputError, MscvError
 from mscv_viz.sinks.entities import ENTITIES as E
@@ -214,7 +215,7 @@ def _curves_tab(frame: FrameDiagnostics) -> rrb.Container:
             *(
                 rrb.BarChartView(
                     origin=f"{E.curves(i)}/{c.name}",
-                    name=f"{c.name} ({'lower' if c.polarity == 'cost' else 'higher'} is better); x: disparity (px)",
+                    name=f"{c.title} ({'lower' if c.polarity == 'cost' else 'higher'} is better); x: disparity (px)",
                     plot_legend=rrb.PlotLegend(visible=False),
                 )
                 for c in curves.curves
@@ -429,6 +430,9 @@ def log_curves(rec: rr.RecordingStream, path: str, pixel: PixelCurves) -> None:
     best = ", ".join(f"{c.name} {c.best_disparity_px:g}" for c in pixel.curves)
     key = "**green** true" if np.isfinite(pixel.true_disparity) else "(no green: no ground truth here)"
     text = f"**{pixel.summary()}**\n\n{key}, **red** predicted, **white** each volume's best match: {best} px"
+    flat = [c.name for c in pixel.curves if c.title != c.name]
+    if flat:
+        text += f"; {' and '.join(flat)}: {NO_COLOUR}"
     top = max(float(c.disparity_px[-1]) for c in pixel.curves) if pixel.curves else math.inf
     if np.isfinite(pixel.true_disparity) and pixel.true_disparity > top:
         text += f"; the true disparity lies beyond the volumes' range (0-{top:g} px): no match can find it"

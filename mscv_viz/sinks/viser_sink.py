@@ -234,7 +234,7 @@ def _curve_plot(pixel, curve) -> tuple[tuple[np.ndarray, ...], tuple]:
     padding = np.where(outside, v, np.nan)  # drawn grey over the curve, as Rerun's bars are
     series = (
         viser.uplot.Series(label="disparity (px)"),
-        viser.uplot.Series(label=f"{curve.name} ({better} is better)", stroke="#5aa0ff", width=1.5),
+        viser.uplot.Series(label=f"{curve.title} ({better} is better)", stroke="#5aa0ff", width=1.5),
         viser.uplot.Series(
             label=f"true {true:.1f} px" if math.isfinite(true) else "true: no ground truth here",
             stroke="#40e040",

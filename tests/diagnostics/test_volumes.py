@@ -154,3 +154,22 @@ def test_the_epipolar_legend_wraps_inside_the_figure(width):
     text = (fig > 150).all(axis=2)
     assert text.any() and not text[:, -2:].any()
     assert (fig[-4:, :] > 150).all(axis=2).sum() == 0  # nothing cut at the bottom either
+
+
+def test_a_grey_pairs_colour_volumes_say_they_are_flat():
+    from mscv_viz.diagnostics.cost_curves import pixel_cost_curves
+    from mscv_viz.diagnostics.volumes import NO_COLOUR, Volume, colourless, note_colourless
+
+    grey = np.repeat(np.arange(12, dtype=np.uint8).reshape(3, 4, 1), 3, axis=2)
+    colour = grey.copy()
+    colour[0, 0, 2] = 9
+    assert colourless(grey, grey) and not colourless(grey, colour)
+    volumes = [Volume(n, np.zeros((2, 3, 4), np.float32), 1, "cost", n.upper()) for n in ("census", "ad_u", "ad_v")]
+    assert [v.label for v in note_colourless(volumes, grey, grey)] == [
+        "CENSUS",
+        f"AD_U; {NO_COLOUR}",
+        f"AD_V; {NO_COLOUR}",
+    ]
+    assert note_colourless(volumes, grey, colour) is volumes
+    curves = pixel_cost_curves(note_colourless(volumes, grey, grey), 1, 1, None, None).curves
+    assert [c.title for c in curves] == ["census", f"ad_u ({NO_COLOUR})", f"ad_v ({NO_COLOUR})"]

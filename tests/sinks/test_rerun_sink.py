@@ -416,3 +416,21 @@ def test_an_empty_mask_is_said_on_the_mask_tab(frame, tmp_path):
     assert columns[("/" + E.mask_row, "LineStrips2D:labels")].to_pylist()[-1] == [
         f"profile row {marked.mask_debug.profile.row}"
     ]
+
+
+def test_a_grey_pairs_flat_colour_curves_say_so(frame, tmp_path):
+    from mscv_viz.diagnostics.volumes import COLOUR_VOLUMES, NO_COLOUR
+
+    def flat(c):
+        return replace(c, label=f"{c.label}; {NO_COLOUR}") if c.name in COLOUR_VOLUMES else c
+
+    grey = replace(frame, curves=[replace(p, curves=tuple(flat(c) for c in p.curves)) for p in frame.curves])
+    about = data_columns(log_to(tmp_path / "grey.rrd", grey))[("/" + f"{E.curves(0)}/about", "TextDocument:text")]
+    assert f" px; ad_u and ad_v: {NO_COLOUR}" in about.to_pylist()[-1][0]
+    from mscv_viz.sinks.rerun_sink import _curves_tab
+
+    charts = [view.name for column in _curves_tab(grey).contents for view in column.contents[1:]]
+    assert f"ad_u ({NO_COLOUR}) (lower is better); x: disparity (px)" in charts
+    assert "census (lower is better); x: disparity (px)" in charts
+    colour = data_columns(log_to(tmp_path / "colour.rrd", frame))[("/" + f"{E.curves(0)}/about", "TextDocument:text")]
+    assert NO_COLOUR not in colour.to_pylist()[-1][0]
