@@ -326,7 +326,7 @@ def _adapt_parser(sub) -> None:
 
 # `mscv train-refinement` flags: RefinementConfig fields of the same name
 REFINEMENT_CONFIG_FLAGS = (
-    "weights", "steps", "batch_size", "lr", "procedural_scenes", "procedural_fraction", "photometric_weight",
+    "weights", "grid", "steps", "batch_size", "lr", "procedural_scenes", "procedural_fraction", "photometric_weight",
     "smoothness_weight", "photometric_edge_px", "max_pair_pixels", "init_from", "seed", "checkpoint_every", "threads",
 )  # fmt: skip
 

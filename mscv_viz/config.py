@@ -36,6 +36,9 @@ class MSCVConfig:
     # Beyond the paper (off in the table 2 presets): a residual sub-pixel refinement of the
     # full-resolution disparity, from the left image and the right warped by it (model.refinement).
     refinement: bool = False
+    # With refinement, its grid: 2 (inputs pixel-unshuffled by 2, five 16-channel dilated 3x3
+    # convolutions at 1/2) or 4 (by 4: a 1x1 then four dilated 3x3 at 1/4, about a fifth of the time).
+    refinement_grid: int = 2
 
     @property
     def num_disp_s2(self) -> int:
@@ -50,6 +53,8 @@ class MSCVConfig:
             raise ValueError("at least one of use_traditional / use_correlation must be on")
         if self.num_hourglass not in (1, 2):
             raise ValueError(f"num_hourglass must be 1 or 2, got {self.num_hourglass}")
+        if self.refinement_grid not in (2, 4):
+            raise ValueError(f"refinement_grid must be 2 or 4, got {self.refinement_grid}")
         if self.head not in ("regression", "soft_argmin"):
             raise ValueError(f"head must be 'regression' or 'soft_argmin', got {self.head!r}")
         if self.norm not in ("batch", "group", "none"):

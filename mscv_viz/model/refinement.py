@@ -11,12 +11,15 @@ kind of refinement, with HITNet's local cost band around each pixel's hypothesis
   for k = -1, 0, +1 (a +-1 px band of signed differences, one bilinear warp);
 - d's own x and y gradients (the local slant, and its edges), clamped to +-4 px.
 
-Each full-resolution map enters at 1/2 resolution as four channels (pixel-unshuffle), so the
-convolutions run on a quarter of the pixels and still see every full-resolution sample; a
-dilated stack (dilations 1, 2, 4, 8, 1: a 65 x 65 px reach at full resolution) lets a weakly
-textured or slanted patch read the slant and the evidence around it. The last convolution's four
-outputs per 1/2-resolution pixel are the four full-resolution residuals (pixel-shuffle), bounded
-to +-`max_delta_px` (a scaled tanh). It starts at zero, so a fresh refinement computes what the
+Each full-resolution map enters at 1/`grid` resolution as grid^2 channels (pixel-unshuffle), so
+the convolutions run on 1/grid^2 of the pixels and still see every full-resolution sample; a
+dilated stack lets a weakly textured or slanted patch read the slant and the evidence around
+it. `grid` 2 (`config.refinement_grid`, the stage's first design): a 3x3 convolution, then
+dilations 1, 2, 4, 8, 1 (a 65 x 65 px reach at full resolution). `grid` 4 (a fifth of the time
+on an AVX2 CPU: 4.8 against 22 ms for the convolutions at 1242 x 375): a 1x1 convolution mixes
+each 4 x 4 block's 128 samples, then dilations 1, 2, 4, 1 (a 73 x 73 px reach). The last
+convolution's grid^2 outputs per pixel are the full-resolution residuals (pixel-shuffle),
+bounded to +-`max_delta_px` (a scaled tanh). It starts at zero, so a fresh refinement computes what the
 network did without one, and it is zero where the match falls outside the right image (x - d <
 0: no evidence there). Its input disparity is detached: the refinement corrects the stages before
 it and never pushes them (`mscv train-refinement` trains it over frozen weights).
@@ -34,9 +37,10 @@ from mscv_viz.ops.photometric import warp_right_to_left
 
 BAND_PX = (-1, 0, 1)  # offsets of the photometric band around d, whole full-resolution px
 MAPS = 3 + len(BAND_PX) + 2  # luminance and its 2 gradients, the band, d's 2 gradients
-INPUT_CHANNELS = 4 * MAPS  # pixel-unshuffled by 2
+INPUT_CHANNELS = 4 * MAPS  # pixel-unshuffled by 2 (grid 2)
 SLANT_CLAMP_PX = 4.0
-DILATIONS = (1, 2, 4, 8, 1)
+DILATIONS = {2: (1, 2, 4, 8, 1), 4: (1, 2, 4, 1)}  # by grid
+FIRST_KERNEL = {2: 3, 4: 1}
 
 
 def _shift_x(image: torch.Tensor, k: int) -> torch.Tensor:
@@ -63,29 +67,32 @@ def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return F.pad(x[..., 1:] - x[..., :-1], (0, 1)), F.pad(x[..., 1:, :] - x[..., :-1, :], (0, 0, 0, 1))
 
 
-def refinement_inputs(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
-    """(B, INPUT_CHANNELS, H/2, W/2): the full-resolution evidence, pixel-unshuffled by 2.
+def refinement_inputs(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, grid: int = 2) -> torch.Tensor:
+    """(B, MAPS * grid^2, H/grid, W/grid): the full-resolution evidence, pixel-unshuffled by `grid`.
 
-    left, right: (B, 3, H, W) RGB in [0, 1] (H, W even); disparity: (B, 1, H, W) fp32 px."""
+    left, right: (B, 3, H, W) RGB in [0, 1] (H, W multiples of grid); disparity: (B, 1, H, W) fp32 px."""
     left_y, right_y = luminance(left.float()), luminance(right.float())
     band = photometric_band(left_y, right_y, disparity)
     slant = [g.clamp(-SLANT_CLAMP_PX, SLANT_CLAMP_PX) for g in _gradients(disparity)]
     maps = torch.cat([left_y - 0.5, *(4.0 * g for g in _gradients(left_y)), 4.0 * band, *slant], dim=1)
-    return F.pixel_unshuffle(maps, 2)
+    return F.pixel_unshuffle(maps, grid)
 
 
 class SubpixelRefinement(nn.Module):
     """d -> d + residual at full resolution. forward(disparity (B, 1, H, W) px, left, right (B, 3,
-    H, W) RGB in [0, 1], H and W even) -> (refined (B, 1, H, W) fp32, residual (B, 1, H, W))."""
+    H, W) RGB in [0, 1], H and W multiples of `grid`) -> (refined (B, 1, H, W) fp32, residual (B, 1,
+    H, W))."""
 
-    def __init__(self, channels: int = 16, max_delta_px: float = 2.0):
+    def __init__(self, channels: int = 16, max_delta_px: float = 2.0, grid: int = 2):
         super().__init__()
-        self.max_delta_px = max_delta_px
-        self.body = nn.Sequential(ConvNormAct(INPUT_CHANNELS, channels, 3, 1, "none"))
-        for d in DILATIONS:
+        if grid not in DILATIONS:
+            raise ValueError(f"refinement grid must be one of {sorted(DILATIONS)}, got {grid}")
+        self.max_delta_px, self.grid = max_delta_px, grid
+        self.body = nn.Sequential(ConvNormAct(MAPS * grid * grid, channels, FIRST_KERNEL[grid], 1, "none"))
+        for d in DILATIONS[grid]:
             self.body.append(nn.Conv2d(channels, channels, 3, 1, d, dilation=d))
             self.body.append(nn.ReLU(inplace=True))
-        self.out = nn.Conv2d(channels, 4, 3, 1, 1)
+        self.out = nn.Conv2d(channels, grid * grid, 3, 1, 1)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
 
@@ -93,8 +100,8 @@ class SubpixelRefinement(nn.Module):
         self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         d = disparity.detach().float()
-        x = refinement_inputs(left, right, d)
-        raw = F.pixel_shuffle(self.out(self.body(x)).float(), 2)
+        x = refinement_inputs(left, right, d, self.grid)
+        raw = F.pixel_shuffle(self.out(self.body(x)).float(), self.grid)
         residual = self.max_delta_px * torch.tanh(raw / self.max_delta_px)
         # Where the match falls left of the right image (x - d < 0) there is no evidence to refine
         # by (the band reads the edge column) and training never saw such pixels: left alone.

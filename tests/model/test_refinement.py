@@ -2,8 +2,9 @@ import pytest
 import torch
 
 from mscv_viz.accel import accelerate
+from mscv_viz.config import MSCVConfig
 from mscv_viz.model.mscvnet import MSCVNet
-from mscv_viz.model.refinement import BAND_PX, INPUT_CHANNELS, SubpixelRefinement, photometric_band, refinement_inputs
+from mscv_viz.model.refinement import BAND_PX, MAPS, SubpixelRefinement, photometric_band, refinement_inputs
 
 from .test_mscvnet import small
 
@@ -36,18 +37,27 @@ def test_photometric_band_reads_the_right_image_at_x_minus_d_minus_k():
     assert band[:, BAND_PX.index(1), :, 8:-8].abs().mean() > 10 * band[:, zero, :, 8:-8].abs().mean()
 
 
-def test_inputs_and_output_shapes():
+@pytest.mark.parametrize("grid", [2, 4])
+def test_inputs_and_output_shapes(grid):
     left, right = textured_pair(2.5)
     d = torch.full((1, 1, 48, 96), 2.5)
-    assert refinement_inputs(left, right, d).shape == (1, INPUT_CHANNELS, 24, 48)
-    refined, residual = SubpixelRefinement()(d, left, right)
+    assert refinement_inputs(left, right, d, grid).shape == (1, MAPS * grid * grid, 48 // grid, 96 // grid)
+    refined, residual = SubpixelRefinement(grid=grid)(d, left, right)
     assert refined.shape == residual.shape == (1, 1, 48, 96) and refined.dtype == torch.float32
 
 
-def test_a_fresh_refinement_computes_the_network_without_it():
+def test_only_grids_2_and_4():
+    with pytest.raises(ValueError, match="refinement_grid must be 2 or 4, got 3"):
+        MSCVConfig(refinement=True, refinement_grid=3)
+    with pytest.raises(ValueError, match="refinement grid must be one of"):
+        SubpixelRefinement(grid=8)
+
+
+@pytest.mark.parametrize("grid", [2, 4])
+def test_a_fresh_refinement_computes_the_network_without_it(grid):
     torch.manual_seed(0)
     plain = MSCVNet(small("mscvnet-lite-thin")).eval()
-    refined = MSCVNet(small("mscvnet-lite-thin", refinement=True)).eval()
+    refined = MSCVNet(small("mscvnet-lite-thin", refinement=True, refinement_grid=grid)).eval()
     missing, unexpected = refined.load_state_dict(plain.state_dict(), strict=False)
     assert not unexpected and missing and all(k.startswith("refine.") for k in missing)
     left, right = torch.rand(1, 3, 40, 72), torch.rand(1, 3, 40, 72)
@@ -60,7 +70,8 @@ def test_a_fresh_refinement_computes_the_network_without_it():
     assert torch.equal(s.disparity_unrefined, a) and not s.refinement_residual.any()
 
 
-def test_it_learns_a_sub_pixel_correction_from_the_images():
+@pytest.mark.parametrize("grid", [2, 4])
+def test_it_learns_a_sub_pixel_correction_from_the_images(grid):
     # The read-out 0.6 px off on a textured pair whose true disparity is 4.3 px: trained on this
     # one case with its truth, the refinement must remove most of the error (the band and the
     # warp carry what it needs; a bug in either leaves the error where it is).
@@ -68,7 +79,7 @@ def test_it_learns_a_sub_pixel_correction_from_the_images():
     left, right = textured_pair(4.3)
     truth = torch.full((1, 1, 48, 96), 4.3)
     base = truth + 0.6
-    refine = SubpixelRefinement()
+    refine = SubpixelRefinement(grid=grid)
     optimizer = torch.optim.Adam(refine.parameters(), lr=3e-3)
     inside = (slice(None), slice(None), slice(4, -4), slice(8, -8))
     before = float((base - truth)[inside].abs().mean())
@@ -83,8 +94,9 @@ def test_it_learns_a_sub_pixel_correction_from_the_images():
     assert after < 0.3 * before, (before, after)
 
 
-def test_its_correction_is_bounded():
-    refine = SubpixelRefinement(max_delta_px=2.0)
+@pytest.mark.parametrize("grid", [2, 4])
+def test_its_correction_is_bounded(grid):
+    refine = SubpixelRefinement(max_delta_px=2.0, grid=grid)
     torch.nn.init.constant_(refine.out.bias, 100.0)
     left, right = textured_pair(1.0)
     d = torch.full((1, 1, 48, 96), 1.0)
@@ -95,10 +107,12 @@ def test_its_correction_is_bounded():
     assert residual[..., 60:].min() > 1.9
 
 
-@pytest.mark.parametrize("name", ["mscvnet-lite-thin", "mscvnet-fast-context"])
-def test_accelerated_refinement_is_the_plain_one(name):
+@pytest.mark.parametrize(
+    ("name", "grid"), [("mscvnet-lite-thin", 2), ("mscvnet-fast-context", 2), ("mscvnet-lite-thin", 4)]
+)
+def test_accelerated_refinement_is_the_plain_one(name, grid):
     torch.manual_seed(1)
-    net = MSCVNet(small(name, refinement=True)).eval()
+    net = MSCVNet(small(name, refinement=True, refinement_grid=grid)).eval()
     torch.nn.init.normal_(net.refine.out.weight, std=0.05)
     left, right = torch.rand(1, 3, 48, 80), torch.rand(1, 3, 48, 80)  # a multiple of 16: no padding
     with torch.no_grad():

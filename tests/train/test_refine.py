@@ -32,14 +32,16 @@ def _manifest(tmp_path, n=2):
     return str(tmp_path / "pairs.csv")
 
 
-def test_train_writes_a_network_with_its_refinement_and_resumes(tmp_path, base_weights):
+@pytest.mark.parametrize("grid", [2, 4])
+def test_train_writes_a_network_with_its_refinement_and_resumes(tmp_path, base_weights, grid):
     cfg = RefinementConfig(
         weights=str(base_weights), unlabeled=(_manifest(tmp_path),), steps=4, batch_size=2, crop=(32, 64),
-        procedural_scenes=2, procedural_size=(64, 128), checkpoint_every=2, lr_warmup_steps=1,
+        procedural_scenes=2, procedural_size=(64, 128), checkpoint_every=2, lr_warmup_steps=1, grid=grid,
     )  # fmt: skip
     last = train_refinement(cfg, tmp_path / "run", progress=False)
     payload = read_checkpoint(last)
     assert payload["training"]["step"] == 4 and payload["config"]["refinement"] is True
+    assert payload["config"]["refinement_grid"] == grid
     assert any(k.startswith("refine.") for k in payload["state_dict"])
     model = load_model(last)  # loads like any shipped file, strictly
     assert model.config.refinement
