@@ -392,7 +392,10 @@ def scene_view(name: str, frame: FrameDiagnostics) -> rrb.Spatial3DView:
     )
 
 
-def scene_legend(frame: FrameDiagnostics, voxel_m: float) -> str:
+LIVE_CLOUDS = "Viser and PLY keep every point"  # what the app keeps beside the .rrd's down-sampled clouds
+
+
+def scene_legend(frame: FrameDiagnostics, voxel_m: float, kept: str = LIVE_CLOUDS) -> str:
     unit = "m" if frame.calib.is_metric else "units"
     dropped = "".join(f"\n- {reason}: {n} points" for reason, n in frame.cloud_dropped.items() if n)
     return (
@@ -401,7 +404,7 @@ def scene_legend(frame: FrameDiagnostics, voxel_m: float) -> str:
         + "- **prediction**: the left image's colours\n"
         "- **ground truth**: image colours tinted cyan; hidden at first (eye icon in the view's entity list)\n"
         "- **camera**: the left camera at the origin, x right, y down, z forward (RDF)\n"
-        f"- clouds voxel-down-sampled to {voxel_m:.3g} {unit} here (Viser and PLY keep every point)\n"
+        f"- clouds voxel-down-sampled to {voxel_m:.3g} {unit} here ({kept})\n"
         f"- depth limit {frame.max_depth_m:.3g} {unit}\n\n"
         f"**left out of the prediction's cloud**:{dropped or ' nothing'}\n\n"
         f"calibration: {frame.calib.source}"
@@ -539,8 +542,7 @@ class RerunSink:
     encodings keep a KITTI pair under 60 MB: volumes uint8, inputs and diagnostic maps raw RGB (the
     .rrd compresses them about as well as PNG would, without the encoding time), PCA features JPEG,
     disparities float16, clouds voxel-down-sampled to `cloud_voxel_m` (None: the frame's fitted
-    `voxel_m`; 0: every point; the Viser
-    scene and PLY export keep every point regardless).
+    `voxel_m`; 0: every point; the legend says what is kept beside them: `kept_clouds`).
     """
 
     def __init__(
@@ -550,12 +552,14 @@ class RerunSink:
         recording_id: str | None = None,
         application_id: str = APPLICATION_ID,
         cloud_voxel_m: float | None = None,
+        kept_clouds: str = LIVE_CLOUDS,
     ):
         if rrd_path is None and grpc_url is None:
             raise ValueError("RerunSink needs an .rrd path, a gRPC url or both")
         self.rrd_path = Path(rrd_path) if rrd_path is not None else None
         self.grpc_url = grpc_url
         self.cloud_voxel_m = cloud_voxel_m
+        self.kept_clouds = kept_clouds
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()))
         self.tmp: Path | None = None
         self.blueprint: rrb.Blueprint | None = None
@@ -609,7 +613,7 @@ class RerunSink:
         rec.log(E.camera_image, rr.Image(frame.left).compress(jpeg_quality=90))
         voxel = frame.voxel_m if self.cloud_voxel_m is None else self.cloud_voxel_m
         rec.log(E.cloud_prediction, _points(frame.cloud, voxel))
-        rec.log(E.scene_legend, rr.TextDocument(scene_legend(frame, voxel), media_type=md))
+        rec.log(E.scene_legend, rr.TextDocument(scene_legend(frame, voxel, self.kept_clouds), media_type=md))
         rec.log(E.prediction, _depth_image(frame.prediction, frame))
         disparity_key = color_bar(KEY_WIDTH_PX, *frame.disparity_range, "turbo", "disparity (px)")
         log_key(rec, E.prediction, frame.shape, disparity_key)

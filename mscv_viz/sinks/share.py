@@ -142,7 +142,8 @@ def default_camera_note(frame: FrameDiagnostics) -> str | None:
     if not frame.calib_warning:
         return None
     return (
-        f"No calibration was given for this pair: the camera is a default one ({frame.calib.source}), "
+        "No calibration was given for this pair: the camera is a default one "
+        f"({frame.calib.source.removeprefix('default: ')}), "
         "so depths and sizes in the scene are approximate"
         + ("" if frame.calib.is_metric else ", only up to scale")
         + "."
@@ -153,6 +154,10 @@ def _length(metres: float, metric: bool) -> str:
     if not metric:
         return f"{metres:.3g} units"
     return f"{metres * 100:.2g} cm" if metres < 1 else f"{metres:.3g} m"
+
+
+def _voxel_text(voxel: float, metric: bool) -> str:
+    return _length(voxel, metric) + " voxels" if voxel > 0 else "every point"
 
 
 def _error_colors(frame: FrameDiagnostics) -> np.ndarray:
@@ -303,7 +308,7 @@ def _readme(frame: FrameDiagnostics, options: ShareOptions, points: int, voxels:
     weights = f" (`{weights_label(frame.weights)}`)" if frame.method == "mscvnet" else ""
     version = rerun.__version__
     metric = frame.calib.is_metric
-    scene_voxel, rrd_voxel = (_length(v, metric) + " voxels" if v > 0 else "every point" for v in voxels)
+    scene_voxel, rrd_voxel = (_voxel_text(v, metric) for v in voxels)
     rows = [
         ("file", "what", "how to open"),
         ("---", "---", "---"),
@@ -414,7 +419,11 @@ def write_share(folder: str | Path, frame: FrameDiagnostics, options: ShareOptio
     page, points = scene_html(small)
     (folder / SCENE_FILE).write_text(page, encoding="utf-8")
 
-    sink = RerunSink(folder / RRD_FILE, cloud_voxel_m=voxels[1])
+    kept = (
+        f"this share's {SCENE_FILE} has {_voxel_text(voxels[0], frame.calib.is_metric)}; "
+        "`python app.py` on the pair keeps every point"
+    )
+    sink = RerunSink(folder / RRD_FILE, cloud_voxel_m=voxels[1], kept_clouds=kept)
     try:
         sink.log_frame(0, frame if options.volumes else replace(frame, volumes=[]))
         sink.finish_file()

@@ -383,3 +383,23 @@ def test_a_pair_shown_at_a_reduced_scale_says_so_in_every_file(shared, tmp_path)
                 texts.setdefault(str(chunk.entity_path), []).extend(_strings(column.to_pylist()))
     for entity in (E.description, E.metrics_table, E.scene_legend):  # about this pair, metrics, 3D legend
         assert any(said in t for t in texts["/" + entity.lstrip("/")]), entity
+
+
+def test_the_shares_3d_legend_says_what_the_share_keeps_and_a_default_camera_is_named_once(shared, tmp_path):
+    frame, report = shared
+    legend = []
+    for chunk in RrdReader(report.folder / RRD_FILE).stream():
+        if str(chunk.entity_path) == "/" + E.scene_legend:
+            for column in chunk.to_record_batch().columns:
+                if "utf8" in str(column.type) or "string" in str(column.type):
+                    legend += _strings(column.to_pylist())
+    text = next(t for t in legend if "3-D scene" in t)
+    assert "Viser and PLY" not in text and f"this share's {SCENE_FILE} has " in text
+    assert "`python app.py` on the pair keeps every point" in text
+    calib = replace(frame.calib, source="default: KITTI's camera, scaled to the image's width")
+    warning = f"{frame.name} has no calibration: using the {calib.source}"
+    readme = (
+        write_share(tmp_path / "share", replace(frame, calib=calib, calib_warning=warning), QUICK).folder / "README.md"
+    ).read_text()
+    assert "the camera is a default one (KITTI's camera, scaled to the image's width)" in readme
+    assert "(default:" not in readme
