@@ -298,6 +298,13 @@ def train(
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // world))
     last = out_dir / "last.pt"
     payload = read_checkpoint(last) if resume and last.is_file() else None
+    if payload is not None and "training" not in payload:
+        from mscv_viz.errors import InputError
+
+        raise InputError(
+            f"{last} holds weights without a training state (a slimmed run state, checkpoints/README.md): "
+            f"start a new run from it with --init-from {last} --no-reinit"
+        )
     if payload is not None:
         cfg = TrainConfig.from_dict(payload["training"]["train_config"])
     if steps is not None:

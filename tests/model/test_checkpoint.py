@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from mscv_viz.config import PRESETS, MSCVConfig
-from mscv_viz.errors import CheckpointError
+from mscv_viz.errors import CheckpointError, InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
 from mscv_viz.model.mscvnet import MSCVNet
 from mscv_viz.model.traditional import Normalisation
@@ -104,6 +104,11 @@ def test_a_run_state_slimmed_to_its_model_starts_a_run_and_loads_strictly(tmp_pa
     assert {v.dtype for v in read_checkpoint(slim)["state_dict"].values()} == {torch.float32}  # as trained
     started = train(replace(TINY, init_from=str(slim), lr=0.0), tmp_path / "next", progress=False, steps=1)
     assert _digest(started) == _digest(slim) == _digest(full)  # lr 0: the weights it started from
+    resumable = tmp_path / "resume"
+    resumable.mkdir()
+    (resumable / "last.pt").write_bytes(slim.read_bytes())
+    with pytest.raises(InputError, match="without a training state .* start a new run from it with --init-from"):
+        train(TINY, resumable, resume=True, progress=False)  # a one-line refusal, not a KeyError
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
