@@ -37,7 +37,7 @@ class MSCVConfig:
     # full-resolution disparity, from the left image and the right warped by it (model.refinement).
     refinement: bool = False
     # With refinement, its grid: 2 (inputs pixel-unshuffled by 2, five 16-channel dilated 3x3
-    # convolutions at 1/2) or 4 (by 4: a 1x1 then four dilated 3x3 at 1/4, about a fifth of the time).
+    # convolutions at 1/2) or 4 (by 4: a 1x1 then four dilated 3x3 at 1/4, a fifth of the multiply-adds).
     refinement_grid: int = 2
 
     @property

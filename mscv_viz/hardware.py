@@ -60,8 +60,7 @@ def cpu_vendor() -> str:
 
 
 # oneDNN's AVX-512 kernels corrupt the heap in the backward pass of MSCVNet's training step on
-# AMD CPUs with AVX-512 (measured on a Zen 5, 2026-12-25: "double free or corruption" or a
-# segfault at step 1, fp32 and bf16, the native kernels on or off; its AVX2 kernels train).
+# AMD CPUs with AVX-512; its AVX2 kernels train (docs/training.md has what was seen).
 TRAINING_ONEDNN_ISA = "AVX2"
 
 

@@ -15,9 +15,10 @@ Each full-resolution map enters at 1/`grid` resolution as grid^2 channels (pixel
 the convolutions run on 1/grid^2 of the pixels and still see every full-resolution sample; a
 dilated stack lets a weakly textured or slanted patch read the slant and the evidence around
 it. `grid` 2 (`config.refinement_grid`, the stage's first design): a 3x3 convolution, then
-dilations 1, 2, 4, 8, 1 (a 65 x 65 px reach at full resolution). `grid` 4 (a fifth of the time
-on an AVX2 CPU: 4.8 against 22 ms for the convolutions at 1242 x 375): a 1x1 convolution mixes
-each 4 x 4 block's 128 samples, then dilations 1, 2, 4, 1 (a 73 x 73 px reach). The last
+dilations 1, 2, 4, 8, 1 (a 65 x 65 px reach at full resolution). `grid` 4 (about a fifth of
+the multiply-adds: 850 against 4,200 a full-resolution pixel; docs/training.md has its timing): a
+1x1 convolution mixes each 4 x 4 block's 128 samples, then dilations 1, 2, 4, 1 (a 73 x 73 px
+reach). The last
 convolution's grid^2 outputs per pixel are the full-resolution residuals (pixel-shuffle),
 bounded to +-`max_delta_px` (a scaled tanh). It starts at zero, so a fresh refinement computes what the
 network did without one, and it is zero where the match falls outside the right image (x - d <

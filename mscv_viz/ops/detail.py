@@ -2,19 +2,11 @@
 
 A picture enlarged E times from a smaller one (MiddEval3's quarter-size scene scaled 4x, a soft
 frame of a 4K camera) keeps most of its gradient energy when it is shrunk by up to E and brought
-back to its size; a sharp picture loses a quarter or more of it at a shrink of 1.5. Measured on
-the central 768 px of real left views (60 pictures: validation and unlabeled; `kept_share`):
-
-| picture | kept at 1.5 | at 2 | at 3 | at 4 |
-|---|---|---|---|---|
-| as taken | 0.37-0.77 | 0.26-0.72 | 0.13-0.54 | 0.08-0.42 |
-| enlarged 2x (bicubic) | 0.79-0.92 | 0.77-0.91 | 0.47-0.76 | 0.33-0.64 |
-| enlarged 4x | 0.92-0.97 | 0.94-0.99 | 0.77-0.93 | 0.66-0.86 |
-
-`enlargement` is the largest factor of FACTORS that keeps KEPT_SHARE: 1 for every picture as
-taken, 1.5-2 for the 2x ones, 3-4 for the 4x ones. A pair that must shrink for its disparity range
-runs no larger than 1 / `enlargement` (`inference.range_scale`): the network matches a picture
-best near the size of its detail (docs/range.md).
+back to its size; a picture as taken loses a quarter or more of it at a shrink of 1.5.
+`enlargement` is the largest factor of FACTORS that keeps KEPT_SHARE of it: 1 for a picture as
+taken (docs/range.md has the shares measured on real pictures, as taken and enlarged). A pair
+that must shrink for its disparity range runs no larger than 1 / `enlargement`
+(`inference.range_scale`): the network matches a picture best near the size of its detail.
 """
 
 from __future__ import annotations

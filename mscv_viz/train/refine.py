@@ -40,7 +40,7 @@ class RefinementConfig:
     """One refinement run. `mscv train-refinement` maps its flags onto these fields."""
 
     weights: str = doc("mscvnet-lite-thin", "the trained network the refinement corrects (a name or a .pt)")
-    grid: int = doc(2, "the stage's grid (config.refinement_grid): 2, or 4 for about a fifth of its time")
+    grid: int = doc(2, "the stage's grid (config.refinement_grid): 2, or 4 for a fifth of its multiply-adds")
     unlabeled: tuple[str, ...] = ()  # real pairs without truth, as TrainConfig.unlabeled
     steps: int = doc(6000, "optimizer steps")
     batch_size: int = doc(8, "crops per step (half procedural, half real when both are given)")
