@@ -142,3 +142,29 @@ def test_the_model_files_name_figure_1s_parts():
     source = (PACKAGE / "model" / "mscvnet.py").read_text()
     for name in ("TraditionalVolume", "UNetFeatures", "GuidanceEncoder", "Hourglass", "SoftArgminHead"):
         assert f"class {name}(" not in source and name in source  # defined in its own file, composed here
+
+
+def test_the_house_stays_readable():
+    """Issue #41's bounds: no function in the package over 100 lines, no native source over 800,
+    at most 8 scripts (with their README), no reference page in docs/ over 250 lines (the logs,
+    docs/runs.md and docs/log/, are records and may grow)."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    long = [
+        f"{path.relative_to(root)}:{node.name} ({node.end_lineno - node.lineno + 1})"
+        for path in (root / "mscv_viz").rglob("*.py")
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno - node.lineno + 1 > 100
+    ]
+    assert not long, long
+    native = [
+        p for p in (root / "mscv_viz" / "accel" / "native").glob("*.[ch]*") if len(p.read_text().splitlines()) > 800
+    ]
+    assert not native, native
+    scripts = [p for p in (root / "scripts").iterdir() if p.is_file() and p.name != "README.md"]
+    assert (root / "scripts" / "README.md").is_file() and len(scripts) <= 8, sorted(p.name for p in scripts)
+    pages = [
+        p.name for p in (root / "docs").glob("*.md") if p.name != "runs.md" and len(p.read_text().splitlines()) > 250
+    ]
+    assert not pages, pages

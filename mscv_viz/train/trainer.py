@@ -297,14 +297,7 @@ def train(
     rank, world, device = _setup_distributed()
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // world))
     last = out_dir / "last.pt"
-    payload = read_checkpoint(last) if resume and last.is_file() else None
-    if payload is not None and "training" not in payload:
-        from mscv_viz.errors import InputError
-
-        raise InputError(
-            f"{last} holds weights without a training state (a slimmed run state, checkpoints/README.md): "
-            f"start a new run from it with --init-from {last} --no-reinit"
-        )
+    payload = _resume_payload(last) if resume and last.is_file() else None
     if payload is not None:
         cfg = TrainConfig.from_dict(payload["training"]["train_config"])
     if steps is not None:
@@ -517,6 +510,19 @@ def _check_ranks_agree(model: MSCVNet, last: Path, rank: int, world: int) -> Non
         if len(set(digests)) != 1:
             log.error("DDP ranks ended with different weights: %s", digests)
     dist.barrier()
+
+
+def _resume_payload(last: Path) -> dict:
+    """The run state at `last` to resume; a one-line refusal where it holds weights only."""
+    payload = read_checkpoint(last)
+    if "training" not in payload:
+        from mscv_viz.errors import InputError
+
+        raise InputError(
+            f"{last} holds weights without a training state (a slimmed run state, checkpoints/README.md): "
+            f"start a new run from it with --init-from {last} --no-reinit"
+        )
+    return payload
 
 
 def training_uses_bf16(cfg: TrainConfig, device: torch.device) -> bool:
