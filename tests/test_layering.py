@@ -148,8 +148,6 @@ def test_the_house_stays_readable():
     """Issue #41's bounds: no function in the package over 100 lines, no native source over 800,
     at most 8 scripts (with their README), no reference page in docs/ over 250 lines (the logs,
     docs/runs.md and docs/log/, are records and may grow)."""
-    import ast
-
     root = Path(__file__).resolve().parents[1]
     long = [
         f"{path.relative_to(root)}:{node.name} ({node.end_lineno - node.lineno + 1})"
