@@ -10,17 +10,13 @@ from tests.sample_layouts import KITTI_SAMPLE, write_sample_layouts
 
 
 @pytest.fixture(autouse=True)
-def _onednn_isa_as_it_was(monkeypatch):
-    """`mscv train` / `mscv adapt` cap oneDNN through ONEDNN_MAX_CPU_ISA on AMD AVX-512 CPUs
-    (hardware.cap_onednn_for_training); a test that runs them must not pass the cap on to the
-    subprocesses of later tests, whose kernels would then differ from this process's."""
-    import os
-
-    if "ONEDNN_MAX_CPU_ISA" in os.environ:
-        monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", os.environ["ONEDNN_MAX_CPU_ISA"])
-    else:
-        monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "unset")
-        monkeypatch.delenv("ONEDNN_MAX_CPU_ISA")  # recorded as absent: restored absent
+def _onednn_left_alone(monkeypatch):
+    """`mscv train` / `mscv adapt` cap oneDNN at AVX2 on AMD AVX-512 CPUs
+    (hardware.cap_onednn_for_training, whose own tests check it). Run in the test process, the cap
+    would hold it there for every later test, if set before its first oneDNN primitive, while
+    their subprocesses ran AVX-512 kernels (the sigkill-resume test compares the two): the CLI
+    leaves oneDNN alone in tests."""
+    monkeypatch.setattr("mscv_viz.cli._cap_onednn_for_training", lambda: None)
 
 
 @pytest.fixture(scope="session")
