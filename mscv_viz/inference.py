@@ -236,13 +236,18 @@ def range_scale(max_disparity: float | None, reach: float, image: np.ndarray | N
     return fit
 
 
+def detail_enlargement(scale: float, max_disparity: float, reach: float) -> float | None:
+    """The picture's enlargement where it, not the range, set `range_scale`'s `scale` (1 /
+    scale); None where the range alone did."""
+    return 1 / scale if scale < range_scale(max_disparity, reach) - 1e-9 else None
+
+
 def detail_note(scale: float, max_disparity: float, reach: float) -> str:
-    """What a range log line adds where `range_scale` went below the range's own fit because
-    the picture is enlarged: "" otherwise."""
-    fit = range_scale(max_disparity, reach)
-    if scale >= fit - 1e-9:
+    """What a range log line adds where the picture's enlargement set the scale: "" otherwise."""
+    enlarged = detail_enlargement(scale, max_disparity, reach)
+    if enlarged is None:
         return ""
-    enlarged = 1 / scale
+    fit = range_scale(max_disparity, reach)
     return f"; its range fits at {fit:.3g}, but the picture looks enlarged about {enlarged:.2g}x and loses nothing here"
 
 

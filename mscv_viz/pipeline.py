@@ -47,7 +47,7 @@ from mscv_viz.diagnostics.volumes import (
     wta_disparity,
 )
 from mscv_viz.errors import InputError
-from mscv_viz.inference import RANGE_END_PX, detail_note, range_scale, reach_px, warn_range_end
+from mscv_viz.inference import RANGE_END_PX, detail_enlargement, detail_note, range_scale, reach_px, warn_range_end
 from mscv_viz.methods import FIXED_RANGE_PX, METHODS, VIEWER_METHODS
 from mscv_viz.metrics import METRIC_FAMILIES, evaluate_pair, metrics_line, pairs_metrics
 from mscv_viz.model.stages import FEATURE_STAGES
@@ -237,7 +237,7 @@ class Pipeline:
             sample.name, max_disparity, self.options.method, self.reach, scale, W, H,
             detail_note(scale, max_disparity, self.reach),
         )  # fmt: skip
-        enlarged = 1 / scale if scale < range_scale(max_disparity, self.reach) - 1e-9 else None
+        enlarged = detail_enlargement(scale, max_disparity, self.reach)
         owner = "the network" if self.model is not None else self.options.method
         shown = ShownScale(scale, sample.shape, scaled.shape, float(max_disparity), self.reach, owner, enlarged)
         return scaled, shown

@@ -24,13 +24,13 @@ def gradient_energy(luma: np.ndarray) -> float:
     return float(np.mean(np.diff(luma, axis=1) ** 2) + np.mean(np.diff(luma, axis=0) ** 2))
 
 
-def kept_share(luma: np.ndarray, factor: float) -> float:
-    """Share of `luma`'s gradient energy left after shrinking it by `factor` (area) and enlarging
-    it back (bicubic); 1 for a flat picture."""
+def kept_share(luma: np.ndarray, factor: float, energy: float | None = None) -> float:
+    """Share of `luma`'s gradient energy (`energy`, computed where not given) left after shrinking
+    it by `factor` (area) and enlarging it back (bicubic); 1 for a flat picture."""
     H, W = luma.shape
     small = cv2.resize(luma, (max(1, round(W / factor)), max(1, round(H / factor))), interpolation=cv2.INTER_AREA)
     back = cv2.resize(small, (W, H), interpolation=cv2.INTER_CUBIC)
-    energy = gradient_energy(luma)
+    energy = gradient_energy(luma) if energy is None else energy
     return gradient_energy(back) / energy if energy > 0 else 1.0
 
 
@@ -45,5 +45,6 @@ def enlargement(image: np.ndarray) -> float:
     H, W = luma.shape
     top, left = max(0, (H - CROP_PX) // 2), max(0, (W - CROP_PX) // 2)
     luma = np.ascontiguousarray(luma[top : top + CROP_PX, left : left + CROP_PX])
-    kept = [f for f in FACTORS if kept_share(luma, f) >= KEPT_SHARE]
+    energy = gradient_energy(luma)  # once, not per factor
+    kept = [f for f in FACTORS if kept_share(luma, f, energy) >= KEPT_SHARE]
     return max(kept, default=1.0)
