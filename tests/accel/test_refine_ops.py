@@ -133,10 +133,10 @@ def test_the_refinement_operators_trace_with_their_fake_kernels():
     assert refined.shape == residual.shape == (1, 1, 32, 40)
 
 
-def _stage(grid: int, seed: int = 0) -> SubpixelRefinement:
+def _stage(grid: int, seed: int = 0, channels: int = 16) -> SubpixelRefinement:
     """A refinement stage with a non-zero last convolution (a fresh one adds nothing)."""
     torch.manual_seed(seed)
-    stage = SubpixelRefinement(grid=grid).eval()
+    stage = SubpixelRefinement(channels, grid=grid).eval()
     torch.nn.init.normal_(stage.out.weight, std=0.3)
     torch.nn.init.normal_(stage.out.bias, std=0.1)
     return stage
@@ -149,9 +149,9 @@ def _accelerated(stage: SubpixelRefinement) -> SubpixelRefinement:
     return stage.to(memory_format=CL)
 
 
-@pytest.mark.parametrize("grid", [2, 4])
+@pytest.mark.parametrize("grid, channels", [(2, 16), (4, 16), (2, 8), (4, 24)])  # the widths trained
 @pytest.mark.parametrize("capability", ["AVX2", "AVX512"])  # Winograd's convolutions / oneDNN's
-def test_the_accelerated_stage_is_the_plain_one(grid, capability, native_on, monkeypatch):
+def test_the_accelerated_stage_is_the_plain_one(grid, channels, capability, native_on, monkeypatch):
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
     calls = []
     for name in ("refinement_inputs", "refinement_output"):
@@ -159,7 +159,7 @@ def test_the_accelerated_stage_is_the_plain_one(grid, capability, native_on, mon
         monkeypatch.setattr(operators, name, lambda *a, op=op, name=name, **k: calls.append(name) or op(*a, **k))
     left, right, d = _case(H=24, W=40)
     small_left, small_right = left[..., :21, :37], right[..., :21, :37]
-    stage = _stage(grid)
+    stage = _stage(grid, channels=channels)
     with torch.no_grad():
         expect = stage(d, left, right)
         expect_smaller = stage(d, small_left, small_right)
