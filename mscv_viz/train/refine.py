@@ -39,7 +39,11 @@ log = logging.getLogger(__name__)
 class RefinementConfig:
     """One refinement run. `mscv train-refinement` maps its flags onto these fields."""
 
-    weights: str = doc("mscvnet-lite-thin", "the trained network the refinement corrects (a name or a .pt)")
+    weights: str = doc(
+        "mscvnet-lite-thin",
+        "the trained network the refinement corrects (a name or a .pt); one with a stage is read out without it, "
+        "its stage going on where --grid and --channels are its own",
+    )
     grid: int = doc(2, "the stage's grid (config.refinement_grid): 2, or 4 for a fifth of its multiply-adds")
     channels: int = doc(16, "the width of the stage's convolutions (config.refinement_channels): 8-48")
     unlabeled: tuple[str, ...] = ()  # real pairs without truth, as TrainConfig.unlabeled
@@ -222,8 +226,8 @@ def _lr(cfg: RefinementConfig, step: int) -> float:
 def refined_network(weights: str, grid: int | None = None, channels: int | None = None):
     """(plain MSCVNet with the refinement on and `weights` loaded, the base's config): the
     refinement starts fresh (its last convolution zero: the base's output exactly), or continues
-    where `weights` already has one. `grid` / `channels` None keep the base's
-    config.refinement_grid / refinement_channels."""
+    where `weights` already has one of that grid and width. `grid` / `channels` None keep the
+    base's config.refinement_grid / refinement_channels."""
     from mscv_viz.inference import weights_path
     from mscv_viz.model.checkpoint import model_from_checkpoint
     from mscv_viz.model.mscvnet import MSCVNet
@@ -234,10 +238,29 @@ def refined_network(weights: str, grid: int | None = None, channels: int | None 
     net = MSCVNet(
         replace(base.config, refinement=True, refinement_grid=grid, refinement_channels=channels), base.normalisation
     )
-    missing, unexpected = net.load_state_dict(base.state_dict(), strict=False)
+    state = base.state_dict()
+    if (grid, channels) != (base.config.refinement_grid, base.config.refinement_channels):
+        state = {k: v for k, v in state.items() if not k.startswith("refine.")}  # another stage: a fresh one
+    missing, unexpected = net.load_state_dict(state, strict=False)
     if unexpected or any(not k.startswith("refine.") for k in missing):
         raise RuntimeError(f"{weights}: does not fit its own config ({unexpected or missing})")
     return net.eval(), base.config
+
+
+def unrefined_network(weights: str):
+    """The network `weights` describes without its refinement stage (if it has one), prepared as
+    inference runs it (`accelerate`): what the stage corrects."""
+    from mscv_viz.accel import accelerate
+    from mscv_viz.inference import weights_path
+    from mscv_viz.model.checkpoint import model_from_checkpoint
+    from mscv_viz.model.mscvnet import MSCVNet
+
+    net, _ = model_from_checkpoint(weights_path(weights), "cpu")
+    if net.config.refinement:
+        base = MSCVNet(replace(net.config, refinement=False), net.normalisation)
+        base.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("refine.")})
+        net = base
+    return accelerate(net.eval())
 
 
 def _start_refinement_from(net, path: str) -> None:
@@ -257,7 +280,6 @@ def train_refinement(cfg: RefinementConfig, out_dir: str | Path, resume: bool = 
     refinement, and the run's state to resume from) and returns it."""
     from tqdm import tqdm
 
-    from mscv_viz.inference import load_model
     from mscv_viz.model.checkpoint import read_checkpoint, save_checkpoint
     from mscv_viz.sinks.rerun_training import TrainingRecorder
 
@@ -268,9 +290,7 @@ def train_refinement(cfg: RefinementConfig, out_dir: str | Path, resume: bool = 
         cfg = RefinementConfig.from_dict(payload["training"]["refinement_config"])
     torch.set_num_threads(cfg.threads or (os.cpu_count() or 1))
     torch.manual_seed(cfg.seed)
-    net, base_cfg = refined_network(cfg.weights, cfg.grid, cfg.channels)
-    if base_cfg.refinement:
-        raise ValueError(f"{cfg.weights} already has a refinement: train it from its base network's weights")
+    net, _ = refined_network(cfg.weights, cfg.grid, cfg.channels)  # a refined network's stage trains on
     if payload is None and cfg.init_from:
         _start_refinement_from(net, cfg.init_from)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -291,7 +311,7 @@ def train_refinement(cfg: RefinementConfig, out_dir: str | Path, resume: bool = 
     if step >= cfg.steps:  # nothing to train (--steps 0 with init_from: the stage put on as it is)
         save()
         return last
-    base = load_model(cfg.weights, "cpu")  # the accelerated base: what inference runs
+    base = unrefined_network(cfg.weights)
     pairs_real = real_base_pairs(base, cfg.unlabeled, cfg.max_pair_pixels, progress) if cfg.unlabeled else []
     pairs_proc = procedural_base_pairs(base, cfg, progress) if cfg.procedural_scenes else []
     if not pairs_real and not pairs_proc:

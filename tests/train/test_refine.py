@@ -56,12 +56,29 @@ def test_train_writes_a_network_with_its_refinement_and_resumes(tmp_path, base_w
     assert read_checkpoint(again)["training"]["step"] == 4  # the saved config (4 steps) rules
 
 
-def test_refining_a_refined_network_is_refused(tmp_path, base_weights):
+def test_a_refined_network_trains_its_stage_over_its_own_base(tmp_path, base_weights):
+    from dataclasses import replace
+
+    from mscv_viz.train.refine import base_read_out, unrefined_network
+
     cfg = RefinementConfig(weights=str(base_weights), steps=1, batch_size=1, crop=(32, 64), procedural_scenes=1,
-                           procedural_size=(64, 128))  # fmt: skip
+                           procedural_size=(64, 128), lr_warmup_steps=0)  # fmt: skip
     last = train_refinement(cfg, tmp_path / "run", progress=False)
-    with pytest.raises(ValueError, match="already has a refinement"):
-        train_refinement(RefinementConfig(weights=str(last), procedural_scenes=1), tmp_path / "again", progress=False)
+    stage = {k: v for k, v in read_checkpoint(last)["state_dict"].items() if k.startswith("refine.")}
+    assert stage["refine.out.weight"].any()  # one step moved it off zero
+    # the same grid and width: the stage goes on from where it is (0 steps: the stage as it was)
+    again = train_refinement(replace(cfg, weights=str(last), steps=0), tmp_path / "again", progress=False)
+    assert all(torch.equal(read_checkpoint(again)["state_dict"][k], v) for k, v in stage.items())
+    # another width: a fresh stage (its last convolution zero)
+    wider = train_refinement(replace(cfg, weights=str(last), steps=0, channels=8), tmp_path / "wider", progress=False)
+    assert not read_checkpoint(wider)["state_dict"]["refine.out.weight"].any()
+    # what it corrects is the base's disparity, without the stage
+    left = np.random.default_rng(2).integers(0, 255, (48, 80, 3), dtype=np.uint8)
+    right = np.roll(left, -3, axis=1)
+    base = unrefined_network(str(last))
+    assert not base.config.refinement
+    expected = base_read_out(load_model(base_weights), left, right)[0]
+    np.testing.assert_array_equal(base_read_out(base, left, right)[0], expected)
 
 
 def test_crops_and_loss_count_only_checked_pixels():
