@@ -13,10 +13,10 @@ from pathlib import Path
 
 WEIGHTS_HELP = (
     "MSCVNet checkpoint (.pt) or one of three names: 'mscvnet-lite-thin', the light network and the default "
-    "on a CPU (under half the full one's time there; ahead of census + SGM on five of the seven validation "
-    "groups, behind it on Middlebury 2014 and ETH3D); 'mscvnet', the full network and the default on a GPU "
-    "(with a sub-pixel refinement stage; ahead of census + SGM on six of the seven, behind it on Middlebury 2014); "
-    "'untrained' for random weights (what the architecture gives before learning); docs/weights.md"
+    "on a CPU (under half the full one's time there); 'mscvnet', the full network and the default on a GPU; "
+    "both with a sub-pixel refinement stage and ahead of census + SGM (--method census-sgm) and of the untrained "
+    "network on all seven validation groups; 'untrained' for random weights (what the architecture gives before "
+    "learning); docs/weights.md"
 )
 PRECISIONS = ("auto", "bf16", "fp32")
 PRECISION_HELP = "MSCVNet arithmetic: auto = bf16 autocast where the CPU has fast bf16, else fp32"

@@ -58,7 +58,7 @@ def test_summary_table_matches_the_committed_weights_table():
     """A row built from the committed figures comes out exactly as docs/weights.md has it: the
     generator and the page agree on format, bold (lowest per figure) and labels."""
     columns = ["mscvnet", "mscvnet@mscvnet", "census-sgm", "mscvnet@untrained"]
-    figures = [(6.66, 1.40), (5.87, 1.21), (7.28, 1.71), (8.00, 1.52)]
+    figures = [(5.76, 1.23), (5.88, 1.21), (7.28, 1.71), (8.00, 1.52)]
     summaries = {compare_methods.method_label(m): {"d1_all": a, "epe": b} for m, (a, b) in zip(columns, figures)}
     label = compare_methods.row_label("kitti2015", ["kitti2015/training/000000_10", "kitti2015/training/000001_10"])
     table = compare_methods.summary_table([(label, "kitti2015", summaries)])

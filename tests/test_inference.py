@@ -1,5 +1,6 @@
 """The shipped weights, their aliases and the default (fast) path against the exact fp32 path."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 import torch
 
 from mscv_viz.bench import load_bench_pair
+from mscv_viz.config import PRESETS
 from mscv_viz.hardware import bf16_supported
 from mscv_viz.inference import (
     FULL,
@@ -21,12 +23,11 @@ from mscv_viz.inference import (
     weights_path,
 )
 
+# The CPU default: the preset it was trained as, with the grid-2, 8-channel refinement stage.
+LITE_THIN_CONFIG = replace(PRESETS["mscvnet-lite-thin"], refinement=True, refinement_grid=2, refinement_channels=8)
+
 
 def test_full_weights_are_the_pooled_context_preset_with_the_refinement():
-    from dataclasses import replace
-
-    from mscv_viz.config import PRESETS
-
     shipped = load_model(FULL)
     expected = replace(PRESETS["mscvnet-fast-context"], refinement=True, refinement_grid=2, refinement_channels=16)
     assert shipped.config == expected and shipped.config.norm == "group"
@@ -56,23 +57,21 @@ def test_default_path_stays_within_a_tenth_of_a_pixel_of_fp32(weights):
 
 
 def test_the_default_is_the_thin_light_network_on_a_cpu_and_the_full_one_elsewhere():
-    from mscv_viz.config import PRESETS
     from mscv_viz.inference import default_weights
 
     assert weights_path(None) == weights_path(None, "cpu") == default_weights() == LITE_THIN_WEIGHTS
     assert weights_path(None, "cuda") == default_weights(torch.device("cuda:0")) == FULL_WEIGHTS
     model = load_model()
-    assert model.config == PRESETS["mscvnet-lite-thin"] and model.provenance["weights"] == str(LITE_THIN_WEIGHTS)
+    assert model.config == LITE_THIN_CONFIG and model.provenance["weights"] == str(LITE_THIN_WEIGHTS)
 
 
 def test_named_weights_resolve_to_shipped_files():
-    from mscv_viz.config import PRESETS
     from mscv_viz.inference import NAMED_WEIGHTS, weights_path
 
     assert set(NAMED_WEIGHTS) == {FULL, LITE_THIN}  # with "untrained", what a user chooses between
     for name, path in NAMED_WEIGHTS.items():
         assert weights_path(name) == path and path.is_file()
-    assert load_model(LITE_THIN).config == PRESETS["mscvnet-lite-thin"]  # trained as the preset
+    assert load_model(LITE_THIN).config == LITE_THIN_CONFIG  # trained as the preset, then the stage
 
 
 @pytest.mark.parametrize("name", sorted(RETIRED_WEIGHTS))
@@ -149,5 +148,6 @@ def test_a_range_past_the_reach_runs_at_the_scale_where_it_fits(caplog):
     )  # the crop was enlarged 4x: it runs at its own size (ops.detail)
     assert "range end" not in caplog.text
     assert followed.shape == cut.shape == left.shape[:2]
-    assert np.nanmax(cut) <= 190.01 and wrong_far(cut) == 1.0
+    reach = 190.01 + (model.refine.max_delta_px if model.config.refinement else 0.0)  # the stage moves d by <= 2 px
+    assert np.nanmax(cut) <= reach and wrong_far(cut) == 1.0
     assert np.nanmax(followed) > 200 and wrong_far(followed) < 0.5  # 207 px and 0.30 measured
