@@ -278,7 +278,7 @@ def _train_parser(sub) -> None:
         "--no-reinit",
         action="store_true",
         help="keep every weight of --init-from (the recipe's --reinit prefixes are dropped): to continue a "
-        "run whose U-Net already learned, e.g. --init-from checkpoints/fullself/last.pt",
+        "run whose U-Net already learned, e.g. --init-from checkpoints/fullself2/last.pt",
     )
     p.add_argument(
         "--lr-scale",

@@ -1,7 +1,7 @@
 """Train the full network's preset on an NVIDIA GPU for a fixed number of minutes, then score it.
 
     python scripts/gpu_train.py --minutes 10 --unlabeled DIR/pairs.csv --validation-root DIR --out runs/gpu
-    python scripts/gpu_train.py ... --init-from checkpoints/fullself/last.pt --no-reinit  # continue CPU run
+    python scripts/gpu_train.py ... --init-from checkpoints/fullself2/last.pt --no-reinit  # continue CPU run
     python scripts/gpu_train.py --tiny --minutes 0.5 ...      # the same on the CPU at a toy size (tests)
 
 The recipe is `real-mix-cpu` (procedural scenes with ground truth, half the items; the real pairs
@@ -83,7 +83,7 @@ def gpu_config(args, device: str):
         num_workers=0 if device == "cuda" else 1,
         precision="auto",
     )
-    if args.no_reinit:  # continuing weights whose U-Net already learned (e.g. checkpoints/fullself/last.pt)
+    if args.no_reinit:  # continuing weights whose U-Net already learned (e.g. checkpoints/fullself2/last.pt)
         cfg = replace(cfg, reinit=())
     if args.tiny:
         cfg = replace(cfg, model_overrides=TINY_MODEL, batch_size=2, crop=(64, 128), checkpoint_every=5, threads=1)
@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--no-reinit",
         action="store_true",
-        help="keep the starting U-Net (the recipe restarts it), e.g. for checkpoints/fullself/last.pt",
+        help="keep the starting U-Net (the recipe restarts it), e.g. for checkpoints/fullself2/last.pt",
     )
     p.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
     p.add_argument("--tiny", action="store_true", help="a toy model and size: checks the script on a CPU")

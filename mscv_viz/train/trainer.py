@@ -412,11 +412,16 @@ def _model_and_optimizer(cfg: TrainConfig, device: torch.device, payload: dict |
 
 def _start_from(model: MSCVNet, cfg: TrainConfig) -> None:
     """Load cfg.init_from's weights into `model`; cfg.reinit prefixes and pooled-context blocks
-    the checkpoint lacks keep their fresh initialisation."""
+    the checkpoint lacks keep their fresh initialisation, and a refinement stage the model lacks
+    is left out (a refined network starts a run as its base)."""
     init = read_checkpoint(cfg.init_from)
     try:
         state = {k: v.float() if v.is_floating_point() else v for k, v in init["state_dict"].items()}
         fresh = model.state_dict()
+        stage = [k for k in state if k.startswith("refine.") and k not in fresh]
+        if stage:  # a shipped file's base: its refinement stage trains apart (mscv train-refinement)
+            log.info("--init-from %s: its refinement stage left out (%d tensors)", cfg.init_from, len(stage))
+            state = {k: v for k, v in state.items() if k not in stage}
         for k in state:  # cfg.reinit: these keep their fresh initialisation
             if k.startswith(cfg.reinit) and cfg.reinit:
                 state[k] = fresh[k]

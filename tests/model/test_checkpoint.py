@@ -87,7 +87,7 @@ def test_the_shipped_weights_are_the_two_networks_a_user_chooses_between():
 
 
 def test_a_run_state_slimmed_to_its_model_starts_a_run_and_loads_strictly(tmp_path):
-    # How checkpoints/fullself/last.pt was slimmed (checkpoints/README.md): the model in fp32, the
+    # How checkpoints/fullself2/last.pt was slimmed (checkpoints/README.md): the model in fp32, the
     # step and training config moved to the provenance, Adam's moments and the RNG states dropped.
     from mscv_viz.train.trainer import train
 

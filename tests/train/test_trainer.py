@@ -375,3 +375,20 @@ def test_init_from_a_checkpoint_without_context_blocks_starts_them_fresh(tmp_pat
     a, b = read_checkpoint(first)["state_dict"], read_checkpoint(second)["state_dict"]
     assert all(torch.equal(a[k].float(), b[k].float()) for k in a)  # lr 0: every loaded weight kept
     assert any(".context." in k for k in b)
+
+
+def test_init_from_a_refined_network_starts_from_its_base(tmp_path, caplog):
+    from mscv_viz.model.checkpoint import save_checkpoint
+    from mscv_viz.model.mscvnet import MSCVNet
+
+    first = train(TINY, tmp_path / "a", progress=False, steps=1)
+    base, _ = model_from_checkpoint(first)
+    refined = MSCVNet(replace(base.config, refinement=True), base.normalisation)
+    refined.load_state_dict(base.state_dict(), strict=False)  # the stage's own tensors fresh
+    save_checkpoint(tmp_path / "refined.pt", refined)
+    with caplog.at_level("INFO"):
+        second = train(
+            replace(TINY, init_from=str(tmp_path / "refined.pt"), lr=0.0), tmp_path / "b", progress=False, steps=1
+        )
+    assert "its refinement stage left out" in caplog.text
+    assert _digest(second) == _digest(first)  # lr 0: the base's weights, every one
