@@ -54,6 +54,12 @@ from mscv_viz.ops.correlation import Correlation
 from mscv_viz.ops.readout import edge_aware_upsample, mode_disparity
 
 
+def without_refinement(state: dict) -> dict:
+    """An MSCVNet state dict without its refinement stage's tensors (`MSCVNet.refine`): the base
+    network's."""
+    return {k: v for k, v in state.items() if not k.startswith("refine.")}
+
+
 class MSCVNet(nn.Module):
     """MSCVNet. Input: left, right (B, 3, H, W) RGB in [0, 1]. Output: `MSCVOutput`."""
 

@@ -224,13 +224,13 @@ def _lr(cfg: RefinementConfig, step: int) -> float:
 
 
 def refined_network(weights: str, grid: int | None = None, channels: int | None = None):
-    """(plain MSCVNet with the refinement on and `weights` loaded, the base's config): the
-    refinement starts fresh (its last convolution zero: the base's output exactly), or continues
-    where `weights` already has one of that grid and width. `grid` / `channels` None keep the
-    base's config.refinement_grid / refinement_channels."""
+    """Plain MSCVNet with the refinement on and `weights` loaded: the refinement starts fresh (its
+    last convolution zero: the base's output exactly), or continues where `weights` already has
+    one of that grid and width. `grid` / `channels` None keep the base's
+    config.refinement_grid / refinement_channels."""
     from mscv_viz.inference import weights_path
     from mscv_viz.model.checkpoint import model_from_checkpoint
-    from mscv_viz.model.mscvnet import MSCVNet
+    from mscv_viz.model.mscvnet import MSCVNet, without_refinement
 
     base, _ = model_from_checkpoint(weights_path(weights), "cpu")
     grid = base.config.refinement_grid if grid is None else grid
@@ -240,27 +240,22 @@ def refined_network(weights: str, grid: int | None = None, channels: int | None 
     )
     state = base.state_dict()
     if (grid, channels) != (base.config.refinement_grid, base.config.refinement_channels):
-        state = {k: v for k, v in state.items() if not k.startswith("refine.")}  # another stage: a fresh one
+        state = without_refinement(state)  # another stage: a fresh one
     missing, unexpected = net.load_state_dict(state, strict=False)
     if unexpected or any(not k.startswith("refine.") for k in missing):
         raise RuntimeError(f"{weights}: does not fit its own config ({unexpected or missing})")
-    return net.eval(), base.config
+    return net.eval()
 
 
-def unrefined_network(weights: str):
-    """The network `weights` describes without its refinement stage (if it has one), prepared as
-    inference runs it (`accelerate`): what the stage corrects."""
+def unrefined_network(net):
+    """`net` (an MSCVNet) without its refinement stage, prepared as inference runs it
+    (`accelerate`): what the stage corrects."""
     from mscv_viz.accel import accelerate
-    from mscv_viz.inference import weights_path
-    from mscv_viz.model.checkpoint import model_from_checkpoint
-    from mscv_viz.model.mscvnet import MSCVNet
+    from mscv_viz.model.mscvnet import MSCVNet, without_refinement
 
-    net, _ = model_from_checkpoint(weights_path(weights), "cpu")
-    if net.config.refinement:
-        base = MSCVNet(replace(net.config, refinement=False), net.normalisation)
-        base.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("refine.")})
-        net = base
-    return accelerate(net.eval())
+    base = MSCVNet(replace(net.config, refinement=False), net.normalisation)
+    base.load_state_dict(without_refinement(net.state_dict()))
+    return accelerate(base.eval())
 
 
 def _start_refinement_from(net, path: str) -> None:
@@ -290,7 +285,7 @@ def train_refinement(cfg: RefinementConfig, out_dir: str | Path, resume: bool = 
         cfg = RefinementConfig.from_dict(payload["training"]["refinement_config"])
     torch.set_num_threads(cfg.threads or (os.cpu_count() or 1))
     torch.manual_seed(cfg.seed)
-    net, _ = refined_network(cfg.weights, cfg.grid, cfg.channels)  # a refined network's stage trains on
+    net = refined_network(cfg.weights, cfg.grid, cfg.channels)  # a refined network's stage trains on
     if payload is None and cfg.init_from:
         _start_refinement_from(net, cfg.init_from)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -311,7 +306,7 @@ def train_refinement(cfg: RefinementConfig, out_dir: str | Path, resume: bool = 
     if step >= cfg.steps:  # nothing to train (--steps 0 with init_from: the stage put on as it is)
         save()
         return last
-    base = unrefined_network(cfg.weights)
+    base = unrefined_network(net)  # the file's own weights: net's but its stage
     pairs_real = real_base_pairs(base, cfg.unlabeled, cfg.max_pair_pixels, progress) if cfg.unlabeled else []
     pairs_proc = procedural_base_pairs(base, cfg, progress) if cfg.procedural_scenes else []
     if not pairs_real and not pairs_proc:

@@ -28,7 +28,7 @@ from mscv_viz.accel import accelerate
 from mscv_viz.config import preset
 from mscv_viz.errors import CheckpointError, InputError
 from mscv_viz.model.checkpoint import model_from_checkpoint, read_checkpoint, save_checkpoint
-from mscv_viz.model.mscvnet import MSCVNet
+from mscv_viz.model.mscvnet import MSCVNet, without_refinement
 from mscv_viz.ops.discontinuity import discontinuity_mask
 from mscv_viz.ops.loss import mscv_loss, smooth_l1_loss, valid_disparity
 from mscv_viz.train.recipe import TrainConfig, learning_rate
@@ -418,10 +418,12 @@ def _start_from(model: MSCVNet, cfg: TrainConfig) -> None:
     try:
         state = {k: v.float() if v.is_floating_point() else v for k, v in init["state_dict"].items()}
         fresh = model.state_dict()
-        stage = [k for k in state if k.startswith("refine.") and k not in fresh]
-        if stage:  # a shipped file's base: its refinement stage trains apart (mscv train-refinement)
-            log.info("--init-from %s: its refinement stage left out (%d tensors)", cfg.init_from, len(stage))
-            state = {k: v for k, v in state.items() if k not in stage}
+        base = state if model.config.refinement else without_refinement(state)
+        if len(base) < len(state):  # a shipped file's base: its stage trains apart (mscv train-refinement)
+            log.info(
+                "--init-from %s: its refinement stage left out (%d tensors)", cfg.init_from, len(state) - len(base)
+            )
+            state = base
         for k in state:  # cfg.reinit: these keep their fresh initialisation
             if k.startswith(cfg.reinit) and cfg.reinit:
                 state[k] = fresh[k]

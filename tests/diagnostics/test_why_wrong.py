@@ -188,7 +188,7 @@ def test_a_refining_network_is_read_before_and_after_its_refinement():
     from mscv_viz.inference import run_model
 
     torch.manual_seed(0)
-    net, _ = refine.refined_network("mscvnet-lite-thin")
+    net = refine.refined_network("mscvnet-lite-thin")
     torch.nn.init.normal_(net.refine.out.weight, std=0.01)
     model = accelerate(net)
     sample = crop_sample(open_dataset("kitti2015", SAMPLE_ROOT)[0], 96, 256)

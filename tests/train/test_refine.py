@@ -59,7 +59,7 @@ def test_train_writes_a_network_with_its_refinement_and_resumes(tmp_path, base_w
 def test_a_refined_network_trains_its_stage_over_its_own_base(tmp_path, base_weights):
     from dataclasses import replace
 
-    from mscv_viz.train.refine import base_read_out, unrefined_network
+    from mscv_viz.train.refine import base_read_out, refined_network, unrefined_network
 
     cfg = RefinementConfig(weights=str(base_weights), steps=1, batch_size=1, crop=(32, 64), procedural_scenes=1,
                            procedural_size=(64, 128), lr_warmup_steps=0)  # fmt: skip
@@ -75,7 +75,7 @@ def test_a_refined_network_trains_its_stage_over_its_own_base(tmp_path, base_wei
     # what it corrects is the base's disparity, without the stage
     left = np.random.default_rng(2).integers(0, 255, (48, 80, 3), dtype=np.uint8)
     right = np.roll(left, -3, axis=1)
-    base = unrefined_network(str(last))
+    base = unrefined_network(refined_network(str(last)))
     assert not base.config.refinement
     expected = base_read_out(load_model(base_weights), left, right)[0]
     np.testing.assert_array_equal(base_read_out(base, left, right)[0], expected)
